@@ -1,0 +1,90 @@
+"""The error classes of gcs_swarm.
+
+One base class, :class:`GcsSwarmError`; each subclass also inherits the builtin it resembles,
+so ``except ValueError`` still catches a bad mission file. Messages say what to fix: the file,
+the field and the value, or the vehicle and the result code.
+"""
+
+from __future__ import annotations
+
+__all__ = [
+    "CommandError",
+    "ControllerError",
+    "DiscoveryError",
+    "GcsSwarmError",
+    "InfeasibleStageError",
+    "LinkError",
+    "MissionError",
+]
+
+
+class GcsSwarmError(Exception):
+    """Base class of every error gcs_swarm raises on purpose."""
+
+
+class MissionError(GcsSwarmError, ValueError):
+    """A mission file is malformed or inconsistent.
+
+    Attributes
+    ----------
+    path : str or None
+        The mission file.
+    field : str or None
+        The dotted path of the bad field inside it (``stages[2].duration_s``).
+    value : object
+        The offending value (``None`` when the field is missing).
+    """
+
+    def __init__(self, message: str, *, path: str | None = None, field: str | None = None,
+                 value: object = None) -> None:
+        where = ""
+        if path:
+            where += f"{path}: "
+        if field:
+            where += f"{field}: "
+        super().__init__(where + message)
+        self.path = path
+        self.field = field
+        self.value = value
+
+
+class InfeasibleStageError(MissionError):
+    """A stage cannot converge in its prescribed time within the vehicle limits.
+
+    The message gives the numbers: the acceleration or speed the stage needs and the limit.
+    """
+
+
+class ControllerError(GcsSwarmError, RuntimeError):
+    """The swarm controller could not compute a command (bad input shapes, NaN state)."""
+
+
+class LinkError(GcsSwarmError, ConnectionError):
+    """A MAVLink link could not be opened, or was lost."""
+
+
+class DiscoveryError(GcsSwarmError, LookupError):
+    """Vehicles are missing, duplicated, or of an unexpected kind after discovery."""
+
+
+class CommandError(GcsSwarmError, RuntimeError):
+    """A vehicle refused a command or did not acknowledge it.
+
+    Attributes
+    ----------
+    vehicle : str
+        The vehicle, as ``link/sysid``.
+    command : str
+        The command's name (``MAV_CMD_COMPONENT_ARM_DISARM``).
+    result : str
+        The MAV_RESULT name, or ``"TIMEOUT"`` when no COMMAND_ACK arrived.
+    """
+
+    def __init__(self, vehicle: str, command: str, result: str, detail: str = "") -> None:
+        msg = f"vehicle {vehicle}: {command} -> {result}"
+        if detail:
+            msg += f" ({detail})"
+        super().__init__(msg)
+        self.vehicle = vehicle
+        self.command = command
+        self.result = result
