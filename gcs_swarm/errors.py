@@ -11,10 +11,12 @@ __all__ = [
     "CommandError",
     "ControllerError",
     "DiscoveryError",
+    "EndpointError",
     "GcsSwarmError",
     "InfeasibleStageError",
     "LinkError",
     "MissionError",
+    "ModeError",
 ]
 
 
@@ -61,6 +63,14 @@ class ControllerError(GcsSwarmError, RuntimeError):
 
 class LinkError(GcsSwarmError, ConnectionError):
     """A MAVLink link could not be opened, or was lost."""
+
+
+class EndpointError(LinkError, ValueError):
+    """An endpoint string (``udp://HOST:PORT``, ``tcp://...``, ``serial://...``) is malformed."""
+
+
+class ModeError(GcsSwarmError, ValueError):
+    """A flight mode name is unknown to the vehicle's autopilot."""
 
 
 class DiscoveryError(GcsSwarmError, LookupError):

@@ -1,0 +1,108 @@
+"""The pymavlink codec behind a small interface: bytes in -> messages, with counters.
+
+One :class:`PeerCodec` per remote peer (an address on a link): MAVLink sequence numbers and
+partially received frames belong to the peer that sent them, so two peers must never share a
+parser (Skybrush does the same). Bad bytes never raise: pymavlink's ``robust_parsing`` turns
+garbage, bad CRCs and truncated frames into BAD_DATA, which is counted and dropped, and
+messages with ids outside the dialect are counted as unknown.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
+__all__ = ["GCS_COMPONENT_ID", "GCS_SYSTEM_ID", "CodecStats", "PeerCodec", "make_codec", "mavlink2"]
+
+#: Our own identity on the link: system 255 is the conventional ground station,
+#: component 190 is MAV_COMP_ID_MISSIONPLANNER (what autopilots expect from a GCS).
+GCS_SYSTEM_ID = 255
+GCS_COMPONENT_ID = 190
+
+
+def make_codec(gcs_system: int = GCS_SYSTEM_ID, gcs_component: int = GCS_COMPONENT_ID) -> mavlink2.MAVLink:
+    """A MAVLink 2 codec (ardupilotmega dialect, a superset of common) that never raises on input."""
+    codec = mavlink2.MAVLink(None, srcSystem=gcs_system, srcComponent=gcs_component)
+    codec.robust_parsing = True
+    return codec
+
+
+@dataclass(slots=True)
+class CodecStats:
+    """Counters of one peer's incoming stream.
+
+    Attributes
+    ----------
+    bytes_received, messages : int
+        Bytes fed in; valid messages decoded.
+    bad_data : int
+        Chunks dropped as not MAVLink: garbage, bad CRC, truncated or malformed frames.
+    unknown_ids : int
+        Well-framed messages whose id is not in the dialect (CRC cannot be checked; dropped).
+    lost : int
+        Messages missing according to the senders' sequence numbers (per sysid/compid).
+    """
+
+    bytes_received: int = 0
+    messages: int = 0
+    bad_data: int = 0
+    unknown_ids: int = 0
+    lost: int = 0
+    _last_seq: dict[tuple[int, int], int] = field(default_factory=dict, repr=False)
+
+
+class PeerCodec:
+    """Parser (and sequence counter) for one remote peer.
+
+    Parameters
+    ----------
+    gcs_system, gcs_component : int
+        The ids we send as.
+    """
+
+    __slots__ = ("codec", "stats")
+
+    def __init__(self, gcs_system: int = GCS_SYSTEM_ID, gcs_component: int = GCS_COMPONENT_ID) -> None:
+        self.codec = make_codec(gcs_system, gcs_component)
+        self.stats = CodecStats()
+
+    def feed(self, data: bytes) -> list[mavlink2.MAVLink_message]:
+        """Parse ``data`` (any split of the stream); return the valid messages it completes."""
+        stats = self.stats
+        stats.bytes_received += len(data)
+        try:
+            msgs = self.codec.parse_buffer(data)
+        except Exception:  # robust_parsing should prevent this; never let a peer crash us
+            stats.bad_data += 1
+            self.codec.buf = bytearray()
+            self.codec.buf_index = 0
+            return []
+        if not msgs:
+            return []
+        out = []
+        last_seq = stats._last_seq
+        for msg in msgs:
+            msg_id = msg.get_msgId()
+            if msg_id == mavlink2.MAVLINK_MSG_ID_BAD_DATA:
+                stats.bad_data += 1
+                continue
+            if msg_id == mavlink2.MAVLINK_MSG_ID_UNKNOWN:
+                stats.unknown_ids += 1
+                continue
+            stats.messages += 1
+            key = (msg.get_srcSystem(), msg.get_srcComponent())
+            seq = msg.get_seq()
+            prev = last_seq.get(key)
+            if prev is not None:
+                stats.lost += (seq - prev - 1) % 256
+            last_seq[key] = seq
+            out.append(msg)
+        return out
+
+    def pack(self, msg: mavlink2.MAVLink_message) -> bytes:
+        """Encode ``msg`` with our ids and the next sequence number."""
+        codec = self.codec
+        data = msg.pack(codec)
+        codec.seq = (codec.seq + 1) % 256
+        return data

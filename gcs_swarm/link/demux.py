@@ -1,0 +1,186 @@
+"""Many vehicles on shared links: route messages to sessions by (link, sysid, compid).
+
+One parser per (link, peer address), so partial frames and sequence numbers never mix
+between senders. A vehicle is a (link, sysid, compid) that sends HEARTBEATs as an autopilot
+(not a GCS, not MAV_AUTOPILOT_INVALID). When ``accept`` allows it, the first such heartbeat
+creates its :class:`VehicleSession`; otherwise the system is reported once as
+:class:`UnknownSystem` (and counted), never crashed on.
+
+Two vehicles answering to one system id on one link are detected, reported as
+:class:`DuplicateSystem`, and kept apart: by their peer addresses (the second address's
+messages are not routed into the first vehicle's session) or, behind one address (a router),
+by differing AUTOPILOT_VERSION uids.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Hashable
+from dataclasses import dataclass, field
+
+from .codec import GCS_COMPONENT_ID, GCS_SYSTEM_ID, PeerCodec, mavlink2
+from .events import AutopilotVersion, DuplicateSystem, Event, UnknownSystem
+from .session import VehicleSession
+
+__all__ = ["Demux", "LinkStats", "VehicleKey"]
+
+VehicleKey = tuple[str, int, int]  # (link name, sysid, compid)
+Peer = Hashable
+
+
+@dataclass(slots=True)
+class LinkStats:
+    """Counters of one link over all its peers."""
+
+    peers: int = 0
+    unknown_system_messages: int = 0
+    non_vehicle_messages: int = 0  # other GCSs, cameras, ... : not routed
+    duplicate_messages: int = 0  # from a second vehicle with a taken id: dropped
+    unknown_systems: set[tuple[int, int]] = field(default_factory=set)
+
+
+class Demux:
+    """Route decoded messages from shared links to per-vehicle sessions.
+
+    Parameters
+    ----------
+    accept : callable (link, sysid, compid) -> bool, optional
+        Whether an unregistered vehicle seen on a link becomes a session (default: yes).
+    gcs_system, gcs_component : int
+        Our ids (passed to new sessions; our own echoes are dropped).
+    peer_timeout_s : float
+        A vehicle's peer address may change (a restarted SITL binds a new port) once the old
+        address has been silent this long; before that a second address is a duplicate.
+    session_kwargs : dict
+        Extra arguments for new :class:`VehicleSession` s (timeouts, attempts).
+    """
+
+    def __init__(self, *, accept: Callable[[str, int, int], bool] | None = None,
+                 gcs_system: int = GCS_SYSTEM_ID, gcs_component: int = GCS_COMPONENT_ID,
+                 peer_timeout_s: float = 3.0, session_kwargs: dict | None = None) -> None:
+        self.accept = accept or (lambda link, sysid, compid: True)
+        self.gcs_system = gcs_system
+        self.gcs_component = gcs_component
+        self.peer_timeout_s = peer_timeout_s
+        self.session_kwargs = dict(session_kwargs or {})
+        self.sessions: dict[VehicleKey, VehicleSession] = {}
+        self.peer_of: dict[VehicleKey, Peer] = {}
+        self.link_stats: dict[str, LinkStats] = {}
+        self.duplicates: list[DuplicateSystem] = []
+        self._codecs: dict[tuple[str, Peer], PeerCodec] = {}
+        self._last_heard: dict[VehicleKey, float] = {}
+        self._dup_reported: set[tuple[VehicleKey, str]] = set()
+
+    def codec_for(self, link: str, peer: Peer) -> PeerCodec:
+        """The parser of one (link, peer), created on first use."""
+        key = (link, peer)
+        codec = self._codecs.get(key)
+        if codec is None:
+            codec = self._codecs[key] = PeerCodec(self.gcs_system, self.gcs_component)
+            self._stats(link).peers += 1
+        return codec
+
+    def codecs(self) -> dict[tuple[str, Peer], PeerCodec]:
+        """Every peer parser, keyed by (link, peer): their ``stats`` count bad bytes and loss."""
+        return dict(self._codecs)
+
+    def _stats(self, link: str) -> LinkStats:
+        st = self.link_stats.get(link)
+        if st is None:
+            st = self.link_stats[link] = LinkStats()
+        return st
+
+    def add_session(self, link: str, session: VehicleSession, peer: Peer | None = None) -> None:
+        """Register a vehicle known in advance (its traffic is then routed to ``session``)."""
+        key = (link, session.sysid, session.compid)
+        self.sessions[key] = session
+        if peer is not None:
+            self.peer_of[key] = peer
+
+    def receive_data(self, link: str, peer: Peer, data: bytes,
+                     now_s: float) -> list[tuple[VehicleSession | None, Event]]:
+        """Feed bytes that arrived on ``link`` from ``peer``.
+
+        Returns
+        -------
+        list of (session, event)
+            Vehicle events with their session; link-level events (:class:`UnknownSystem`,
+            :class:`DuplicateSystem`) with ``None``.
+        """
+        out: list[tuple[VehicleSession | None, Event]] = []
+        for msg in self.codec_for(link, peer).feed(data):
+            self._route(link, peer, msg, now_s, out)
+        return out
+
+    def messages(self, link: str, peer: Peer, data: bytes) -> list[mavlink2.MAVLink_message]:
+        """Only parse (for callers that log every message before routing it)."""
+        return self.codec_for(link, peer).feed(data)
+
+    def route(self, link: str, peer: Peer, msgs: list[mavlink2.MAVLink_message],
+              now_s: float) -> list[tuple[VehicleSession | None, Event]]:
+        """Route messages already parsed by :meth:`messages`."""
+        out: list[tuple[VehicleSession | None, Event]] = []
+        for msg in msgs:
+            self._route(link, peer, msg, now_s, out)
+        return out
+
+    def _route(self, link: str, peer: Peer, msg: mavlink2.MAVLink_message, now_s: float,
+               out: list[tuple[VehicleSession | None, Event]]) -> None:
+        sysid, compid = msg.get_srcSystem(), msg.get_srcComponent()
+        key = (link, sysid, compid)
+        session = self.sessions.get(key)
+        if session is None:
+            session = self._new_vehicle(link, peer, msg, key, now_s, out)
+            if session is None:
+                return
+        known_peer = self.peer_of.get(key)
+        if known_peer is None:
+            self.peer_of[key] = peer
+        elif known_peer != peer:
+            if now_s - self._last_heard.get(key, now_s) > self.peer_timeout_s:
+                self.peer_of[key] = peer  # the vehicle moved (restart): follow it
+            else:
+                self._stats(link).duplicate_messages += 1
+                self._report_duplicate(key, f"peer {known_peer!r}", f"peer {peer!r}", now_s, out)
+                return
+        self._last_heard[key] = now_s
+        if msg.get_type() == "AUTOPILOT_VERSION" and session.version is not None:
+            old = session.version.hardware_id
+            new = AutopilotVersion(int(msg.uid), bytes(msg.uid2), 0, 0, now_s).hardware_id
+            if old and new and old != new:
+                self._report_duplicate(key, f"uid {old}", f"uid {new}", now_s, out)
+                return
+        for ev in session.receive_message(msg, now_s):
+            out.append((session, ev))
+
+    def _new_vehicle(self, link: str, peer: Peer, msg: mavlink2.MAVLink_message, key: VehicleKey,
+                     now_s: float, out: list) -> VehicleSession | None:
+        sysid, compid = key[1], key[2]
+        if sysid == self.gcs_system and compid == self.gcs_component:
+            return None  # our own echo (a forwarded or looped-back link)
+        is_vehicle_heartbeat = (msg.get_type() == "HEARTBEAT" and msg.type != mavlink2.MAV_TYPE_GCS
+                                and msg.autopilot != mavlink2.MAV_AUTOPILOT_INVALID)
+        stats = self._stats(link)
+        if not is_vehicle_heartbeat:
+            stats.non_vehicle_messages += 1
+            return None
+        if not self.accept(link, sysid, compid):
+            stats.unknown_system_messages += 1
+            if (sysid, compid) not in stats.unknown_systems:
+                stats.unknown_systems.add((sysid, compid))
+                out.append((None, UnknownSystem(link, peer, sysid, compid, msg.get_type(), now_s)))
+            return None
+        session = VehicleSession(sysid=sysid, compid=compid, name=f"{link}/{sysid}",
+                                 gcs_system=self.gcs_system, **self.session_kwargs)
+        self.sessions[key] = session
+        self.peer_of[key] = peer
+        return session
+
+    def _report_duplicate(self, key: VehicleKey, first: str, second: str, now_s: float,
+                          out: list) -> None:
+        tag = (key, second)
+        if tag in self._dup_reported:
+            return
+        self._dup_reported.add(tag)
+        ev = DuplicateSystem(key[0], key[1], key[2], first, second, now_s)
+        self.duplicates.append(ev)
+        out.append((None, ev))

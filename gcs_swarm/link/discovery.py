@@ -1,0 +1,90 @@
+"""Decide whether discovery found the fleet we expected (pure; the fleet waits, this judges).
+
+``expected`` is a count of vehicles, or a list of system ids (an id listed twice is expected
+on two links: past 255 vehicles ids repeat and vehicles are told apart by their link).
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from collections.abc import Iterable, Sequence
+
+from ..errors import DiscoveryError
+from .events import DuplicateSystem
+
+__all__ = ["check_discovery", "discovery_complete", "normalise_expected"]
+
+VehicleKey = tuple[str, int, int]
+
+
+def normalise_expected(expected: int | Iterable[int] | None) -> int | list[int] | None:
+    """Validate ``expected``: None (take whatever answers), a count >= 1, or system ids 1..255."""
+    if expected is None:
+        return None
+    if isinstance(expected, int):
+        if expected < 1:
+            raise DiscoveryError(f"expected vehicle count must be >= 1, got {expected}")
+        return expected
+    ids = [int(x) for x in expected]
+    bad = [x for x in ids if not 1 <= x <= 255]
+    if bad:
+        raise DiscoveryError(f"expected system ids must be within 1..255, got {bad}")
+    if not ids:
+        raise DiscoveryError("expected system ids: the list is empty")
+    return ids
+
+
+def _missing(found: Iterable[VehicleKey], expected: int | Sequence[int]) -> tuple[list[int], int]:
+    keys = list(found)
+    if isinstance(expected, int):
+        return [], max(0, expected - len(keys))
+    have = Counter(sysid for _, sysid, _ in keys)
+    want = Counter(expected)
+    missing = sorted((want - have).elements())
+    return missing, len(missing)
+
+
+def discovery_complete(found: Iterable[VehicleKey], expected: int | Sequence[int] | None) -> bool:
+    """True when every expected vehicle has been heard (None: never complete before the timeout)."""
+    if expected is None:
+        return False
+    return _missing(found, expected)[1] == 0
+
+
+def check_discovery(found: Iterable[VehicleKey], expected: int | Sequence[int] | None,
+                    duplicates: Sequence[DuplicateSystem], *, timeout_s: float,
+                    link_errors: dict[str, str] | None = None) -> None:
+    """Raise :class:`DiscoveryError` unless discovery found exactly the expected fleet.
+
+    The message lists the missing system ids, every duplicate (naming both vehicles), extra
+    vehicles beyond the list, and errors the links reported (refused TCP connections...).
+    """
+    keys = sorted(found)
+    problems: list[str] = []
+    for d in duplicates:
+        problems.append(f"two vehicles with system id {d.sysid} (component {d.compid}) on "
+                        f"{d.link}: {d.first} and {d.second}; give each a unique MAV_SYS_ID / SYSID_THISMAV")
+    if expected is None:
+        if not keys:
+            problems.append(f"no vehicle answered within {timeout_s:g} s")
+    elif isinstance(expected, int):
+        if len(keys) < expected:
+            problems.append(f"found {len(keys)} of {expected} vehicles within {timeout_s:g} s "
+                            f"(found: {_names(keys)})")
+    else:
+        missing, _ = _missing(keys, expected)
+        if missing:
+            problems.append(f"missing system ids {missing} after {timeout_s:g} s (found: {_names(keys)})")
+        extra = Counter(sysid for _, sysid, _ in keys) - Counter(expected)
+        for sysid in sorted(extra):
+            where = [f"{link}" for link, s, _ in keys if s == sysid]
+            problems.append(f"system id {sysid} answered on {len(where)} links ({', '.join(where)}) "
+                            f"but is expected {Counter(expected)[sysid]} time(s)")
+    if problems and link_errors:
+        problems += [f"{link}: {err}" for link, err in sorted(link_errors.items())]
+    if problems:
+        raise DiscoveryError("discovery failed: " + "; ".join(problems))
+
+
+def _names(keys: Sequence[VehicleKey]) -> str:
+    return ", ".join(f"{link}/{sysid}" for link, sysid, _ in keys) or "none"

@@ -1,0 +1,174 @@
+"""Acceleration setpoints as SET_POSITION_TARGET_LOCAL_NED, encoded for a whole fleet at once.
+
+The message: acceleration-only ``type_mask`` 0x0C3F (ignore position, velocity, yaw and yaw
+rate; accelerations used; the FORCE bit 0x200 is *not* set, since ArduCopter treats
+force + acceleration as a GUIDED reset and stops), ``MAV_FRAME_LOCAL_NED``, and the vehicle's
+``time_boot_ms``.
+
+pymavlink's encoder costs ~6.5 us a message (object, struct, pure-Python CRC); 1,000 vehicles
+at 20 Hz would spend 13 % of a core on it. :class:`AccelSetpointBatch` instead fills a NumPy
+structured array laid out exactly as the MAVLink 2 frame (10-byte header, 53-byte payload,
+CRC) and computes the CRC-16/MCRF4XX of every row at once with a 256-entry table, one byte
+column at a time. The result is byte-identical to pymavlink's (tested), for a fraction of
+the cost (see ``benchmarks/setpoint_encode.py``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from .codec import GCS_COMPONENT_ID, GCS_SYSTEM_ID, mavlink2
+
+__all__ = [
+    "MAV_FRAME_LOCAL_NED",
+    "TYPE_MASK_ACCEL_ONLY",
+    "AccelSetpointBatch",
+    "crc_mcrf4xx",
+    "encode_accel_setpoint",
+]
+
+#: Ignore x, y, z (0x7), vx, vy, vz (0x38), yaw (0x400), yaw_rate (0x800); use afx, afy, afz.
+TYPE_MASK_ACCEL_ONLY = 0x0C3F
+MAV_FRAME_LOCAL_NED = 1
+
+_MSG_ID = mavlink2.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED
+_CRC_EXTRA = mavlink2.MAVLink_set_position_target_local_ned_message.crc_extra
+_PAYLOAD_LEN = 53  # <IfffffffffffHBBB, never truncated: its last byte (frame = 1) is non-zero
+
+_FRAME_DTYPE = np.dtype([
+    ("stx", "u1"), ("len", "u1"), ("incompat", "u1"), ("compat", "u1"), ("seq", "u1"),
+    ("sysid", "u1"), ("compid", "u1"), ("msgid", "<u2"), ("msgid_hi", "u1"),
+    ("time_boot_ms", "<u4"), ("pos", "<f4", (3,)), ("vel", "<f4", (3,)), ("acc", "<f4", (3,)),
+    ("yaw", "<f4"), ("yaw_rate", "<f4"), ("type_mask", "<u2"), ("target_system", "u1"),
+    ("target_component", "u1"), ("frame", "u1"), ("crc", "<u2"),
+])
+FRAME_LEN = _FRAME_DTYPE.itemsize  # 65
+assert FRAME_LEN == 10 + _PAYLOAD_LEN + 2
+
+
+def _crc_table() -> NDArray[np.uint16]:
+    # CRC-16/MCRF4XX (MAVLink's X.25): reflected polynomial 0x8408, init 0xFFFF, no final xor.
+    table = np.zeros(256, dtype=np.uint16)
+    for i in range(256):
+        crc = i
+        for _ in range(8):
+            crc = (crc >> 1) ^ 0x8408 if crc & 1 else crc >> 1
+        table[i] = crc
+    return table
+
+
+_CRC_TABLE = _crc_table()
+_CRC_TABLE_LIST = [int(x) for x in _CRC_TABLE]
+
+
+def crc_mcrf4xx(data: bytes, crc: int = 0xFFFF) -> int:
+    """CRC-16/MCRF4XX of ``data`` (MAVLink's checksum), table-driven, for one buffer."""
+    table = _CRC_TABLE_LIST
+    for b in data:
+        crc = (crc >> 8) ^ table[(crc ^ b) & 0xFF]
+    return crc
+
+
+def encode_accel_setpoint(codec: mavlink2.MAVLink, target_system: int, target_component: int,
+                          time_boot_ms: int, accel_ned_mps2: ArrayLike) -> bytes:
+    """One setpoint through pymavlink's own encoder (the reference the fast path must match).
+
+    Advances ``codec.seq`` like ``codec.send`` would.
+    """
+    a = np.asarray(accel_ned_mps2, dtype=np.float64).reshape(3)
+    msg = codec.set_position_target_local_ned_encode(
+        int(time_boot_ms) & 0xFFFFFFFF, target_system, target_component, MAV_FRAME_LOCAL_NED,
+        TYPE_MASK_ACCEL_ONLY, 0, 0, 0, 0, 0, 0, float(a[0]), float(a[1]), float(a[2]), 0, 0)
+    data = msg.pack(codec)
+    codec.seq = (codec.seq + 1) % 256
+    return data
+
+
+class AccelSetpointBatch:
+    """Encoder of acceleration setpoints for a fixed list of ``N`` vehicles.
+
+    Parameters
+    ----------
+    target_system, target_component : array_like of int, shape (N,)
+        Each vehicle's MAVLink ids.
+    gcs_system, gcs_component : int
+        Our ids.
+
+    Examples
+    --------
+    >>> batch = AccelSetpointBatch([1, 2], [1, 1])
+    >>> frames = batch.encode([[0.5, 0, 0], [0, 0.5, 0]], time_boot_ms=[1000, 2000], seq=[0, 7])
+    >>> len(frames), len(frames[0])
+    (2, 65)
+    """
+
+    #: Below this many vehicles a per-row table loop beats the column-wise NumPy CRC.
+    NUMPY_MIN_ROWS = 24
+
+    def __init__(self, target_system: ArrayLike, target_component: ArrayLike, *,
+                 gcs_system: int = GCS_SYSTEM_ID, gcs_component: int = GCS_COMPONENT_ID) -> None:
+        ts = np.asarray(target_system, dtype=np.int64).reshape(-1)
+        tc = np.asarray(target_component, dtype=np.int64).reshape(-1)
+        if ts.shape != tc.shape:
+            raise ValueError(f"AccelSetpointBatch: {ts.size} target systems but {tc.size} components")
+        for name, ids in (("target_system", ts), ("target_component", tc)):
+            if ids.size and (ids.min() < 0 or ids.max() > 255):
+                raise ValueError(f"AccelSetpointBatch: {name} must be within 0..255, got {ids.min()}..{ids.max()}")
+        self.size = int(ts.size)
+        frames = np.zeros(self.size, dtype=_FRAME_DTYPE)
+        frames["stx"] = 0xFD
+        frames["len"] = _PAYLOAD_LEN
+        frames["sysid"] = gcs_system
+        frames["compid"] = gcs_component
+        frames["msgid"] = _MSG_ID & 0xFFFF
+        frames["msgid_hi"] = _MSG_ID >> 16
+        frames["type_mask"] = TYPE_MASK_ACCEL_ONLY
+        frames["target_system"] = ts
+        frames["target_component"] = tc
+        frames["frame"] = MAV_FRAME_LOCAL_NED
+        self._frames = frames
+        self._bytes = frames.view(np.uint8).reshape(self.size, FRAME_LEN)
+
+    def encode_buffer(self, accel_ned_mps2: ArrayLike, time_boot_ms: ArrayLike,
+                      seq: ArrayLike) -> bytes:
+        """Encode all ``N`` setpoints into one buffer of ``N * 65`` bytes (row ``i`` at ``65 * i``).
+
+        Parameters
+        ----------
+        accel_ned_mps2 : array_like, shape (N, 3)
+            Acceleration per vehicle [m/s^2; the vehicle's local NED frame].
+        time_boot_ms : array_like of int, shape (N,)
+            Each vehicle's boot time [ms] to stamp (wraps at 2**32).
+        seq : array_like of int, shape (N,)
+            The MAVLink sequence number of each frame (taken modulo 256).
+        """
+        n = self.size
+        a = np.asarray(accel_ned_mps2, dtype=np.float64)
+        if a.shape != (n, 3):
+            raise ValueError(f"AccelSetpointBatch: accel_ned_mps2 must have shape ({n}, 3), got {a.shape}")
+        frames = self._frames
+        frames["acc"] = a
+        frames["time_boot_ms"] = np.asarray(time_boot_ms, dtype=np.int64) & 0xFFFFFFFF
+        frames["seq"] = np.asarray(seq, dtype=np.int64) & 0xFF
+        raw = self._bytes
+        if n >= self.NUMPY_MIN_ROWS:
+            # Column-wise CRC: bytes 1..62 of every frame, then the message's CRC_EXTRA.
+            cols = np.ascontiguousarray(raw[:, 1 : FRAME_LEN - 2].T).astype(np.uint16)
+            crc = np.full(n, 0xFFFF, dtype=np.uint16)
+            table = _CRC_TABLE
+            for col in cols:
+                crc = (crc >> 8) ^ table[(crc ^ col) & 0xFF]
+            crc = (crc >> 8) ^ table[(crc ^ _CRC_EXTRA) & 0xFF]
+            frames["crc"] = crc
+        else:
+            for i in range(n):
+                row = raw[i]
+                frames["crc"][i] = crc_mcrf4xx(bytes((_CRC_EXTRA,)),
+                                               crc_mcrf4xx(row[1 : FRAME_LEN - 2].tobytes()))
+        return raw.tobytes()
+
+    def encode(self, accel_ned_mps2: ArrayLike, time_boot_ms: ArrayLike, seq: ArrayLike) -> list[bytes]:
+        """Like :meth:`encode_buffer`, split into one ``bytes`` per vehicle."""
+        buf = self.encode_buffer(accel_ned_mps2, time_boot_ms, seq)
+        return [buf[i : i + FRAME_LEN] for i in range(0, len(buf), FRAME_LEN)]

@@ -1,0 +1,439 @@
+"""Links: thin asyncio transports that only move bytes.
+
+Every link has the same small interface, :class:`Link`: ``await open()``, ``send(data, peer)``
+(never blocks; drops and counts when it cannot send), ``async for data, peer in link``, and
+``await close()``. No MAVLink in here: parsing lives in the sans-IO sessions.
+
+Faults are injected by wrapping a link (:class:`LossyLink`), not by ``if`` inside one.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import os
+import random
+from collections.abc import AsyncIterator, Hashable
+from typing import Any
+
+from ..errors import LinkError
+from .endpoints import Endpoint
+
+__all__ = ["Link", "LossyLink", "SerialLink", "TcpLink", "UdpInLink", "UdpLink", "open_link"]
+
+Peer = Hashable
+_QUEUE_MAX = 65536  # datagrams buffered before the oldest are dropped (a stalled consumer)
+
+
+class Link:
+    """Base class: a queue of received ``(bytes, peer)`` fed by a transport.
+
+    Attributes
+    ----------
+    name : str
+        The endpoint string, used in every error and event.
+    last_error : str
+        The last transport error (connection refused, ...), for discovery's report.
+    dropped_tx, dropped_rx : int
+        Frames that could not be sent / were dropped because nobody read them.
+    """
+
+    def __init__(self, name: str) -> None:
+        self.name = name
+        self.last_error = ""
+        self.dropped_tx = 0
+        self.dropped_rx = 0
+        self.bytes_tx = 0
+        self.bytes_rx = 0
+        self._queue: asyncio.Queue[tuple[bytes, Peer] | None] = asyncio.Queue()
+        self._closed = False
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}({self.name!r})"
+
+    async def open(self) -> None:
+        """Open the transport (bind, connect). Raises :class:`LinkError` naming the endpoint."""
+
+    def send(self, data: bytes, peer: Peer | None = None) -> None:
+        """Send ``data`` to ``peer`` (None: the link's default peer(s))."""
+        raise NotImplementedError
+
+    @property
+    def peers(self) -> list[Peer]:
+        """The peers this link can reach now."""
+        return []
+
+    async def close(self) -> None:
+        """Close the transport; iteration ends."""
+        if not self._closed:
+            self._closed = True
+            self._queue.put_nowait(None)
+
+    def _received(self, data: bytes, peer: Peer) -> None:
+        self.bytes_rx += len(data)
+        if self._queue.qsize() >= _QUEUE_MAX:
+            self.dropped_rx += 1
+            return
+        self._queue.put_nowait((data, peer))
+
+    def __aiter__(self) -> AsyncIterator[tuple[bytes, Peer]]:
+        return self._iterate()
+
+    async def _iterate(self) -> AsyncIterator[tuple[bytes, Peer]]:
+        while True:
+            item = await self._queue.get()
+            if item is None:
+                return
+            yield item
+
+    async def __aenter__(self) -> Link:
+        await self.open()
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        await self.close()
+
+
+class _DatagramProtocol(asyncio.DatagramProtocol):
+    def __init__(self, link: _UdpBase) -> None:
+        self.link = link
+
+    def datagram_received(self, data: bytes, addr: Any) -> None:
+        self.link._on_datagram(data, (addr[0], addr[1]))
+
+    def error_received(self, exc: Exception) -> None:
+        # ICMP port unreachable on loopback while a vehicle is not up yet: not fatal.
+        self.link.last_error = f"{type(exc).__name__}: {exc}"
+
+
+class _UdpBase(Link):
+    def __init__(self, name: str) -> None:
+        super().__init__(name)
+        self._transport: asyncio.DatagramTransport | None = None
+
+    def _on_datagram(self, data: bytes, addr: tuple[str, int]) -> None:
+        self._received(data, addr)
+
+    def _sendto(self, data: bytes, addr: Any) -> None:
+        if self._transport is None or self._transport.is_closing():
+            self.dropped_tx += 1
+            return
+        self._transport.sendto(data, addr)
+        self.bytes_tx += len(data)
+
+    @property
+    def local_address(self) -> tuple[str, int]:
+        """The (host, port) this link's socket is bound to."""
+        if self._transport is None:
+            raise LinkError(f"{self.name}: not open")
+        return self._transport.get_extra_info("sockname")[:2]
+
+    async def close(self) -> None:
+        if self._transport is not None:
+            self._transport.close()
+        await super().close()
+
+
+class UdpLink(_UdpBase):
+    """One vehicle per UDP port: we send first (from an ephemeral port) and it answers us.
+
+    ``peers`` is the vehicle's address; replies from any address are accepted (an autopilot
+    may answer from another port than it listens on).
+    """
+
+    def __init__(self, host: str, port: int, *, name: str | None = None) -> None:
+        super().__init__(name or f"udp://{host}:{port}")
+        self.remote = (host, port)
+
+    async def open(self) -> None:
+        loop = asyncio.get_running_loop()
+        bind = "127.0.0.1" if self.remote[0] in ("127.0.0.1", "localhost") else "0.0.0.0"
+        try:
+            self._transport, _ = await loop.create_datagram_endpoint(
+                lambda: _DatagramProtocol(self), local_addr=(bind, 0))
+        except OSError as exc:
+            raise LinkError(f"{self.name}: cannot open UDP socket: {exc}") from exc
+
+    def send(self, data: bytes, peer: Peer | None = None) -> None:
+        self._sendto(data, peer or self.remote)
+
+    @property
+    def peers(self) -> list[Peer]:
+        return [self.remote]
+
+
+class UdpInLink(_UdpBase):
+    """A listening UDP port many vehicles push to (``--serial0 udpclient:HOST:PORT``).
+
+    Peers are learned from what arrives; ``send(data)`` without a peer goes to all of them.
+    """
+
+    def __init__(self, host: str, port: int, *, name: str | None = None) -> None:
+        super().__init__(name or f"udpin://{host}:{port}")
+        self.bind = (host, port)
+        self._peers: dict[Peer, None] = {}
+
+    async def open(self) -> None:
+        loop = asyncio.get_running_loop()
+        try:
+            self._transport, _ = await loop.create_datagram_endpoint(
+                lambda: _DatagramProtocol(self), local_addr=self.bind)
+        except OSError as exc:
+            raise LinkError(f"{self.name}: cannot listen: {exc}") from exc
+
+    def _on_datagram(self, data: bytes, addr: tuple[str, int]) -> None:
+        if addr not in self._peers:
+            self._peers[addr] = None
+        self._received(data, addr)
+
+    def send(self, data: bytes, peer: Peer | None = None) -> None:
+        if peer is not None:
+            self._sendto(data, peer)
+            return
+        if not self._peers:
+            self.dropped_tx += 1
+        for p in self._peers:
+            self._sendto(data, p)
+
+    @property
+    def peers(self) -> list[Peer]:
+        return list(self._peers)
+
+
+class _StreamLink(Link):
+    """A byte stream with one peer (TCP, serial): ``peer`` is the endpoint itself."""
+
+    @property
+    def peers(self) -> list[Peer]:
+        return [self.name]
+
+
+class TcpLink(_StreamLink):
+    """TCP client with reconnect (ArduPilot SITL listens on 5760 + 10 * instance).
+
+    ``open()`` does not wait for the connection: a vehicle that is not up yet is retried every
+    ``reconnect_s`` and reported by discovery with ``last_error`` if it never comes.
+    """
+
+    def __init__(self, host: str, port: int, *, reconnect_s: float = 1.0, name: str | None = None) -> None:
+        super().__init__(name or f"tcp://{host}:{port}")
+        self.address = (host, port)
+        self.reconnect_s = reconnect_s
+        self.connections = 0
+        self._writer: asyncio.StreamWriter | None = None
+        self._task: asyncio.Task[None] | None = None
+        self.connected = asyncio.Event()
+
+    async def open(self) -> None:
+        self._task = asyncio.create_task(self._run(), name=f"tcp-link {self.name}")
+
+    async def _run(self) -> None:
+        while not self._closed:
+            try:
+                reader, writer = await asyncio.open_connection(*self.address)
+            except OSError as exc:
+                self.last_error = f"connect failed: {exc}"
+                await asyncio.sleep(self.reconnect_s)
+                continue
+            self._writer = writer
+            self.connections += 1
+            self.connected.set()
+            try:
+                while True:
+                    data = await reader.read(65536)
+                    if not data:
+                        self.last_error = "connection closed by peer"
+                        break
+                    self._received(data, self.name)
+            except OSError as exc:
+                self.last_error = f"connection lost: {exc}"
+            finally:
+                self._writer = None
+                self.connected.clear()
+                writer.close()
+                with contextlib.suppress(Exception):
+                    await writer.wait_closed()
+            if not self._closed:
+                await asyncio.sleep(self.reconnect_s)
+
+    def send(self, data: bytes, peer: Peer | None = None) -> None:
+        w = self._writer
+        if w is None or w.is_closing():
+            self.dropped_tx += 1
+            return
+        w.write(data)
+        self.bytes_tx += len(data)
+
+    async def close(self) -> None:
+        self._closed = True
+        if self._task is not None:
+            self._task.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await self._task
+        await super().close()
+
+
+class SerialLink(_StreamLink):
+    """A serial port (telemetry radio, USB) through pyserial, read via the event loop.
+
+    Writes that the port cannot take at once are buffered and finished when it is writable;
+    past ``max_buffer`` bytes new frames are dropped (a radio slower than the traffic).
+    """
+
+    def __init__(self, device: str, baud: int, *, max_buffer: int = 65536, name: str | None = None) -> None:
+        super().__init__(name or f"serial://{device}:{baud}")
+        self.device = device
+        self.baud = baud
+        self.max_buffer = max_buffer
+        self._port: Any = None
+        self._fd = -1
+        self._pending = bytearray()
+
+    async def open(self) -> None:
+        try:
+            import serial  # pyserial: the extra "serial" of gcs-swarm
+        except ImportError as exc:
+            raise LinkError(f"{self.name}: serial links need pyserial (pip install 'gcs-swarm[serial]')") from exc
+        try:
+            self._port = serial.Serial(self.device, self.baud, timeout=0, write_timeout=0)
+        except (serial.SerialException, OSError, ValueError) as exc:
+            raise LinkError(f"{self.name}: cannot open serial port: {exc}") from exc
+        self._fd = self._port.fileno()
+        os.set_blocking(self._fd, False)
+        asyncio.get_running_loop().add_reader(self._fd, self._on_readable)
+
+    def _on_readable(self) -> None:
+        try:
+            data = os.read(self._fd, 65536)
+        except BlockingIOError:
+            return
+        except OSError as exc:
+            self.last_error = f"read failed: {exc}"
+            asyncio.get_running_loop().remove_reader(self._fd)
+            return
+        if data:
+            self._received(data, self.name)
+
+    def send(self, data: bytes, peer: Peer | None = None) -> None:
+        if self._fd < 0:
+            self.dropped_tx += 1
+            return
+        if self._pending:
+            if len(self._pending) + len(data) > self.max_buffer:
+                self.dropped_tx += 1
+                return
+            self._pending += data
+            return
+        try:
+            n = os.write(self._fd, data)
+        except BlockingIOError:
+            n = 0
+        except OSError as exc:
+            self.last_error = f"write failed: {exc}"
+            self.dropped_tx += 1
+            return
+        self.bytes_tx += n
+        if n < len(data):
+            self._pending += data[n:]
+            asyncio.get_running_loop().add_writer(self._fd, self._on_writable)
+
+    def _on_writable(self) -> None:
+        try:
+            n = os.write(self._fd, self._pending)
+        except BlockingIOError:
+            return
+        except OSError as exc:
+            self.last_error = f"write failed: {exc}"
+            n = len(self._pending)
+        self.bytes_tx += n
+        del self._pending[:n]
+        if not self._pending:
+            asyncio.get_running_loop().remove_writer(self._fd)
+
+    async def close(self) -> None:
+        if self._fd >= 0:
+            loop = asyncio.get_running_loop()
+            loop.remove_reader(self._fd)
+            loop.remove_writer(self._fd)
+            self._fd = -1
+            self._port.close()
+        await super().close()
+
+
+class LossyLink(Link):
+    """Wrap a link to lose and delay traffic, for tests (both directions, seeded).
+
+    Parameters
+    ----------
+    inner : Link
+        The real link.
+    loss : float
+        Probability [0, 1] that a frame (either direction) is dropped.
+    latency_s : float
+        Added one-way delay [s].
+    seed : int
+        Seed of the loss pattern, so a failing test fails the same way again.
+    """
+
+    def __init__(self, inner: Link, *, loss: float = 0.0, latency_s: float = 0.0, seed: int = 0) -> None:
+        if not 0.0 <= loss <= 1.0:
+            raise ValueError(f"LossyLink: loss must be within [0, 1], got {loss}")
+        if latency_s < 0:
+            raise ValueError(f"LossyLink: latency_s must be >= 0, got {latency_s}")
+        super().__init__(inner.name)
+        self.inner = inner
+        self.loss = loss
+        self.latency_s = latency_s
+        self.lost_tx = 0
+        self.lost_rx = 0
+        self._rng = random.Random(seed)
+        self._pump: asyncio.Task[None] | None = None
+
+    async def open(self) -> None:
+        await self.inner.open()
+        self._pump = asyncio.create_task(self._pump_rx(), name=f"lossy-link {self.name}")
+
+    async def _pump_rx(self) -> None:
+        loop = asyncio.get_running_loop()
+        async for data, peer in self.inner:
+            if self._rng.random() < self.loss:
+                self.lost_rx += 1
+                continue
+            if self.latency_s > 0:
+                loop.call_later(self.latency_s, self._received, data, peer)
+            else:
+                self._received(data, peer)
+
+    def send(self, data: bytes, peer: Peer | None = None) -> None:
+        if self._rng.random() < self.loss:
+            self.lost_tx += 1
+            return
+        if self.latency_s > 0:
+            asyncio.get_running_loop().call_later(self.latency_s, self.inner.send, data, peer)
+        else:
+            self.inner.send(data, peer)
+
+    @property
+    def peers(self) -> list[Peer]:
+        return self.inner.peers
+
+    async def close(self) -> None:
+        await self.inner.close()
+        if self._pump is not None:
+            self._pump.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await self._pump
+        await super().close()
+
+
+def open_link(endpoint: Endpoint) -> Link:
+    """The (unopened) :class:`Link` for an endpoint."""
+    if endpoint.scheme == "udp":
+        return UdpLink(endpoint.host, endpoint.port, name=str(endpoint))
+    if endpoint.scheme == "udpin":
+        return UdpInLink(endpoint.host, endpoint.port, name=str(endpoint))
+    if endpoint.scheme == "tcp":
+        return TcpLink(endpoint.host, endpoint.port, name=str(endpoint))
+    if endpoint.scheme == "serial":
+        return SerialLink(endpoint.device, endpoint.baud, name=str(endpoint))
+    raise LinkError(f"{endpoint}: no transport for scheme {endpoint.scheme!r}")
