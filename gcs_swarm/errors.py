@@ -12,6 +12,7 @@ __all__ = [
     "ControllerError",
     "DiscoveryError",
     "EndpointError",
+    "FlightLogError",
     "GcsSwarmError",
     "InfeasibleStageError",
     "LinkError",
@@ -71,6 +72,32 @@ class EndpointError(LinkError, ValueError):
 
 class ModeError(GcsSwarmError, ValueError):
     """A flight mode name is unknown to the vehicle's autopilot."""
+
+
+class FlightLogError(GcsSwarmError, ValueError):
+    """A flight log (``flight.csv``, ``plan.json``) is missing, truncated or malformed.
+
+    Attributes
+    ----------
+    path : str
+        The file.
+    line : int or None
+        1-based line number of the bad line, when known.
+    column : str or None
+        The column name (``flight.csv``) or field path (``plan.json``: ``stages[1].t_deadline``).
+    """
+
+    def __init__(self, message: str, *, path: str, line: int | None = None,
+                 column: str | None = None) -> None:
+        where = str(path)
+        if line is not None:
+            where += f", line {line}"
+        if column is not None:
+            where += f", column {column!r}"
+        super().__init__(f"{where}: {message}")
+        self.path = str(path)
+        self.line = line
+        self.column = column
 
 
 class DiscoveryError(GcsSwarmError, LookupError):
