@@ -1,7 +1,60 @@
-"""vehicle_sim: a lightweight SITL-style fleet of MAVLink vehicles (ArduCopter or PX4 flavour)."""
+"""vehicle_sim: a lightweight SITL-style fleet of MAVLink vehicles (ArduCopter or PX4 flavour).
 
+``SimFleet`` hosts N vehicles in one process, each on its own UDP port with its own system id,
+behaving to a ground station like separate ArduCopter or PX4 SITL instances. The protocol side
+of a vehicle (:class:`Autopilot`) is sans-IO; the physics is the project's one dynamics model
+(:class:`PointMassModel`), stepped for the whole fleet at once.
+"""
+
+from .autopilot import Autopilot, AutopilotConfig
+from .clock import SimClock
+from .codec import BadInputCounters, LinkEncoder, PeerParser
 from .dynamics import Disturbance, PointMassModel, VehicleLimits, saturate_norm
+from .errors import SimConfigError, SimError
+from .faults import DelayLink, FaultChain, FunctionLink, Link, LossyLink, SilenceLink
+from .fleet import Endpoint, FleetStats, SimFleet, SimFleetThread, VehicleStatus
+from .homes import DEFAULT_HOME, grid_homes, load_homes, parse_home
+from .modes import ARDUCOPTER, FLAVOURS, PX4, Behaviour, Flavour, ModeSpec, flavour_named
+from .state import FleetState, InnerLoopGains
 
 __version__ = "0.1.0"
 
-__all__ = ["Disturbance", "PointMassModel", "VehicleLimits", "__version__", "saturate_norm"]
+__all__ = [
+    "ARDUCOPTER",
+    "DEFAULT_HOME",
+    "FLAVOURS",
+    "PX4",
+    "Autopilot",
+    "AutopilotConfig",
+    "BadInputCounters",
+    "Behaviour",
+    "DelayLink",
+    "Disturbance",
+    "Endpoint",
+    "FaultChain",
+    "Flavour",
+    "FleetState",
+    "FleetStats",
+    "FunctionLink",
+    "InnerLoopGains",
+    "Link",
+    "LinkEncoder",
+    "LossyLink",
+    "ModeSpec",
+    "PeerParser",
+    "PointMassModel",
+    "SilenceLink",
+    "SimClock",
+    "SimConfigError",
+    "SimError",
+    "SimFleet",
+    "SimFleetThread",
+    "VehicleLimits",
+    "VehicleStatus",
+    "__version__",
+    "flavour_named",
+    "grid_homes",
+    "load_homes",
+    "parse_home",
+    "saturate_norm",
+]

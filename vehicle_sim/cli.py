@@ -1,0 +1,163 @@
+"""``vehicle-sim``: run a fleet of simulated MAVLink vehicles until Ctrl-C / SIGTERM.
+
+When every socket is bound it prints one JSON line to stdout::
+
+    {"event": "ready", "autopilot": "ardupilot", "speedup": 1.0,
+     "endpoints": [{"index": 0, "host": "127.0.0.1", "port": 14550, "sysid": 1}, ...]}
+
+and, every ``--status-interval`` seconds, a status line with the bad-input counters to stderr.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import json
+import math
+import signal
+import sys
+from collections.abc import Sequence
+
+from .dynamics import Disturbance, VehicleLimits
+from .errors import SimConfigError
+from .fleet import SimFleet
+from .homes import DEFAULT_HOME, load_homes, parse_home
+
+__all__ = ["build_parser", "main"]
+
+_DEFAULT_LIMITS = VehicleLimits()
+
+
+def _addr(text: str) -> tuple[str, int]:
+    host, sep, port = text.rpartition(":")
+    if not sep or not port.isdigit() or not 0 < int(port) < 65536:
+        raise argparse.ArgumentTypeError(f"expected HOST:PORT, got {text!r}")
+    return host or "127.0.0.1", int(port)
+
+
+def _per_vehicle(kind: str) -> object:
+    """``VALUE`` (fleet-wide) or ``IDX=VALUE`` (one vehicle)."""
+    def parse(text: str) -> tuple[int | None, float]:
+        idx, sep, val = text.rpartition("=")
+        try:
+            return (int(idx) if sep else None), float(val)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected {kind} or IDX={kind}, got {text!r}") from None
+    return parse
+
+
+def _silent(text: str) -> tuple[int | None, float, float]:
+    """``IDX@T`` or ``IDX@T:DURATION`` (IDX may be ``all``), sim seconds."""
+    try:
+        idx, _, rest = text.partition("@")
+        start, _, dur = rest.partition(":")
+        return (None if idx == "all" else int(idx)), float(start), (float(dur) if dur else math.inf)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected IDX@T or IDX@T:DURATION, got {text!r}") from None
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The ``vehicle-sim`` argument parser."""
+    p = argparse.ArgumentParser(prog="vehicle-sim", description=__doc__.split("\n\n")[0],
+                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("--count", type=int, default=1, help="number of vehicles")
+    p.add_argument("--autopilot", choices=["ardupilot", "px4"], default="ardupilot")
+    p.add_argument("--host", default="127.0.0.1", help="address the vehicle sockets bind")
+    p.add_argument("--base-port", type=int, default=14560,
+                   help="vehicle i binds BASE_PORT+i (0: free ports)")
+    p.add_argument("--sysid-base", type=int, default=1, help="system id of vehicle 0 (wraps after 255)")
+    p.add_argument("--gcs", type=_addr, default=None, metavar="HOST:PORT",
+                   help="also push every vehicle's stream to this address")
+    p.add_argument("--home", default=",".join(str(v) for v in DEFAULT_HOME), metavar="LAT,LON,ALT",
+                   help="origin of the grid of homes [deg, deg, m AMSL]")
+    p.add_argument("--spacing", type=float, default=5.0, metavar="M", help="grid spacing of the homes")
+    p.add_argument("--homes-file", default=None, metavar="FILE",
+                   help="one home per vehicle: JSON list or CSV lines lat,lon,alt")
+    p.add_argument("--speedup", type=float, default=1.0, help="sim seconds per wall second")
+    p.add_argument("--physics-rate", type=float, default=100.0, help="physics rate [Hz]")
+    p.add_argument("--ekf-delay", type=float, default=3.0, metavar="S",
+                   help="sim seconds until the EKF has a position (arming allowed)")
+    p.add_argument("--boot-time", type=float, default=1.0, metavar="S",
+                   help="sim seconds until 'ArduPilot Ready'")
+    p.add_argument("--boot-text", action="store_true", help="send plain boot text before MAVLink")
+    p.add_argument("--max-accel", type=float, default=_DEFAULT_LIMITS.max_accel_mps2, help="[m/s^2]")
+    p.add_argument("--max-speed", type=float, default=_DEFAULT_LIMITS.max_speed_mps, help="[m/s]")
+    p.add_argument("--accel-lag", type=float, default=_DEFAULT_LIMITS.accel_lag_s, help="[s]")
+    p.add_argument("--wind", default="0,0,0", metavar="AN,AE,AD",
+                   help="constant wind acceleration [m/s^2; NED]")
+    p.add_argument("--gust", type=float, default=0.0, help="gust acceleration std [m/s^2]")
+    p.add_argument("--pos-noise", type=float, default=0.0, help="reported position noise std [m]")
+    p.add_argument("--vel-noise", type=float, default=0.0, help="reported velocity noise std [m/s]")
+    p.add_argument("--loss", type=_per_vehicle("P"), action="append", default=[], metavar="[IDX=]P",
+                   help="packet loss probability, fleet-wide or for vehicle IDX (repeatable)")
+    p.add_argument("--latency", type=_per_vehicle("S"), action="append", default=[], metavar="[IDX=]S",
+                   help="added latency [sim s], fleet-wide or for vehicle IDX (repeatable)")
+    p.add_argument("--silent", type=_silent, action="append", default=[], metavar="IDX@T[:D]",
+                   help="vehicle IDX (or 'all') goes silent at sim time T for D s (repeatable)")
+    p.add_argument("--seed", type=int, default=None, help="seed of noise, loss and phases")
+    p.add_argument("--status-interval", type=float, default=5.0, metavar="S",
+                   help="status line on stderr every S wall seconds (0: never)")
+    return p
+
+
+def _fleet_from_args(a: argparse.Namespace) -> SimFleet:
+    try:
+        wind = tuple(float(v) for v in a.wind.split(","))
+        if len(wind) != 3:
+            raise ValueError
+    except ValueError:
+        raise SimConfigError(f"expected AN,AE,AD, got {a.wind!r}", field="--wind", value=a.wind) from None
+    homes = load_homes(a.homes_file, a.count) if a.homes_file else None
+    try:
+        limits = VehicleLimits(a.max_accel, a.max_speed, a.accel_lag)
+    except ValueError as e:
+        raise SimConfigError(str(e), field="--max-accel/--max-speed/--accel-lag") from None
+    fleet = SimFleet(
+        a.count, autopilot=a.autopilot, host=a.host, base_port=a.base_port, sysid_base=a.sysid_base,
+        homes=homes, home=parse_home(a.home), spacing_m=a.spacing, speedup=a.speedup,
+        physics_rate_hz=a.physics_rate, limits=limits,
+        disturbance=Disturbance(wind, a.gust, a.seed), pos_noise_m=a.pos_noise,
+        vel_noise_mps=a.vel_noise, ekf_delay_s=a.ekf_delay, boot_s=a.boot_time,
+        boot_text=a.boot_text, gcs=a.gcs, seed=a.seed,
+        status_interval_s=a.status_interval or None)
+    for idx, p in a.loss:
+        fleet.set_loss(p, idx)
+    for idx, s in a.latency:
+        fleet.set_latency(s, idx)
+    for idx, start, dur in a.silent:
+        fleet.silence(idx, at_s=start, duration_s=dur)
+    return fleet
+
+
+async def _run(fleet: SimFleet) -> None:
+    stop = asyncio.Event()
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        loop.add_signal_handler(sig, stop.set)
+    async with fleet:
+        print(json.dumps({
+            "event": "ready", "autopilot": fleet.flavour.name, "speedup": fleet.clock.speedup,
+            "endpoints": [{"index": i, "host": e.host, "port": e.port, "sysid": e.sysid}
+                          for i, e in enumerate(fleet.endpoints)]}), flush=True)
+        await stop.wait()
+    print(fleet.stats.line(), file=sys.stderr, flush=True)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``vehicle-sim``; returns the exit status."""
+    args = build_parser().parse_args(argv)
+    try:
+        fleet = _fleet_from_args(args)
+        asyncio.run(_run(fleet))
+    except SimConfigError as e:
+        print(f"vehicle-sim: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        pass
+    return 0
+
+
+if __name__ == "__main__":
+    with contextlib.suppress(KeyboardInterrupt):
+        sys.exit(main())

@@ -1,0 +1,233 @@
+"""The fleet's physical state and the autopilots' inner loop, vectorised over all vehicles.
+
+Every vehicle flies in its *own* local NED frame, whose origin is its home (its EKF origin), as
+separate SITL instances do. :class:`FleetState` holds one :class:`~vehicle_sim.dynamics.PointMassModel`
+for the whole fleet and the setpoint arrays the per-vehicle autopilots write; :meth:`FleetState.step`
+turns them into one acceleration command for the fleet (position -> velocity -> acceleration,
+ArduPilot's AC_PosControl shape) and advances the dynamics (the paper's Eq. 1).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pymap3d
+from numpy.typing import ArrayLike, NDArray
+
+from .dynamics import Disturbance, PointMassModel, VehicleLimits
+
+__all__ = ["FleetState", "InnerLoopGains", "Snapshot"]
+
+GRAVITY_MPS2 = 9.80665
+
+
+@dataclass(frozen=True, slots=True)
+class InnerLoopGains:
+    """Gains of the simulated autopilot's position and velocity loops.
+
+    Attributes
+    ----------
+    kp_pos_per_s : float
+        Position error -> velocity [1/s] (ArduCopter PSC_POSXY_P / PSC_POSZ_P = 1).
+    kp_vel_per_s : float
+        Velocity error -> acceleration [1/s] (ArduCopter PSC_VELXY_P = 2).
+    brake_accel_frac : float
+        Fraction of the acceleration limit the position loop plans to brake with.
+    """
+
+    kp_pos_per_s: float = 1.0
+    kp_vel_per_s: float = 2.0
+    brake_accel_frac: float = 0.7
+
+
+def _sqrt_controller(err: NDArray[np.float64], kp: float, accel: float) -> NDArray[np.float64]:
+    """ArduPilot's ``sqrt_controller``: linear near the target, constant-deceleration far away."""
+    linear = accel / (kp * kp)
+    far = np.sqrt(2.0 * accel * np.maximum(err - 0.5 * linear, 0.0))
+    return np.where(err > linear, far, kp * err)
+
+
+@dataclass(slots=True)
+class Snapshot:
+    """Reported (noisy) telemetry of every vehicle at one sim time, as Python lists."""
+
+    time_s: float
+    pos_ned_m: list[list[float]]
+    vel_ned_mps: list[list[float]]
+    lat_e7: list[int]
+    lon_e7: list[int]
+    alt_mm: list[int]
+    rel_alt_mm: list[int]
+    hdg_cdeg: list[int]
+    rpy_rad: list[list[float]]
+    quat: list[list[float]]
+    on_ground: list[bool]
+
+
+class FleetState:
+    """Physics and setpoints of ``N`` vehicles, each in its own local NED frame.
+
+    Parameters
+    ----------
+    homes : array_like, shape (N, 3)
+        Home (EKF origin) of each vehicle: latitude [deg], longitude [deg], altitude [m AMSL].
+    limits : VehicleLimits
+        Airframe limits (shared by the fleet).
+    disturbance : Disturbance, optional
+        Wind and gusts.
+    pos_noise_m, vel_noise_mps : float
+        Standard deviation of the noise on *reported* position / velocity (truth is clean).
+    gains : InnerLoopGains, optional
+    seed : int or None
+        Seed of the sensor noise.
+    """
+
+    def __init__(self, homes: ArrayLike, limits: VehicleLimits | None = None, *,
+                 disturbance: Disturbance | None = None, pos_noise_m: float = 0.0,
+                 vel_noise_mps: float = 0.0, gains: InnerLoopGains | None = None,
+                 seed: int | None = None) -> None:
+        h = np.asarray(homes, dtype=np.float64).reshape(-1, 3)
+        n = h.shape[0]
+        self.n = n
+        self.home_lla = h
+        self.limits = limits or VehicleLimits()
+        self.model = PointMassModel.at_rest(np.zeros((n, 3)), self.limits, ground_down_m=0.0,
+                                            disturbance=disturbance)
+        self.gains = gains or InnerLoopGains()
+        self.pos_noise_m = float(pos_noise_m)
+        self.vel_noise_mps = float(vel_noise_mps)
+        self._rng = np.random.default_rng(seed)
+        self.armed = np.zeros(n, dtype=bool)
+        self.pos_sp = np.zeros((n, 3))
+        self.vel_sp = np.zeros((n, 3))
+        self.acc_sp = np.zeros((n, 3))
+        self.use_pos = np.zeros((n, 3), dtype=bool)
+        self.use_vel = np.zeros((n, 3), dtype=bool)
+        self.use_acc = np.zeros((n, 3), dtype=bool)
+        self.use_pos[:] = True  # landed vehicles "hold" where they are
+        self.vmax_xy = np.full(n, self.limits.max_speed_mps)
+        self.vmax_up = np.full(n, 2.5)
+        self.vmax_down = np.full(n, 1.5)
+        self.yaw_rad = np.zeros(n)
+        self.wake_s = np.zeros(n)  # sim time at which each autopilot wants its step()
+        self._snap: Snapshot | None = None
+
+    # ---- setpoints (called by the per-vehicle autopilot) ---------------------------------
+
+    def set_hold(self, i: int) -> None:
+        """Brake vehicle ``i`` to its stopping point and hold it there (ArduPilot's init(true))."""
+        pos = self.model.pos_ned_m[i]
+        vel = self.model.vel_ned_mps[i]
+        a = self.gains.brake_accel_frac * self.limits.max_accel_mps2
+        speed = float(np.linalg.norm(vel))
+        stop = pos + vel * (speed / (2.0 * a))
+        if self.model.on_ground[i] and vel[2] >= 0:
+            stop[2] = self.model.ground_down_m[i]
+        self.set_targets(i, pos=stop)
+
+    def set_targets(self, i: int, *, pos: ArrayLike | None = None, vel: ArrayLike | None = None,
+                    acc: ArrayLike | None = None) -> None:
+        """Set the setpoint of vehicle ``i``; a None group is unused; NaN components are unused.
+
+        ``pos`` [m; own local NED], ``vel`` [m/s; NED], ``acc`` [m/s^2; NED].
+        """
+        for arr, use, val in ((self.pos_sp, self.use_pos, pos), (self.vel_sp, self.use_vel, vel),
+                              (self.acc_sp, self.use_acc, acc)):
+            if val is None:
+                use[i] = False
+                arr[i] = 0.0
+            else:
+                v = np.asarray(val, dtype=np.float64)
+                ok = np.isfinite(v)
+                use[i] = ok
+                arr[i] = np.where(ok, v, 0.0)
+
+    # ---- physics ----------------------------------------------------------------------
+
+    def accel_command(self) -> NDArray[np.float64]:
+        """(N, 3) acceleration command [m/s^2; NED] of the inner loops, before saturation."""
+        g = self.gains
+        pos, vel = self.model.pos_ned_m, self.model.vel_ned_mps
+        a_brake = g.brake_accel_frac * self.limits.max_accel_mps2
+        err = np.where(self.use_pos, self.pos_sp - pos, 0.0)
+        d_xy = np.hypot(err[:, 0], err[:, 1])
+        v_xy = np.minimum(_sqrt_controller(d_xy, g.kp_pos_per_s, a_brake), self.vmax_xy)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            scale = np.where(d_xy > 1e-9, v_xy / d_xy, 0.0)
+        v_pos = np.empty_like(err)
+        v_pos[:, :2] = err[:, :2] * scale[:, None]
+        ez = err[:, 2]
+        v_pos[:, 2] = np.clip(np.sign(ez) * _sqrt_controller(np.abs(ez), g.kp_pos_per_s, a_brake),
+                              -self.vmax_up, self.vmax_down)
+        v_ff = np.where(self.use_vel, self.vel_sp, 0.0)
+        v_des = v_pos + v_ff
+        tracked = self.use_pos | self.use_vel
+        a_ff = np.where(self.use_acc, self.acc_sp, 0.0)
+        return np.where(tracked, g.kp_vel_per_s * (v_des - vel) + a_ff, a_ff)
+
+    def step(self, dt_s: float) -> None:
+        """Advance the fleet by ``dt_s`` [s] under the current setpoints."""
+        m = self.model
+        cmd = self.accel_command()
+        off = ~self.armed
+        if off.any():
+            # motors off: no thrust; a vehicle disarmed in the air drops
+            cmd[off] = (0.0, 0.0, self.limits.max_accel_mps2)
+        m.step(cmd, dt_s)
+        ground = m.on_ground & ((m.vel_ned_mps[:, 2] >= -1e-6) | off)
+        if ground.any():
+            # skids on the ground do not slide
+            m.vel_ned_mps[ground] = 0.0
+            m.accel_ned_mps2[ground, :2] = 0.0
+        vh = np.hypot(m.vel_ned_mps[:, 0], m.vel_ned_mps[:, 1])
+        moving = vh > 0.3
+        if moving.any():
+            self.yaw_rad[moving] = np.arctan2(m.vel_ned_mps[moving, 1], m.vel_ned_mps[moving, 0])
+        self._snap = None
+
+    # ---- telemetry ----------------------------------------------------------------------
+
+    def snapshot(self, time_s: float) -> Snapshot:
+        """Reported telemetry of every vehicle now (computed once per physics step)."""
+        s = self._snap
+        if s is not None and s.time_s == time_s:
+            return s
+        m = self.model
+        pos = m.pos_ned_m
+        vel = m.vel_ned_mps
+        if self.pos_noise_m > 0:
+            pos = pos + self._rng.normal(0.0, self.pos_noise_m, pos.shape)
+        if self.vel_noise_mps > 0:
+            vel = vel + self._rng.normal(0.0, self.vel_noise_mps, vel.shape)
+        h = self.home_lla
+        lat, lon, alt = pymap3d.ned2geodetic(pos[:, 0], pos[:, 1], pos[:, 2], h[:, 0], h[:, 1], h[:, 2])
+        yaw = self.yaw_rad
+        acc = m.accel_ned_mps2
+        cy, sy = np.cos(yaw), np.sin(yaw)
+        a_fwd = acc[:, 0] * cy + acc[:, 1] * sy
+        a_right = -acc[:, 0] * sy + acc[:, 1] * cy
+        # a multirotor tilts its thrust to accelerate: nose down to go forward
+        pitch = -np.arctan2(a_fwd, GRAVITY_MPS2)
+        roll = np.arctan2(a_right, GRAVITY_MPS2)
+        cr, sr = np.cos(roll / 2), np.sin(roll / 2)
+        cp, sp = np.cos(pitch / 2), np.sin(pitch / 2)
+        cyh, syh = np.cos(yaw / 2), np.sin(yaw / 2)
+        quat = np.stack([cr * cp * cyh + sr * sp * syh, sr * cp * cyh - cr * sp * syh,
+                         cr * sp * cyh + sr * cp * syh, cr * cp * syh - sr * sp * cyh], axis=1)
+        hdg = np.round(np.degrees(yaw) % 360.0 * 100).astype(np.int64) % 36000
+        s = Snapshot(
+            time_s=time_s,
+            pos_ned_m=pos.tolist(),
+            vel_ned_mps=vel.tolist(),
+            lat_e7=np.round(lat * 1e7).astype(np.int64).tolist(),
+            lon_e7=np.round(lon * 1e7).astype(np.int64).tolist(),
+            alt_mm=np.round(alt * 1000).astype(np.int64).tolist(),
+            rel_alt_mm=np.round(-pos[:, 2] * 1000).astype(np.int64).tolist(),
+            hdg_cdeg=hdg.tolist(),
+            rpy_rad=np.stack([roll, pitch, yaw], axis=1).tolist(),
+            quat=quat.tolist(),
+            on_ground=m.on_ground.tolist(),
+        )
+        self._snap = s
+        return s
