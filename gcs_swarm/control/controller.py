@@ -1,0 +1,268 @@
+"""The swarm controller: one pure, vectorised step from the fleet's state to acceleration commands.
+
+``SwarmController(mission).step(t_s, pos_ned_m, vel_ned_mps, alive)`` computes, for N UAVs:
+
+1. the leader's route tracking ``u_L = a_ref + k_L (r - q_L) + b_L (v_ref - v_L)``;
+2. the formation law of the stage in force (:mod:`gcs_swarm.control.laws`, Eq. 7 / Eq. 21 in
+   vector-offset form) with the stage's prescribed-time gains
+   (:mod:`gcs_swarm.control.timescale`, Eq. 30-36 for the double integrator), cascaded down the
+   hierarchy with the parent's acceleration fed forward;
+3. the safety terms (:mod:`gcs_swarm.control.repulsion`): pair repulsion between every pair
+   within the sensing radius (a k-d tree) and obstacle repulsion;
+4. saturation to ``max_accel_mps2`` with the safety terms served first.
+
+No I/O and no clock: the caller passes the mission time. The object's state is only what a
+stage change needs (the stage in force and the slot assignment) and the last known position of
+each UAV (for lost ones). Lost UAVs (``alive[i] == False``) get a zero command; their last known
+position is a static obstacle for the others; a lost co-leader's followers keep their slots
+relative to where it should be, and a lost leader is replaced by its route reference.
+
+Choices where the paper is vague (tested in ``tests/test_control_*.py``)
+----------------------------------------------------------------------
+* targets (``ControlOutput.target_ned_m``) are the slots relative to the leader's *actual*
+  position (its route reference for the leader itself); ``err_m`` is the distance to them;
+* the formation's slots change at the start of a stage and the error is brought to zero by its
+  deadline (the paper's Fig. 5 / 7 error curves);
+* the fleet starts on a launch grid laid out for the planned slot assignment
+  (:func:`gcs_swarm.mission.formation.launch_grid`); if, when the first stage starts, it is
+  elsewhere (a live start), slots are assigned from where it actually is
+  (:func:`gcs_swarm.mission.formation.assign_slots`);
+* ``time_scaling=False`` flies the same stages with the nominal gains only (``a' = 1``).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from ..errors import ControllerError
+from ..mission.formation import assign_slots
+from ..mission.mission import Mission
+from ..swarm import ControlOutput
+from .laws import FormationGraph, formation_accel
+from .repulsion import obstacle_repulsion, pair_repulsion, saturate_with_priority
+from .timescale import default_omega_max
+
+__all__ = ["SwarmController"]
+
+FloatArray = NDArray[np.float64]
+
+
+class SwarmController:
+    """The paper's parallel (time- and space-transformed) swarm controller.
+
+    Parameters
+    ----------
+    mission : Mission
+        A loaded mission (:func:`gcs_swarm.mission.load_mission`).
+    time_scaling : bool
+        ``True``: prescribed-time gains per stage; ``False``: nominal gains only.
+    """
+
+    def __init__(self, mission: Mission, time_scaling: bool = True) -> None:
+        self.mission = mission
+        self.time_scaling = bool(time_scaling)
+        c = mission.spec.control
+        self.graph = FormationGraph.build(mission.layout, c.mutual_weight)
+        self._k0 = c.nominal_omega_rad_s**2
+        self._b0 = 2.0 * c.zeta * c.nominal_omega_rad_s
+        w_max = c.omega_max_rad_s or default_omega_max(mission.limits.accel_lag_s, 1.0 / c.rate_hz)
+        wl = min(c.leader_omega_rad_s, w_max)
+        self._kl = wl * wl
+        self._bl = 2.0 * c.zeta * wl
+        self._amax = mission.limits.max_accel_mps2
+        self._rep = c.repulsion_mps2 if c.repulsion_mps2 is not None else self._amax
+        self._n = mission.layout.size
+        self._starts = [s.t_start_s for s in mission.stages]
+        self._perm = mission.perm.copy()
+        self._assigned = False
+        self._stage = -1
+        self._slots = np.zeros((self._n, 3))
+        self._scaling = None
+        self._last_pos = mission.launch_ned_m.copy()
+        self._ever_alive = np.zeros(self._n, dtype=bool)
+
+    # ------------------------------------------------------------------------------------------
+    @property
+    def size(self) -> int:
+        """Number of UAVs ``N``."""
+        return self._n
+
+    def initial_state(self) -> tuple[FloatArray, FloatArray]:
+        """Where the fleet starts: ``(pos_ned_m (N, 3), vel_ned_mps (N, 3))``, at rest.
+
+        The launch grid around the leader at the mission altitude, in the common NED frame whose
+        origin is the leader's start point on the ground.
+        """
+        return self.mission.launch_ned_m.copy(), np.zeros((self._n, 3))
+
+    def stage_name(self, index: int) -> str:
+        """The name of stage ``index`` (``""`` for -1, before the first stage)."""
+        if index < 0:
+            return ""
+        return self.mission.stages[index].name
+
+    def plan(self) -> dict:
+        """The plan (``plan.json``): limits, obstacles, layout and each stage's targets.
+
+        A stage's ``targets`` are the slots of every uav relative to the swarm leader at the
+        deadline [n, e, d; m], under the current slot assignment.
+        """
+        m = self.mission
+        lay = m.layout
+        stages = []
+        for s in m.stages:
+            stages.append({
+                "name": s.name,
+                "kind": s.kind,
+                "t_start": s.t_start_s,
+                "t_deadline": s.t_deadline_s,
+                "duration_s": s.duration_s,
+                "heading_deg": math.degrees(s.heading_rad),
+                "group_scale": s.group_scale,
+                "turn_angle_deg": math.degrees(s.turn_angle_rad),
+                "turn_rate_deg_s": math.degrees(s.turn_rate_rad_s),
+                "a0": None if s.scaling is None else s.scaling.a0,
+                "needed_accel_mps2": s.needed_accel_mps2,
+                "needed_speed_mps": s.needed_speed_mps,
+                "targets": m.stages[s.index].slots_virtual_ned_m[self._perm].round(4).tolist(),
+            })
+        return {
+            "mission": m.name,
+            "safety_radius_m": m.safety_radius_m,
+            "sensing_radius_m": m.sensing_radius_m,
+            "max_accel_mps2": m.limits.max_accel_mps2,
+            "max_speed_mps": m.limits.max_speed_mps,
+            "spacing_m": m.spacing_m,
+            "control_rate_hz": m.control_rate_hz,
+            "duration_s": m.duration_s,
+            "deadline_tolerance_m": m.deadline_tolerance_m,
+            "time_scaling": self.time_scaling,
+            "obstacles": m.obstacles.to_json(),
+            "layout": {"role": [lay.role_name(i) for i in range(lay.size)], "group": lay.group.tolist()},
+            "stages": stages,
+        }
+
+    # ------------------------------------------------------------------------------------------
+    def _enter_stage(self, k: int, pos: FloatArray, alive: NDArray[np.bool_] | None) -> None:
+        m = self.mission
+        if not self._assigned and k >= 0:
+            # the launch grid is laid out for the planned assignment; a fleet found elsewhere
+            # (a live start) is assigned afresh from where it actually is
+            ok = np.isfinite(pos).all(axis=1) if alive is None else alive & np.isfinite(pos).all(axis=1)
+            rel = pos[:, :2] - pos[0, :2]
+            planned = m.launch_ned_m[:, :2] - m.launch_ned_m[0, :2]
+            off = np.sqrt(((rel - planned) ** 2).sum(axis=1))
+            if ok.all() and np.any(off > 0.25 * m.spacing_m):
+                self._perm = assign_slots(m.layout, rel, m.stages[k].slots_virtual_ned_m[:, :2])
+            self._assigned = True
+        self._stage = k
+        if k >= 0:
+            self._slots = m.stages[k].slots_virtual_ned_m[self._perm]
+            self._scaling = m.stages[k].scaling if self.time_scaling else None
+        else:
+            self._slots = np.zeros((self._n, 3))
+            self._scaling = None
+
+    def _check(self, pos_ned_m: ArrayLike, vel_ned_mps: ArrayLike,
+               alive: ArrayLike | None) -> tuple[FloatArray, FloatArray, NDArray[np.bool_] | None]:
+        pos = np.asarray(pos_ned_m, dtype=np.float64)
+        vel = np.asarray(vel_ned_mps, dtype=np.float64)
+        n = self._n
+        if pos.shape != (n, 3) or vel.shape != (n, 3):
+            raise ControllerError(
+                f"SwarmController.step: pos_ned_m and vel_ned_mps must have shape ({n}, 3), got {pos.shape} and {vel.shape}")
+        if alive is None:
+            if not (np.isfinite(pos).all() and np.isfinite(vel).all()):
+                bad = np.flatnonzero(~(np.isfinite(pos).all(axis=1) & np.isfinite(vel).all(axis=1)))
+                raise ControllerError(
+                    f"SwarmController.step: non-finite state for uav {bad[:10].tolist()}; mark lost uavs with alive=False")
+            return pos, vel, None
+        live = np.asarray(alive, dtype=bool)
+        if live.shape != (n,):
+            raise ControllerError(f"SwarmController.step: alive must have shape ({n},), got {live.shape}")
+        fin = np.isfinite(pos).all(axis=1) & np.isfinite(vel).all(axis=1)
+        if not fin[live].all():
+            bad = np.flatnonzero(live & ~fin)
+            raise ControllerError(
+                f"SwarmController.step: non-finite state for live uav {bad[:10].tolist()}; mark them alive=False")
+        if live.all():
+            return pos, vel, None
+        return pos, vel, live
+
+    def step(self, t_s: float, pos_ned_m: ArrayLike, vel_ned_mps: ArrayLike,
+             alive: ArrayLike | None = None) -> ControlOutput:
+        """One control step.
+
+        Parameters
+        ----------
+        t_s : float
+            Mission time [s].
+        pos_ned_m, vel_ned_mps : array_like, shape (N, 3)
+            Positions [m] and velocities [m/s] in the common NED frame. Rows of lost UAVs may be NaN.
+        alive : array_like of bool, shape (N,), optional
+            ``False`` for lost UAVs (default: all alive).
+
+        Returns
+        -------
+        ControlOutput
+        """
+        pos, vel, live = self._check(pos_ned_m, vel_ned_mps, alive)
+        t = float(t_s)
+        k = -1
+        for i, s0 in enumerate(self._starts):
+            if t >= s0:
+                k = i
+        if k != self._stage:
+            self._enter_stage(k, pos, live)
+        m = self.mission
+        r, vr, ar, _ = m.route.state(t)
+        ref_p = np.array(r)
+        ref_v = np.array(vr)
+        if live is None:
+            self._last_pos = pos
+            x = pos - self._slots
+            v = vel
+            p_all = pos
+            v_all = vel
+        else:
+            self._last_pos = np.where(live[:, None], pos, self._last_pos)
+            p_all = self._last_pos
+            v_all = np.where(live[:, None], vel, 0.0)
+            x = p_all - self._slots
+            v = v_all.copy()
+            dead = ~live
+            if dead[0]:  # a lost leader is replaced by its reference
+                x[0] = ref_p
+                v[0] = ref_v
+            x[dead] = x[0]
+            v[dead] = v[0]
+        # 1. the leader
+        u_lead = np.array(ar) + self._kl * (ref_p - x[0]) + self._bl * (ref_v - v[0])
+        # 2. formation, with the stage's prescribed-time gains
+        if self._scaling is not None:
+            ks, bs, cs = self._scaling.gains(t - m.stages[self._stage].t_start_s)
+        else:
+            ks, bs, cs = 1.0, 1.0, 0.0
+        u_form = formation_accel(x, v, self.graph, ks * self._k0, bs * self._b0, cs,
+                                 None if live is None else ~live)
+        u_form += u_lead
+        # 3. safety
+        u_safe, _ = pair_repulsion(p_all, v_all, safety_radius_m=m.safety_radius_m,
+                                   sensing_radius_m=m.sensing_radius_m, scale_mps2=self._rep, alive=live)
+        if m.obstacles.count:
+            clear, normal = m.obstacles.surfaces(p_all)
+            u_safe += obstacle_repulsion(clear, normal, v_all, safety_distance_m=m.obstacles.safety_distance_m,
+                                         band_m=m.obstacle_band_m, scale_mps2=self._rep)
+        # 4. limits, safety first
+        acc, sat = saturate_with_priority(u_safe, u_form, self._amax)
+        target = x[0] + self._slots
+        target[0] = ref_p
+        d = p_all - target
+        err = np.sqrt(np.einsum("ij,ij->i", d, d))
+        if live is not None:
+            acc[~live] = 0.0
+            sat = sat & live
+        return ControlOutput(accel_ned_mps2=acc, target_ned_m=target, err_m=err, stage=k, saturated=sat)

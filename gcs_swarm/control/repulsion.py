@@ -1,0 +1,153 @@
+"""Safety terms: pairwise and obstacle repulsion that grows without bound toward a safety radius.
+
+Eq. 2's quadratic potential is bounded at zero distance, so it cannot keep two UAVs apart on its
+own. Each pair closer than a sensing radius ``R`` gets, along the unit vector between them,
+
+    a_bar(d) = A (R - d)^2 / ((R - r) (d - r))          (barrier, -> inf as d -> r, 0 with zero slope at R)
+    a_brk(d) = v_c^2 / (2 (d - r))  for v_c > 0         (braking: stop the closing speed v_c before r)
+
+``A`` is the barrier's scale [m/s^2] (``A/2`` half-way through the band). The braking term is what makes "no collision" a property of the law: the
+pair's relative speed is brought to zero before the gap closes whenever the needed deceleration
+is within the limit, which the mission loader's feasibility check keeps true by refusing stages
+whose closing speeds are too high. Each UAV of a live pair takes half of the braking; a UAV
+facing a lost (static) one takes all of it. Pairs are found with a k-d tree
+(``cKDTree.query_pairs(output_type='ndarray')``), never by enumerating all pairs.
+
+The same two terms act between a UAV and an obstacle surface, with the obstacle's clearance in
+place of ``d``, the safety distance in place of ``r`` and ``safety + band`` in place of ``R``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.spatial import cKDTree
+
+__all__ = ["barrier_accel", "obstacle_repulsion", "pair_repulsion", "saturate_with_priority"]
+
+FloatArray = NDArray[np.float64]
+
+
+def barrier_accel(dist: FloatArray, closing_mps: FloatArray, r_safe: float, r_sense: float,
+                  scale_mps2: float) -> FloatArray:
+    """Barrier plus braking magnitude [m/s^2] at distances ``dist`` (``r_safe < R = r_sense``)."""
+    band = r_sense - r_safe
+    gap = np.maximum(dist - r_safe, 0.02 * band)
+    over = np.maximum(r_sense - dist, 0.0)
+    bar = scale_mps2 * over * over / (band * gap)
+    brk = np.where(closing_mps > 0.0, closing_mps * closing_mps / (2.0 * gap), 0.0)
+    return bar + brk
+
+
+def pair_repulsion(
+    pos_ned_m: FloatArray,
+    vel_ned_mps: FloatArray,
+    *,
+    safety_radius_m: float,
+    sensing_radius_m: float,
+    scale_mps2: float,
+    alive: NDArray[np.bool_] | None = None,
+) -> tuple[FloatArray, float]:
+    """Repulsion between every pair closer than ``sensing_radius_m`` [m/s^2; NED].
+
+    Parameters
+    ----------
+    pos_ned_m, vel_ned_mps : ndarray, shape (N, 3)
+        Positions [m] and velocities [m/s] (lost UAVs: their last position, zero velocity).
+    alive : ndarray of bool, shape (N,), optional
+        Only live UAVs are pushed; a lost one is a static obstacle to the others.
+
+    Returns
+    -------
+    accel : ndarray, shape (N, 3)
+        The repulsion on each uav (zero for lost ones).
+    min_dist_m : float
+        The smallest pair distance within the sensing radius (inf if no pair).
+    """
+    n = pos_ned_m.shape[0]
+    out = np.zeros((n, 3))
+    pairs = cKDTree(pos_ned_m).query_pairs(sensing_radius_m, output_type="ndarray")
+    if pairs.shape[0] == 0:
+        return out, float("inf")
+    i = pairs[:, 0]
+    j = pairs[:, 1]
+    d_vec = pos_ned_m[i] - pos_ned_m[j]
+    d = np.sqrt(np.einsum("ij,ij->i", d_vec, d_vec))
+    safe_d = np.where(d > 1e-9, d, 1.0)
+    unit = d_vec / safe_d[:, None]
+    unit[d <= 1e-9] = (1.0, 0.0, 0.0)  # coincident: any fixed direction
+    closing = -np.einsum("ij,ij->i", vel_ned_mps[i] - vel_ned_mps[j], unit)
+    bar_scale = barrier_accel(d, np.zeros_like(d), safety_radius_m, sensing_radius_m, scale_mps2)
+    brk = barrier_accel(d, closing, safety_radius_m, sensing_radius_m, 0.0)
+    if alive is None:
+        share_i = share_j = 0.5 * brk
+    else:
+        both = alive[i] & alive[j]
+        share_i = np.where(both, 0.5, 1.0) * brk * alive[i]
+        share_j = np.where(both, 0.5, 1.0) * brk * alive[j]
+    mag_i = bar_scale + share_i
+    mag_j = bar_scale + share_j
+    if alive is not None:
+        mag_i = mag_i * alive[i]
+        mag_j = mag_j * alive[j]
+    # one bincount over flattened (uav, axis) indices accumulates every pair's push
+    idx = np.concatenate((i, j))[:, None] * 3 + np.arange(3)
+    w = np.concatenate((unit * mag_i[:, None], -unit * mag_j[:, None]))
+    out = np.bincount(idx.ravel(), weights=w.ravel(), minlength=3 * n).reshape(n, 3)
+    return out, float(d.min())
+
+
+def obstacle_repulsion(
+    clearance_m: FloatArray,
+    normal_ned: FloatArray,
+    vel_ned_mps: FloatArray,
+    *,
+    safety_distance_m: float,
+    band_m: float,
+    scale_mps2: float,
+) -> FloatArray:
+    """Repulsion from obstacle surfaces [m/s^2; NED].
+
+    Parameters
+    ----------
+    clearance_m : ndarray, shape (N, M)
+        Distance from each uav to each obstacle's surface [m] (negative inside).
+    normal_ned : ndarray, shape (N, M, 3)
+        Outward unit normal of the nearest surface point.
+    vel_ned_mps : ndarray, shape (N, 3)
+    """
+    closing = -np.einsum("nmk,nk->nm", normal_ned, vel_ned_mps)
+    mag = barrier_accel(clearance_m, closing, safety_distance_m, safety_distance_m + band_m, scale_mps2)
+    mag = np.where(clearance_m < safety_distance_m + band_m, mag, 0.0)
+    return np.einsum("nm,nmk->nk", mag, normal_ned)
+
+
+def saturate_with_priority(
+    safety_mps2: FloatArray, formation_mps2: FloatArray, limit_mps2: float
+) -> tuple[FloatArray, NDArray[np.bool_]]:
+    """Combine the safety and formation commands within ``limit_mps2``, safety served first.
+
+    The safety command is cut to the limit keeping its direction; then the largest fraction
+    ``beta in [0, 1]`` of the formation command that keeps ``||s + beta f|| <= limit`` is added
+    (so the formation command keeps its direction too). With no safety term this is plain
+    direction-preserving saturation.
+
+    Returns
+    -------
+    accel : ndarray, shape (N, 3)
+    saturated : ndarray of bool, shape (N,)
+        True where the sum had to be cut.
+    """
+    s2 = np.einsum("ij,ij->i", safety_mps2, safety_mps2)
+    lim2 = limit_mps2 * limit_mps2
+    s = safety_mps2 * np.minimum(1.0, limit_mps2 / np.sqrt(np.maximum(s2, 1e-300)))[:, None]
+    s2 = np.minimum(s2, lim2)
+    f2 = np.einsum("ij,ij->i", formation_mps2, formation_mps2)
+    sf = np.einsum("ij,ij->i", s, formation_mps2)
+    total2 = s2 + 2.0 * sf + f2
+    over = total2 > lim2 * (1.0 + 1e-12)
+    # largest beta with ||s + beta f||^2 = lim^2 (|s| <= lim, so the root is real and >= 0)
+    disc = np.maximum(sf * sf - f2 * (s2 - lim2), 0.0)
+    beta = np.where(over, (np.sqrt(disc) - sf) / np.maximum(f2, 1e-300), 1.0)
+    beta = np.clip(beta, 0.0, 1.0)
+    return s + formation_mps2 * beta[:, None], over

@@ -1,0 +1,363 @@
+"""The validated mission: what the controller and the recorder read."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+from numpy.typing import NDArray
+from pydantic import ValidationError
+from scipy.spatial import cKDTree
+
+from vehicle_sim.dynamics import VehicleLimits
+
+from ..errors import MissionError
+from ..swarm import Role, SwarmLayout
+from .formation import (
+    FanBijection,
+    launch_grid,
+    rotation_2d,
+    standard_pattern,
+    swarm_slots,
+    turn_angle_from_chord,
+)
+from .obstacles import ObstacleSet
+from .route import Route, RouteSegment
+from .schema import MissionSpec, StageSpec
+
+__all__ = ["Mission", "Stage", "build_mission", "load_mission"]
+
+FloatArray = NDArray[np.float64]
+
+
+@dataclass
+class Stage:
+    """One stage of the mission: a formation to reach by a prescribed deadline.
+
+    Attributes
+    ----------
+    index : int
+    name : str
+    kind : str
+        ``form``, ``reshape``, ``turn`` or ``restore``.
+    t_start_s, duration_s, t_deadline_s : float
+        Start, prescribed time ``T`` and deadline ``t_start + T`` [s, mission time].
+    heading_rad : float
+        Formation heading of the stage's configuration [rad from north].
+    group_scale : float
+        Scale of each group about its co-leader.
+    slots_virtual_ned_m : ndarray, shape (N, 3)
+        Slot of each *virtual* uav relative to the leader [m; NED]; uav ``i`` takes row ``perm[i]``.
+    bijection : FanBijection or None
+        The triangle maps of a reshape (Eq. 43-44), from the standard configuration.
+    turn_angle_rad, turn_rate_rad_s : float
+        The leader's turning angle during the stage from the chord (Eq. 40-41) and the angular
+        velocity ``theta / T_pre`` (Eq. 42); 0 off arcs.
+    scaling : PrescribedTimeScaling or None
+        The stage's clock (set by the feasibility check).
+    needed_accel_mps2, needed_speed_mps, predicted_residual_m : float
+        The feasibility check's predictions (see :mod:`gcs_swarm.mission.feasibility`).
+    """
+
+    index: int
+    name: str
+    kind: str
+    t_start_s: float
+    duration_s: float
+    heading_rad: float
+    group_scale: float
+    slots_virtual_ned_m: FloatArray
+    bijection: FanBijection | None = None
+    turn_angle_rad: float = 0.0
+    turn_rate_rad_s: float = 0.0
+    scaling: Any = None
+    needed_accel_mps2: float = float("nan")
+    needed_speed_mps: float = float("nan")
+    predicted_residual_m: float = float("nan")
+    predicted_min_distance_m: float = float("nan")
+    predicted_min_clearance_m: float = float("nan")
+
+    @property
+    def t_deadline_s(self) -> float:
+        """Deadline [s, mission time]."""
+        return self.t_start_s + self.duration_s
+
+
+@dataclass
+class Mission:
+    """A loaded, validated and feasibility-checked mission (see :func:`load_mission`)."""
+
+    name: str
+    path: str
+    layout: SwarmLayout
+    limits: VehicleLimits
+    spacing_m: float
+    group_spacing_m: float
+    safety_radius_m: float
+    sensing_radius_m: float
+    control_rate_hz: float
+    duration_s: float
+    altitude_m: float
+    obstacles: ObstacleSet
+    obstacle_band_m: float
+    stages: list[Stage]
+    route: Route
+    spec: MissionSpec
+    launch_ned_m: FloatArray
+    perm: NDArray[np.int64]
+    standard_slots_m: FloatArray = field(repr=False)
+
+    @property
+    def deadline_tolerance_m(self) -> float:
+        """Largest error allowed at a deadline [m]: ``deadline_tolerance_frac * spacing_m``."""
+        return self.spec.control.deadline_tolerance_frac * self.spacing_m
+
+    def stage_slots_ned_m(self, index: int, perm: NDArray[np.int64] | None = None) -> FloatArray:
+        """(N, 3) slots of stage ``index`` relative to the leader for each uav [m; NED]."""
+        p = self.perm if perm is None else perm
+        return self.stages[index].slots_virtual_ned_m[p]
+
+    def stage_at(self, t_s: float) -> int:
+        """Index of the stage in force at mission time ``t_s`` (the last started; -1 before the first)."""
+        k = -1
+        for s in self.stages:
+            if t_s >= s.t_start_s:
+                k = s.index
+        return k
+
+
+def _field(loc: tuple[Any, ...]) -> str:
+    out = ""
+    for part in loc:
+        if isinstance(part, int):
+            out += f"[{part}]"
+        else:
+            out += ("." if out else "") + str(part)
+    return out
+
+
+def _value_at(data: Any, loc: tuple[Any, ...]) -> Any:
+    cur = data
+    for part in loc:
+        try:
+            cur = cur[part]
+        except (KeyError, IndexError, TypeError):
+            return None
+    return cur
+
+
+def load_mission(path: str | Path) -> Mission:
+    """Read, validate and feasibility-check a mission YAML file.
+
+    Raises
+    ------
+    MissionError
+        The file is missing, not YAML, or a field is bad (the error names file, field, value).
+    InfeasibleStageError
+        A stage cannot reach its formation by its deadline within the vehicle limits.
+    """
+    p = str(path)
+    try:
+        text = Path(p).read_text(encoding="utf-8")
+    except OSError as exc:
+        raise MissionError(f"cannot read the mission file ({exc.strerror or exc})", path=p) from exc
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
+        raise MissionError(f"not valid YAML{where}: {getattr(exc, 'problem', exc)}", path=p) from exc
+    return build_mission(data, path=p)
+
+
+def build_mission(data: Any, *, path: str = "<memory>") -> Mission:
+    """Validate a mission given as plain data (the parsed YAML) and check its feasibility."""
+    if not isinstance(data, dict):
+        raise MissionError(f"the mission must be a mapping of fields, got {type(data).__name__}", path=path,
+                           value=data)
+    try:
+        spec = MissionSpec.model_validate(data)
+    except ValidationError as exc:
+        err = exc.errors()[0]
+        loc = tuple(p for p in err["loc"] if not (isinstance(p, str) and p in ("sphere", "cylinder")))
+        value = err.get("input") if err["type"] != "missing" else None
+        more = f" (and {exc.error_count() - 1} more errors)" if exc.error_count() > 1 else ""
+        raise MissionError(f"{err['msg']}; got {value!r}{more}", path=path, field=_field(loc),
+                           value=value) from None
+    mission = _resolve(spec, path)
+    from .feasibility import check_feasibility  # imports the controller's pure parts
+
+    check_feasibility(mission)
+    return mission
+
+
+def _resolve(spec: MissionSpec, path: str) -> Mission:
+    fl = spec.fleet
+    layout = SwarmLayout.hierarchical(fl.groups, fl.followers_per_group)
+    limits = VehicleLimits(fl.limits.max_accel_mps2, fl.limits.max_speed_mps, fl.limits.accel_lag_s)
+
+    def err(msg: str, fld: str, value: Any) -> MissionError:
+        return MissionError(msg, path=path, field=fld, value=value)
+
+    # --- standard configuration ----------------------------------------------------------------
+    n_f = fl.followers_per_group
+    if fl.follower_pattern is not None:
+        if len(fl.follower_pattern) != n_f:
+            raise err(f"needs {n_f} follower slots (followers_per_group), got {len(fl.follower_pattern)}",
+                      "fleet.follower_pattern", fl.follower_pattern)
+        fpat = np.array(fl.follower_pattern, dtype=np.float64).reshape(-1, 2)
+    else:
+        fpat = standard_pattern(n_f) * fl.spacing_m
+    r_group = float(np.linalg.norm(fpat, axis=1).max()) if n_f else 0.0
+    gsp = fl.group_spacing_m if fl.group_spacing_m is not None else 2.0 * r_group + fl.spacing_m
+    if fl.coleader_pattern is not None:
+        if len(fl.coleader_pattern) != fl.groups:
+            raise err(f"needs {fl.groups} co-leader slots (groups), got {len(fl.coleader_pattern)}",
+                      "fleet.coleader_pattern", fl.coleader_pattern)
+        cpat = np.array(fl.coleader_pattern, dtype=np.float64).reshape(-1, 2)
+    else:
+        cpat = standard_pattern(fl.groups) * gsp
+    standard = swarm_slots(layout, cpat, fpat)  # (N, 2) forward/right, virtual order
+
+    # --- route -----------------------------------------------------------------------------------
+    segs = []
+    for s in spec.route.segments:
+        if s.leg_m is not None:
+            segs.append(RouteSegment(length_m=s.leg_m))
+        else:
+            assert s.turn is not None
+            segs.append(RouteSegment(length_m=math.radians(abs(s.turn.angle_deg)) * s.turn.radius_m,
+                                     radius_m=s.turn.radius_m, direction=1 if s.turn.angle_deg > 0 else -1))
+    route = Route(spec.route.heading_deg, spec.route.speed_mps, spec.route.accel_mps2, segs, spec.altitude_m)
+    if spec.route.speed_mps >= limits.max_speed_mps * spec.control.speed_margin:
+        raise err(f"the leader's speed must leave room under max_speed_mps {limits.max_speed_mps} "
+                  f"x speed_margin {spec.control.speed_margin}", "route.speed_mps", spec.route.speed_mps)
+    for i, s in enumerate(spec.route.segments):
+        if s.turn is not None:
+            a_c = spec.route.speed_mps**2 / s.turn.radius_m
+            if a_c > 0.5 * limits.max_accel_mps2:
+                raise err(f"the turn needs {a_c:.2f} m/s^2 centripetal at {spec.route.speed_mps} m/s, more than half "
+                          f"of max_accel_mps2 {limits.max_accel_mps2}", f"route.segments[{i}].turn.radius_m",
+                          s.turn.radius_m)
+
+    # --- stages ----------------------------------------------------------------------------------
+    stages: list[Stage] = []
+    prev_deadline = -math.inf
+    for k, st in enumerate(spec.stages):
+        if st.t_start_s < prev_deadline - 1e-9:
+            raise err(f"starts before the previous stage's deadline {prev_deadline:g} s", f"stages[{k}].t_start_s",
+                      st.t_start_s)
+        prev_deadline = st.t_start_s + st.duration_s
+        stages.append(_stage(k, st, spec, layout, standard, cpat, route, err))
+    last = max(s.t_deadline_s for s in stages)
+    duration = spec.duration_s if spec.duration_s is not None else last
+    if duration < last - 1e-9:
+        raise err(f"ends before the last stage's deadline {last:g} s", "duration_s", spec.duration_s)
+
+    # --- separations -----------------------------------------------------------------------------
+    min_sep = math.inf
+    min_where = (0, 0, 0)
+    for s in stages:
+        pairs_d, idx = cKDTree(s.slots_virtual_ned_m).query(s.slots_virtual_ned_m, k=2)
+        j = int(np.argmin(pairs_d[:, 1]))
+        if pairs_d[j, 1] < min_sep:
+            min_sep = float(pairs_d[j, 1])
+            min_where = (s.index, j, int(idx[j, 1]))
+    if layout.size > 1 and min_sep <= fl.safety_radius_m:
+        k, i, j = min_where
+        raise err(f"slots of uavs {i} and {j} are {min_sep:.2f} m apart, not more than safety_radius_m "
+                  f"{fl.safety_radius_m}", f"stages[{k}]", spec.stages[k].name)
+    sensing = fl.sensing_radius_m if fl.sensing_radius_m is not None else 0.5 * (fl.safety_radius_m + min(min_sep, 3 * fl.safety_radius_m))
+    if sensing <= fl.safety_radius_m:
+        raise err(f"must exceed safety_radius_m {fl.safety_radius_m}", "fleet.sensing_radius_m", sensing)
+    if layout.size > 1 and sensing > min_sep:
+        k, i, j = min_where
+        raise err(f"slots of uavs {i} and {j} are {min_sep:.2f} m apart, inside the sensing radius {sensing:.2f} m: "
+                  "the repulsion would distort the formation", f"stages[{k}]", spec.stages[k].name)
+
+    # --- obstacles -------------------------------------------------------------------------------
+    ob = spec.obstacles
+    sph = [o for o in ob.items if o.type == "sphere"]
+    cyl = [o for o in ob.items if o.type == "cylinder"]
+    obstacles = ObstacleSet(
+        sphere_center_ned_m=np.array([o.center_ned_m for o in sph], dtype=np.float64).reshape(-1, 3),
+        sphere_radius_m=np.array([o.radius_m for o in sph], dtype=np.float64),
+        cylinder_center_ne_m=np.array([o.center_ne_m for o in cyl], dtype=np.float64).reshape(-1, 2),
+        cylinder_radius_m=np.array([o.radius_m for o in cyl], dtype=np.float64),
+        cylinder_top_down_m=np.array([-o.height_m if o.height_m is not None else -np.inf for o in cyl],
+                                     dtype=np.float64),
+        safety_distance_m=ob.safety_distance_m,
+    )
+    band = ob.sensing_band_m if ob.sensing_band_m is not None else fl.spacing_m
+
+    # --- launch and assignment -------------------------------------------------------------------
+    pitch = fl.launch_spacing_m if fl.launch_spacing_m is not None else fl.spacing_m
+    first = stages[0].slots_virtual_ned_m[:, :2]
+    launch2 = launch_grid(first, pitch)
+    launch = np.column_stack((launch2, np.full(layout.size, -spec.altitude_m)))
+    start_clear = obstacles.clearance_m(launch)
+    if np.any(start_clear < ob.safety_distance_m + band):
+        i = int(np.argmin(start_clear))
+        raise err(f"uav {i} would start {start_clear[i]:.1f} m from an obstacle (launch grid around the leader's "
+                  "start); move the obstacle or the route", "obstacles.items", None)
+    perm = np.arange(layout.size)  # the launch grid is laid out for the identity assignment
+    return Mission(
+        name=spec.name, path=path, layout=layout, limits=limits, spacing_m=fl.spacing_m, group_spacing_m=gsp,
+        safety_radius_m=fl.safety_radius_m, sensing_radius_m=float(sensing), control_rate_hz=spec.control.rate_hz,
+        duration_s=float(duration), altitude_m=spec.altitude_m, obstacles=obstacles, obstacle_band_m=float(band),
+        stages=stages, route=route, spec=spec, launch_ned_m=launch, perm=perm, standard_slots_m=standard,
+    )
+
+
+def _stage(k: int, st: StageSpec, spec: MissionSpec, layout: SwarmLayout, standard: FloatArray,
+           cpat: FloatArray, route: Route, err: Any) -> Stage:
+    t_end = st.t_start_s + st.duration_s
+    heading = math.radians(st.heading_deg) if st.heading_deg is not None else route.heading_at(t_end)
+    coleaders = layout.coleader[1:]
+    followers = layout.role == Role.FOLLOWER
+    bij = None
+    if st.kind == "reshape":
+        if (st.coleader_slots_m is None) == (st.stretch is None):
+            raise err("a reshape stage needs exactly one of coleader_slots_m or stretch", f"stages[{k}]", st.name)
+        if st.coleader_slots_m is not None:
+            if len(st.coleader_slots_m) != layout.groups:
+                raise err(f"needs {layout.groups} co-leader slots (one per group), got {len(st.coleader_slots_m)}",
+                          f"stages[{k}].coleader_slots_m", st.coleader_slots_m)
+            real_c = np.array(st.coleader_slots_m, dtype=np.float64)
+            fld = f"stages[{k}].coleader_slots_m"
+        else:
+            assert st.stretch is not None
+            real_c = cpat * np.array(st.stretch)
+            fld = f"stages[{k}].stretch"
+        try:
+            bij = FanBijection(cpat, real_c)
+        except ValueError as exc:
+            raise err(str(exc).removeprefix("FanBijection: "), fld, st.coleader_slots_m or st.stretch) from None
+        out = np.zeros_like(standard)
+        out[coleaders] = real_c
+        mapped = bij.to_real_points(standard)
+        par = layout.coleader[layout.group]
+        out[followers] = out[par[followers]] + st.group_scale * (mapped[followers] - mapped[par[followers]])
+    else:
+        if st.kind == "restore" and st.group_scale != 1.0:
+            raise err("a restore stage returns to the standard configuration: group_scale must be 1",
+                      f"stages[{k}].group_scale", st.group_scale)
+        out = standard.copy()
+        par = layout.coleader[layout.group]
+        out[followers] = out[par[followers]] + st.group_scale * (standard[followers] - standard[par[followers]])
+    ned2 = out @ rotation_2d(heading).T
+    slots = np.column_stack((ned2, np.zeros(layout.size)))
+    angle = rate = 0.0
+    seg = route.segment_at(st.t_start_s + 0.5 * st.duration_s)
+    if seg.direction != 0:
+        p0 = np.array(route.state(st.t_start_s)[0])
+        p1 = np.array(route.state(t_end)[0])
+        angle = turn_angle_from_chord(float(np.linalg.norm(p1 - p0)), seg.radius_m)  # Eq. 40-41
+        rate = angle / st.duration_s  # Eq. 42
+    return Stage(index=k, name=st.name, kind=st.kind, t_start_s=st.t_start_s, duration_s=st.duration_s,
+                 heading_rad=heading, group_scale=st.group_scale, slots_virtual_ned_m=slots, bijection=bij,
+                 turn_angle_rad=angle, turn_rate_rad_s=rate)

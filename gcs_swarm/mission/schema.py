@@ -1,0 +1,131 @@
+"""The mission file's schema: pydantic v2 models of the YAML (see :mod:`gcs_swarm.mission`)."""
+
+from __future__ import annotations
+
+from typing import Annotated, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+__all__ = [
+    "ControlSpec",
+    "CylinderSpec",
+    "FleetSpec",
+    "LimitsSpec",
+    "MissionSpec",
+    "ObstaclesSpec",
+    "RouteSpec",
+    "SegmentSpec",
+    "SphereSpec",
+    "StageSpec",
+    "TurnSpec",
+]
+
+Vec2 = Annotated[list[float], Field(min_length=2, max_length=2)]
+Vec3 = Annotated[list[float], Field(min_length=3, max_length=3)]
+Pos = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+NonNeg = Annotated[float, Field(ge=0, allow_inf_nan=False)]
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class LimitsSpec(_Strict):
+    max_accel_mps2: Pos = Field(4.0, title="largest acceleration norm [m/s^2]")
+    max_speed_mps: Pos = Field(10.0, title="largest speed norm [m/s]")
+    accel_lag_s: NonNeg = Field(0.15, title="lag of the achieved behind the commanded acceleration [s]")
+
+
+class FleetSpec(_Strict):
+    groups: Annotated[int, Field(ge=1, title="number of groups (co-leaders)")]
+    followers_per_group: Annotated[int, Field(ge=0, title="followers in each group")]
+    spacing_m: Pos = Field(title="nearest-neighbour distance inside a group in the standard configuration [m]")
+    group_spacing_m: Pos | None = Field(None, title="nearest distance between co-leader slots [m]; default 2 r_group + spacing")
+    coleader_pattern: list[Vec2] | None = Field(
+        None, title="custom co-leader slots relative to the leader [forward, right; m]; default Eq. 49 pattern")
+    follower_pattern: list[Vec2] | None = Field(
+        None, title="custom follower slots relative to the co-leader [forward, right; m]; default Eq. 49 pattern")
+    launch_spacing_m: Pos | None = Field(None, title="pitch of the launch grid [m]; default spacing_m")
+    safety_radius_m: Pos = Field(title="no two UAVs closer than this [m]")
+    sensing_radius_m: Pos | None = Field(None, title="pairs closer than this repel [m]; default mid-way to the closest slots")
+    limits: LimitsSpec = LimitsSpec()
+
+
+class TurnSpec(_Strict):
+    radius_m: Pos = Field(title="turn radius [m]")
+    angle_deg: float = Field(title="heading change [deg], positive to the right", allow_inf_nan=False)
+
+
+class SegmentSpec(_Strict):
+    leg_m: Pos | None = Field(None, title="straight leg length [m]")
+    turn: TurnSpec | None = None
+
+    @model_validator(mode="after")
+    def _one_of(self) -> SegmentSpec:
+        if (self.leg_m is None) == (self.turn is None):
+            raise ValueError("a route segment is either leg_m: LENGTH or turn: {radius_m, angle_deg}")
+        return self
+
+
+class RouteSpec(_Strict):
+    heading_deg: float = Field(0.0, title="initial heading [deg from north, clockwise]", allow_inf_nan=False)
+    speed_mps: Pos = Field(title="cruise speed of the swarm leader [m/s]")
+    accel_mps2: Pos = Field(0.5, title="acceleration from rest to cruise [m/s^2]")
+    segments: list[SegmentSpec] = Field(default_factory=list)
+
+
+class SphereSpec(_Strict):
+    type: Literal["sphere"]
+    center_ned_m: Vec3
+    radius_m: Pos
+
+
+class CylinderSpec(_Strict):
+    type: Literal["cylinder"]
+    center_ne_m: Vec2 = Field(title="axis position [north, east; m]")
+    radius_m: Pos
+    height_m: Pos | None = Field(None, title="height above the start level [m]; omitted: unbounded")
+
+
+class ObstaclesSpec(_Strict):
+    safety_distance_m: NonNeg = Field(2.0, title="smallest clearance allowed to any obstacle surface [m]")
+    sensing_band_m: Pos | None = Field(None, title="repulsion acts within safety + band [m]; default spacing_m")
+    items: list[Annotated[SphereSpec | CylinderSpec, Field(discriminator="type")]] = Field(default_factory=list)
+
+
+class StageSpec(_Strict):
+    name: str = Field(min_length=1)
+    kind: Literal["form", "reshape", "turn", "restore"]
+    t_start_s: NonNeg
+    duration_s: Pos = Field(title="prescribed time T of the stage [s]")
+    group_scale: Pos = Field(1.0, title="scale of each group about its co-leader (1/lambda of Eq. 43)")
+    coleader_slots_m: list[Vec2] | None = Field(
+        None, title="reshape: co-leader slots relative to the leader [forward, right; m]")
+    stretch: Vec2 | None = Field(None, title="reshape: scale the standard co-leader slots by [forward, right]")
+    heading_deg: float | None = Field(None, title="formation heading at the deadline [deg]; default the route's",
+                                      allow_inf_nan=False)
+
+
+class ControlSpec(_Strict):
+    rate_hz: Pos = Field(20.0, title="control rate [Hz]")
+    nominal_omega_rad_s: Pos = Field(0.05, title="natural frequency of the nominal law [rad/s]")
+    zeta: Pos = Field(1.0, title="damping ratio of the nominal law")
+    leader_omega_rad_s: Pos = Field(0.5, title="natural frequency of the leader's route tracking [rad/s]")
+    mutual_weight: NonNeg = Field(0.5, title="weight of the co-leader / follower mutual terms (1 = Eq. 48)")
+    omega_max_rad_s: Pos | None = Field(None, title="cap on the time-scaled frequency [rad/s]; default 0.5/(lag+dt)")
+    repulsion_mps2: Pos | None = Field(None, title="barrier scale [m/s^2]; default max_accel_mps2")
+    accel_margin: Annotated[float, Field(gt=0, le=1)] = Field(0.8, title="share of max_accel a stage may plan to use")
+    speed_margin: Annotated[float, Field(gt=0, le=1)] = Field(0.9, title="share of max_speed a stage may plan to use")
+    deadline_tolerance_frac: Annotated[float, Field(gt=0, le=0.5)] = Field(
+        0.05, title="allowed error at a deadline, as a fraction of spacing_m")
+
+
+class MissionSpec(_Strict):
+    name: str = Field(min_length=1)
+    altitude_m: Pos = Field(title="flight altitude above the start [m]")
+    duration_s: Pos | None = Field(None, title="mission end [s]; default the last deadline")
+    fleet: FleetSpec
+    route: RouteSpec
+    obstacles: ObstaclesSpec = ObstaclesSpec()
+    stages: list[StageSpec] = Field(min_length=1)
+    control: ControlSpec = ControlSpec()
