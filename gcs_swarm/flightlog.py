@@ -53,9 +53,11 @@ __all__ = [
     "FlightGrid",
     "FlightRecorder",
     "flight_grid",
+    "format_summary",
     "obstacle_clearance_m",
     "read_flight",
     "read_plan",
+    "stage_deadline_ticks",
     "summarize",
     "summarize_grid",
 ]
@@ -833,6 +835,24 @@ def _min_pairwise(grid: FlightGrid) -> dict[str, Any] | None:
             "uavs": [min(a, b), max(a, b)]}
 
 
+def stage_deadline_ticks(grid: FlightGrid, plan: Mapping[str, Any]) -> list[int | None]:
+    """Per plan stage, the grid tick used for "the error at the deadline" (None: not flown).
+
+    It is the tick nearest the stage's ``t_deadline`` among the ticks *while that stage was in
+    force*: at exactly the deadline the next stage may already have started, and the ``err``
+    logged then is against the next stage's targets.
+    """
+    out: list[int | None] = []
+    for s_index, st in enumerate(plan["stages"]):
+        candidates = np.flatnonzero(grid.stage == s_index)
+        if candidates.size == 0:
+            out.append(None)
+            continue
+        near = np.argmin(np.abs(grid.t_s[candidates] - float(st["t_deadline"])))
+        out.append(int(candidates[near]))
+    return out
+
+
 def summarize_grid(grid: FlightGrid, plan: Mapping[str, Any]) -> dict[str, Any]:
     """The summary of a flight (see :func:`summarize`) from its grid and plan."""
     alive = grid.alive & np.all(np.isfinite(grid.pos_ned_m), axis=2)
@@ -850,17 +870,16 @@ def summarize_grid(grid: FlightGrid, plan: Mapping[str, Any]) -> dict[str, Any]:
 
     # -- per stage: the error at the deadline --------------------------------------------------
     stages = []
+    deadline_ticks = stage_deadline_ticks(grid, plan)
     for s_index, st in enumerate(plan["stages"]):
         entry: dict[str, Any] = {"name": st["name"], "kind": st.get("kind"),
                                  "t_start": float(st["t_start"]), "t_deadline": float(st["t_deadline"])}
-        # The tick nearest the deadline *while this stage was in force*: at exactly the
-        # deadline the next stage may already have started, and its err is against new targets.
-        candidates = np.flatnonzero(grid.stage == s_index)
-        if candidates.size == 0:
+        k_or_none = deadline_ticks[s_index]
+        if k_or_none is None:
             entry.update({"t_used": None, "max_err_m": None, "note": "stage not in the log"})
             stages.append(entry)
             continue
-        k = int(candidates[np.argmin(np.abs(grid.t_s[candidates] - float(st["t_deadline"])))])
+        k = k_or_none
         a = alive[k]
         err = np.where(a, grid.err_m[k], np.nan)
         entry["t_used"] = float(grid.t_s[k])
@@ -961,3 +980,43 @@ def summarize(log_dir: str | os.PathLike[str]) -> dict[str, Any]:
     if rows.size == 0:
         raise FlightLogError("no rows (the flight recorded no tick)", path=str(log_dir / FLIGHT_CSV), line=2)
     return summarize_grid(flight_grid(rows, plan, path=log_dir / FLIGHT_CSV), plan)
+
+
+def format_summary(summary: Mapping[str, Any]) -> str:
+    """A few human-readable lines of a summary (what ``gcs-swarm simulate`` prints)."""
+    fl = summary["flight"]
+    lines = [f"mission {summary.get('mission')}: {fl['uavs']} uavs, {fl['ticks']} ticks, "
+             f"t = {fl['t_start']:.2f} .. {fl['t_end']:.2f} s"]
+    lines.append(f"  {'stage':<16} {'deadline [s]':>12} {'t used [s]':>11} {'max err [m]':>12} "
+                 f"{'worst uav':>9} {'formation err [m]':>18}")
+    for st in summary["stages"]:
+        def num(x: Any, fmt: str) -> str:
+            return "-" if x is None else format(x, fmt)
+        lines.append(f"  {st['name']:<16} {st['t_deadline']:>12.2f} {num(st.get('t_used'), '.2f'):>11} "
+                     f"{num(st.get('max_err_m'), '.3f'):>12} {num(st.get('worst_uav'), 'd'):>9} "
+                     f"{num(st.get('max_formation_err_m'), '.3f'):>18}")
+    pair = summary.get("min_pairwise_distance")
+    if pair:
+        flag = "  BELOW THE SAFETY RADIUS" if pair["below_safety_radius"] else ""
+        lines.append(f"  min separation {pair['distance_m']:.3f} m (uavs {pair['uavs'][0]} and "
+                     f"{pair['uavs'][1]} at t = {pair['t']:.2f} s; safety radius "
+                     f"{pair['safety_radius_m']:.2f} m){flag}")
+    cl = summary.get("min_obstacle_clearance")
+    if cl:
+        safety = cl.get("safety_distance_m")
+        flag = "  INSIDE AN OBSTACLE" if cl["inside_obstacle"] else (
+            "  BELOW THE SAFETY DISTANCE" if cl.get("below_safety_distance") else "")
+        lines.append(f"  min obstacle clearance {cl['clearance_m']:.3f} m (uav {cl['uav']}, obstacle "
+                     f"{cl['obstacle']} at t = {cl['t']:.2f} s"
+                     + (f"; safety distance {safety:.2f} m" if safety is not None else "") + f"){flag}")
+    lim = summary["limits"]
+    lines.append(
+        f"  peak accel command {lim['max_accel_cmd_mps2']:.3f} / {lim['max_accel_mps2']:.3f} m/s^2"
+        f"{' (reached)' if lim['accel_limit_reached'] else ''}"
+        f"{' EXCEEDED' if lim['accel_limit_exceeded'] else ''}; peak speed "
+        f"{lim['max_speed_observed_mps']:.3f} / {lim['max_speed_mps']:.3f} m/s"
+        f"{' (reached)' if lim['speed_limit_reached'] else ''}"
+        f"{' EXCEEDED' if lim['speed_limit_exceeded'] else ''}; saturated uav-ticks "
+        f"{lim['saturated_uav_ticks']} ({lim['ticks_with_saturation']} ticks, "
+        f"{lim['uavs_ever_saturated']} uavs)")
+    return "\n".join(lines)

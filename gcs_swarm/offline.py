@@ -1,0 +1,147 @@
+"""The offline closed-loop flight: the swarm controller flying the simulator's dynamics model.
+
+:func:`simulate` flies a mission in-process, with no MAVLink in between: at every control tick
+the controller (:class:`gcs_swarm.control.SwarmController`) reads the state of
+:class:`vehicle_sim.dynamics.PointMassModel` (the same model the simulated autopilots use), its
+acceleration command is recorded with :class:`gcs_swarm.flightlog.FlightRecorder` and then
+applied for one control period. The loop is fixed-step at the ground station's control rate::
+
+    for k in range(ticks):                 # t = k / rate_hz, 0 <= t <= mission.duration_s
+        out = ctrl.step(t, model.pos_ned_m, model.vel_ned_mps)
+        recorder.record(t, model.pos_ned_m, model.vel_ned_mps, out, stage_name)
+        model.step(out.accel_ned_mps2, 1 / rate_hz)
+
+so the command is held for a full period, as it is on a real link (zero-order hold). A fixed
+step is also what the prescribed-time gains need: an adaptive solver would shrink its step
+without end as the gains grow toward a deadline.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import sys
+import time
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from tqdm import tqdm
+
+from vehicle_sim.dynamics import PointMassModel
+
+from .flightlog import FlightRecorder
+
+if TYPE_CHECKING:
+    from .mission import Mission
+
+__all__ = ["simulate"]
+
+
+def simulate(
+    mission: Mission | str | os.PathLike[str],
+    log_dir: str | os.PathLike[str],
+    *,
+    rate_hz: float | None = None,
+    time_scaling: bool = True,
+    progress: bool = False,
+    stats: dict[str, Any] | None = None,
+) -> dict[str, Any]:
+    """Fly ``mission`` on the point-mass model and write its flight log to ``log_dir``.
+
+    Parameters
+    ----------
+    mission : Mission or path
+        A loaded mission, or the path of a mission YAML file (read with ``load_mission``).
+    log_dir : str or Path
+        Where flight.csv, plan.json and summary.json are written (created if missing).
+    rate_hz : float, optional
+        Control rate [Hz]; default ``mission.control_rate_hz``. The model is stepped once per
+        control period.
+    time_scaling : bool
+        False flies the same stages with the nominal gains only (no prescribed-time scaling).
+    progress : bool
+        Show a progress bar (tqdm) on stderr.
+    stats : dict, optional
+        If given, filled with wall-clock figures of the run: ``ticks``, ``rate_hz``,
+        ``mission_s``, ``wall_s``, ``speedup`` (mission time / wall time), ``controller_s``,
+        ``dynamics_s``, ``record_s`` (buffering and writing rows) and ``summary_s``.
+
+    Returns
+    -------
+    dict
+        The flight's summary (:func:`gcs_swarm.flightlog.summarize`), as written to summary.json.
+
+    Raises
+    ------
+    MissionError
+        The mission file is invalid (or a stage infeasible: :class:`InfeasibleStageError`).
+    ValueError
+        ``rate_hz`` is not a positive number.
+    """
+    from .control import SwarmController
+    from .mission import load_mission
+
+    if isinstance(mission, str | os.PathLike):
+        mission = load_mission(mission)
+    rate = float(mission.control_rate_hz if rate_hz is None else rate_hz)
+    if not (math.isfinite(rate) and rate > 0):
+        raise ValueError(f"simulate: rate_hz must be a positive number, got {rate_hz!r}")
+    dt = 1.0 / rate
+    duration = float(mission.duration_s)
+    # t_k = k / rate for every k with t_k <= duration (the small slack keeps the last tick
+    # when duration * rate is an integer computed with rounding error).
+    ticks = math.floor(duration * rate + 1e-9) + 1
+
+    t_wall0 = time.perf_counter()
+    ctrl = SwarmController(mission, time_scaling=time_scaling)
+    pos0, vel0 = ctrl.initial_state()
+    model = PointMassModel.at_rest(pos0, mission.limits)
+    model.vel_ned_mps[:] = vel0
+    stage_names: dict[int, str] = {}
+    t_ctrl = t_dyn = t_rec = 0.0
+    clock = time.perf_counter
+    bar = tqdm(total=ticks, unit="tick", desc=mission.name, file=sys.stderr, mininterval=0.5,
+               disable=not progress, dynamic_ncols=True)
+    recorder = FlightRecorder(log_dir, mission.layout, plan=ctrl.plan())
+    try:
+        for k in range(ticks):
+            t = k / rate
+            c0 = clock()
+            out = ctrl.step(t, model.pos_ned_m, model.vel_ned_mps)
+            c1 = clock()
+            stage = out.stage
+            name = stage_names.get(stage)
+            if name is None:
+                name = ctrl.stage_name(stage) if stage >= 0 else ""
+                stage_names[stage] = name
+            recorder.record(t, model.pos_ned_m, model.vel_ned_mps, out, name or None)
+            c2 = clock()
+            model.step(out.accel_ned_mps2, dt)
+            c3 = clock()
+            t_ctrl += c1 - c0
+            t_rec += c2 - c1
+            t_dyn += c3 - c2
+            if progress and k % 64 == 63:
+                bar.update(64)
+        bar.update(ticks - bar.n)
+    except BaseException:
+        recorder.close(summarize_flight=False)  # keep the rows flown so far
+        raise
+    finally:
+        bar.close()
+    c4 = clock()
+    recorder.flush()
+    t_rec += clock() - c4
+    c5 = clock()
+    summary = recorder.close()
+    t_sum = clock() - c5
+    assert summary is not None  # the recorder has the plan
+    if stats is not None:
+        wall = time.perf_counter() - t_wall0
+        stats.update({
+            "mission": mission.name, "uavs": mission.layout.size, "ticks": ticks, "rate_hz": rate,
+            "mission_s": (ticks - 1) * dt, "wall_s": wall, "speedup": (ticks - 1) * dt / wall,
+            "controller_s": t_ctrl, "dynamics_s": t_dyn, "record_s": t_rec, "summary_s": t_sum,
+            "log_dir": str(Path(log_dir)),
+        })
+    return summary
