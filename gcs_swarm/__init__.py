@@ -4,11 +4,13 @@ from .errors import (
     CommandError,
     ControllerError,
     DiscoveryError,
+    FlightLogError,
     GcsSwarmError,
     InfeasibleStageError,
     LinkError,
     MissionError,
 )
+from .flightlog import FlightRecorder, read_flight, read_plan, summarize
 from .swarm import ControlOutput, Role, SwarmLayout
 
 __version__ = "0.1.0"
@@ -18,6 +20,8 @@ __all__ = [
     "ControlOutput",
     "ControllerError",
     "DiscoveryError",
+    "FlightLogError",
+    "FlightRecorder",
     "GcsSwarmError",
     "InfeasibleStageError",
     "LinkError",
@@ -25,4 +29,7 @@ __all__ = [
     "Role",
     "SwarmLayout",
     "__version__",
+    "read_flight",
+    "read_plan",
+    "summarize",
 ]

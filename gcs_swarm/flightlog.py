@@ -39,7 +39,6 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.spatial import cKDTree
 
 from .errors import FlightLogError
 from .swarm import ControlOutput, Role, SwarmLayout
@@ -808,6 +807,8 @@ def _min_pairwise(grid: FlightGrid) -> dict[str, Any] | None:
     neighbour (``query(k=2)``) lies in its own tick whenever that tick has two points, and the
     smallest nearest-neighbour distance is the flight's minimum pairwise distance.
     """
+    from scipy.spatial import cKDTree  # here: keeps `import gcs_swarm` light
+
     pos = grid.pos_ned_m
     ok = grid.alive & np.all(np.isfinite(pos), axis=2)
     ok &= (ok.sum(axis=1) >= 2)[:, None]
@@ -993,8 +994,8 @@ def format_summary(summary: Mapping[str, Any]) -> str:
         def num(x: Any, fmt: str) -> str:
             return "-" if x is None else format(x, fmt)
         lines.append(f"  {st['name']:<16} {st['t_deadline']:>12.2f} {num(st.get('t_used'), '.2f'):>11} "
-                     f"{num(st.get('max_err_m'), '.3f'):>12} {num(st.get('worst_uav'), 'd'):>9} "
-                     f"{num(st.get('max_formation_err_m'), '.3f'):>18}")
+                     f"{num(st.get('max_err_m'), '.4f'):>12} {num(st.get('worst_uav'), 'd'):>9} "
+                     f"{num(st.get('max_formation_err_m'), '.4f'):>18}")
     pair = summary.get("min_pairwise_distance")
     if pair:
         flag = "  BELOW THE SAFETY RADIUS" if pair["below_safety_radius"] else ""

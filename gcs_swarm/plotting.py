@@ -36,6 +36,8 @@ ERRORS_PNG = "errors.png"
 # uav; 2,000 still resolve every manoeuvre at figure resolution).
 _MAX_POINTS = 2000
 _LEADER_COLOUR = "black"
+# Formation snapshots drawn under the side view (one per stage deadline, the first ones).
+_MAX_SNAPSHOTS = 6
 
 
 def _group_colour(group: int, groups: int) -> Any:
@@ -120,9 +122,18 @@ def plot_trajectories(grid: FlightGrid, plan: Mapping[str, Any], path: str | os.
     # Tall figure when the route runs north-south, wide when east-west.
     span_n = n_lim[1] - n_lim[0]
     span_e = e_lim[1] - e_lim[0]
-    fig = _new_figure(13.0, 7.5)
-    top_ax, side_ax = fig.subplots(1, 2, width_ratios=[1.0, 1.6])
-    deadlines = [k for k in stage_deadline_ticks(grid, plan) if k is not None]
+    stage_ticks = stage_deadline_ticks(grid, plan)
+    snapshots = [(i, k) for i, k in enumerate(stage_ticks) if k is not None][:_MAX_SNAPSHOTS]
+    deadlines = [k for _, k in snapshots]
+    fig = _new_figure(14.0, 8.0)
+    outer = fig.add_gridspec(1, 2, width_ratios=[1.0, 1.7])
+    top_ax = fig.add_subplot(outer[0])
+    right = outer[1].subgridspec(2, max(len(snapshots), 1), height_ratios=[1.0, 1.15])
+    side_ax = fig.add_subplot(right[0, :])
+    snap_axes = [fig.add_subplot(right[1, j]) for j in range(len(snapshots))]
+    for j in range(1, len(snap_axes)):
+        snap_axes[j].sharex(snap_axes[0])
+        snap_axes[j].sharey(snap_axes[0])
 
     for ax in (top_ax, side_ax):
         ax.set_facecolor("white")
@@ -172,7 +183,8 @@ def plot_trajectories(grid: FlightGrid, plan: Mapping[str, Any], path: str | os.
     side_ax.set_ylim(*a_lim)
     side_ax.set_xlabel("north [m]")
     side_ax.set_ylabel("altitude above the origin [m]")
-    side_ax.set_title("side view (dots: formation at the start and at each stage deadline)")
+    side_ax.set_title("side view (dots: the formation at the start and at each stage deadline)",
+                      fontsize=10)
 
     handles = [Line2D([], [], color=_LEADER_COLOUR, lw=1.6, label="swarm leader")]
     handles += [Line2D([], [], color=_group_colour(g, groups), lw=1.2, label=f"group {g}")
@@ -180,10 +192,38 @@ def plot_trajectories(grid: FlightGrid, plan: Mapping[str, Any], path: str | os.
     if near:
         handles.append(Rectangle((0, 0), 1, 1, facecolor="0.75", edgecolor="0.35", label="obstacle"))
     side_ax.legend(handles=handles, loc="best", fontsize=8, ncol=2, framealpha=0.9)
+    _draw_snapshots(snap_axes, snapshots, grid, plan, colours)
     fig.suptitle(f"{plan.get('mission') or 'flight'}: trajectories of {grid.uavs} uavs "
                  f"({groups} groups), {grid.t_s[0]:.0f}-{grid.t_s[-1]:.0f} s")
     fig.savefig(path)
     return path
+
+
+def _draw_snapshots(axes: Sequence[Axes], snapshots: Sequence[tuple[int, int]], grid: FlightGrid,
+                    plan: Mapping[str, Any], colours: Sequence[Any]) -> None:
+    """The formation at each stage deadline, relative to the swarm leader, against the plan."""
+    for j, (ax, (s_index, k)) in enumerate(zip(axes, snapshots, strict=True)):
+        st = plan["stages"][s_index]
+        ok = grid.alive[k] & np.all(np.isfinite(grid.pos_ned_m[k]), axis=1)
+        rel = grid.pos_ned_m[k] - grid.pos_ned_m[k, 0]
+        targets = np.asarray(st["targets"], dtype=np.float64)
+        if targets.shape == rel.shape:
+            ax.scatter(targets[:, 1], targets[:, 0], s=34, facecolors="none", edgecolors="0.55",
+                       linewidths=0.7, zorder=2)
+        members = np.flatnonzero(ok)
+        ax.scatter(rel[ok, 1], rel[ok, 0], s=10, c=[colours[i] for i in members], zorder=3)
+        ax.set_title(f"{st['name']}\nt = {grid.t_s[k]:.1f} s", fontsize=8)
+        ax.set_aspect("equal", adjustable="box")
+        ax.tick_params(labelsize=7)
+        ax.grid(True, lw=0.4, color="0.9")
+        ax.set_xlabel("east of leader [m]", fontsize=7)
+        if j == 0:
+            ax.set_ylabel("north of leader [m]", fontsize=7)
+            ax.scatter([], [], s=34, facecolors="none", edgecolors="0.55", label="planned slot")
+            ax.legend(loc="lower left", fontsize=6, frameon=False, handletextpad=0.2,
+                      borderaxespad=0.1)
+        else:
+            ax.tick_params(labelleft=False)
 
 
 def _near_flight(ob: Mapping[str, Any], pos: NDArray[np.float64]) -> bool:
@@ -195,6 +235,15 @@ def _near_flight(ob: Mapping[str, Any], pos: NDArray[np.float64]) -> bool:
         hi = np.nanmax(pos[..., :2].reshape(-1, 2), axis=0)
     span = float(np.max(hi - lo))
     return bool(np.all(c[:2] >= lo - r - span) and np.all(np.asarray(c[:2]) <= hi + r + span))
+
+
+def _short_length(x_m: float) -> str:
+    """``0.0123`` -> ``"12 mm"``: deadline errors span mm to tens of m."""
+    if x_m < 0.0005:
+        return "< 1 mm"
+    if x_m < 1.0:
+        return f"{x_m * 1000:.0f} mm"
+    return f"{x_m:.2f} m"
 
 
 def plot_errors(grid: FlightGrid, plan: Mapping[str, Any], path: str | os.PathLike[str]) -> Path:
@@ -227,7 +276,7 @@ def plot_errors(grid: FlightGrid, plan: Mapping[str, Any], path: str | os.PathLi
             if k is not None:
                 at = grid.err_m[k, members][grid.alive[k, members]]
                 if at.size:
-                    ax.annotate(f"{np.max(at):.2g} m", (float(st["t_deadline"]), top),
+                    ax.annotate(_short_length(float(np.max(at))), (float(st["t_deadline"]), top),
                                 xytext=(-2, -2), textcoords="offset points", ha="right", va="top",
                                 fontsize=6.5, color="tab:red", rotation=90)
         ax.set_title(f"group {g}" if g else "swarm leader", fontsize=10)
