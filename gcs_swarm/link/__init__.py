@@ -30,6 +30,7 @@ from .events import (
     UnknownSystem,
     VehicleRebooted,
 )
+from .fleet import FleetLink, FleetState, FleetVehicle
 from .frames import CommonFrame, ned_rotation
 from .modes import (
     ARDUCOPTER_MODES,
@@ -70,6 +71,9 @@ __all__ = [
     "DuplicateSystem",
     "Endpoint",
     "Event",
+    "FleetLink",
+    "FleetState",
+    "FleetVehicle",
     "GlobalPosition",
     "GpsGlobalOrigin",
     "Heartbeat",

@@ -67,6 +67,7 @@ class Demux:
         self.link_stats: dict[str, LinkStats] = {}
         self.duplicates: list[DuplicateSystem] = []
         self._codecs: dict[tuple[str, Peer], PeerCodec] = {}
+        self._key_of: dict[int, VehicleKey] = {}
         self._last_heard: dict[VehicleKey, float] = {}
         self._dup_reported: set[tuple[VehicleKey, str]] = set()
 
@@ -93,8 +94,13 @@ class Demux:
         """Register a vehicle known in advance (its traffic is then routed to ``session``)."""
         key = (link, session.sysid, session.compid)
         self.sessions[key] = session
+        self._key_of[id(session)] = key
         if peer is not None:
             self.peer_of[key] = peer
+
+    def key_of(self, session: VehicleSession) -> VehicleKey:
+        """The (link, sysid, compid) a session was registered under."""
+        return self._key_of[id(session)]
 
     def receive_data(self, link: str, peer: Peer, data: bytes,
                      now_s: float) -> list[tuple[VehicleSession | None, Event]]:
@@ -172,6 +178,7 @@ class Demux:
         session = VehicleSession(sysid=sysid, compid=compid, name=f"{link}/{sysid}",
                                  gcs_system=self.gcs_system, **self.session_kwargs)
         self.sessions[key] = session
+        self._key_of[id(session)] = key
         self.peer_of[key] = peer
         return session
 

@@ -74,7 +74,7 @@ class VehicleSession:
     Attributes
     ----------
     heartbeat, local_position, global_position, origin, home, version, last_statustext
-        The latest of each event, or None.
+        The latest of each event, or None (``last_statustext``: of severity WARNING or worse).
     autopilot : AutopilotKind or None
         From the first HEARTBEAT.
     clock : VehicleClock
@@ -215,7 +215,8 @@ class VehicleSession:
         if isinstance(text, bytes):
             text = text.decode("utf-8", "replace")
         ev = StatusText(msg.severity, text.rstrip("\x00"), now_s)
-        self.last_statustext = ev
+        if msg.severity <= m2.MAV_SEVERITY_WARNING:
+            self.last_statustext = ev  # what explains a refusal ("Arm: Need Position Estimate")
         return [ev]
 
     def _on_system_time(self, msg: MAVLink_message, now_s: float) -> list[Event]:

@@ -52,7 +52,7 @@ class Link:
         return f"{type(self).__name__}({self.name!r})"
 
     async def open(self) -> None:
-        """Open the transport (bind, connect). Raises :class:`LinkError` naming the endpoint."""
+        """Open the transport (bind, connect); a no-op when open. Raises :class:`LinkError`."""
 
     def send(self, data: bytes, peer: Peer | None = None) -> None:
         """Send ``data`` to ``peer`` (None: the link's default peer(s))."""
@@ -146,6 +146,8 @@ class UdpLink(_UdpBase):
         self.remote = (host, port)
 
     async def open(self) -> None:
+        if self._transport is not None:
+            return
         loop = asyncio.get_running_loop()
         bind = "127.0.0.1" if self.remote[0] in ("127.0.0.1", "localhost") else "0.0.0.0"
         try:
@@ -174,6 +176,8 @@ class UdpInLink(_UdpBase):
         self._peers: dict[Peer, None] = {}
 
     async def open(self) -> None:
+        if self._transport is not None:
+            return  # already open (a caller may bind port 0 first to learn the port)
         loop = asyncio.get_running_loop()
         try:
             self._transport, _ = await loop.create_datagram_endpoint(
@@ -225,6 +229,8 @@ class TcpLink(_StreamLink):
         self.connected = asyncio.Event()
 
     async def open(self) -> None:
+        if self._task is not None:
+            return
         self._task = asyncio.create_task(self._run(), name=f"tcp-link {self.name}")
 
     async def _run(self) -> None:
@@ -290,6 +296,8 @@ class SerialLink(_StreamLink):
         self._pending = bytearray()
 
     async def open(self) -> None:
+        if self._fd >= 0:
+            return
         try:
             import serial  # pyserial: the extra "serial" of gcs-swarm
         except ImportError as exc:
@@ -390,6 +398,8 @@ class LossyLink(Link):
         self._pump: asyncio.Task[None] | None = None
 
     async def open(self) -> None:
+        if self._pump is not None:
+            return
         await self.inner.open()
         self._pump = asyncio.create_task(self._pump_rx(), name=f"lossy-link {self.name}")
 

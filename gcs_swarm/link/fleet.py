@@ -1,0 +1,603 @@
+"""The asyncio facade the fly loop uses: a fleet of vehicles over any mix of links.
+
+    async with FleetLink.connect(["udp://127.0.0.1:14540-14544"], expected=5) as fleet:
+        vehicles = await fleet.discover(timeout_s=30)
+        await fleet.request_telemetry(rate_hz=20)
+        await fleet.wait_ready(timeout_s=60)           # origins and positions known
+        for v in vehicles:
+            await v.set_mode("GUIDED")                 # confirmed in HEARTBEAT
+            await v.arm()                              # retried while "Need Position Estimate"
+            await v.takeoff(10.0)
+        state = fleet.state()                          # arrays in the common NED frame
+        fleet.send_accel_setpoints(accel_ned_mps2)     # (N, 3), one batch
+
+The protocol work is done by the sans-IO :class:`VehicleSession` s and :class:`Demux`; this
+module only moves their bytes, runs the timers (GCS heartbeat, command retries, TIMESYNC),
+and turns :class:`CommandFinished` events into awaitables that raise :class:`CommandError`.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import math
+import time
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from ..errors import CommandError, ControllerError, DiscoveryError, LinkError
+from .codec import GCS_COMPONENT_ID, GCS_SYSTEM_ID, PeerCodec, mavlink2
+from .commands import PendingCommand
+from .demux import Demux, VehicleKey
+from .discovery import check_discovery, discovery_complete, normalise_expected
+from .endpoints import parse_endpoints
+from .events import CommandFinished, Event, GpsGlobalOrigin, Heartbeat, LocalPosition
+from .frames import CommonFrame
+from .session import VehicleSession, gcs_heartbeat
+from .setpoint import FRAME_LEN, AccelSetpointBatch
+from .tlog import TlogWriter, TrafficMirror
+from .transports import Link, UdpInLink, open_link
+
+__all__ = ["FleetLink", "FleetState", "FleetVehicle"]
+
+_RETRYABLE_ARM = {"MAV_RESULT_FAILED", "MAV_RESULT_TEMPORARILY_REJECTED", "MAV_RESULT_DENIED", "TIMEOUT"}
+
+
+@dataclass(frozen=True)
+class FleetState:
+    """The fleet at one instant, in the common local NED frame.
+
+    Attributes
+    ----------
+    pos_ned_m, vel_ned_mps : ndarray, shape (N, 3)
+        Latest LOCAL_POSITION_NED [m, m/s; common NED]; NaN until a vehicle's origin and
+        position are known.
+    age_s : ndarray, shape (N,)
+        Age of that sample in *vehicle* time [s] (a simulator at speed-up K ages K times
+        faster than the wall clock); NaN before the first sample.
+    rx_age_s : ndarray, shape (N,)
+        Ground-station seconds since it arrived.
+    mode : list of str
+        Mode from the latest HEARTBEAT ("" before one).
+    armed : ndarray of bool, shape (N,)
+    time_s : float
+        The ground-station time of this snapshot.
+    """
+
+    pos_ned_m: NDArray[np.float64]
+    vel_ned_mps: NDArray[np.float64]
+    age_s: NDArray[np.float64]
+    rx_age_s: NDArray[np.float64]
+    mode: list[str]
+    armed: NDArray[np.bool_]
+    time_s: float
+
+
+class FleetVehicle:
+    """One discovered vehicle: awaitable commands that raise :class:`CommandError`."""
+
+    def __init__(self, fleet: FleetLink, index: int, key: VehicleKey, link: Link,
+                 session: VehicleSession) -> None:
+        self.fleet = fleet
+        self.index = index
+        self.key = key
+        self.link = link
+        self.session = session
+        self._changed = asyncio.Event()
+        self.refusals: list[CommandFinished] = []  # arm attempts the autopilot refused
+
+    def __repr__(self) -> str:
+        return f"FleetVehicle({self.index}, {self.name})"
+
+    @property
+    def name(self) -> str:
+        return self.session.name
+
+    @property
+    def sysid(self) -> int:
+        return self.session.sysid
+
+    @property
+    def heartbeat(self) -> Heartbeat | None:
+        return self.session.heartbeat
+
+    async def _wait_change(self, timeout_s: float) -> None:
+        self._changed.clear()
+        with contextlib.suppress(TimeoutError):
+            await asyncio.wait_for(self._changed.wait(), timeout_s)
+
+    async def command(self, make: Callable[[float], PendingCommand], *, check: bool = True) -> CommandFinished:
+        """Run one tracked command to its end; raise :class:`CommandError` unless accepted."""
+        pending = make(self.fleet.now())
+        fin = await self.fleet._register(self, pending)
+        if check and not fin.ok:
+            raise self.session.command_error(fin)
+        return fin
+
+    async def set_mode(self, mode: str, *, timeout_s: float = 15.0, confirm_s: float = 2.0) -> None:
+        """Switch mode and wait until HEARTBEAT shows it.
+
+        The command is resent while the heartbeat disagrees: an ArduPilot booting resets the
+        mode to STABILIZE when it reports "ArduPilot Ready", after having acknowledged ours.
+        """
+        fleet = self.fleet
+        deadline = fleet.now() + timeout_s
+        spec = self.session.mode_spec(mode)
+        last = "no ACK"
+        while fleet.now() < deadline:
+            fin = await self.command(lambda now: self.session.set_mode(mode, now)[0], check=False)
+            last = fin.result
+            if fin.ok or fin.result == "TIMEOUT":
+                # Wait for HEARTBEATs sent after the ACK; two that disagree mean the mode
+                # did not stick (or was reset): send the command again.
+                acked_s = fleet.now()
+                until = min(deadline, acked_s + confirm_s)
+                disagree = 0
+                seen: Heartbeat | None = None
+                while fleet.now() < until and disagree < 2:
+                    hb = self.session.heartbeat
+                    if hb is not None and hb is not seen and hb.rx_time_s >= acked_s:
+                        seen = hb
+                        if hb.custom_mode == spec.custom_mode:
+                            return
+                        disagree += 1
+                    await self._wait_change(until - fleet.now())
+                hb = self.session.heartbeat
+                if hb is not None and hb.custom_mode == spec.custom_mode and hb.rx_time_s >= acked_s:
+                    return
+                last = f"{fin.result}, heartbeat still shows {hb.mode if hb else '?'}"
+            else:
+                raise self.session.command_error(fin)
+        raise CommandError(self.name, "MAV_CMD_DO_SET_MODE", "NOT_CONFIRMED",
+                           f"mode {spec.name} not seen in HEARTBEAT within {timeout_s:g} s (last: {last})")
+
+    async def ensure_mode(self, mode: str, **kwargs: float) -> None:
+        """Set ``mode`` unless HEARTBEAT already shows it (a booting ArduPilot may have reset it)."""
+        hb = self.session.heartbeat
+        if hb is None or hb.custom_mode != self.session.mode_spec(mode).custom_mode:
+            await self.set_mode(mode, **kwargs)
+
+    async def arm(self, *, mode: str | None = None, timeout_s: float = 90.0, retry_s: float = 2.0,
+                  force: bool = False) -> None:
+        """Arm, retrying while the autopilot refuses (no position estimate yet) until ``timeout_s``.
+
+        With ``mode``, the mode is checked in HEARTBEAT (and set again if needed) before every
+        attempt. Confirmed by HEARTBEAT's armed flag.
+        """
+        fleet = self.fleet
+        deadline = fleet.now() + timeout_s
+        last: CommandFinished | None = None
+        while True:
+            if mode is not None:
+                await self.ensure_mode(mode)
+            fin = await self.command(lambda now: self.session.arm(now, force=force), check=False)
+            last = fin
+            if fin.ok:
+                until = min(deadline, fleet.now() + 3.0)
+                while fleet.now() < until:
+                    hb = self.session.heartbeat
+                    if hb is not None and hb.armed:
+                        return
+                    await self._wait_change(until - fleet.now())
+                if self.session.heartbeat is not None and self.session.heartbeat.armed:
+                    return
+            elif fin.result not in _RETRYABLE_ARM:
+                raise self.session.command_error(fin)
+            else:
+                self.refusals.append(fin)
+            if fleet.now() + retry_s > deadline:
+                break
+            await fleet.sleep(retry_s)
+        err = self.session.command_error(last)
+        raise CommandError(self.name, last.command_name, last.result,
+                           f"not armed after {timeout_s:g} s; {err}")
+
+    async def disarm(self, *, force: bool = False) -> None:
+        """Disarm (``force`` stops the motors even in flight)."""
+        await self.command(lambda now: self.session.disarm(now, force=force))
+
+    async def takeoff(self, alt_m: float, *, mode: str | None = None) -> None:
+        """MAV_CMD_NAV_TAKEOFF to ``alt_m`` above home (needs GUIDED on ArduPilot, armed).
+
+        With ``mode``, first make sure HEARTBEAT shows it (see :meth:`ensure_mode`).
+        """
+        if mode is not None:
+            await self.ensure_mode(mode)
+        await self.command(lambda now: self.session.takeoff(alt_m, now))
+
+    async def land(self) -> None:
+        """MAV_CMD_NAV_LAND where it is."""
+        await self.command(self.session.land)
+
+    async def return_to_launch(self) -> None:
+        """MAV_CMD_NAV_RETURN_TO_LAUNCH."""
+        await self.command(self.session.return_to_launch)
+
+
+class FleetLink:
+    """Ground-station side of a fleet: links, sessions, timers. Use as an async context manager.
+
+    Parameters
+    ----------
+    links : list of Link
+        Unopened links (see :meth:`connect` to build them from endpoint strings).
+    expected : int or list of int, optional
+        How many vehicles, or which system ids, :meth:`discover` must find.
+    origin : (lat_deg, lon_deg, alt_m), optional
+        The common NED frame's origin; default vehicle 0's (the leader's) GPS_GLOBAL_ORIGIN.
+    tlog : str or Path, optional
+        Write every frame, both directions, to this .tlog.
+    forward : str, optional
+        ``HOST:PORT``: mirror all vehicle traffic to another GCS over UDP.
+    clock : callable
+        Ground-station time [s] (monotonic).
+    heartbeat_period_s, poll_period_s, timesync_period_s : float
+        Timers: our HEARTBEAT, command retries, clock sync.
+    command_timeout_s, command_attempts : float, int
+        Per-command ACK timeout and tries before ``"TIMEOUT"``.
+    """
+
+    def __init__(self, links: Sequence[Link], *, expected: int | Iterable[int] | None = None,
+                 origin: tuple[float, float, float] | None = None, tlog: str | None = None,
+                 forward: str | None = None, clock: Callable[[], float] = time.monotonic,
+                 heartbeat_period_s: float = 1.0, poll_period_s: float = 0.05,
+                 timesync_period_s: float = 5.0, command_timeout_s: float = 1.0,
+                 command_attempts: int = 3, gcs_system: int = GCS_SYSTEM_ID,
+                 gcs_component: int = GCS_COMPONENT_ID) -> None:
+        if not links:
+            raise LinkError("FleetLink: no links given")
+        names = [ln.name for ln in links]
+        if len(set(names)) != len(names):
+            raise LinkError(f"FleetLink: a link is given twice: {names}")
+        self.links = list(links)
+        self.expected = normalise_expected(expected)
+        self.now = clock
+        self.heartbeat_period_s = heartbeat_period_s
+        self.poll_period_s = poll_period_s
+        self.timesync_period_s = timesync_period_s
+        self._origin = origin
+        self._tlog_path = tlog
+        self._forward = forward
+        self.tlog: TlogWriter | None = None
+        self.mirror: TrafficMirror | None = None
+        self.demux = Demux(accept=self._accept, gcs_system=gcs_system, gcs_component=gcs_component,
+                           session_kwargs={"command_timeout_s": command_timeout_s,
+                                           "command_attempts": command_attempts})
+        self._link_by_name = {ln.name: ln for ln in self.links}
+        self._link_codecs = {ln.name: PeerCodec(gcs_system, gcs_component) for ln in self.links}
+        self._gcs = (gcs_system, gcs_component)
+        self.vehicles: list[FleetVehicle] = []
+        self._by_session: dict[int, FleetVehicle] = {}
+        self._waiters: dict[tuple[int, int], asyncio.Future[CommandFinished]] = {}
+        self._tasks: list[asyncio.Task[None]] = []
+        self._found = asyncio.Event()
+        self.events: list[tuple[VehicleSession | None, Event]] = []  # link-level events, for the log
+        self.frame = CommonFrame(0)
+        self._batch: AccelSetpointBatch | None = None
+        self._pos = np.zeros((0, 3))
+        self._vel = np.zeros((0, 3))
+        self._stamp_s = np.zeros(0)
+        self._rx_s = np.zeros(0)
+
+    # ------------------------------------------------------------------ life cycle
+    @classmethod
+    def connect(cls, endpoints: str | Iterable[str | Link], **kwargs) -> FleetLink:
+        """Build a fleet from endpoint strings (``udp://127.0.0.1:14540-14544``) and/or Links."""
+        items = [endpoints] if isinstance(endpoints, str) else list(endpoints)
+        links: list[Link] = []
+        for item in items:
+            if isinstance(item, Link):
+                links.append(item)
+            else:
+                links.extend(open_link(ep) for ep in parse_endpoints(item))
+        return cls(links, **kwargs)
+
+    async def __aenter__(self) -> FleetLink:
+        opened: list[Link] = []
+        try:
+            for link in self.links:
+                await link.open()
+                opened.append(link)
+            if self._tlog_path is not None:
+                self.tlog = TlogWriter(self._tlog_path)
+            if self._forward is not None:
+                self.mirror = TrafficMirror(self._forward)
+        except BaseException:
+            for link in opened:
+                await link.close()
+            raise
+        for link in self.links:
+            self._tasks.append(asyncio.create_task(self._read(link), name=f"fleet-read {link.name}"))
+        self._tasks.append(asyncio.create_task(self._timers(), name="fleet-timers"))
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        for task in self._tasks:
+            task.cancel()
+        results = await asyncio.gather(*self._tasks, return_exceptions=True)
+        self._tasks.clear()
+        for link in self.links:
+            await link.close()
+        for fut in self._waiters.values():
+            if not fut.done():
+                fut.cancel()
+        if self.tlog is not None:
+            self.tlog.close()
+        if self.mirror is not None:
+            self.mirror.close()
+        crashed = [r for r in results if isinstance(r, Exception) and not isinstance(r, asyncio.CancelledError)]
+        if crashed and exc[0] is None:
+            raise crashed[0]
+
+    async def sleep(self, seconds: float) -> None:
+        """Sleep (a seam for tests; the fleet's timers keep running)."""
+        await asyncio.sleep(seconds)
+
+    # ------------------------------------------------------------------ bytes in
+    def _accept(self, link: str, sysid: int, compid: int) -> bool:
+        if self.vehicles:
+            return False  # after discovery the fleet is fixed; newcomers are reported
+        if isinstance(self.expected, list):
+            return sysid in self.expected
+        return True
+
+    async def _read(self, link: Link) -> None:
+        async for data, peer in link:
+            self._on_data(link, data, peer)
+
+    def _on_data(self, link: Link, data: bytes, peer: object) -> None:
+        now = self.now()
+        if self.mirror is not None:
+            self.mirror.send(data)
+        msgs = self.demux.messages(link.name, peer, data)
+        if self.tlog is not None:
+            wall = time.time()
+            for msg in msgs:
+                self.tlog.write(msg.get_msgbuf(), wall)
+        before = len(self.demux.sessions)
+        for session, ev in self.demux.route(link.name, peer, msgs, now):
+            self._on_event(session, ev)
+        if len(self.demux.sessions) != before or self.demux.duplicates:
+            self._found.set()
+
+    def _on_event(self, session: VehicleSession | None, ev: Event) -> None:
+        if session is None:
+            self.events.append((None, ev))
+            return
+        vehicle = self._by_session.get(id(session))
+        if isinstance(ev, CommandFinished):
+            fut = self._waiters.pop((id(session), ev.token), None)
+            if fut is not None and not fut.done():
+                fut.set_result(ev)
+        elif vehicle is not None:
+            i = vehicle.index
+            if isinstance(ev, LocalPosition):
+                self._pos[i] = ev.pos_ned_m
+                self._vel[i] = ev.vel_ned_mps
+                self._stamp_s[i] = ev.time_boot_ms * 1e-3
+                self._rx_s[i] = ev.rx_time_s
+            elif isinstance(ev, GpsGlobalOrigin):
+                if self.frame.origin is None and i == 0:  # default: the leader's origin
+                    self.frame.set_common_origin(ev.lat_deg, ev.lon_deg, ev.alt_m)
+                self.frame.set_vehicle_origin(i, ev.lat_deg, ev.lon_deg, ev.alt_m)
+            if isinstance(ev, Heartbeat | LocalPosition | GpsGlobalOrigin):
+                vehicle._changed.set()
+        self._flush(session)
+
+    # ------------------------------------------------------------------ bytes out
+    def _peer_for(self, key: VehicleKey, link: Link) -> object:
+        inner = getattr(link, "inner", link)
+        return self.demux.peer_of.get(key) if isinstance(inner, UdpInLink) else None
+
+    def _flush(self, session: VehicleSession) -> None:
+        frames = session.data_to_send()
+        if not frames:
+            return
+        key = self.demux.key_of(session)
+        link = self._link_by_name[key[0]]
+        peer = self._peer_for(key, link)
+        data = b"".join(frames)
+        link.send(data, peer)
+        if self.tlog is not None:
+            wall = time.time()
+            for f in frames:
+                self.tlog.write(f, wall)
+
+    async def _timers(self) -> None:
+        next_hb = next_sync = self.now()
+        while True:
+            now = self.now()
+            if now >= next_hb:
+                next_hb = now + self.heartbeat_period_s
+                for link in self.links:
+                    frame = gcs_heartbeat(self._link_codecs[link.name])
+                    link.send(frame)
+                    if self.tlog is not None:
+                        self.tlog.write(frame, time.time())
+            do_sync = now >= next_sync
+            if do_sync:
+                next_sync = now + self.timesync_period_s
+            for session in list(self.demux.sessions.values()):
+                if do_sync and id(session) in self._by_session:
+                    session.timesync(now)
+                for ev in session.poll(now):
+                    self._on_event(session, ev)
+                self._flush(session)
+            await asyncio.sleep(self.poll_period_s)
+
+    def _register(self, vehicle: FleetVehicle, pending: PendingCommand) -> asyncio.Future[CommandFinished]:
+        session = vehicle.session
+        fut: asyncio.Future[CommandFinished] = asyncio.get_running_loop().create_future()
+        self._waiters[(id(session), pending.token)] = fut
+        self._flush(session)
+        return fut
+
+    # ------------------------------------------------------------------ discovery
+    async def discover(self, timeout_s: float = 30.0, *, settle_s: float = 1.5) -> list[FleetVehicle]:
+        """Wait for the expected vehicles' heartbeats; fix the fleet's order and size.
+
+        Once every expected vehicle answered, listen ``settle_s`` longer (a heartbeat period
+        and a half) so that a second vehicle with a taken system id shows up as a duplicate.
+        Order: the ``expected`` list's order when given, else (link order, system id).
+
+        Raises
+        ------
+        DiscoveryError
+            Listing missing system ids, duplicates (naming both), and link errors.
+        """
+        deadline = self.now() + timeout_s
+        complete_at: float | None = None
+        while not self.demux.duplicates:
+            now = self.now()
+            if complete_at is None and discovery_complete(list(self.demux.sessions), self.expected):
+                complete_at = now
+            if complete_at is not None and now >= min(deadline, complete_at + settle_s):
+                break
+            left = deadline - now
+            if left <= 0:
+                break
+            self._found.clear()
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(self._found.wait(), min(left, 0.1))
+        keys = list(self.demux.sessions)
+        errors = {ln.name: getattr(ln, "inner", ln).last_error for ln in self.links
+                  if getattr(ln, "inner", ln).last_error}
+        check_discovery(keys, self.expected, self.demux.duplicates, timeout_s=timeout_s,
+                        link_errors=errors)
+        order = {ln.name: i for i, ln in enumerate(self.links)}
+        keys.sort(key=lambda k: (order[k[0]], k[1], k[2]))
+        if isinstance(self.expected, list):
+            ranked: list[VehicleKey] = []
+            for sysid in self.expected:
+                k = next(k for k in keys if k[1] == sysid and k not in ranked)
+                ranked.append(k)
+            keys = ranked
+        self._set_vehicles(keys)
+        return self.vehicles
+
+    def _set_vehicles(self, keys: list[VehicleKey]) -> None:
+        n = len(keys)
+        self.vehicles = []
+        for i, key in enumerate(keys):
+            session = self.demux.sessions[key]
+            v = FleetVehicle(self, i, key, self._link_by_name[key[0]], session)
+            self.vehicles.append(v)
+            self._by_session[id(session)] = v
+        self.frame = CommonFrame(n)
+        if self._origin is not None:
+            self.frame.set_common_origin(*self._origin)
+        self._pos = np.full((n, 3), np.nan)
+        self._vel = np.full((n, 3), np.nan)
+        self._stamp_s = np.full(n, np.nan)
+        self._rx_s = np.full(n, np.nan)
+        for v in self.vehicles:
+            s = v.session
+            if s.origin is not None:
+                self._on_event(s, s.origin)
+            if s.local_position is not None:
+                self._on_event(s, s.local_position)
+        self._batch = AccelSetpointBatch([k[1] for k in keys], [k[2] for k in keys],
+                                         gcs_system=self._gcs[0], gcs_component=self._gcs[1])
+        for v in self.vehicles:
+            v.session.timesync(self.now())
+            self._flush(v.session)
+
+    def _require_vehicles(self) -> None:
+        if not self.vehicles:
+            raise DiscoveryError("no vehicles: call `await fleet.discover()` first")
+
+    # ------------------------------------------------------------------ fleet-wide
+    async def request_telemetry(self, rate_hz: float = 20.0, *, attitude: bool = False) -> None:
+        """Ask every vehicle for the controller's telemetry at ``rate_hz`` (see
+        :meth:`VehicleSession.request_telemetry`); raise :class:`CommandError` if a vehicle
+        refuses a stream. One-shot requests that the vehicle cannot serve yet (the origin
+        before its EKF has one) are not errors: the session asks again."""
+        self._require_vehicles()
+        now = self.now()
+        jobs = []
+        for v in self.vehicles:
+            for pending in v.session.request_telemetry(rate_hz, now, attitude=attitude):
+                jobs.append((v, pending, self._register(v, pending)))
+        results = await asyncio.gather(*(j[2] for j in jobs))
+        for (v, pending, _), fin in zip(jobs, results, strict=True):
+            if pending.command == mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL and not fin.ok:
+                raise v.session.command_error(fin)
+
+    async def wait_ready(self, timeout_s: float = 60.0) -> None:
+        """Wait until every vehicle has reported its origin and a local position.
+
+        Raises
+        ------
+        DiscoveryError
+            Naming the vehicles still without origin or position.
+        """
+        self._require_vehicles()
+        deadline = self.now() + timeout_s
+        while True:
+            missing = [v for v in self.vehicles
+                       if v.session.origin is None or not np.isfinite(self._stamp_s[v.index])]
+            if not missing:
+                return
+            left = deadline - self.now()
+            if left <= 0:
+                names = ", ".join(f"{v.name} ({'no origin' if v.session.origin is None else 'no position'})"
+                                  for v in missing)
+                raise DiscoveryError(f"not ready after {timeout_s:g} s: {names}")
+            await missing[0]._wait_change(min(left, 0.5))
+
+    async def for_each(self, action: Callable[[FleetVehicle], object]) -> None:
+        """Run an async action on every vehicle concurrently (``fleet.for_each(lambda v: v.arm())``)."""
+        await asyncio.gather(*(action(v) for v in self.vehicles))  # type: ignore[misc]
+
+    def send_accel_setpoints(self, accel_ned_mps2: ArrayLike) -> None:
+        """Send one acceleration setpoint per vehicle [m/s^2; common NED], shape (N, 3).
+
+        Rotated into each vehicle's own NED when origins are far apart, stamped with each
+        vehicle's estimated ``time_boot_ms``, encoded in one NumPy batch.
+        """
+        self._require_vehicles()
+        assert self._batch is not None
+        a = np.asarray(accel_ned_mps2, dtype=np.float64)
+        n = len(self.vehicles)
+        if a.shape != (n, 3):
+            raise ControllerError(f"send_accel_setpoints: expected shape ({n}, 3), got {a.shape}")
+        bad = ~np.isfinite(a).all(axis=1)
+        if bad.any():
+            names = [self.vehicles[i].name for i in np.flatnonzero(bad)[:5]]
+            raise ControllerError(f"send_accel_setpoints: non-finite acceleration for {names}")
+        now = self.now()
+        local = self.frame.vectors_to_local(a)
+        sessions = [v.session for v in self.vehicles]
+        tms = [s.vehicle_time_ms(now) for s in sessions]
+        seqs = [s.codec.codec.seq for s in sessions]
+        buf = self._batch.encode_buffer(local, tms, seqs)
+        wall = time.time() if self.tlog is not None else 0.0
+        for i, v in enumerate(self.vehicles):
+            frame = buf[i * FRAME_LEN : (i + 1) * FRAME_LEN]
+            v.link.send(frame, self._peer_for(v.key, v.link))
+            codec = v.session.codec.codec
+            codec.seq = (codec.seq + 1) % 256
+            if self.tlog is not None:
+                self.tlog.write(frame, wall)
+
+    def state(self) -> FleetState:
+        """Snapshot of positions, velocities and ages in the common frame (see :class:`FleetState`)."""
+        now = self.now()
+        vt = np.array([v.session.clock.vehicle_time_s(now) for v in self.vehicles])
+        return FleetState(
+            pos_ned_m=self.frame.to_common(self._pos),
+            vel_ned_mps=self.frame.vectors_to_common(self._vel),
+            age_s=vt - self._stamp_s,
+            rx_age_s=now - self._rx_s,
+            mode=[v.session.heartbeat.mode if v.session.heartbeat else "" for v in self.vehicles],
+            armed=np.array([bool(v.session.heartbeat and v.session.heartbeat.armed) for v in self.vehicles]),
+            time_s=now,
+        )
+
+    def vehicle_time_s(self, index: int) -> float:
+        """Vehicle ``index``'s clock now [s since its boot], estimated (NaN before sync)."""
+        t = self.vehicles[index].session.clock.vehicle_time_s(self.now())
+        return t if math.isfinite(t) else math.nan
