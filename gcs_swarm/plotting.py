@@ -1,8 +1,9 @@
 """Figures of a flight log, like the paper's Fig. 4-7.
 
 * ``trajectories.png``: the paths of every uav, coloured by group (the swarm leader in black),
-  seen from above (north up, east right) and from the side (altitude against north), with the
-  obstacles drawn and the formation marked at each stage deadline (Fig. 4 / Fig. 6);
+  seen from above (north up, east right) with the obstacles drawn and the formation marked at
+  each stage deadline (Fig. 4 / Fig. 6); the altitude against time; and the formation at each
+  deadline relative to the leader, against the plan's slots;
 * ``errors.png``: the tracking error of every uav against time, one panel per group, with the
   stage starts and deadlines marked (Fig. 5 / Fig. 7).
 
@@ -71,22 +72,6 @@ def _draw_obstacles_top(ax: Axes, obstacles: Sequence[Mapping[str, Any]]) -> Non
                                 lw=0.6, ls="--", zorder=1))
 
 
-def _draw_obstacles_side(ax: Axes, obstacles: Sequence[Mapping[str, Any]], alt_floor: float) -> None:
-    for ob in obstacles:
-        c = ob["center_ned_m"]
-        r = float(ob["radius_m"])
-        if ob["type"] == "sphere":
-            ax.add_patch(Circle((c[0], -c[2]), r, facecolor="0.75", edgecolor="0.35", lw=0.8, zorder=1))
-            continue
-        top = ob.get("top_down_m")
-        bottom = ob.get("bottom_down_m")
-        top_alt = np.inf if top is None else -float(top)
-        bottom_alt = alt_floor if bottom is None else -float(bottom)
-        height = (top_alt if np.isfinite(top_alt) else 1e7) - bottom_alt
-        ax.add_patch(Rectangle((c[0] - r, bottom_alt), 2 * r, height, facecolor="0.75",
-                               edgecolor="0.35", lw=0.8, zorder=1))
-
-
 def _limits(values: NDArray[np.float64], obstacles_lo: list[float], obstacles_hi: list[float],
             pad_frac: float = 0.05) -> tuple[float, float]:
     finite = values[np.isfinite(values)]
@@ -109,6 +94,7 @@ def plot_trajectories(grid: FlightGrid, plan: Mapping[str, Any], path: str | os.
     north = pos[idx, :, 0]
     east = pos[idx, :, 1]
     alt = -pos[idx, :, 2]
+    t_plot = grid.t_s[idx]
 
     # Only obstacles near the flight are worth widening the axes for.
     near = [ob for ob in obstacles if _near_flight(ob, pos)]
@@ -128,7 +114,7 @@ def plot_trajectories(grid: FlightGrid, plan: Mapping[str, Any], path: str | os.
     fig = _new_figure(14.0, 8.0)
     outer = fig.add_gridspec(1, 2, width_ratios=[1.0, 1.7])
     top_ax = fig.add_subplot(outer[0])
-    right = outer[1].subgridspec(2, max(len(snapshots), 1), height_ratios=[1.0, 1.15])
+    right = outer[1].subgridspec(2, max(len(snapshots), 1), height_ratios=[0.55, 1.45])
     side_ax = fig.add_subplot(right[0, :])
     snap_axes = [fig.add_subplot(right[1, j]) for j in range(len(snapshots))]
     for j in range(1, len(snap_axes)):
@@ -139,14 +125,13 @@ def plot_trajectories(grid: FlightGrid, plan: Mapping[str, Any], path: str | os.
         ax.set_facecolor("white")
         ax.grid(True, lw=0.4, color="0.88")
     _draw_obstacles_top(top_ax, near)
-    _draw_obstacles_side(side_ax, near, a_lim[0] - 1e6)
     for i in range(grid.uavs):
         colour = _group_colour(int(grid.group[i]), groups)
         leader = grid.group[i] == 0
         lw = 1.6 if leader else 0.7
         top_ax.plot(east[:, i], north[:, i], color=colour, lw=lw, alpha=1.0 if leader else 0.8,
                     zorder=3 if leader else 2)
-        side_ax.plot(north[:, i], alt[:, i], color=colour, lw=lw, alpha=1.0 if leader else 0.8,
+        side_ax.plot(t_plot, alt[:, i], color=colour, lw=lw, alpha=1.0 if leader else 0.8,
                      zorder=3 if leader else 2)
     # The formation at the start and at every stage deadline.
     colours = [_group_colour(int(g), groups) for g in grid.group]
@@ -155,8 +140,6 @@ def plot_trajectories(grid: FlightGrid, plan: Mapping[str, Any], path: str | os.
         p = grid.pos_ned_m[k]
         top_ax.scatter(p[ok, 1], p[ok, 0], s=9, c=[colours[i] for i in np.flatnonzero(ok)],
                        edgecolors="white", linewidths=0.3, zorder=4)
-        side_ax.scatter(p[ok, 0], -p[ok, 2], s=9, c=[colours[i] for i in np.flatnonzero(ok)],
-                        edgecolors="white", linewidths=0.3, zorder=4)
     for s_index, k in enumerate(stage_deadline_ticks(grid, plan)):
         if k is None:
             continue
@@ -178,20 +161,22 @@ def plot_trajectories(grid: FlightGrid, plan: Mapping[str, Any], path: str | os.
         top_ax.set_ylim(*n_lim)
     top_ax.set_xlabel("east [m]")
     top_ax.set_ylabel("north [m]")
-    top_ax.set_title("top view")
-    side_ax.set_xlim(*n_lim)
+    top_ax.set_title("top view (dots: the formation at the start and at each stage deadline)",
+                     fontsize=10)
+    side_ax.set_xlim(float(grid.t_s[0]), float(grid.t_s[-1]))
     side_ax.set_ylim(*a_lim)
-    side_ax.set_xlabel("north [m]")
-    side_ax.set_ylabel("altitude above the origin [m]")
-    side_ax.set_title("side view (dots: the formation at the start and at each stage deadline)",
-                      fontsize=10)
+    for st in plan["stages"]:
+        side_ax.axvline(float(st["t_deadline"]), color="tab:red", lw=0.7, ls="--", zorder=1)
+    side_ax.set_xlabel("mission time [s]")
+    side_ax.set_ylabel("altitude [m]")
+    side_ax.set_title("altitude above the origin (dashed: stage deadlines)", fontsize=10)
 
     handles = [Line2D([], [], color=_LEADER_COLOUR, lw=1.6, label="swarm leader")]
     handles += [Line2D([], [], color=_group_colour(g, groups), lw=1.2, label=f"group {g}")
                 for g in range(1, min(groups, 12) + 1)]
     if near:
         handles.append(Rectangle((0, 0), 1, 1, facecolor="0.75", edgecolor="0.35", label="obstacle"))
-    side_ax.legend(handles=handles, loc="best", fontsize=8, ncol=2, framealpha=0.9)
+    top_ax.legend(handles=handles, loc="best", fontsize=8, ncol=2, framealpha=0.9)
     _draw_snapshots(snap_axes, snapshots, grid, plan, colours)
     fig.suptitle(f"{plan.get('mission') or 'flight'}: trajectories of {grid.uavs} uavs "
                  f"({groups} groups), {grid.t_s[0]:.0f}-{grid.t_s[-1]:.0f} s")
