@@ -10,6 +10,7 @@ from .autopilot import Autopilot, AutopilotConfig
 from .clock import SimClock
 from .codec import BadInputCounters, LinkEncoder, PeerParser
 from .dynamics import Disturbance, PointMassModel, VehicleLimits, saturate_norm
+from .engine import FleetEngine
 from .errors import SimConfigError, SimError
 from .faults import DelayLink, FaultChain, FunctionLink, Link, LossyLink, SilenceLink
 from .fleet import Endpoint, FleetStats, SimFleet, SimFleetThread, VehicleStatus
@@ -33,6 +34,7 @@ __all__ = [
     "Endpoint",
     "FaultChain",
     "Flavour",
+    "FleetEngine",
     "FleetState",
     "FleetStats",
     "FunctionLink",

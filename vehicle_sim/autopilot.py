@@ -12,6 +12,7 @@ autopilot only writes its setpoints there.
 
 from __future__ import annotations
 
+import logging
 import math
 import struct
 from collections.abc import Callable, Hashable
@@ -35,6 +36,8 @@ from .streams import (
 )
 
 __all__ = ["Autopilot", "AutopilotConfig"]
+
+_log = logging.getLogger(__name__)
 
 _ACCEPTED = mav.MAV_RESULT_ACCEPTED
 _FAILED = mav.MAV_RESULT_FAILED
@@ -127,6 +130,7 @@ class Autopilot:
         self.unix_at_boot_s = unix_at_boot_s
         self.px4 = flavour.mav_autopilot == mav.MAV_AUTOPILOT_PX4
         self.counters = BadInputCounters()
+        self.internal_errors = 0
         self.encoder = LinkEncoder(sysid, self.compid)
         self._mav = self.encoder.mav
         self._parsers: dict[Hashable, PeerParser] = {}
@@ -171,6 +175,7 @@ class Autopilot:
             "MISSION_SET_CURRENT": self._on_mission_set_current,
             "REQUEST_DATA_STREAM": self._on_request_data_stream,
             "TIMESYNC": self._on_timesync,
+            "PING": self._on_ping,
             "AUTOPILOT_VERSION_REQUEST": self._on_version_request,
         }
 
@@ -216,6 +221,11 @@ class Autopilot:
             except (ValueError, OverflowError, struct.error):
                 # a well-formed frame with absurd values (NaN ids, huge ints): ignore it
                 self.counters.malformed += 1
+            except Exception:
+                # a simulator bug must not take the vehicle down: log it, keep flying
+                self.internal_errors += 1
+                if self.internal_errors == 1:
+                    _log.exception("vehicle %d: error handling %s", self.index, msg.get_type())
         return bytes(out)
 
     # ---- periodic work ---------------------------------------------------------------------
@@ -407,9 +417,9 @@ class Autopilot:
         result = _UNSUPPORTED
         if command == mav.MAV_CMD_COMPONENT_ARM_DISARM:
             if p[0] == 1:
-                result, text = self._arm(now_s, force=int(p[1]) == _FORCE_ARM)
+                result, text = self._arm(now_s, force=_int(p[1]) == _FORCE_ARM)
             elif p[0] == 0:
-                result, text = self._disarm(now_s, force=int(p[1]) == _FORCE_DISARM)
+                result, text = self._disarm(now_s, force=_int(p[1]) == _FORCE_DISARM)
             else:
                 result = _FAILED
         elif command == mav.MAV_CMD_DO_SET_MODE:
@@ -421,19 +431,19 @@ class Autopilot:
         elif command == mav.MAV_CMD_NAV_RETURN_TO_LAUNCH:
             result, text = self._set_mode(self.flavour.mode(self.flavour.rtl_mode).custom_mode, now_s)
         elif command == mav.MAV_CMD_SET_MESSAGE_INTERVAL:
-            mid, iv = int(p[0]), p[1]
-            if mid not in STREAMABLE:
+            mid, iv = _int(p[0]), p[1]
+            if mid not in STREAMABLE or not math.isfinite(iv):
                 result = _FAILED
             else:
                 self.schedule.set_interval(mid, None if iv == 0 else (-1.0 if iv < 0 else iv / 1e6), now_s)
                 result = _ACCEPTED
                 self._wake(now_s)
         elif command == mav.MAV_CMD_GET_MESSAGE_INTERVAL:
-            mid = int(p[0])
+            mid = _int(p[0])
             result = _ACCEPTED
             after += self.encoder.encode(self._mav.message_interval_encode(mid, self.schedule.interval_us(mid)))
         elif command == mav.MAV_CMD_REQUEST_MESSAGE:
-            b = self._one_message(int(p[0]), now_s)
+            b = self._one_message(_int(p[0]), now_s)
             result = _FAILED if b is None else _ACCEPTED
             after += b or b""
         elif command == mav.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
@@ -444,7 +454,7 @@ class Autopilot:
             result = _FAILED if b is None else _ACCEPTED
             after += b or b""
         elif command == mav.MAV_CMD_DO_CHANGE_SPEED:
-            if p[1] > 0:
+            if math.isfinite(p[1]) and p[1] > 0:
                 self.state.vmax_xy[self.index] = min(float(p[1]), self.state.limits.max_speed_mps)
             result = _ACCEPTED
         if text:
@@ -705,6 +715,12 @@ class Autopilot:
             return b""  # a reply to our own request (we never send one)
         return self.encoder.encode(self._mav.timesync_encode(round(now_s * 1e9), m.ts1))
 
+    def _on_ping(self, m: Any, now_s: float) -> bytes:
+        if m.target_system != 0:
+            return b""  # a reply to someone's ping
+        return self.encoder.encode(self._mav.ping_encode(m.time_usec, m.seq, m.get_srcSystem(),
+                                                         m.get_srcComponent()))
+
     def _on_version_request(self, m: Any, now_s: float) -> bytes:
         return self._autopilot_version()
 
@@ -718,8 +734,6 @@ class Autopilot:
     def _one_message(self, msgid: int, now_s: float) -> bytes | None:
         if msgid == mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
             return self._autopilot_version()
-        if msgid == mav.MAVLINK_MSG_ID_PROTOCOL_VERSION:
-            return None
         if msgid not in STREAMABLE:
             return None
         return self._telemetry(msgid, now_s, self.state.snapshot(now_s)) or None
@@ -836,6 +850,11 @@ def _name(param_id: Any) -> str:
     if isinstance(param_id, bytes):
         param_id = param_id.decode("ascii", "replace")
     return str(param_id).rstrip("\0")
+
+
+def _int(v: float) -> int:
+    """A command parameter as an int; NaN (MAVSDK's 'unused') is 0."""
+    return int(v) if math.isfinite(v) else 0
 
 
 def _i16(v: float) -> int:

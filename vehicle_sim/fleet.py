@@ -30,6 +30,7 @@ from .autopilot import Autopilot, AutopilotConfig
 from .clock import SimClock
 from .codec import BadInputCounters
 from .dynamics import Disturbance, VehicleLimits
+from .engine import FleetEngine
 from .errors import SimConfigError
 from .faults import DelayLink, FaultChain, FunctionLink
 from .homes import DEFAULT_HOME, grid_homes
@@ -187,7 +188,8 @@ class SimFleet:
                                      on_pending=self._pending_delays.add) for i in range(count)]
         self.set_loss(loss)
         self.set_latency(latency_s)
-        self._t = 0.0
+        self.engine = FleetEngine(self.state, self.autopilots, self.dt_s)
+        self.engine.after_step = self._after_step
         self._task: asyncio.Task[None] | None = None
         self._loop: asyncio.AbstractEventLoop | None = None
         self._stopping = False
@@ -254,27 +256,23 @@ class SimFleet:
 
     async def _run(self) -> None:
         loop = asyncio.get_running_loop()
-        dt = self.dt_s
+        eng = self.engine
+        dt = eng.dt_s
         tick_wall = max(self.clock.wall_delay(dt), 0.002)
         max_lag_sim = max(0.25 * self.clock.speedup, 5 * dt)
         next_wall = loop.time()
         next_status = loop.time() + (self.status_interval_s or 0.0)
-        self._service(self._t)
+        eng.service(self._broadcast)
         while not self._stopping:
             target = self.clock.now()
-            if target - self._t > max_lag_sim:
+            if target - eng.t_s > max_lag_sim:
                 # cannot keep up: do not simulate the lost time (a lockstep SITL slows down)
-                self._behind_s += target - self._t - max_lag_sim
-                self.clock.rebase(self._t + max_lag_sim)
-                target = self._t + max_lag_sim
-            while self._t + dt <= target + 1e-9:
-                self.state.step(dt)
-                self._t += dt
-                self._service(self._t)
-                if self._pending_delays:
-                    self._poll_delays(self._t)
+                self._behind_s += target - eng.t_s - max_lag_sim
+                self.clock.rebase(eng.t_s + max_lag_sim)
+                target = eng.t_s + max_lag_sim
+            eng.advance(target, self._broadcast)
             if self._pending_delays:
-                self._poll_delays(self._t)
+                self._poll_delays(eng.t_s)
             now = loop.time()
             if self.status_interval_s and now >= next_status:
                 next_status = now + self.status_interval_s
@@ -286,15 +284,9 @@ class SimFleet:
                 delay = 0
             await asyncio.sleep(delay)
 
-    def _service(self, t: float) -> None:
-        wake = self.state.wake_s
-        if wake.min() > t + 1e-9:
-            return
-        aps = self.autopilots
-        for i in np.flatnonzero(wake <= t + 1e-9).tolist():
-            out = aps[i].step(t)
-            if out:
-                self._broadcast(i, out, t)
+    def _after_step(self, t: float) -> None:
+        if self._pending_delays:
+            self._poll_delays(t)
 
     def _poll_delays(self, t: float) -> None:
         for link in list(self._pending_delays):
@@ -323,7 +315,7 @@ class SimFleet:
             except OSError:
                 continue  # e.g. ICMP port unreachable of an earlier send: not fatal
             self._dgrams_in += 1
-            up.send(data, addr, self._t)
+            up.send(data, addr, self.engine.t_s)
 
     def _make_deliver(self, i: int) -> Any:
         def deliver(data: bytes, addr: Hashable, now_s: float) -> None:
@@ -349,7 +341,7 @@ class SimFleet:
     @property
     def sim_time_s(self) -> float:
         """Simulated seconds since boot."""
-        return self._t
+        return self.engine.t_s
 
     def truth(self) -> dict[str, np.ndarray]:
         """True state (copies): ``pos_ned_m``, ``vel_ned_mps``, ``accel_ned_mps2`` (N, 3) in each
@@ -357,13 +349,13 @@ class SimFleet:
         m = self.state.model
         return {"pos_ned_m": m.pos_ned_m.copy(), "vel_ned_mps": m.vel_ned_mps.copy(),
                 "accel_ned_mps2": m.accel_ned_mps2.copy(), "home_lla": self.state.home_lla.copy(),
-                "armed": self.state.armed.copy(), "sim_time_s": np.array(self._t)}
+                "armed": self.state.armed.copy(), "sim_time_s": np.array(self.engine.t_s)}
 
     def vehicle(self, i: int) -> VehicleStatus:
         """Status of vehicle ``i``."""
         ap = self.autopilots[i]
         return VehicleStatus(i, ap.sysid, ap.mode.name, ap.mode.custom_mode, ap.armed, ap.ekf_ready,
-                             ap.booted, self.downlinks[i].silence.is_silent(self._t))
+                             ap.booted, self.downlinks[i].silence.is_silent(self.engine.t_s))
 
     @property
     def stats(self) -> FleetStats:
@@ -374,7 +366,7 @@ class SimFleet:
             total.add(c)
         drops = sum(c.dropped for c in self.uplinks) + sum(c.dropped for c in self.downlinks)
         return FleetStats(total, list(per), self._dgrams_in, self._dgrams_out, self._send_errors,
-                          drops, self._behind_s, self._t)
+                          drops, self._behind_s, self.engine.t_s)
 
     # ---- faults -------------------------------------------------------------------------------
 
@@ -407,7 +399,7 @@ class SimFleet:
                 duration_s: float = math.inf) -> None:
         """Make ``vehicles`` go silent (neither send nor hear) from sim time ``at_s`` (default now)
         for ``duration_s`` sim seconds (default: until :meth:`resume`)."""
-        start = self._t if at_s is None else at_s
+        start = self.engine.t_s if at_s is None else at_s
         for i in self._select(vehicles):
             for chain in (self.uplinks[i], self.downlinks[i]):
                 chain.silence.windows.append((start, start + duration_s))
@@ -423,10 +415,10 @@ class SimFleet:
         """Wait (asynchronously) until the sim time reaches ``sim_s``."""
         loop = asyncio.get_running_loop()
         deadline = loop.time() + timeout_s
-        while self._t < sim_s:
+        while self.engine.t_s < sim_s:
             if loop.time() > deadline:
-                raise TimeoutError(f"sim time {self._t:.2f} s did not reach {sim_s:.2f} s in {timeout_s} s")
-            await asyncio.sleep(min(0.005, max(0.001, self.clock.wall_delay(sim_s - self._t))))
+                raise TimeoutError(f"sim time {self.engine.t_s:.2f} s did not reach {sim_s:.2f} s in {timeout_s} s")
+            await asyncio.sleep(min(0.005, max(0.001, self.clock.wall_delay(sim_s - self.engine.t_s))))
 
 
 class SimFleetThread:

@@ -15,6 +15,7 @@ ALT_HOLD, POSCTL...) have no pilot here, so they behave like centred sticks: hol
 from __future__ import annotations
 
 import enum
+import math
 from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
@@ -98,9 +99,10 @@ class Flavour:
 
     def custom_mode_from_command(self, param2: float, param3: float) -> int:
         """``custom_mode`` of MAV_CMD_DO_SET_MODE (param2 = mode or PX4 main mode, param3 = sub)."""
+        main = int(param2) if math.isfinite(param2) else -1
         if self.mav_autopilot == mav.MAV_AUTOPILOT_PX4:
-            return _px4(int(param2), int(param3))
-        return int(param2)
+            return _px4(main, int(param3) if math.isfinite(param3) else 0) if main >= 0 else -1
+        return main
 
     def base_mode(self, mode: ModeSpec, armed: bool) -> int:
         """HEARTBEAT ``base_mode`` as the real autopilot computes it."""
