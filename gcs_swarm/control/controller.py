@@ -250,14 +250,25 @@ class SwarmController:
                                  None if live is None else ~live)
         u_form += u_lead
         # 3. safety
-        u_safe, _ = pair_repulsion(p_all, v_all, safety_radius_m=m.safety_radius_m,
-                                   sensing_radius_m=m.sensing_radius_m, scale_mps2=self._rep, alive=live)
+        u_safe, d_min = pair_repulsion(p_all, v_all, safety_radius_m=m.safety_radius_m,
+                                       sensing_radius_m=m.sensing_radius_m, scale_mps2=self._rep, alive=live)
+        have_safety = d_min < m.sensing_radius_m
         if m.obstacles.count:
-            clear, normal = m.obstacles.surfaces(p_all)
-            u_safe += obstacle_repulsion(clear, normal, v_all, safety_distance_m=m.obstacles.safety_distance_m,
-                                         band_m=m.obstacle_band_m, scale_mps2=self._rep)
+            reach = m.obstacles.safety_distance_m + m.obstacle_band_m
+            near = m.obstacles.lower_bound_m(p_all) < reach
+            if near.any():
+                clear, normal = m.obstacles.surfaces(p_all[near])
+                u_safe[near] += obstacle_repulsion(clear, normal, v_all[near],
+                                                   safety_distance_m=m.obstacles.safety_distance_m,
+                                                   band_m=m.obstacle_band_m, scale_mps2=self._rep)
+                have_safety = True
         # 4. limits, safety first
-        acc, sat = saturate_with_priority(u_safe, u_form, self._amax)
+        if have_safety:
+            acc, sat = saturate_with_priority(u_safe, u_form, self._amax)
+        else:  # plain direction-preserving saturation (the common case, kept cheap)
+            norm = np.sqrt(np.einsum("ij,ij->i", u_form, u_form))
+            sat = norm > self._amax
+            acc = u_form * np.minimum(1.0, self._amax / np.maximum(norm, 1e-300))[:, None]
         target = x[0] + self._slots
         target[0] = ref_p
         d = p_all - target

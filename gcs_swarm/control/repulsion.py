@@ -127,27 +127,34 @@ def saturate_with_priority(
 ) -> tuple[FloatArray, NDArray[np.bool_]]:
     """Combine the safety and formation commands within ``limit_mps2``, safety served first.
 
-    The safety command is cut to the limit keeping its direction; then the largest fraction
-    ``beta in [0, 1]`` of the formation command that keeps ``||s + beta f|| <= limit`` is added
-    (so the formation command keeps its direction too). With no safety term this is plain
-    direction-preserving saturation.
+    1. The safety command ``s`` is cut to the limit, keeping its direction.
+    2. The part of the formation command ``f`` that opposes ``s`` is removed (the formation may
+       not undo a safety push), leaving ``f'``.
+    3. The largest fraction ``beta in [0, 1]`` of ``f'`` with ``||s + beta f'|| <= limit`` is added.
+
+    With no safety term this is plain direction-preserving saturation of ``f``; with one, the
+    output's component along ``s`` is never below ``min(||s||, limit)``.
 
     Returns
     -------
     accel : ndarray, shape (N, 3)
     saturated : ndarray of bool, shape (N,)
-        True where the sum had to be cut.
+        True where the sum had to be cut (or the formation command was overridden).
     """
-    s2 = np.einsum("ij,ij->i", safety_mps2, safety_mps2)
+    s_norm = np.sqrt(np.einsum("ij,ij->i", safety_mps2, safety_mps2))
+    tiny = s_norm <= 1e-12  # no safety term (or one lost in rounding)
+    s_unit = np.where(tiny[:, None], 0.0, safety_mps2 / np.where(tiny, 1.0, s_norm)[:, None])
+    s_norm = np.where(tiny, 0.0, np.minimum(s_norm, limit_mps2))
+    s = s_unit * s_norm[:, None]
+    s2 = s_norm * s_norm
+    opp = np.minimum(np.einsum("ij,ij->i", formation_mps2, s_unit), 0.0)
+    f = formation_mps2 - opp[:, None] * s_unit
+    f2 = np.einsum("ij,ij->i", f, f)
+    sf = np.einsum("ij,ij->i", s, f)
     lim2 = limit_mps2 * limit_mps2
-    s = safety_mps2 * np.minimum(1.0, limit_mps2 / np.sqrt(np.maximum(s2, 1e-300)))[:, None]
-    s2 = np.minimum(s2, lim2)
-    f2 = np.einsum("ij,ij->i", formation_mps2, formation_mps2)
-    sf = np.einsum("ij,ij->i", s, formation_mps2)
-    total2 = s2 + 2.0 * sf + f2
-    over = total2 > lim2 * (1.0 + 1e-12)
+    over = s2 + 2.0 * sf + f2 > lim2 * (1.0 + 1e-12)
     # largest beta with ||s + beta f||^2 = lim^2 (|s| <= lim, so the root is real and >= 0)
     disc = np.maximum(sf * sf - f2 * (s2 - lim2), 0.0)
     beta = np.where(over, (np.sqrt(disc) - sf) / np.maximum(f2, 1e-300), 1.0)
     beta = np.clip(beta, 0.0, 1.0)
-    return s + formation_mps2 * beta[:, None], over
+    return s + f * beta[:, None], over | (opp < 0.0)

@@ -140,7 +140,8 @@ class FanBijection:
             raise ValueError("FanBijection: two co-leader slots lie on the same ray from the leader")
         fan = g >= 3 and gaps_v.max() < np.pi - 1e-9
         if fan:
-            ang_w = np.mod(np.arctan2(w[order, 1], w[order, 0]) - math.atan2(w[order[0], 1], w[order[0], 0]), 2 * np.pi)
+            raw = np.arctan2(w[order, 1], w[order, 0])
+            ang_w = np.mod(raw - raw[0], 2 * np.pi)
             gaps_w = np.diff(np.concatenate((ang_w, [2 * np.pi])))
             if np.any(np.diff(ang_w) <= 0) or gaps_w.max() >= np.pi - 1e-9:
                 raise ValueError(
@@ -188,8 +189,9 @@ class FanBijection:
         if self.triangles == 1:
             return np.zeros(p.shape[0], dtype=np.int64)
         starts = np.einsum("kij,kj->ki", self.to_real, np.stack((np.cos(self.start_angle), np.sin(self.start_angle)), 1))
-        a0 = math.atan2(starts[0, 1], starts[0, 0])
-        st = np.mod(np.arctan2(starts[:, 1], starts[:, 0]) - a0, 2 * np.pi)
+        raw = np.arctan2(starts[:, 1], starts[:, 0])
+        a0 = raw[0]
+        st = np.mod(raw - a0, 2 * np.pi)
         ang = np.mod(np.arctan2(p[:, 1], p[:, 0]) - a0, 2 * np.pi)
         k = np.searchsorted(st, ang, side="right") - 1
         return np.mod(k, self.triangles).astype(np.int64)

@@ -38,6 +38,11 @@ class ObstacleSet:
     cylinder_top_down_m: FloatArray = field(default_factory=lambda: np.zeros(0))
     safety_distance_m: float = 0.0
 
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "_ne_center", np.concatenate(
+            (self.sphere_center_ned_m[:, :2], self.cylinder_center_ne_m), axis=0).reshape(-1, 2))
+        object.__setattr__(self, "_all_radius", np.concatenate((self.sphere_radius_m, self.cylinder_radius_m)))
+
     @property
     def count(self) -> int:
         """Number of obstacles."""
@@ -87,6 +92,14 @@ class ObstacleSet:
         if not parts_c:
             return np.zeros((n, 0)), np.zeros((n, 0, 3))
         return np.concatenate(parts_c, axis=1), np.concatenate(parts_n, axis=1)
+
+    def lower_bound_m(self, pos_ned_m: FloatArray) -> FloatArray:
+        """(N,) a cheap lower bound of :meth:`clearance_m`: horizontal distance to the nearest
+        obstacle's axis or centre minus its radius [m] (inf if none). Used to skip far UAVs."""
+        if self._ne_center.shape[0] == 0:
+            return np.full(pos_ned_m.shape[0], np.inf)
+        d = pos_ned_m[:, None, :2] - self._ne_center[None, :, :]
+        return (np.sqrt(np.einsum("nmk,nmk->nm", d, d)) - self._all_radius[None, :]).min(axis=1)
 
     def clearance_m(self, pos_ned_m: ArrayLike) -> FloatArray:
         """(N,) distance from each position to the nearest obstacle surface [m] (inf if none)."""
