@@ -49,7 +49,7 @@ def _run_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
-def _add_simulate(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+def _add_simulate(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
         "simulate",
         help="fly a mission offline on the simulator's dynamics model and write its flight log",
@@ -77,7 +77,7 @@ def _run_plot(args: argparse.Namespace) -> int:
     return 0
 
 
-def _add_plot(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+def _add_plot(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
         "plot", help="draw a flight log's trajectories and tracking errors (PNG)",
         description="Read DIR/flight.csv and DIR/plan.json; write DIR/trajectories.png (top and "
@@ -90,7 +90,7 @@ def _add_plot(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[t
 # -- the parser --------------------------------------------------------------------------------
 
 #: The subcommands, in the order ``--help`` lists them. Add one by writing ``_add_NAME``.
-SUBCOMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [  # type: ignore[type-arg]
+SUBCOMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [
     _add_simulate,
     _add_plot,
 ]

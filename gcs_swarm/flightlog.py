@@ -455,7 +455,8 @@ def _check_obstacle(ob: object, path: Path, where: str) -> None:
     _require(ok, f"must be a list of {need if isinstance(need, int) else '2 or 3'} numbers, got {c!r}",
              path, f"{where}.center_ned_m")
     r = ob.get("radius_m")
-    _require(_is_number(r) and r >= 0, f"must be a number >= 0, got {r!r}", path, f"{where}.radius_m")
+    _require(_is_number(r) and float(r) >= 0, f"must be a number >= 0, got {r!r}", path,  # type: ignore[arg-type]
+             f"{where}.radius_m")
     for key in ("top_down_m", "bottom_down_m"):
         if ob.get(key) is not None:
             _require(_is_number(ob[key]), f"must be a number or null, got {ob[key]!r}", path, f"{where}.{key}")

@@ -82,7 +82,7 @@ def simulate(
     from .mission import load_mission
 
     if isinstance(mission, str | os.PathLike):
-        mission = load_mission(mission)
+        mission = load_mission(Path(mission))
     rate = float(mission.control_rate_hz if rate_hz is None else rate_hz)
     if not (math.isfinite(rate) and rate > 0):
         raise ValueError(f"simulate: rate_hz must be a positive number, got {rate_hz!r}")

@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from matplotlib.artist import Artist
 from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
@@ -140,9 +141,10 @@ def plot_trajectories(grid: FlightGrid, plan: Mapping[str, Any], path: str | os.
         p = grid.pos_ned_m[k]
         top_ax.scatter(p[ok, 1], p[ok, 0], s=9, c=[colours[i] for i in np.flatnonzero(ok)],
                        edgecolors="white", linewidths=0.3, zorder=4)
-    for s_index, k in enumerate(stage_deadline_ticks(grid, plan)):
-        if k is None:
+    for s_index, k_or_none in enumerate(stage_ticks):
+        if k_or_none is None:
             continue
+        k = k_or_none
         leader_ne = grid.pos_ned_m[k, 0]
         if np.all(np.isfinite(leader_ne)):
             top_ax.annotate(plan["stages"][s_index]["name"], (leader_ne[1], leader_ne[0]),
@@ -171,7 +173,7 @@ def plot_trajectories(grid: FlightGrid, plan: Mapping[str, Any], path: str | os.
     side_ax.set_ylabel("altitude [m]")
     side_ax.set_title("altitude above the origin (dashed: stage deadlines)", fontsize=10)
 
-    handles = [Line2D([], [], color=_LEADER_COLOUR, lw=1.6, label="swarm leader")]
+    handles: list[Artist] = [Line2D([], [], color=_LEADER_COLOUR, lw=1.6, label="swarm leader")]
     handles += [Line2D([], [], color=_group_colour(g, groups), lw=1.2, label=f"group {g}")
                 for g in range(1, min(groups, 12) + 1)]
     if near:
@@ -196,7 +198,7 @@ def _draw_snapshots(axes: Sequence[Axes], snapshots: Sequence[tuple[int, int]], 
             ax.scatter(targets[:, 1], targets[:, 0], s=34, facecolors="none", edgecolors="0.55",
                        linewidths=0.7, zorder=2)
         members = np.flatnonzero(ok)
-        ax.scatter(rel[ok, 1], rel[ok, 0], s=10, c=[colours[i] for i in members], zorder=3)
+        ax.scatter(rel[ok, 1], rel[ok, 0], s=10, c=[colours[int(i)] for i in members], zorder=3)
         ax.set_title(f"{st['name']}\nt = {grid.t_s[k]:.1f} s", fontsize=8)
         ax.set_aspect("equal", adjustable="box")
         ax.tick_params(labelsize=7)
