@@ -18,6 +18,8 @@ __all__ = [
     "LinkError",
     "MissionError",
     "ModeError",
+    "MqttBridgeError",
+    "MqttConfigError",
 ]
 
 
@@ -125,3 +127,24 @@ class CommandError(GcsSwarmError, RuntimeError):
         self.vehicle = vehicle
         self.command = command
         self.result = result
+
+
+class MqttConfigError(GcsSwarmError, ValueError):
+    """An MQTT bridge setting (``--mqtt`` URL, prefix, rate, TLS file) is malformed.
+
+    Attributes
+    ----------
+    field : str
+        The setting (``url``, ``telemetry_rate_hz``, ``ca_file``, ...).
+    value : object
+        The offending value (passwords are never included).
+    """
+
+    def __init__(self, message: str, *, field: str, value: object = None) -> None:
+        super().__init__(f"MQTT {field}: {message}")
+        self.field = field
+        self.value = value
+
+
+class MqttBridgeError(GcsSwarmError, ConnectionError):
+    """The MQTT bridge could not reach its broker in time (the message names the last error)."""
