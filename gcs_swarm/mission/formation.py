@@ -39,6 +39,7 @@ import math
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import linear_sum_assignment
+from scipy.spatial import cKDTree
 
 from ..swarm import Role, SwarmLayout
 
@@ -53,6 +54,9 @@ __all__ = [
 ]
 
 FloatArray = NDArray[np.float64]
+
+#: Largest swarm whose launch grid uses the exact (O(N^3)) assignment.
+ASSIGN_MAX = 2000
 
 #: Eq. 49: the group pattern (columns are points, last column the co-leader itself).
 PAPER_EQ49 = np.array([[-2, -1, -1, 1, 1, 2, 0], [0, -1, 1, -1, 1, 0, 0]], dtype=np.float64)
@@ -235,7 +239,9 @@ def launch_grid(slots_ne_m: FloatArray, pitch_m: float) -> FloatArray:
     nearest the centre, each given to the uav whose first-stage slot (``slots_ne_m``, relative
     to the leader) it is matched to by the minimum-sum-of-squared-distances assignment
     (``scipy.optimize.linear_sum_assignment``). From such a start the synchronous straight paths
-    to the slots do not cross (Turpin et al., CAPT), so forming needs no luck.
+    to the slots do not cross (Turpin et al., CAPT), so forming needs no luck. Above
+    ``ASSIGN_MAX`` UAVs (the assignment is O(N^3)) the fleet launches in the first formation
+    shrunk about the leader to the launch pitch instead (no crossing either: a uniform scaling).
     """
     n = slots_ne_m.shape[0]
     if n == 1:
@@ -246,9 +252,15 @@ def launch_grid(slots_ne_m: FloatArray, pitch_m: float) -> FloatArray:
     d2 = (cells**2).sum(axis=1)
     order = np.lexsort((np.arctan2(cells[:, 1], cells[:, 0]), d2))
     cells = cells[order[1 : n]]  # skip the centre: the leader's
+    out = np.zeros((n, 2))
+    if n > ASSIGN_MAX:
+        # the O(N^3) assignment does not scale: launch in the first formation shrunk about the
+        # leader to the launch pitch; the synchronous paths are then a uniform scaling, which
+        # never brings two UAVs closer than the pitch
+        d, _ = cKDTree(slots_ne_m).query(slots_ne_m, k=2)
+        return slots_ne_m * min(1.0, pitch_m / float(d[:, 1].min()))
     cost = ((slots_ne_m[1:, None, :] - cells[None, :, :]) ** 2).sum(axis=2)
     rows, cols = linear_sum_assignment(cost)
-    out = np.zeros((n, 2))
     out[1 + rows] = cells[cols]
     return out
 
