@@ -20,7 +20,6 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-import pymap3d
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from .codec import BadInputCounters, LinkEncoder, PeerParser
@@ -553,11 +552,9 @@ class Autopilot:
             vel = rot @ vel
             acc = rot @ acc
         elif frame in (mav.MAV_FRAME_GLOBAL_INT, mav.MAV_FRAME_GLOBAL):
-            h = st.home_lla[i]
-            pos = np.array(pymap3d.geodetic2ned(pos_n[0], pos_n[1], pos_n[2], h[0], h[1], h[2]))
+            pos = st.lla_to_ned(i, pos_n[0], pos_n[1], pos_n[2])
         elif frame in (mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, mav.MAV_FRAME_GLOBAL_RELATIVE_ALT):
-            h = st.home_lla[i]
-            pos = np.array(pymap3d.geodetic2ned(pos_n[0], pos_n[1], pos_n[2] + h[2], h[0], h[1], h[2]))
+            pos = st.lla_to_ned(i, pos_n[0], pos_n[1], pos_n[2] + st.home_lla[i, 2])
         else:
             return  # unsupported frame: ignored, as the real ones do
         if self.px4:

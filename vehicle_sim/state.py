@@ -12,7 +12,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import pymap3d
 from numpy.typing import ArrayLike, NDArray
 
 from .dynamics import Disturbance, PointMassModel, VehicleLimits
@@ -111,6 +110,14 @@ class FleetState:
         self.vmax_down = np.full(n, 1.5)
         self.yaw_rad = np.zeros(n)
         self.wake_s = np.zeros(n)  # sim time at which each autopilot wants its step()
+        # WGS-84 meridian and prime-vertical radii at each home: the local flat-earth conversion
+        # ArduPilot's Location class uses (exact to mm within a few km of home)
+        a, e2 = 6378137.0, 6.69437999014e-3
+        sl = np.sin(np.radians(h[:, 0]))
+        w = 1.0 - e2 * sl * sl
+        r_n = a / np.sqrt(w)
+        self._m_per_rad_lat = r_n * (1.0 - e2) / w + h[:, 2]
+        self._m_per_rad_lon = (r_n + h[:, 2]) * np.cos(np.radians(h[:, 0]))
         self._snap: Snapshot | None = None
 
     # ---- setpoints (called by the per-vehicle autopilot) ---------------------------------
@@ -186,6 +193,22 @@ class FleetState:
             self.yaw_rad[moving] = np.arctan2(m.vel_ned_mps[moving, 1], m.vel_ned_mps[moving, 0])
         self._snap = None
 
+    def ned_to_lla(self, pos_ned_m: ArrayLike, index: ArrayLike | None = None) -> tuple[np.ndarray, ...]:
+        """Local NED [m] of vehicles ``index`` (default all) -> lat [deg], lon [deg], alt [m AMSL]."""
+        sel = slice(None) if index is None else index
+        p = np.asarray(pos_ned_m, dtype=np.float64).reshape(-1, 3)
+        h = self.home_lla[sel].reshape(-1, 3)
+        lat = h[:, 0] + np.degrees(p[:, 0] / self._m_per_rad_lat[sel])
+        lon = h[:, 1] + np.degrees(p[:, 1] / self._m_per_rad_lon[sel])
+        return lat, lon, h[:, 2] - p[:, 2]
+
+    def lla_to_ned(self, i: int, lat_deg: float, lon_deg: float, alt_m: float) -> np.ndarray:
+        """lat [deg], lon [deg], alt [m AMSL] -> local NED [m] of vehicle ``i`` (inverse of ned_to_lla)."""
+        h = self.home_lla[i]
+        dlon = (lon_deg - h[1] + 180.0) % 360.0 - 180.0
+        return np.array([np.radians(lat_deg - h[0]) * self._m_per_rad_lat[i],
+                         np.radians(dlon) * self._m_per_rad_lon[i], h[2] - alt_m])
+
     # ---- telemetry ----------------------------------------------------------------------
 
     def snapshot(self, time_s: float) -> Snapshot:
@@ -200,8 +223,7 @@ class FleetState:
             pos = pos + self._rng.normal(0.0, self.pos_noise_m, pos.shape)
         if self.vel_noise_mps > 0:
             vel = vel + self._rng.normal(0.0, self.vel_noise_mps, vel.shape)
-        h = self.home_lla
-        lat, lon, alt = pymap3d.ned2geodetic(pos[:, 0], pos[:, 1], pos[:, 2], h[:, 0], h[:, 1], h[:, 2])
+        lat, lon, alt = self.ned_to_lla(pos)
         yaw = self.yaw_rad
         acc = m.accel_ned_mps2
         cy, sy = np.cos(yaw), np.sin(yaw)
