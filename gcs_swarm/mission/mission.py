@@ -261,12 +261,12 @@ def _resolve(spec: MissionSpec, path: str) -> Mission:
     # --- separations -----------------------------------------------------------------------------
     min_sep = math.inf
     min_where = (0, 0, 0)
-    for s in stages:
-        pairs_d, idx = cKDTree(s.slots_virtual_ned_m).query(s.slots_virtual_ned_m, k=2)
+    for stage in stages:
+        pairs_d, idx = cKDTree(stage.slots_virtual_ned_m).query(stage.slots_virtual_ned_m, k=2)
         j = int(np.argmin(pairs_d[:, 1]))
         if pairs_d[j, 1] < min_sep:
             min_sep = float(pairs_d[j, 1])
-            min_where = (s.index, j, int(idx[j, 1]))
+            min_where = (stage.index, j, int(idx[j, 1]))
     if layout.size > 1 and min_sep <= fl.safety_radius_m:
         k, i, j = min_where
         raise err(f"slots of uavs {i} and {j} are {min_sep:.2f} m apart, not more than safety_radius_m "

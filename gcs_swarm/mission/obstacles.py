@@ -37,6 +37,8 @@ class ObstacleSet:
     cylinder_radius_m: FloatArray = field(default_factory=lambda: np.zeros(0))
     cylinder_top_down_m: FloatArray = field(default_factory=lambda: np.zeros(0))
     safety_distance_m: float = 0.0
+    _ne_center: FloatArray = field(init=False, repr=False, compare=False)
+    _all_radius: FloatArray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "_ne_center", np.concatenate(

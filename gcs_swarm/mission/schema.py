@@ -48,7 +48,7 @@ class FleetSpec(_Strict):
     launch_spacing_m: Pos | None = Field(None, title="pitch of the launch grid [m]; default spacing_m")
     safety_radius_m: Pos = Field(title="no two UAVs closer than this [m]")
     sensing_radius_m: Pos | None = Field(None, title="pairs closer than this repel [m]; default mid-way to the closest slots")
-    limits: LimitsSpec = LimitsSpec()
+    limits: LimitsSpec = Field(default_factory=LimitsSpec)
 
 
 class TurnSpec(_Strict):
@@ -126,6 +126,6 @@ class MissionSpec(_Strict):
     duration_s: Pos | None = Field(None, title="mission end [s]; default the last deadline")
     fleet: FleetSpec
     route: RouteSpec
-    obstacles: ObstaclesSpec = ObstaclesSpec()
+    obstacles: ObstaclesSpec = Field(default_factory=ObstaclesSpec)
     stages: list[StageSpec] = Field(min_length=1)
-    control: ControlSpec = ControlSpec()
+    control: ControlSpec = Field(default_factory=ControlSpec)
