@@ -4,11 +4,13 @@ from .errors import (
     CommandError,
     ControllerError,
     DiscoveryError,
+    EndpointError,
     FlightLogError,
     GcsSwarmError,
     InfeasibleStageError,
     LinkError,
     MissionError,
+    ModeError,
 )
 from .flightlog import FlightRecorder, read_flight, read_plan, summarize
 from .swarm import ControlOutput, Role, SwarmLayout
@@ -20,12 +22,14 @@ __all__ = [
     "ControlOutput",
     "ControllerError",
     "DiscoveryError",
+    "EndpointError",
     "FlightLogError",
     "FlightRecorder",
     "GcsSwarmError",
     "InfeasibleStageError",
     "LinkError",
     "MissionError",
+    "ModeError",
     "Role",
     "SwarmLayout",
     "__version__",

@@ -133,8 +133,12 @@ async def test_commands_survive_a_lossy_link():
             await fleet.request_telemetry(rate_hz=10)
             await fleet.wait_ready(timeout_s=20)
             await fleet.for_each(lambda v: v.set_mode("GUIDED"))
-            await fleet.for_each(lambda v: v.arm(retry_s=0.3))
-            assert all(sim.vehicle(i).armed for i in range(2))
+
+            async def arm(v) -> None:
+                await v.arm(retry_s=0.3)
+                assert sim.vehicle(v.index).armed  # (before ArduCopter's auto-disarm on the ground)
+
+            await fleet.for_each(arm)
         assert sum(ln.lost_tx + ln.lost_rx for ln in links) > 10  # the wrapper really dropped traffic
 
 

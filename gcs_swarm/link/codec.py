@@ -95,7 +95,9 @@ class PeerCodec:
             seq = msg.get_seq()
             prev = last_seq.get(key)
             if prev is not None:
-                stats.lost += (seq - prev - 1) % 256
+                gap = (seq - prev - 1) % 256
+                if gap < 128:  # a larger "gap" is a duplicate or a reordered datagram
+                    stats.lost += gap
             last_seq[key] = seq
             out.append(msg)
         return out

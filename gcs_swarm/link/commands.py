@@ -108,7 +108,7 @@ class CommandTracker:
         p = tuple(float(x) for x in params) + (0.0,) * (7 - len(params))
         if len(p) != 7:
             raise ValueError(f"{command_name(command)}: at most 7 params, got {len(params)}")
-        pending = PendingCommand(next(self._tokens), command, command_name(command), p)  # type: ignore[arg-type]
+        pending = PendingCommand(next(self._tokens), command, command_name(command), p)
         if command in self._active:
             self._queued.setdefault(command, deque()).append(pending)
         else:

@@ -22,7 +22,7 @@ import asyncio
 import contextlib
 import math
 import time
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Awaitable, Callable, Iterable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -548,15 +548,17 @@ class FleetLink:
                 raise DiscoveryError(f"not ready after {timeout_s:g} s: {names}")
             await missing[0]._wait_change(min(left, 0.5))
 
-    async def for_each(self, action: Callable[[FleetVehicle], object]) -> None:
+    async def for_each(self, action: Callable[[FleetVehicle], Awaitable[object]]) -> None:
         """Run an async action on every vehicle concurrently (``fleet.for_each(lambda v: v.arm())``)."""
-        await asyncio.gather(*(action(v) for v in self.vehicles))  # type: ignore[misc]
+        await asyncio.gather(*(action(v) for v in self.vehicles))
 
-    def send_accel_setpoints(self, accel_ned_mps2: ArrayLike) -> None:
+    def send_accel_setpoints(self, accel_ned_mps2: ArrayLike, mask: ArrayLike | None = None) -> None:
         """Send one acceleration setpoint per vehicle [m/s^2; common NED], shape (N, 3).
 
         Rotated into each vehicle's own NED when origins are far apart, stamped with each
-        vehicle's estimated ``time_boot_ms``, encoded in one NumPy batch.
+        vehicle's estimated ``time_boot_ms``, encoded in one NumPy batch. With ``mask`` (bool,
+        shape (N,)), only the vehicles where it is True get theirs (a lost vehicle, or one that
+        left GUIDED/OFFBOARD, is left to its own failsafe); rows outside the mask may be NaN.
         """
         self._require_vehicles()
         assert self._batch is not None
@@ -564,18 +566,26 @@ class FleetLink:
         n = len(self.vehicles)
         if a.shape != (n, 3):
             raise ControllerError(f"send_accel_setpoints: expected shape ({n}, 3), got {a.shape}")
-        bad = ~np.isfinite(a).all(axis=1)
+        send = np.ones(n, dtype=bool) if mask is None else np.asarray(mask, dtype=bool)
+        if send.shape != (n,):
+            raise ControllerError(f"send_accel_setpoints: mask must have shape ({n},), got {send.shape}")
+        bad = ~np.isfinite(a).all(axis=1) & send
         if bad.any():
             names = [self.vehicles[i].name for i in np.flatnonzero(bad)[:5]]
             raise ControllerError(f"send_accel_setpoints: non-finite acceleration for {names}")
         now = self.now()
+        if not send.all():
+            a = np.where(send[:, None], a, 0.0)
         local = self.frame.vectors_to_local(a)
         sessions = [v.session for v in self.vehicles]
         tms = [s.vehicle_time_ms(now) for s in sessions]
         seqs = [s.codec.codec.seq for s in sessions]
         buf = self._batch.encode_buffer(local, tms, seqs)
         wall = time.time() if self.tlog is not None else 0.0
+        everyone = mask is None or bool(send.all())
         for i, v in enumerate(self.vehicles):
+            if not everyone and not send[i]:
+                continue
             frame = buf[i * FRAME_LEN : (i + 1) * FRAME_LEN]
             v.link.send(frame, self._peer_for(v.key, v.link))
             codec = v.session.codec.codec

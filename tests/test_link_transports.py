@@ -1,0 +1,259 @@
+"""Transports with a small pymavlink vehicle written here (not the project's simulator).
+
+``MiniVehicle`` is the least an autopilot does for a ground station: heartbeats, COMMAND_ACKs,
+SET_MESSAGE_INTERVAL streams of LOCAL_POSITION_NED, acceleration setpoints integrated into its
+velocity. It is sans-IO; each test wires it to one real transport: per-vehicle UDP on
+127.0.0.1, a TCP server (ArduPilot SITL's default link) that drops the connection once, and a
+pty pair standing in for a serial port.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import os
+import socket
+import time
+
+import numpy as np
+import pytest
+from pymavlink.dialects.v20 import ardupilotmega as m2
+
+from gcs_swarm.errors import DiscoveryError, LinkError
+from gcs_swarm.link import FleetLink, SerialLink, TcpLink, TrafficMirror, UdpLink
+
+pytestmark = pytest.mark.timeout(60)
+
+
+class MiniVehicle:
+    """A tiny ArduCopter-like MAVLink peer (GUIDED = 4), time in wall seconds."""
+
+    def __init__(self, sysid: int) -> None:
+        self.mav = m2.MAVLink(None, srcSystem=sysid, srcComponent=1)
+        self.mav.robust_parsing = True
+        self.t0 = time.monotonic()
+        self.custom_mode = 0
+        self.armed = False
+        self.vel = np.zeros(3)
+        self.accel = np.zeros(3)
+        self.interval_s: dict[int, float] = {}
+        self.next_s: dict[int, float] = {}
+        self.next_hb = 0.0
+        self.last = 0.0
+        self.setpoints = 0
+
+    def _pack(self, msg) -> bytes:
+        data = msg.pack(self.mav)
+        self.mav.seq = (self.mav.seq + 1) % 256
+        return data
+
+    def receive(self, data: bytes) -> bytes:
+        out = b""
+        for msg in self.mav.parse_buffer(data) or []:
+            t = msg.get_type()
+            if t == "COMMAND_LONG" and msg.target_system == self.mav.srcSystem:
+                result = m2.MAV_RESULT_ACCEPTED
+                if msg.command == m2.MAV_CMD_COMPONENT_ARM_DISARM:
+                    self.armed = msg.param1 == 1.0
+                elif msg.command == m2.MAV_CMD_DO_SET_MODE:
+                    self.custom_mode = int(msg.param2)
+                elif msg.command == m2.MAV_CMD_SET_MESSAGE_INTERVAL:
+                    self.interval_s[int(msg.param1)] = msg.param2 * 1e-6
+                elif msg.command == m2.MAV_CMD_REQUEST_MESSAGE:
+                    result = m2.MAV_RESULT_ACCEPTED if int(msg.param1) == 49 else m2.MAV_RESULT_UNSUPPORTED
+                out += self._pack(self.mav.command_ack_encode(msg.command, result, 0, 0, 255, 190))
+                if msg.command == m2.MAV_CMD_REQUEST_MESSAGE and result == m2.MAV_RESULT_ACCEPTED:
+                    out += self._pack(self.mav.gps_global_origin_encode(-353632610, 1491652300, 584000, 0))
+            elif t == "SET_POSITION_TARGET_LOCAL_NED" and msg.type_mask == 0x0C3F and self.custom_mode == 4:
+                self.accel = np.array([msg.afx, msg.afy, msg.afz])
+                self.setpoints += 1
+        return out
+
+    def step(self) -> bytes:
+        now = time.monotonic() - self.t0
+        self.vel += self.accel * (now - self.last)
+        self.last = now
+        out = b""
+        if now >= self.next_hb:
+            self.next_hb = now + 0.25
+            base = m2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (m2.MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0)
+            out += self._pack(self.mav.heartbeat_encode(m2.MAV_TYPE_QUADROTOR, m2.MAV_AUTOPILOT_ARDUPILOTMEGA,
+                                                        base, self.custom_mode, m2.MAV_STATE_STANDBY))
+        for mid, iv in self.interval_s.items():
+            if mid == m2.MAVLINK_MSG_ID_LOCAL_POSITION_NED and iv > 0 and now >= self.next_s.get(mid, 0.0):
+                self.next_s[mid] = now + iv
+                out += self._pack(self.mav.local_position_ned_encode(int(now * 1000), 0, 0, 0, *self.vel))
+        return out
+
+
+async def fly_one(fleet: FleetLink, vehicle: MiniVehicle) -> None:
+    """The ground-station story every transport must carry."""
+    (v,) = await fleet.discover(timeout_s=10, settle_s=0.0)
+    assert v.sysid == vehicle.mav.srcSystem
+    await fleet.request_telemetry(rate_hz=20)
+    await fleet.wait_ready(timeout_s=10)
+    await v.set_mode("GUIDED")
+    await v.arm()
+    for _ in range(20):
+        fleet.send_accel_setpoints([[0.0, 2.0, 0.0]])
+        await asyncio.sleep(0.02)
+    await asyncio.sleep(0.1)
+    state = fleet.state()
+    assert state.armed[0] and state.mode == ["GUIDED"]
+    assert vehicle.setpoints >= 15 and state.vel_ned_mps[0, 1] > 0.4, state.vel_ned_mps
+    assert abs(state.age_s[0]) < 0.2
+
+
+# ---------------------------------------------------------------- UDP, one port per vehicle
+async def test_udp_per_vehicle_endpoint_gcs_speaks_first():
+    vehicle = MiniVehicle(sysid=3)
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind(("127.0.0.1", 0))
+    sock.setblocking(False)
+    loop = asyncio.get_running_loop()
+    peer: list[tuple[str, int]] = []
+
+    def readable() -> None:
+        with contextlib.suppress(BlockingIOError):
+            while True:
+                data, addr = sock.recvfrom(65535)
+                if not peer:
+                    peer.append(addr)
+                if reply := vehicle.receive(data):
+                    sock.sendto(reply, addr)
+
+    async def run() -> None:
+        while True:
+            if peer and (out := vehicle.step()):  # like a UDP SITL: silent until a GCS speaks
+                sock.sendto(out, peer[0])
+            await asyncio.sleep(0.005)
+
+    loop.add_reader(sock.fileno(), readable)
+    task = asyncio.create_task(run())
+    try:
+        async with FleetLink.connect(f"udp://127.0.0.1:{sock.getsockname()[1]}", expected=[3]) as fleet:
+            await fly_one(fleet, vehicle)
+    finally:
+        task.cancel()
+        loop.remove_reader(sock.fileno())
+        sock.close()
+
+
+# ---------------------------------------------------------------- TCP with reconnect
+async def test_tcp_client_flies_and_reconnects_after_the_vehicle_drops_it():
+    vehicle = MiniVehicle(sysid=1)
+    connections: list[asyncio.StreamWriter] = []
+
+    async def serve(reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+        connections.append(writer)
+
+        async def pump() -> None:
+            while True:
+                if out := vehicle.step():
+                    writer.write(out)
+                await asyncio.sleep(0.005)
+
+        task = asyncio.create_task(pump())
+        try:
+            while data := await reader.read(4096):
+                if reply := vehicle.receive(data):
+                    writer.write(reply)
+        except ConnectionError:
+            pass
+        finally:
+            task.cancel()
+            writer.close()
+
+    server = await asyncio.start_server(serve, "127.0.0.1", 0)
+    port = server.sockets[0].getsockname()[1]
+    async with server:
+        link = TcpLink("127.0.0.1", port, reconnect_s=0.1)
+        async with FleetLink([link], expected=1) as fleet:
+            await fly_one(fleet, vehicle)
+            connections[0].close()  # the vehicle drops the link
+            await asyncio.wait_for(_until(lambda: link.connections >= 2), 5)
+            hb_before = fleet.vehicles[0].heartbeat
+            await asyncio.wait_for(_until(lambda: fleet.vehicles[0].heartbeat is not hb_before), 5)
+            assert "closed" in link.last_error
+
+
+async def _until(cond) -> None:
+    while not cond():
+        await asyncio.sleep(0.01)
+
+
+async def test_tcp_to_nobody_reports_the_refusal_in_the_discovery_error():
+    probe = socket.socket()
+    probe.bind(("127.0.0.1", 0))
+    port = probe.getsockname()[1]
+    probe.close()  # a port nobody listens on
+    async with FleetLink.connect(f"tcp://127.0.0.1:{port}", expected=1) as fleet:
+        with pytest.raises(DiscoveryError, match="connect failed") as info:
+            await fleet.discover(timeout_s=0.5)
+        assert f"tcp://127.0.0.1:{port}" in str(info.value)
+
+
+# ---------------------------------------------------------------- serial (pty pair)
+async def test_serial_link_over_a_pty_pair():
+    pytest.importorskip("serial")
+    master, slave = os.openpty()
+    vehicle = MiniVehicle(sysid=2)
+    os.set_blocking(master, False)
+    loop = asyncio.get_running_loop()
+
+    def readable() -> None:
+        with contextlib.suppress(BlockingIOError):
+            if reply := vehicle.receive(os.read(master, 65536)):
+                assert os.write(master, reply) == len(reply)
+
+    async def run() -> None:
+        while True:
+            if out := vehicle.step():
+                assert os.write(master, out) == len(out)
+            await asyncio.sleep(0.005)
+
+    link = SerialLink(os.ttyname(slave), 115200)
+    await link.open()  # (opening flushes what the pty had buffered)
+    os.write(master, b"Init ArduCopter\r\n")  # boot text on the wire: skipped, counted
+    loop.add_reader(master, readable)
+    task = asyncio.create_task(run())
+    try:
+        async with FleetLink([link], expected=[2]) as fleet:
+            await fly_one(fleet, vehicle)
+            stats = next(iter(fleet.demux.codecs().values())).stats
+            assert stats.bad_data >= 1 and stats.messages > 10 and stats.lost == 0, stats
+    finally:
+        task.cancel()
+        loop.remove_reader(master)
+        os.close(master)
+        os.close(slave)
+
+
+async def test_serial_link_names_a_missing_device():
+    pytest.importorskip("serial")
+    link = SerialLink("/dev/does-not-exist", 57600)
+    with pytest.raises(LinkError, match=r"serial:///dev/does-not-exist:57600: cannot open serial port"):
+        await link.open()
+
+
+# ---------------------------------------------------------------- forward mirror
+async def test_forward_mirrors_vehicle_traffic_to_another_gcs():
+    other = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    other.bind(("127.0.0.1", 0))
+    other.settimeout(2.0)
+    mirror = TrafficMirror(f"127.0.0.1:{other.getsockname()[1]}")
+    v = m2.MAVLink(None, 1, 1)
+    frame = v.heartbeat_encode(2, 3, 0, 0, 0).pack(v)
+    mirror.send(frame)
+    data, _ = await asyncio.get_running_loop().run_in_executor(None, other.recvfrom, 65535)
+    assert data == frame and mirror.frames == 1
+    mirror.close()
+    other.close()
+
+
+async def test_udp_link_names_itself_and_reports_its_address():
+    link = UdpLink("127.0.0.1", 9)
+    with pytest.raises(LinkError, match=r"udp://127\.0\.0\.1:9: not open"):
+        _ = link.local_address
+    async with link:
+        assert link.local_address[0] == "127.0.0.1"
