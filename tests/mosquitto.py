@@ -12,16 +12,23 @@ self-signed certificate for 127.0.0.1/localhost with the openssl CLI (``broker.c
 
 from __future__ import annotations
 
+import asyncio
 import getpass
+import json
 import os
 import shutil
 import signal
 import socket
+import ssl
 import subprocess
+import threading
 import time
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
-__all__ = ["Mosquitto", "find_mosquitto", "free_port", "require_mosquitto"]
+__all__ = ["Mosquitto", "Subscriber", "find_mosquitto", "free_port", "require_mosquitto"]
 
 
 def find_mosquitto() -> str | None:
@@ -141,3 +148,81 @@ class Mosquitto:
 
     def __exit__(self, *exc: object) -> None:
         self.kill()
+
+
+@dataclass(frozen=True)
+class Received:
+    topic: str
+    payload: bytes
+    retain: bool
+    t_s: float
+
+    def json(self) -> Any:
+        return json.loads(self.payload)
+
+
+class Subscriber:
+    """A paho-mqtt client on its own thread that records what it receives.
+
+    Connecting and subscribing block until the broker confirmed them, so a test knows the
+    subscription is in place before anything it wants to see is published (and the event
+    loop, blocked meanwhile, cannot race it).
+    """
+
+    def __init__(self, port: int, topics: str | list[str], *, username: str | None = None,
+                 password: str | None = None, ca_file: Path | None = None, client_id: str = "") -> None:
+        import paho.mqtt.client as mqtt
+
+        self.messages: list[Received] = []
+        self._lock = threading.Lock()
+        self._subscribed = threading.Event()
+        c = mqtt.Client(mqtt.CallbackAPIVersion.VERSION2, client_id=client_id)
+        if username is not None:
+            c.username_pw_set(username, password)
+        if ca_file is not None:
+            c.tls_set_context(ssl.create_default_context(cafile=str(ca_file)))
+        c.on_message = self._on_message
+        c.on_subscribe = lambda *a: self._subscribed.set()
+        c.connect("127.0.0.1", port, keepalive=30)
+        c.loop_start()
+        self.client = c
+        for t in [topics] if isinstance(topics, str) else topics:
+            self._subscribed.clear()
+            c.subscribe(t, qos=1)
+            if not self._subscribed.wait(5):
+                raise TimeoutError(f"no SUBACK for {t!r}")
+
+    def _on_message(self, client: Any, userdata: Any, msg: Any) -> None:
+        with self._lock:
+            self.messages.append(Received(msg.topic, bytes(msg.payload), bool(msg.retain), time.monotonic()))
+
+    def on(self, topic: str) -> list[Received]:
+        """Messages received on ``topic`` so far (exact topic name)."""
+        with self._lock:
+            return [m for m in self.messages if m.topic == topic]
+
+    def publish(self, topic: str, payload: bytes | str, qos: int = 1) -> None:
+        """Publish and wait for the broker's PUBACK (QoS 1)."""
+        info = self.client.publish(topic, payload, qos=qos)
+        info.wait_for_publish(5)
+
+    async def wait_for(self, check: Callable[[], Any], timeout_s: float = 5.0, what: str = "") -> Any:
+        """Poll ``check()`` until it is truthy; return it, or fail naming ``what``."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            got = check()
+            if got:
+                return got
+            if time.monotonic() > deadline:
+                raise AssertionError(f"timed out after {timeout_s} s waiting for {what or check}")
+            await asyncio.sleep(0.01)
+
+    def close(self) -> None:
+        self.client.disconnect()
+        self.client.loop_stop()
+
+    def __enter__(self) -> Subscriber:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
