@@ -17,7 +17,7 @@ import json
 import math
 import signal
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 from .dynamics import Disturbance, VehicleLimits
 from .errors import SimConfigError
@@ -36,7 +36,7 @@ def _addr(text: str) -> tuple[str, int]:
     return host or "127.0.0.1", int(port)
 
 
-def _per_vehicle(kind: str) -> object:
+def _per_vehicle(kind: str) -> Callable[[str], tuple[int | None, float]]:
     """``VALUE`` (fleet-wide) or ``IDX=VALUE`` (one vehicle)."""
     def parse(text: str) -> tuple[int | None, float]:
         idx, sep, val = text.rpartition("=")

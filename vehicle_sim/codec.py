@@ -15,17 +15,22 @@ start of the next datagram.
 from __future__ import annotations
 
 import struct
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, fields
 from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
+
+def _crc_py(data: bytes) -> int:
+    return int(mav.x25crc(data).crc)
+
+
+_mcrf4xx: Callable[[bytes], int]
 try:  # the C CRC pymavlink itself uses when installed
     from fastcrc.crc16 import mcrf4xx as _mcrf4xx
 except ImportError:  # pragma: no cover - pure-Python fallback, same result
-    def _mcrf4xx(data: bytes, crc: int = 0xFFFF) -> int:
-        return int(mav.x25crc(data).crc)
+    _mcrf4xx = _crc_py
 
 __all__ = ["BadInputCounters", "LinkEncoder", "PeerParser"]
 
@@ -37,7 +42,7 @@ class _FastMessage:
 
     __slots__ = ("crc_extra", "msgid", "order", "payload")
 
-    def __init__(self, cls: type) -> None:
+    def __init__(self, cls: Any) -> None:
         self.msgid: int = cls.id
         self.crc_extra = bytes([cls.crc_extra])
         self.payload = cls.unpacker  # wire order
@@ -46,7 +51,7 @@ class _FastMessage:
             raise ValueError(f"{cls.msgname} has array fields; use pymavlink's encoder")
 
 
-_FAST: dict[type, _FastMessage] = {}
+_FAST: dict[Any, _FastMessage] = {}
 
 
 class LinkEncoder:
@@ -72,7 +77,7 @@ class LinkEncoder:
         self.packets_sent += 1
         return buf
 
-    def pack(self, cls: type, values: Sequence[Any]) -> bytes:
+    def pack(self, cls: Any, values: Sequence[Any]) -> bytes:
         """Frame a message of class ``cls`` from ``values`` in ``cls.fieldnames`` order.
 
         For messages without array fields only; produces exactly pymavlink's bytes.

@@ -319,7 +319,7 @@ class SimFleet:
 
     def _make_deliver(self, i: int) -> Any:
         def deliver(data: bytes, addr: Hashable, now_s: float) -> None:
-            self._last_peer[i] = addr  # type: ignore[assignment]
+            self._last_peer[i] = addr  # type: ignore[call-overload]
             reply = self.autopilots[i].receive(data, now_s, addr)
             if reply:
                 self.downlinks[i].send(reply, addr, now_s)
@@ -330,7 +330,7 @@ class SimFleet:
             if not self._socks:
                 return
             try:
-                self._socks[i].sendto(data, addr)  # type: ignore[arg-type]
+                self._socks[i].sendto(data, addr)  # type: ignore[call-overload]
                 self._dgrams_out += 1
             except OSError:
                 self._send_errors += 1

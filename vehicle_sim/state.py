@@ -10,6 +10,7 @@ ArduPilot's AC_PosControl shape) and advances the dynamics (the paper's Eq. 1).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -193,7 +194,7 @@ class FleetState:
             self.yaw_rad[moving] = np.arctan2(m.vel_ned_mps[moving, 1], m.vel_ned_mps[moving, 0])
         self._snap = None
 
-    def ned_to_lla(self, pos_ned_m: ArrayLike, index: ArrayLike | None = None) -> tuple[np.ndarray, ...]:
+    def ned_to_lla(self, pos_ned_m: ArrayLike, index: Any = None) -> tuple[np.ndarray, ...]:
         """Local NED [m] of vehicles ``index`` (default all) -> lat [deg], lon [deg], alt [m AMSL]."""
         sel = slice(None) if index is None else index
         p = np.asarray(pos_ned_m, dtype=np.float64).reshape(-1, 3)
