@@ -9,10 +9,12 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import socket
 
 import numpy as np
 import pymap3d
 import pytest
+from pymavlink.dialects.v20 import ardupilotmega as m2
 
 from gcs_swarm.errors import DiscoveryError
 from gcs_swarm.link import DuplicateSystem, FleetLink, LossyLink, UdpInLink, UdpLink
@@ -171,13 +173,26 @@ async def test_shared_udpin_port_with_many_vehicles_and_tlog(tmp_path):
     await listen.open()
     port = listen.local_address[1]
     tlog = tmp_path / "fleet.tlog"
+    other_gcs = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)  # --forward target
+    other_gcs.bind(("127.0.0.1", 0))
+    other_gcs.setblocking(False)
+    forward = f"127.0.0.1:{other_gcs.getsockname()[1]}"
     async with SimFleet(count=4, speedup=SPEEDUP, ekf_delay_s=1.0, gcs=("127.0.0.1", port), seed=8), \
-            FleetLink([listen], expected=4, tlog=str(tlog)) as fleet:
+            FleetLink([listen], expected=4, tlog=str(tlog), forward=forward) as fleet:
         vehicles = await fleet.discover(timeout_s=10, settle_s=0.3)
         assert sorted(v.sysid for v in vehicles) == [1, 2, 3, 4]
         await fleet.request_telemetry(rate_hz=10)  # replies go to each vehicle's own address
         await fleet.wait_ready(timeout_s=20)
         fleet.send_accel_setpoints(np.zeros((4, 3)))
+        assert fleet.mirror.frames > 20
+    mirrored = m2.MAVLink(None)
+    mirrored.robust_parsing = True
+    systems = set()
+    with contextlib.suppress(BlockingIOError):
+        while True:
+            systems |= {m.get_srcSystem() for m in mirrored.parse_buffer(other_gcs.recv(65535)) or []}
+    other_gcs.close()
+    assert systems == {1, 2, 3, 4}  # the other station sees every vehicle, and nothing of ours
     conn = mavutil.mavlink_connection(str(tlog))
     seen = set()
     while (m := conn.recv_match()) is not None:

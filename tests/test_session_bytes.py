@@ -287,3 +287,60 @@ def test_messages_from_other_components_are_ignored():
     s = VehicleSession(sysid=1)
     cam = vehicle(1, 100)
     assert s.receive_data(hb(cam), 0.0) == [] and s.ignored_messages == 1
+
+
+def _mixed_stream(seed: int) -> bytes:
+    import random
+
+    rng = random.Random(seed)
+    v = vehicle(rng.randint(1, 255), 1)
+    parts = []
+    for _ in range(40):
+        k = rng.randrange(8)
+        f = rng.uniform
+        if k == 0:
+            parts.append(hb(v, custom_mode=rng.randrange(2**32), armed=rng.random() < 0.5))
+        elif k == 1:
+            parts.append(pack(v, v.local_position_ned_encode(rng.randrange(2**32), f(-1e3, 1e3), 0.0, f(-50, 0),
+                                                             f(-9, 9), 0.0, 0.0)))
+        elif k == 2:
+            parts.append(pack(v, v.global_position_int_encode(rng.randrange(2**32), rng.randint(-900000000, 900000000),
+                                                              rng.randint(-1800000000, 1800000000), rng.randint(-1000, 10**6),
+                                                              0, rng.randint(-300, 300), 0, 0, rng.randrange(36000))))
+        elif k == 3:
+            parts.append(pack(v, v.attitude_encode(rng.randrange(2**32), f(-3, 3), f(-3, 3), f(-3, 3), 0, 0, 0)))
+        elif k == 4:
+            parts.append(pack(v, v.system_time_encode(rng.randrange(2**64), rng.randrange(2**32))))
+        elif k == 5:
+            parts.append(pack(v, v.statustext_encode(4, b"hello", 0, 0)))  # not a fast type
+        elif k == 6:
+            bad = bytearray(pack(v, v.attitude_encode(1, 0, 0, 0, 0, 0, 0)))
+            bad[-2] ^= 0x55  # bad CRC
+            parts.append(bytes(bad))
+        else:
+            parts.append(bytes(rng.randrange(256) for _ in range(rng.randrange(1, 12))))  # garbage
+    return b"".join(parts)
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_fast_telemetry_decoder_agrees_with_pymavlink(seed):
+    import random
+
+    from gcs_swarm.link import PeerCodec
+
+    stream = _mixed_stream(seed)
+    rng = random.Random(seed)
+    cuts = sorted(rng.sample(range(1, len(stream)), 25))
+    chunks = [stream[a:b] for a, b in zip([0, *cuts], [*cuts, len(stream)], strict=True)]
+    fast, slow = PeerCodec(fast=True), PeerCodec(fast=False)
+    got = [m for c in chunks for m in fast.feed(c)]
+    want = [m for c in chunks for m in slow.feed(c)]
+    assert [m.get_type() for m in got] == [m.get_type() for m in want]
+    for a, b in zip(got, want, strict=True):
+        assert (a.get_srcSystem(), a.get_srcComponent(), a.get_seq()) == \
+            (b.get_srcSystem(), b.get_srcComponent(), b.get_seq())
+        assert bytes(a.get_msgbuf()) == bytes(b.get_msgbuf())
+        for name in b.get_fieldnames():
+            assert getattr(a, name) == getattr(b, name), (a.get_type(), name)
+    assert (fast.stats.messages, fast.stats.lost) == (slow.stats.messages, slow.stats.lost)
+    assert fast.stats.bad_data > 0 and slow.stats.bad_data > 0

@@ -13,6 +13,8 @@ from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
+from . import fastparse
+
 __all__ = ["GCS_COMPONENT_ID", "GCS_SYSTEM_ID", "CodecStats", "PeerCodec", "make_codec", "mavlink2"]
 
 #: Our own identity on the link: system 255 is the conventional ground station,
@@ -61,23 +63,35 @@ class PeerCodec:
         The ids we send as.
     """
 
-    __slots__ = ("codec", "stats")
+    __slots__ = ("codec", "fast", "stats")
 
-    def __init__(self, gcs_system: int = GCS_SYSTEM_ID, gcs_component: int = GCS_COMPONENT_ID) -> None:
+    def __init__(self, gcs_system: int = GCS_SYSTEM_ID, gcs_component: int = GCS_COMPONENT_ID, *,
+                 fast: bool = True) -> None:
         self.codec = make_codec(gcs_system, gcs_component)
         self.stats = CodecStats()
+        self.fast = fast  # decode hot telemetry with :mod:`.fastparse` (same results, ~4x cheaper)
 
     def feed(self, data: bytes) -> list[mavlink2.MAVLink_message]:
         """Parse ``data`` (any split of the stream); return the valid messages it completes."""
         stats = self.stats
         stats.bytes_received += len(data)
-        try:
-            msgs = self.codec.parse_buffer(data)
-        except Exception:  # robust_parsing should prevent this; never let a peer crash us
-            stats.bad_data += 1
-            self.codec.buf = bytearray()
-            self.codec.buf_index = 0
-            return []
+        codec = self.codec
+        msgs: list = []
+        if self.fast and codec.buf_len() == 0:
+            # Nothing half-received is pending, so whole frames at the start of ``data`` can be
+            # decoded directly; the rest (if any) continues through pymavlink.
+            msgs, off = fastparse.scan(bytes(data))
+            data = data[off:]
+        if data:
+            try:
+                more = codec.parse_buffer(data)
+            except Exception:  # robust_parsing should prevent this; never let a peer crash us
+                more = None
+                stats.bad_data += 1
+                codec.buf = bytearray()
+                codec.buf_index = 0
+            if more:
+                msgs += more
         if not msgs:
             return []
         out = []

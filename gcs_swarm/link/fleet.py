@@ -593,8 +593,18 @@ class FleetLink:
             if self.tlog is not None:
                 self.tlog.write(frame, wall)
 
+    def check_alive(self) -> None:
+        """Raise :class:`LinkError` if a reader or timer task died (the fleet would fly blind)."""
+        for task in self._tasks:
+            if task.done() and not task.cancelled() and task.exception() is not None:
+                raise LinkError(f"fleet task {task.get_name()!r} died: {task.exception()!r}") from task.exception()
+
     def state(self) -> FleetState:
-        """Snapshot of positions, velocities and ages in the common frame (see :class:`FleetState`)."""
+        """Snapshot of positions, velocities and ages in the common frame (see :class:`FleetState`).
+
+        Raises :class:`LinkError` if a reader or timer task died.
+        """
+        self.check_alive()
         now = self.now()
         vt = np.array([v.session.clock.vehicle_time_s(now) for v in self.vehicles])
         return FleetState(

@@ -16,9 +16,11 @@ the cost (see ``benchmarks/setpoint_encode.py``).
 from __future__ import annotations
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
 from .codec import GCS_COMPONENT_ID, GCS_SYSTEM_ID, mavlink2
+from .crc import CRC_TABLE as _CRC_TABLE
+from .crc import crc_mcrf4xx
 
 __all__ = [
     "MAV_FRAME_LOCAL_NED",
@@ -45,29 +47,6 @@ _FRAME_DTYPE = np.dtype([
 ])
 FRAME_LEN = _FRAME_DTYPE.itemsize  # 65
 assert FRAME_LEN == 10 + _PAYLOAD_LEN + 2
-
-
-def _crc_table() -> NDArray[np.uint16]:
-    # CRC-16/MCRF4XX (MAVLink's X.25): reflected polynomial 0x8408, init 0xFFFF, no final xor.
-    table = np.zeros(256, dtype=np.uint16)
-    for i in range(256):
-        crc = i
-        for _ in range(8):
-            crc = (crc >> 1) ^ 0x8408 if crc & 1 else crc >> 1
-        table[i] = crc
-    return table
-
-
-_CRC_TABLE = _crc_table()
-_CRC_TABLE_LIST = [int(x) for x in _CRC_TABLE]
-
-
-def crc_mcrf4xx(data: bytes, crc: int = 0xFFFF) -> int:
-    """CRC-16/MCRF4XX of ``data`` (MAVLink's checksum), table-driven, for one buffer."""
-    table = _CRC_TABLE_LIST
-    for b in data:
-        crc = (crc >> 8) ^ table[(crc ^ b) & 0xFF]
-    return crc
 
 
 def encode_accel_setpoint(codec: mavlink2.MAVLink, target_system: int, target_component: int,

@@ -1,0 +1,118 @@
+"""A fast decoder for the telemetry that dominates a big fleet's downlink.
+
+With 1,000 vehicles each streaming LOCAL_POSITION_NED, GLOBAL_POSITION_INT and ATTITUDE at
+10-20 Hz, the ground station parses 30,000-60,000 messages a second; pymavlink's generic
+parser costs ~12-25 us each (byte-wise state machine, message objects, CRC), most of a core.
+:func:`scan` decodes whole, unsigned MAVLink 2 frames of a few hot message types directly
+with ``struct`` (CRC checked with the same CRC-16/MCRF4XX and CRC_EXTRA as pymavlink), and
+stops at the first byte it does not handle, so the caller hands the rest of the buffer to
+pymavlink: partial frames, garbage, MAVLink 1, signed frames and every other message keep
+pymavlink's behaviour. The decoded objects answer the pymavlink message methods the link
+layer uses (``get_type()``, ``get_srcSystem()``, ``get_msgbuf()``, field attributes).
+"""
+
+from __future__ import annotations
+
+import struct
+from collections.abc import Callable
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
+from .crc import crc_mcrf4xx
+
+__all__ = ["FAST_TYPES", "scan"]
+
+_crc: Callable[[bytes], int]
+try:  # the C implementation pymavlink itself uses when installed
+    from fastcrc.crc16 import mcrf4xx as _crc
+except ImportError:  # pragma: no cover - same result, slower
+    _crc = crc_mcrf4xx
+
+
+class FastMessage:
+    """A decoded message: header accessors like pymavlink's, fields as attributes."""
+
+    _type = ""
+    _id = -1
+    _sys: int
+    _comp: int
+    _seq: int
+    _buf: bytes
+
+    def get_type(self) -> str:
+        return self._type
+
+    def get_msgId(self) -> int:
+        return self._id
+
+    def get_srcSystem(self) -> int:
+        return self._sys
+
+    def get_srcComponent(self) -> int:
+        return self._comp
+
+    def get_seq(self) -> int:
+        return self._seq
+
+    def get_msgbuf(self) -> bytes:
+        return self._buf
+
+    def __repr__(self) -> str:
+        return f"{self._type} {self.__dict__}"
+
+
+def _spec(name: str) -> tuple[int, type[FastMessage], struct.Struct, list[str], int]:
+    cls = getattr(mavlink2, f"MAVLink_{name.lower()}_message")
+    wire = struct.Struct(cls.unpacker.format)
+    names = [""] * len(cls.fieldnames)
+    for j, k in enumerate(cls.orders):  # field j sits at wire position orders[j]
+        names[k] = cls.fieldnames[j]
+    fast = type(f"Fast_{name}", (FastMessage,), {"_type": name, "_id": cls.id})
+    return cls.id, fast, wire, names, cls.crc_extra
+
+
+#: Message types decoded here; everything else goes to pymavlink.
+FAST_TYPES = ("HEARTBEAT", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT", "ATTITUDE", "SYSTEM_TIME")
+_SPECS = {s[0]: s[1:] for s in (_spec(n) for n in FAST_TYPES)}
+for _id, (_cls, _wire, _names, _extra) in _SPECS.items():
+    assert all(c not in "sc" and not c.isdigit() for c in _wire.format[1:]), _names  # no arrays
+
+
+def scan(data: bytes) -> tuple[list[FastMessage], int]:
+    """Decode the hot frames at the start of ``data``.
+
+    Returns
+    -------
+    messages : list
+        The frames decoded, in order.
+    offset : int
+        Where decoding stopped: ``data[offset:]`` (possibly empty) must go to pymavlink.
+    """
+    out: list[FastMessage] = []
+    off = 0
+    n = len(data)
+    specs = _SPECS
+    crc = _crc
+    while off + 12 <= n and data[off] == 0xFD and data[off + 2] == 0:
+        plen = data[off + 1]
+        end = off + 12 + plen
+        if end > n:
+            break
+        spec = specs.get(data[off + 7] | (data[off + 8] << 8) | (data[off + 9] << 16))
+        if spec is None:
+            break
+        cls, wire, names, extra = spec
+        if crc(data[off + 1 : end - 2] + bytes((extra,))) != data[end - 2] | (data[end - 1] << 8):
+            break  # let pymavlink count it as bad data
+        payload = data[off + 10 : end - 2]
+        if plen < wire.size:
+            payload += bytes(wire.size - plen)  # MAVLink 2 trims trailing zeros
+        msg = cls()
+        msg.__dict__.update(zip(names, wire.unpack(payload[: wire.size]), strict=True))
+        msg._sys = data[off + 5]
+        msg._comp = data[off + 6]
+        msg._seq = data[off + 4]
+        msg._buf = data[off:end]
+        out.append(msg)
+        off = end
+    return out, off
