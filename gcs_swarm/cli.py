@@ -9,6 +9,7 @@ parsed arguments and returns the exit status. Errors gcs_swarm raises on purpose
 from __future__ import annotations
 
 import argparse
+import contextlib
 import sys
 import time
 from collections.abc import Callable
@@ -87,12 +88,180 @@ def _add_plot(subparsers: argparse._SubParsersAction) -> None:
     p.set_defaults(func=_run_plot)
 
 
+# -- fly / demo --------------------------------------------------------------------------------
+
+
+def _sysid_list(text: str) -> list[int]:
+    """``1-10,12`` -> [1, ..., 10, 12]."""
+    out: list[int] = []
+    for part in (p.strip() for p in text.split(",")):
+        lo, sep, hi = part.partition("-")
+        try:
+            ids = list(range(int(lo), int(hi) + 1)) if sep else [int(lo)]
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected system ids like 1-10,12, got {text!r}") from None
+        if not ids or any(not 1 <= i <= 255 for i in ids):
+            raise argparse.ArgumentTypeError(f"system ids must be within 1..255, got {part!r}")
+        out.extend(ids)
+    return out
+
+
+def _add_flight_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("mission", metavar="MISSION", help="mission YAML file (missions/*.yaml)")
+    p.add_argument("--log", metavar="DIR", default=None,
+                   help="flight log directory: flight.csv, plan.json, summary.json, flight.tlog, plots")
+    p.add_argument("--rate", metavar="HZ", type=_positive_float, default=20.0,
+                   help="control rate [Hz, vehicle time] (default 20)")
+    p.add_argument("--forward", metavar="HOST:PORT", default=None,
+                   help="mirror the vehicles' traffic to another ground station (QGroundControl, MAVProxy)")
+    p.add_argument("--stale", metavar="S", type=_positive_float, default=1.0,
+                   help="telemetry older than S seconds (vehicle time) marks a vehicle lost (default 1)")
+    p.add_argument("--on-exit", choices=["land", "hold"], default="land",
+                   help="what the vehicles do at the end, on Ctrl-C and on errors (default land)")
+    p.add_argument("--formup-timeout", metavar="S", type=_positive_float, default=120.0,
+                   help="seconds (vehicle time) for take-off and form-up (default 120)")
+    p.add_argument("--no-time-scaling", action="store_true", help="nominal gains only")
+    p.add_argument("--no-plots", action="store_true", help="do not draw the plots at the end")
+    p.add_argument("--quiet", action="store_true", help="no live status line")
+    try:
+        from .mqtt import add_mqtt_arguments
+    except ImportError:  # the MQTT extra is not installed
+        return
+    add_mqtt_arguments(p)
+
+
+def _fly_options(args: argparse.Namespace, **extra: Any) -> Any:
+    from .live import FlyOptions
+
+    kwargs: dict[str, Any] = {
+        "rate_hz": args.rate, "log_dir": args.log, "forward": args.forward, "stale_s": args.stale,
+        "on_exit": args.on_exit, "formup_timeout_s": args.formup_timeout,
+        "time_scaling": not args.no_time_scaling, "plots": not args.no_plots, "status": not args.quiet}
+    return FlyOptions(**(kwargs | extra))
+
+
+def _report(runner: Any, args: argparse.Namespace) -> int:
+    from .flightlog import format_summary
+
+    if runner.summary is not None:
+        print(format_summary(runner.summary))
+        live = runner.summary.get("live", {})
+        rate = live.get("setpoint_rate_hz", {})
+        print(f"setpoints: {rate.get('median', float('nan')):.1f} Hz per vehicle (median, vehicle time), "
+              f"tick {live.get('tick_ms', {}).get('p99', float('nan')):.2f} ms p99, "
+              f"lost events {live.get('lost_events', 0)}")
+    if args.log:
+        log = Path(args.log)
+        print(f"log: {log / 'flight.csv'}, {log / 'plan.json'}, {log / 'summary.json'}, {log / 'flight.tlog'}"
+              + ("" if args.no_plots else f", {log / 'trajectories.png'}, {log / 'errors.png'}"))
+    return 0
+
+
+def _run_async(coro: Any) -> Any:
+    import asyncio
+
+    try:
+        return asyncio.run(coro)
+    except KeyboardInterrupt:
+        print("gcs-swarm: interrupted; the vehicles were told to land (or hold)", file=sys.stderr)
+        raise SystemExit(130) from None
+
+
+def _mqtt_link(args: argparse.Namespace, mission_name: str) -> Any:
+    """The MQTT link for ``--mqtt URL`` (None without it)."""
+    try:
+        from .mqtt import MqttConfig
+    except ImportError:  # the MQTT extra is not installed
+        return None
+    cfg = MqttConfig.from_args(args, swarm_name=mission_name)
+    if cfg is None:
+        return None
+    from .live.mqtt_link import MqttLink
+
+    return MqttLink(cfg)
+
+
+def _run_fly(args: argparse.Namespace) -> int:
+    from .live import MissionRunner
+    from .mission import load_mission
+
+    mission = load_mission(Path(args.mission))
+    connect = [e for item in args.connect for e in item.split(",") if e.strip()]
+    runner = MissionRunner(mission, connect, _fly_options(args, sysids=args.sysids))
+
+    async def go() -> None:
+        link = _mqtt_link(args, mission.name)
+        async with link if link is not None else contextlib.nullcontext():
+            if link is not None:
+                link.bind(runner)
+            await runner.run()
+
+    _run_async(go())
+    return _report(runner, args)
+
+
+def _add_fly(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "fly", help="fly a mission with vehicles that are already running (MAVLink over UDP/TCP/serial)",
+        description="Discover the vehicles, request their telemetry, take off (ArduPilot: GUIDED, arm, "
+                    "takeoff; PX4: setpoints, OFFBOARD, arm), form up at the mission altitude, fly the "
+                    "mission with acceleration setpoints at the control rate, then land. uav i is the "
+                    "i-th vehicle in discovery order (endpoint order, then system id) unless --sysids "
+                    "gives the mapping.")
+    _add_flight_options(p)
+    p.add_argument("--connect", metavar="ENDPOINTS", required=True, action="append",
+                   help="udp://HOST:PORT or a range udp://127.0.0.1:14540-14582 (one vehicle per port), "
+                        "udpin://HOST:PORT (one shared port, vehicles told apart by system id), "
+                        "tcp://HOST:PORT, serial:///dev/ttyUSB0:57600; comma-separated or repeated")
+    p.add_argument("--sysids", metavar="IDS", type=_sysid_list, default=None,
+                   help="explicit mapping: uav i is the vehicle with the i-th system id (e.g. 1-43)")
+    p.set_defaults(func=_run_fly)
+
+
+def _run_demo(args: argparse.Namespace) -> int:
+    from .live import fly_demo
+    from .mission import load_mission
+
+    mission = load_mission(Path(args.mission))
+    if args.log is None:
+        args.log = str(Path("logs") / mission.name)
+    # at speed-up K the ground station's own hiccups age telemetry K times faster
+    options = _fly_options(args, stale_s=max(args.stale, 0.05 * args.speedup))
+
+    async def go() -> Any:
+        link = _mqtt_link(args, mission.name)
+        async with link if link is not None else contextlib.nullcontext():
+            return await fly_demo(mission, options, autopilot=args.autopilot, speedup=args.speedup,
+                                  sim_args=args.sim_args, seed=args.seed,
+                                  runner_hook=link.bind if link is not None else None)
+
+    return _report(_run_async(go()), args)
+
+
+def _add_demo(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "demo", help="fly a mission live with a simulated fleet (vehicle-sim as a child process)",
+        description="Start vehicle-sim with one vehicle per uav, each on the ground at its launch "
+                    "position around the home, fly MISSION over MAVLink/UDP as `gcs-swarm fly` does, "
+                    "land, stop the fleet, and leave the log (default logs/MISSION_NAME) and the plots.")
+    _add_flight_options(p)
+    p.add_argument("--speedup", metavar="K", type=_positive_float, default=1.0,
+                   help="run the simulator K times faster than real time (default 1)")
+    p.add_argument("--autopilot", choices=["ardupilot", "px4"], default="ardupilot")
+    p.add_argument("--sim-args", metavar="ARGS", default="",
+                   help='more vehicle-sim options, quoted (e.g. "--loss 0.1 --silent 5@60")')
+    p.add_argument("--seed", type=int, default=None, help="the simulator's seed")
+    p.set_defaults(func=_run_demo)
+
+
 # -- the parser --------------------------------------------------------------------------------
 
 #: The subcommands, in the order ``--help`` lists them. Add one by writing ``_add_NAME``.
 SUBCOMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [
     _add_simulate,
     _add_plot,
+    _add_fly,
+    _add_demo,
 ]
 
 

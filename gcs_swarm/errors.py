@@ -12,6 +12,7 @@ __all__ = [
     "ControllerError",
     "DiscoveryError",
     "EndpointError",
+    "FlightError",
     "FlightLogError",
     "GcsSwarmError",
     "InfeasibleStageError",
@@ -148,3 +149,9 @@ class MqttConfigError(GcsSwarmError, ValueError):
 
 class MqttBridgeError(GcsSwarmError, ConnectionError):
     """The MQTT bridge could not reach its broker in time (the message names the last error)."""
+
+
+class FlightError(GcsSwarmError, RuntimeError):
+    """The live flight could not go on: the fleet does not fit the mission, telemetry does not
+    arrive, the form-up does not converge, or the fleet simulator of ``gcs-swarm demo`` failed.
+    The message names the vehicles (uav index and name) and the figures concerned."""

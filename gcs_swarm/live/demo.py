@@ -1,0 +1,174 @@
+"""``gcs-swarm demo``: a simulated fleet of the mission's size as a child process, flown live.
+
+The fleet (``vehicle-sim``) is spawned at the mission's launch grid: one home per vehicle
+(the sim's ``--homes-file``), each the launch position of its uav on the ground around
+``home``, so the mission starts from its planned state once the vehicles have climbed to the
+mission altitude. Every vehicle gets its own UDP port (the per-vehicle link model); the ground
+station learns the ports from the ``ready`` line the simulator prints.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import os
+import shlex
+import sys
+import tempfile
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pymap3d
+
+from ..errors import FlightError
+from ..mission import Mission, load_mission
+from .runner import FlyOptions, MissionRunner
+
+__all__ = ["DEFAULT_HOME", "SimProcess", "fly_demo", "launch_homes", "write_homes_file"]
+
+#: Where the demo fleet stands: ArduPilot SITL's default location (CMAC) [deg, deg, m AMSL].
+DEFAULT_HOME = (-35.363261, 149.165230, 584.0)
+
+
+def launch_homes(mission: Mission, home: tuple[float, float, float] = DEFAULT_HOME) -> np.ndarray:
+    """Home of every uav (N, 3) [lat deg, lon deg, alt m AMSL]: its launch position on the ground,
+    the leader (uav 0) at ``home``."""
+    ne = mission.launch_ned_m[:, :2] - mission.launch_ned_m[0, :2]
+    lat, lon, alt = pymap3d.ned2geodetic(ne[:, 0], ne[:, 1], np.zeros(len(ne)), *home)
+    return np.column_stack([lat, lon, alt])
+
+
+def write_homes_file(path: str | os.PathLike[str], homes: np.ndarray) -> Path:
+    """Write ``homes`` as the JSON list ``vehicle-sim --homes-file`` reads."""
+    p = Path(path)
+    p.write_text(json.dumps([[round(float(a), 9), round(float(b), 9), round(float(c), 3)]
+                             for a, b, c in homes]) + "\n")
+    return p
+
+
+class SimProcess:
+    """``vehicle-sim`` as a child process; ``async with`` starts it and stops it (SIGTERM, then kill).
+
+    Parameters
+    ----------
+    count : int
+        Number of vehicles.
+    homes_file : path
+        One home per vehicle.
+    autopilot : {"ardupilot", "px4"}
+    speedup : float
+    extra_args : sequence of str or str
+        More ``vehicle-sim`` options (``--loss 0.1``, ``--silent 3@60``), verbatim.
+    gcs : str, optional
+        ``HOST:PORT`` the vehicles also push to (the shared-port link model).
+    """
+
+    def __init__(self, count: int, homes_file: str | os.PathLike[str], *, autopilot: str = "ardupilot",
+                 speedup: float = 1.0, extra_args: Sequence[str] | str = (), gcs: str | None = None,
+                 seed: int | None = None, ready_timeout_s: float = 60.0) -> None:
+        extra = shlex.split(extra_args) if isinstance(extra_args, str) else list(extra_args)
+        self.argv = [sys.executable, "-m", "vehicle_sim.cli", "--count", str(count), "--autopilot", autopilot,
+                     "--base-port", "0", "--homes-file", str(homes_file), "--speedup", repr(float(speedup)),
+                     "--status-interval", "0", *(["--gcs", gcs] if gcs else []),
+                     *(["--seed", str(seed)] if seed is not None else []), *extra]
+        self.ready_timeout_s = ready_timeout_s
+        self.proc: asyncio.subprocess.Process | None = None
+        self.ready: dict[str, Any] = {}
+        self._stderr_tail: list[str] = []
+        self._stderr_task: asyncio.Task[None] | None = None
+
+    @property
+    def endpoints(self) -> list[str]:
+        """``udp://HOST:PORT`` of every vehicle, in vehicle order."""
+        return [f"udp://{e['host']}:{e['port']}" for e in self.ready.get("endpoints", [])]
+
+    async def __aenter__(self) -> SimProcess:
+        self.proc = await asyncio.create_subprocess_exec(
+            *self.argv, stdin=asyncio.subprocess.DEVNULL, stdout=asyncio.subprocess.PIPE,
+            stderr=asyncio.subprocess.PIPE)
+        self._stderr_task = asyncio.create_task(self._drain_stderr(), name="vehicle-sim stderr")
+        try:
+            assert self.proc.stdout is not None
+            line = await asyncio.wait_for(self.proc.stdout.readline(), self.ready_timeout_s)
+            if not line:
+                await self.proc.wait()
+                raise FlightError(f"vehicle-sim exited with status {self.proc.returncode} before it was "
+                                  f"ready: {self._tail()}")
+            try:
+                self.ready = json.loads(line)
+            except json.JSONDecodeError:
+                raise FlightError(f"vehicle-sim printed {line[:200]!r} instead of its ready line") from None
+        except TimeoutError:
+            await self._stop()
+            raise FlightError(f"vehicle-sim not ready after {self.ready_timeout_s:g} s: {self._tail()}") from None
+        except BaseException:
+            await self._stop()
+            raise
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        await self._stop()
+
+    async def _drain_stderr(self) -> None:
+        assert self.proc is not None and self.proc.stderr is not None
+        async for raw in self.proc.stderr:
+            self._stderr_tail = ([*self._stderr_tail, raw.decode(errors="replace").rstrip()])[-20:]
+
+    @property
+    def last_stats(self) -> str:
+        """The simulator's last status line (its counters, ``behind=`` when it could not keep up)."""
+        lines = [ln for ln in self._stderr_tail if ln.startswith("vehicle-sim:")]
+        return lines[-1] if lines else ""
+
+    def _tail(self) -> str:
+        return " | ".join(self._stderr_tail[-5:]) or "(no output)"
+
+    async def _stop(self) -> None:
+        proc = self.proc
+        if proc is not None and proc.returncode is None:
+            with contextlib.suppress(ProcessLookupError):
+                proc.terminate()
+            try:
+                await asyncio.wait_for(proc.wait(), 10.0)
+            except TimeoutError:
+                with contextlib.suppress(ProcessLookupError):
+                    proc.kill()
+                await proc.wait()
+        if self._stderr_task is not None:
+            with contextlib.suppress(asyncio.CancelledError, Exception):
+                await asyncio.wait_for(self._stderr_task, 2.0)
+
+
+async def fly_demo(mission: Mission | str | os.PathLike[str], options: FlyOptions, *,
+                   autopilot: str = "ardupilot", speedup: float = 1.0, sim_args: Sequence[str] | str = (),
+                   home: tuple[float, float, float] = DEFAULT_HOME, seed: int | None = None,
+                   runner_hook: Any = None, status_stream: Any = None) -> MissionRunner:
+    """Start a ``vehicle-sim`` fleet at the mission's launch grid, fly the mission, land, stop it.
+
+    Returns the finished :class:`MissionRunner` (its ``summary``, ``stats``, ``events``).
+    ``runner_hook(runner)`` is called once the runner exists (to wire a bridge to it).
+    """
+    m = mission if isinstance(mission, Mission) else load_mission(Path(mission))
+    if options.log_dir is not None:
+        Path(options.log_dir).mkdir(parents=True, exist_ok=True)
+        homes_dir: Any = contextlib.nullcontext(str(options.log_dir))
+    else:
+        homes_dir = tempfile.TemporaryDirectory(prefix="gcs-swarm-demo-")
+    with homes_dir as d:
+        homes = write_homes_file(Path(d) / "homes.json", launch_homes(m, home))
+        async with SimProcess(m.layout.size, homes, autopilot=autopilot, speedup=speedup,
+                              extra_args=sim_args, seed=seed) as sim:
+            runner = MissionRunner(m, sim.endpoints, options, status_stream=status_stream)
+            if runner_hook is not None:
+                runner_hook(runner)
+            runner.sim = sim  # type: ignore[attr-defined]
+            try:
+                await runner.run()
+            finally:
+                await sim._stop()
+                if sim.last_stats:
+                    runner.printer.message(sim.last_stats)
+    return runner

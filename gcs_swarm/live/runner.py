@@ -1,0 +1,810 @@
+"""The live fly loop: a mission flown over MAVLink with vehicles that are already running.
+
+    runner = MissionRunner("missions/quick_demo.yaml", ["udp://127.0.0.1:14540-14549"],
+                           FlyOptions(log_dir="logs/demo"))
+    summary = await runner.run()
+
+The sequence (:meth:`MissionRunner.run`):
+
+1. **connect and discover** (:class:`gcs_swarm.link.FleetLink`): heartbeats identify each system
+   and its autopilot; missing or duplicated system ids are a :class:`DiscoveryError` listing them.
+   uav ``i`` is the ``i``-th vehicle in discovery order (link order, then system id), or the
+   vehicle with the ``i``-th system id of ``FlyOptions.sysids``.
+2. **telemetry**: SET_MESSAGE_INTERVAL at the control rate, then a check that it arrives.
+3. **frames**: the common NED frame is the leader's origin; the mission frame's origin is the
+   leader's start point (on the ground), so ``pos_mission = pos_common - leader_start``.
+4. **take-off** per autopilot: ArduPilot GUIDED, arm, MAV_CMD_NAV_TAKEOFF; PX4 a setpoint stream
+   first, then OFFBOARD and arm (the stream climbs). Every command waits for its COMMAND_ACK
+   and is retried on loss; modes are confirmed in HEARTBEAT.
+5. **form-up** (:func:`gcs_swarm.live.formup.goto_accel`): every vehicle to its start point at the
+   mission altitude, then the **mission clock** starts.
+6. **mission**: each tick the latest telemetry is extrapolated by its age, the controller runs,
+   and one SET_POSITION_TARGET_LOCAL_NED (acceleration only) goes to every flying vehicle.
+7. **land** (or hold) every vehicle; the log is summarised and plotted.
+
+Time: the loop's tick period is ``1 / rate_hz`` seconds of *fleet time* (the vehicles' clocks,
+:mod:`gcs_swarm.live.timing`), so a simulator at speed-up K is flown K times faster in wall time
+by the same code. Faults (:mod:`gcs_swarm.live.health`): a vehicle with stale telemetry, or one
+a pilot or failsafe took out of GUIDED/OFFBOARD, gets no more setpoints and is an obstacle for
+the rest; a controller error stops every setpoint (nothing stale is re-sent) and lands the fleet;
+so do Ctrl-C and any other error.
+
+Operator commands (the MQTT bridge calls them): :meth:`pause`, :meth:`resume`, :meth:`abort`,
+:meth:`next_stage`, :meth:`load_mission`; :meth:`snapshot` is the per-tick state.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import math
+import os
+import time
+from collections import deque
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ..control import SwarmController
+from ..errors import CommandError, ControllerError, FlightError
+from ..flightlog import FlightRecorder
+from ..link import AutopilotKind, FleetLink, FleetVehicle, Link
+from ..mission import Mission, load_mission
+from .formup import goto_accel, settled
+from .health import HealthTracker
+from .status import StatusPrinter, format_status, group_errors, min_separation
+from .timing import FleetTime, MissionClock
+
+__all__ = ["FlyOptions", "LiveEvent", "LiveSnapshot", "LoopStats", "MissionRunner"]
+
+FloatArray = NDArray[np.float64]
+Phase = Literal["connecting", "preparing", "takeoff", "formup", "mission", "landing", "done", "failed"]
+
+_FLYING_MODE = {AutopilotKind.ARDUPILOT: "GUIDED", AutopilotKind.PX4: "OFFBOARD"}
+_HOLD_MODE = {AutopilotKind.ARDUPILOT: "BRAKE", AutopilotKind.PX4: "HOLD"}
+_PX4_STREAM_S = 1.5  # PX4 enters OFFBOARD only after > 1 s of setpoints at > 2 Hz
+
+
+@dataclass(frozen=True)
+class FlyOptions:
+    """How to fly (``gcs-swarm fly`` / ``demo`` options).
+
+    Attributes
+    ----------
+    rate_hz : float
+        Control rate [Hz, fleet time]; telemetry is requested at the same rate.
+    log_dir : str or Path, optional
+        Flight log directory: flight.csv, plan.json, summary.json, flight.tlog, plots.
+    sysids : sequence of int, optional
+        Explicit mapping: uav ``i`` is the vehicle with system id ``sysids[i]``.
+    forward : str, optional
+        ``HOST:PORT`` to mirror the vehicles' traffic to (QGroundControl, MAVProxy).
+    stale_s : float
+        Telemetry older than this [s, fleet time] marks a vehicle lost.
+    discover_timeout_s, ready_timeout_s : float
+        Wall-clock limits of discovery and of waiting for origins and positions [s].
+    arm_timeout_s : float
+        How long arming is retried while the autopilots refuse (no position estimate) [s, wall].
+    formup_tol_m, formup_timeout_s : float
+        The form-up ends when every vehicle is within ``formup_tol_m`` of its start point at
+        altitude (and slower than 0.3 m/s); it fails after ``formup_timeout_s`` [s, fleet time].
+    on_exit : {"land", "hold"}
+        What the vehicles are told at the end, on Ctrl-C and on errors.
+    land_timeout_s : float
+        Wait this long [s, fleet time] for the fleet to land and disarm.
+    time_scaling : bool
+        The controller's prescribed-time scaling (see :class:`SwarmController`).
+    plots : bool
+        Draw the plots into ``log_dir`` at the end.
+    status : bool
+        Print the live status line to stderr.
+    """
+
+    rate_hz: float = 20.0
+    log_dir: str | os.PathLike[str] | None = None
+    sysids: Sequence[int] | None = None
+    forward: str | None = None
+    stale_s: float = 1.0
+    discover_timeout_s: float = 30.0
+    ready_timeout_s: float = 120.0
+    arm_timeout_s: float = 120.0
+    formup_tol_m: float = 0.5
+    formup_timeout_s: float = 120.0
+    on_exit: Literal["land", "hold"] = "land"
+    land_timeout_s: float = 180.0
+    time_scaling: bool = True
+    plots: bool = True
+    status: bool = True
+
+    def __post_init__(self) -> None:
+        for name in ("rate_hz", "stale_s", "discover_timeout_s", "ready_timeout_s", "arm_timeout_s",
+                     "formup_tol_m", "formup_timeout_s", "land_timeout_s"):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
+                raise ValueError(f"FlyOptions.{name} must be a positive number, got {v!r}")
+        if self.on_exit not in ("land", "hold"):
+            raise ValueError(f"FlyOptions.on_exit must be 'land' or 'hold', got {self.on_exit!r}")
+        if self.stale_s * self.rate_hz < 2:
+            raise ValueError(f"FlyOptions.stale_s = {self.stale_s:g} s is under two control periods "
+                             f"at {self.rate_hz:g} Hz")
+
+
+@dataclass(frozen=True, slots=True)
+class LiveEvent:
+    """Something that happened: ``kind`` (``stage_start``, ``vehicle_lost``...), when and details."""
+
+    t_s: float  # mission time (NaN before the mission clock runs)
+    kind: str
+    fields: dict[str, Any]
+
+    def __str__(self) -> str:
+        detail = " ".join(f"{k}={v}" for k, v in self.fields.items())
+        when = f"t={self.t_s:.1f}s " if math.isfinite(self.t_s) else ""
+        return f"{when}{self.kind} {detail}".rstrip()
+
+
+@dataclass(frozen=True)
+class LiveSnapshot:
+    """The state of the flight at one tick (cheap: arrays are the loop's own, do not modify)."""
+
+    phase: str
+    t_s: float
+    stage: int
+    stage_name: str
+    stage_progress: float
+    stage_count: int
+    paused: bool
+    pos_ned_m: FloatArray  # mission frame (N, 3)
+    vel_ned_mps: FloatArray
+    flying: NDArray[np.bool_]
+    conditions: dict[str, int]
+    group_err_m: list[float]
+    min_separation_m: float
+    max_age_s: float
+    fleet_state: Any  # the FleetState of the tick (common frame), for telemetry publishers
+
+
+@dataclass
+class LoopStats:
+    """Figures of the setpoint loop (for ``benchmarks/closed_loop.py`` and the summary)."""
+
+    ticks: int = 0
+    skipped_ticks: int = 0  # ticks not run because the loop was late by a whole period
+    setpoints: NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    fleet_s: float = 0.0  # fleet time the loop ran
+    wall_s: float = 0.0
+    tick_ms: list[float] = field(default_factory=list)  # state snapshot -> last setpoint sent
+    rx_to_send_ms: list[NDArray[np.float32]] = field(default_factory=list)  # per tick, per vehicle
+    max_gap_fleet_s: float = 0.0  # longest fleet time between two setpoints to a flying vehicle
+
+    def as_dict(self) -> dict[str, Any]:
+        tick = np.asarray(self.tick_ms) if self.tick_ms else np.full(1, np.nan)
+        lat = np.concatenate(self.rx_to_send_ms) if self.rx_to_send_ms else np.full(1, np.nan)
+        lat = lat[np.isfinite(lat)] if np.isfinite(lat).any() else lat
+        rate = self.setpoints / self.fleet_s if self.fleet_s > 0 else self.setpoints * np.nan
+        return {
+            "ticks": self.ticks, "skipped_ticks": self.skipped_ticks, "fleet_s": self.fleet_s,
+            "wall_s": self.wall_s,
+            "setpoint_rate_hz": {"min": float(np.min(rate)) if rate.size else math.nan,
+                                 "median": float(np.median(rate)) if rate.size else math.nan},
+            "tick_ms": {"p50": float(np.percentile(tick, 50)), "p99": float(np.percentile(tick, 99)),
+                        "max": float(np.max(tick))},
+            "rx_to_send_ms": {"p50": float(np.percentile(lat, 50)), "p99": float(np.percentile(lat, 99))},
+            "max_setpoint_gap_fleet_s": self.max_gap_fleet_s,
+        }
+
+
+class MissionRunner:
+    """Fly one mission with a fleet reached through ``connect`` (see the module docstring).
+
+    Parameters
+    ----------
+    mission : Mission or path
+        The mission (loaded with :func:`load_mission` if a path).
+    connect : endpoint strings and/or Links
+        ``udp://127.0.0.1:14540-14582``, ``udpin://0.0.0.0:14550``, ``tcp://...``, ``serial://...``.
+    options : FlyOptions
+    status_stream : text stream, optional
+        Where the status line goes (default stderr).
+    on_tick : callable, optional
+        Called with the runner after every tick of the setpoint loop (the MQTT bridge's hook).
+    """
+
+    def __init__(self, mission: Mission | str | os.PathLike[str], connect: str | Sequence[str | Link],
+                 options: FlyOptions | None = None, *, status_stream: Any = None,
+                 on_tick: Callable[[MissionRunner], None] | None = None,
+                 fleet_kwargs: dict[str, Any] | None = None) -> None:
+        self.options = options or FlyOptions()
+        self.mission = mission if isinstance(mission, Mission) else load_mission(Path(mission))
+        self._connect = connect
+        self._fleet_kwargs = dict(fleet_kwargs or {})
+        self.on_tick = on_tick
+        self.phase: Phase = "connecting"
+        self.events: deque[LiveEvent] = deque(maxlen=10000)
+        self._new_events: list[LiveEvent] = []
+        self.stats = LoopStats()
+        self.fleet: FleetLink | None = None
+        self.vehicles: list[FleetVehicle] = []
+        self.printer = StatusPrinter(status_stream, enabled=self.options.status)
+        self.log_dir = Path(self.options.log_dir) if self.options.log_dir is not None else None
+        self.summary: dict[str, Any] | None = None
+        self._setup_mission(self.mission)
+        self._clock = MissionClock()
+        self._abort: str | None = None
+        self._abort_event = asyncio.Event()
+        self._loop_task: asyncio.Task[None] | None = None
+        self._loop_error: BaseException | None = None
+        self._stream_mask: NDArray[np.bool_] | None = None  # who gets setpoints outside health
+        self._target_m: FloatArray | None = None
+        self._hold_m: FloatArray | None = None
+        self._snapshot: LiveSnapshot | None = None
+        self._recorder: FlightRecorder | None = None
+        self._missions_flown = 0
+        self._plan_written = False
+        self._next_mission: Mission | None = None
+        self._refs: list[FleetVehicle] = []
+
+    # ------------------------------------------------------------------ setup
+    def _setup_mission(self, mission: Mission) -> None:
+        self.mission = mission
+        self.ctrl = SwarmController(mission, time_scaling=self.options.time_scaling)
+        self._stage = -1
+        self._last_out: Any = None
+
+    def _emit(self, kind: str, **fields: Any) -> None:
+        t = self._clock.now(self._fleet_now()) if self._clock.started and self.fleet else math.nan
+        ev = LiveEvent(t, kind, fields)
+        self.events.append(ev)
+        self._new_events.append(ev)
+        self.printer.message(f"gcs-swarm: {ev}")
+
+    def drain_events(self) -> list[LiveEvent]:
+        """Events since the last call (for publishers)."""
+        out, self._new_events = self._new_events, []
+        return out
+
+    # ------------------------------------------------------------------ clocks
+    def _fleet_now(self) -> float:
+        fleet = self.fleet
+        assert fleet is not None
+        now = fleet.now()
+        return self._fleet_time([v.session.clock.vehicle_time_s(now) for v in self._refs])
+
+    def _rates(self) -> FloatArray:
+        """Each vehicle's clock rate [vehicle s per ground-station s] (K for a sim at speed-up K)."""
+        r = np.fromiter((v.session.clock.rate for v in self.vehicles), dtype=np.float64,
+                        count=len(self.vehicles))
+        return np.where(np.isfinite(r) & (r > 0), r, 1.0)
+
+    def _clock_rate(self) -> float:
+        rates = [v.session.clock.rate for v in self._refs]
+        r = float(np.median(rates))
+        return r if math.isfinite(r) and r > 0 else 1.0
+
+    async def _sleep_fleet(self, seconds: float) -> None:
+        await asyncio.sleep(max(0.0, seconds) / self._clock_rate())
+
+    # ------------------------------------------------------------------ the sequence
+    async def run(self) -> dict[str, Any] | None:
+        """Fly the mission from discovery to landing; returns the flight's summary (or None
+        without a log). Raises on any failure after landing (or holding) the fleet."""
+        o = self.options
+        log = self.log_dir
+        kwargs = dict(self._fleet_kwargs)
+        if log is not None:
+            log.mkdir(parents=True, exist_ok=True)
+            kwargs.setdefault("tlog", str(log / "flight.tlog"))
+        expected: Any = list(o.sysids) if o.sysids is not None else self.mission.layout.size
+        try:
+            async with FleetLink.connect(self._connect, expected=expected, forward=o.forward,
+                                         **kwargs) as fleet:
+                self.fleet = fleet
+                try:
+                    await self._prepare()
+                    await self._take_off()
+                    await self._form_up()
+                    while True:
+                        await self._fly_mission()
+                        if self._next_mission is None:
+                            break
+                        self._start_next_mission()
+                    await self._finish(self._abort or o.on_exit)
+                    self.phase = "done"
+                except BaseException as exc:
+                    self.phase = "failed"
+                    await self._emergency(exc)
+                    raise
+                finally:
+                    self._close_recorder()
+        finally:
+            self.printer.close()
+        return self.summary
+
+    async def _prepare(self) -> None:
+        o = self.options
+        fleet = self.fleet
+        assert fleet is not None
+        n = self.mission.layout.size
+        self.phase = "connecting"
+        self.printer.message(f"gcs-swarm: discovering {n} vehicles on {self._describe_links()}")
+        vehicles = await fleet.discover(timeout_s=o.discover_timeout_s)
+        if len(vehicles) != n:
+            raise FlightError(f"mission {self.mission.name} needs {n} vehicles, discovery found "
+                              f"{len(vehicles)}: {', '.join(v.name for v in vehicles[:20])}")
+        generic = [v.name for v in vehicles if v.session.autopilot not in _FLYING_MODE]
+        if generic:
+            raise FlightError(f"not an ArduPilot or PX4 autopilot (HEARTBEAT.autopilot): {generic}")
+        self.vehicles = vehicles
+        self._kinds = [v.session.autopilot for v in vehicles]
+        self._flying_modes = [_FLYING_MODE[k] for k in self._kinds]
+        self.phase = "preparing"
+        await fleet.request_telemetry(rate_hz=o.rate_hz)
+        await fleet.wait_ready(timeout_s=o.ready_timeout_s)
+        self._refs = vehicles[: min(5, n)]
+        now = fleet.now()
+        self._fleet_time = FleetTime([v.session.clock.vehicle_time_s(now) for v in self._refs])
+        await self._check_telemetry()
+        st = fleet.state()
+        # The mission frame's origin is the leader's start point on the ground.
+        self._offset_m = st.pos_ned_m[0].copy()
+        self._ground_m = st.pos_ned_m - self._offset_m
+        self.health = HealthTracker([v.name for v in vehicles], self._flying_modes, stale_s=o.stale_s)
+        self.stats.setpoints = np.zeros(n, dtype=np.int64)
+        self._last_sp_fleet_s = np.full(n, np.nan)
+        kinds = sorted({k.value for k in self._kinds})
+        self._emit("fleet_ready", vehicles=n, autopilots="/".join(kinds),
+                   sysids=_id_ranges([v.sysid for v in vehicles]))
+
+    def _describe_links(self) -> str:
+        c = self._connect
+        items = [c] if isinstance(c, str) else [getattr(x, "name", x) for x in c]
+        text = ", ".join(str(x) for x in items)
+        return text if len(text) < 200 else text[:200] + "..."
+
+    async def _check_telemetry(self) -> None:
+        """Watch the telemetry for a second of fleet time: every vehicle must report often."""
+        fleet = self.fleet
+        assert fleet is not None
+        rate = self.options.rate_hz
+        limit = max(5.0 / rate, 0.5)
+        t0 = self._fleet_now()
+        worst = np.zeros(len(self.vehicles))
+        while self._fleet_now() - t0 < 1.0:
+            age = fleet.state().rx_age_s * self._rates()
+            worst = np.fmax(worst, np.where(np.isfinite(age), age, np.inf))
+            await self._sleep_fleet(1.0 / rate)
+        bad = np.flatnonzero(worst > limit)
+        if bad.size:
+            names = ", ".join(f"{self.vehicles[i].name} ({worst[i]:.2f} s)" for i in bad[:10])
+            raise FlightError(f"LOCAL_POSITION_NED was requested at {rate:g} Hz but is older than "
+                              f"{limit:.2f} s (vehicle time) on {bad.size} vehicle(s): {names}")
+
+    # ---------------------------------------------------------------- take-off and form-up
+    async def _take_off(self) -> None:
+        fleet = self.fleet
+        assert fleet is not None
+        o = self.options
+        self.phase = "takeoff"
+        alt = self.mission.altitude_m
+        n = len(self.vehicles)
+        self._target_m = np.column_stack([self._ground_m[:, :2], np.full(n, -alt)])
+        px4 = np.array([k is AutopilotKind.PX4 for k in self._kinds])
+        ardu = ~px4
+        if px4.any():
+            # PX4: a setpoint stream first (hold where it stands), then OFFBOARD, then arm.
+            self._hold_m = self._ground_m.copy()
+            self._stream_mask = px4.copy()
+            self._start_loop()
+            await self._sleep_fleet(_PX4_STREAM_S)
+            self._check_loop()
+        ap = [v for v, a in zip(self.vehicles, ardu, strict=True) if a]
+        p4 = [v for v, p in zip(self.vehicles, px4, strict=True) if p]
+
+        async def ardupilot(v: FleetVehicle) -> None:
+            await v.set_mode("GUIDED")
+            await v.arm(mode="GUIDED", timeout_s=o.arm_timeout_s)
+            # climb from its own ground to the mission altitude above the leader's start
+            await v.takeoff(max(1.0, alt + float(self._ground_m[v.index, 2])), mode="GUIDED")
+
+        async def px4_vehicle(v: FleetVehicle) -> None:
+            await v.set_mode("OFFBOARD")
+            await v.arm(mode="OFFBOARD", timeout_s=o.arm_timeout_s)
+
+        await self._guarded(asyncio.gather(*(ardupilot(v) for v in ap), *(px4_vehicle(v) for v in p4)))
+        self._emit("armed", vehicles=n)
+        if px4.any():  # the PX4 stream climbs them now
+            self._hold_m = None
+        if ap:
+            # ArduPilot climbs on its own take-off; wait before streaming (a setpoint would
+            # replace the take-off target). PX4 vehicles climb meanwhile with the form-up law.
+            idx = np.array([v.index for v in ap])
+            deadline = self._fleet_now() + o.formup_timeout_s
+            while True:
+                self._check_loop()
+                z = fleet.state().pos_ned_m[idx, 2] - self._offset_m[2]
+                if np.all(z <= -alt + 1.0):
+                    break
+                if self._fleet_now() > deadline:
+                    low = [f"{ap[k].name} ({-z[k]:.1f} m)" for k in np.flatnonzero(z > -alt + 1.0)[:10]]
+                    raise FlightError(f"take-off: not at {alt:g} m after {o.formup_timeout_s:g} s: {low}")
+                await self._sleep_fleet(0.25)
+        self._stream_mask = None  # from now on the health tracker decides
+        self._start_loop()
+
+    async def _form_up(self) -> None:
+        o = self.options
+        self.phase = "formup"
+        assert self._target_m is not None
+        deadline = self._fleet_now() + o.formup_timeout_s
+        while True:
+            self._check_loop()
+            snap = self._snapshot
+            if snap is not None and snap.phase == "formup":
+                ok = settled(snap.pos_ned_m, snap.vel_ned_mps, self._target_m, tol_m=o.formup_tol_m,
+                             speed_tol_mps=0.3)
+                if ok.all() and snap.flying.all():
+                    break
+                if self._fleet_now() > deadline:
+                    d = np.linalg.norm(snap.pos_ned_m - self._target_m, axis=1)
+                    bad = np.flatnonzero(~ok | ~snap.flying)
+                    names = ", ".join(f"uav {i} ({self.vehicles[i].name}) {d[i]:.1f} m, "
+                                      f"{self.health.condition[i].value}" for i in bad[:10])
+                    raise FlightError(f"form-up: {bad.size} vehicle(s) not at their start point within "
+                                      f"{o.formup_tol_m:g} m after {o.formup_timeout_s:g} s: {names}")
+            await self._sleep_fleet(0.1)
+        self._emit("formed_up", altitude_m=self.mission.altitude_m)
+
+    # ---------------------------------------------------------------- the mission
+    async def _fly_mission(self) -> None:
+        self._next_mission = None
+        self._open_recorder()
+        self._stage = -1
+        self._clock.start(self._fleet_now(), 0.0)
+        self.phase = "mission"
+        self._emit("mission_start", mission=self.mission.name, duration_s=self.mission.duration_s)
+        while True:
+            self._check_loop()
+            if self._abort is not None or self._next_mission is not None:
+                return
+            if self._clock.now(self._fleet_now()) >= self.mission.duration_s:
+                break
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(self._abort_event.wait(), 0.05)
+        self._emit("mission_end", mission=self.mission.name)
+
+    def _open_recorder(self) -> None:
+        self._close_recorder()
+        if self.log_dir is None:
+            return
+        d = self.log_dir if self._missions_flown == 0 else self.log_dir / f"{self._missions_flown + 1}-{self.mission.name}"
+        self._recorder = FlightRecorder(d, self.mission.layout, sysid=[v.sysid for v in self.vehicles],
+                                        plan=self.ctrl.plan())
+        self._plan_written = False
+        self._missions_flown += 1
+
+    def _close_recorder(self) -> None:
+        rec, self._recorder = self._recorder, None
+        if rec is None:
+            return
+        summary = rec.close(summarize_flight=rec.ticks > 0)
+        if summary is not None:
+            summary = dict(summary)
+            summary["live"] = self.stats.as_dict() | {
+                "lost_events": int(self.health.lost_count.sum()),
+                "vehicles": [{"uav": i, "name": v.name, "sysid": v.sysid, "autopilot": v.session.autopilot.value,
+                              "condition": self.health.condition[i].value} for i, v in enumerate(self.vehicles)],
+            }
+            import json
+            (rec.log_dir / "summary.json").write_text(json.dumps(summary, indent=2, default=_json_default) + "\n")
+            self.summary = summary
+        if self.options.plots and rec.ticks > 1:
+            from ..plotting import plot_flight
+            try:
+                plot_flight(rec.log_dir)
+            except Exception as exc:  # a plot must not hide the flight's outcome
+                self.printer.message(f"gcs-swarm: plotting failed: {exc}")
+
+    # ---------------------------------------------------------------- the setpoint loop
+    def _start_loop(self) -> None:
+        if self._loop_task is None or self._loop_task.done():
+            self._loop_task = asyncio.create_task(self._setpoint_loop(), name="gcs-swarm setpoint loop")
+
+    async def _stop_loop(self) -> None:
+        task, self._loop_task = self._loop_task, None
+        if task is not None and not task.done():
+            task.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await task
+
+    def _check_loop(self) -> None:
+        task = self._loop_task
+        if task is not None and task.done() and not task.cancelled() and task.exception() is not None:
+            raise task.exception()  # type: ignore[misc]
+
+    async def _guarded(self, aw: Any) -> Any:
+        """Await ``aw`` but fail as soon as the setpoint loop fails."""
+        fut = asyncio.ensure_future(aw)
+        while True:
+            done, _ = await asyncio.wait({fut}, timeout=0.1)
+            if done:
+                return fut.result()
+            try:
+                self._check_loop()
+            except BaseException:
+                fut.cancel()
+                with contextlib.suppress(BaseException):
+                    await fut
+                raise
+
+    async def _setpoint_loop(self) -> None:
+        period = 1.0 / self.options.rate_hz
+        t_next = self._fleet_now()
+        wall0 = time.perf_counter()
+        fleet0 = t_next
+        while True:
+            t = self._fleet_now()
+            if t < t_next:
+                await asyncio.sleep((t_next - t) / self._clock_rate())
+                continue
+            self._tick(t)
+            late = t - t_next
+            steps = 1 + (math.floor(late / period) if late > period else 0)
+            self.stats.skipped_ticks += steps - 1
+            t_next += steps * period
+            self.stats.fleet_s = t - fleet0
+            self.stats.wall_s = time.perf_counter() - wall0
+            if self.on_tick is not None:
+                self.on_tick(self)
+            await asyncio.sleep(0)
+
+    def _tick(self, fleet_s: float) -> None:
+        fleet = self.fleet
+        assert fleet is not None
+        c0 = time.perf_counter()
+        o = self.options
+        st = fleet.state()
+        # Staleness: ground-station time since the last sample, in vehicle seconds. (The age on
+        # the vehicle's own clock also holds the link latency, but a simulator that fell behind
+        # and slowed its clock makes it too large until the clock fit catches up.)
+        rate = self._rates()
+        age = st.rx_age_s * rate
+        fresh_age = np.clip(np.fmin(np.nan_to_num(st.age_s, nan=0.0), age + 2.0 / o.rate_hz), 0.0, o.stale_s)
+        # compensate the telemetry's age: where the vehicle is now, not when it reported
+        pos = st.pos_ned_m + st.vel_ned_mps * fresh_age[:, None] - self._offset_m
+        vel = st.vel_ned_mps
+        phase = self.phase
+        if self._stream_mask is not None:
+            mask = self._stream_mask & np.isfinite(age) & (age < o.stale_s)
+            flying = mask
+        else:
+            t_ev = self._clock.now(fleet_s) if self._clock.started else math.nan
+            for ev in self.health.update(t_ev, age, st.mode, st.armed):
+                self._emit(ev.kind, uav=ev.uav, vehicle=ev.name, detail=ev.detail)
+            flying = self.health.flying
+            mask = flying
+        lim = self.mission.limits
+        out = None
+        t_m = math.nan
+        if phase == "mission" and not self._clock.paused:
+            t_m = self._clock.now(fleet_s)
+            if not flying.any():
+                raise FlightError("every vehicle is lost or out of GUIDED/OFFBOARD: stopping the mission")
+            try:
+                out = self.ctrl.step(t_m, pos, vel, alive=flying)
+            except ControllerError:
+                raise
+            except Exception as exc:  # any controller failure stops the setpoints
+                raise ControllerError(f"controller failed at t={t_m:.2f} s: {type(exc).__name__}: {exc}") from exc
+            accel = out.accel_ned_mps2
+            self._last_out = out
+            if out.stage != self._stage:
+                self._stage = out.stage
+                if out.stage >= 0:
+                    self._emit("stage_start", stage=out.stage, name=self.ctrl.stage_name(out.stage))
+        else:
+            if phase == "mission":  # paused: hold where the pause found them
+                t_m = self._clock.now(fleet_s)
+                if self._hold_m is None:
+                    self._hold_m = np.where(np.isfinite(pos), pos, 0.0)
+            target = self._hold_m if self._hold_m is not None else self._target_m
+            accel = goto_accel(pos, vel, target, max_speed_mps=min(3.0, lim.max_speed_mps),
+                               max_accel_mps2=0.5 * lim.max_accel_mps2)
+        accel = np.where(mask[:, None], accel, 0.0)
+        fleet.send_accel_setpoints(accel, mask=mask)
+        c1 = time.perf_counter()
+        s = self.stats
+        s.ticks += 1
+        s.setpoints += mask
+        gap = fleet_s - self._last_sp_fleet_s[mask]
+        if gap.size and np.isfinite(gap).any() and phase in ("formup", "mission"):
+            s.max_gap_fleet_s = max(s.max_gap_fleet_s, float(np.nanmax(gap)))
+        self._last_sp_fleet_s[mask] = fleet_s
+        s.tick_ms.append((c1 - c0) * 1e3)
+        rx_ms = (fleet.now() - st.time_s + st.rx_age_s[mask]) * 1e3
+        s.rx_to_send_ms.append(rx_ms.astype(np.float32))
+        if out is not None and self._recorder is not None:
+            rec_pos = np.where(flying[:, None], pos, st.pos_ned_m - self._offset_m)
+            self._recorder.record(t_m, rec_pos, vel, out, self.ctrl.stage_name(out.stage) or None, alive=flying)
+            if not self._plan_written:  # slots are assigned on the first step of a live start
+                self._recorder.set_plan(self.ctrl.plan())
+                self._plan_written = True
+        self._update_snapshot(phase, t_m, pos, vel, flying, age, st, out)
+
+    def _update_snapshot(self, phase: str, t_m: float, pos: FloatArray, vel: FloatArray,
+                         flying: NDArray[np.bool_], age: FloatArray, st: Any, out: Any) -> None:
+        m = self.mission
+        out = out if out is not None else self._last_out
+        stage = self._stage if phase == "mission" else -1
+        progress = math.nan
+        name = ""
+        if stage >= 0 and math.isfinite(t_m):
+            s = m.stages[stage]
+            progress = (t_m - s.t_start_s) / s.duration_s if s.duration_s > 0 else 1.0
+            name = s.name
+        status_due = self.printer.due(phase)
+        if status_due or self.on_tick is not None:
+            gerr = group_errors(out.err_m, m.layout.group, flying) if (out is not None and stage >= 0) else []
+            sep = min_separation(pos, flying)
+        else:
+            gerr, sep = [], math.nan
+        fin = age[np.isfinite(age) & flying]
+        max_age = float(fin.max()) if fin.size else math.nan
+        counts = self.health.counts() if self._stream_mask is None else {"flying": int(flying.sum())}
+        self._snapshot = LiveSnapshot(
+            phase=phase, t_s=t_m, stage=stage, stage_name=name, stage_progress=progress,
+            stage_count=len(m.stages), paused=self._clock.paused, pos_ned_m=pos, vel_ned_mps=vel,
+            flying=flying, conditions=counts, group_err_m=gerr, min_separation_m=sep,
+            max_age_s=max_age, fleet_state=st)
+        if status_due:
+            n = len(flying)
+            lost = counts.get("lost", 0)
+            self.printer.show(format_status(
+                mission=m.name, phase=phase, t_s=t_m, duration_s=m.duration_s, stage=name,
+                stage_index=stage, stages=len(m.stages), stage_progress=progress, group_err_m=gerr,
+                flying=int(flying.sum()), total=n, lost=lost, excluded=n - int(flying.sum()) - lost,
+                max_age_s=max_age, min_sep_m=sep, safety_radius_m=m.safety_radius_m,
+                paused=self._clock.paused), key=phase)
+
+    def snapshot(self) -> LiveSnapshot | None:
+        """The state at the last tick (None before the setpoint loop ran)."""
+        return self._snapshot
+
+    # ---------------------------------------------------------------- operator commands
+    def pause(self) -> None:
+        """Hold position: the mission clock stops, every vehicle holds where it is."""
+        if self.phase != "mission":
+            raise FlightError(f"pause: no mission is running (phase {self.phase})")
+        if not self._clock.paused:
+            self._clock.pause(self._fleet_now())
+            self._hold_m = None  # set from the positions at the next tick
+            self._emit("paused")
+
+    def resume(self) -> None:
+        """Run the mission clock again from where it stopped."""
+        if self.phase != "mission":
+            raise FlightError(f"resume: no mission is running (phase {self.phase})")
+        if self._clock.paused:
+            self._clock.resume(self._fleet_now())
+            self._hold_m = None
+            self._emit("resumed")
+
+    def next_stage(self) -> int:
+        """Jump the mission clock to the next stage's start; returns its index."""
+        if self.phase != "mission":
+            raise FlightError(f"next_stage: no mission is running (phase {self.phase})")
+        now = self._fleet_now()
+        t = self._clock.now(now)
+        later = [s for s in self.mission.stages if s.t_start_s > t + 1e-9]
+        if not later:
+            raise FlightError(f"next_stage: {self.mission.stages[-1].name!r} is the last stage")
+        self._clock.jump(now, later[0].t_start_s)
+        self._emit("next_stage", stage=later[0].index, name=later[0].name)
+        return later[0].index
+
+    def abort(self, action: Literal["land", "rtl"] = "land") -> None:
+        """Stop the mission; every vehicle lands where it is (``land``) or returns to launch."""
+        if action not in ("land", "rtl"):
+            raise FlightError(f"abort: action must be 'land' or 'rtl', got {action!r}")
+        self._abort = action
+        self._abort_event.set()
+        self._emit("abort", action=action)
+
+    def load_mission(self, path: str | os.PathLike[str]) -> Mission:
+        """Fly another mission (same fleet size) from where the swarm is now; its frame's origin
+        is the leader's current position (at its ground height). Raises MissionError / FlightError."""
+        mission = load_mission(Path(path))
+        if mission.layout.size != self.mission.layout.size:
+            raise FlightError(f"load_mission {path}: needs {mission.layout.size} vehicles, the fleet has "
+                              f"{self.mission.layout.size}")
+        if self.phase != "mission":
+            raise FlightError(f"load_mission: no mission is running (phase {self.phase})")
+        self._next_mission = mission
+        self._abort_event.set()
+        return mission
+
+    def _start_next_mission(self) -> None:
+        mission = self._next_mission
+        assert mission is not None and self._snapshot is not None
+        self._abort_event.clear()
+        lead = self._snapshot.pos_ned_m[0]
+        if np.isfinite(lead).all():
+            self._offset_m = self._offset_m + np.array([lead[0], lead[1], 0.0])
+        self._setup_mission(mission)
+        self._emit("mission_loaded", mission=mission.name)
+
+    # ---------------------------------------------------------------- landing
+    async def _finish(self, action: str) -> None:
+        """Stop the setpoints and land (or hold / RTL) every vehicle, then wait for landing."""
+        fleet = self.fleet
+        assert fleet is not None
+        self.phase = "landing"
+        await self._stop_loop()
+        failures = await self._command_all(action)
+        if action in ("land", "rtl"):
+            deadline = self._fleet_now() + self.options.land_timeout_s
+            reachable = [v for v in self.vehicles if v.name not in failures]
+            while any(v.heartbeat is not None and v.heartbeat.armed for v in reachable):
+                if self._fleet_now() > deadline:
+                    still = [v.name for v in reachable if v.heartbeat and v.heartbeat.armed]
+                    raise FlightError(f"{action}: still armed after {self.options.land_timeout_s:g} s: {still[:10]}")
+                await self._sleep_fleet(0.5)
+            self._emit("landed" if action == "land" else "returned", vehicles=len(reachable))
+        if failures:
+            self.printer.message("gcs-swarm: could not command " + "; ".join(f"{k}: {v}" for k, v in failures.items()))
+
+    async def _command_all(self, action: str) -> dict[str, str]:
+        """Send land / rtl / hold to every armed vehicle at once; returns the failures by name."""
+        async def one(v: FleetVehicle) -> None:
+            if v.heartbeat is not None and not v.heartbeat.armed:
+                return
+            if action == "land":
+                await v.land()
+            elif action == "rtl":
+                await v.return_to_launch()
+            else:
+                await v.set_mode(_HOLD_MODE[v.session.autopilot], timeout_s=10.0)
+        results = await asyncio.gather(*(one(v) for v in self.vehicles), return_exceptions=True)
+        return {v.name: str(r) for v, r in zip(self.vehicles, results, strict=True)
+                if isinstance(r, CommandError | TimeoutError | OSError)}
+
+    async def _emergency(self, exc: BaseException) -> None:
+        """On any failure: no more setpoints, then land (or hold) whatever is armed."""
+        await self._stop_loop()
+        if self.fleet is None or not self.vehicles:
+            return
+        self.printer.message(f"gcs-swarm: {type(exc).__name__}: {exc}; "
+                             f"{'landing' if self.options.on_exit == 'land' else 'holding'} every vehicle")
+        try:
+            failures = await asyncio.wait_for(asyncio.shield(self._command_all(self.options.on_exit)), 15.0)
+        except (TimeoutError, asyncio.CancelledError):
+            failures = {"fleet": "land/hold commands did not finish"}
+        if failures:
+            self.printer.message("gcs-swarm: could not command " + "; ".join(f"{k}: {v}" for k, v in failures.items()))
+
+
+def _id_ranges(ids: Sequence[int]) -> str:
+    """``[1, 2, 3, 7]`` -> ``"1-3,7"``."""
+    out: list[str] = []
+    start = prev = None
+    for x in ids:
+        if start is not None and x == prev + 1:  # type: ignore[operator]
+            prev = x
+            continue
+        if start is not None:
+            out.append(f"{start}-{prev}" if prev != start else f"{start}")
+        start = prev = x
+    if start is not None:
+        out.append(f"{start}-{prev}" if prev != start else f"{start}")
+    return ",".join(out)
+
+
+def _json_default(obj: object) -> object:
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
