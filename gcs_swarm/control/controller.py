@@ -183,7 +183,7 @@ class SwarmController:
         live = np.asarray(alive, dtype=bool)
         if live.shape != (n,):
             raise ControllerError(f"SwarmController.step: alive must have shape ({n},), got {live.shape}")
-        fin = np.isfinite(pos).all(axis=1) & np.isfinite(vel).all(axis=1)
+        fin = np.asarray(np.isfinite(pos).all(axis=1) & np.isfinite(vel).all(axis=1), dtype=bool)
         if not fin[live].all():
             bad = np.flatnonzero(live & ~fin)
             raise ControllerError(

@@ -144,7 +144,7 @@ class FormationGraph:
 
     def dense_M(self) -> FloatArray:
         """``M`` as a dense array (for tests and analysis)."""
-        return self.M.toarray() if sp.issparse(self.M) else np.asarray(self.M)
+        return self.M.toarray() if isinstance(self.M, sp.spmatrix | sp.sparray) else np.asarray(self.M)
 
 
 def formation_accel(

@@ -93,8 +93,8 @@ def pair_repulsion(
     # one bincount over flattened (uav, axis) indices accumulates every pair's push
     idx = np.concatenate((i, j))[:, None] * 3 + np.arange(3)
     w = np.concatenate((unit * mag_i[:, None], -unit * mag_j[:, None]))
-    out = np.bincount(idx.ravel(), weights=w.ravel(), minlength=3 * n).reshape(n, 3)
-    return out, float(d.min())
+    pushed: FloatArray = np.bincount(idx.ravel(), weights=w.ravel(), minlength=3 * n).astype(np.float64, copy=False).reshape(n, 3)
+    return pushed, float(d.min())
 
 
 def obstacle_repulsion(

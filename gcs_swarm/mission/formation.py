@@ -83,9 +83,9 @@ def standard_pattern(count: int) -> FloatArray:
         return radius * np.stack((np.cos(ang), np.sin(ang)), axis=1)
     r = math.ceil(math.sqrt(count)) + 2
     while True:
-        i, j = np.meshgrid(np.arange(-2 * r, 2 * r + 1), np.arange(-2 * r, 2 * r + 1), indexing="ij")
-        i = i.ravel()
-        j = j.ravel()
+        gi, gj = np.meshgrid(np.arange(-2 * r, 2 * r + 1), np.arange(-2 * r, 2 * r + 1), indexing="ij")
+        i = gi.ravel()
+        j = gj.ravel()
         keep = ((i + j) % 2 == 0) & ~((i == 0) & (j == 0))
         i, j = i[keep], j[keep]
         norm = i * i + 1.5 * j * j
