@@ -42,6 +42,33 @@ def test_clock_tracks_rate_and_offset_under_latency_jitter(speedup):
     assert clock.age_s(speedup * 13.0, now) == pytest.approx(speedup * 1.0, abs=speedup * 0.01)
 
 
+def test_clock_rate_is_not_fooled_by_a_busy_ground_station():
+    # receive times delayed by up to ~100 ms (a loop busy with 1,000 vehicles), at 20 Hz
+    rng = np.random.default_rng(7)
+    clock = VehicleClock()
+    errors = []
+    for k in range(200):
+        t = 50.0 + 0.05 * k
+        clock.add_sample(10.0 + (t - 50.0), t + 0.001 + rng.exponential(0.03))
+        if k >= 60:  # after 3 s
+            errors.append(clock.vehicle_time_s(t + 0.5) - (10.0 + t + 0.5 - 50.0))
+    assert abs(clock.rate - 1.0) < 2e-3
+    assert np.max(np.abs(errors)) < 0.025  # half a 20 Hz period, with 30 ms mean latency jitter
+
+
+def test_clock_follows_a_rate_change_after_rebasing():
+    # a simulator that falls behind its speed-up: 10x for 20 s, then 8x
+    rng = np.random.default_rng(3)
+    clock = VehicleClock(rebase_s=5.0)
+    v = 0.0
+    for k in range(1200):
+        t = 0.05 * k
+        v += 0.05 * (10.0 if t < 20.0 else 8.0)
+        clock.add_sample(v, t + 0.001 + rng.exponential(0.005))
+    assert clock.rate == pytest.approx(8.0, rel=5e-3)
+    assert clock.vehicle_time_s(t) == pytest.approx(v, abs=8.0 * 0.01)
+
+
 def test_clock_detects_reboot_and_restarts():
     clock = VehicleClock()
     for k in range(20):

@@ -2,16 +2,22 @@
 
 A vehicle's clock may run at another rate than ours: a simulator at speed-up ``K`` advances
 its ``time_boot_ms`` ``K`` times faster than the wall clock, a real autopilot at rate 1. The
-estimate is a line ``vehicle_s = offset + rate * (gcs_s - ref_s)`` fitted to samples:
+estimate is a line ``vehicle_s = offset + rate * (gcs_s - ref_s)``.
 
-* the **rate** is the least-squares slope over a sliding window (running sums, O(1) a sample);
-* the **offset** takes the sample that arrived fastest: a timestamp can only be older than the
-  vehicle's clock at reception, never newer, so ``max(v_i - rate * (t_i - ref))`` is the
-  tightest bound (the lower envelope of the latency). TIMESYNC replies enter at the midpoint of
-  their round trip, which removes the symmetric part of the latency as well.
+A timestamp can only be older than the vehicle's clock at reception, never newer, so the
+samples that arrived fastest bound the line from below (the lower envelope of the latency):
 
-So the same ground-station code runs a fleet simulated at speed-up 20 and real vehicles.
-No clock of its own: every call takes ``gcs_s`` / ``now_s`` from the caller.
+* the **offset** takes the fastest recent sample, ``max(v_i - rate * (t_i - ref))``;
+* the **rate** is the slope between two fast samples far apart: an *anchor* (the fastest of
+  the first second, re-anchored every ``rebase_s``) and the fastest recent one. Its error is
+  (latency jitter of two fast samples) / span, so it keeps improving as the span grows
+  (a least-squares fit over a short window is used only during the first ``min_span_s``).
+  A least-squares slope through jittery receive times would be off by several percent over
+  a few seconds on a busy ground station, and every percent is 10 ms of age error a second.
+
+TIMESYNC replies enter at the midpoint of their round trip. So the same ground-station code
+runs a fleet simulated at speed-up 20 and real vehicles. No clock of its own: every call takes
+``gcs_s`` / ``now_s`` from the caller.
 """
 
 from __future__ import annotations
@@ -27,36 +33,38 @@ class VehicleClock:
 
     Parameters
     ----------
-    window : int
-        Samples kept for the fit.
+    window_s : float
+        Ground-station seconds of recent samples kept for the offset.
     min_interval_s : float
         Samples closer than this (ground-station time) to the previous one are ignored, which
         bounds the cost at high telemetry rates.
     min_span_s : float
-        Below this span of samples the rate is taken as ``nominal_rate``.
+        Span from the anchor needed before the envelope slope replaces the least-squares one.
+    anchor_s : float
+        The anchor is the fastest sample of this first stretch of ground-station time.
+    rebase_s : float
+        Move the anchor to a recent fast sample after this long (follows slow rate changes,
+        e.g. a simulator that fell behind its speed-up).
     nominal_rate : float
-        Rate assumed before there is enough data (1.0: a real vehicle).
+        Rate assumed before there is any span at all (1.0: a real vehicle).
     reboot_jump_s : float
         A timestamp this far behind the estimate means the vehicle rebooted: samples are reset.
     """
 
-    def __init__(self, *, window: int = 64, min_interval_s: float = 0.05, min_span_s: float = 0.5,
-                 nominal_rate: float = 1.0, reboot_jump_s: float = 2.0) -> None:
-        self._samples: deque[tuple[float, float]] = deque()
-        self._window = window
+    def __init__(self, *, window_s: float = 3.0, min_interval_s: float = 0.1, min_span_s: float = 2.0,
+                 anchor_s: float = 1.0, rebase_s: float = 120.0, nominal_rate: float = 1.0,
+                 reboot_jump_s: float = 2.0) -> None:
+        self._window_s = window_s
         self._min_interval_s = min_interval_s
         self._min_span_s = min_span_s
+        self._anchor_s = anchor_s
+        self._rebase_s = rebase_s
         self._nominal_rate = nominal_rate
         self._reboot_jump_s = reboot_jump_s
-        self._t0 = 0.0  # reference for the running sums, for numeric precision
-        self._sums = [0.0, 0.0, 0.0, 0.0, 0.0]  # n, t, v, tt, tv (relative to t0, v0)
-        self._v0 = 0.0
-        self._last_t = -math.inf
-        self._last_v = -math.inf
-        self.rate = nominal_rate
-        self._offset = math.nan
-        self._ref = 0.0
+        self._rate_period_s = 0.5  # refresh the envelope slope this often (cost)
+        self._samples: deque[tuple[float, float]] = deque()
         self.reboots = 0
+        self.reset()
 
     @property
     def synced(self) -> bool:
@@ -66,11 +74,16 @@ class VehicleClock:
     def reset(self) -> None:
         """Forget every sample (the vehicle rebooted)."""
         self._samples.clear()
-        self._sums = [0.0, 0.0, 0.0, 0.0, 0.0]
+        self._first_t = math.nan
+        self._early: list[tuple[float, float]] = []  # the first anchor_s of samples: the anchor
+        self._enveloped = False  # the envelope slope has taken over from least squares
+        self._rate_t = -math.inf  # when the envelope slope was last refreshed
+        self._ls: list[tuple[float, float]] = []  # the first min_span_s of samples, for the LS slope
         self._last_t = -math.inf
         self._last_v = -math.inf
         self.rate = self._nominal_rate
         self._offset = math.nan
+        self._ref = 0.0
 
     def add_sample(self, vehicle_s: float, gcs_s: float) -> bool:
         """Record that the vehicle's clock read ``vehicle_s`` at (or just before) ``gcs_s``.
@@ -88,39 +101,45 @@ class VehicleClock:
             rebooted = True
         if gcs_s - self._last_t < self._min_interval_s or vehicle_s < self._last_v:
             return not rebooted  # too soon, or reordered: nothing new
-        if not self._samples:
-            self._t0, self._v0 = gcs_s, vehicle_s
         self._last_t, self._last_v = gcs_s, vehicle_s
-        self._samples.append((gcs_s, vehicle_s))
-        self._accumulate(gcs_s, vehicle_s, +1.0)
-        if len(self._samples) > self._window:
-            old_t, old_v = self._samples.popleft()
-            self._accumulate(old_t, old_v, -1.0)
-        self._refit()
+        samples = self._samples
+        samples.append((gcs_s, vehicle_s))
+        while gcs_s - samples[0][0] > self._window_s:
+            samples.popleft()
+        if math.isnan(self._first_t):
+            self._first_t = gcs_s
+        self._refit(gcs_s, vehicle_s)
         return not rebooted
 
-    def _accumulate(self, t: float, v: float, sign: float) -> None:
-        dt, dv = t - self._t0, v - self._v0
-        s = self._sums
-        s[0] += sign
-        s[1] += sign * dt
-        s[2] += sign * dv
-        s[3] += sign * dt * dt
-        s[4] += sign * dt * dv
-
-    def _refit(self) -> None:
-        samples = self._samples
-        span = samples[-1][0] - samples[0][0]
-        n, st, sv, stt, stv = self._sums
-        denom = n * stt - st * st
-        if span >= self._min_span_s and n >= 3 and denom > 0:
-            rate = (n * stv - st * sv) / denom
-            if rate > 0:
-                self.rate = rate
-        ref = samples[-1][0]
+    def _refit(self, t: float, v: float) -> None:
+        since_first = t - self._first_t
+        if since_first <= self._min_span_s and len(self._ls) < 400:
+            self._ls.append((t, v))
+        if since_first <= self._anchor_s:
+            self._early.append((t, v))
         rate = self.rate
-        self._ref = ref
-        self._offset = max(v - rate * (t - ref) for t, v in samples)
+        if since_first > self._anchor_s + self._min_span_s and t - self._rate_t >= self._rate_period_s:
+            self._rate_t = t
+            # Envelope slope; the fastest sample of each end is judged with the rate itself,
+            # so iterate twice from the previous estimate (it converges at once).
+            for _ in range(2):
+                a_t, a_v = max(self._early, key=lambda s: s[1] - rate * s[0])
+                b_t, b_v = max(self._samples, key=lambda s: s[1] - rate * s[0])
+                if b_t - a_t < self._min_span_s:
+                    break
+                rate = (b_v - a_v) / (b_t - a_t)
+                self._enveloped = True
+            if b_t - a_t > self._rebase_s:
+                self._early = []  # start a fresh baseline from here, keeping the rate meanwhile
+                self._first_t = t
+        elif not self._enveloped and len(self._ls) >= 3 and self._ls[-1][0] - self._ls[0][0] >= 0.2:
+            rate = _ls_slope(self._ls)
+        if rate > 0 and math.isfinite(rate):
+            self.rate = rate
+        rate = self.rate
+        b_t, b_v = max(self._samples, key=lambda s: s[1] - rate * s[0])
+        self._ref = t
+        self._offset = b_v + rate * (t - b_t)
 
     def vehicle_time_s(self, now_s: float) -> float:
         """The vehicle's clock [s since boot] at ground-station time ``now_s`` (NaN before any sample)."""
@@ -133,3 +152,17 @@ class VehicleClock:
     def age_s(self, stamp_vehicle_s: float, now_s: float) -> float:
         """How old a vehicle timestamp is at ``now_s``, in vehicle seconds (NaN before sync)."""
         return self.vehicle_time_s(now_s) - stamp_vehicle_s
+
+
+def _ls_slope(points: list[tuple[float, float]]) -> float:
+    n = len(points)
+    t0, v0 = points[0]
+    st = sv = stt = stv = 0.0
+    for t, v in points:
+        dt, dv = t - t0, v - v0
+        st += dt
+        sv += dv
+        stt += dt * dt
+        stv += dt * dv
+    denom = n * stt - st * st
+    return (n * stv - st * sv) / denom if denom > 0 else math.nan

@@ -273,6 +273,7 @@ class FleetLink:
         self._by_session: dict[int, FleetVehicle] = {}
         self._waiters: dict[tuple[int, int], asyncio.Future[CommandFinished]] = {}
         self._tasks: list[asyncio.Task[None]] = []
+        self._failure: Exception | None = None
         self._found = asyncio.Event()
         self.events: list[tuple[VehicleSession | None, Event]] = []  # link-level events, for the log
         self.frame = CommonFrame(0)
@@ -310,7 +311,7 @@ class FleetLink:
                 await link.close()
             raise
         for link in self.links:
-            self._tasks.append(asyncio.create_task(self._read(link), name=f"fleet-read {link.name}"))
+            link.set_receiver(self._receiver(link))
         self._tasks.append(asyncio.create_task(self._timers(), name="fleet-timers"))
         return self
 
@@ -320,6 +321,7 @@ class FleetLink:
         results = await asyncio.gather(*self._tasks, return_exceptions=True)
         self._tasks.clear()
         for link in self.links:
+            link.set_receiver(None)
             await link.close()
         for fut in self._waiters.values():
             if not fut.done():
@@ -344,9 +346,13 @@ class FleetLink:
             return sysid in self.expected
         return True
 
-    async def _read(self, link: Link) -> None:
-        async for data, peer in link:
-            self._on_data(link, data, peer)
+    def _receiver(self, link: Link) -> Callable[[bytes, object], None]:
+        def receive(data: bytes, peer: object) -> None:
+            try:
+                self._on_data(link, data, peer)
+            except Exception as exc:  # a bug here must not pass silently: state() raises it
+                self._failure = exc
+        return receive
 
     def _on_data(self, link: Link, data: bytes, peer: object) -> None:
         now = self.now()
@@ -594,7 +600,9 @@ class FleetLink:
                 self.tlog.write(frame, wall)
 
     def check_alive(self) -> None:
-        """Raise :class:`LinkError` if a reader or timer task died (the fleet would fly blind)."""
+        """Raise :class:`LinkError` if receiving or the timers failed (the fleet would fly blind)."""
+        if self._failure is not None:
+            raise LinkError(f"fleet receive failed: {self._failure!r}") from self._failure
         for task in self._tasks:
             if task.done() and not task.cancelled() and task.exception() is not None:
                 raise LinkError(f"fleet task {task.get_name()!r} died: {task.exception()!r}") from task.exception()

@@ -13,7 +13,7 @@ import asyncio
 import contextlib
 import os
 import random
-from collections.abc import AsyncIterator, Hashable
+from collections.abc import AsyncIterator, Callable, Hashable
 from typing import Any
 
 from ..errors import LinkError
@@ -47,6 +47,7 @@ class Link:
         self.bytes_rx = 0
         self._queue: asyncio.Queue[tuple[bytes, Peer] | None] = asyncio.Queue()
         self._closed = False
+        self._receiver: Callable[[bytes, Peer], None] | None = None
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}({self.name!r})"
@@ -69,8 +70,17 @@ class Link:
             self._closed = True
             self._queue.put_nowait(None)
 
+    def set_receiver(self, receiver: Callable[[bytes, Peer], None] | None) -> None:
+        """Deliver received data by calling ``receiver(data, peer)`` from the event loop
+        instead of through the async iterator (saves a task switch per datagram; the fleet
+        uses it). The receiver must not block."""
+        self._receiver = receiver
+
     def _received(self, data: bytes, peer: Peer) -> None:
         self.bytes_rx += len(data)
+        if self._receiver is not None:
+            self._receiver(data, peer)
+            return
         if self._queue.qsize() >= _QUEUE_MAX:
             self.dropped_rx += 1
             return
