@@ -152,9 +152,17 @@ def saturate_with_priority(
     f2 = np.einsum("ij,ij->i", f, f)
     sf = np.einsum("ij,ij->i", s, f)
     lim2 = limit_mps2 * limit_mps2
-    over = s2 + 2.0 * sf + f2 > lim2 * (1.0 + 1e-12)
+    # safety alone at the limit leaves no room for the formation, however small its command
+    over = (s2 + 2.0 * sf + f2 > lim2 * (1.0 + 1e-12)) | ((s2 >= lim2) & (f2 > 0.0))
     # largest beta with ||s + beta f||^2 = lim^2 (|s| <= lim, so the root is real and >= 0)
     disc = np.maximum(sf * sf - f2 * (s2 - lim2), 0.0)
-    beta = np.where(over, (np.sqrt(disc) - sf) / np.maximum(f2, 1e-300), 1.0)
+    root = np.sqrt(disc)
+    # the two algebraically equal forms of the root, each free of cancellation on its side:
+    # (root - sf) / f2 when sf < 0, (lim2 - s2) / (root + sf) when sf >= 0 (exactly 0 when the
+    # safety command alone is at the limit)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        beta_pos = (lim2 - s2) / np.maximum(root + sf, 1e-300)
+        beta_neg = (root - sf) / np.maximum(f2, 1e-300)
+    beta = np.where(over, np.where(sf >= 0.0, beta_pos, beta_neg), 1.0)
     beta = np.clip(beta, 0.0, 1.0)
     return s + f * beta[:, None], over | (opp < 0.0)
