@@ -3,12 +3,20 @@
 from __future__ import annotations
 
 import asyncio
+import os
 import socket
 import time
 from collections.abc import Callable
 
 import pytest
+from hypothesis import settings as hypothesis_settings
 from pymavlink.dialects.v20 import ardupilotmega as mav
+
+# CI replays the same examples on every run (a red CI must be reproducible); locally hypothesis
+# explores new ones and keeps failures in .hypothesis/.
+hypothesis_settings.register_profile("ci", derandomize=True, print_blob=True)
+if os.environ.get("CI"):
+    hypothesis_settings.load_profile("ci")
 
 
 class MavClient:
