@@ -257,3 +257,39 @@ async def test_udp_link_names_itself_and_reports_its_address():
         _ = link.local_address
     async with link:
         assert link.local_address[0] == "127.0.0.1"
+
+
+async def test_setpoint_mask_sends_only_to_the_chosen_vehicles():
+    socks = []
+    for _ in range(3):
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        s.bind(("127.0.0.1", 0))
+        s.setblocking(False)
+        socks.append(s)
+    links = [UdpLink("127.0.0.1", s.getsockname()[1]) for s in socks]
+    from gcs_swarm.link import VehicleSession
+
+    async with FleetLink(links, heartbeat_period_s=3600.0) as fleet:
+        for k, link in enumerate(links):  # vehicles known in advance (no discovery traffic)
+            fleet.demux.add_session(link.name, VehicleSession(sysid=k + 1, name=f"{link.name}/{k + 1}"))
+        fleet._set_vehicles(list(fleet.demux.sessions))
+        await asyncio.sleep(0.05)
+        for s in socks:  # drop the TIMESYNC requests and heartbeat sent on set-up
+            with contextlib.suppress(BlockingIOError):
+                while True:
+                    s.recv(65535)
+        accel = np.array([[1.0, 0, 0], [np.nan, np.nan, np.nan], [0, 0, -1.0]])
+        fleet.send_accel_setpoints(accel, mask=[True, False, True])  # the NaN row is not sent
+        await asyncio.sleep(0.05)
+        got = []
+        for s in socks:
+            try:
+                got.append(m2.MAVLink(None).parse_buffer(s.recv(65535))[0])
+            except BlockingIOError:
+                got.append(None)
+        assert got[1] is None
+        assert (got[0].target_system, got[0].afx) == (1, 1.0) and (got[2].target_system, got[2].afz) == (3, -1.0)
+        with pytest.raises(Exception, match="non-finite acceleration"):
+            fleet.send_accel_setpoints(accel)
+    for s in socks:
+        s.close()
