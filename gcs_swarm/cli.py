@@ -159,7 +159,10 @@ def _report(runner: Any, args: argparse.Namespace) -> int:
 
 def _run_async(coro: Any) -> Any:
     import asyncio
+    import signal
 
+    # SIGTERM like Ctrl-C: the flight is wound down (land/hold, the demo's fleet stopped)
+    signal.signal(signal.SIGTERM, signal.default_int_handler)
     try:
         return asyncio.run(coro)
     except KeyboardInterrupt:
@@ -226,7 +229,7 @@ def _run_demo(args: argparse.Namespace) -> int:
     if args.log is None:
         args.log = str(Path("logs") / mission.name)
     # at speed-up K the ground station's own hiccups age telemetry K times faster
-    options = _fly_options(args, stale_s=max(args.stale, 0.05 * args.speedup))
+    options = _fly_options(args, stale_s=max(args.stale, 0.3 * args.speedup))
 
     async def go() -> Any:
         link = _mqtt_link(args, mission.name)

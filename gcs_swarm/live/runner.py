@@ -566,6 +566,9 @@ class MissionRunner:
         assert fleet is not None
         c0 = time.perf_counter()
         o = self.options
+        check = getattr(fleet, "check_alive", None)
+        if check is not None:
+            check()  # a dead receiver must not look like a silent fleet
         st = fleet.state()
         # Staleness: ground-station time since the last sample, in vehicle seconds. (The age on
         # the vehicle's own clock also holds the link latency, but a simulator that fell behind

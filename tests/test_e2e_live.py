@@ -1,0 +1,180 @@
+"""End to end over loopback UDP: `vehicle-sim` as a child process, the live ground station flying
+missions through real sockets and pymavlink, checked from the flight log it leaves.
+
+Every check reads the log (flight.csv against plan.json, via ``summarize``), so a loop that
+cannot keep up shows as deadline errors. Speed-ups are chosen for a loaded 2-core machine:
+10x for the 10-vehicle demo, 6x for the 43-vehicle paper missions (the simulator process
+sustains ~8x there).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from pymavlink import mavutil
+
+from gcs_swarm.errors import DiscoveryError
+from gcs_swarm.flightlog import read_flight, read_plan, summarize
+from gcs_swarm.live import FlyOptions, MissionRunner, SimProcess, fly_demo, launch_homes, write_homes_file
+from gcs_swarm.mission import load_mission
+from gcs_swarm.offline import simulate
+
+pytestmark = pytest.mark.timeout(400)
+ROOT = Path(__file__).resolve().parents[1]
+DEMO = ROOT / "missions" / "quick_demo.yaml"
+
+
+def options(log: Path, speedup: float, **kw) -> FlyOptions:
+    kw.setdefault("stale_s", max(1.0, 0.3 * speedup))
+    kw.setdefault("plots", False)
+    kw.setdefault("status", False)
+    return FlyOptions(log_dir=log, **kw)
+
+
+def assert_flown_well(log: Path, *, deadline_slack_m: float = 0.0) -> dict:
+    """Every stage's deadline met within the mission's tolerance; no pair below the safety radius."""
+    s = summarize(log)
+    plan = read_plan(log)
+    tol = plan["deadline_tolerance_m"] + deadline_slack_m
+    for st in s["stages"]:
+        assert st["max_formation_err_m"] <= tol, (st["name"], st["max_formation_err_m"], tol)
+    sep = s["min_pairwise_distance"]
+    assert not sep["below_safety_radius"], sep
+    clear = s["min_obstacle_clearance"]
+    assert clear is None or not clear["inside_obstacle"], clear
+    return s
+
+
+async def test_demo_mission_flies_lands_and_leaves_log_tlog_and_plots(tmp_path):
+    runner = await fly_demo(DEMO, options(tmp_path, 10.0, plots=True), speedup=10.0, seed=11)
+    s = assert_flown_well(tmp_path)
+    live = runner.summary["live"]
+    assert s["flight"]["uavs"] == 10 and s["flight"]["lost_uavs"] == []
+    assert live["setpoint_rate_hz"]["min"] > 0.9 * 20.0  # every vehicle got its setpoints...
+    assert live["max_setpoint_gap_fleet_s"] < 1.0  # ...without a gap near GUID_TIMEOUT (3 s)
+    assert [e.kind for e in runner.events if e.kind in ("mission_start", "mission_end", "landed")] == [
+        "mission_start", "mission_end", "landed"]
+    rows = read_flight(tmp_path)
+    assert sorted(set(rows["sysid"].tolist())) == list(range(1, 11))
+    for png in ("trajectories.png", "errors.png"):
+        assert (tmp_path / png).stat().st_size > 10_000
+    # the .tlog holds both directions, timestamped, and pymavlink reads it
+    conn = mavutil.mavlink_connection(str(tmp_path / "flight.tlog"))
+    seen: dict[str, int] = {}
+    while (m := conn.recv_match()) is not None:
+        seen[m.get_type()] = seen.get(m.get_type(), 0) + 1
+    assert seen.get("SET_POSITION_TARGET_LOCAL_NED", 0) > 10 * 20 * 50
+    assert seen.get("LOCAL_POSITION_NED", 0) > 10 * 20 * 50 and seen.get("COMMAND_ACK", 0) >= 30
+
+
+@pytest.mark.parametrize("name", ["paper_obstacle", "paper_turn"])
+async def test_paper_missions_live_match_the_offline_flight(tmp_path, name):
+    mission = ROOT / "missions" / f"{name}.yaml"
+    live_dir, off_dir = tmp_path / "live", tmp_path / "offline"
+    await fly_demo(mission, options(live_dir, 6.0, on_exit="hold"), speedup=6.0, seed=5)
+    s = assert_flown_well(live_dir)
+    off = simulate(mission, off_dir)
+    # Stated tolerance against the offline flight: at every deadline the live formation error is
+    # within 0.5 m of the offline one, and the leader within 1 m of where it was offline.
+    for a, b in zip(s["stages"], off["stages"], strict=True):
+        assert a["max_formation_err_m"] <= b["max_formation_err_m"] + 0.5, (a["name"], a, b)
+    live, ref = read_flight(live_dir), read_flight(off_dir)
+    for st in read_plan(off_dir)["stages"]:
+        t = st["t_deadline"]
+        pl = _leader_at(live, t)
+        pr = _leader_at(ref, t)
+        assert np.linalg.norm(pl - pr) < 1.0, (st["name"], pl, pr)
+
+
+def _leader_at(rows, t: float) -> np.ndarray:
+    lead = rows[rows["uav"] == 0]
+    k = int(np.argmin(np.abs(lead["t"] - t)))
+    return np.array([lead["x"][k], lead["y"][k], lead["z"][k]])
+
+
+async def test_px4_flavour_streams_then_offboard_and_flies_the_demo(tmp_path):
+    runner = await fly_demo(DEMO, options(tmp_path, 10.0), speedup=10.0, autopilot="px4", seed=12)
+    assert_flown_well(tmp_path)
+    assert {v.session.autopilot.value for v in runner.vehicles} == {"px4"}
+    assert runner.events[-1].kind == "landed"
+
+
+async def test_demo_with_ten_percent_packet_loss(tmp_path):
+    runner = await fly_demo(DEMO, options(tmp_path, 10.0), speedup=10.0, sim_args="--loss 0.1", seed=13)
+    assert_flown_well(tmp_path)
+    assert runner.summary["flight"]["lost_uavs"] == []
+    codec_lost = sum(v.session.codec.stats.lost for v in runner.vehicles)
+    assert codec_lost > 1000  # the loss was real: sequence gaps seen by the ground station
+
+
+async def test_a_vehicle_silent_mid_mission_is_avoided_and_the_rest_finish(tmp_path):
+    # uav 5 (a follower) goes silent for good ~25 s into the mission (sim time; boot, take-off
+    # and form-up take ~25 s of it): it gets no setpoints, brakes by its own GUID_TIMEOUT, and
+    # the others treat its last known position as an obstacle.
+    runner = await fly_demo(DEMO, options(tmp_path, 10.0, on_exit="hold"), speedup=10.0,
+                            sim_args="--silent 5@50", seed=14)
+    s = summarize(tmp_path)
+    assert s["flight"]["lost_uavs"] == [5]
+    assert any(e.kind == "vehicle_lost" and e.fields["uav"] == 5 for e in runner.events)
+    assert not s["min_pairwise_distance"]["below_safety_radius"]
+    rows = read_flight(tmp_path)
+    assert rows["t"].max() >= 57.9  # the mission ran to its end
+    last = rows[rows["t"] == rows["t"].max()]
+    assert last["alive"].sum() == 9
+    tol = read_plan(tmp_path)["deadline_tolerance_m"]
+    assert s["stages"][-1]["max_err_m"] <= tol + 1.0  # the rest still reach the last formation
+
+
+async def test_shared_udpin_port_link_model(tmp_path):
+    import socket
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:  # a free port for udpin
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    mission = load_mission(DEMO)
+    homes = write_homes_file(tmp_path / "homes.json", launch_homes(mission))
+    async with SimProcess(10, homes, speedup=10.0, gcs=f"127.0.0.1:{port}", seed=15):
+        runner = MissionRunner(mission, [f"udpin://127.0.0.1:{port}"], options(tmp_path / "log", 10.0))
+        await runner.run()
+    assert_flown_well(tmp_path / "log")
+    assert [v.sysid for v in runner.vehicles] == list(range(1, 11))  # sorted by system id
+    assert {v.key[0] for v in runner.vehicles} == {f"udpin://127.0.0.1:{port}"}
+
+
+def test_duplicated_system_id_on_a_shared_port_is_refused_by_the_cli(tmp_path):
+    import socket
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    sims = [subprocess.Popen([sys.executable, "-m", "vehicle_sim.cli", "--count", "1", "--base-port", "0",
+                              "--gcs", f"127.0.0.1:{port}", "--sysid-base", "7", "--status-interval", "0",
+                              "--seed", str(k)], stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+            for k in range(2)]
+    try:
+        ports = [json.loads(p.stdout.readline())["endpoints"][0]["port"] for p in sims]
+        res = subprocess.run([sys.executable, "-m", "gcs_swarm.cli", "fly", str(DEMO), "--connect",
+                              f"udpin://127.0.0.1:{port}", "--sysids", "7", "--quiet"],
+                             capture_output=True, text=True, timeout=60)
+    finally:
+        for p in sims:
+            p.terminate()
+            p.wait(timeout=10)
+    assert res.returncode == 1
+    assert "two vehicles with system id 7" in res.stderr
+    assert all(str(p) in res.stderr for p in ports), res.stderr
+
+
+async def test_missing_vehicles_are_named(tmp_path):
+    mission = load_mission(DEMO)
+    homes = write_homes_file(tmp_path / "homes.json", launch_homes(mission)[:3])
+    async with SimProcess(3, homes, speedup=5.0, seed=16) as sim:
+        runner = MissionRunner(mission, sim.endpoints, options(tmp_path, 5.0, discover_timeout_s=2.0))
+        with pytest.raises(DiscoveryError, match="found 3 of 10 vehicles"):
+            await asyncio.wait_for(runner.run(), 30)

@@ -1,0 +1,140 @@
+"""The live loop's pure parts: who is flown, mission time from vehicle clocks, form-up law, status."""
+
+from __future__ import annotations
+
+import io
+import math
+
+import numpy as np
+import pytest
+
+from gcs_swarm.live import (
+    FleetTime,
+    FlyOptions,
+    HealthTracker,
+    MissionClock,
+    StatusPrinter,
+    VehicleCondition,
+    format_status,
+    goto_accel,
+    group_errors,
+    launch_homes,
+    min_separation,
+    settled,
+)
+from gcs_swarm.mission import load_mission
+from vehicle_sim.dynamics import PointMassModel, VehicleLimits
+
+
+def test_stale_vehicle_is_lost_then_rejoins_with_hysteresis():
+    h = HealthTracker(["a", "b", "c"], ["GUIDED", "GUIDED", "OFFBOARD"], stale_s=1.0)
+    modes = ["GUIDED", "GUIDED", "OFFBOARD"]
+    armed = np.ones(3, dtype=bool)
+    assert h.update(0.0, np.array([0.1, 0.1, 0.1]), modes, armed) == []
+    (ev,) = h.update(1.0, np.array([0.1, 1.2, 0.1]), modes, armed)
+    assert ev.kind == "vehicle_lost" and ev.uav == 1 and "1.20 s old" in ev.detail
+    assert h.flying.tolist() == [True, False, True]
+    # 0.7 s is fresh for a flying vehicle but not yet for a lost one to rejoin (rejoin_s = 0.5)
+    assert h.update(2.0, np.array([0.1, 0.7, 0.1]), modes, armed) == []
+    (ev,) = h.update(3.0, np.array([0.1, 0.2, 0.1]), modes, armed)
+    assert ev.kind == "vehicle_rejoined" and h.flying.all()
+    assert h.lost_count.tolist() == [0, 1, 0]
+
+
+def test_vehicle_that_left_guided_is_excluded_not_fought():
+    h = HealthTracker(["a", "b"], ["GUIDED", "OFFBOARD"], stale_s=1.0)
+    armed = np.ones(2, dtype=bool)
+    events = h.update(0.0, np.array([0.1, 0.1]), ["LOITER", "HOLD"], armed)
+    assert [e.condition for e in events] == [VehicleCondition.MODE_LEFT] * 2
+    assert "not switched back" in events[0].detail and not h.flying.any()
+    back, silent = h.update(1.0, np.array([0.1, np.nan]), ["GUIDED", "OFFBOARD"], np.array([True, True]))
+    assert back.uav == 0 and back.kind == "vehicle_rejoined"
+    assert silent.uav == 1 and silent.kind == "vehicle_lost" and "no telemetry" in silent.detail
+    assert h.counts() == {"flying": 1, "lost": 1, "mode_left": 0, "disarmed": 0}
+
+
+def test_fleet_time_aligns_boot_offsets_takes_the_median_and_never_runs_back():
+    ft = FleetTime([100.0, 40.0, 7.0])  # three vehicles booted at different times
+    assert ft([101.0, 41.0, 8.0]) == pytest.approx(101.0)
+    assert ft([102.0, 42.0, 50.0]) == pytest.approx(102.0)  # one bad clock does not move it
+    assert ft([101.5, 41.5, 8.5]) == pytest.approx(102.0)  # a clock corrected backwards: wait
+    assert ft([np.nan, np.nan, np.nan]) == pytest.approx(102.0)
+    with pytest.raises(ValueError, match="synchronised"):
+        FleetTime([np.nan])
+
+
+def test_mission_clock_pause_resume_and_jump():
+    c = MissionClock()
+    assert not c.started and math.isnan(c.now(5.0))
+    c.start(10.0)
+    assert c.now(12.5) == pytest.approx(2.5)
+    c.pause(13.0)
+    assert c.paused and c.now(20.0) == pytest.approx(3.0)
+    c.resume(20.0)
+    assert c.now(21.0) == pytest.approx(4.0)
+    c.jump(21.0, 30.0)
+    assert c.now(22.0) == pytest.approx(31.0)
+
+
+def test_goto_accel_brings_the_dynamics_model_to_rest_at_its_targets():
+    limits = VehicleLimits(max_accel_mps2=3.5, max_speed_mps=8.0, accel_lag_s=0.15)
+    pos0 = np.array([[0.0, 0.0, 0.0], [6.0, 0.0, 0.0], [0.0, 6.0, -2.0]])
+    model = PointMassModel.at_rest(pos0, limits)
+    target = pos0 + np.array([0.0, 0.0, -20.0])
+    dt = 0.05
+    peak_speed = 0.0
+    for _ in range(int(40 / dt)):
+        a = goto_accel(model.pos_ned_m, model.vel_ned_mps, target, max_speed_mps=3.0, max_accel_mps2=1.75)
+        assert np.all(np.linalg.norm(a, axis=1) <= 1.75 + 1e-9)
+        model.step(a, dt)
+        peak_speed = max(peak_speed, float(np.linalg.norm(model.vel_ned_mps, axis=1).max()))
+    assert settled(model.pos_ned_m, model.vel_ned_mps, target, tol_m=0.05, speed_tol_mps=0.05).all()
+    assert peak_speed <= 3.0 + 0.1
+    # no overshoot past the target altitude on the way up
+    assert np.all(model.pos_ned_m[:, 2] >= target[:, 2] - 0.2)
+
+
+def test_status_line_and_its_figures():
+    pos = np.array([[0.0, 0, 0], [3.0, 0, 0], [3.0, 4.0, 0], [np.nan, np.nan, np.nan]])
+    assert min_separation(pos) == pytest.approx(3.0)
+    assert min_separation(pos, alive=[True, False, True, False]) == pytest.approx(5.0)
+    assert min_separation(pos[:1]) == math.inf
+    group = np.array([0, 1, 1, 2])
+    assert group_errors([0.1, 0.5, 0.2, 9.0], group, alive=[True, True, True, False])[:2] == [0.1, 0.5]
+    line = format_status(mission="quick_demo", phase="mission", t_s=25.3, duration_s=58, stage="squeeze",
+                         stage_index=1, stages=4, stage_progress=0.44, group_err_m=[0.1, 0.4, 0.3],
+                         flying=9, total=10, lost=1, excluded=0, max_age_s=0.05, min_sep_m=1.5,
+                         safety_radius_m=2.0)
+    assert "[squeeze 2/4 |####------|  44%]" in line and "t=25.3/58.0s" in line
+    assert "link 9/10 ok, 1 lost" in line and "BELOW SAFETY RADIUS" in line
+
+
+def test_status_printer_is_sparse_into_a_pipe():
+    out = io.StringIO()
+    p = StatusPrinter(out, pipe_interval_s=10.0)
+    assert not p.tty and p.due("formup")
+    p.show("one", key="formup")
+    assert not p.due("formup")  # not again within 10 s...
+    assert p.due("mission")  # ...unless the phase changed
+    p.message("event")
+    assert out.getvalue() == "one\nevent\n"
+
+
+def test_fly_options_refuse_bad_values():
+    with pytest.raises(ValueError, match="rate_hz"):
+        FlyOptions(rate_hz=0)
+    with pytest.raises(ValueError, match="on_exit"):
+        FlyOptions(on_exit="crash")  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="two control periods"):
+        FlyOptions(rate_hz=20, stale_s=0.05)
+
+
+def test_demo_homes_put_each_uav_on_its_launch_position():
+    import pymap3d
+
+    m = load_mission("missions/quick_demo.yaml")
+    homes = launch_homes(m, (-35.0, 149.0, 500.0))
+    assert homes.shape == (m.layout.size, 3) and np.allclose(homes[0], (-35.0, 149.0, 500.0))
+    ned = np.array(pymap3d.geodetic2ned(homes[:, 0], homes[:, 1], homes[:, 2], -35.0, 149.0, 500.0)).T
+    expect = m.launch_ned_m[:, :2] - m.launch_ned_m[0, :2]
+    assert np.allclose(ned[:, :2], expect, atol=1e-3) and np.allclose(ned[:, 2], 0.0, atol=1e-3)
