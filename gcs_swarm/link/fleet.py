@@ -364,34 +364,45 @@ class FleetLink:
             for msg in msgs:
                 self.tlog.write(msg.get_msgbuf(), wall)
         before = len(self.demux.sessions)
+        touched: VehicleSession | None = None
         for session, ev in self.demux.route(link.name, peer, msgs, now):
-            self._on_event(session, ev)
+            self._on_event(session, ev, flush=False)
+            if session is not None and session is not touched:
+                if touched is not None:
+                    self._flush(touched)
+                touched = session
+        if touched is not None:
+            self._flush(touched)  # once per datagram, not per event
         if len(self.demux.sessions) != before or self.demux.duplicates:
             self._found.set()
 
-    def _on_event(self, session: VehicleSession | None, ev: Event) -> None:
+    def _on_event(self, session: VehicleSession | None, ev: Event, *, flush: bool = True) -> None:
         if session is None:
             self.events.append((None, ev))
             return
         vehicle = self._by_session.get(id(session))
-        if isinstance(ev, CommandFinished):
+        if type(ev) is LocalPosition:  # the bulk of the traffic first
+            if vehicle is not None:
+                i = vehicle.index
+                self._pos[i] = ev.pos_ned_m
+                self._vel[i] = ev.vel_ned_mps
+                self._stamp_s[i] = ev.time_boot_ms * 1e-3
+                self._rx_s[i] = ev.rx_time_s
+                vehicle._changed.set()
+        elif isinstance(ev, CommandFinished):
             fut = self._waiters.pop((id(session), ev.token), None)
             if fut is not None and not fut.done():
                 fut.set_result(ev)
         elif vehicle is not None:
             i = vehicle.index
-            if isinstance(ev, LocalPosition):
-                self._pos[i] = ev.pos_ned_m
-                self._vel[i] = ev.vel_ned_mps
-                self._stamp_s[i] = ev.time_boot_ms * 1e-3
-                self._rx_s[i] = ev.rx_time_s
-            elif isinstance(ev, GpsGlobalOrigin):
+            if isinstance(ev, GpsGlobalOrigin):
                 if self.frame.origin is None and i == 0:  # default: the leader's origin
                     self.frame.set_common_origin(ev.lat_deg, ev.lon_deg, ev.alt_m)
                 self.frame.set_vehicle_origin(i, ev.lat_deg, ev.lon_deg, ev.alt_m)
-            if isinstance(ev, Heartbeat | LocalPosition | GpsGlobalOrigin):
+            if isinstance(ev, Heartbeat | GpsGlobalOrigin):
                 vehicle._changed.set()
-        self._flush(session)
+        if flush:
+            self._flush(session)
 
     # ------------------------------------------------------------------ bytes out
     def _peer_for(self, key: VehicleKey, link: Link) -> object:
@@ -399,9 +410,9 @@ class FleetLink:
         return self.demux.peer_of.get(key) if isinstance(inner, UdpInLink) else None
 
     def _flush(self, session: VehicleSession) -> None:
-        frames = session.data_to_send()
-        if not frames:
+        if not session.has_data_to_send:
             return
+        frames = session.data_to_send()
         key = self.demux.key_of(session)
         link = self._link_by_name[key[0]]
         peer = self._peer_for(key, link)
@@ -447,6 +458,7 @@ class FleetLink:
 
         Once every expected vehicle answered, listen ``settle_s`` longer (a heartbeat period
         and a half) so that a second vehicle with a taken system id shows up as a duplicate.
+        Without ``expected``, listen the whole ``timeout_s`` and take whoever answered.
         Order: the ``expected`` list's order when given, else (link order, system id).
 
         Raises

@@ -280,6 +280,11 @@ class VehicleSession:
         for pending in failed:
             events.append(self._finished(pending, now_s))
 
+    @property
+    def has_data_to_send(self) -> bool:
+        """True when :meth:`data_to_send` would return frames."""
+        return bool(self._outbox)
+
     def data_to_send(self) -> list[bytes]:
         """Take the frames waiting to go to the vehicle (each a complete MAVLink frame)."""
         out, self._outbox = self._outbox, []
