@@ -21,7 +21,14 @@ from pymavlink import mavutil
 
 from gcs_swarm.errors import DiscoveryError
 from gcs_swarm.flightlog import read_flight, read_plan, summarize
-from gcs_swarm.live import FlyOptions, MissionRunner, SimProcess, fly_demo, launch_homes, write_homes_file
+from gcs_swarm.live import (
+    FlyOptions,
+    MissionRunner,
+    SimProcess,
+    fly_demo,
+    launch_homes,
+    write_homes_file,
+)
 from gcs_swarm.mission import load_mission
 from gcs_swarm.offline import simulate
 

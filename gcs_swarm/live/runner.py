@@ -708,10 +708,11 @@ class MissionRunner:
         self._emit("next_stage", stage=later[0].index, name=later[0].name)
         return later[0].index
 
-    def abort(self, action: Literal["land", "rtl"] = "land") -> None:
-        """Stop the mission; every vehicle lands where it is (``land``) or returns to launch."""
-        if action not in ("land", "rtl"):
-            raise FlightError(f"abort: action must be 'land' or 'rtl', got {action!r}")
+    def abort(self, action: Literal["land", "rtl", "hold"] = "land") -> None:
+        """Stop the mission; every vehicle lands where it is (``land``), returns to launch
+        (``rtl``) or holds position in the autopilot's hold mode (``hold``)."""
+        if action not in ("land", "rtl", "hold"):
+            raise FlightError(f"abort: action must be 'land', 'rtl' or 'hold', got {action!r}")
         self._abort = action
         self._abort_event.set()
         self._emit("abort", action=action)
