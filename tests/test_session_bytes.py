@@ -205,11 +205,14 @@ def test_command_retries_with_confirmation_then_gives_up():
     s.set_mode("GUIDED", 0.0)
     confirmations = [m.confirmation for m in _sent(s)]
     assert s.poll(0.4) == [] and _sent(s) == []  # not yet timed out
-    s.poll(0.5)
-    s.poll(1.0)
+    s.poll(0.5)  # 2nd attempt, waits 1.0 s (backoff x2)
+    confirmations += [m.confirmation for m in _sent(s)]
+    assert s.poll(1.4) == [] and _sent(s) == []
+    s.poll(1.5)  # 3rd attempt, waits 2.0 s
     confirmations += [m.confirmation for m in _sent(s)]
     assert confirmations == [0, 1, 2]
-    (fin,) = s.poll(1.5)
+    assert s.poll(3.4) == []
+    (fin,) = s.poll(3.5)
     assert isinstance(fin, CommandFinished) and fin.result == "TIMEOUT" and fin.attempts == 3
     err = s.command_error(fin)
     assert isinstance(err, CommandError) and err.vehicle == "udp://127.0.0.1:14540/1"

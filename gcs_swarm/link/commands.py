@@ -80,20 +80,26 @@ class CommandTracker:
     Parameters
     ----------
     timeout_s : float
-        Wait this long for an ACK before resending.
+        Wait this long for the first ACK before resending.
+    backoff : float
+        Each further attempt waits ``backoff`` times longer (2: 1 s, 2 s, 4 s), so a busy link
+        or a swamped vehicle is not buried under retries.
     max_attempts : int
         Give up (result ``"TIMEOUT"``) after this many unanswered sends (K).
     in_progress_timeout_s : float
         After MAV_RESULT_IN_PROGRESS, wait this long for the final ACK.
     """
 
-    def __init__(self, *, timeout_s: float = 1.0, max_attempts: int = 3,
+    def __init__(self, *, timeout_s: float = 1.0, max_attempts: int = 3, backoff: float = 2.0,
                  in_progress_timeout_s: float = 30.0) -> None:
         if timeout_s <= 0:
             raise ValueError(f"CommandTracker: timeout_s must be > 0, got {timeout_s}")
         if max_attempts < 1:
             raise ValueError(f"CommandTracker: max_attempts must be >= 1, got {max_attempts}")
+        if backoff < 1.0:
+            raise ValueError(f"CommandTracker: backoff must be >= 1, got {backoff}")
         self.timeout_s = timeout_s
+        self.backoff = backoff
         self.max_attempts = max_attempts
         self.in_progress_timeout_s = in_progress_timeout_s
         self._tokens = itertools.count(1)
@@ -139,7 +145,7 @@ class CommandTracker:
                     continue
                 pending = nxt
             pending.attempts += 1
-            pending.deadline_s = now_s + self.timeout_s
+            pending.deadline_s = now_s + self.timeout_s * self.backoff ** (pending.attempts - 1)
             send.append(pending)
         return send, failed
 

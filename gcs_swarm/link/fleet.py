@@ -236,8 +236,9 @@ class FleetLink:
         Ground-station time [s] (monotonic).
     heartbeat_period_s, poll_period_s, timesync_period_s : float
         Timers: our HEARTBEAT, command retries, clock sync.
-    command_timeout_s, command_attempts : float, int
-        Per-command ACK timeout and tries before ``"TIMEOUT"``.
+    command_timeout_s, command_attempts, command_backoff : float, int, float
+        First ACK timeout, tries before ``"TIMEOUT"``, and the growth of the timeout per retry
+        (defaults: 1 s, 3 tries, x2: a command fails after 7 s of silence).
     """
 
     def __init__(self, links: Sequence[Link], *, expected: int | Iterable[int] | None = None,
@@ -245,7 +246,7 @@ class FleetLink:
                  forward: str | None = None, clock: Callable[[], float] = time.monotonic,
                  heartbeat_period_s: float = 1.0, poll_period_s: float = 0.05,
                  timesync_period_s: float = 5.0, command_timeout_s: float = 1.0,
-                 command_attempts: int = 3, gcs_system: int = GCS_SYSTEM_ID,
+                 command_attempts: int = 3, command_backoff: float = 2.0, gcs_system: int = GCS_SYSTEM_ID,
                  gcs_component: int = GCS_COMPONENT_ID) -> None:
         if not links:
             raise LinkError("FleetLink: no links given")
@@ -265,7 +266,8 @@ class FleetLink:
         self.mirror: TrafficMirror | None = None
         self.demux = Demux(accept=self._accept, gcs_system=gcs_system, gcs_component=gcs_component,
                            session_kwargs={"command_timeout_s": command_timeout_s,
-                                           "command_attempts": command_attempts})
+                                           "command_attempts": command_attempts,
+                                           "command_backoff": command_backoff})
         self._link_by_name = {ln.name: ln for ln in self.links}
         self._link_codecs = {ln.name: PeerCodec(gcs_system, gcs_component) for ln in self.links}
         self._gcs = (gcs_system, gcs_component)

@@ -68,8 +68,9 @@ class VehicleSession:
         How errors and logs name it (``"udp://127.0.0.1:14540/1"``); default ``"sys<id>"``.
     gcs_system, gcs_component : int
         Our own ids (255 / 190).
-    command_timeout_s, command_attempts : float, int
-        ACK timeout per attempt, and attempts before a command fails with ``"TIMEOUT"``.
+    command_timeout_s, command_attempts, command_backoff : float, int, float
+        ACK timeout of the first attempt, attempts before a command fails with ``"TIMEOUT"``,
+        and the factor each retry's timeout grows by.
 
     Attributes
     ----------
@@ -86,7 +87,7 @@ class VehicleSession:
     def __init__(self, *, sysid: int, compid: int = 1, name: str | None = None,
                  gcs_system: int = GCS_SYSTEM_ID, gcs_component: int = GCS_COMPONENT_ID,
                  command_timeout_s: float = 1.0, command_attempts: int = 3,
-                 codec: PeerCodec | None = None) -> None:
+                 command_backoff: float = 2.0, codec: PeerCodec | None = None) -> None:
         if not 1 <= sysid <= 255:
             raise ValueError(f"VehicleSession: sysid must be within 1..255, got {sysid}")
         self.sysid = sysid
@@ -94,7 +95,8 @@ class VehicleSession:
         self.name = name or f"sys{sysid}"
         self.gcs_system = gcs_system
         self.codec = codec or PeerCodec(gcs_system, gcs_component)
-        self.commands = CommandTracker(timeout_s=command_timeout_s, max_attempts=command_attempts)
+        self.commands = CommandTracker(timeout_s=command_timeout_s, max_attempts=command_attempts,
+                                       backoff=command_backoff)
         self.clock = VehicleClock()
         self.autopilot: AutopilotKind | None = None
         self.heartbeat: Heartbeat | None = None
