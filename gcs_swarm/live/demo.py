@@ -161,7 +161,11 @@ async def fly_demo(mission: Mission | str | os.PathLike[str], options: FlyOption
         homes = write_homes_file(Path(d) / "homes.json", launch_homes(m, home))
         async with SimProcess(m.layout.size, homes, autopilot=autopilot, speedup=speedup,
                               extra_args=sim_args, seed=seed) as sim:
-            runner = MissionRunner(m, sim.endpoints, options, status_stream=status_stream)
+            # command timeouts are wall time: at speed-up K an ACK lost for 1 s is K sim seconds,
+            # long enough for an armed vehicle waiting on the ground to disarm itself
+            fleet_kwargs = {"command_timeout_s": max(0.15, 1.0 / speedup), "command_attempts": 6}
+            runner = MissionRunner(m, sim.endpoints, options, status_stream=status_stream,
+                                   fleet_kwargs=fleet_kwargs)
             if runner_hook is not None:
                 runner_hook(runner)
             runner.sim = sim  # type: ignore[attr-defined]

@@ -408,7 +408,14 @@ class MissionRunner:
             await v.set_mode("GUIDED")
             await v.arm(mode="GUIDED", timeout_s=o.arm_timeout_s)
             # climb from its own ground to the mission altitude above the leader's start
-            await v.takeoff(max(1.0, alt + float(self._ground_m[v.index, 2])), mode="GUIDED")
+            try:
+                await v.takeoff(max(1.0, alt + float(self._ground_m[v.index, 2])), mode="GUIDED")
+            except CommandError:
+                # the first MAV_CMD_NAV_TAKEOFF took and its ACK was lost: the retry is refused
+                # because the vehicle is no longer on the ground. Accept it only if it climbs.
+                z = fleet.state().pos_ned_m[v.index, 2] - self._offset_m[2]
+                if not z < self._ground_m[v.index, 2] - 0.3:
+                    raise
 
         async def px4_vehicle(v: FleetVehicle) -> None:
             await v.set_mode("OFFBOARD")
