@@ -51,7 +51,7 @@ class VehicleClock:
         A timestamp this far behind the estimate means the vehicle rebooted: samples are reset.
     """
 
-    def __init__(self, *, window_s: float = 3.0, min_interval_s: float = 0.1, min_span_s: float = 2.0,
+    def __init__(self, *, window_s: float = 2.0, min_interval_s: float = 0.1, min_span_s: float = 2.0,
                  anchor_s: float = 1.0, rebase_s: float = 120.0, nominal_rate: float = 1.0,
                  reboot_jump_s: float = 2.0) -> None:
         self._window_s = window_s
