@@ -253,7 +253,7 @@ def test_same_command_id_queues_behind_the_one_in_flight():
     assert first[0].param1 == m2.MAVLINK_MSG_ID_LOCAL_POSITION_NED and first[0].param2 == 100000.0
     s.receive_data(_ack(v, m2.MAV_CMD_SET_MESSAGE_INTERVAL, m2.MAV_RESULT_ACCEPTED), 0.1)
     (nxt,) = _sent(s)
-    assert nxt.param1 == m2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT
+    assert nxt.param1 == m2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT and nxt.param2 == 200000.0  # 5 Hz
     assert pendings[0].done and not pendings[1].done
 
 

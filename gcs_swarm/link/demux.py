@@ -149,7 +149,7 @@ class Demux:
                 self._report_duplicate(key, f"peer {known_peer!r}", f"peer {peer!r}", now_s, out)
                 return
         self._last_heard[key] = now_s
-        if msg.get_type() == "AUTOPILOT_VERSION" and session.version is not None:
+        if session.version is not None and msg.get_msgId() == mavlink2.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
             old = session.version.hardware_id
             new = AutopilotVersion(int(msg.uid), bytes(msg.uid2), 0, 0, now_s).hardware_id
             if old and new and old != new:

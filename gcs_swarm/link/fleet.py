@@ -530,7 +530,8 @@ class FleetLink:
             raise DiscoveryError("no vehicles: call `await fleet.discover()` first")
 
     # ------------------------------------------------------------------ fleet-wide
-    async def request_telemetry(self, rate_hz: float = 20.0, *, attitude: bool = False) -> None:
+    async def request_telemetry(self, rate_hz: float = 20.0, *, attitude: bool = False,
+                                global_rate_hz: float | None = None) -> None:
         """Ask every vehicle for the controller's telemetry at ``rate_hz`` (see
         :meth:`VehicleSession.request_telemetry`); raise :class:`CommandError` if a vehicle
         refuses a stream. One-shot requests that the vehicle cannot serve yet (the origin
@@ -539,7 +540,8 @@ class FleetLink:
         now = self.now()
         jobs = []
         for v in self.vehicles:
-            for pending in v.session.request_telemetry(rate_hz, now, attitude=attitude):
+            for pending in v.session.request_telemetry(rate_hz, now, attitude=attitude,
+                                                       global_rate_hz=global_rate_hz):
                 jobs.append((v, pending, self._register(v, pending)))
         results = await asyncio.gather(*(j[2] for j in jobs))
         for (v, pending, _), fin in zip(jobs, results, strict=True):

@@ -370,16 +370,21 @@ class VehicleSession:
         return self.command_long(m2.MAV_CMD_REQUEST_MESSAGE, (float(msg_id),), now_s)
 
     def request_telemetry(self, rate_hz: float, now_s: float, *, attitude: bool = False,
+                          global_rate_hz: float | None = None,
                           system_time_hz: float = 2.0) -> list[PendingCommand]:
         """Ask for what the swarm controller needs.
 
-        LOCAL_POSITION_NED and GLOBAL_POSITION_INT at ``rate_hz``, SYSTEM_TIME at
-        ``system_time_hz`` (clock sync), ATTITUDE optionally; GPS_GLOBAL_ORIGIN, HOME_POSITION
-        and AUTOPILOT_VERSION once each. The origin only exists once the EKF has a position
-        (~40 s after boot on ArduPilot), so it is asked for again every 2 s until it arrives.
+        LOCAL_POSITION_NED at ``rate_hz`` (the controller flies on it), GLOBAL_POSITION_INT at
+        ``global_rate_hz`` (default ``min(rate_hz, 5)``: monitoring and PX4's take-off
+        altitude; at full rate it would double the downlink a big fleet parses), SYSTEM_TIME at
+        ``system_time_hz`` (clock sync), ATTITUDE at ``rate_hz`` optionally; GPS_GLOBAL_ORIGIN,
+        HOME_POSITION and AUTOPILOT_VERSION once each. The origin only exists once the EKF has
+        a position (~40 s after boot on ArduPilot), so it is asked for again every 2 s until
+        it arrives.
         """
+        g_hz = min(rate_hz, 5.0) if global_rate_hz is None else global_rate_hz
         out = [self.set_message_interval(m2.MAVLINK_MSG_ID_LOCAL_POSITION_NED, rate_hz, now_s),
-               self.set_message_interval(m2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, rate_hz, now_s),
+               self.set_message_interval(m2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, g_hz, now_s),
                self.set_message_interval(m2.MAVLINK_MSG_ID_SYSTEM_TIME, system_time_hz, now_s)]
         if attitude:
             out.append(self.set_message_interval(m2.MAVLINK_MSG_ID_ATTITUDE, rate_hz, now_s))
