@@ -116,6 +116,20 @@ class PeerCodec:
             out.append(msg)
         return out
 
+    def count_fast(self, nbytes: int, sysid: int, compid: int, seq: int) -> None:
+        """Account for one valid frame decoded outside :meth:`feed` (the fleet's hot path):
+        bytes, messages and sequence gaps exactly as :meth:`feed` would."""
+        stats = self.stats
+        stats.bytes_received += nbytes
+        stats.messages += 1
+        key = (sysid, compid)
+        prev = stats._last_seq.get(key)
+        if prev is not None:
+            gap = (seq - prev - 1) % 256
+            if gap < 128:
+                stats.lost += gap
+        stats._last_seq[key] = seq
+
     def pack(self, msg: mavlink2.MAVLink_message) -> bytes:
         """Encode ``msg`` with our ids and the next sequence number."""
         codec = self.codec

@@ -98,6 +98,11 @@ class Demux:
         if peer is not None:
             self.peer_of[key] = peer
 
+    def heard(self, key: VehicleKey, now_s: float) -> None:
+        """Note a message of ``key`` routed outside :meth:`route` (the fleet's hot path, which
+        only takes frames from the vehicle's known peer)."""
+        self._last_heard[key] = now_s
+
     def key_of(self, session: VehicleSession) -> VehicleKey:
         """The (link, sysid, compid) a session was registered under."""
         return self._key_of[id(session)]

@@ -20,7 +20,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from .crc import crc_mcrf4xx
 
-__all__ = ["FAST_TYPES", "scan"]
+__all__ = ["FAST_TYPES", "local_position", "scan"]
 
 _crc: Callable[[bytes], int]
 try:  # the C implementation pymavlink itself uses when installed
@@ -116,3 +116,39 @@ def scan(data: bytes) -> tuple[list[FastMessage], int]:
         out.append(msg)
         off = end
     return out, off
+
+
+_LPN_ID = mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED
+_LPN_CLS, _LPN_WIRE, _LPN_NAMES, _LPN_EXTRA = _SPECS[_LPN_ID]
+assert _LPN_NAMES == ["time_boot_ms", "x", "y", "z", "vx", "vy", "vz"], _LPN_NAMES
+_LPN_SIZE = _LPN_WIRE.size
+_LPN_EXTRA_BYTE = bytes((_LPN_EXTRA,))
+
+
+def local_position(data: bytes) -> tuple[int, int, int, tuple[int, float, float, float, float, float, float], int] | None:
+    """The LOCAL_POSITION_NED frame at the start of ``data``, without building a message.
+
+    The ground station's hot path (one per vehicle and control tick): an unsigned MAVLink 2
+    frame of id 32 whose CRC (with CRC_EXTRA) checks. Anything else -- another message, a
+    partial frame, a bad CRC, a signed or MAVLink 1 frame -- returns None and must go through
+    :func:`scan` / pymavlink, which decode or count it as usual.
+
+    Returns
+    -------
+    (sysid, compid, seq, (time_boot_ms, x, y, z, vx, vy, vz), end) or None
+        Fields in wire units [ms, m, m/s; the vehicle's local NED]; ``data[end:]`` is the rest.
+    """
+    n = len(data)
+    if n < 12 or data[0] != 0xFD or data[2] != 0 or data[7] != _LPN_ID or data[8] or data[9]:
+        return None
+    plen = data[1]
+    end = 12 + plen
+    if end > n or plen > _LPN_SIZE:
+        return None
+    if _crc(data[1 : end - 2] + _LPN_EXTRA_BYTE) != data[end - 2] | (data[end - 1] << 8):
+        return None
+    if plen == _LPN_SIZE:
+        fields = _LPN_WIRE.unpack_from(data, 10)
+    else:  # MAVLink 2 trims trailing zero bytes of the payload
+        fields = _LPN_WIRE.unpack(data[10 : end - 2] + bytes(_LPN_SIZE - plen))
+    return data[5], data[6], data[4], fields, end

@@ -29,6 +29,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ..errors import CommandError, ControllerError, DiscoveryError, LinkError
+from . import fastparse
 from .codec import GCS_COMPONENT_ID, GCS_SYSTEM_ID, PeerCodec, mavlink2
 from .commands import PendingCommand
 from .demux import Demux, VehicleKey
@@ -284,6 +285,11 @@ class FleetLink:
         self._vel = np.zeros((0, 3))
         self._stamp_s = np.zeros(0)
         self._rx_s = np.zeros(0)
+        # LOCAL_POSITION_NED samples not yet in the arrays: index -> (t_ms, x, y, z, vx, vy, vz,
+        # rx_s); applied in one vectorised assignment when the arrays are read (state()).
+        self._pending: dict[int, tuple[float, ...]] = {}
+        # (link, peer) -> the vehicle and parser behind it, for the LOCAL_POSITION_NED fast path
+        self._hot: dict[tuple[str, object], tuple[FleetVehicle, PeerCodec]] = {}
 
     # ------------------------------------------------------------------ life cycle
     @classmethod
@@ -360,6 +366,11 @@ class FleetLink:
         now = self.now()
         if self.mirror is not None:
             self.mirror.send(data)
+        hot = self._hot.get((link.name, peer))
+        if hot is not None:
+            data = self._hot_local_position(hot[0], hot[1], data, now)
+            if not data:
+                return
         msgs = self.demux.messages(link.name, peer, data)
         if self.tlog is not None:
             wall = time.time()
@@ -375,8 +386,38 @@ class FleetLink:
                 touched = session
         if touched is not None:
             self._flush(touched)  # once per datagram, not per event
+            vehicle = self._by_session.get(id(touched))
+            if vehicle is not None and self.demux.peer_of.get(vehicle.key) == peer:
+                # this peer is a fleet vehicle's: its LOCAL_POSITION_NED may take the fast path
+                self._hot[(link.name, peer)] = (vehicle, self.demux.codec_for(link.name, peer))
         if len(self.demux.sessions) != before or self.demux.duplicates:
             self._found.set()
+
+    def _hot_local_position(self, vehicle: FleetVehicle, codec: PeerCodec, data: bytes, now: float) -> bytes:
+        """Take the LOCAL_POSITION_NED frames at the start of ``data`` from ``vehicle``'s peer
+        without message objects or routing; return the rest for the general path.
+
+        Same effects as the general path: the codec's counters and sequence gaps, the
+        session's clock and ``local_position``, the fleet's arrays, the tlog. A frame that is
+        not a whole, CRC-checked LOCAL_POSITION_NED of this vehicle goes the general way
+        (where a bad CRC is counted and dropped)."""
+        if codec.codec.buf_len():
+            return data  # a partial frame is pending in pymavlink: keep the stream in order
+        session = vehicle.session
+        while data:
+            r = fastparse.local_position(data)
+            if r is None or r[0] != session.sysid or r[1] != session.compid:
+                break
+            _, _, seq, f, end = r
+            codec.count_fast(end, r[0], r[1], seq)
+            if self.tlog is not None:
+                self.tlog.write(data[:end], time.time())
+            self.demux.heard(vehicle.key, now)
+            for ev in session.receive_local_position(f[0], (f[1], f[2], f[3]), (f[4], f[5], f[6]), now):
+                self._on_event(session, ev, flush=False)
+            data = data[end:]
+        self._flush(session)
+        return data
 
     def _on_event(self, session: VehicleSession | None, ev: Event, *, flush: bool = True) -> None:
         if session is None:
@@ -385,11 +426,9 @@ class FleetLink:
         vehicle = self._by_session.get(id(session))
         if type(ev) is LocalPosition:  # the bulk of the traffic first
             if vehicle is not None:
-                i = vehicle.index
-                self._pos[i] = ev.pos_ned_m
-                self._vel[i] = ev.vel_ned_mps
-                self._stamp_s[i] = ev.time_boot_ms * 1e-3
-                self._rx_s[i] = ev.rx_time_s
+                p, v = ev.pos_ned_m, ev.vel_ned_mps
+                self._pending[vehicle.index] = (ev.time_boot_ms * 1e-3, p[0], p[1], p[2], v[0], v[1], v[2],
+                                                ev.rx_time_s)
                 vehicle._changed.set()
         elif isinstance(ev, CommandFinished):
             fut = self._waiters.pop((id(session), ev.token), None)
@@ -509,6 +548,8 @@ class FleetLink:
         self.frame = CommonFrame(n)
         if self._origin is not None:
             self.frame.set_common_origin(*self._origin)
+        self._pending.clear()
+        self._hot.clear()
         self._pos = np.full((n, 3), np.nan)
         self._vel = np.full((n, 3), np.nan)
         self._stamp_s = np.full(n, np.nan)
@@ -524,6 +565,18 @@ class FleetLink:
         for v in self.vehicles:
             v.session.timesync(self.now())
             self._flush(v.session)
+
+    def _apply_pending(self) -> None:
+        """Move the pending LOCAL_POSITION_NED samples into the arrays (one assignment each)."""
+        if not self._pending:
+            return
+        idx = np.fromiter(self._pending.keys(), dtype=np.intp, count=len(self._pending))
+        rows = np.array(list(self._pending.values()), dtype=np.float64)
+        self._pending.clear()
+        self._stamp_s[idx] = rows[:, 0]
+        self._pos[idx] = rows[:, 1:4]
+        self._vel[idx] = rows[:, 4:7]
+        self._rx_s[idx] = rows[:, 7]
 
     def _require_vehicles(self) -> None:
         if not self.vehicles:
@@ -559,6 +612,7 @@ class FleetLink:
         self._require_vehicles()
         deadline = self.now() + timeout_s
         while True:
+            self._apply_pending()
             missing = [v for v in self.vehicles
                        if v.session.origin is None or not np.isfinite(self._stamp_s[v.index])]
             if not missing:
@@ -629,6 +683,7 @@ class FleetLink:
         Raises :class:`LinkError` if a reader or timer task died.
         """
         self.check_alive()
+        self._apply_pending()
         now = self.now()
         vt = np.array([v.session.clock.vehicle_time_s(now) for v in self.vehicles])
         return FleetState(

@@ -173,9 +173,16 @@ class VehicleSession:
         return [hb]
 
     def _on_local_position(self, msg: MAVLink_message, now_s: float) -> list[Event]:
-        ev = LocalPosition(msg.time_boot_ms, (msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz), now_s)
+        return self.receive_local_position(msg.time_boot_ms, (msg.x, msg.y, msg.z),
+                                           (msg.vx, msg.vy, msg.vz), now_s)
+
+    def receive_local_position(self, time_boot_ms: int, pos_ned_m: tuple[float, float, float],
+                               vel_ned_mps: tuple[float, float, float], now_s: float) -> list[Event]:
+        """Apply LOCAL_POSITION_NED fields [ms, m, m/s; local NED] decoded by the caller (the
+        fleet's hot path, :func:`.fastparse.local_position`); same effect as the message."""
+        ev = LocalPosition(time_boot_ms, pos_ned_m, vel_ned_mps, now_s)
         events: list[Event] = []
-        self._stamp(msg.time_boot_ms, now_s, events)
+        self._stamp(time_boot_ms, now_s, events)
         self.local_position = ev
         events.append(ev)
         return events

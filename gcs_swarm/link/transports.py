@@ -13,8 +13,10 @@ import asyncio
 import contextlib
 import os
 import random
+import select
+import socket
 from collections.abc import AsyncIterator, Callable, Hashable
-from typing import Any
+from typing import Any, ClassVar
 
 from ..errors import LinkError
 from .endpoints import Endpoint
@@ -104,43 +106,133 @@ class Link:
         await self.close()
 
 
-class _DatagramProtocol(asyncio.DatagramProtocol):
-    def __init__(self, link: _UdpBase) -> None:
-        self.link = link
+class _DatagramPoller:
+    """Every UDP socket of one event loop behind one epoll: one loop callback per wake-up.
 
-    def datagram_received(self, data: bytes, addr: Any) -> None:
-        self.link._on_datagram(data, (addr[0], addr[1]))
+    asyncio's datagram transport costs one selector event, one callback and one ``recvfrom``
+    per datagram; with a socket per vehicle a 1,000-vehicle fleet wakes it ~25,000 times a
+    second. Here the loop watches only the epoll object (readable when any of its sockets is)
+    and :meth:`_ready` drains every ready socket (Python has no ``recvmmsg``). Level-triggered:
+    a socket left with data after its batch is reported again on the next pass.
+    """
 
-    def error_received(self, exc: Exception) -> None:
-        # ICMP port unreachable on loopback while a vehicle is not up yet: not fatal.
-        self.link.last_error = f"{type(exc).__name__}: {exc}"
+    _by_loop: ClassVar[dict[asyncio.AbstractEventLoop, _DatagramPoller]] = {}
+
+    def __init__(self, loop: asyncio.AbstractEventLoop) -> None:
+        self.loop = loop
+        self.links: dict[int, _UdpBase] = {}
+        self.epoll = select.epoll() if hasattr(select, "epoll") else None
+        if self.epoll is not None:
+            loop.add_reader(self.epoll.fileno(), self._ready)
+
+    @classmethod
+    def of(cls, loop: asyncio.AbstractEventLoop) -> _DatagramPoller:
+        poller = cls._by_loop.get(loop)
+        if poller is None:
+            poller = cls._by_loop[loop] = cls(loop)
+        return poller
+
+    def register(self, fd: int, link: _UdpBase) -> None:
+        self.links[fd] = link
+        if self.epoll is not None:
+            self.epoll.register(fd, select.EPOLLIN)
+        else:  # pragma: no cover - not Linux: one reader per socket (still drains in batches)
+            self.loop.add_reader(fd, link._drain)
+
+    def unregister(self, fd: int) -> None:
+        if self.links.pop(fd, None) is None:
+            return
+        if self.epoll is not None:
+            with contextlib.suppress(OSError, ValueError):
+                self.epoll.unregister(fd)
+        else:  # pragma: no cover
+            self.loop.remove_reader(fd)
+        if not self.links:
+            if self.epoll is not None:
+                with contextlib.suppress(Exception):
+                    self.loop.remove_reader(self.epoll.fileno())
+                self.epoll.close()
+            self._by_loop.pop(self.loop, None)
+
+    def _ready(self) -> None:
+        assert self.epoll is not None
+        links = self.links
+        for fd, _ in self.epoll.poll(0, len(links) or 1):
+            link = links.get(fd)
+            if link is not None:
+                link._drain()
+
+
+_RECV_BATCH = 64  # datagrams read from one socket per wake-up (fairness between sockets)
 
 
 class _UdpBase(Link):
     def __init__(self, name: str) -> None:
         super().__init__(name)
-        self._transport: asyncio.DatagramTransport | None = None
+        self._sock: socket.socket | None = None
+        self._poller: _DatagramPoller | None = None
+
+    def _open_socket(self, bind: tuple[str, int], what: str) -> None:
+        family = socket.AF_INET6 if ":" in bind[0] else socket.AF_INET
+        sock = socket.socket(family, socket.SOCK_DGRAM)
+        try:
+            sock.setblocking(False)
+            with contextlib.suppress(OSError):  # room for a whole fleet's burst of telemetry
+                sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+            sock.bind(bind)
+        except OSError as exc:
+            sock.close()
+            raise LinkError(f"{self.name}: {what}: {exc}") from exc
+        self._sock = sock
+        self._poller = _DatagramPoller.of(asyncio.get_running_loop())
+        self._poller.register(sock.fileno(), self)
+
+    def _drain(self) -> None:
+        sock = self._sock
+        if sock is None:
+            return
+        for _ in range(_RECV_BATCH):
+            try:
+                data, addr = sock.recvfrom(65536)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError as exc:
+                # ICMP port unreachable on loopback while a vehicle is not up yet: not fatal.
+                self.last_error = f"{type(exc).__name__}: {exc}"
+                continue
+            self._on_datagram(data, (addr[0], addr[1]))
 
     def _on_datagram(self, data: bytes, addr: tuple[str, int]) -> None:
         self._received(data, addr)
 
     def _sendto(self, data: bytes, addr: Any) -> None:
-        if self._transport is None or self._transport.is_closing():
+        if self._sock is None:
             self.dropped_tx += 1
             return
-        self._transport.sendto(data, addr)
+        try:
+            self._sock.sendto(data, addr)
+        except (BlockingIOError, InterruptedError):
+            self.dropped_tx += 1  # socket buffer full: UDP drops rather than blocks the loop
+            return
+        except OSError as exc:
+            self.last_error = f"{type(exc).__name__}: {exc}"
+            self.dropped_tx += 1
+            return
         self.bytes_tx += len(data)
 
     @property
     def local_address(self) -> tuple[str, int]:
         """The (host, port) this link's socket is bound to."""
-        if self._transport is None:
+        if self._sock is None:
             raise LinkError(f"{self.name}: not open")
-        return self._transport.get_extra_info("sockname")[:2]
+        return self._sock.getsockname()[:2]
 
     async def close(self) -> None:
-        if self._transport is not None:
-            self._transport.close()
+        sock, self._sock = self._sock, None
+        if sock is not None:
+            if self._poller is not None:
+                self._poller.unregister(sock.fileno())
+            sock.close()
         await super().close()
 
 
@@ -156,15 +248,10 @@ class UdpLink(_UdpBase):
         self.remote = (host, port)
 
     async def open(self) -> None:
-        if self._transport is not None:
+        if self._sock is not None:
             return
-        loop = asyncio.get_running_loop()
         bind = "127.0.0.1" if self.remote[0] in ("127.0.0.1", "localhost") else "0.0.0.0"
-        try:
-            self._transport, _ = await loop.create_datagram_endpoint(
-                lambda: _DatagramProtocol(self), local_addr=(bind, 0))
-        except OSError as exc:
-            raise LinkError(f"{self.name}: cannot open UDP socket: {exc}") from exc
+        self._open_socket((bind, 0), "cannot open UDP socket")
 
     def send(self, data: bytes, peer: Peer | None = None) -> None:
         self._sendto(data, peer or self.remote)
@@ -186,14 +273,9 @@ class UdpInLink(_UdpBase):
         self._peers: dict[Peer, None] = {}
 
     async def open(self) -> None:
-        if self._transport is not None:
+        if self._sock is not None:
             return  # already open (a caller may bind port 0 first to learn the port)
-        loop = asyncio.get_running_loop()
-        try:
-            self._transport, _ = await loop.create_datagram_endpoint(
-                lambda: _DatagramProtocol(self), local_addr=self.bind)
-        except OSError as exc:
-            raise LinkError(f"{self.name}: cannot listen: {exc}") from exc
+        self._open_socket(self.bind, "cannot listen")
 
     def _on_datagram(self, data: bytes, addr: tuple[str, int]) -> None:
         if addr not in self._peers:

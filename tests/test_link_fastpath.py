@@ -1,0 +1,102 @@
+"""The ground station's LOCAL_POSITION_NED fast path: byte-exact against pymavlink, CRC checked,
+and the same effects on the fleet as the general path (pure: literal bytes, no sockets)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from pymavlink.dialects.v20 import ardupilotmega as mav
+
+from gcs_swarm.link import fastparse
+from gcs_swarm.link.codec import PeerCodec
+from gcs_swarm.link.fleet import FleetLink
+from gcs_swarm.link.transports import UdpLink
+
+
+def _encoder(sysid: int = 7, compid: int = 1) -> mav.MAVLink:
+    m = mav.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+    m.robust_parsing = True
+    return m
+
+
+def _lpn(m: mav.MAVLink, t_ms: int, *xyz_v: float) -> bytes:
+    return m.local_position_ned_encode(t_ms, *xyz_v).pack(m)
+
+
+@pytest.mark.parametrize("fields", [
+    (123456, 1.5, -2.25, -20.0, 0.5, -0.125, 3.0),
+    (1, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0),        # trailing zeros trimmed by MAVLink 2
+    (4294967295, 1e6, -1e-6, 7.0, 0.0, 0.0, 0.0),
+])
+def test_local_position_matches_pymavlink(fields: tuple) -> None:
+    frame = _lpn(_encoder(), *fields)
+    got = fastparse.local_position(frame + b"tail")
+    ref = _encoder(255, 190).parse_buffer(frame)[0]
+    assert got is not None
+    sysid, compid, seq, vals, end = got
+    assert (sysid, compid, seq, end) == (ref.get_srcSystem(), ref.get_srcComponent(), ref.get_seq(), len(frame))
+    assert vals == (ref.time_boot_ms, ref.x, ref.y, ref.z, ref.vx, ref.vy, ref.vz)
+
+
+def test_local_position_refuses_what_it_does_not_handle() -> None:
+    m = _encoder()
+    frame = _lpn(m, 10, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0)
+    bad = bytearray(frame)
+    bad[12] ^= 0x40  # a payload bit flipped in transit
+    hb = m.heartbeat_encode(2, 3, 0, 0, 4).pack(m)
+    for data in (bytes(bad), frame[:-1], hb, b"", b"\xfd", b"ArduPilot Ready\n" + frame):
+        assert fastparse.local_position(data) is None
+    # the general parser then counts the bad CRC and drops it
+    codec = PeerCodec()
+    assert codec.feed(bytes(bad)) == []
+    assert codec.stats.bad_data == 1
+
+
+def _fleet_with_one_vehicle() -> tuple[FleetLink, UdpLink, mav.MAVLink, tuple[str, int]]:
+    link = UdpLink("127.0.0.1", 9)  # never opened: what the fleet sends is dropped and counted
+    fleet = FleetLink([link])
+    m = _encoder(sysid=7)
+    peer = ("127.0.0.1", 14555)
+    fleet._on_data(link, m.heartbeat_encode(2, 3, 0, 0, 4).pack(m), peer)
+    fleet._set_vehicles(list(fleet.demux.sessions))
+    fleet._on_data(link, m.gps_global_origin_encode(-353632610, 1491652300, 584000, 0).pack(m), peer)
+    return fleet, link, m, peer
+
+
+def test_fleet_fast_path_same_effects_as_general_path() -> None:
+    fleet, link, m, peer = _fleet_with_one_vehicle()
+    codec = fleet.demux.codec_for(link.name, peer)
+    fleet._on_data(link, _lpn(m, 1000, 1.0, 2.0, -3.0, 0.1, 0.2, 0.3), peer)  # general path
+    assert (link.name, peer) in fleet._hot
+    # two frames in one datagram (real links coalesce), then one lost (seq gap), then a bad CRC
+    both = _lpn(m, 1100, 1.5, 2.0, -3.0, 0.1, 0.2, 0.3) + _lpn(m, 1200, 2.0, 2.0, -3.0, 0.1, 0.2, 0.3)
+    fleet._on_data(link, both, peer)
+    st = fleet.state()
+    np.testing.assert_allclose(st.pos_ned_m[0], [2.0, 2.0, -3.0])
+    assert fleet.vehicles[0].session.local_position.time_boot_ms == 1200
+    _lpn(m, 1300, 9.0, 9.0, 9.0, 0.0, 0.0, 0.0)  # encoded, never delivered: a lost datagram
+    bad = bytearray(_lpn(m, 1400, 9.0, 9.0, 9.0, 0.0, 0.0, 0.0))
+    bad[14] ^= 1
+    fleet._on_data(link, bytes(bad), peer)
+    st = fleet.state()
+    np.testing.assert_allclose(st.pos_ned_m[0], [2.0, 2.0, -3.0])  # the bad frame changed nothing
+    assert codec.stats.bad_data == 1
+    assert codec.stats.messages == 5  # heartbeat, origin, 3 positions
+    assert codec.stats.lost == 0  # the bad frame's seq was not taken
+    fleet._on_data(link, _lpn(m, 1500, 3.0, 2.0, -3.0, 0.1, 0.2, 0.3), peer)
+    assert codec.stats.lost == 2  # seq 1300's and the bad frame's
+    np.testing.assert_allclose(fleet.state().pos_ned_m[0], [3.0, 2.0, -3.0])
+    # a frame with GLOBAL_POSITION_INT behind it: the rest goes through the general path
+    gpi = m.global_position_int_encode(1600, 1, 2, 3, 4, 0, 0, 0, 0).pack(m)
+    fleet._on_data(link, _lpn(m, 1600, 4.0, 2.0, -3.0, 0.0, 0.0, 0.0) + gpi, peer)
+    assert fleet.vehicles[0].session.global_position.time_boot_ms == 1600
+    np.testing.assert_allclose(fleet.state().pos_ned_m[0], [4.0, 2.0, -3.0])
+
+
+def test_fleet_fast_path_ignores_another_system_on_the_same_peer() -> None:
+    fleet, link, _, peer = _fleet_with_one_vehicle()
+    m = _encoder(sysid=7)
+    fleet._on_data(link, _lpn(m, 1000, 1.0, 2.0, -3.0, 0.0, 0.0, 0.0), peer)
+    other = _encoder(sysid=8)
+    fleet._on_data(link, _lpn(other, 1100, 50.0, 50.0, 50.0, 0.0, 0.0, 0.0), peer)
+    np.testing.assert_allclose(fleet.state().pos_ned_m[0], [1.0, 2.0, -3.0])
