@@ -19,8 +19,14 @@ def _encoder(sysid: int = 7, compid: int = 1) -> mav.MAVLink:
     return m
 
 
+def _pack(m: mav.MAVLink, msg: mav.MAVLink_message) -> bytes:
+    data = msg.pack(m)
+    m.seq = (m.seq + 1) % 256  # pack() does not advance the sequence number, send() would
+    return data
+
+
 def _lpn(m: mav.MAVLink, t_ms: int, *xyz_v: float) -> bytes:
-    return m.local_position_ned_encode(t_ms, *xyz_v).pack(m)
+    return _pack(m, m.local_position_ned_encode(t_ms, *xyz_v))
 
 
 @pytest.mark.parametrize("fields", [
@@ -43,7 +49,7 @@ def test_local_position_refuses_what_it_does_not_handle() -> None:
     frame = _lpn(m, 10, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0)
     bad = bytearray(frame)
     bad[12] ^= 0x40  # a payload bit flipped in transit
-    hb = m.heartbeat_encode(2, 3, 0, 0, 4).pack(m)
+    hb = _pack(m, m.heartbeat_encode(2, 3, 0, 0, 4))
     for data in (bytes(bad), frame[:-1], hb, b"", b"\xfd", b"ArduPilot Ready\n" + frame):
         assert fastparse.local_position(data) is None
     # the general parser then counts the bad CRC and drops it
@@ -57,9 +63,9 @@ def _fleet_with_one_vehicle() -> tuple[FleetLink, UdpLink, mav.MAVLink, tuple[st
     fleet = FleetLink([link])
     m = _encoder(sysid=7)
     peer = ("127.0.0.1", 14555)
-    fleet._on_data(link, m.heartbeat_encode(2, 3, 0, 0, 4).pack(m), peer)
+    fleet._on_data(link, _pack(m, m.heartbeat_encode(2, 3, 0, 0, 4)), peer)
     fleet._set_vehicles(list(fleet.demux.sessions))
-    fleet._on_data(link, m.gps_global_origin_encode(-353632610, 1491652300, 584000, 0).pack(m), peer)
+    fleet._on_data(link, _pack(m, m.gps_global_origin_encode(-353632610, 1491652300, 584000, 0)), peer)
     return fleet, link, m, peer
 
 
@@ -87,7 +93,7 @@ def test_fleet_fast_path_same_effects_as_general_path() -> None:
     assert codec.stats.lost == 2  # seq 1300's and the bad frame's
     np.testing.assert_allclose(fleet.state().pos_ned_m[0], [3.0, 2.0, -3.0])
     # a frame with GLOBAL_POSITION_INT behind it: the rest goes through the general path
-    gpi = m.global_position_int_encode(1600, 1, 2, 3, 4, 0, 0, 0, 0).pack(m)
+    gpi = _pack(m, m.global_position_int_encode(1600, 1, 2, 3, 4, 0, 0, 0, 0))
     fleet._on_data(link, _lpn(m, 1600, 4.0, 2.0, -3.0, 0.0, 0.0, 0.0) + gpi, peer)
     assert fleet.vehicles[0].session.global_position.time_boot_ms == 1600
     np.testing.assert_allclose(fleet.state().pos_ned_m[0], [4.0, 2.0, -3.0])
