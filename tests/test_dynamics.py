@@ -33,6 +33,11 @@ def test_ground_stops_descent():
     assert model.on_ground[0]
 
 
+def test_is_on_ground_agrees_with_the_array():
+    model = PointMassModel.at_rest([[0, 0, 0.0], [0, 0, -5.0], [0, 0, -0.005]], ground_down_m=[0.0, 0.0, 0.0])
+    assert [model.is_on_ground(i) for i in range(3)] == model.on_ground.tolist() == [True, False, True]
+
+
 def test_saturate_norm_keeps_direction():
     v = np.array([[3.0, 4.0, 0.0], [0.1, 0, 0]])
     out = saturate_norm(v, 1.0)

@@ -252,7 +252,7 @@ class Autopilot:
             self._outbox.clear()
         due = self.schedule.due(now_s)
         if due:
-            snap = self.state.snapshot(now_s)
+            snap = self.state.snapshot_of(now_s, self.index)
             for mid in due:
                 b = self._telemetry(mid, now_s, snap)
                 if b:
@@ -277,7 +277,7 @@ class Autopilot:
         """Progress of the current mode, failsafes and auto-disarm (armed only)."""
         st, i = self.state, self.index
         m = st.model
-        on_ground = bool(m.on_ground[i])
+        on_ground = m.is_on_ground(i)
         b = self.mode.behaviour
         if not on_ground:
             self._flight_s += _POLL_S
@@ -333,7 +333,7 @@ class Autopilot:
         elif self._phase == 2 and math.hypot(pos[0], pos[1]) < 0.5:
             self._land_targets()
             self._phase = 3
-        elif self._phase == 3 and st.model.on_ground[i]:
+        elif self._phase == 3 and st.model.is_on_ground(i):
             self._text(mav.MAV_SEVERITY_INFO, "Disarming")
             self._set_armed(False, now_s)
 
@@ -484,7 +484,7 @@ class Autopilot:
     def _disarm(self, now_s: float, *, force: bool) -> tuple[int, str | None]:
         if not self.armed:
             return _ACCEPTED, None
-        if not force and not self.state.model.on_ground[self.index]:
+        if not force and not self.state.model.is_on_ground(self.index):
             return _FAILED, ("Disarming denied: not landed" if self.px4 else "Disarm: vehicle in the air")
         self._set_armed(False, now_s)
         return _ACCEPTED, None
@@ -493,7 +493,7 @@ class Autopilot:
         st, i = self.state, self.index
         if not self.armed:
             return _FAILED, None if self.px4 else "Takeoff: not armed"
-        if not st.model.on_ground[i]:
+        if not st.model.is_on_ground(i):
             return _FAILED, None
         if self.px4:
             # PX4: param7 is AMSL; NaN means MIS_TAKEOFF_ALT above home

@@ -183,6 +183,11 @@ class PointMassModel:
         """(N,) True where a vehicle rests on its ground (within 1 cm)."""
         return np.asarray(self.pos_ned_m[:, 2] >= self.ground_down_m - 0.01)
 
+    def is_on_ground(self, i: int) -> bool:
+        """Whether vehicle ``i`` rests on its ground (within 1 cm): :attr:`on_ground` for one
+        vehicle without building the (N,) array (autopilots ask per vehicle, often)."""
+        return bool(self.pos_ned_m[i, 2] >= self.ground_down_m[i] - 0.01)
+
     def step(self, accel_cmd_ned_mps2: ArrayLike, dt_s: float) -> None:
         """Advance every vehicle by ``dt_s`` seconds under a commanded acceleration.
 

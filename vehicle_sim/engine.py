@@ -50,7 +50,9 @@ class FleetEngine:
         if wake.min() > t + 1e-9:
             return
         aps = self.autopilots
-        for i in np.flatnonzero(wake <= t + 1e-9).tolist():
+        due = np.flatnonzero(wake <= t + 1e-9).tolist()
+        self.state.prepare_snapshot(t, due)  # telemetry rows of these vehicles only
+        for i in due:
             out = aps[i].step(t)
             if out:
                 emit(i, out, t)

@@ -50,7 +50,8 @@ def _sqrt_controller(err: NDArray[np.float64], kp: float, accel: float) -> NDArr
 
 @dataclass(slots=True)
 class Snapshot:
-    """Reported (noisy) telemetry of every vehicle at one sim time, as Python lists."""
+    """Reported (noisy) telemetry of every vehicle at one sim time, as Python lists (or, from
+    :meth:`FleetState.prepare_snapshot`, dicts keyed by vehicle index: the same ``[i]`` access)."""
 
     time_s: float
     pos_ned_m: list[list[float]]
@@ -120,6 +121,8 @@ class FleetState:
         self._m_per_rad_lat = r_n * (1.0 - e2) / w + h[:, 2]
         self._m_per_rad_lon = (r_n + h[:, 2]) * np.cos(np.radians(h[:, 0]))
         self._snap: Snapshot | None = None
+        self._part: Snapshot | None = None  # the due vehicles' rows only (prepare_snapshot)
+        self._noise: tuple[float, NDArray[np.float64], NDArray[np.float64]] | None = None
 
     # ---- setpoints (called by the per-vehicle autopilot) ---------------------------------
 
@@ -130,7 +133,7 @@ class FleetState:
         a = self.gains.brake_accel_frac * self.limits.max_accel_mps2
         speed = float(np.linalg.norm(vel))
         stop = pos + vel * (speed / (2.0 * a))
-        if self.model.on_ground[i] and vel[2] >= 0:
+        if self.model.is_on_ground(i) and vel[2] >= 0:
             stop[2] = self.model.ground_down_m[i]
         self.set_targets(i, pos=stop)
 
@@ -192,7 +195,7 @@ class FleetState:
         moving = vh > 0.3
         if moving.any():
             self.yaw_rad[moving] = np.arctan2(m.vel_ned_mps[moving, 1], m.vel_ned_mps[moving, 0])
-        self._snap = None
+        self._snap = self._part = self._noise = None
 
     def ned_to_lla(self, pos_ned_m: ArrayLike, index: Any = None) -> tuple[np.ndarray, ...]:
         """Local NED [m] of vehicles ``index`` (default all) -> lat [deg], lon [deg], alt [m AMSL]."""
@@ -217,6 +220,31 @@ class FleetState:
         s = self._snap
         if s is not None and s.time_s == time_s:
             return s
+        s = self._snap = self._compute(time_s, None)
+        return s
+
+    def prepare_snapshot(self, time_s: float, rows: list[int]) -> None:
+        """Compute now the telemetry of ``rows`` only (the vehicles due this physics step);
+        :meth:`snapshot_of` serves them. With 1,000 vehicles and 20 Hz streams a step has
+        ~200 due: the fleet-wide snapshot would build five times the lists it needs."""
+        p = self._part
+        if p is not None and p.time_s == time_s:
+            return
+        self._part = self._compute(time_s, rows)
+
+    def snapshot_of(self, time_s: float, i: int) -> Snapshot:
+        """A snapshot at ``time_s`` that holds vehicle ``i`` (the prepared rows, else all)."""
+        p = self._part
+        if p is not None and p.time_s == time_s and i in p.pos_ned_m:  # type: ignore[operator]
+            return p
+        return self.snapshot(time_s)
+
+    def _noisy(self, time_s: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        # Drawn once per sim time for the whole fleet, however many rows are built from it,
+        # so the noise (and a seeded run) does not depend on who was due.
+        c = self._noise
+        if c is not None and c[0] == time_s:
+            return c[1], c[2]
         m = self.model
         pos = m.pos_ned_m
         vel = m.vel_ned_mps
@@ -224,9 +252,19 @@ class FleetState:
             pos = pos + self._rng.normal(0.0, self.pos_noise_m, pos.shape)
         if self.vel_noise_mps > 0:
             vel = vel + self._rng.normal(0.0, self.vel_noise_mps, vel.shape)
-        lat, lon, alt = self.ned_to_lla(pos)
+        self._noise = (time_s, pos, vel)
+        return pos, vel
+
+    def _compute(self, time_s: float, rows: list[int] | None) -> Snapshot:
+        m = self.model
+        pos, vel = self._noisy(time_s)
         yaw = self.yaw_rad
         acc = m.accel_ned_mps2
+        ground = m.on_ground
+        if rows is not None:
+            sel = np.asarray(rows, dtype=np.intp)
+            pos, vel, yaw, acc, ground = pos[sel], vel[sel], yaw[sel], acc[sel], ground[sel]
+        lat, lon, alt = self.ned_to_lla(pos, None if rows is None else sel)
         cy, sy = np.cos(yaw), np.sin(yaw)
         a_fwd = acc[:, 0] * cy + acc[:, 1] * sy
         a_right = -acc[:, 0] * sy + acc[:, 1] * cy
@@ -239,18 +277,14 @@ class FleetState:
         quat = np.stack([cr * cp * cyh + sr * sp * syh, sr * cp * cyh - cr * sp * syh,
                          cr * sp * cyh + sr * cp * syh, cr * cp * syh - sr * sp * cyh], axis=1)
         hdg = np.round(np.degrees(yaw) % 360.0 * 100).astype(np.int64) % 36000
-        s = Snapshot(
-            time_s=time_s,
-            pos_ned_m=pos.tolist(),
-            vel_ned_mps=vel.tolist(),
-            lat_e7=np.round(lat * 1e7).astype(np.int64).tolist(),
-            lon_e7=np.round(lon * 1e7).astype(np.int64).tolist(),
-            alt_mm=np.round(alt * 1000).astype(np.int64).tolist(),
-            rel_alt_mm=np.round(-pos[:, 2] * 1000).astype(np.int64).tolist(),
-            hdg_cdeg=hdg.tolist(),
-            rpy_rad=np.stack([roll, pitch, yaw], axis=1).tolist(),
-            quat=quat.tolist(),
-            on_ground=m.on_ground.tolist(),
-        )
-        self._snap = s
-        return s
+        cols: list[Any] = [
+            pos.tolist(), vel.tolist(),
+            np.round(lat * 1e7).astype(np.int64).tolist(),
+            np.round(lon * 1e7).astype(np.int64).tolist(),
+            np.round(alt * 1000).astype(np.int64).tolist(),
+            np.round(-pos[:, 2] * 1000).astype(np.int64).tolist(),
+            hdg.tolist(), np.stack([roll, pitch, yaw], axis=1).tolist(), quat.tolist(), ground.tolist(),
+        ]
+        if rows is not None:  # keyed by vehicle index, like the full lists
+            cols = [dict(zip(rows, c, strict=True)) for c in cols]
+        return Snapshot(time_s, *cols)
