@@ -32,7 +32,7 @@ try:  # the C CRC pymavlink itself uses when installed
 except ImportError:  # pragma: no cover - pure-Python fallback, same result
     _mcrf4xx = _crc_py
 
-__all__ = ["BadInputCounters", "LinkEncoder", "PeerParser"]
+__all__ = ["BadInputCounters", "DecodedSetpoint", "LinkEncoder", "PeerParser"]
 
 _HEADER = struct.Struct("<BBBBBBBHB")
 
@@ -52,6 +52,16 @@ class _FastMessage:
 
 
 _FAST: dict[Any, _FastMessage] = {}
+
+# The hot incoming message: the ground station's setpoints.
+_SP_CLS = mav.MAVLink_set_position_target_local_ned_message
+_SP_NAMES = tuple(_SP_CLS.fieldnames)
+_SP_WIRE = struct.Struct(_SP_CLS.unpacker.format)
+_SP_WIRE_NAMES = tuple(_SP_CLS.ordered_fieldnames)
+_SP_SIZE = _SP_WIRE.size
+_SP_EXTRA = bytes([_SP_CLS.crc_extra])
+_SP_ID_LO, _SP_ID_MID = _SP_CLS.id & 0xFF, (_SP_CLS.id >> 8) & 0xFF
+assert not any(n > 1 for n in _SP_CLS.array_lengths if n)
 
 
 class LinkEncoder:
@@ -142,6 +152,58 @@ class BadInputCounters:
         return sum(v for k, v in self.as_dict().items() if k != "packets")
 
 
+class DecodedSetpoint:
+    """A SET_POSITION_TARGET_LOCAL_NED decoded by :class:`PeerParser`'s fast path: the fields
+    as attributes and the header accessors the autopilot uses, like pymavlink's message."""
+
+    __slots__ = ("_comp", "_seq", "_sys", *_SP_NAMES)
+
+    def get_type(self) -> str:
+        return "SET_POSITION_TARGET_LOCAL_NED"
+
+    def get_msgId(self) -> int:
+        return _SP_CLS.id
+
+    def get_srcSystem(self) -> int:
+        return self._sys
+
+    def get_srcComponent(self) -> int:
+        return self._comp
+
+    def get_seq(self) -> int:
+        return self._seq
+
+
+def _decode_setpoints(data: bytes) -> tuple[list[Any], int]:
+    """Whole, unsigned MAVLink 2 SET_POSITION_TARGET_LOCAL_NED frames with a good CRC at the
+    start of ``data`` (the ground station's stream at 20-50 Hz per vehicle): decoded with one
+    ``struct`` call each. Stops at the first other byte; ``data[offset:]`` goes to pymavlink,
+    which counts bad CRCs, garbage and truncation as before."""
+    out: list[Any] = []
+    off = 0
+    n = len(data)
+    while (off + 12 <= n and data[off] == 0xFD and data[off + 2] == 0 and data[off + 7] == _SP_ID_LO
+           and data[off + 8] == _SP_ID_MID and data[off + 9] == 0):
+        plen = data[off + 1]
+        end = off + 12 + plen
+        if end > n or plen > _SP_SIZE:
+            break
+        if _mcrf4xx(data[off + 1 : end - 2] + _SP_EXTRA) != data[end - 2] | (data[end - 1] << 8):
+            break
+        payload = data[off + 10 : end - 2]
+        if plen < _SP_SIZE:
+            payload += bytes(_SP_SIZE - plen)  # MAVLink 2 trims trailing zero bytes
+        m = DecodedSetpoint()
+        for name, v in zip(_SP_WIRE_NAMES, _SP_WIRE.unpack(payload), strict=True):
+            setattr(m, name, v)
+        m._sys = data[off + 5]
+        m._comp = data[off + 6]
+        m._seq = data[off + 4]
+        out.append(m)
+        off = end
+    return out, off
+
+
 class PeerParser:
     """The pymavlink codec of one remote peer, turning datagrams into messages.
 
@@ -159,9 +221,11 @@ class PeerParser:
     def feed(self, datagram: bytes) -> list[mav.MAVLink_message]:
         """Parse one datagram; return its valid messages, count the rest."""
         c = self.counters
-        out: list[mav.MAVLink_message] = []
         p = self._mav
-        msgs = p.parse_buffer(datagram) or []
+        out, off = _decode_setpoints(datagram)
+        c.packets += len(out)
+        rest = datagram[off:] if off else datagram
+        msgs = (p.parse_buffer(rest) or []) if rest else []
         for m in msgs:
             if isinstance(m, mav.MAVLink_bad_data):
                 reason = str(m.reason)

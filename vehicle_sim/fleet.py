@@ -16,6 +16,7 @@ import asyncio
 import contextlib
 import math
 import os
+import select
 import socket
 import sys
 import threading
@@ -180,6 +181,10 @@ class SimFleet:
             for i in range(count)
         ]
         self._socks: list[socket.socket] = []
+        # Every vehicle socket behind one epoll: one event-loop callback per wake-up drains all
+        # that are ready, instead of one callback per datagram (1,000 vehicles at 20 Hz).
+        self._epoll: Any = None
+        self._fd_index: dict[int, int] = {}
         self._last_peer: list[Addr | None] = [None] * count
         self._pending_delays: set[DelayLink] = set()
         self.uplinks = [FaultChain(FunctionLink(self._make_deliver(i)), rng=rng,
@@ -212,6 +217,9 @@ class SimFleet:
         """Bind every socket and start the physics loop."""
         loop = asyncio.get_running_loop()
         self._loop = loop
+        if hasattr(select, "epoll"):
+            self._epoll = select.epoll()
+            loop.add_reader(self._epoll.fileno(), self._on_epoll)
         try:
             for i in range(self.count):
                 s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -226,7 +234,11 @@ class SimFleet:
                     raise SimConfigError(f"cannot bind UDP {self.host}:{port} for vehicle {i}: {e.strerror}",
                                          field="base_port", value=port) from None
                 self.endpoints.append(Endpoint(self.host, s.getsockname()[1], self.autopilots[i].sysid))
-                loop.add_reader(s.fileno(), self._on_readable, i)
+                if self._epoll is not None:
+                    self._epoll.register(s.fileno(), select.EPOLLIN)
+                    self._fd_index[s.fileno()] = i
+                else:  # pragma: no cover - not Linux
+                    loop.add_reader(s.fileno(), self._on_readable, i)
         except BaseException:
             self._close_sockets()
             raise
@@ -245,6 +257,13 @@ class SimFleet:
 
     def _close_sockets(self) -> None:
         loop = self._loop
+        if self._epoll is not None:
+            if loop is not None:
+                with contextlib.suppress(Exception):
+                    loop.remove_reader(self._epoll.fileno())
+            self._epoll.close()
+            self._epoll = None
+            self._fd_index.clear()
         for s in self._socks:
             if loop is not None and s.fileno() >= 0:
                 with contextlib.suppress(Exception):
@@ -303,6 +322,16 @@ class SimFleet:
             chain.send(data, self.gcs, t)
 
     # ---- I/O ----------------------------------------------------------------------------------
+
+    def _on_epoll(self) -> None:
+        ep = self._epoll
+        if ep is None:
+            return
+        index = self._fd_index
+        for fd, _ in ep.poll(0, len(index) or 1):
+            i = index.get(fd)
+            if i is not None:
+                self._on_readable(i)
 
     def _on_readable(self, i: int) -> None:
         s = self._socks[i]

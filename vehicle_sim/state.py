@@ -230,7 +230,8 @@ class FleetState:
         p = self._part
         if p is not None and p.time_s == time_s:
             return
-        self._part = self._compute(time_s, rows)
+        # most of a small fleet is due at once: the full snapshot is as cheap and is cached
+        self._part = self.snapshot(time_s) if 2 * len(rows) >= self.n else self._compute(time_s, rows)
 
     def snapshot_of(self, time_s: float, i: int) -> Snapshot:
         """A snapshot at ``time_s`` that holds vehicle ``i`` (the prepared rows, else all)."""
