@@ -163,10 +163,17 @@ class _DatagramPoller:
                 link._drain()
 
 
-_RECV_BATCH = 64  # datagrams read from one socket per wake-up (fairness between sockets)
+# Datagrams read from one socket per wake-up. A one-vehicle socket gets ~1 datagram per
+# wake-up, and a second ``recvfrom`` that raises BlockingIOError costs more than the read
+# itself (measured: benchmarks/link_receive.py), so read one: level-triggered epoll reports a
+# socket that still holds data again on the next pass. A shared port (UdpInLink) drains more.
+_RECV_BATCH = 1
+_RECV_BATCH_SHARED = 64
 
 
 class _UdpBase(Link):
+    _recv_batch = _RECV_BATCH
+
     def __init__(self, name: str) -> None:
         super().__init__(name)
         self._sock: socket.socket | None = None
@@ -191,7 +198,7 @@ class _UdpBase(Link):
         sock = self._sock
         if sock is None:
             return
-        for _ in range(_RECV_BATCH):
+        for _ in range(self._recv_batch):
             try:
                 data, addr = sock.recvfrom(65536)
             except (BlockingIOError, InterruptedError):
@@ -266,6 +273,8 @@ class UdpInLink(_UdpBase):
 
     Peers are learned from what arrives; ``send(data)`` without a peer goes to all of them.
     """
+
+    _recv_batch = _RECV_BATCH_SHARED
 
     def __init__(self, host: str, port: int, *, name: str | None = None) -> None:
         super().__init__(name or f"udpin://{host}:{port}")
