@@ -12,6 +12,7 @@ from gcs_swarm.live import (
     FleetTime,
     FlyOptions,
     HealthTracker,
+    LoopStats,
     MissionClock,
     StatusPrinter,
     VehicleCondition,
@@ -138,3 +139,28 @@ def test_demo_homes_put_each_uav_on_its_launch_position():
     ned = np.array(pymap3d.geodetic2ned(homes[:, 0], homes[:, 1], homes[:, 2], -35.0, 149.0, 500.0)).T
     expect = m.launch_ned_m[:, :2] - m.launch_ned_m[0, :2]
     assert np.allclose(ned[:, :2], expect, atol=1e-3) and np.allclose(ned[:, 2], 0.0, atol=1e-3)
+
+
+def test_ten_percent_telemetry_loss_never_marks_a_vehicle_lost_at_one_second():
+    # 20 Hz LOCAL_POSITION_NED, each sample lost with p = 0.1: a loss only makes the previous
+    # sample 50 ms older, so ages stay far below the 1 s staleness (10 vehicles, 10 min).
+    rng = np.random.default_rng(4)
+    n, dt = 10, 0.05
+    h = HealthTracker([f"v{i}" for i in range(n)], ["GUIDED"] * n, stale_s=1.0)
+    last = np.zeros(n)
+    worst = 0.0
+    for k in range(1, 12000):
+        t = k * dt
+        last = np.where(rng.random(n) < 0.9, t, last)
+        age = t - last + 0.005  # plus the link latency
+        worst = max(worst, float(age.max()))
+        assert h.update(t, age, ["GUIDED"] * n, np.ones(n, dtype=bool)) == []
+    assert 0.2 < worst < 0.6
+
+
+def test_loop_stats_report_how_far_telemetry_lags_the_vehicle_clock():
+    s = LoopStats(setpoints=np.zeros(2, dtype=np.int64))
+    assert math.isnan(s.as_dict()["telemetry_lag_s"]["p50"])
+    s.telemetry_lag_s.extend([0.005] * 99 + [0.8])  # one stretch of a simulator falling behind
+    lag = s.as_dict()["telemetry_lag_s"]
+    assert lag["p50"] == pytest.approx(0.005) and lag["max"] == pytest.approx(0.8)

@@ -180,6 +180,11 @@ class LoopStats:
     tick_ms: list[float] = field(default_factory=list)  # state snapshot -> last setpoint sent
     rx_to_send_ms: list[NDArray[np.float32]] = field(default_factory=list)  # per tick, per vehicle
     max_gap_fleet_s: float = 0.0  # longest fleet time between two setpoints to a flying vehicle
+    # Per tick, the fleet's median of (telemetry age on the vehicle's clock - its receive age)
+    # [s, vehicle time]: the link latency on real vehicles; a simulator that cannot keep up
+    # with its speed-up (its clock falls behind the estimate, then catches up in open-loop
+    # bursts) shows as tenths of a second and more here.
+    telemetry_lag_s: list[float] = field(default_factory=list)
 
     def as_dict(self) -> dict[str, Any]:
         tick = np.asarray(self.tick_ms) if self.tick_ms else np.full(1, np.nan)
@@ -195,6 +200,7 @@ class LoopStats:
                         "max": float(np.max(tick))},
             "rx_to_send_ms": {"p50": float(np.percentile(lat, 50)), "p99": float(np.percentile(lat, 99))},
             "max_setpoint_gap_fleet_s": self.max_gap_fleet_s,
+            "telemetry_lag_s": _percentiles(self.telemetry_lag_s),
         }
 
 
@@ -339,7 +345,8 @@ class MissionRunner:
         if generic:
             raise FlightError(f"not an ArduPilot or PX4 autopilot (HEARTBEAT.autopilot): {generic}")
         self.vehicles = vehicles
-        self._kinds = [v.session.autopilot for v in vehicles]
+        # every kind is ArduPilot or PX4 from here on (checked just above)
+        self._kinds: list[AutopilotKind] = [k for v in vehicles if (k := v.session.autopilot) is not None]
         self._flying_modes = [_FLYING_MODE[k] for k in self._kinds]
         self.phase = "preparing"
         await fleet.request_telemetry(rate_hz=o.rate_hz)
@@ -502,7 +509,7 @@ class MissionRunner:
             summary = dict(summary)
             summary["live"] = self.stats.as_dict() | {
                 "lost_events": int(self.health.lost_count.sum()),
-                "vehicles": [{"uav": i, "name": v.name, "sysid": v.sysid, "autopilot": v.session.autopilot.value,
+                "vehicles": [{"uav": i, "name": v.name, "sysid": v.sysid, "autopilot": self._kinds[i].value,
                               "condition": self.health.condition[i].value} for i, v in enumerate(self.vehicles)],
             }
             import json
@@ -621,6 +628,7 @@ class MissionRunner:
                 if self._hold_m is None:
                     self._hold_m = np.where(np.isfinite(pos), pos, 0.0)
             target = self._hold_m if self._hold_m is not None else self._target_m
+            assert target is not None  # set by _take_off before the loop starts
             accel = goto_accel(pos, vel, target, max_speed_mps=min(3.0, lim.max_speed_mps),
                                max_accel_mps2=0.5 * lim.max_accel_mps2)
         accel = np.where(mask[:, None], accel, 0.0)
@@ -634,6 +642,9 @@ class MissionRunner:
             s.max_gap_fleet_s = max(s.max_gap_fleet_s, float(np.nanmax(gap)))
         self._last_sp_fleet_s[mask] = fleet_s
         s.tick_ms.append((c1 - c0) * 1e3)
+        lag = st.age_s[mask] - age[mask]
+        if lag.size and np.isfinite(lag).any():
+            s.telemetry_lag_s.append(float(np.nanmedian(lag)))
         rx_ms = (fleet.now() - st.time_s + st.rx_age_s[mask]) * 1e3
         s.rx_to_send_ms.append(rx_ms.astype(np.float32))
         if out is not None and self._recorder is not None:
@@ -777,7 +788,7 @@ class MissionRunner:
             elif action == "rtl":
                 await v.return_to_launch()
             else:
-                await v.set_mode(_HOLD_MODE[v.session.autopilot], timeout_s=10.0)
+                await v.set_mode(_HOLD_MODE[self._kinds[v.index]], timeout_s=10.0)
         results = await asyncio.gather(*(one(v) for v in self.vehicles), return_exceptions=True)
         return {v.name: str(r) for v, r in zip(self.vehicles, results, strict=True)
                 if isinstance(r, CommandError | TimeoutError | OSError)}
@@ -795,6 +806,14 @@ class MissionRunner:
             failures = {"fleet": "land/hold commands did not finish"}
         if failures:
             self.printer.message("gcs-swarm: could not command " + "; ".join(f"{k}: {v}" for k, v in failures.items()))
+
+
+def _percentiles(values: Sequence[float]) -> dict[str, float]:
+    """``{"p50", "p99", "max"}`` of ``values`` (NaN when empty)."""
+    if not values:
+        return {"p50": math.nan, "p99": math.nan, "max": math.nan}
+    a = np.asarray(values, dtype=np.float64)
+    return {"p50": float(np.percentile(a, 50)), "p99": float(np.percentile(a, 99)), "max": float(a.max())}
 
 
 def _id_ranges(ids: Sequence[int]) -> str:

@@ -15,7 +15,7 @@ import sys
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import TextIO
+from typing import Any, TextIO
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -36,7 +36,7 @@ def min_separation(pos_ned_m: ArrayLike, alive: ArrayLike | None = None) -> floa
     return float(d[:, 1].min())
 
 
-def group_errors(err_m: ArrayLike, group: NDArray[np.int64], alive: ArrayLike | None = None) -> list[float]:
+def group_errors(err_m: ArrayLike, group: NDArray[np.integer[Any]], alive: ArrayLike | None = None) -> list[float]:
     """Largest tracking error [m] per group 0 (the leader) .. G over live vehicles (NaN if none)."""
     e = np.asarray(err_m, dtype=np.float64).copy()
     if alive is not None:
