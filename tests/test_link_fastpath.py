@@ -97,6 +97,12 @@ def test_fleet_fast_path_same_effects_as_general_path() -> None:
     fleet._on_data(link, _lpn(m, 1600, 4.0, 2.0, -3.0, 0.0, 0.0, 0.0) + gpi, peer)
     assert fleet.vehicles[0].session.global_position.time_boot_ms == 1600
     np.testing.assert_allclose(fleet.state().pos_ned_m[0], [4.0, 2.0, -3.0])
+    # a heartbeat on its own (armed, GUIDED) and a command ACK: same session state as routed
+    fleet._on_data(link, _pack(m, m.heartbeat_encode(2, 3, 0x80 | 0x01, 4, 4)), peer)
+    assert fleet.state().armed[0] and fleet.state().mode[0] == "GUIDED"
+    before = codec.stats.messages
+    fleet._on_data(link, _pack(m, m.command_ack_encode(400, 0)), peer)
+    assert codec.stats.messages == before + 1 and codec.stats.bad_data == 1
 
 
 def test_fleet_fast_path_ignores_another_system_on_the_same_peer() -> None:

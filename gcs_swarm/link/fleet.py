@@ -404,19 +404,41 @@ class FleetLink:
         if codec.codec.buf_len():
             return data  # a partial frame is pending in pymavlink: keep the stream in order
         session = vehicle.session
+        sysid, compid = session.sysid, session.compid
+        taken = False
         while data:
             r = fastparse.local_position(data)
-            if r is None or r[0] != session.sysid or r[1] != session.compid:
+            if r is None or r[0] != sysid or r[1] != compid:
                 break
             _, _, seq, f, end = r
-            codec.count_fast(end, r[0], r[1], seq)
+            codec.count_fast(end, sysid, compid, seq)
             if self.tlog is not None:
                 self.tlog.write(data[:end], time.time())
-            self.demux.heard(vehicle.key, now)
             for ev in session.receive_local_position(f[0], (f[1], f[2], f[3]), (f[4], f[5], f[6]), now):
                 self._on_event(session, ev, flush=False)
             data = data[end:]
-        self._flush(session)
+            taken = True
+        if data:
+            # the other hot telemetry coalesced behind it (GLOBAL_POSITION_INT, HEARTBEAT, ...):
+            # decoded by fastparse.scan and given to the session without the demux's routing
+            msgs, _ = fastparse.scan(data)
+            used = 0
+            for msg in msgs:
+                if msg._sys != sysid or msg._comp != compid:
+                    break
+                n = len(msg._buf)
+                codec.count_fast(n, sysid, compid, msg._seq)
+                if self.tlog is not None:
+                    self.tlog.write(msg._buf, time.time())
+                for ev in session.receive_message(msg, now):  # type: ignore[arg-type]
+                    self._on_event(session, ev, flush=False)
+                used += n
+            if used:
+                data = data[used:]
+                taken = True
+        if taken:
+            self.demux.heard(vehicle.key, now)
+            self._flush(session)
         return data
 
     def _on_event(self, session: VehicleSession | None, ev: Event, *, flush: bool = True) -> None:
