@@ -735,12 +735,16 @@ class MissionRunner:
         self._abort_event.set()
         self._emit("abort", action=action)
 
-    def load_mission(self, path: str | os.PathLike[str]) -> Mission:
+    def load_mission(self, path: str | os.PathLike[str] | Mission) -> Mission:
         """Fly another mission (same fleet size) from where the swarm is now; its frame's origin
-        is the leader's current position (at its ground height). Raises MissionError / FlightError."""
-        mission = load_mission(Path(path))
+        is the leader's current position (at its ground height). Raises MissionError / FlightError.
+
+        Loading a file takes 0.1-0.4 s (feasibility checks): a caller inside the setpoint loop
+        loads it in another process (a thread would hold the GIL) and passes the Mission."""
+        mission = path if isinstance(path, Mission) else load_mission(Path(path))
         if mission.layout.size != self.mission.layout.size:
-            raise FlightError(f"load_mission {path}: needs {mission.layout.size} vehicles, the fleet has "
+            where = mission.name if isinstance(path, Mission) else path
+            raise FlightError(f"load_mission {where}: needs {mission.layout.size} vehicles, the fleet has "
                               f"{self.mission.layout.size}")
         if self.phase != "mission":
             raise FlightError(f"load_mission: no mission is running (phase {self.phase})")

@@ -76,11 +76,15 @@ SCHEMA_VERSION = 1
 
 
 class EventKind(enum.StrEnum):
-    """The kinds of ``<prefix>event`` messages."""
+    """The kinds of ``<prefix>event`` messages (new kinds may be added without a schema bump)."""
 
+    FLEET_READY = "fleet_ready"
+    ARMED = "armed"
+    FORMED_UP = "formed_up"
     MISSION_START = "mission_start"
     STAGE_START = "stage_start"
     STAGE_END = "stage_end"
+    NEXT_STAGE = "next_stage"
     VEHICLE_LOST = "vehicle_lost"
     VEHICLE_REJOINED = "vehicle_rejoined"
     FAILSAFE = "failsafe"
@@ -89,6 +93,8 @@ class EventKind(enum.StrEnum):
     ABORT = "abort"
     MISSION_LOADED = "mission_loaded"
     MISSION_END = "mission_end"
+    LANDED = "landed"
+    RETURNED = "returned"
 
 
 def _num(x: float, ndigits: int) -> float | None:
