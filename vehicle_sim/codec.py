@@ -157,6 +157,9 @@ class DecodedSetpoint:
     as attributes and the header accessors the autopilot uses, like pymavlink's message."""
 
     __slots__ = ("_comp", "_seq", "_sys", *_SP_NAMES)
+    _sys: int
+    _comp: int
+    _seq: int
 
     def get_type(self) -> str:
         return "SET_POSITION_TARGET_LOCAL_NED"

@@ -236,7 +236,7 @@ class FleetState:
     def snapshot_of(self, time_s: float, i: int) -> Snapshot:
         """A snapshot at ``time_s`` that holds vehicle ``i`` (the prepared rows, else all)."""
         p = self._part
-        if p is not None and p.time_s == time_s and i in p.pos_ned_m:  # type: ignore[operator]
+        if p is not None and p.time_s == time_s and i in p.pos_ned_m:
             return p
         return self.snapshot(time_s)
 

@@ -430,7 +430,7 @@ class FleetLink:
                 codec.count_fast(n, sysid, compid, msg._seq)
                 if self.tlog is not None:
                     self.tlog.write(msg._buf, time.time())
-                for ev in session.receive_message(msg, now):  # type: ignore[arg-type]
+                for ev in session.receive_message(msg, now):
                     self._on_event(session, ev, flush=False)
                 used += n
             if used:
