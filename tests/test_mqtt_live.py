@@ -129,7 +129,7 @@ async def test_operator_watches_the_flight_pauses_and_resumes_it_and_bad_command
             with Subscriber(broker.port, cfg.topics.status) as late:  # a console that joins later
                 st = (await late.wait_for(lambda: late.on(cfg.topics.status), what="status"))[0]
                 assert st.retain and st.json()["state"] == "online" and st.json()["swarm"] == "quick_demo"
-            flight = await _fly(link, log, seed=21)
+            flight = await _fly(link, log, seed=21, on_exit="hold")  # landing: the next test
             # A command before the mission runs gets an answer, not silence.
             early = await op.command("pause", timeout_s=20)
             assert early["ok"] is False and "no mission is running" in early["error"]
@@ -175,13 +175,13 @@ async def test_operator_watches_the_flight_pauses_and_resumes_it_and_bad_command
             assert not op.events("vehicle_lost") and not flight.done()
 
             runner = await asyncio.wait_for(flight, 60)
-            await sub.wait_for(lambda: op.events("landed"), what="landed")
+            await sub.wait_for(lambda: op.events("mission_end"), what="mission_end")
         assert not link.problems, list(link.problems)
         await sub.wait_for(lambda: sub.on(cfg.topics.status)[-1].json()["state"] == "offline", what="offline")
 
     # The mission still finished, and flew well, the pause included.
-    assert [e.kind for e in runner.events if e.kind in ("paused", "resumed", "mission_end", "landed")] == [
-        "paused", "resumed", "mission_end", "landed"]
+    assert [e.kind for e in runner.events if e.kind in ("paused", "resumed", "mission_end")] == [
+        "paused", "resumed", "mission_end"]
     rows = read_flight(log)
     assert rows["t"].max() >= 57.9
     # Deadlines are not checked here: resuming from the hold leaves the swarm at rest behind a
@@ -191,14 +191,15 @@ async def test_operator_watches_the_flight_pauses_and_resumes_it_and_bad_command
     assert not s["min_pairwise_distance"]["below_safety_radius"], s["min_pairwise_distance"]
     # Events in order: stage starts and ends (the prescribed-time deadlines), mission end.
     kinds = [(e["kind"], e.get("stage")) for e in op.events()
-             if e["kind"] in ("mission_start", "stage_start", "stage_end", "mission_end", "landed")]
+             if e["kind"] in ("mission_start", "stage_start", "stage_end", "mission_end")]
     assert kinds == [("mission_start", None), ("stage_start", 0), ("stage_end", 0), ("stage_start", 1),
                      ("stage_end", 1), ("stage_start", 2), ("stage_end", 2), ("stage_start", 3),
-                     ("stage_end", 3), ("mission_end", None), ("landed", None)], kinds
+                     ("stage_end", 3), ("mission_end", None)], kinds
+    assert [e["kind"] for e in op.events()][:3] == ["fleet_ready", "armed", "formed_up"]
     assert [e["seq"] for e in op.events()] == list(range(len(op.events())))
     ends = op.events("stage_end")
     assert all(len(e["group_err_m"]) == 4 and e["t_s"] >= 20.0 for e in ends)
-    # Telemetry of every vehicle, the whole flight long (take-off and landing too), with WGS-84
+    # Telemetry of every vehicle, the whole flight long (take-off too), with WGS-84
     # filled in from the common frame's origin (the leader's home).
     for uav in range(N):
         msgs = op.telemetry(uav)
@@ -210,7 +211,6 @@ async def test_operator_watches_the_flight_pauses_and_resumes_it_and_bad_command
             assert (m["lat"], m["lon"]) == pytest.approx((lat, lon), abs=1e-6), m  # ~0.1 m
             assert m["alt"] == pytest.approx(alt, abs=2e-3), m  # published to the mm
             assert m["alt"] == pytest.approx(DEFAULT_HOME[2] - m["z"], abs=0.01)
-        assert msgs[-1]["armed"] is False and msgs[-1]["z"] > -0.5, msgs[-1]  # seen landing
     assert max(m["z"] for m in op.telemetry(0)[:5]) > -1.0  # seen on the ground before take-off
     swarm = op.swarm()
     assert {s["stage_name"] for s in swarm} == {"form", "squeeze", "restore", "turn"}
