@@ -112,3 +112,22 @@ def test_fleet_fast_path_ignores_another_system_on_the_same_peer() -> None:
     other = _encoder(sysid=8)
     fleet._on_data(link, _lpn(other, 1100, 50.0, 50.0, 50.0, 0.0, 0.0, 0.0), peer)
     np.testing.assert_allclose(fleet.state().pos_ned_m[0], [1.0, 2.0, -3.0])
+
+
+def test_clock_keeps_the_fastest_sample_of_its_window_incrementally() -> None:
+    """The incremental best sample equals the full max over the window after every sample
+    (irregular latency, a slow vehicle clock, reboots excluded)."""
+    from gcs_swarm.link.clock import VehicleClock
+
+    rng = np.random.default_rng(3)
+    clock = VehicleClock()
+    t = 100.0
+    for k in range(3000):
+        t += 0.05 + rng.exponential(0.03)
+        vehicle_s = 0.97 * t - 50.0 - rng.exponential(0.02) * (5.0 if k % 97 == 0 else 1.0)
+        clock.add_sample(vehicle_s, t)
+        if clock.synced:
+            rate = clock.rate
+            b_t, b_v = max(clock._samples, key=lambda s: s[1] - rate * s[0])
+            assert clock._offset == b_v + rate * (clock._ref - b_t)
+    assert clock.rate == pytest.approx(0.97, abs=2e-3)

@@ -74,6 +74,8 @@ class VehicleClock:
     def reset(self) -> None:
         """Forget every sample (the vehicle rebooted)."""
         self._samples.clear()
+        self._best: tuple[float, float] | None = None  # fastest sample of the window (see _refit)
+        self._best_rate = math.nan
         self._first_t = math.nan
         self._early: list[tuple[float, float]] = []  # the first anchor_s of samples: the anchor
         self._enveloped = False  # the envelope slope has taken over from least squares
@@ -137,7 +139,16 @@ class VehicleClock:
         if rate > 0 and math.isfinite(rate):
             self.rate = rate
         rate = self.rate
-        b_t, b_v = max(self._samples, key=lambda s: s[1] - rate * s[0])
+        # The fastest sample of the window, kept incrementally: while the rate and the previous
+        # best stand, only the new sample can beat it (same result as the max over the window,
+        # earliest on ties; the full max cost ~5 us a sample, 10 % of a 1,000-vehicle GCS).
+        best = self._best
+        if best is None or rate != self._best_rate or best[0] < self._samples[0][0]:
+            best = max(self._samples, key=lambda s: s[1] - rate * s[0])
+        elif v - rate * t > best[1] - rate * best[0]:
+            best = (t, v)
+        self._best, self._best_rate = best, rate
+        b_t, b_v = best
         self._ref = t
         self._offset = b_v + rate * (t - b_t)
 
