@@ -278,7 +278,13 @@ class SimFleet:
         eng = self.engine
         dt = eng.dt_s
         tick_wall = max(self.clock.wall_delay(dt), 0.002)
-        max_lag_sim = max(0.25 * self.clock.speedup, 5 * dt)
+        # The most simulated time caught up in one go without reading the sockets. A larger
+        # backlog is dropped (the sim clock slows down, as a lockstep SITL does): catching up
+        # seconds of sim time in a burst would fly the vehicles open loop on their last
+        # setpoint for that long, which no ground station can correct. 20 ms of sim time is
+        # under half a 50 Hz control period; at high speed-ups one loop iteration (tick_wall)
+        # already spans more, and two of them are allowed.
+        max_lag_sim = max(0.02, 2 * dt, 2 * tick_wall * self.clock.speedup)
         next_wall = loop.time()
         next_status = loop.time() + (self.status_interval_s or 0.0)
         eng.service(self._broadcast)
