@@ -15,8 +15,15 @@ Goal: 1,000 UAVs at 20 Hz sustained on one core with p99 latency under 10 ms.
 
     .venv/bin/python benchmarks/closed_loop.py            # 43 @ 50 Hz and 1000 @ 20 Hz
     .venv/bin/python benchmarks/closed_loop.py --only 43  # one configuration
+    .venv/bin/python benchmarks/closed_loop.py --mqtt     # 43 @ 20 Hz without / with the MQTT bridge
 
-Prints the figures and writes ``benchmarks/results/closed_loop.json``.
+``--mqtt`` flies 43 UAVs at 20 Hz three times: without the bridge, then with
+:class:`gcs_swarm.live.mqtt_link.MqttLink` bound to the runner, publishing to a real Mosquitto
+(free port of 127.0.0.1) at 2 Hz (the default) and at 20 Hz (every tick) with a subscriber to
+everything in its own process. It adds the time spent in the bridge's per-tick hook.
+
+Prints the figures and writes ``benchmarks/results/closed_loop.json`` (``closed_loop_mqtt.json``
+for ``--mqtt``).
 """
 
 from __future__ import annotations
@@ -25,10 +32,12 @@ import argparse
 import asyncio
 import json
 import platform
+import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -50,9 +59,11 @@ def mission(groups: int, followers: int, rate_hz: float, seconds: float):
     }, path=f"<bench {groups}x{followers}>")
 
 
-async def run_one(n: int, seconds: float) -> dict:
+async def run_one(n: int, seconds: float, *, rate_hz: float | None = None, link: Any = None) -> dict:
     g, f, rate = CONFIGS[n]
+    rate = rate_hz or rate
     m = mission(g, f, rate, seconds)
+    hook_ms: list[float] = []
     mark: dict[str, float] = {}
 
     def on_tick(r: MissionRunner) -> None:
@@ -75,6 +86,17 @@ async def run_one(n: int, seconds: float) -> dict:
                               status=False, stale_s=1.0, discover_timeout_s=60, ready_timeout_s=120,
                               formup_timeout_s=180)
             runner = MissionRunner(m, sim.endpoints, opts, on_tick=on_tick)
+            if link is not None:
+                link.bind(runner)
+                link_tick = runner.on_tick
+
+                def both(r: MissionRunner) -> None:
+                    on_tick(r)
+                    c0 = time.perf_counter()
+                    link_tick(r)
+                    if r.phase == "mission" and "cpu0" in mark and "stopped" not in mark:
+                        hook_ms.append((time.perf_counter() - c0) * 1e3)
+                runner.on_tick = both
             await runner.run()
             sim_stats = ""
         sim_stats = sim.last_stats
@@ -96,14 +118,97 @@ async def run_one(n: int, seconds: float) -> dict:
         "min_separation_m": summ.get("min_pairwise_distance", {}).get("distance_m"),
         "simulator": sim_stats, "total_wall_s": total_wall,
         "goal": "1000 UAVs at 20 Hz on one core (cpu share < 1), p99 latency < 10 ms" if n == 1000 else None,
+        **({"bridge_hook_ms": {"p50": float(np.percentile(hook_ms, 50)), "p99": float(np.percentile(hook_ms, 99)),
+                               "max": float(np.max(hook_ms))},
+            "bridge": link.bridge.stats.as_dict()} if link is not None and hook_ms else {}),
     }
+
+
+COUNTER = """
+import json, sys, paho.mqtt.client as mqtt
+n = {"count": 0}
+def on_message(c, u, m):
+    if m.topic.endswith("/stop"):
+        print(json.dumps(n), flush=True); c.disconnect(); return
+    n["count"] += 1
+c = mqtt.Client(mqtt.CallbackAPIVersion.VERSION2)
+c.on_message = on_message
+c.on_subscribe = lambda *a: print("ready", flush=True)
+c.connect("127.0.0.1", int(sys.argv[1]))
+c.subscribe(sys.argv[2] + "#", qos=0)
+c.loop_forever()
+"""
+
+
+async def run_mqtt(seconds: float) -> list[dict]:
+    """43 UAVs at 20 Hz: no bridge, bridge at 2 Hz, bridge at 20 Hz (a subscriber receiving)."""
+    sys.path.insert(0, str(ROOT / "tests"))
+    from mosquitto import Mosquitto
+
+    from gcs_swarm.live.mqtt_link import MqttLink
+    from gcs_swarm.mqtt import MqttConfig
+
+    out = [await run_one(43, seconds, rate_hz=20.0) | {"mqtt_rate_hz": None}]
+    for rate in (2.0, 20.0):
+        with tempfile.TemporaryDirectory() as d, Mosquitto(Path(d)) as broker:
+            prefix = f"bench/{rate:g}/"
+            sub = subprocess.Popen([sys.executable, "-c", COUNTER, str(broker.port), prefix],
+                                   stdout=subprocess.PIPE, text=True)
+            try:
+                assert sub.stdout is not None and sub.stdout.readline().strip() == "ready"
+                cfg = MqttConfig.from_url(broker.url, prefix=prefix, telemetry_rate_hz=rate)
+                async with MqttLink(cfg) as link:
+                    await link.bridge.wait_connected(5)
+                    r = await run_one(43, seconds, rate_hz=20.0, link=link)
+                    await asyncio.sleep(0.5)
+                import paho.mqtt.publish
+
+                paho.mqtt.publish.single(prefix + "stop", b"x", qos=1, hostname="127.0.0.1", port=broker.port)
+                got, _ = sub.communicate(timeout=10)
+                r["subscriber_received"] = json.loads(got.strip().splitlines()[-1])["count"] if got.strip() else None
+            finally:
+                if sub.poll() is None:
+                    sub.kill()
+                    sub.wait()
+        out.append(r | {"mqtt_rate_hz": rate})
+    return out
+
+
+def _print(r: dict) -> None:
+    n = r["uavs"]
+    print(f"{n:5d} UAVs @ {r['rate_hz']:g} Hz: setpoints {r['setpoint_rate_hz']['median']:.1f} Hz/vehicle "
+          f"(min {r['setpoint_rate_hz']['min']:.1f}), telemetry->setpoint p50 "
+          f"{r['rx_to_send_ms']['p50']:.1f} ms p99 {r['rx_to_send_ms']['p99']:.1f} ms, tick p50 "
+          f"{r['tick_ms']['p50']:.2f} ms p99 {r['tick_ms']['p99']:.2f} ms, GCS CPU "
+          f"{100 * r['gcs_cpu_share']:.0f} % of a core, skipped ticks {r['skipped_ticks']}", flush=True)
+    if "mqtt_rate_hz" in r:
+        if r["mqtt_rate_hz"] is None:
+            print("      no MQTT bridge", flush=True)
+        else:
+            h, b = r.get("bridge_hook_ms", {}), r.get("bridge", {})
+            print(f"      MQTT at {r['mqtt_rate_hz']:g} Hz: bridge hook p50 {h.get('p50', float('nan')):.3f} ms "
+                  f"p99 {h.get('p99', float('nan')):.3f} ms max {h.get('max', float('nan')):.2f} ms; published "
+                  f"{b.get('published')}, dropped {b.get('dropped_telemetry')}, subscriber got "
+                  f"{r.get('subscriber_received')}", flush=True)
+    print(f"      {r['simulator']}", flush=True)
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--only", type=int, choices=sorted(CONFIGS), default=None)
     ap.add_argument("--seconds", type=float, default=20.0, help="mission length [s] (real time)")
+    ap.add_argument("--mqtt", action="store_true", help="43 UAVs at 20 Hz without / with the MQTT bridge")
     a = ap.parse_args()
+    if a.mqtt:
+        results = asyncio.run(run_mqtt(a.seconds))
+        for r in results:
+            _print(r)
+        out = ROOT / "benchmarks" / "results" / "closed_loop_mqtt.json"
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(json.dumps({"benchmark": "closed_loop --mqtt", "python": platform.python_version(),
+                                   "machine": platform.machine(), "results": results}, indent=2) + "\n")
+        print(f"wrote {out}")
+        return
     results = []
     for n in [a.only] if a.only else sorted(CONFIGS):
         r = asyncio.run(run_one(n, a.seconds))
