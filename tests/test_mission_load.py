@@ -69,6 +69,11 @@ def test_missing_and_garbled_files(tmp_path):
     bad.write_text("- just\n- a list\n")
     with pytest.raises(MissionError, match="must be a mapping"):
         load_mission(bad)
+    bad.write_bytes(b"name: \xff\xfe\n")
+    with pytest.raises(MissionError, match="not UTF-8 text"):
+        load_mission(bad)
+    with pytest.raises(MissionError, match="not a usable file path"):
+        load_mission("missions/quick\0demo.yaml")
 
 
 def test_infeasible_stage_is_refused_with_the_numbers():

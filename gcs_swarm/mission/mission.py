@@ -165,6 +165,10 @@ def load_mission(path: str | Path) -> Mission:
         text = Path(p).read_text(encoding="utf-8")
     except OSError as exc:
         raise MissionError(f"cannot read the mission file ({exc.strerror or exc})", path=p) from exc
+    except UnicodeDecodeError as exc:
+        raise MissionError(f"the mission file is not UTF-8 text (byte {exc.start})", path=p) from exc
+    except ValueError as exc:  # a path Python cannot even open (an embedded NUL byte)
+        raise MissionError(f"not a usable file path ({exc})", path=repr(p)) from exc
     try:
         data = yaml.safe_load(text)
     except yaml.YAMLError as exc:
