@@ -248,3 +248,24 @@ async def test_missing_vehicles_are_named(tmp_path):
         runner = MissionRunner(mission, sim.endpoints, options(tmp_path, 5.0, discover_timeout_s=2.0))
         with pytest.raises(DiscoveryError, match="found 3 of 10 vehicles"):
             await asyncio.wait_for(runner.run(), 30)
+
+
+async def test_an_abort_during_form_up_lands_the_fleet_without_starting_the_mission(tmp_path):
+    # the operator aborts while the swarm is still climbing to its start points: the abort acts
+    # at once (it is not deferred until the mission starts) and every vehicle lands
+    watchers: list[asyncio.Task] = []
+
+    def hook(runner: MissionRunner) -> None:
+        async def abort_in_formup() -> None:
+            while runner.phase != "formup":
+                await asyncio.sleep(0.01)
+            runner.abort("land")
+        watchers.append(asyncio.ensure_future(abort_in_formup()))
+
+    runner = await fly_demo(DEMO, options(tmp_path, DEMO_SPEEDUP), speedup=DEMO_SPEEDUP,
+                            runner_hook=hook, seed=15)
+    assert watchers[0].done() and watchers[0].exception() is None
+    kinds = [e.kind for e in runner.events]
+    assert "abort" in kinds and kinds[-1] == "landed", kinds
+    assert "formed_up" not in kinds and "mission_start" not in kinds
+    assert runner.phase == "done"

@@ -311,9 +311,12 @@ class MissionRunner:
                 self.fleet = fleet
                 try:
                     await self._prepare()
-                    await self._take_off()
-                    await self._form_up()
-                    while True:
+                    # an operator's abort takes effect in every phase, not only in the mission
+                    if self._abort is None:
+                        await self._take_off()
+                    if self._abort is None:
+                        await self._form_up()
+                    while self._abort is None:
                         await self._fly_mission()
                         if self._next_mission is None:
                             break
@@ -437,7 +440,7 @@ class MissionRunner:
             # replace the take-off target). PX4 vehicles climb meanwhile with the form-up law.
             idx = np.array([v.index for v in ap])
             deadline = self._fleet_now() + o.formup_timeout_s
-            while True:
+            while self._abort is None:
                 self._check_loop()
                 z = fleet.state().pos_ned_m[idx, 2] - self._offset_m[2]
                 if np.all(z <= -alt + 1.0):
@@ -454,7 +457,7 @@ class MissionRunner:
         self.phase = "formup"
         assert self._target_m is not None
         deadline = self._fleet_now() + o.formup_timeout_s
-        while True:
+        while self._abort is None:
             self._check_loop()
             snap = self._snapshot
             if snap is not None and snap.phase == "formup":
@@ -470,7 +473,8 @@ class MissionRunner:
                     raise FlightError(f"form-up: {bad.size} vehicle(s) not at their start point within "
                                       f"{o.formup_tol_m:g} m after {o.formup_timeout_s:g} s: {names}")
             await self._sleep_fleet(0.1)
-        self._emit("formed_up", altitude_m=self.mission.altitude_m)
+        if self._abort is None:
+            self._emit("formed_up", altitude_m=self.mission.altitude_m)
 
     # ---------------------------------------------------------------- the mission
     async def _fly_mission(self) -> None:
