@@ -28,7 +28,7 @@ import numpy as np
 import pytest
 from pymavlink import mavutil
 
-from gcs_swarm.errors import DiscoveryError
+from gcs_swarm.errors import DiscoveryError, FlightError
 from gcs_swarm.flightlog import read_flight, read_plan, summarize
 from gcs_swarm.live import (
     FlyOptions,
@@ -269,3 +269,11 @@ async def test_an_abort_during_form_up_lands_the_fleet_without_starting_the_miss
     assert "abort" in kinds and kinds[-1] == "landed", kinds
     assert "formed_up" not in kinds and "mission_start" not in kinds
     assert runner.phase == "done"
+
+
+async def test_telemetry_slower_than_requested_is_refused_before_take_off(tmp_path):
+    # an autopilot cannot stream faster than its own loop (20 Hz here): a 50 Hz control rate is
+    # refused before anything arms, with the rate that really arrives
+    with pytest.raises(FlightError, match=r"requested at 50 Hz but arrives slower on 10 vehicle\(s\)"):
+        await fly_demo(DEMO, options(tmp_path, DEMO_SPEEDUP, rate_hz=50), speedup=DEMO_SPEEDUP,
+                       sim_args="--physics-rate 20", seed=16)

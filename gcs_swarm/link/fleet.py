@@ -61,6 +61,9 @@ class FleetState:
         faster than the wall clock); NaN before the first sample.
     rx_age_s : ndarray, shape (N,)
         Ground-station seconds since it arrived.
+    samples : ndarray of int64, shape (N,)
+        LOCAL_POSITION_NED samples received from each vehicle since discovery (to measure the
+        rate that really arrives, whatever the ground station's own scheduling delays).
     mode : list of str
         Mode from the latest HEARTBEAT ("" before one).
     armed : ndarray of bool, shape (N,)
@@ -75,6 +78,7 @@ class FleetState:
     mode: list[str]
     armed: NDArray[np.bool_]
     time_s: float
+    samples: NDArray[np.int64]
 
 
 class FleetVehicle:
@@ -285,6 +289,7 @@ class FleetLink:
         self._vel = np.zeros((0, 3))
         self._stamp_s = np.zeros(0)
         self._rx_s = np.zeros(0)
+        self._samples = np.zeros(0, dtype=np.int64)
         # LOCAL_POSITION_NED samples not yet in the arrays: index -> (t_ms, x, y, z, vx, vy, vz,
         # rx_s); applied in one vectorised assignment when the arrays are read (state()).
         self._pending: dict[int, tuple[float, ...]] = {}
@@ -451,6 +456,7 @@ class FleetLink:
                 p, v = ev.pos_ned_m, ev.vel_ned_mps
                 self._pending[vehicle.index] = (ev.time_boot_ms * 1e-3, p[0], p[1], p[2], v[0], v[1], v[2],
                                                 ev.rx_time_s)
+                self._samples[vehicle.index] += 1
                 vehicle._changed.set()
         elif isinstance(ev, CommandFinished):
             fut = self._waiters.pop((id(session), ev.token), None)
@@ -576,6 +582,7 @@ class FleetLink:
         self._vel = np.full((n, 3), np.nan)
         self._stamp_s = np.full(n, np.nan)
         self._rx_s = np.full(n, np.nan)
+        self._samples = np.zeros(n, dtype=np.int64)
         for v in self.vehicles:
             s = v.session
             if s.origin is not None:
@@ -716,6 +723,7 @@ class FleetLink:
             mode=[v.session.heartbeat.mode if v.session.heartbeat else "" for v in self.vehicles],
             armed=np.array([bool(v.session.heartbeat and v.session.heartbeat.armed) for v in self.vehicles]),
             time_s=now,
+            samples=self._samples.copy(),
         )
 
     def vehicle_time_s(self, index: int) -> float:

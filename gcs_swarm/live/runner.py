@@ -376,21 +376,35 @@ class MissionRunner:
         return text if len(text) < 200 else text[:200] + "..."
 
     async def _check_telemetry(self) -> None:
-        """Watch the telemetry for a second of fleet time: every vehicle must report often."""
+        """Watch the telemetry for two seconds of fleet time: every vehicle must report at
+        (at least half) the requested rate, and none may fall silent for as long as would mark
+        it lost.
+
+        The rate is judged by the samples that arrived, not by the largest gap seen: a gap
+        can be the ground station's own scheduling (the samples wait in the socket buffer and
+        all arrive), while a missing interval request shows as too few samples."""
         fleet = self.fleet
         assert fleet is not None
         rate = self.options.rate_hz
-        limit = max(5.0 / rate, 0.5)
+        window_s = 2.0
+        limit = max(5.0 / rate, self.options.stale_s)
+        first = fleet.state()
         t0 = self._fleet_now()
         worst = np.zeros(len(self.vehicles))
-        while self._fleet_now() - t0 < 1.0:
+        while self._fleet_now() - t0 < window_s:
+            await self._sleep_fleet(1.0 / rate)
             age = fleet.state().rx_age_s * self._rates()
             worst = np.fmax(worst, np.where(np.isfinite(age), age, np.inf))
-            await self._sleep_fleet(1.0 / rate)
+        got = (fleet.state().samples - first.samples) / (self._fleet_now() - t0)
+        slow = np.flatnonzero(got < 0.5 * rate)
+        if slow.size:
+            names = ", ".join(f"{self.vehicles[i].name} ({got[i]:.1f} Hz)" for i in slow[:10])
+            raise FlightError(f"LOCAL_POSITION_NED was requested at {rate:g} Hz but arrives slower "
+                              f"on {slow.size} vehicle(s): {names}")
         bad = np.flatnonzero(worst > limit)
         if bad.size:
             names = ", ".join(f"{self.vehicles[i].name} ({worst[i]:.2f} s)" for i in bad[:10])
-            raise FlightError(f"LOCAL_POSITION_NED was requested at {rate:g} Hz but is older than "
+            raise FlightError(f"LOCAL_POSITION_NED was requested at {rate:g} Hz but was older than "
                               f"{limit:.2f} s (vehicle time) on {bad.size} vehicle(s): {names}")
 
     # ---------------------------------------------------------------- take-off and form-up
