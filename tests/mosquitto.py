@@ -28,7 +28,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-__all__ = ["Mosquitto", "Subscriber", "find_mosquitto", "free_port", "require_mosquitto"]
+__all__ = ["OPERATOR_ACL", "Mosquitto", "Subscriber", "find_mosquitto", "free_port", "require_mosquitto"]
 
 
 def find_mosquitto() -> str | None:
@@ -58,6 +58,21 @@ def free_port() -> int:
         s.bind(("127.0.0.1", 0))
         return int(s.getsockname()[1])
 
+
+
+# The ACL of the stories with rights: the ground station reads and writes its prefix, an operator
+# may also command the swarm, a viewer only watches. ``{prefix}`` is the test's topic prefix.
+OPERATOR_ACL = """
+user gcs
+topic readwrite {prefix}#
+
+user operator
+topic write {prefix}cmd
+topic read {prefix}#
+
+user viewer
+topic read {prefix}#
+"""
 
 class Mosquitto:
     """One broker process with its config, password, ACL and certificate files in ``directory``."""

@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from mosquitto import Mosquitto, Subscriber, require_mosquitto
+from mosquitto import OPERATOR_ACL, Mosquitto, Subscriber, require_mosquitto
 
 from gcs_swarm.errors import MqttBridgeError
 from gcs_swarm.mqtt import (
@@ -352,24 +352,12 @@ async def test_unreachable_broker_never_blocks_and_names_the_error():
     assert max(fake.call_s) < 0.05
 
 
-ACL = """
-user gcs
-topic readwrite {prefix}#
-
-user operator
-topic write {prefix}cmd
-topic read {prefix}#
-
-user viewer
-topic read {prefix}#
-"""
-
 
 async def test_password_and_acl_keep_unauthorised_clients_out(tmp_path):
     require_mosquitto()
     prefix = _prefix()
     users = {"gcs": "gcs-pw", "operator": "op-pw", "viewer": "view-pw"}
-    with Mosquitto(tmp_path / "broker", users=users, acl=ACL.format(prefix=prefix)) as b:
+    with Mosquitto(tmp_path / "broker", users=users, acl=OPERATOR_ACL.format(prefix=prefix)) as b:
         url = f"mqtt://gcs:gcs-pw@127.0.0.1:{b.port}"
         cfg = MqttConfig.from_url(url, prefix=prefix, reconnect_min_s=0.1, reconnect_max_s=0.2)
         wrong = MqttConfig.from_url(url, prefix=prefix, password="nope", reconnect_min_s=0.1, reconnect_max_s=0.2)

@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import pymap3d
 import pytest
-from mosquitto import Mosquitto, Subscriber, require_mosquitto
+from mosquitto import OPERATOR_ACL, Mosquitto, Subscriber, require_mosquitto
 
 from gcs_swarm.flightlog import read_flight, read_plan, summarize
 from gcs_swarm.live import DEFAULT_HOME, FlyOptions, fly_demo
@@ -220,24 +220,12 @@ async def test_operator_watches_the_flight_pauses_and_resumes_it_and_bad_command
         assert st.retain and st.json()["state"] == "offline" and st.json()["reason"] == "shutdown"
 
 
-ACL = """
-user gcs
-topic readwrite {prefix}#
-
-user operator
-topic write {prefix}cmd
-topic read {prefix}#
-
-user viewer
-topic read {prefix}#
-"""
-
 
 async def test_next_stage_and_abort_land_the_swarm_and_a_viewer_cannot_command_it(tmp_path):
     require_mosquitto()
     prefix = f"test/{uuid.uuid4().hex[:10]}/"
     users = {"gcs": "gcs-pw", "operator": "op-pw", "viewer": "view-pw"}
-    with Mosquitto(tmp_path / "broker", users=users, acl=ACL.format(prefix=prefix)) as b:
+    with Mosquitto(tmp_path / "broker", users=users, acl=OPERATOR_ACL.format(prefix=prefix)) as b:
         cfg = _config(f"mqtt://gcs:gcs-pw@127.0.0.1:{b.port}", prefix=prefix)
         with Subscriber(b.port, prefix + "#", username="operator", password="op-pw") as osub, \
                 Subscriber(b.port, prefix + "#", username="viewer", password="view-pw") as vsub:
