@@ -260,12 +260,15 @@ async def test_next_stage_and_abort_land_the_swarm_and_a_viewer_cannot_command_i
                 n_before = [len(op.telemetry(i)) for i in range(N)]
                 runner = await asyncio.wait_for(flight, 60)
                 await osub.wait_for(lambda: op.events("landed"), what="landed")
+                # events go out before telemetry (never queued behind it), so "landed" can
+                # arrive before the final telemetry that shows it: wait for that telemetry
+                def landed_in_telemetry() -> bool:
+                    return all(m["armed"] is False and m["z"] > -0.5 for m in op.latest())
+                await osub.wait_for(landed_in_telemetry, what="telemetry of every vehicle disarmed on the ground")
                 assert not link.problems, list(link.problems)
         kinds = [e.kind for e in runner.events]
         assert "abort" in kinds and "landed" in kinds and "mission_end" not in kinds
         assert read_flight(tmp_path / "log")["t"].max() < 40.0  # the mission was cut short
-        last = op.latest()
-        assert all(m["armed"] is False and m["z"] > -0.5 for m in last), last
         for i in range(N):  # the descent was seen: the link publishes while the setpoint loop is off
             descent = [m["z"] for m in op.telemetry(i)[n_before[i]:] if -18.0 < m["z"] < -2.0]
             assert len(descent) >= 3, (i, descent)
