@@ -211,7 +211,10 @@ async def test_operator_watches_the_flight_pauses_and_resumes_it_and_bad_command
             assert (m["lat"], m["lon"]) == pytest.approx((lat, lon), abs=1e-6), m  # ~0.1 m
             assert m["alt"] == pytest.approx(alt, abs=2e-3), m  # published to the mm
             assert m["alt"] == pytest.approx(DEFAULT_HOME[2] - m["z"], abs=0.01)
-    assert max(m["z"] for m in op.telemetry(0)[:5]) > -1.0  # seen on the ground before take-off
+    # seen on the ground before take-off (the very first messages may precede the first
+    # position, published as null)
+    known_z = [m["z"] for m in op.telemetry(0) if m["z"] is not None]
+    assert known_z and max(known_z[:5]) > -1.0
     swarm = op.swarm()
     assert {s["stage_name"] for s in swarm} == {"form", "squeeze", "restore", "turn"}
     assert all(s["vehicles"] == N and s["stage_count"] == 4 for s in swarm)
