@@ -198,6 +198,27 @@ def test_command_ack_matches_pending_command():
     assert fin.token == arm.token and fin.ok and fin.attempts == 1 and arm.done
 
 
+def test_retry_backoff_is_capped_so_many_attempts_end_in_bounded_time():
+    # 10 attempts at 0.3 s with x2 backoff would wait 0.3 * (2^10 - 1) = 307 s; capped at 4x
+    # the base interval, the last retries wait 1.2 s and the command gives up after 10.5 s
+    from gcs_swarm.link.commands import CommandTracker
+
+    tracker = CommandTracker(timeout_s=0.3, max_attempts=10)
+    intervals = [tracker.timeout_s * min(tracker.backoff ** k, tracker.max_backoff) for k in range(10)]
+    v = vehicle()
+    s = VehicleSession(sysid=1, name="udp://127.0.0.1:14540/1", command_timeout_s=0.3, command_attempts=10)
+    s.receive_data(hb(v), 0.0)
+    s.arm(0.0)
+    _sent(s)
+    t, sends, done = 0.0, 1, []
+    while not done and t < 60.0:
+        t = round(t + 0.05, 2)
+        done = [e for e in s.poll(t) if isinstance(e, CommandFinished)]
+        sends += len(_sent(s))
+    assert sends == 10 and done and done[0].result == "TIMEOUT"
+    assert t == pytest.approx(sum(intervals), abs=0.06) and sum(intervals) == pytest.approx(10.5)
+
+
 def test_command_retries_with_confirmation_then_gives_up():
     v = vehicle()
     s = VehicleSession(sysid=1, name="udp://127.0.0.1:14540/1", command_timeout_s=0.5, command_attempts=3)

@@ -84,6 +84,9 @@ class CommandTracker:
     backoff : float
         Each further attempt waits ``backoff`` times longer (2: 1 s, 2 s, 4 s), so a busy link
         or a swamped vehicle is not buried under retries.
+    max_backoff : float
+        The growth stops at ``max_backoff`` times ``timeout_s`` (4: 1, 2, 4, 4, 4 s), so a
+        command with many attempts on a lossy link still ends in bounded time.
     max_attempts : int
         Give up (result ``"TIMEOUT"``) after this many unanswered sends (K).
     in_progress_timeout_s : float
@@ -91,7 +94,7 @@ class CommandTracker:
     """
 
     def __init__(self, *, timeout_s: float = 1.0, max_attempts: int = 3, backoff: float = 2.0,
-                 in_progress_timeout_s: float = 30.0) -> None:
+                 max_backoff: float = 4.0, in_progress_timeout_s: float = 30.0) -> None:
         if timeout_s <= 0:
             raise ValueError(f"CommandTracker: timeout_s must be > 0, got {timeout_s}")
         if max_attempts < 1:
@@ -100,6 +103,7 @@ class CommandTracker:
             raise ValueError(f"CommandTracker: backoff must be >= 1, got {backoff}")
         self.timeout_s = timeout_s
         self.backoff = backoff
+        self.max_backoff = max(1.0, max_backoff)
         self.max_attempts = max_attempts
         self.in_progress_timeout_s = in_progress_timeout_s
         self._tokens = itertools.count(1)
@@ -145,7 +149,8 @@ class CommandTracker:
                     continue
                 pending = nxt
             pending.attempts += 1
-            pending.deadline_s = now_s + self.timeout_s * self.backoff ** (pending.attempts - 1)
+            pending.deadline_s = now_s + self.timeout_s * min(self.backoff ** (pending.attempts - 1),
+                                                              self.max_backoff)
             send.append(pending)
         return send, failed
 
