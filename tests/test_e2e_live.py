@@ -120,6 +120,11 @@ async def test_demo_mission_flies_lands_and_leaves_log_tlog_and_plots(tmp_path):
     assert s["flight"]["uavs"] == 10 and s["flight"]["lost_uavs"] == []
     assert live["setpoint_rate_hz"]["min"] > 0.9 * 20.0  # every vehicle got its setpoints...
     assert live["max_setpoint_gap_fleet_s"] < 1.0  # ...without a gap near GUID_TIMEOUT (3 s)
+    # phase-locked: one setpoint per telemetry sample (not two, not a free-running tick), sent
+    # by sub-steps between the control frames; keepalives only where a sample came late
+    assert live["setpoint_rate_hz"]["median"] < 1.1 * 20.0
+    assert live["keepalives"] < 0.05 * live["setpoint_rate_hz"]["median"] * live["fleet_s"] * 10
+    assert live["ticks"] < live["steps"] <= 8 * live["ticks"] + 1
     assert [e.kind for e in runner.events if e.kind in ("mission_start", "mission_end", "landed")] == [
         "mission_start", "mission_end", "landed"]
     rows = read_flight(log)
@@ -191,6 +196,9 @@ async def test_a_vehicle_silent_mid_mission_is_avoided_and_the_rest_finish(tmp_p
     s = summarize(tmp_path)
     assert s["flight"]["lost_uavs"] == [5]
     assert any(e.kind == "vehicle_lost" and e.fields["uav"] == 5 for e in runner.events)
+    # until it was marked lost (1 s), its setpoints went on from its extrapolated state every
+    # 1.5 periods (keepalives): ~13 at 20 Hz; afterwards none (it is left to its failsafe)
+    assert 5 <= runner.summary["live"]["keepalives"] < 100
     assert not s["min_pairwise_distance"]["below_safety_radius"]
     rows = read_flight(tmp_path)
     assert rows["t"].max() >= 57.9  # the mission ran to its end

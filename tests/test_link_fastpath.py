@@ -105,6 +105,28 @@ def test_fleet_fast_path_same_effects_as_general_path() -> None:
     assert codec.stats.messages == before + 1 and codec.stats.bad_data == 1
 
 
+def test_fleet_snapshot_reads_every_clock_and_heartbeat_without_asking_the_sessions() -> None:
+    """FleetLink.state() takes clocks, modes and armed flags from arrays the sessions publish
+    into: they must say what the sessions themselves say, after every kind of update."""
+    fleet, link, m, peer = _fleet_with_one_vehicle()
+    clock = fleet.vehicles[0].session.clock
+    assert np.isnan(fleet.vehicle_times_s(100.0)[0]) and not clock.synced  # before any timestamp
+    for k in range(30):  # 3 s of samples at 10 Hz: the fit moves its offset and rate
+        fleet.now = lambda k=k: 50.0 + 0.1 * k  # type: ignore[method-assign]
+        fleet._on_data(link, _lpn(m, 1000 + 100 * k, 1.0, 2.0, -3.0, 0.0, 0.0, 0.0), peer)
+        for t in (50.0 + 0.1 * k, 60.0):
+            assert fleet.vehicle_times_s(t)[0] == pytest.approx(clock.vehicle_time_s(t), abs=1e-12)
+    st = fleet.state()
+    assert st.clock_rate[0] == pytest.approx(clock.rate)
+    assert st.mode == ["STABILIZE"] and not st.armed[0]  # the heartbeat seen before discovery
+    fleet._on_data(link, _pack(m, m.heartbeat_encode(2, 3, 0x80 | 0x01, 4, 4)), peer)
+    st = fleet.state()
+    assert st.mode == ["GUIDED"] and st.armed[0]
+    # a reboot (the clock runs back) resets the fit: the snapshot says NaN like the session
+    fleet._on_data(link, _lpn(m, 10, 1.0, 2.0, -3.0, 0.0, 0.0, 0.0), peer)
+    assert fleet.vehicle_times_s(60.0)[0] == pytest.approx(clock.vehicle_time_s(60.0), abs=1e-12, nan_ok=True)
+
+
 def test_fleet_fast_path_ignores_another_system_on_the_same_peer() -> None:
     fleet, link, _, peer = _fleet_with_one_vehicle()
     m = _encoder(sysid=7)

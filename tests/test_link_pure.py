@@ -141,6 +141,22 @@ def test_setpoint_batch_is_byte_identical_to_pymavlink(n, seed):
         assert frames[i] == ref
 
 
+def test_setpoint_batch_encodes_a_subset_of_rows_byte_identical_to_the_whole():
+    rng = np.random.default_rng(5)
+    n = 40
+    batch = AccelSetpointBatch(np.arange(1, n + 1), np.ones(n, dtype=int))
+    accel = rng.normal(size=(n, 3))
+    tms = rng.integers(0, 2**32, n)
+    seq = rng.integers(0, 256, n)
+    whole = batch.encode(accel, tms, seq)
+    rows = np.array([3, 0, 39, 17])  # any order: the buffer follows it
+    sub = batch.encode_buffer(accel[rows], tms[rows], seq[rows], rows=rows)
+    assert sub == b"".join(whole[i] for i in rows)
+    assert batch.encode_buffer(np.zeros((0, 3)), [], [], rows=[]) == b""
+    with pytest.raises(ValueError, match=r"rows must be within 0\.\.39"):
+        batch.encode_buffer(np.zeros((1, 3)), [0], [0], rows=[40])
+
+
 def test_setpoint_decodes_as_acceleration_only_local_ned():
     (frame,) = AccelSetpointBatch([7], [1]).encode([[0.5, -1.0, 0.25]], [123456], [9])
     rx = make_codec()

@@ -128,6 +128,10 @@ def test_fly_options_refuse_bad_values():
         FlyOptions(on_exit="crash")  # type: ignore[arg-type]
     with pytest.raises(ValueError, match="two control periods"):
         FlyOptions(rate_hz=20, stale_s=0.05)
+    with pytest.raises(ValueError, match=r"substeps must be an integer within 1\.\.100, got 0"):
+        FlyOptions(substeps=0)
+    with pytest.raises(ValueError, match="substeps"):
+        FlyOptions(substeps=2.5)  # type: ignore[arg-type]
 
 
 def test_demo_homes_put_each_uav_on_its_launch_position():

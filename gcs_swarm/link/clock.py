@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from typing import Any
 
 __all__ = ["VehicleClock"]
 
@@ -64,7 +65,23 @@ class VehicleClock:
         self._rate_period_s = 0.5  # refresh the envelope slope this often (cost)
         self._samples: deque[tuple[float, float]] = deque()
         self.reboots = 0
+        self._table: Any = None
+        self._row = 0
         self.reset()
+
+    def bind(self, table: Any, row: int) -> None:
+        """Publish the fit into ``table[row] = (offset, rate, ref)`` whenever it changes.
+
+        ``table`` is an (N, 3) float array shared by a fleet, so that every vehicle's clock
+        can be read at once: ``offset + rate * (now_s - ref)`` is :meth:`vehicle_time_s`
+        (NaN before sync). :class:`gcs_swarm.link.FleetLink` uses it for its snapshots.
+        """
+        self._table, self._row = table, row
+        self._publish()
+
+    def _publish(self) -> None:
+        if self._table is not None:
+            self._table[self._row] = (self._offset, self.rate, self._ref)
 
     @property
     def synced(self) -> bool:
@@ -86,6 +103,7 @@ class VehicleClock:
         self.rate = self._nominal_rate
         self._offset = math.nan
         self._ref = 0.0
+        self._publish()
 
     def add_sample(self, vehicle_s: float, gcs_s: float) -> bool:
         """Record that the vehicle's clock read ``vehicle_s`` at (or just before) ``gcs_s``.
@@ -151,6 +169,8 @@ class VehicleClock:
         b_t, b_v = best
         self._ref = t
         self._offset = b_v + rate * (t - b_t)
+        if self._table is not None:
+            self._table[self._row] = (self._offset, rate, t)
 
     def vehicle_time_s(self, now_s: float) -> float:
         """The vehicle's clock [s since boot] at ground-station time ``now_s`` (NaN before any sample)."""

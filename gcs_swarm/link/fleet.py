@@ -64,6 +64,9 @@ class FleetState:
     samples : ndarray of int64, shape (N,)
         LOCAL_POSITION_NED samples received from each vehicle since discovery (to measure the
         rate that really arrives, whatever the ground station's own scheduling delays).
+    clock_rate : ndarray, shape (N,)
+        Each vehicle's clock rate [vehicle s per ground-station s]: K for a simulator at
+        speed-up K, ~1 for a real vehicle (1.0 until the clock fit has one).
     mode : list of str
         Mode from the latest HEARTBEAT ("" before one).
     armed : ndarray of bool, shape (N,)
@@ -79,6 +82,7 @@ class FleetState:
     armed: NDArray[np.bool_]
     time_s: float
     samples: NDArray[np.int64]
+    clock_rate: NDArray[np.float64] | None = None
 
 
 class FleetVehicle:
@@ -290,6 +294,12 @@ class FleetLink:
         self._stamp_s = np.zeros(0)
         self._rx_s = np.zeros(0)
         self._samples = np.zeros(0, dtype=np.int64)
+        # every vehicle's clock fit, (offset, rate, ref) per row (VehicleClock.bind), and its
+        # latest HEARTBEAT's mode and armed flag: snapshots read them without a per-vehicle loop
+        self._clock_tab = np.zeros((0, 3))
+        self._mode: list[str] = []
+        self._armed = np.zeros(0, dtype=bool)
+        self._sample_waiter: asyncio.Future[None] | None = None
         # LOCAL_POSITION_NED samples not yet in the arrays: index -> (t_ms, x, y, z, vx, vy, vz,
         # rx_s); applied in one vectorised assignment when the arrays are read (state()).
         self._pending: dict[int, tuple[float, ...]] = {}
@@ -458,6 +468,9 @@ class FleetLink:
                                                 ev.rx_time_s)
                 self._samples[vehicle.index] += 1
                 vehicle._changed.set()
+                waiter = self._sample_waiter
+                if waiter is not None and not waiter.done():
+                    waiter.set_result(None)
         elif isinstance(ev, CommandFinished):
             fut = self._waiters.pop((id(session), ev.token), None)
             if fut is not None and not fut.done():
@@ -468,6 +481,9 @@ class FleetLink:
                 if self.frame.origin is None and i == 0:  # default: the leader's origin
                     self.frame.set_common_origin(ev.lat_deg, ev.lon_deg, ev.alt_m)
                 self.frame.set_vehicle_origin(i, ev.lat_deg, ev.lon_deg, ev.alt_m)
+            if isinstance(ev, Heartbeat):
+                self._mode[i] = ev.mode
+                self._armed[i] = ev.armed
             if isinstance(ev, Heartbeat | GpsGlobalOrigin):
                 vehicle._changed.set()
         if flush:
@@ -583,8 +599,15 @@ class FleetLink:
         self._stamp_s = np.full(n, np.nan)
         self._rx_s = np.full(n, np.nan)
         self._samples = np.zeros(n, dtype=np.int64)
+        self._clock_tab = np.full((n, 3), np.nan)
+        self._mode = [""] * n
+        self._armed = np.zeros(n, dtype=bool)
         for v in self.vehicles:
             s = v.session
+            s.clock.bind(self._clock_tab, v.index)
+            if s.heartbeat is not None:
+                self._mode[v.index] = s.heartbeat.mode
+                self._armed[v.index] = s.heartbeat.armed
             if s.origin is not None:
                 self._on_event(s, s.origin)
             if s.local_position is not None:
@@ -682,18 +705,20 @@ class FleetLink:
         if not send.all():
             a = np.where(send[:, None], a, 0.0)
         local = self.frame.vectors_to_local(a)
-        sessions = [v.session for v in self.vehicles]
-        tms = [s.vehicle_time_ms(now) for s in sessions]
-        seqs = [s.codec.codec.seq for s in sessions]
-        buf = self._batch.encode_buffer(local, tms, seqs)
+        rows = np.flatnonzero(send)
+        if not rows.size:
+            return
+        t = self.vehicle_times_s(now)[rows]
+        tms = np.where(np.isfinite(t), np.nan_to_num(t) * 1000.0, 0.0).astype(np.int64)
+        vehicles = self.vehicles
+        chosen = [vehicles[i] for i in rows.tolist()]
+        codecs = [v.session.codec.codec for v in chosen]
+        buf = self._batch.encode_buffer(local[rows], tms, [c.seq for c in codecs], rows=rows)
         wall = time.time() if self.tlog is not None else 0.0
-        everyone = mask is None or bool(send.all())
-        for i, v in enumerate(self.vehicles):
-            if not everyone and not send[i]:
-                continue
-            frame = buf[i * FRAME_LEN : (i + 1) * FRAME_LEN]
+        for j, v in enumerate(chosen):
+            frame = buf[j * FRAME_LEN : (j + 1) * FRAME_LEN]
             v.link.send(frame, self._peer_for(v.key, v.link))
-            codec = v.session.codec.codec
+            codec = codecs[j]
             codec.seq = (codec.seq + 1) % 256
             if self.tlog is not None:
                 self.tlog.write(frame, wall)
@@ -714,19 +739,59 @@ class FleetLink:
         self.check_alive()
         self._apply_pending()
         now = self.now()
-        vt = np.array([v.session.clock.vehicle_time_s(now) for v in self.vehicles])
+        tab = self._clock_tab
         return FleetState(
             pos_ned_m=self.frame.to_common(self._pos),
             vel_ned_mps=self.frame.vectors_to_common(self._vel),
-            age_s=vt - self._stamp_s,
+            age_s=self.vehicle_times_s(now) - self._stamp_s,
             rx_age_s=now - self._rx_s,
-            mode=[v.session.heartbeat.mode if v.session.heartbeat else "" for v in self.vehicles],
-            armed=np.array([bool(v.session.heartbeat and v.session.heartbeat.armed) for v in self.vehicles]),
+            mode=list(self._mode),
+            armed=self._armed.copy(),
             time_s=now,
             samples=self._samples.copy(),
+            clock_rate=np.where(np.isfinite(tab[:, 1]) & (tab[:, 1] > 0), tab[:, 1], 1.0),
         )
 
     def vehicle_time_s(self, index: int) -> float:
         """Vehicle ``index``'s clock now [s since its boot], estimated (NaN before sync)."""
         t = self.vehicles[index].session.clock.vehicle_time_s(self.now())
         return t if math.isfinite(t) else math.nan
+
+    def vehicle_times_s(self, now_s: float | None = None) -> NDArray[np.float64]:
+        """Every vehicle's clock [s since its boot] at ground-station time ``now_s`` (default
+        now), estimated from its clock fit; NaN where not synced yet. Shape (N,)."""
+        tab = self._clock_tab
+        now = self.now() if now_s is None else now_s
+        return tab[:, 0] + tab[:, 1] * (now - tab[:, 2])
+
+    def has_new_samples(self) -> bool:
+        """True if a LOCAL_POSITION_NED arrived that no :meth:`state` has taken yet."""
+        return bool(self._pending)
+
+    async def wait_samples(self, timeout_s: float) -> bool:
+        """Wait up to ``timeout_s`` [s, ground-station time] for a LOCAL_POSITION_NED that no
+        :meth:`state` has taken yet; True if there is one.
+
+        The wake-up comes on the event loop's next pass after the receive callback that parsed
+        the sample, so a burst of datagrams read in one pass wakes the waiter once.
+        """
+        if self._pending:
+            return True
+        if timeout_s <= 0:
+            return False
+        loop = asyncio.get_running_loop()
+        fut: asyncio.Future[None] = loop.create_future()
+        self._sample_waiter = fut
+        timer = loop.call_later(timeout_s, _resolve, fut)
+        try:
+            await fut
+        finally:
+            timer.cancel()
+            if self._sample_waiter is fut:
+                self._sample_waiter = None
+        return bool(self._pending)
+
+
+def _resolve(fut: asyncio.Future[None]) -> None:
+    if not fut.done():
+        fut.set_result(None)

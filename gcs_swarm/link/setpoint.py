@@ -110,7 +110,7 @@ class AccelSetpointBatch:
         self._bytes = frames.view(np.uint8).reshape(self.size, FRAME_LEN)
 
     def encode_buffer(self, accel_ned_mps2: ArrayLike, time_boot_ms: ArrayLike,
-                      seq: ArrayLike) -> bytes:
+                      seq: ArrayLike, rows: ArrayLike | None = None) -> bytes:
         """Encode all ``N`` setpoints into one buffer of ``N * 65`` bytes (row ``i`` at ``65 * i``).
 
         Parameters
@@ -121,16 +121,27 @@ class AccelSetpointBatch:
             Each vehicle's boot time [ms] to stamp (wraps at 2**32).
         seq : array_like of int, shape (N,)
             The MAVLink sequence number of each frame (taken modulo 256).
+        rows : array_like of int, shape (M,), optional
+            Encode only these vehicles (indices into the batch's ``N``): the other arguments
+            then have ``M`` rows, and the buffer holds ``M`` frames in this order.
         """
-        n = self.size
+        if rows is None:
+            n = self.size
+            frames = self._frames
+            raw = self._bytes
+        else:
+            idx = np.asarray(rows, dtype=np.intp).reshape(-1)
+            if idx.size and (idx.min() < 0 or idx.max() >= self.size):
+                raise ValueError(f"AccelSetpointBatch: rows must be within 0..{self.size - 1}")
+            n = int(idx.size)
+            frames = self._frames[idx]
+            raw = frames.view(np.uint8).reshape(n, FRAME_LEN)
         a = np.asarray(accel_ned_mps2, dtype=np.float64)
         if a.shape != (n, 3):
             raise ValueError(f"AccelSetpointBatch: accel_ned_mps2 must have shape ({n}, 3), got {a.shape}")
-        frames = self._frames
         frames["acc"] = a
         frames["time_boot_ms"] = np.asarray(time_boot_ms, dtype=np.int64) & 0xFFFFFFFF
         frames["seq"] = np.asarray(seq, dtype=np.int64) & 0xFF
-        raw = self._bytes
         if n >= self.NUMPY_MIN_ROWS:
             # Column-wise CRC: bytes 1..62 of every frame, then the message's CRC_EXTRA.
             cols = np.ascontiguousarray(raw[:, 1 : FRAME_LEN - 2].T).astype(np.uint16)

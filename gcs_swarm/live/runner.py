@@ -18,12 +18,14 @@ The sequence (:meth:`MissionRunner.run`):
    and is retried on loss; modes are confirmed in HEARTBEAT.
 5. **form-up** (:func:`gcs_swarm.live.formup.goto_accel`): every vehicle to its start point at the
    mission altitude, then the **mission clock** starts.
-6. **mission**: each tick the latest telemetry is extrapolated by its age, the controller runs,
-   and one SET_POSITION_TARGET_LOCAL_NED (acceleration only) goes to every flying vehicle.
+6. **mission**: when telemetry arrives, the latest of every vehicle is extrapolated by its age,
+   the controller runs, and one SET_POSITION_TARGET_LOCAL_NED (acceleration only) goes to each
+   flying vehicle that reported since its last setpoint (phase-locked sub-steps, see
+   :meth:`MissionRunner._setpoint_loop`), so each vehicle gets one setpoint per sample.
 7. **land** (or hold) every vehicle; the log is summarised and plotted.
 
-Time: the loop's tick period is ``1 / rate_hz`` seconds of *fleet time* (the vehicles' clocks,
-:mod:`gcs_swarm.live.timing`), so a simulator at speed-up K is flown K times faster in wall time
+Time: the loop's control period (health, flight log row, status) is ``1 / rate_hz`` seconds of
+*fleet time* (the vehicles' clocks, :mod:`gcs_swarm.live.timing`), so a simulator at speed-up K is flown K times faster in wall time
 by the same code. Faults (:mod:`gcs_swarm.live.health`): a vehicle with stale telemetry, or one
 a pilot or failsafe took out of GUIDED/OFFBOARD, gets no more setpoints and is an obstacle for
 the rest; a controller error stops every setpoint (nothing stale is re-sent) and lands the fleet;
@@ -67,6 +69,14 @@ Phase = Literal["connecting", "preparing", "takeoff", "formup", "mission", "land
 _FLYING_MODE = {AutopilotKind.ARDUPILOT: "GUIDED", AutopilotKind.PX4: "OFFBOARD"}
 _HOLD_MODE = {AutopilotKind.ARDUPILOT: "BRAKE", AutopilotKind.PX4: "HOLD"}
 _PX4_STREAM_S = 1.5  # PX4 enters OFFBOARD only after > 1 s of setpoints at > 2 Hz
+# A vehicle whose telemetry pauses still gets a setpoint (from its extrapolated state) this
+# many control periods after its last one, until it is marked lost (far under GUID_TIMEOUT 3 s
+# and PX4's COM_OF_LOSS_T 1 s; more than one period so that a sample a little late does not
+# draw two setpoints).
+_KEEPALIVE_PERIODS = 1.5
+# Two controller steps are at least this far apart in wall time (bounds the CPU of a loop at
+# speed-up, where the fleet-time spacing is short in wall time).
+_MIN_STEP_WALL_S = 0.002
 
 
 @dataclass(frozen=True)
@@ -76,7 +86,13 @@ class FlyOptions:
     Attributes
     ----------
     rate_hz : float
-        Control rate [Hz, fleet time]; telemetry is requested at the same rate.
+        Control rate [Hz, fleet time]; telemetry is requested at the same rate, and each
+        vehicle gets one setpoint per sample, right after it arrives.
+    substeps : int
+        The controller runs at most this many times per control period (each time for the
+        vehicles whose telemetry arrived since), so a setpoint leaves at most
+        ``1 / (rate_hz * substeps)`` after its sample plus the processing time. 1 gives one
+        step per period (least CPU, latency up to a period).
     log_dir : str or Path, optional
         Flight log directory: flight.csv, plan.json, summary.json, flight.tlog, plots.
     sysids : sequence of int, optional
@@ -105,6 +121,7 @@ class FlyOptions:
     """
 
     rate_hz: float = 20.0
+    substeps: int = 8
     log_dir: str | os.PathLike[str] | None = None
     sysids: Sequence[int] | None = None
     forward: str | None = None
@@ -126,6 +143,8 @@ class FlyOptions:
             v = getattr(self, name)
             if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
                 raise ValueError(f"FlyOptions.{name} must be a positive number, got {v!r}")
+        if not (isinstance(self.substeps, int) and not isinstance(self.substeps, bool) and 1 <= self.substeps <= 100):
+            raise ValueError(f"FlyOptions.substeps must be an integer within 1..100, got {self.substeps!r}")
         if self.on_exit not in ("land", "hold"):
             raise ValueError(f"FlyOptions.on_exit must be 'land' or 'hold', got {self.on_exit!r}")
         if self.stale_s * self.rate_hz < 2:
@@ -172,13 +191,16 @@ class LiveSnapshot:
 class LoopStats:
     """Figures of the setpoint loop (for ``benchmarks/closed_loop.py`` and the summary)."""
 
-    ticks: int = 0
-    skipped_ticks: int = 0  # ticks not run because the loop was late by a whole period
+    ticks: int = 0  # control frames (one per period: health, flight log row, status)
+    skipped_ticks: int = 0  # frames not run because the loop was late by a whole period
+    steps: int = 0  # controller steps (up to FlyOptions.substeps per period)
+    keepalives: int = 0  # setpoints sent without a new sample (telemetry late or lost)
     setpoints: NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     fleet_s: float = 0.0  # fleet time the loop ran
     wall_s: float = 0.0
-    tick_ms: list[float] = field(default_factory=list)  # state snapshot -> last setpoint sent
-    rx_to_send_ms: list[NDArray[np.float32]] = field(default_factory=list)  # per tick, per vehicle
+    tick_ms: list[float] = field(default_factory=list)  # per step: state snapshot -> last setpoint sent
+    # per step, per vehicle sent a setpoint for a new sample: sample parsed -> setpoint sent
+    rx_to_send_ms: list[NDArray[np.float32]] = field(default_factory=list)
     max_gap_fleet_s: float = 0.0  # longest fleet time between two setpoints to a flying vehicle
     # Per tick, the fleet's median of (telemetry age on the vehicle's clock - its receive age)
     # [s, vehicle time]: the link latency on real vehicles; a simulator that cannot keep up
@@ -192,7 +214,8 @@ class LoopStats:
         lat = lat[np.isfinite(lat)] if np.isfinite(lat).any() else lat
         rate = self.setpoints / self.fleet_s if self.fleet_s > 0 else self.setpoints * np.nan
         return {
-            "ticks": self.ticks, "skipped_ticks": self.skipped_ticks, "fleet_s": self.fleet_s,
+            "ticks": self.ticks, "skipped_ticks": self.skipped_ticks, "steps": self.steps,
+            "keepalives": self.keepalives, "fleet_s": self.fleet_s,
             "wall_s": self.wall_s,
             "setpoint_rate_hz": {"min": float(np.min(rate)) if rate.size else math.nan,
                                  "median": float(np.median(rate)) if rate.size else math.nan},
@@ -253,6 +276,10 @@ class MissionRunner:
         self._plan_written = False
         self._next_mission: Mission | None = None
         self._refs: list[FleetVehicle] = []
+        self._last_sp_fleet_s: FloatArray = np.zeros(0)
+        self._sp_samples: NDArray[np.int64] = np.zeros(0, dtype=np.int64)
+        self._flying: NDArray[np.bool_] | None = None  # the health tracker's verdict, per frame
+        self._send_mask: NDArray[np.bool_] | None = None  # who got setpoints at the last step
 
     # ------------------------------------------------------------------ setup
     def _setup_mission(self, mission: Mission) -> None:
@@ -279,12 +306,6 @@ class MissionRunner:
         assert fleet is not None
         now = fleet.now()
         return self._fleet_time([v.session.clock.vehicle_time_s(now) for v in self._refs])
-
-    def _rates(self) -> FloatArray:
-        """Each vehicle's clock rate [vehicle s per ground-station s] (K for a sim at speed-up K)."""
-        r = np.fromiter((v.session.clock.rate for v in self.vehicles), dtype=np.float64,
-                        count=len(self.vehicles))
-        return np.where(np.isfinite(r) & (r > 0), r, 1.0)
 
     def _clock_rate(self) -> float:
         rates = [v.session.clock.rate for v in self._refs]
@@ -365,6 +386,9 @@ class MissionRunner:
         self.health = HealthTracker([v.name for v in vehicles], self._flying_modes, stale_s=o.stale_s)
         self.stats.setpoints = np.zeros(n, dtype=np.int64)
         self._last_sp_fleet_s = np.full(n, np.nan)
+        self._sp_samples = np.zeros(n, dtype=np.int64)  # samples count at each one's last setpoint
+        self._flying = None
+        self._send_mask = None
         kinds = sorted({k.value for k in self._kinds})
         self._emit("fleet_ready", vehicles=n, autopilots="/".join(kinds),
                    sysids=_id_ranges([v.sysid for v in vehicles]))
@@ -393,7 +417,8 @@ class MissionRunner:
         worst = np.zeros(len(self.vehicles))
         while self._fleet_now() - t0 < window_s:
             await self._sleep_fleet(1.0 / rate)
-            age = fleet.state().rx_age_s * self._rates()
+            st = fleet.state()
+            age = st.rx_age_s * (st.clock_rate if st.clock_rate is not None else 1.0)
             worst = np.fmax(worst, np.where(np.isfinite(age), age, np.inf))
         got = (fleet.state().samples - first.samples) / (self._fleet_now() - t0)
         slow = np.flatnonzero(got < 0.5 * rate)
@@ -573,39 +598,85 @@ class MissionRunner:
                 raise
 
     async def _setpoint_loop(self) -> None:
-        period = 1.0 / self.options.rate_hz
-        t_next = self._fleet_now()
+        """Step the controller when telemetry arrives; send each vehicle one setpoint per sample.
+
+        Phase-locked to the telemetry rather than to a free-running tick (whose latency is
+        spread over a whole telemetry interval, p99 ~ T): the loop sleeps until a
+        LOCAL_POSITION_NED arrives (:meth:`FleetLink.wait_samples`), yields one event-loop pass
+        so the rest of the datagrams already in the sockets are parsed, then runs the
+        controller for the whole fleet and sends setpoints only to the vehicles that reported
+        since their last setpoint. So each vehicle gets one setpoint per sample, right after
+        it, and the latency is the loop's own processing, not the phase between two clocks.
+
+        Limits: two controller steps are at least ``1 / (rate_hz * substeps)`` seconds of fleet
+        time (and :data:`_MIN_STEP_WALL_S` of wall time) apart, which bounds the CPU when
+        samples trickle in at random phases (real fleets) at the cost of up to that much
+        latency; a vehicle whose telemetry pauses still gets a setpoint every
+        ``_KEEPALIVE_PERIODS`` control periods (from the extrapolated state) until it is marked
+        lost. The *control frame* work (health, flight log row, status, the ``on_tick`` hook)
+        runs once per control period on the fleet-time grid.
+        """
+        o = self.options
+        period = 1.0 / o.rate_hz
+        spacing = period / o.substeps
+        keepalive = _KEEPALIVE_PERIODS * period
+        fleet = self.fleet
+        assert fleet is not None
+        t_frame = self._fleet_now()
         wall0 = time.perf_counter()
-        fleet0 = t_next
+        fleet0 = t_frame
+        last_step = -math.inf
+        last_wall = -math.inf
         while True:
             t = self._fleet_now()
-            if t < t_next:
-                await asyncio.sleep((t_next - t) / self._clock_rate())
+            rate = self._clock_rate()
+            due = self._next_keepalive(keepalive)
+            wake_at = min(t_frame, due)  # fleet time when a step is due without new samples
+            if t < wake_at and not fleet.has_new_samples():
+                await fleet.wait_samples((wake_at - t) / rate)
                 continue
-            self._tick(t)
-            late = t - t_next
-            steps = 1 + (math.floor(late / period) if late > period else 0)
-            self.stats.skipped_ticks += steps - 1
-            t_next += steps * period
-            self.stats.fleet_s = t - fleet0
-            self.stats.wall_s = time.perf_counter() - wall0
-            if self.on_tick is not None:
-                self.on_tick(self)
+            # a step is due: respect the minimum spacing, then take the burst in one pass
+            wait = max((last_step + spacing - t) / rate, last_wall + _MIN_STEP_WALL_S - time.perf_counter())
+            if wait > 0:
+                await asyncio.sleep(wait)
+            await asyncio.sleep(0)
+            t = self._fleet_now()
+            frame = t >= t_frame
+            self._step(t, frame, keepalive)
+            last_step, last_wall = t, time.perf_counter()
+            if frame:
+                late = t - t_frame
+                steps = 1 + (math.floor(late / period) if late > period else 0)
+                self.stats.skipped_ticks += steps - 1
+                t_frame += steps * period
+                self.stats.fleet_s = t - fleet0
+                self.stats.wall_s = time.perf_counter() - wall0
+                if self.on_tick is not None:
+                    self.on_tick(self)
             await asyncio.sleep(0)
 
-    def _tick(self, fleet_s: float) -> None:
+    def _next_keepalive(self, keepalive_s: float) -> float:
+        """Fleet time at which the first vehicle that gets setpoints is owed one by keepalive."""
+        last = self._last_sp_fleet_s
+        mask = self._send_mask
+        if mask is None or not mask.any():
+            return math.inf
+        sel = last[mask]
+        return float(np.min(np.where(np.isfinite(sel), sel, -math.inf))) + keepalive_s
+
+    def _step(self, fleet_s: float, frame: bool, keepalive_s: float) -> None:
+        """One controller step at fleet time ``fleet_s``; ``frame``: also the once-per-period
+        work (health, flight log, snapshot). Sends to the vehicles with a new sample or owed a
+        keepalive."""
         fleet = self.fleet
         assert fleet is not None
         c0 = time.perf_counter()
         o = self.options
-        check = getattr(fleet, "check_alive", None)
-        if check is not None:
-            check()  # a dead receiver must not look like a silent fleet
-        st = fleet.state()
+        st = fleet.state()  # raises LinkError if the receiver died: never fly blind
         # Staleness: ground-station time since the last sample, in vehicle seconds. (The age on
         # the vehicle's own clock also holds the link latency, but a simulator that fell behind
         # and slowed its clock makes it too large until the clock fit catches up.)
-        rate = self._rates()
+        rate = st.clock_rate if st.clock_rate is not None else np.ones(len(self.vehicles))
         age = st.rx_age_s * rate
         fresh_age = np.clip(np.fmin(np.nan_to_num(st.age_s, nan=0.0), age + 2.0 / o.rate_hz), 0.0, o.stale_s)
         # compensate the telemetry's age: where the vehicle is now, not when it reported
@@ -616,11 +687,14 @@ class MissionRunner:
             mask = self._stream_mask & np.isfinite(age) & (age < o.stale_s)
             flying = mask
         else:
-            t_ev = self._clock.now(fleet_s) if self._clock.started else math.nan
-            for ev in self.health.update(t_ev, age, st.mode, st.armed):
-                self._emit(ev.kind, uav=ev.uav, vehicle=ev.name, detail=ev.detail)
-            flying = self.health.flying
+            if frame or self._flying is None:
+                t_ev = self._clock.now(fleet_s) if self._clock.started else math.nan
+                for ev in self.health.update(t_ev, age, st.mode, st.armed):
+                    self._emit(ev.kind, uav=ev.uav, vehicle=ev.name, detail=ev.detail)
+                self._flying = self.health.flying.copy()
+            flying = self._flying & np.isfinite(age) & (age < o.stale_s)
             mask = flying
+        self._send_mask = mask
         lim = self.mission.limits
         out = None
         t_m = math.nan
@@ -649,22 +723,33 @@ class MissionRunner:
             assert target is not None  # set by _take_off before the loop starts
             accel = goto_accel(pos, vel, target, max_speed_mps=min(3.0, lim.max_speed_mps),
                                max_accel_mps2=0.5 * lim.max_accel_mps2)
-        accel = np.where(mask[:, None], accel, 0.0)
-        fleet.send_accel_setpoints(accel, mask=mask)
+        # who gets a setpoint now: a new sample since its last setpoint, or owed a keepalive
+        fresh = st.samples > self._sp_samples
+        owed = ~(fleet_s - self._last_sp_fleet_s < keepalive_s - 1e-9)  # NaN (never sent): owed
+        send = mask & (fresh | owed)
+        if send.any():
+            fleet.send_accel_setpoints(np.where(send[:, None], accel, 0.0), mask=send)
         c1 = time.perf_counter()
         s = self.stats
-        s.ticks += 1
-        s.setpoints += mask
-        gap = fleet_s - self._last_sp_fleet_s[mask]
+        s.steps += 1
+        s.setpoints += send
+        s.keepalives += int(np.count_nonzero(send & ~fresh))
+        gap = fleet_s - self._last_sp_fleet_s[send]
         if gap.size and np.isfinite(gap).any() and phase in ("formup", "mission"):
             s.max_gap_fleet_s = max(s.max_gap_fleet_s, float(np.nanmax(gap)))
-        self._last_sp_fleet_s[mask] = fleet_s
+        self._last_sp_fleet_s[send] = fleet_s
+        self._sp_samples[send] = st.samples[send]
         s.tick_ms.append((c1 - c0) * 1e3)
+        sent_fresh = send & fresh
+        if sent_fresh.any():
+            rx_ms = (fleet.now() - st.time_s + st.rx_age_s[sent_fresh]) * 1e3
+            s.rx_to_send_ms.append(rx_ms.astype(np.float32))
+        if not frame:
+            return
+        s.ticks += 1
         lag = st.age_s[mask] - age[mask]
         if lag.size and np.isfinite(lag).any():
             s.telemetry_lag_s.append(float(np.nanmedian(lag)))
-        rx_ms = (fleet.now() - st.time_s + st.rx_age_s[mask]) * 1e3
-        s.rx_to_send_ms.append(rx_ms.astype(np.float32))
         if out is not None and self._recorder is not None:
             rec_pos = np.where(flying[:, None], pos, st.pos_ned_m - self._offset_m)
             self._recorder.record(t_m, rec_pos, vel, out, self.ctrl.stage_name(out.stage) or None, alive=flying)
