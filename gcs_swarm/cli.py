@@ -106,12 +106,25 @@ def _sysid_list(text: str) -> list[int]:
     return out
 
 
+def _substeps(text: str) -> int:
+    try:
+        k = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--substeps must be an integer, got {text!r}") from None
+    if not 1 <= k <= 100:
+        raise argparse.ArgumentTypeError(f"--substeps must be within 1..100, got {k}")
+    return k
+
+
 def _add_flight_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("mission", metavar="MISSION", help="mission YAML file (missions/*.yaml)")
     p.add_argument("--log", metavar="DIR", default=None,
                    help="flight log directory: flight.csv, plan.json, summary.json, flight.tlog, plots")
     p.add_argument("--rate", metavar="HZ", type=_positive_float, default=20.0,
                    help="control rate [Hz, vehicle time] (default 20)")
+    p.add_argument("--substeps", metavar="K", type=_substeps, default=8,
+                   help="controller steps per control period at most: a setpoint leaves at most "
+                        "1/(rate*K) after its telemetry sample (default 8; 1 = one step per period)")
     p.add_argument("--forward", metavar="HOST:PORT", default=None,
                    help="mirror the vehicles' traffic to another ground station (QGroundControl, MAVProxy)")
     p.add_argument("--stale", metavar="S", type=_positive_float, default=1.0,
@@ -134,7 +147,7 @@ def _fly_options(args: argparse.Namespace, **extra: Any) -> Any:
     from .live import FlyOptions
 
     kwargs: dict[str, Any] = {
-        "rate_hz": args.rate, "log_dir": args.log, "forward": args.forward, "stale_s": args.stale,
+        "rate_hz": args.rate, "substeps": args.substeps, "log_dir": args.log, "forward": args.forward, "stale_s": args.stale,
         "on_exit": args.on_exit, "formup_timeout_s": args.formup_timeout,
         "time_scaling": not args.no_time_scaling, "plots": not args.no_plots, "status": not args.quiet}
     return FlyOptions(**(kwargs | extra))

@@ -4,10 +4,13 @@ from __future__ import annotations
 
 import io
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
 
+from gcs_swarm.control import SwarmController
+from gcs_swarm.errors import ControllerError
 from gcs_swarm.live import (
     FleetTime,
     FlyOptions,
@@ -25,6 +28,8 @@ from gcs_swarm.live import (
 )
 from gcs_swarm.mission import load_mission
 from vehicle_sim.dynamics import PointMassModel, VehicleLimits
+
+MISSIONS = Path(__file__).resolve().parents[1] / "missions"
 
 
 def test_stale_vehicle_is_lost_then_rejoins_with_hysteresis():
@@ -75,6 +80,21 @@ def test_mission_clock_pause_resume_and_jump():
     assert c.now(21.0) == pytest.approx(4.0)
     c.jump(21.0, 30.0)
     assert c.now(22.0) == pytest.approx(31.0)
+    assert c.rate(22.0) == (1.0, 0.0)
+    # a resume that ramps: the rate grows linearly from 0 to 1 over 4 s, mission time follows
+    # its integral, and afterwards runs 2 s (ramp / 2) behind an unramped resume
+    c.pause(22.0)
+    assert c.rate(25.0) == (0.0, 0.0)
+    c.resume(30.0, ramp_s=4.0)
+    assert c.now(30.0) == pytest.approx(31.0) and c.rate(30.0) == (0.0, 0.25)
+    assert c.now(32.0) == pytest.approx(31.0 + 0.5) and c.rate(32.0) == (0.5, 0.25)
+    assert c.now(34.0) == pytest.approx(33.0) and c.rate(34.0) == (1.0, 0.0)
+    assert c.now(40.0) == pytest.approx(39.0)
+    ts = np.linspace(29.0, 36.0, 701)
+    tm = np.array([c.now(t) for t in ts])
+    assert np.all(np.diff(tm) >= 0) and np.allclose(np.gradient(tm, ts), [c.rate(t)[0] for t in ts], atol=0.02)
+    with pytest.raises(ValueError, match="ramp_s"):
+        c.resume(40.0, ramp_s=-1.0)
 
 
 def test_goto_accel_brings_the_dynamics_model_to_rest_at_its_targets():
@@ -168,3 +188,73 @@ def test_loop_stats_report_how_far_telemetry_lags_the_vehicle_clock():
     s.telemetry_lag_s.extend([0.005] * 99 + [0.8])  # one stretch of a simulator falling behind
     lag = s.as_dict()["telemetry_lag_s"]
     assert lag["p50"] == pytest.approx(0.005) and lag["max"] == pytest.approx(0.8)
+
+
+def _fly_with_a_pause(ramp_s: float, pause_at_s: float, hold_s: float = 5.0) -> tuple[dict[str, float], float]:
+    """The live loop's pause / resume on the dynamics model, offline: fly the demo mission,
+    hold in place (the runner's goto_accel) for ``hold_s`` from mission time ``pause_at_s``,
+    resume with a clock ramp of ``ramp_s``; return each stage's worst error just before its
+    deadline, and the tolerance."""
+    m = load_mission(MISSIONS / "quick_demo.yaml")
+    ctrl = SwarmController(m)
+    pos, vel = ctrl.initial_state()
+    model = PointMassModel.at_rest(pos, m.limits)
+    model.vel_ned_mps[:] = vel
+    dt = 1.0 / m.control_rate_hz
+    clock = MissionClock()
+    clock.start(0.0)
+    deadlines = {s.name: s.t_start_s + s.duration_s for s in m.stages}
+    err: dict[str, float] = {}
+    f, hold, paused_f, resumed = 0.0, None, 0.0, False
+    while (t_m := clock.now(f)) < m.duration_s:
+        if not clock.paused and not resumed and t_m >= pause_at_s:
+            clock.pause(f)
+            paused_f = f
+        p, v = model.pos_ned_m.copy(), model.vel_ned_mps.copy()
+        if clock.paused:
+            hold = p.copy() if hold is None else hold
+            a = goto_accel(p, v, hold, max_speed_mps=3.0, max_accel_mps2=0.5 * m.limits.max_accel_mps2)
+            if f - paused_f >= hold_s:
+                clock.resume(f, ramp_s=ramp_s)
+                resumed = True
+        else:
+            r, r_dot = clock.rate(f)
+            out = ctrl.step(t_m, p, v, time_rate=r, time_rate_dot=r_dot)
+            a = out.accel_ned_mps2
+            for name, d in deadlines.items():
+                if d - 0.25 <= t_m < d:  # the last ticks of the stage
+                    err[name] = float(out.err_m.max())
+        model.step(a, dt)
+        f += dt
+    return err, m.deadline_tolerance_m
+
+
+@pytest.mark.parametrize("pause_at_s", [22.0, 35.0])  # mid 'squeeze', mid 'restore'
+def test_a_mission_paused_mid_stage_and_resumed_still_meets_its_deadlines(pause_at_s):
+    m = load_mission(MISSIONS / "quick_demo.yaml")
+    ramp = m.route.speed_mps / m.route.accel_mps2  # what MissionRunner.resume uses
+    err, tol = _fly_with_a_pause(ramp, pause_at_s)
+    assert set(err) == {s.name for s in m.stages}
+    assert max(err.values()) <= tol, err
+    # resuming straight at cruise speed (no ramp) jolts the formation: a deadline is missed
+    # or nearly so (0.19 m and 0.6 m against 0.3 m, measured)
+    jolted, _ = _fly_with_a_pause(0.0, pause_at_s)
+    assert max(jolted.values()) > 0.5 * tol and max(jolted.values()) > 5 * max(err.values()), (jolted, err)
+
+
+def test_controller_follows_a_route_reference_whose_clock_runs_slow():
+    """With the mission clock at rate r (and r'), the leader's feed-forward is the route's
+    motion in physical time: r v and r^2 a + r' v (chain rule)."""
+    m = load_mission(MISSIONS / "quick_demo.yaml")
+    ctrl = SwarmController(m, time_scaling=False)
+    t = 2.0  # accelerating from rest: a != 0
+    p_ref, v_ref, a_ref, _ = m.route.state(t)
+    pos, vel = ctrl.initial_state()
+    pos = pos - pos[0] + np.array(p_ref)
+    for r, r_dot in ((1.0, 0.0), (0.5, 0.2)):
+        vel = np.tile(r * np.array(v_ref), (len(pos), 1))
+        out = SwarmController(m, time_scaling=False).step(t, pos, vel, time_rate=r, time_rate_dot=r_dot)
+        np.testing.assert_allclose(out.accel_ned_mps2[0], r**2 * np.array(a_ref) + r_dot * np.array(v_ref),
+                                   atol=1e-9)
+    with pytest.raises(ControllerError, match="time_rate"):
+        ctrl.step(t, pos, vel, time_rate=-1.0)

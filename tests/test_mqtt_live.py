@@ -184,11 +184,12 @@ async def test_operator_watches_the_flight_pauses_and_resumes_it_and_bad_command
         "paused", "resumed", "mission_end"]
     rows = read_flight(log)
     assert rows["t"].max() >= 57.9
-    # Deadlines are not checked here: resuming from the hold leaves the swarm at rest behind a
-    # reference that moves at 3 m/s, and the deadlines just after a pause are missed (0.5-2.2 m
-    # against 0.3 m, seen; a known gap of resume, not of the bridge). Safety holds throughout.
+    # Every deadline met, the paused stage's included: the resume ramps the mission clock up
+    # (the route restarts from rest), so the formation is not jolted. Safety holds throughout.
     s = summarize(log)
     assert not s["min_pairwise_distance"]["below_safety_radius"], s["min_pairwise_distance"]
+    tol = read_plan(log)["deadline_tolerance_m"]
+    assert all(st["max_formation_err_m"] <= tol for st in s["stages"]), (s["stages"], tol)
     # Events in order: stage starts and ends (the prescribed-time deadlines), mission end.
     kinds = [(e["kind"], e.get("stage")) for e in op.events()
              if e["kind"] in ("mission_start", "stage_start", "stage_end", "mission_end")]

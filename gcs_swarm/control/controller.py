@@ -193,7 +193,8 @@ class SwarmController:
         return pos, vel, live
 
     def step(self, t_s: float, pos_ned_m: ArrayLike, vel_ned_mps: ArrayLike,
-             alive: ArrayLike | None = None) -> ControlOutput:
+             alive: ArrayLike | None = None, *, time_rate: float = 1.0,
+             time_rate_dot: float = 0.0) -> ControlOutput:
         """One control step.
 
         Parameters
@@ -204,6 +205,12 @@ class SwarmController:
             Positions [m] and velocities [m/s] in the common NED frame. Rows of lost UAVs may be NaN.
         alive : array_like of bool, shape (N,), optional
             ``False`` for lost UAVs (default: all alive).
+        time_rate, time_rate_dot : float
+            ``r = d(mission time)/d(physical time)`` and ``dr/dt`` [1/s], for a mission clock
+            that does not run at the vehicles' rate (the live loop ramps it up after a pause).
+            The leader's route reference is then followed as it moves in physical time:
+            velocity ``r v(t)`` and acceleration ``r^2 a(t) + r' v(t)`` (chain rule). Default
+            1 and 0: mission time is physical time.
 
         Returns
         -------
@@ -221,6 +228,13 @@ class SwarmController:
         r, vr, ar, _ = m.route.state(t)
         ref_p = np.array(r)
         ref_v = np.array(vr)
+        ref_a = np.array(ar)
+        if time_rate != 1.0 or time_rate_dot != 0.0:
+            if not (math.isfinite(time_rate) and time_rate >= 0 and math.isfinite(time_rate_dot)):
+                raise ControllerError(f"step: time_rate must be finite and >= 0, got {time_rate!r}, "
+                                      f"time_rate_dot {time_rate_dot!r}")
+            ref_a = time_rate**2 * ref_a + time_rate_dot * ref_v
+            ref_v = time_rate * ref_v
         if live is None:
             self._last_pos = pos
             x = pos - self._slots
@@ -240,7 +254,7 @@ class SwarmController:
             x[dead] = x[0]
             v[dead] = v[0]
         # 1. the leader
-        u_lead = np.array(ar) + self._kl * (ref_p - x[0]) + self._bl * (ref_v - v[0])
+        u_lead = ref_a + self._kl * (ref_p - x[0]) + self._bl * (ref_v - v[0])
         # 2. formation, with the stage's prescribed-time gains
         if self._scaling is not None:
             ks, bs, cs = self._scaling.gains(t - m.stages[self._stage].t_start_s)

@@ -702,8 +702,9 @@ class MissionRunner:
             t_m = self._clock.now(fleet_s)
             if not flying.any():
                 raise FlightError("every vehicle is lost or out of GUIDED/OFFBOARD: stopping the mission")
+            r, r_dot = self._clock.rate(fleet_s)
             try:
-                out = self.ctrl.step(t_m, pos, vel, alive=flying)
+                out = self.ctrl.step(t_m, pos, vel, alive=flying, time_rate=r, time_rate_dot=r_dot)
             except ControllerError:
                 raise
             except Exception as exc:  # any controller failure stops the setpoints
@@ -808,13 +809,22 @@ class MissionRunner:
             self._emit("paused")
 
     def resume(self) -> None:
-        """Run the mission clock again from where it stopped."""
+        """Run the mission clock again from where it stopped.
+
+        The swarm held still while paused, so the mission clock ramps back up (its rate from
+        0 to 1) over the time the route takes to accelerate from rest to cruise speed
+        (``speed_mps / accel_mps2``): the leader's reference starts again as it started the
+        mission, not at cruise speed, and the formation follows without a jolt. The mission
+        then ends that many seconds / 2 later than it would have."""
         if self.phase != "mission":
             raise FlightError(f"resume: no mission is running (phase {self.phase})")
         if self._clock.paused:
-            self._clock.resume(self._fleet_now())
+            route = self.mission.route
+            ramp = route.speed_mps / route.accel_mps2 if route.accel_mps2 > 0 else 0.0
+            ramp = min(max(ramp, 0.0), 30.0)
+            self._clock.resume(self._fleet_now(), ramp_s=ramp)
             self._hold_m = None
-            self._emit("resumed")
+            self._emit("resumed", ramp_s=round(ramp, 2))
 
     def next_stage(self) -> int:
         """Jump the mission clock to the next stage's start; returns its index."""

@@ -56,11 +56,18 @@ class FleetTime:
 
 
 class MissionClock:
-    """Mission time [s] as a function of fleet time [s], with pause, resume and jumps."""
+    """Mission time [s] as a function of fleet time [s], with pause, resume and jumps.
+
+    A resume may *ramp*: the mission time's rate ``r = d(mission time) / d(fleet time)`` grows
+    linearly from 0 to 1 over ``ramp_s``, so the mission's references (the leader's route)
+    start again from rest as smoothly as they started the mission, instead of stepping from a
+    standstill to cruise speed. :meth:`rate` gives ``r`` and ``dr/dt`` for the controller.
+    """
 
     def __init__(self) -> None:
-        self._origin_s = math.nan  # fleet time at mission time 0
+        self._origin_s = math.nan  # fleet time at mission time 0 (after any ramp)
         self._paused_at_s: float | None = None  # mission time frozen while paused
+        self._ramp: tuple[float, float, float] | None = None  # (fleet s, mission s, ramp s)
 
     @property
     def started(self) -> bool:
@@ -76,22 +83,48 @@ class MissionClock:
             raise ValueError(f"MissionClock.start: fleet time must be finite, got {fleet_s!r}")
         self._origin_s = fleet_s - mission_s
         self._paused_at_s = None
+        self._ramp = None
 
     def now(self, fleet_s: float) -> float:
         """Mission time at fleet time ``fleet_s`` (NaN before :meth:`start`)."""
         if self._paused_at_s is not None:
             return self._paused_at_s
+        ramp = self._ramp
+        if ramp is not None:
+            u = fleet_s - ramp[0]
+            if u < ramp[2]:
+                return ramp[1] + max(u, 0.0) ** 2 / (2.0 * ramp[2])
         return fleet_s - self._origin_s
+
+    def rate(self, fleet_s: float) -> tuple[float, float]:
+        """``(r, dr/dt)``: the mission time's rate [mission s per fleet s] and its derivative
+        [1/s] at fleet time ``fleet_s``: (0, 0) while paused, (1, 0) when running normally."""
+        if self._paused_at_s is not None:
+            return 0.0, 0.0
+        ramp = self._ramp
+        if ramp is not None:
+            u = fleet_s - ramp[0]
+            if u < ramp[2]:
+                return max(u, 0.0) / ramp[2], 1.0 / ramp[2]
+        return 1.0, 0.0
 
     def pause(self, fleet_s: float) -> None:
         """Stop the mission time where it is (idempotent)."""
         if self._paused_at_s is None:
             self._paused_at_s = self.now(fleet_s)
+            self._ramp = None
 
-    def resume(self, fleet_s: float) -> None:
-        """Run the mission time again from where it stopped."""
+    def resume(self, fleet_s: float, ramp_s: float = 0.0) -> None:
+        """Run the mission time again from where it stopped; with ``ramp_s`` > 0 its rate
+        ramps up from 0 to 1 over that many seconds of fleet time (mission time then runs
+        ``ramp_s / 2`` behind an unramped resume for good)."""
+        if not (math.isfinite(ramp_s) and ramp_s >= 0):
+            raise ValueError(f"MissionClock.resume: ramp_s must be >= 0, got {ramp_s!r}")
         if self._paused_at_s is not None:
-            self.start(fleet_s, self._paused_at_s)
+            t_p = self._paused_at_s
+            self.start(fleet_s + 0.5 * ramp_s, t_p)
+            if ramp_s > 0:
+                self._ramp = (fleet_s, t_p, ramp_s)
 
     def jump(self, fleet_s: float, mission_s: float) -> None:
         """Set the mission time to ``mission_s`` now (kept paused if paused)."""
