@@ -514,3 +514,40 @@ def test_bad_input_is_counted_and_ignored_and_the_vehicle_keeps_flying():
     b.run(2.0, every=lambda: b.setpoint(VEL_ONLY, vel=(2.0, 0, 0)))
     assert b.truth()[1][0] == pytest.approx(2.0, abs=0.05)
     assert b.fleet.stats.total.bad >= 5 and b.fleet.autopilots[0].internal_errors == 0
+
+
+def test_the_setpoint_fast_path_flies_exactly_like_pymavlinks_path():
+    """A datagram of nothing but acceleration setpoints skips pymavlink (the ground station's
+    stream at 20 Hz x 1,000 vehicles); the same setpoints behind a HEARTBEAT in one datagram go
+    through pymavlink. Both vehicles must end in the same state, counters included."""
+    fast, slow = Bench(), Bench()
+    for b in (fast, slow):
+        b.airborne(10.0)
+    hb = fast.gcs.heartbeat_encode(6, 8, 0, 0, 0)
+
+    def stream(b: Bench, via_pymavlink: bool) -> None:
+        t = b.eng.t_s
+        sp = b.gcs.set_position_target_local_ned_encode(
+            int(t * 1000), b.sysid(), 1, mav.MAV_FRAME_LOCAL_NED, ACCEL_ONLY,
+            0, 0, 0, 0, 0, 0, math.sin(t), -0.5, math.nan if 2.0 < t % 5 < 2.2 else 0.1, 0, 0)
+        data = (hb.pack(b.gcs) if via_pymavlink else b"") + sp.pack(b.gcs)
+        b.raw(data)
+
+    for b, via in ((fast, False), (slow, True)):
+        b.run(4.0, every=lambda b=b, via=via: stream(b, via), period_s=0.05)
+    s_f, s_s = fast.fleet.state, slow.fleet.state
+    for name in ("pos_sp", "vel_sp", "acc_sp", "use_pos", "use_vel", "use_acc"):
+        np.testing.assert_array_equal(getattr(s_f, name), getattr(s_s, name), err_msg=name)
+    np.testing.assert_allclose(fast.truth()[0], slow.truth()[0], atol=1e-9)
+    np.testing.assert_allclose(fast.truth()[1], slow.truth()[1], atol=1e-9)
+    assert fast.truth()[1][1] == pytest.approx(-0.5 * 4.0, abs=0.3)  # the setpoints did act
+    c_f, c_s = fast.fleet.autopilots[0].counters, slow.fleet.autopilots[0].counters
+    assert c_f.bad == c_s.bad == 0 and c_s.packets - c_f.packets == 80  # the heartbeats
+    # addressed to another system: counted, not applied, on the fast path too
+    before = c_f.other_sysid
+    fast.raw(fast.gcs.set_position_target_local_ned_encode(
+        0, 77, 1, mav.MAV_FRAME_LOCAL_NED, ACCEL_ONLY, 0, 0, 0, 0, 0, 0, 5.0, 5.0, 0, 0, 0).pack(fast.gcs))
+    assert c_f.other_sysid == before + 1 and s_f.acc_sp[0][0] != 5.0
+    # the guided timeout still runs off the fast path's setpoints: 3 s on, then a brake to a stop
+    fast.run(8.0)
+    assert np.linalg.norm(fast.truth()[1]) < 0.1

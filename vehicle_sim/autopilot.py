@@ -22,7 +22,13 @@ from typing import Any
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from .codec import BadInputCounters, LinkEncoder, PeerParser
+from .codec import (
+    BadInputCounters,
+    LinkEncoder,
+    PeerParser,
+    decode_setpoint_frames,
+    setpoint_message,
+)
 from .modes import Behaviour, Flavour, ModeSpec
 from .params import ParamStore, default_params
 from .state import FleetState, Snapshot
@@ -50,6 +56,10 @@ _MAX_PEERS = 16
 _POLL_S = 0.1  # how often an armed autopilot checks its mode's progress [sim s]
 _PX4_SP_GAP_S = 0.5  # setpoints slower than 2 Hz break a PX4 offboard stream
 _PX4_SP_MIN_S = 1.0  # PX4 needs more than 1 s of setpoints before OFFBOARD
+_SP_GROUPS = _POS_BITS | _VEL_BITS | _ACC_BITS | _FORCE
+_ACC_ONLY = _POS_BITS | _VEL_BITS  # bits as set by an acceleration-only setpoint (0x0C3F & _SP_GROUPS)
+_FRAME_LOCAL_NED = mav.MAV_FRAME_LOCAL_NED
+_SP_MSGID = mav.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED.to_bytes(3, "little")
 _SENSORS = 0x0021_802F  # gyro, accel, mag, baro, GPS, motors, AHRS
 _FORCE_ARM, _FORCE_DISARM = 2989, 21196
 
@@ -201,6 +211,14 @@ class Autopilot:
         Returns the bytes to send back to ``peer`` (acks, parameter values, ...; may be empty).
         Bad input is counted in :attr:`counters` and otherwise ignored.
         """
+        if data[:1] == b"\xfd" and data[7:10] == _SP_MSGID:
+            # the ground station's setpoint stream: a datagram of nothing but setpoints skips
+            # pymavlink and the handler table (same outcome, see _fast_setpoint)
+            frames, off = decode_setpoint_frames(data)
+            if frames and off == len(data):
+                for f in frames:
+                    self._fast_setpoint(f, now_s)
+                return b""
         parser = self._parsers.get(peer)
         if parser is None:
             if len(self._parsers) >= _MAX_PEERS:
@@ -520,6 +538,36 @@ class Autopilot:
         return out + self.encoder.encode(ack)
 
     # ---- setpoints -----------------------------------------------------------------------
+
+    def _fast_setpoint(self, frame: tuple[tuple[Any, ...], int, int, int], now_s: float) -> None:
+        """One decoded SET_POSITION_TARGET_LOCAL_NED, as :meth:`receive` would handle it.
+
+        ArduCopter's acceleration-only setpoint in MAV_FRAME_LOCAL_NED (the ground station's
+        stream) is queued in the fleet state, applied once per physics step; anything else goes
+        through :meth:`_on_sp_local`."""
+        self.counters.packets += 1
+        v = frame[0]
+        tgt = v[13]
+        if tgt != 0 and tgt != self.sysid:
+            self.counters.other_sysid += 1
+            return
+        mask = v[12]
+        if self.px4 or v[15] != _FRAME_LOCAL_NED or (mask & _SP_GROUPS) != _ACC_ONLY:
+            try:
+                self._on_sp_local(setpoint_message(frame), now_s)
+            except (ValueError, OverflowError, struct.error):
+                self.counters.malformed += 1
+            except Exception:
+                self.internal_errors += 1
+                if self.internal_errors == 1:
+                    _log.exception("vehicle %d: error handling SET_POSITION_TARGET_LOCAL_NED", self.index)
+            return
+        # == _setpoint: position and velocity ignored, acceleration used, no FORCE
+        if self.mode.behaviour is not Behaviour.GUIDED:
+            return  # outside GUIDED setpoints are ignored silently
+        self._sp_last_s = now_s
+        self.state.queue_accel(self.index, v[7], v[8], v[9])
+        self._sp_times_out = True
 
     def _on_sp_local(self, m: Any, now_s: float) -> bytes:
         self._setpoint(m, now_s, (m.x, m.y, m.z), m.coordinate_frame)

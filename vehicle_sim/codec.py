@@ -32,7 +32,8 @@ try:  # the C CRC pymavlink itself uses when installed
 except ImportError:  # pragma: no cover - pure-Python fallback, same result
     _mcrf4xx = _crc_py
 
-__all__ = ["BadInputCounters", "DecodedSetpoint", "LinkEncoder", "PeerParser"]
+__all__ = ["BadInputCounters", "DecodedSetpoint", "LinkEncoder", "PeerParser", "decode_setpoint_frames",
+           "setpoint_message"]
 
 _HEADER = struct.Struct("<BBBBBBBHB")
 
@@ -177,34 +178,51 @@ class DecodedSetpoint:
         return self._seq
 
 
-def _decode_setpoints(data: bytes) -> tuple[list[Any], int]:
+def decode_setpoint_frames(data: bytes) -> tuple[list[tuple[tuple[Any, ...], int, int, int]], int]:
     """Whole, unsigned MAVLink 2 SET_POSITION_TARGET_LOCAL_NED frames with a good CRC at the
-    start of ``data`` (the ground station's stream at 20-50 Hz per vehicle): decoded with one
-    ``struct`` call each. Stops at the first other byte; ``data[offset:]`` goes to pymavlink,
-    which counts bad CRCs, garbage and truncation as before."""
-    out: list[Any] = []
+    start of ``data`` (the ground station's stream at 20-50 Hz per vehicle), each decoded with
+    one ``struct`` call into ``(fields in wire order, srcSystem, srcComponent, seq)``.
+
+    Stops at the first other byte and returns the frames and the offset where it stopped;
+    ``data[offset:]`` is for pymavlink, which counts bad CRCs, garbage and truncation.
+    """
+    out: list[tuple[tuple[Any, ...], int, int, int]] = []
     off = 0
     n = len(data)
+    crc = _mcrf4xx
+    unpack = _SP_WIRE.unpack
     while (off + 12 <= n and data[off] == 0xFD and data[off + 2] == 0 and data[off + 7] == _SP_ID_LO
            and data[off + 8] == _SP_ID_MID and data[off + 9] == 0):
         plen = data[off + 1]
         end = off + 12 + plen
         if end > n or plen > _SP_SIZE:
             break
-        if _mcrf4xx(data[off + 1 : end - 2] + _SP_EXTRA) != data[end - 2] | (data[end - 1] << 8):
+        if crc(data[off + 1 : end - 2] + _SP_EXTRA) != data[end - 2] | (data[end - 1] << 8):
             break
         payload = data[off + 10 : end - 2]
         if plen < _SP_SIZE:
             payload += bytes(_SP_SIZE - plen)  # MAVLink 2 trims trailing zero bytes
-        m = DecodedSetpoint()
-        for name, v in zip(_SP_WIRE_NAMES, _SP_WIRE.unpack(payload), strict=True):
-            setattr(m, name, v)
-        m._sys = data[off + 5]
-        m._comp = data[off + 6]
-        m._seq = data[off + 4]
-        out.append(m)
+        out.append((unpack(payload), data[off + 5], data[off + 6], data[off + 4]))
         off = end
     return out, off
+
+
+def setpoint_message(frame: tuple[tuple[Any, ...], int, int, int]) -> DecodedSetpoint:
+    """One frame of :func:`decode_setpoint_frames` as a :class:`DecodedSetpoint`."""
+    values, sysid, compid, seq = frame
+    m = DecodedSetpoint()
+    for name, v in zip(_SP_WIRE_NAMES, values, strict=True):
+        setattr(m, name, v)
+    m._sys = sysid
+    m._comp = compid
+    m._seq = seq
+    return m
+
+
+def _decode_setpoints(data: bytes) -> tuple[list[Any], int]:
+    """:func:`decode_setpoint_frames` as :class:`DecodedSetpoint` messages."""
+    frames, off = decode_setpoint_frames(data)
+    return [setpoint_message(f) for f in frames], off
 
 
 class PeerParser:

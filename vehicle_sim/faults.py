@@ -5,13 +5,19 @@ end of a chain sends on a socket (or hands the datagram to the autopilot); the w
 of it drop, delay or swallow datagrams, so the code that moves bytes has no fault ``if`` in it
 (Skybrush's lossy channel, same idea). A vehicle has one chain per direction, and the fleet's
 fault methods set both.
+
+A chain with no fault active costs nothing: its :meth:`FaultChain.send` is then the end link's
+own ``send`` (for a :class:`FunctionLink`, the function itself), and only the wrappers whose
+fault is active sit in front of it. Setting a fault on a wrapper (``loss.p``,
+``delay.latency_s``, ``silence.silent``, ``silence.windows``) rebuilds the chain at once.
 """
 
 from __future__ import annotations
 
 import heapq
 import itertools
-from collections.abc import Callable, Hashable
+from collections.abc import Callable, Hashable, Iterable
+from typing import Any
 
 import numpy as np
 
@@ -33,6 +39,8 @@ class FunctionLink(Link):
 
     def __init__(self, fn: Callable[[bytes, Hashable, float], None]) -> None:
         self._fn = fn
+        # the function itself, so that a bypassed chain costs one call per datagram
+        self.send = fn  # type: ignore[method-assign,assignment]
 
     def send(self, data: bytes, addr: Hashable, now_s: float) -> None:
         self._fn(data, addr, now_s)
@@ -42,6 +50,16 @@ class _Wrapper(Link):
     def __init__(self, inner: Link) -> None:
         self.inner = inner
         self.dropped = 0
+        self.on_change: Callable[[], None] | None = None  # the chain rebuilds itself
+
+    @property
+    def active(self) -> bool:
+        """Whether this wrapper can do anything to a datagram now (else it is bypassed)."""
+        return True
+
+    def _changed(self) -> None:
+        if self.on_change is not None:
+            self.on_change()
 
     def send(self, data: bytes, addr: Hashable, now_s: float) -> None:
         self.inner.send(data, addr, now_s)
@@ -55,6 +73,7 @@ class LossyLink(_Wrapper):
 
     def __init__(self, inner: Link, p: float = 0.0, rng: np.random.Generator | None = None) -> None:
         super().__init__(inner)
+        self._p = 0.0
         self.p = p
         self._rng = rng or np.random.default_rng()
 
@@ -67,6 +86,11 @@ class LossyLink(_Wrapper):
         if not 0.0 <= value <= 1.0:
             raise ValueError(f"packet loss must be within 0..1, got {value!r}")
         self._p = float(value)
+        self._changed()
+
+    @property
+    def active(self) -> bool:
+        return self._p > 0.0
 
     def send(self, data: bytes, addr: Hashable, now_s: float) -> None:
         if self._p > 0.0 and self._rng.random() < self._p:
@@ -85,8 +109,9 @@ class DelayLink(_Wrapper):
     def __init__(self, inner: Link, latency_s: float = 0.0,
                  on_pending: Callable[[DelayLink], None] | None = None) -> None:
         super().__init__(inner)
-        self.latency_s = latency_s
+        self._latency = 0.0
         self._queue: list[tuple[float, int, bytes, Hashable]] = []
+        self.latency_s = latency_s
         self._count = itertools.count()
         self.on_pending = on_pending
 
@@ -99,6 +124,12 @@ class DelayLink(_Wrapper):
         if not value >= 0.0:
             raise ValueError(f"latency must be >= 0 s, got {value!r}")
         self._latency = float(value)
+        self._changed()
+
+    @property
+    def active(self) -> bool:
+        # a queue still draining after the latency went to 0 must still be delivered by poll()
+        return self._latency > 0.0 or bool(self._queue)
 
     @property
     def pending(self) -> int:
@@ -119,7 +150,32 @@ class DelayLink(_Wrapper):
         while q and q[0][0] <= now_s:
             t, _, data, addr = heapq.heappop(q)
             self.inner.send(data, addr, t)
+            if not q and self._latency <= 0.0:
+                self._changed()  # drained: the chain may bypass this link again
         self.inner.poll(now_s)
+
+
+class _Windows(list[tuple[float, float]]):
+    """A list of (start, end) windows that tells its owner when it changes."""
+
+    def __init__(self, changed: Callable[[], None]) -> None:
+        super().__init__()
+        self._notify = changed
+
+    def _wrap(name: str) -> Any:  # type: ignore[misc]
+        method = getattr(list, name)
+
+        def mutate(self: _Windows, *args: Any) -> Any:
+            out = method(self, *args)
+            self._notify()
+            return out if name != "__iadd__" else self
+        mutate.__name__ = name
+        return mutate
+
+    for _n in ("append", "extend", "insert", "remove", "pop", "clear", "sort", "reverse",
+               "__setitem__", "__delitem__", "__iadd__", "__imul__"):
+        locals()[_n] = _wrap(_n)
+    del _n, _wrap
 
 
 class SilenceLink(_Wrapper):
@@ -127,32 +183,73 @@ class SilenceLink(_Wrapper):
 
     def __init__(self, inner: Link) -> None:
         super().__init__(inner)
-        self.silent = False
-        self.windows: list[tuple[float, float]] = []
+        self._silent = False
+        self._windows = _Windows(self._changed)
+
+    @property
+    def silent(self) -> bool:
+        """Silent whatever the time."""
+        return self._silent
+
+    @silent.setter
+    def silent(self, value: bool) -> None:
+        self._silent = bool(value)
+        self._changed()
+
+    @property
+    def windows(self) -> list[tuple[float, float]]:
+        """Sim-time windows [start, end) of silence (a list: append, clear, ...)."""
+        return self._windows
+
+    @windows.setter
+    def windows(self, value: Iterable[tuple[float, float]]) -> None:
+        self._windows = _Windows(self._changed)
+        self._windows.extend(value)
+
+    @property
+    def active(self) -> bool:
+        return self._silent or bool(self._windows)
 
     def is_silent(self, now_s: float) -> bool:
         """Whether the link is silent at ``now_s``."""
-        return self.silent or any(a <= now_s < b for a, b in self.windows)
+        return self._silent or any(a <= now_s < b for a, b in self._windows)
 
     def send(self, data: bytes, addr: Hashable, now_s: float) -> None:
-        if self.silent or (self.windows and self.is_silent(now_s)):
+        if self._silent or (self._windows and self.is_silent(now_s)):
             self.dropped += 1
             return
         self.inner.send(data, addr, now_s)
 
 
 class FaultChain:
-    """silence -> loss -> delay -> ``end``: one direction of one vehicle's link."""
+    """silence -> loss -> delay -> ``end``: one direction of one vehicle's link.
+
+    Only the wrappers whose fault is active are linked in; with none, :attr:`entry` is ``end``
+    and :meth:`send` is ``end.send`` itself (:attr:`bypassed`).
+    """
 
     def __init__(self, end: Link, *, rng: np.random.Generator | None = None,
                  on_pending: Callable[[DelayLink], None] | None = None) -> None:
+        self.end = end
         self.delay = DelayLink(end, on_pending=on_pending)
         self.loss = LossyLink(self.delay, rng=rng)
         self.silence = SilenceLink(self.loss)
-        self.entry: Link = self.silence
+        self.entry: Link = end
+        self.bypassed = True
+        self.send: Callable[[bytes, Hashable, float], None] = end.send
+        for w in (self.delay, self.loss, self.silence):
+            w.on_change = self._rebuild
+        self._rebuild()
 
-    def send(self, data: bytes, addr: Hashable, now_s: float) -> None:
-        self.entry.send(data, addr, now_s)
+    def _rebuild(self) -> None:
+        nxt: Link = self.end
+        for w in (self.delay, self.loss, self.silence):  # from the end towards the entry
+            w.inner = nxt if w is not self.delay else self.end
+            if w.active:
+                nxt = w
+        self.entry = nxt
+        self.bypassed = nxt is self.end
+        self.send = nxt.send
 
     @property
     def dropped(self) -> int:

@@ -100,13 +100,14 @@ class FleetState:
         self.vel_noise_mps = float(vel_noise_mps)
         self._rng = np.random.default_rng(seed)
         self.armed = np.zeros(n, dtype=bool)
-        self.pos_sp = np.zeros((n, 3))
-        self.vel_sp = np.zeros((n, 3))
-        self.acc_sp = np.zeros((n, 3))
-        self.use_pos = np.zeros((n, 3), dtype=bool)
-        self.use_vel = np.zeros((n, 3), dtype=bool)
-        self.use_acc = np.zeros((n, 3), dtype=bool)
-        self.use_pos[:] = True  # landed vehicles "hold" where they are
+        self._pos_sp = np.zeros((n, 3))
+        self._vel_sp = np.zeros((n, 3))
+        self._acc_sp = np.zeros((n, 3))
+        self._use_pos = np.ones((n, 3), dtype=bool)  # landed vehicles "hold" where they are
+        self._use_vel = np.zeros((n, 3), dtype=bool)
+        self._use_acc = np.zeros((n, 3), dtype=bool)
+        # acceleration-only setpoints not yet written to the arrays (latest per vehicle)
+        self._queued_acc: dict[int, tuple[float, float, float]] = {}
         self.vmax_xy = np.full(n, self.limits.max_speed_mps)
         self.vmax_up = np.full(n, 2.5)
         self.vmax_down = np.full(n, 1.5)
@@ -125,6 +126,75 @@ class FleetState:
         self._noise: tuple[float, NDArray[np.float64], NDArray[np.float64]] | None = None
 
     # ---- setpoints (called by the per-vehicle autopilot) ---------------------------------
+    #
+    # The setpoint arrays are read through properties that first write the queued
+    # acceleration setpoints, so every reader and writer sees them in arrival order.
+
+    @property
+    def pos_sp(self) -> NDArray[np.float64]:
+        """(N, 3) position setpoint [m; own local NED] (valid where :attr:`use_pos`)."""
+        if self._queued_acc:
+            self.apply_queued()
+        return self._pos_sp
+
+    @property
+    def vel_sp(self) -> NDArray[np.float64]:
+        """(N, 3) velocity setpoint [m/s; NED] (valid where :attr:`use_vel`)."""
+        if self._queued_acc:
+            self.apply_queued()
+        return self._vel_sp
+
+    @property
+    def acc_sp(self) -> NDArray[np.float64]:
+        """(N, 3) acceleration setpoint [m/s^2; NED] (valid where :attr:`use_acc`)."""
+        if self._queued_acc:
+            self.apply_queued()
+        return self._acc_sp
+
+    @property
+    def use_pos(self) -> NDArray[np.bool_]:
+        """(N, 3) which position components are set."""
+        if self._queued_acc:
+            self.apply_queued()
+        return self._use_pos
+
+    @property
+    def use_vel(self) -> NDArray[np.bool_]:
+        """(N, 3) which velocity components are set."""
+        if self._queued_acc:
+            self.apply_queued()
+        return self._use_vel
+
+    @property
+    def use_acc(self) -> NDArray[np.bool_]:
+        """(N, 3) which acceleration components are set."""
+        if self._queued_acc:
+            self.apply_queued()
+        return self._use_acc
+
+    def queue_accel(self, i: int, afx: float, afy: float, afz: float) -> None:
+        """``set_targets(i, acc=(afx, afy, afz))``, written at the next read of the setpoints or
+        physics step (at most once per vehicle: the latest wins, as it would have).
+
+        The ground station's 20 Hz acceleration stream to 1,000 vehicles is 20,000 setpoints a
+        second; writing each into six arrays costs more than all the rest of its handling."""
+        self._queued_acc[i] = (afx, afy, afz)
+
+    def apply_queued(self) -> None:
+        """Write the queued acceleration setpoints into the arrays (one vectorised write)."""
+        q = self._queued_acc
+        if not q:
+            return
+        self._queued_acc = {}
+        idx = np.fromiter(q.keys(), dtype=np.intp, count=len(q))
+        acc = np.array(list(q.values()), dtype=np.float64)
+        ok = np.isfinite(acc)
+        self._use_pos[idx] = False
+        self._pos_sp[idx] = 0.0
+        self._use_vel[idx] = False
+        self._vel_sp[idx] = 0.0
+        self._use_acc[idx] = ok
+        self._acc_sp[idx] = np.where(ok, acc, 0.0)
 
     def set_hold(self, i: int) -> None:
         """Brake vehicle ``i`` to its stopping point and hold it there (ArduPilot's init(true))."""
@@ -143,8 +213,10 @@ class FleetState:
 
         ``pos`` [m; own local NED], ``vel`` [m/s; NED], ``acc`` [m/s^2; NED].
         """
-        for arr, use, val in ((self.pos_sp, self.use_pos, pos), (self.vel_sp, self.use_vel, vel),
-                              (self.acc_sp, self.use_acc, acc)):
+        if self._queued_acc:
+            self.apply_queued()  # an earlier queued setpoint must not overwrite this one
+        for arr, use, val in ((self._pos_sp, self._use_pos, pos), (self._vel_sp, self._use_vel, vel),
+                              (self._acc_sp, self._use_acc, acc)):
             if val is None:
                 use[i] = False
                 arr[i] = 0.0
