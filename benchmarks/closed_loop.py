@@ -59,7 +59,8 @@ def mission(groups: int, followers: int, rate_hz: float, seconds: float):
     }, path=f"<bench {groups}x{followers}>")
 
 
-async def run_one(n: int, seconds: float, *, rate_hz: float | None = None, link: Any = None) -> dict:
+async def run_one(n: int, seconds: float, *, rate_hz: float | None = None, link: Any = None,
+                  substeps: int = 8) -> dict:
     g, f, rate = CONFIGS[n]
     rate = rate_hz or rate
     m = mission(g, f, rate, seconds)
@@ -69,11 +70,14 @@ async def run_one(n: int, seconds: float, *, rate_hz: float | None = None, link:
     def on_tick(r: MissionRunner) -> None:
         if r.phase == "mission" and "cpu0" not in mark:
             mark.update(cpu0=time.process_time(), wall0=time.perf_counter(), ticks0=r.stats.ticks,
-                        lat0=len(r.stats.rx_to_send_ms), fleet0=r.stats.fleet_s)
+                        lat0=len(r.stats.rx_to_send_ms), tick0=len(r.stats.tick_ms), fleet0=r.stats.fleet_s,
+                        steps0=r.stats.steps,
+                        keep0=r.stats.keepalives)
             mark["sp0"] = r.stats.setpoints.copy()  # type: ignore[assignment]
         elif r.phase == "mission" and "stopped" not in mark:
             mark.update(cpu1=time.process_time(), wall1=time.perf_counter(), ticks1=r.stats.ticks,
-                        fleet1=r.stats.fleet_s)
+                        fleet1=r.stats.fleet_s, steps1=r.stats.steps, keep1=r.stats.keepalives,
+                        lat1=len(r.stats.rx_to_send_ms), tick1=len(r.stats.tick_ms))
             if mark["fleet1"] - mark["fleet0"] >= seconds:
                 mark["stopped"] = 1.0
                 r.abort("hold")
@@ -84,7 +88,7 @@ async def run_one(n: int, seconds: float, *, rate_hz: float | None = None, link:
         async with SimProcess(n, homes, speedup=1.0, seed=1, ready_timeout_s=120) as sim:
             opts = FlyOptions(rate_hz=rate, log_dir=Path(d) / "log", on_exit="hold", plots=False,
                               status=False, stale_s=1.0, discover_timeout_s=60, ready_timeout_s=120,
-                              formup_timeout_s=180)
+                              formup_timeout_s=180, substeps=substeps)
             runner = MissionRunner(m, sim.endpoints, opts, on_tick=on_tick)
             if link is not None:
                 link.bind(runner)
@@ -104,9 +108,10 @@ async def run_one(n: int, seconds: float, *, rate_hz: float | None = None, link:
     s = runner.stats
     fleet_s = mark["fleet1"] - mark["fleet0"]
     sp = (s.setpoints - mark["sp0"]) / fleet_s  # type: ignore[operator]
-    lat = np.concatenate(s.rx_to_send_ms[int(mark["lat0"]):int(mark["ticks1"])])
+    # both lists grow per controller step (rx_to_send_ms: per step that sent fresh setpoints)
+    lat = np.concatenate(s.rx_to_send_ms[int(mark["lat0"]):int(mark["lat1"])])
     lat = lat[np.isfinite(lat)]
-    tick = np.asarray(s.tick_ms[int(mark["ticks0"]):int(mark["ticks1"])])
+    tick = np.asarray(s.tick_ms[int(mark["tick0"]):int(mark["tick1"])])
     cpu = (mark["cpu1"] - mark["cpu0"]) / (mark["wall1"] - mark["wall0"])
     summ = runner.summary or {}
     return {
@@ -114,7 +119,9 @@ async def run_one(n: int, seconds: float, *, rate_hz: float | None = None, link:
         "setpoint_rate_hz": {"min": float(sp.min()), "median": float(np.median(sp))},
         "rx_to_send_ms": {"p50": float(np.percentile(lat, 50)), "p99": float(np.percentile(lat, 99))},
         "tick_ms": {"p50": float(np.percentile(tick, 50)), "p99": float(np.percentile(tick, 99))},
-        "skipped_ticks": s.skipped_ticks, "gcs_cpu_share": cpu,
+        "skipped_ticks": s.skipped_ticks, "gcs_cpu_share": cpu, "substeps": substeps,
+        "steps_per_s": (mark["steps1"] - mark["steps0"]) / fleet_s,
+        "keepalives_per_s": (mark["keep1"] - mark["keep0"]) / fleet_s,
         "min_separation_m": summ.get("min_pairwise_distance", {}).get("distance_m"),
         "simulator": sim_stats, "total_wall_s": total_wall,
         "goal": "1000 UAVs at 20 Hz on one core (cpu share < 1), p99 latency < 10 ms" if n == 1000 else None,
@@ -181,6 +188,8 @@ def _print(r: dict) -> None:
           f"{r['rx_to_send_ms']['p50']:.1f} ms p99 {r['rx_to_send_ms']['p99']:.1f} ms, tick p50 "
           f"{r['tick_ms']['p50']:.2f} ms p99 {r['tick_ms']['p99']:.2f} ms, GCS CPU "
           f"{100 * r['gcs_cpu_share']:.0f} % of a core, skipped ticks {r['skipped_ticks']}", flush=True)
+    print(f"      substeps {r['substeps']}: {r['steps_per_s']:.0f} controller steps/s, "
+          f"{r['keepalives_per_s']:.1f} keepalive setpoints/s", flush=True)
     if "mqtt_rate_hz" in r:
         if r["mqtt_rate_hz"] is None:
             print("      no MQTT bridge", flush=True)
@@ -197,6 +206,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--only", type=int, choices=sorted(CONFIGS), default=None)
     ap.add_argument("--seconds", type=float, default=20.0, help="mission length [s] (real time)")
+    ap.add_argument("--substeps", type=int, default=8, help="controller steps per control period (FlyOptions)")
     ap.add_argument("--mqtt", action="store_true", help="43 UAVs at 20 Hz without / with the MQTT bridge")
     a = ap.parse_args()
     if a.mqtt:
@@ -211,14 +221,9 @@ def main() -> None:
         return
     results = []
     for n in [a.only] if a.only else sorted(CONFIGS):
-        r = asyncio.run(run_one(n, a.seconds))
+        r = asyncio.run(run_one(n, a.seconds, substeps=a.substeps))
         results.append(r)
-        print(f"{n:5d} UAVs @ {r['rate_hz']:g} Hz: setpoints {r['setpoint_rate_hz']['median']:.1f} Hz/vehicle "
-              f"(min {r['setpoint_rate_hz']['min']:.1f}), telemetry->setpoint p50 "
-              f"{r['rx_to_send_ms']['p50']:.1f} ms p99 {r['rx_to_send_ms']['p99']:.1f} ms, tick p50 "
-              f"{r['tick_ms']['p50']:.2f} ms p99 {r['tick_ms']['p99']:.2f} ms, GCS CPU "
-              f"{100 * r['gcs_cpu_share']:.0f} % of a core, skipped ticks {r['skipped_ticks']}", flush=True)
-        print(f"      {r['simulator']}", flush=True)
+        _print(r)
     out = ROOT / "benchmarks" / "results" / "closed_loop.json"
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps({"benchmark": "closed_loop", "python": platform.python_version(),

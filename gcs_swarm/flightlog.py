@@ -176,9 +176,9 @@ class FlightRecorder:
         self._flush_interval_s = float(flush_interval_s)
         self._cap = max(1, chunk_rows // n)
         # Per tick and uav: tick, t, x, y, z, vx, vy, vz, ax, ay, az, err, alive, saturated.
-        self._buf = np.zeros((self._cap, n, 14))
-        self._buf_stage: list[int] = [0] * self._cap
+        self._row = np.zeros((n, 14))
         self._fill = 0
+        self._text: list[str] = []  # the buffered ticks, formatted
         self._tick = 0
         self._last_t = -math.inf
         self._first_buffered_t = 0.0
@@ -292,7 +292,7 @@ class FlightRecorder:
         i = self._fill
         if i == 0:
             self._first_buffered_t = t
-        row = self._buf[i]
+        row = self._row
         row[:, 0] = self._tick
         row[:, 1] = t
         row[:, 2:5] = pos
@@ -301,7 +301,10 @@ class FlightRecorder:
         row[:, 11] = out.err_m
         row[:, 12] = 1.0 if alive is None else np.asarray(alive, dtype=bool)
         row[:, 13] = out.saturated
-        self._buf_stage[i] = code
+        # Formatted now, one tick at a time: formatting the whole chunk in flush() was one
+        # synchronous stretch of ~18 ms at 1,000 UAVs (8 ticks), which a live loop's telemetry
+        # waited behind; one tick costs ~2 ms, spread over the ticks.
+        self._text.append(self._stage_templates[code] % tuple(row.ravel().tolist()))
         self._fill = i + 1
         self._tick += 1
         self._last_t = t
@@ -313,9 +316,9 @@ class FlightRecorder:
         k = self._fill
         if k == 0 or self._csv.closed:
             return
-        fmt = "".join([self._stage_templates[c] for c in self._buf_stage[:k]])
-        self._csv.write(fmt % tuple(self._buf[:k].ravel().tolist()))
+        self._csv.write("".join(self._text))
         self._csv.flush()
+        self._text.clear()
         self._fill = 0
 
     # -- closing ------------------------------------------------------------------------------

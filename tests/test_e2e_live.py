@@ -18,6 +18,7 @@ warning (:func:`fly`).
 from __future__ import annotations
 
 import asyncio
+import gc
 import json
 import subprocess
 import sys
@@ -125,6 +126,7 @@ async def test_demo_mission_flies_lands_and_leaves_log_tlog_and_plots(tmp_path):
     assert live["setpoint_rate_hz"]["median"] < 1.1 * 20.0
     assert live["keepalives"] < 0.05 * live["setpoint_rate_hz"]["median"] * live["fleet_s"] * 10
     assert live["ticks"] < live["steps"] <= 8 * live["ticks"] + 1
+    assert gc.get_freeze_count() == 0  # the flight's gc.freeze() was undone when it ended
     assert [e.kind for e in runner.events if e.kind in ("mission_start", "mission_end", "landed")] == [
         "mission_start", "mission_end", "landed"]
     rows = read_flight(log)

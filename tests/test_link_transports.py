@@ -293,3 +293,44 @@ async def test_setpoint_mask_sends_only_to_the_chosen_vehicles():
             fleet.send_accel_setpoints(accel)
     for s in socks:
         s.close()
+
+
+async def test_a_whole_fleets_burst_is_read_in_batches_that_let_waiting_tasks_run():
+    """200 vehicle sockets ready at once: every datagram is read, and a task woken by the first
+    datagrams runs before the last ones are read (the setpoint loop must not wait for the whole
+    burst: benchmarks/closed_loop.py)."""
+    n = 200
+    links = [UdpLink("127.0.0.1", 9, name=f"v{k}") for k in range(n)]
+    got: list[int] = []
+    woke_after: list[int] = []
+    first = asyncio.get_running_loop().create_future()
+
+    def receiver(k: int):
+        def on(data: bytes, peer: object) -> None:
+            got.append(k)
+            if not first.done():
+                first.set_result(None)
+        return on
+
+    async def waiter() -> None:
+        await first
+        woke_after.append(len(got))
+
+    for k, link in enumerate(links):
+        await link.open()
+        link.set_receiver(receiver(k))
+    task = asyncio.create_task(waiter())
+    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        for link in links:
+            tx.sendto(b"x", link.local_address)
+        await asyncio.wait_for(task, 5.0)
+        deadline = time.monotonic() + 5.0
+        while len(got) < n and time.monotonic() < deadline:
+            await asyncio.sleep(0.01)
+        assert sorted(got) == list(range(n))
+        assert woke_after[0] < n, "the woken task waited for the whole burst"
+    finally:
+        tx.close()
+        for link in links:
+            await link.close()

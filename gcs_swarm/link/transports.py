@@ -157,11 +157,18 @@ class _DatagramPoller:
     def _ready(self) -> None:
         assert self.epoll is not None
         links = self.links
-        for fd, _ in self.epoll.poll(0, len(links) or 1):
+        # At most _POLL_BATCH sockets per wake-up: epoll is level-triggered, so the rest are
+        # reported on the next pass of the event loop, after the tasks this batch woke (the
+        # setpoint loop). Reading a whole fleet's burst at once (1,000 sockets, ~20 ms) made
+        # the first sample of the burst wait for the last.
+        for fd, _ in self.epoll.poll(0, _POLL_BATCH):
             link = links.get(fd)
             if link is not None:
                 link._drain()
 
+
+# Ready sockets read per wake-up of the event loop (see _DatagramPoller._ready).
+_POLL_BATCH = 64
 
 # Datagrams read from one socket per wake-up. A one-vehicle socket gets ~1 datagram per
 # wake-up, and a second ``recvfrom`` that raises BlockingIOError costs more than the read

@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import gc
 import math
 import os
 import time
@@ -266,6 +267,7 @@ class MissionRunner:
         self._abort: str | None = None
         self._abort_event = asyncio.Event()
         self._loop_task: asyncio.Task[None] | None = None
+        self._froze_gc = False  # gc.freeze() while the setpoint loop runs (see _start_loop)
         self._loop_error: BaseException | None = None
         self._stream_mask: NDArray[np.bool_] | None = None  # who gets setpoints outside health
         self._target_m: FloatArray | None = None
@@ -568,9 +570,20 @@ class MissionRunner:
     # ---------------------------------------------------------------- the setpoint loop
     def _start_loop(self) -> None:
         if self._loop_task is None or self._loop_task.done():
+            # Everything built so far (mission, controller, sessions) lives for the flight: move
+            # it out of the cyclic collector's reach, so that a full collection in flight scans
+            # only what the loop allocates (57 ms pauses at 1,000 UAVs before, which the
+            # telemetry waited behind). Reference counting still frees everything as before;
+            # _stop_loop unfreezes, so that a process flying many missions leaks no cycles.
+            gc.collect()
+            gc.freeze()
+            self._froze_gc = True
             self._loop_task = asyncio.create_task(self._setpoint_loop(), name="gcs-swarm setpoint loop")
 
     async def _stop_loop(self) -> None:
+        if self._froze_gc:
+            self._froze_gc = False
+            gc.unfreeze()
         task, self._loop_task = self._loop_task, None
         if task is not None and not task.done():
             task.cancel()
