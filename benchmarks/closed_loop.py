@@ -5,10 +5,12 @@ mission's launch grid and the ground station (:class:`gcs_swarm.live.MissionRunn
 short synthetic mission at the control rate. Measured over the mission phase only:
 
 * achieved setpoint rate per vehicle [Hz, vehicle time] (min and median over vehicles);
-* telemetry-to-setpoint latency: per vehicle and tick, from the arrival of the LOCAL_POSITION_NED
-  the tick used to the moment its setpoint left (p50, p99) -- bounded below by the telemetry
-  interval's phase, since telemetry and ticks are not aligned;
-* tick time: from the fleet snapshot to the last setpoint sent (p50, p99);
+* telemetry-to-setpoint latency: per vehicle and controller step, from the arrival of the new
+  LOCAL_POSITION_NED that step answered to the moment its setpoint left (p50, p99; keepalive
+  setpoints, sent when a sample is late, are not counted);
+* step time: one controller step, from the fleet snapshot to the last setpoint sent (p50, p99),
+  and controller steps per second (the loop is phase-locked: it steps when telemetry arrives,
+  at most ``substeps`` times per control period);
 * ground-station CPU: this process's CPU time / wall time (the simulator's CPU is not counted).
 
 Goal: 1,000 UAVs at 20 Hz sustained on one core with p99 latency under 10 ms.
