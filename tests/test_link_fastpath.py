@@ -153,3 +153,35 @@ def test_clock_keeps_the_fastest_sample_of_its_window_incrementally() -> None:
             b_t, b_v = max(clock._samples, key=lambda s: s[1] - rate * s[0])
             assert clock._offset == b_v + rate * (clock._ref - b_t)
     assert clock.rate == pytest.approx(0.97, abs=2e-3)
+
+
+def test_skipping_samples_the_clock_would_ignore_changes_nothing() -> None:
+    """The hot path skips ``add_sample`` for a sample before ``next_sample_s`` that is not a
+    reboot; a clock fed everything and one fed with that rule agree exactly (20 Hz samples
+    with jitter, reordering and a reboot), and so do the sessions' positions."""
+    from gcs_swarm.link import VehicleSession
+    from gcs_swarm.link.clock import VehicleClock
+
+    rng = np.random.default_rng(5)
+    full, skipping = VehicleClock(), VehicleClock()
+    session = VehicleSession(sysid=1)
+    t, boot = 10.0, 0.0
+    skipped = reboots = 0
+    for k in range(2000):
+        t += 0.05 + rng.exponential(0.005)
+        if k == 1200:
+            boot = t - 1.0  # the vehicle rebooted: its clock starts again near 1 s
+        vehicle_s = (t - boot) - rng.exponential(0.01) - (0.2 if k % 50 == 7 else 0.0)  # some reordered
+        ok_full = full.add_sample(vehicle_s, t)
+        if t < skipping.next_sample_s and vehicle_s >= skipping.reboot_below_s:
+            skipped += 1
+            ok_skip = True
+        else:
+            ok_skip = skipping.add_sample(vehicle_s, t)
+        assert ok_full == ok_skip
+        reboots += not ok_full
+        assert (full._offset, full.rate, full._ref) == (skipping._offset, skipping.rate, skipping._ref)
+        events = session.take_local_position(int(vehicle_s * 1000), (k, 0.0, -1.0), (1.0, 0.0, 0.0), t)
+        assert session.local_position.pos_ned_m == (k, 0.0, -1.0) and session.local_position.rx_time_s == t
+        assert [type(e).__name__ for e in events] == ([] if ok_full else ["VehicleRebooted"])
+    assert skipped > 500 and reboots == 1

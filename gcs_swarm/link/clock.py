@@ -63,6 +63,12 @@ class VehicleClock:
         self._nominal_rate = nominal_rate
         self._reboot_jump_s = reboot_jump_s
         self._rate_period_s = 0.5  # refresh the envelope slope this often (cost)
+        #: A sample before this ground-station time [s] that is not below :attr:`reboot_below_s`
+        #: is ignored by :meth:`add_sample` (too soon after the last one): a caller with many
+        #: samples may skip the call (the fleet's hot path does).
+        self.next_sample_s = -math.inf
+        #: A vehicle time [s] below this is a reboot (the clock went back ``reboot_jump_s``).
+        self.reboot_below_s = -math.inf
         self._samples: deque[tuple[float, float]] = deque()
         self.reboots = 0
         self._table: Any = None
@@ -100,6 +106,8 @@ class VehicleClock:
         self._ls: list[tuple[float, float]] = []  # the first min_span_s of samples, for the LS slope
         self._last_t = -math.inf
         self._last_v = -math.inf
+        self.next_sample_s = -math.inf
+        self.reboot_below_s = -math.inf
         self.rate = self._nominal_rate
         self._offset = math.nan
         self._ref = 0.0
@@ -115,13 +123,15 @@ class VehicleClock:
             ``reboot_jump_s``): the estimate was reset and restarted from this sample.
         """
         rebooted = False
-        if self.synced and vehicle_s < self._last_v - self._reboot_jump_s:
+        if self.synced and vehicle_s < self.reboot_below_s:
             self.reset()
             self.reboots += 1
             rebooted = True
-        if gcs_s - self._last_t < self._min_interval_s or vehicle_s < self._last_v:
+        if gcs_s < self.next_sample_s or vehicle_s < self._last_v:
             return not rebooted  # too soon, or reordered: nothing new
         self._last_t, self._last_v = gcs_s, vehicle_s
+        self.next_sample_s = gcs_s + self._min_interval_s
+        self.reboot_below_s = vehicle_s - self._reboot_jump_s
         samples = self._samples
         samples.append((gcs_s, vehicle_s))
         while gcs_s - samples[0][0] > self._window_s:

@@ -300,6 +300,7 @@ class FleetLink:
         self._mode: list[str] = []
         self._armed = np.zeros(0, dtype=bool)
         self._sample_waiter: asyncio.Future[None] | None = None
+        self._shared_port: list[bool] = []  # per vehicle: behind a shared (udpin) port
         # LOCAL_POSITION_NED samples not yet in the arrays: index -> (t_ms, x, y, z, vx, vy, vz,
         # rx_s); applied in one vectorised assignment when the arrays are read (state()).
         self._pending: dict[int, tuple[float, ...]] = {}
@@ -420,19 +421,30 @@ class FleetLink:
             return data  # a partial frame is pending in pymavlink: keep the stream in order
         session = vehicle.session
         sysid, compid = session.sysid, session.compid
-        taken = False
+        tlog = self.tlog
+        wall = time.time() if tlog is not None else 0.0
+        taken = positions = False
         while data:
             r = fastparse.local_position(data)
             if r is None or r[0] != sysid or r[1] != compid:
                 break
             _, _, seq, f, end = r
             codec.count_fast(end, sysid, compid, seq)
-            if self.tlog is not None:
-                self.tlog.write(data[:end], time.time())
-            for ev in session.receive_local_position(f[0], (f[1], f[2], f[3]), (f[4], f[5], f[6]), now):
-                self._on_event(session, ev, flush=False)
+            if tlog is not None:
+                tlog.write(data[:end], wall)
+            tb = f[0]
+            for ev in session.take_local_position(tb, (f[1], f[2], f[3]), (f[4], f[5], f[6]), now):
+                self._on_event(session, ev, flush=False)  # a reboot, before the position
+            # what _on_event does with the LocalPosition event, inline (the bulk of the traffic)
+            self._pending[vehicle.index] = (tb * 1e-3, f[1], f[2], f[3], f[4], f[5], f[6], now)
+            self._samples[vehicle.index] += 1
             data = data[end:]
-            taken = True
+            taken = positions = True
+        if positions:
+            vehicle._changed.set()
+            waiter = self._sample_waiter
+            if waiter is not None and not waiter.done():
+                waiter.set_result(None)
         if data:
             # the other hot telemetry coalesced behind it (GLOBAL_POSITION_INT, HEARTBEAT, ...):
             # decoded by fastparse.scan and given to the session without the demux's routing
@@ -443,8 +455,8 @@ class FleetLink:
                     break
                 n = len(msg._buf)
                 codec.count_fast(n, sysid, compid, msg._seq)
-                if self.tlog is not None:
-                    self.tlog.write(msg._buf, time.time())
+                if tlog is not None:
+                    tlog.write(msg._buf, wall)
                 for ev in session.receive_message(msg, now):
                     self._on_event(session, ev, flush=False)
                 used += n
@@ -589,6 +601,8 @@ class FleetLink:
             v = FleetVehicle(self, i, key, self._link_by_name[key[0]], session)
             self.vehicles.append(v)
             self._by_session[id(session)] = v
+        # which vehicles sit behind a shared (udpin) port, as _peer_for decides
+        self._shared_port = [isinstance(getattr(v.link, "inner", v.link), UdpInLink) for v in self.vehicles]
         self.frame = CommonFrame(n)
         if self._origin is not None:
             self.frame.set_common_origin(*self._origin)
@@ -714,14 +728,18 @@ class FleetLink:
         chosen = [vehicles[i] for i in rows.tolist()]
         codecs = [v.session.codec.codec for v in chosen]
         buf = self._batch.encode_buffer(local[rows], tms, [c.seq for c in codecs], rows=rows)
-        wall = time.time() if self.tlog is not None else 0.0
+        tlog = self.tlog
+        wall = time.time() if tlog is not None else 0.0
+        peer_of = self.demux.peer_of
+        shared = self._shared_port
         for j, v in enumerate(chosen):
             frame = buf[j * FRAME_LEN : (j + 1) * FRAME_LEN]
-            v.link.send(frame, self._peer_for(v.key, v.link))
+            # a shared (udpin) port sends to the vehicle's peer, any other link to its own remote
+            v.link.send(frame, peer_of.get(v.key) if shared[v.index] else None)
             codec = codecs[j]
             codec.seq = (codec.seq + 1) % 256
-            if self.tlog is not None:
-                self.tlog.write(frame, wall)
+            if tlog is not None:
+                tlog.write(frame, wall)
 
     def check_alive(self) -> None:
         """Raise :class:`LinkError` if receiving or the timers failed (the fleet would fly blind)."""

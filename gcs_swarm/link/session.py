@@ -100,7 +100,10 @@ class VehicleSession:
         self.clock = VehicleClock()
         self.autopilot: AutopilotKind | None = None
         self.heartbeat: Heartbeat | None = None
-        self.local_position: LocalPosition | None = None
+        self._local_position: LocalPosition | None = None
+        # the newest LOCAL_POSITION_NED as (time_boot_ms, pos, vel, rx_time_s), made into a
+        # LocalPosition only when read (the hot path gets 20+ a second per vehicle)
+        self._lpn_raw: tuple[int, tuple[float, float, float], tuple[float, float, float], float] | None = None
         self.global_position: GlobalPosition | None = None
         self.origin: GpsGlobalOrigin | None = None
         self.home: HomePosition | None = None
@@ -180,12 +183,34 @@ class VehicleSession:
                                vel_ned_mps: tuple[float, float, float], now_s: float) -> list[Event]:
         """Apply LOCAL_POSITION_NED fields [ms, m, m/s; local NED] decoded by the caller (the
         fleet's hot path, :func:`.fastparse.local_position`); same effect as the message."""
-        ev = LocalPosition(time_boot_ms, pos_ned_m, vel_ned_mps, now_s)
-        events: list[Event] = []
-        self._stamp(time_boot_ms, now_s, events)
-        self.local_position = ev
+        events = self.take_local_position(time_boot_ms, pos_ned_m, vel_ned_mps, now_s)
+        ev = self.local_position
+        assert ev is not None
         events.append(ev)
         return events
+
+    def take_local_position(self, time_boot_ms: int, pos_ned_m: tuple[float, float, float],
+                            vel_ned_mps: tuple[float, float, float], now_s: float) -> list[Event]:
+        """:meth:`receive_local_position` without its LocalPosition event (the new
+        :attr:`local_position` is it): returns only what the clock found (a reboot), almost
+        always nothing. For the fleet's hot path, which handles the position itself."""
+        self._lpn_raw = (time_boot_ms, pos_ned_m, vel_ned_mps, now_s)
+        self._local_position = None
+        clock = self.clock
+        vehicle_s = time_boot_ms * 1e-3
+        if now_s < clock.next_sample_s and vehicle_s >= clock.reboot_below_s:
+            return []  # what add_sample would do with it: nothing (too soon after the last one)
+        if clock.add_sample(vehicle_s, now_s):
+            return []
+        return self._on_reboot(now_s)
+
+    @property
+    def local_position(self) -> LocalPosition | None:
+        """The newest LOCAL_POSITION_NED [ms, m, m/s; the vehicle's own local NED], or None."""
+        ev = self._local_position
+        if ev is None and self._lpn_raw is not None:
+            ev = self._local_position = LocalPosition(*self._lpn_raw)
+        return ev
 
     def _on_global_position(self, msg: MAVLink_message, now_s: float) -> list[Event]:
         ev = GlobalPosition(msg.time_boot_ms, msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3,
