@@ -258,3 +258,62 @@ def test_controller_follows_a_route_reference_whose_clock_runs_slow():
                                    atol=1e-9)
     with pytest.raises(ControllerError, match="time_rate"):
         ctrl.step(t, pos, vel, time_rate=-1.0)
+
+
+def _form_up_crossing(guarded: bool) -> tuple[float, bool, float]:
+    """10 vehicles at altitude fly to start points mirrored through a common centre: every
+    straight path crosses the others there. Returns (closest pair [m], all settled, time [s])."""
+    from gcs_swarm.live.formup import goto_accel, settled
+
+    m = load_mission(MISSIONS / "quick_demo.yaml")
+    ctrl = SwarmController(m)
+    n = m.layout.size
+    ang = np.linspace(0.0, 2 * math.pi, n, endpoint=False) + 0.05 * np.arange(n)  # a little asymmetry
+    start = np.column_stack((25 * np.cos(ang), 25 * np.sin(ang), np.full(n, -20.0)))
+    target = np.column_stack((-start[:, 0], -start[:, 1], start[:, 2]))
+    model = PointMassModel.at_rest(start, VehicleLimits(max_accel_mps2=m.limits.max_accel_mps2,
+                                                        max_speed_mps=m.limits.max_speed_mps,
+                                                        accel_lag_s=m.limits.accel_lag_s))
+    dt, closest = 0.05, math.inf
+    for k in range(int(180 / dt)):
+        pos, vel = model.pos_ned_m, model.vel_ned_mps
+        d = np.linalg.norm(pos[:, None] - pos[None], axis=2) + np.eye(n) * 1e9
+        closest = min(closest, float(d.min()))
+        if settled(pos, vel, target, tol_m=1.0, speed_tol_mps=0.3).all():
+            return closest, True, k * dt
+        acc = goto_accel(pos, vel, target, max_speed_mps=3.0, max_accel_mps2=0.5 * m.limits.max_accel_mps2)
+        if guarded:  # as MissionRunner does in form-up
+            acc = ctrl.guard(pos, vel, acc, closing_speed_mps=6.0)
+        model.step(acc, dt)
+    return closest, False, 180.0
+
+
+def test_form_up_from_anywhere_keeps_the_safety_radius_where_straight_paths_would_collide():
+    bare, _, _ = _form_up_crossing(guarded=False)
+    closest, ok, t = _form_up_crossing(guarded=True)
+    m = load_mission(MISSIONS / "quick_demo.yaml")
+    assert bare < 0.5 * m.safety_radius_m  # without it they would collide at the centre
+    assert closest > m.safety_radius_m, f"closest pair {closest:.2f} m"
+    assert ok, "the guarded form-up did not settle"
+    print(f"form-up through a common centre: closest {bare:.2f} m bare, {closest:.2f} m guarded, settled in {t:.0f} s")
+
+
+def test_guard_leaves_unknown_vehicles_alone_and_treats_lost_ones_as_obstacles():
+    m = load_mission(MISSIONS / "quick_demo.yaml")
+    ctrl = SwarmController(m)
+    n = m.layout.size
+    pos = np.column_stack((np.arange(n) * 20.0, np.zeros(n), np.full(n, -20.0)))
+    pos[1] = pos[0] + (1.0, 0.0, 0.0)  # uav 1 (lost) sits 1 m from uav 0
+    pos[2] = np.nan  # never heard of
+    vel = np.zeros((n, 3))
+    acc = np.zeros((n, 3))
+    alive = np.ones(n, dtype=bool)
+    alive[1] = False
+    out = ctrl.guard(pos, vel, acc, alive=alive)
+    assert out[0, 0] < -0.5 * m.limits.max_accel_mps2  # pushed away from the lost one...
+    np.testing.assert_array_equal(out[1], 0.0)  # ...which is not commanded
+    np.testing.assert_array_equal(out[2], 0.0)
+    np.testing.assert_allclose(out[3:], 0.0)  # the others are far apart
+    assert np.linalg.norm(out[0]) <= m.limits.max_accel_mps2 + 1e-9
+    with pytest.raises(ControllerError, match=r"guard: pos_ned_m must have shape \(10, 3\)"):
+        ctrl.guard(pos[:3], vel, acc)

@@ -98,6 +98,95 @@ class SwarmController:
         """
         return self.mission.launch_ned_m.copy(), np.zeros((self._n, 3))
 
+    def guard(self, pos_ned_m: ArrayLike, vel_ned_mps: ArrayLike, accel_ned_mps2: ArrayLike, *,
+              alive: ArrayLike | None = None, limit_mps2: float | None = None,
+              closing_speed_mps: float | None = None) -> FloatArray:
+        """The mission's collision avoidance around any acceleration command [m/s^2; NED].
+
+        For the flight outside the mission clock (form-up from wherever the vehicles are,
+        holding while paused): the same pair repulsion (the barrier of :mod:`.repulsion`, the mission's
+        ``safety_radius_m`` / ``sensing_radius_m``) and obstacle repulsion as :meth:`step`, served
+        before the nominal command within ``limit_mps2`` (default: the mission's acceleration
+        limit). Rows with a non-finite state are left as they are and are no obstacle (nothing
+        is known of them); vehicles not ``alive`` are static obstacles and get zero.
+
+        The mission's repulsion band (``safety_radius_m`` .. ``sensing_radius_m``, often ~1 m wide)
+        is sized for formation flight, where neighbours barely move relative to each other. With
+        ``closing_speed_mps`` (the fastest two vehicles may approach each other, e.g. twice the
+        form-up speed) a braking-only field is added over a band wide enough to stop that closing
+        speed before the safety radius: ``v^2 / (2 * 2 a) + 2 v tau``, times 1.5 (each vehicle of
+        a pair brakes at up to ``a``; ``tau`` is the acceleration lag). It acts only while a pair
+        is closing, so vehicles at rest at their start points, however close, are not pushed.
+        Potential fields can jam vehicles whose paths all meet in one point: they stop short of
+        each other rather than collide, and the form-up's timeout reports who did not arrive.
+
+        Parameters
+        ----------
+        pos_ned_m, vel_ned_mps, accel_ned_mps2 : array_like, shape (N, 3)
+            State [m, m/s; the common NED frame] and the nominal command.
+        alive : array_like of bool, shape (N,), optional
+            Which vehicles are flying (default: all with a finite state).
+        """
+        pos = np.asarray(pos_ned_m, dtype=np.float64)
+        vel = np.asarray(vel_ned_mps, dtype=np.float64)
+        acc = np.array(accel_ned_mps2, dtype=np.float64)
+        n = self._n
+        for label, arr in (("pos_ned_m", pos), ("vel_ned_mps", vel), ("accel_ned_mps2", acc)):
+            if arr.shape != (n, 3):
+                raise ControllerError(f"guard: {label} must have shape ({n}, 3), got {arr.shape}")
+        known = np.asarray(np.isfinite(pos).all(axis=1), dtype=bool)
+        live = known & np.asarray(np.isfinite(vel).all(axis=1), dtype=bool)
+        if alive is not None:
+            live &= np.asarray(alive, dtype=bool)
+        idx = np.flatnonzero(known)
+        if idx.size < 2:
+            return acc
+        lv = live[idx]
+        v_all = np.where(lv[:, None], vel[idx], 0.0)
+        nominal = np.where(lv[:, None] & np.isfinite(acc[idx]), acc[idx], 0.0)
+        limit = self._amax if limit_mps2 is None else float(limit_mps2)
+        brake_band = None
+        if closing_speed_mps is not None and closing_speed_mps > 0:
+            v = float(closing_speed_mps)
+            brake_band = 1.5 * (v * v / (4.0 * self._amax) + 2.0 * v * self.mission.limits.accel_lag_s)
+        out, _ = self._safety_then_limit(pos[idx], v_all, lv, nominal, limit, brake_band_m=brake_band)
+        out[~lv] = acc[idx][~lv]  # not flying: theirs unchanged (they get no setpoint anyway)
+        acc[idx] = out
+        return acc
+
+    def _safety_then_limit(self, p_all: FloatArray, v_all: FloatArray, live: NDArray[np.bool_] | None,
+                           u_nominal: FloatArray, limit_mps2: float, *,
+                           brake_band_m: float | None = None) -> tuple[FloatArray, NDArray[np.bool_]]:
+        """Pair and obstacle repulsion, then ``u_nominal`` within ``limit_mps2``, safety first
+        (``brake_band_m``: a braking-only pair field that wide beyond the safety radius)."""
+        m = self.mission
+        u_safe, d_min = pair_repulsion(p_all, v_all, safety_radius_m=m.safety_radius_m,
+                                       sensing_radius_m=m.sensing_radius_m, scale_mps2=self._rep, alive=live)
+        have_safety = d_min < m.sensing_radius_m
+        if brake_band_m is not None and m.safety_radius_m + brake_band_m > m.sensing_radius_m:
+            reach = m.safety_radius_m + brake_band_m
+            u_brk, d_brk = pair_repulsion(p_all, v_all, safety_radius_m=m.safety_radius_m,
+                                          sensing_radius_m=reach, scale_mps2=0.0, alive=live)
+            u_safe += u_brk
+            have_safety = have_safety or d_brk < reach
+        if m.obstacles.count:
+            reach = m.obstacles.safety_distance_m + m.obstacle_band_m
+            near = m.obstacles.lower_bound_m(p_all) < reach
+            if near.any():
+                clear, normal = m.obstacles.surfaces(p_all[near])
+                u_safe[near] += obstacle_repulsion(clear, normal, v_all[near],
+                                                   safety_distance_m=m.obstacles.safety_distance_m,
+                                                   band_m=m.obstacle_band_m, scale_mps2=self._rep)
+                have_safety = True
+        # 4. limits, safety first
+        if have_safety:
+            acc, sat = saturate_with_priority(u_safe, u_nominal, limit_mps2)
+        else:  # plain direction-preserving saturation (the common case, kept cheap)
+            norm = np.sqrt(np.einsum("ij,ij->i", u_nominal, u_nominal))
+            sat = norm > limit_mps2
+            acc = u_nominal * np.minimum(1.0, limit_mps2 / np.maximum(norm, 1e-300))[:, None]
+        return acc, sat
+
     def stage_name(self, index: int) -> str:
         """The name of stage ``index`` (``""`` for -1, before the first stage)."""
         if index < 0:
@@ -263,26 +352,8 @@ class SwarmController:
         u_form = formation_accel(x, v, self.graph, ks * self._k0, bs * self._b0, cs,
                                  None if live is None else ~live)
         u_form += u_lead
-        # 3. safety
-        u_safe, d_min = pair_repulsion(p_all, v_all, safety_radius_m=m.safety_radius_m,
-                                       sensing_radius_m=m.sensing_radius_m, scale_mps2=self._rep, alive=live)
-        have_safety = d_min < m.sensing_radius_m
-        if m.obstacles.count:
-            reach = m.obstacles.safety_distance_m + m.obstacle_band_m
-            near = m.obstacles.lower_bound_m(p_all) < reach
-            if near.any():
-                clear, normal = m.obstacles.surfaces(p_all[near])
-                u_safe[near] += obstacle_repulsion(clear, normal, v_all[near],
-                                                   safety_distance_m=m.obstacles.safety_distance_m,
-                                                   band_m=m.obstacle_band_m, scale_mps2=self._rep)
-                have_safety = True
-        # 4. limits, safety first
-        if have_safety:
-            acc, sat = saturate_with_priority(u_safe, u_form, self._amax)
-        else:  # plain direction-preserving saturation (the common case, kept cheap)
-            norm = np.sqrt(np.einsum("ij,ij->i", u_form, u_form))
-            sat = norm > self._amax
-            acc = u_form * np.minimum(1.0, self._amax / np.maximum(norm, 1e-300))[:, None]
+        # 3. safety, 4. limits (safety first)
+        acc, sat = self._safety_then_limit(p_all, v_all, live, u_form, self._amax)
         target = x[0] + self._slots
         target[0] = ref_p
         d = p_all - target

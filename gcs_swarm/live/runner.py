@@ -17,7 +17,9 @@ The sequence (:meth:`MissionRunner.run`):
    first, then OFFBOARD and arm (the stream climbs). Every command waits for its COMMAND_ACK
    and is retried on loss; modes are confirmed in HEARTBEAT.
 5. **form-up** (:func:`gcs_swarm.live.formup.goto_accel`): every vehicle to its start point at the
-   mission altitude, then the **mission clock** starts.
+   mission altitude, inside the mission's collision avoidance (:meth:`SwarmController.guard`:
+   the pair and obstacle repulsion of the controller, served first), then the **mission
+   clock** starts.
 6. **mission**: when telemetry arrives, the latest of every vehicle is extrapolated by its age,
    the controller runs, and one SET_POSITION_TARGET_LOCAL_NED (acceleration only) goes to each
    flying vehicle that reported since its last setpoint (phase-locked sub-steps, see
@@ -70,6 +72,7 @@ Phase = Literal["connecting", "preparing", "takeoff", "formup", "mission", "land
 _FLYING_MODE = {AutopilotKind.ARDUPILOT: "GUIDED", AutopilotKind.PX4: "OFFBOARD"}
 _HOLD_MODE = {AutopilotKind.ARDUPILOT: "BRAKE", AutopilotKind.PX4: "HOLD"}
 _PX4_STREAM_S = 1.5  # PX4 enters OFFBOARD only after > 1 s of setpoints at > 2 Hz
+_FORMUP_SPEED_MPS = 3.0  # top speed to the start points (and while paused), under the limits
 # A vehicle whose telemetry pauses still gets a setpoint (from its extrapolated state) this
 # many control periods after its last one, until it is marked lost (far under GUID_TIMEOUT 3 s
 # and PX4's COM_OF_LOSS_T 1 s; more than one period so that a sample a little late does not
@@ -735,8 +738,13 @@ class MissionRunner:
                     self._hold_m = np.where(np.isfinite(pos), pos, 0.0)
             target = self._hold_m if self._hold_m is not None else self._target_m
             assert target is not None  # set by _take_off before the loop starts
-            accel = goto_accel(pos, vel, target, max_speed_mps=min(3.0, lim.max_speed_mps),
-                               max_accel_mps2=0.5 * lim.max_accel_mps2)
+            speed = min(_FORMUP_SPEED_MPS, lim.max_speed_mps)
+            accel = goto_accel(pos, vel, target, max_speed_mps=speed, max_accel_mps2=0.5 * lim.max_accel_mps2)
+            if phase in ("formup", "mission"):
+                # the mission's collision avoidance around it: vehicles start wherever they
+                # are and their straight paths to the start points may cross (lost ones are
+                # obstacles); the hold while paused keeps it too
+                accel = self.ctrl.guard(pos, vel, accel, alive=flying, closing_speed_mps=2.0 * speed)
         # who gets a setpoint now: a new sample since its last setpoint, or owed a keepalive
         fresh = st.samples > self._sp_samples
         owed = ~(fleet_s - self._last_sp_fleet_s < keepalive_s - 1e-9)  # NaN (never sent): owed
