@@ -134,12 +134,17 @@ async def test_loss_latency_and_silence_faults(mav_client):
 
 
 async def test_speedup_runs_sim_time_faster_than_the_wall_clock():
+    """Sim time runs at speed-up x wall time, less what a starved simulator could not
+    simulate, which it reports (``behind_s``, like a lockstep SITL slowing down): the sum is
+    exact whatever the machine's load, and two vehicles keep well ahead of real time."""
     async with SimFleet(2, speedup=40) as fleet:
-        w0, s0 = time.monotonic(), fleet.sim_time_s
+        w0, s0, b0 = time.monotonic(), fleet.sim_time_s, fleet.stats.behind_s
         await asyncio.sleep(1.0)
-        ratio = (fleet.sim_time_s - s0) / (time.monotonic() - w0)
-        assert 25 < ratio <= 41
-        assert fleet.stats.behind_s < 1.0
+        wall = time.monotonic() - w0
+        simulated = fleet.sim_time_s - s0
+        skipped = fleet.stats.behind_s - b0
+        assert 40 * wall - 0.5 < simulated + skipped <= 40 * wall + 0.3
+        assert simulated > 5 * wall  # even a loaded 2-core machine runs 2 vehicles far ahead
 
 
 def test_fleet_in_a_background_thread(mav_client):
