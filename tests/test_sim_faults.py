@@ -33,14 +33,14 @@ def test_loss_set_at_run_time_drops_and_clearing_it_bypasses_again():
     assert c.bypassed
 
 
-def test_silence_windows_edited_in_place_rebuild_the_chain():
+def test_silence_windows_set_at_run_time_rebuild_the_chain():
     c, got = _chain()
-    c.silence.windows.append((1.0, 2.0))
+    c.silence.add_window(1.0, 2.0)
     assert not c.bypassed
     for t in (0.5, 1.5, 2.5):
         c.send(b"x", "gcs", t)
     assert [t for _, t in got] == [0.5, 2.5] and c.silence.dropped == 1
-    c.silence.windows.clear()
+    c.silence.windows = ()
     assert c.bypassed
     c.silence.silent = True
     c.send(b"y", "gcs", 3.0)

@@ -9,7 +9,7 @@ fault methods set both.
 A chain with no fault active costs nothing: its :meth:`FaultChain.send` is then the end link's
 own ``send`` (for a :class:`FunctionLink`, the function itself), and only the wrappers whose
 fault is active sit in front of it. Setting a fault on a wrapper (``loss.p``,
-``delay.latency_s``, ``silence.silent``, ``silence.windows``) rebuilds the chain at once.
+``delay.latency_s``, ``silence.silent``, ``silence.windows`` / ``add_window``) rebuilds the chain at once.
 """
 
 from __future__ import annotations
@@ -17,7 +17,6 @@ from __future__ import annotations
 import heapq
 import itertools
 from collections.abc import Callable, Hashable, Iterable
-from typing import Any
 
 import numpy as np
 
@@ -155,36 +154,13 @@ class DelayLink(_Wrapper):
         self.inner.poll(now_s)
 
 
-class _Windows(list[tuple[float, float]]):
-    """A list of (start, end) windows that tells its owner when it changes."""
-
-    def __init__(self, changed: Callable[[], None]) -> None:
-        super().__init__()
-        self._notify = changed
-
-    def _wrap(name: str) -> Any:  # type: ignore[misc]
-        method = getattr(list, name)
-
-        def mutate(self: _Windows, *args: Any) -> Any:
-            out = method(self, *args)
-            self._notify()
-            return out if name != "__iadd__" else self
-        mutate.__name__ = name
-        return mutate
-
-    for _n in ("append", "extend", "insert", "remove", "pop", "clear", "sort", "reverse",
-               "__setitem__", "__delitem__", "__iadd__", "__imul__"):
-        locals()[_n] = _wrap(_n)
-    del _n, _wrap
-
-
 class SilenceLink(_Wrapper):
     """Swallows every datagram while silent: always (``silent = True``) or in sim-time windows."""
 
     def __init__(self, inner: Link) -> None:
         super().__init__(inner)
         self._silent = False
-        self._windows = _Windows(self._changed)
+        self._windows: tuple[tuple[float, float], ...] = ()
 
     @property
     def silent(self) -> bool:
@@ -197,14 +173,19 @@ class SilenceLink(_Wrapper):
         self._changed()
 
     @property
-    def windows(self) -> list[tuple[float, float]]:
-        """Sim-time windows [start, end) of silence (a list: append, clear, ...)."""
+    def windows(self) -> tuple[tuple[float, float], ...]:
+        """Sim-time windows [start, end) of silence; set a new sequence, or :meth:`add_window`
+        (a tuple, so that no edit can bypass the chain's rebuild)."""
         return self._windows
 
     @windows.setter
     def windows(self, value: Iterable[tuple[float, float]]) -> None:
-        self._windows = _Windows(self._changed)
-        self._windows.extend(value)
+        self._windows = tuple((float(a), float(b)) for a, b in value)
+        self._changed()
+
+    def add_window(self, start_s: float, end_s: float) -> None:
+        """Be silent in sim time [``start_s``, ``end_s``) too."""
+        self.windows = (*self._windows, (start_s, end_s))
 
     @property
     def active(self) -> bool:

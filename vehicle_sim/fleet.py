@@ -321,23 +321,11 @@ class SimFleet:
 
     def _broadcast(self, i: int, data: bytes, t: float) -> None:
         peer = self._last_peer[i]
-        chain = self.downlinks[i]
-        gcs = self.gcs
-        if chain.bypassed and self._socks:
-            # no fault on this link: straight to the socket (what the chain's end would do)
-            s = self._socks[i]
-            for addr in (peer, gcs if gcs != peer else None):
-                if addr is not None:
-                    try:
-                        s.sendto(data, addr)
-                        self._dgrams_out += 1
-                    except OSError:
-                        self._send_errors += 1
-            return
+        chain = self.downlinks[i]  # with no fault active, chain.send is the socket sender itself
         if peer is not None:
             chain.send(data, peer, t)
-        if gcs is not None and gcs != peer:
-            chain.send(data, gcs, t)
+        if self.gcs is not None and self.gcs != peer:
+            chain.send(data, self.gcs, t)
 
     # ---- I/O ----------------------------------------------------------------------------------
 
@@ -346,38 +334,18 @@ class SimFleet:
         if ep is None:
             return
         index = self._fd_index
-        socks = self._socks
-        uplinks = self.uplinks
-        aps = self.autopilots
-        last_peer = self._last_peer
-        t = self.engine.t_s
         # One datagram per ready socket: at 20 Hz a vehicle rarely has two waiting, and a
         # second recvfrom that fails costs more than a read. Epoll is level-triggered, so a
         # socket with more waiting is ready again on the next pass.
         for fd, _ in ep.poll(0, len(index) or 1):
             i = index.get(fd)
-            if i is None:
-                continue
-            try:
-                data, addr = socks[i].recvfrom(65535)
-            except (BlockingIOError, InterruptedError):
-                continue
-            except OSError:
-                continue  # e.g. ICMP port unreachable of an earlier send: not fatal
-            self._dgrams_in += 1
-            up = uplinks[i]
-            if up.bypassed:  # what the chain's end (deliver) does, without the calls
-                last_peer[i] = addr
-                reply = aps[i].receive(data, t, addr)
-                if reply:
-                    self.downlinks[i].send(reply, addr, t)
-            else:
-                up.send(data, addr, t)
+            if i is not None:
+                self._on_readable(i, 1)
 
-    def _on_readable(self, i: int) -> None:
+    def _on_readable(self, i: int, batch: int = _RECV_BATCH) -> None:
         s = self._socks[i]
-        up = self.uplinks[i]
-        for _ in range(_RECV_BATCH):
+        up = self.uplinks[i]  # with no fault active, its send is the autopilot's delivery itself
+        for _ in range(batch):
             try:
                 data, addr = s.recvfrom(65535)
             except (BlockingIOError, InterruptedError):
@@ -472,13 +440,13 @@ class SimFleet:
         start = self.engine.t_s if at_s is None else at_s
         for i in self._select(vehicles):
             for chain in (self.uplinks[i], self.downlinks[i]):
-                chain.silence.windows.append((start, start + duration_s))
+                chain.silence.add_window(start, start + duration_s)
 
     def resume(self, vehicles: int | Iterable[int] | None = None) -> None:
         """End every silence of ``vehicles``."""
         for i in self._select(vehicles):
             for chain in (self.uplinks[i], self.downlinks[i]):
-                chain.silence.windows.clear()
+                chain.silence.windows = ()
                 chain.silence.silent = False
 
     async def wait_until(self, sim_s: float, *, timeout_s: float = 60.0) -> None:

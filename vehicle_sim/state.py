@@ -66,6 +66,16 @@ class Snapshot:
     on_ground: list[bool]
 
 
+def _flushed(name: str, doc: str) -> Any:
+    """A read-only property for the setpoint array ``name`` of :class:`FleetState` that first
+    writes the queued acceleration setpoints (:meth:`FleetState.apply_queued`)."""
+    def get(self: FleetState) -> Any:
+        if self._queued_acc:
+            self.apply_queued()
+        return getattr(self, name)
+    return property(get, doc=doc)
+
+
 class FleetState:
     """Physics and setpoints of ``N`` vehicles, each in its own local NED frame.
 
@@ -130,47 +140,12 @@ class FleetState:
     # The setpoint arrays are read through properties that first write the queued
     # acceleration setpoints, so every reader and writer sees them in arrival order.
 
-    @property
-    def pos_sp(self) -> NDArray[np.float64]:
-        """(N, 3) position setpoint [m; own local NED] (valid where :attr:`use_pos`)."""
-        if self._queued_acc:
-            self.apply_queued()
-        return self._pos_sp
-
-    @property
-    def vel_sp(self) -> NDArray[np.float64]:
-        """(N, 3) velocity setpoint [m/s; NED] (valid where :attr:`use_vel`)."""
-        if self._queued_acc:
-            self.apply_queued()
-        return self._vel_sp
-
-    @property
-    def acc_sp(self) -> NDArray[np.float64]:
-        """(N, 3) acceleration setpoint [m/s^2; NED] (valid where :attr:`use_acc`)."""
-        if self._queued_acc:
-            self.apply_queued()
-        return self._acc_sp
-
-    @property
-    def use_pos(self) -> NDArray[np.bool_]:
-        """(N, 3) which position components are set."""
-        if self._queued_acc:
-            self.apply_queued()
-        return self._use_pos
-
-    @property
-    def use_vel(self) -> NDArray[np.bool_]:
-        """(N, 3) which velocity components are set."""
-        if self._queued_acc:
-            self.apply_queued()
-        return self._use_vel
-
-    @property
-    def use_acc(self) -> NDArray[np.bool_]:
-        """(N, 3) which acceleration components are set."""
-        if self._queued_acc:
-            self.apply_queued()
-        return self._use_acc
+    pos_sp = _flushed("_pos_sp", "(N, 3) position setpoint [m; own local NED] (valid where :attr:`use_pos`).")
+    vel_sp = _flushed("_vel_sp", "(N, 3) velocity setpoint [m/s; NED] (valid where :attr:`use_vel`).")
+    acc_sp = _flushed("_acc_sp", "(N, 3) acceleration setpoint [m/s^2; NED] (valid where :attr:`use_acc`).")
+    use_pos = _flushed("_use_pos", "(N, 3) which position components are set.")
+    use_vel = _flushed("_use_vel", "(N, 3) which velocity components are set.")
+    use_acc = _flushed("_use_acc", "(N, 3) which acceleration components are set.")
 
     def queue_accel(self, i: int, afx: float, afy: float, afz: float) -> None:
         """``set_targets(i, acc=(afx, afy, afz))``, written at the next read of the setpoints or
