@@ -177,7 +177,6 @@ class FlightRecorder:
         self._cap = max(1, chunk_rows // n)
         # Per tick and uav: tick, t, x, y, z, vx, vy, vz, ax, ay, az, err, alive, saturated.
         self._row = np.zeros((n, 14))
-        self._fill = 0
         self._text: list[str] = []  # the buffered ticks, formatted
         self._tick = 0
         self._last_t = -math.inf
@@ -289,8 +288,7 @@ class FlightRecorder:
             if arr.shape != shape:
                 raise ValueError(f"FlightRecorder.record: {label} must have shape {shape}, got {np.shape(arr)}")
         code = self._stage_code(NO_STAGE if stage_name is None or out.stage < 0 else stage_name)
-        i = self._fill
-        if i == 0:
+        if not self._text:
             self._first_buffered_t = t
         row = self._row
         row[:, 0] = self._tick
@@ -305,21 +303,18 @@ class FlightRecorder:
         # synchronous stretch of ~18 ms at 1,000 UAVs (8 ticks), which a live loop's telemetry
         # waited behind; one tick costs ~2 ms, spread over the ticks.
         self._text.append(self._stage_templates[code] % tuple(row.ravel().tolist()))
-        self._fill = i + 1
         self._tick += 1
         self._last_t = t
-        if self._fill == self._cap or t - self._first_buffered_t >= self._flush_interval_s:
+        if len(self._text) == self._cap or t - self._first_buffered_t >= self._flush_interval_s:
             self.flush()
 
     def flush(self) -> None:
         """Write the buffered ticks to flight.csv and flush the file to the OS."""
-        k = self._fill
-        if k == 0 or self._csv.closed:
+        if not self._text or self._csv.closed:
             return
         self._csv.write("".join(self._text))
         self._csv.flush()
         self._text.clear()
-        self._fill = 0
 
     # -- closing ------------------------------------------------------------------------------
 

@@ -99,15 +99,14 @@ class SwarmController:
         return self.mission.launch_ned_m.copy(), np.zeros((self._n, 3))
 
     def guard(self, pos_ned_m: ArrayLike, vel_ned_mps: ArrayLike, accel_ned_mps2: ArrayLike, *,
-              alive: ArrayLike | None = None, limit_mps2: float | None = None,
-              closing_speed_mps: float | None = None) -> FloatArray:
+              alive: ArrayLike | None = None, closing_speed_mps: float | None = None) -> FloatArray:
         """The mission's collision avoidance around any acceleration command [m/s^2; NED].
 
         For the flight outside the mission clock (form-up from wherever the vehicles are,
         holding while paused): the same pair repulsion (the barrier of :mod:`.repulsion`, the mission's
         ``safety_radius_m`` / ``sensing_radius_m``) and obstacle repulsion as :meth:`step`, served
-        before the nominal command within ``limit_mps2`` (default: the mission's acceleration
-        limit). Rows with a non-finite state are left as they are and are no obstacle (nothing
+        before the nominal command within the mission's acceleration limit. Rows with a
+        non-finite state are left as they are and are no obstacle (nothing
         is known of them); vehicles not ``alive`` are static obstacles and get zero.
 
         The mission's repulsion band (``safety_radius_m`` .. ``sensing_radius_m``, often ~1 m wide)
@@ -144,20 +143,19 @@ class SwarmController:
         lv = live[idx]
         v_all = np.where(lv[:, None], vel[idx], 0.0)
         nominal = np.where(lv[:, None] & np.isfinite(acc[idx]), acc[idx], 0.0)
-        limit = self._amax if limit_mps2 is None else float(limit_mps2)
         brake_band = None
         if closing_speed_mps is not None and closing_speed_mps > 0:
             v = float(closing_speed_mps)
             brake_band = 1.5 * (v * v / (4.0 * self._amax) + 2.0 * v * self.mission.limits.accel_lag_s)
-        out, _ = self._safety_then_limit(pos[idx], v_all, lv, nominal, limit, brake_band_m=brake_band)
+        out, _ = self._safety_then_limit(pos[idx], v_all, lv, nominal, brake_band_m=brake_band)
         out[~lv] = acc[idx][~lv]  # not flying: theirs unchanged (they get no setpoint anyway)
         acc[idx] = out
         return acc
 
     def _safety_then_limit(self, p_all: FloatArray, v_all: FloatArray, live: NDArray[np.bool_] | None,
-                           u_nominal: FloatArray, limit_mps2: float, *,
+                           u_nominal: FloatArray, *,
                            brake_band_m: float | None = None) -> tuple[FloatArray, NDArray[np.bool_]]:
-        """Pair and obstacle repulsion, then ``u_nominal`` within ``limit_mps2``, safety first
+        """Pair and obstacle repulsion, then ``u_nominal`` within the acceleration limit, safety first
         (``brake_band_m``: a braking-only pair field that wide beyond the safety radius)."""
         m = self.mission
         u_safe, d_min = pair_repulsion(p_all, v_all, safety_radius_m=m.safety_radius_m,
@@ -180,11 +178,11 @@ class SwarmController:
                 have_safety = True
         # 4. limits, safety first
         if have_safety:
-            acc, sat = saturate_with_priority(u_safe, u_nominal, limit_mps2)
+            acc, sat = saturate_with_priority(u_safe, u_nominal, self._amax)
         else:  # plain direction-preserving saturation (the common case, kept cheap)
             norm = np.sqrt(np.einsum("ij,ij->i", u_nominal, u_nominal))
-            sat = norm > limit_mps2
-            acc = u_nominal * np.minimum(1.0, limit_mps2 / np.maximum(norm, 1e-300))[:, None]
+            sat = norm > self._amax
+            acc = u_nominal * np.minimum(1.0, self._amax / np.maximum(norm, 1e-300))[:, None]
         return acc, sat
 
     def stage_name(self, index: int) -> str:
@@ -353,7 +351,7 @@ class SwarmController:
                                  None if live is None else ~live)
         u_form += u_lead
         # 3. safety, 4. limits (safety first)
-        acc, sat = self._safety_then_limit(p_all, v_all, live, u_form, self._amax)
+        acc, sat = self._safety_then_limit(p_all, v_all, live, u_form)
         target = x[0] + self._slots
         target[0] = ref_p
         d = p_all - target

@@ -423,7 +423,7 @@ class FleetLink:
         sysid, compid = session.sysid, session.compid
         tlog = self.tlog
         wall = time.time() if tlog is not None else 0.0
-        taken = positions = False
+        taken = False
         while data:
             r = fastparse.local_position(data)
             if r is None or r[0] != sysid or r[1] != compid:
@@ -432,19 +432,12 @@ class FleetLink:
             codec.count_fast(end, sysid, compid, seq)
             if tlog is not None:
                 tlog.write(data[:end], wall)
-            tb = f[0]
-            for ev in session.take_local_position(tb, (f[1], f[2], f[3]), (f[4], f[5], f[6]), now):
+            pos, vel = (f[1], f[2], f[3]), (f[4], f[5], f[6])
+            for ev in session.take_local_position(f[0], pos, vel, now):
                 self._on_event(session, ev, flush=False)  # a reboot, before the position
-            # what _on_event does with the LocalPosition event, inline (the bulk of the traffic)
-            self._pending[vehicle.index] = (tb * 1e-3, f[1], f[2], f[3], f[4], f[5], f[6], now)
-            self._samples[vehicle.index] += 1
+            self._note_position(vehicle, f[0], pos, vel, now)  # as _on_event, without the event
             data = data[end:]
-            taken = positions = True
-        if positions:
-            vehicle._changed.set()
-            waiter = self._sample_waiter
-            if waiter is not None and not waiter.done():
-                waiter.set_result(None)
+            taken = True
         if data:
             # the other hot telemetry coalesced behind it (GLOBAL_POSITION_INT, HEARTBEAT, ...):
             # decoded by fastparse.scan and given to the session without the demux's routing
@@ -468,6 +461,16 @@ class FleetLink:
             self._flush(session)
         return data
 
+    def _note_position(self, vehicle: FleetVehicle, time_boot_ms: int, pos: tuple[float, float, float],
+                       vel: tuple[float, float, float], rx_s: float) -> None:
+        """A new LOCAL_POSITION_NED of ``vehicle``: pending for the arrays, counted, waiters woken."""
+        self._pending[vehicle.index] = (time_boot_ms * 1e-3, pos[0], pos[1], pos[2], vel[0], vel[1], vel[2], rx_s)
+        self._samples[vehicle.index] += 1
+        vehicle._changed.set()
+        waiter = self._sample_waiter
+        if waiter is not None and not waiter.done():
+            waiter.set_result(None)
+
     def _on_event(self, session: VehicleSession | None, ev: Event, *, flush: bool = True) -> None:
         if session is None:
             self.events.append((None, ev))
@@ -475,14 +478,7 @@ class FleetLink:
         vehicle = self._by_session.get(id(session))
         if type(ev) is LocalPosition:  # the bulk of the traffic first
             if vehicle is not None:
-                p, v = ev.pos_ned_m, ev.vel_ned_mps
-                self._pending[vehicle.index] = (ev.time_boot_ms * 1e-3, p[0], p[1], p[2], v[0], v[1], v[2],
-                                                ev.rx_time_s)
-                self._samples[vehicle.index] += 1
-                vehicle._changed.set()
-                waiter = self._sample_waiter
-                if waiter is not None and not waiter.done():
-                    waiter.set_result(None)
+                self._note_position(vehicle, ev.time_boot_ms, ev.pos_ned_m, ev.vel_ned_mps, ev.rx_time_s)
         elif isinstance(ev, CommandFinished):
             fut = self._waiters.pop((id(session), ev.token), None)
             if fut is not None and not fut.done():
@@ -502,9 +498,14 @@ class FleetLink:
             self._flush(session)
 
     # ------------------------------------------------------------------ bytes out
+    @staticmethod
+    def _behind_shared_port(link: Link) -> bool:
+        """Whether ``link`` (or the link it wraps) is a shared ``udpin`` port, where a vehicle is
+        reached at the peer it sends from rather than at the link's own remote."""
+        return isinstance(getattr(link, "inner", link), UdpInLink)
+
     def _peer_for(self, key: VehicleKey, link: Link) -> object:
-        inner = getattr(link, "inner", link)
-        return self.demux.peer_of.get(key) if isinstance(inner, UdpInLink) else None
+        return self.demux.peer_of.get(key) if self._behind_shared_port(link) else None
 
     def _flush(self, session: VehicleSession) -> None:
         if not session.has_data_to_send:
@@ -601,8 +602,7 @@ class FleetLink:
             v = FleetVehicle(self, i, key, self._link_by_name[key[0]], session)
             self.vehicles.append(v)
             self._by_session[id(session)] = v
-        # which vehicles sit behind a shared (udpin) port, as _peer_for decides
-        self._shared_port = [isinstance(getattr(v.link, "inner", v.link), UdpInLink) for v in self.vehicles]
+        self._shared_port = [self._behind_shared_port(v.link) for v in self.vehicles]  # for the send loop
         self.frame = CommonFrame(n)
         if self._origin is not None:
             self.frame.set_common_origin(*self._origin)
