@@ -53,21 +53,36 @@ def _cpu_s(pid: int) -> float:
     return (int(parts[11]) + int(parts[12])) / TICKS
 
 
-def _count_frames(data: bytes, counts: dict[int, int]) -> None:
+def _frames(data: bytes):
+    """(offset, payload length, message id) of each MAVLink 2 frame in a datagram, from the headers."""
     i, n = 0, len(data)
     while i + 12 <= n and data[i] == 0xFD:
         ln = data[i + 1]
-        mid = data[i + 7] | (data[i + 8] << 8) | (data[i + 9] << 16)
-        counts[mid] = counts.get(mid, 0) + 1
+        yield i, ln, data[i + 7] | (data[i + 8] << 8) | (data[i + 9] << 16)
         i += ln + 12 + (13 if data[i + 2] & 1 else 0)
 
 
-def run_size(n: int, window_s: float, warmup_s: float) -> dict:
+def _count_frames(data: bytes, counts: dict[int, int]) -> None:
+    for _, _, mid in _frames(data):
+        counts[mid] = counts.get(mid, 0) + 1
+
+
+def _behind_s(line: str) -> float | None:
+    """The ``behind=`` figure of a simulator status line [s], or None."""
+    return float(line.rsplit("behind=", 1)[1].strip().rstrip("s")) if "behind=" in line else None
+
+
+def _spawn_sim(n: int) -> subprocess.Popen:
+    """``vehicle-sim`` with N vehicles at real time, 100 Hz physics, a status line a second."""
     bin_ = os.path.join(os.path.dirname(sys.executable), "vehicle-sim")
-    proc = subprocess.Popen([bin_, "--count", str(n), "--base-port", "0", "--speedup", "1",
+    return subprocess.Popen([bin_, "--count", str(n), "--base-port", "0", "--speedup", "1",
                              "--physics-rate", "100", "--status-interval", "1", "--seed", "1",
                              "--ekf-delay", "0", "--boot-time", "0"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def run_size(n: int, window_s: float, warmup_s: float) -> dict:
+    proc = _spawn_sim(n)
     try:
         ready = json.loads(proc.stdout.readline())
         eps = ready["endpoints"]
@@ -104,8 +119,8 @@ def run_size(n: int, window_s: float, warmup_s: float) -> dict:
         _, err = proc.communicate(timeout=30)
     behind = 0.0
     for line in err.splitlines():
-        if "behind=" in line:
-            behind = float(line.rsplit("behind=", 1)[1].rstrip("s"))
+        b = _behind_s(line)
+        behind = behind if b is None else b
     got = sum(counts.get(m, 0) for m in STREAMS) / wall
     expected = n * len(STREAMS) * RATE_HZ
     cpu_frac = cpu / wall
@@ -173,8 +188,9 @@ class _StatusReader:
     def _run(self, stream) -> None:
         for line in stream:
             self.lines.append(line)
-            if "behind=" in line:
-                self.behind_s = float(line.rsplit("behind=", 1)[1].strip().rstrip("s"))
+            b = _behind_s(line)
+            if b is not None:
+                self.behind_s = b
 
     def join(self) -> None:
         self._t.join(timeout=10)
@@ -223,18 +239,14 @@ class _Feeder:
             except BlockingIOError:
                 return
             self.dgrams += 1
-            i, n = 0, len(data)
-            while i + 12 <= n and data[i] == 0xFD:
-                ln = data[i + 1]
-                mid = data[i + 7] | (data[i + 8] << 8) | (data[i + 9] << 16)
-                if count:
-                    self.counts[mid] = self.counts.get(mid, 0) + 1
+            if count:
+                _count_frames(data, self.counts)
+            for i, ln, mid in _frames(data):
                 if mid == 0 and ln >= 7:  # HEARTBEAT: custom_mode u32, then type, autopilot, base_mode
                     k = self._by_sysid_port.get(src[1])
                     if k is not None:
                         self.armed[k] = bool(data[i + 10 + 6] & _ARMED)
                         self.guided[k] = (data[i + 10] | (data[i + 11] << 8)) == _GUIDED
-                i += ln + 12 + (13 if data[i + 2] & 1 else 0)
 
     def pump(self, seconds: float) -> None:
         end = time.monotonic() + seconds
@@ -311,11 +323,7 @@ class _Feeder:
 
 def run_closed_loop(n: int, seconds: float) -> dict:
     """N vehicles under benchmarks/closed_loop.py's ground-station load; the simulator's CPU and lag."""
-    bin_ = os.path.join(os.path.dirname(sys.executable), "vehicle-sim")
-    proc = subprocess.Popen([bin_, "--count", str(n), "--base-port", "0", "--speedup", "1",
-                             "--physics-rate", "100", "--status-interval", "1", "--seed", "1",
-                             "--ekf-delay", "0", "--boot-time", "0"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = _spawn_sim(n)
     status = _StatusReader(proc.stderr)
     try:
         eps = json.loads(proc.stdout.readline())["endpoints"]
