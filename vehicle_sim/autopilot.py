@@ -227,23 +227,27 @@ class Autopilot:
         out = bytearray()
         for msg in parser.feed(data):
             handler = self._handlers.get(msg.get_type())
-            if handler is None:
-                continue
-            tgt = getattr(msg, "target_system", 0)
-            if tgt not in (0, self.sysid):
-                self.counters.other_sysid += 1
-                continue
-            try:
-                out += handler(msg, now_s)
-            except (ValueError, OverflowError, struct.error):
-                # a well-formed frame with absurd values (NaN ids, huge ints): ignore it
-                self.counters.malformed += 1
-            except Exception:
-                # a simulator bug must not take the vehicle down: log it, keep flying
-                self.internal_errors += 1
-                if self.internal_errors == 1:
-                    _log.exception("vehicle %d: error handling %s", self.index, msg.get_type())
+            if handler is not None:
+                out += self._handle(msg.get_type(), getattr(msg, "target_system", 0), handler, msg, now_s)
         return bytes(out)
+
+    def _handle(self, name: str, target: int, handler: Callable[..., bytes | None], *args: Any) -> bytes:
+        """``handler(*args)`` for a message of type ``name`` addressed to ``target``: another
+        system's is counted and dropped, an absurd one counted as malformed, a bug logged."""
+        if target not in (0, self.sysid):
+            self.counters.other_sysid += 1
+            return b""
+        try:
+            return handler(*args) or b""
+        except (ValueError, OverflowError, struct.error):
+            # a well-formed frame with absurd values (NaN ids, huge ints): ignore it
+            self.counters.malformed += 1
+        except Exception:
+            # a simulator bug must not take the vehicle down: log it, keep flying
+            self.internal_errors += 1
+            if self.internal_errors == 1:
+                _log.exception("vehicle %d: error handling %s", self.index, name)
+        return b""
 
     # ---- periodic work ---------------------------------------------------------------------
 
@@ -547,26 +551,18 @@ class Autopilot:
         through :meth:`_on_sp_local`."""
         self.counters.packets += 1
         v = frame[0]
-        tgt = v[13]
-        if tgt != 0 and tgt != self.sysid:
-            self.counters.other_sysid += 1
-            return
-        mask = v[12]
-        if self.px4 or v[15] != _FRAME_LOCAL_NED or (mask & _SP_GROUPS) != _ACC_ONLY:
-            try:
-                self._on_sp_local(setpoint_message(frame), now_s)
-            except (ValueError, OverflowError, struct.error):
-                self.counters.malformed += 1
-            except Exception:
-                self.internal_errors += 1
-                if self.internal_errors == 1:
-                    _log.exception("vehicle %d: error handling SET_POSITION_TARGET_LOCAL_NED", self.index)
-            return
-        # == _setpoint: position and velocity ignored, acceleration used, no FORCE
+        if self.px4 or v[15] != _FRAME_LOCAL_NED or (v[12] & _SP_GROUPS) != _ACC_ONLY:
+            self._handle("SET_POSITION_TARGET_LOCAL_NED", v[13],
+                         lambda: self._on_sp_local(setpoint_message(frame), now_s))
+        else:
+            self._handle("SET_POSITION_TARGET_LOCAL_NED", v[13], self._accel_only, v[7], v[8], v[9], now_s)
+
+    def _accel_only(self, afx: float, afy: float, afz: float, now_s: float) -> None:
+        # == _setpoint for ArduCopter: position and velocity ignored, acceleration used, no FORCE
         if self.mode.behaviour is not Behaviour.GUIDED:
             return  # outside GUIDED setpoints are ignored silently
         self._sp_last_s = now_s
-        self.state.queue_accel(self.index, v[7], v[8], v[9])
+        self.state.queue_accel(self.index, afx, afy, afz)
         self._sp_times_out = True
 
     def _on_sp_local(self, m: Any, now_s: float) -> bytes:
