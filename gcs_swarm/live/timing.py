@@ -89,23 +89,28 @@ class MissionClock:
         """Mission time at fleet time ``fleet_s`` (NaN before :meth:`start`)."""
         if self._paused_at_s is not None:
             return self._paused_at_s
-        ramp = self._ramp
-        if ramp is not None:
-            u = fleet_s - ramp[0]
-            if u < ramp[2]:
-                return ramp[1] + max(u, 0.0) ** 2 / (2.0 * ramp[2])
+        u = self._in_ramp(fleet_s)
+        if u is not None:
+            assert self._ramp is not None
+            return self._ramp[1] + u * u / (2.0 * self._ramp[2])
         return fleet_s - self._origin_s
+
+    def _in_ramp(self, fleet_s: float) -> float | None:
+        """Fleet seconds since the ramp began (>= 0), or None outside a ramp."""
+        ramp = self._ramp
+        if ramp is None or fleet_s - ramp[0] >= ramp[2]:
+            return None
+        return max(fleet_s - ramp[0], 0.0)
 
     def rate(self, fleet_s: float) -> tuple[float, float]:
         """``(r, dr/dt)``: the mission time's rate [mission s per fleet s] and its derivative
         [1/s] at fleet time ``fleet_s``: (0, 0) while paused, (1, 0) when running normally."""
         if self._paused_at_s is not None:
             return 0.0, 0.0
-        ramp = self._ramp
-        if ramp is not None:
-            u = fleet_s - ramp[0]
-            if u < ramp[2]:
-                return max(u, 0.0) / ramp[2], 1.0 / ramp[2]
+        u = self._in_ramp(fleet_s)
+        if u is not None:
+            assert self._ramp is not None
+            return u / self._ramp[2], 1.0 / self._ramp[2]
         return 1.0, 0.0
 
     def pause(self, fleet_s: float) -> None:
