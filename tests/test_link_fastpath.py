@@ -185,3 +185,118 @@ def test_skipping_samples_the_clock_would_ignore_changes_nothing() -> None:
         assert session.local_position.pos_ned_m == (k, 0.0, -1.0) and session.local_position.rx_time_s == t
         assert [type(e).__name__ for e in events] == ([] if ok_full else ["VehicleRebooted"])
     assert skipped > 500 and reboots == 1
+
+
+def _fleet_of(n: int, tlog: str) -> tuple[FleetLink, UdpLink, list[mav.MAVLink], list[tuple[str, int]]]:
+    from gcs_swarm.link.tlog import TlogWriter
+
+    link = UdpLink("127.0.0.1", 9)
+    fleet = FleetLink([link])
+    fleet.now = lambda: 100.0  # type: ignore[method-assign]
+    encs = [_encoder(sysid=i + 1) for i in range(n)]
+    peers = [("127.0.0.1", 14600 + i) for i in range(n)]
+    for m, p in zip(encs, peers, strict=True):
+        fleet._on_data(link, _pack(m, m.heartbeat_encode(2, 3, 0, 0, 4)), p)
+    fleet._set_vehicles(sorted(fleet.demux.sessions, key=lambda k: k[1]))
+    for m, p in zip(encs, peers, strict=True):
+        fleet._on_data(link, _pack(m, m.gps_global_origin_encode(-353632610, 1491652300, 584000, 0)), p)
+    fleet.tlog = TlogWriter(tlog)
+    return fleet, link, encs, peers
+
+
+def _traffic(encs: list[mav.MAVLink]) -> list[list[tuple[int, bytes]]]:
+    """Passes of (vehicle, datagram): what one wake-up of the event loop reads."""
+    passes = []
+    for k in range(6):
+        one = []
+        for i, m in enumerate(encs):
+            t = 1000 + 50 * k
+            d = _lpn(m, t, 1.0 * k + i, -2.0, -10.0 - i, 0.5, -0.25, 0.0 if i == 2 else 0.1)  # 2: trimmed
+            if i == 1:
+                d += _pack(m, m.global_position_int_encode(t, 1, 2, 3, 4, 5, 6, 7, 8))
+            if i == 3 and k == 2:
+                d = bytearray(d)
+                d[14] ^= 1  # bad CRC: counted and dropped by the general path
+                d = bytes(d)
+            one.append((i, d))
+            if i == 4:  # a second datagram of the same vehicle in the same pass, then a heartbeat
+                one.append((i, _lpn(m, t + 10, 99.0 + k, 0.0, -10.0, 0.0, 0.0, 1.0)))
+                one.append((i, _pack(m, m.heartbeat_encode(2, 3, 0x80 | 0x01, 4, 4))))
+        if k == 3:
+            _lpn(encs[0], 1, 0.0, 0.0, 0.0, 1.0, 1.0, 1.0)  # encoded, never delivered: a seq gap
+        passes.append(one)
+    return passes
+
+
+def _tlog_frames(path: str) -> dict[int, list[bytes]]:
+    from pathlib import Path
+
+    data = Path(path).read_bytes()
+    out: dict[int, list[bytes]] = {}
+    off = 0
+    while off < len(data):
+        off += 8  # the timestamp
+        end = off + 12 + data[off + 1] + (13 if data[off + 2] & 1 else 0)
+        out.setdefault(data[off + 5], []).append(data[off:end])
+        off = end
+    return out
+
+
+async def test_frames_batched_per_pass_have_the_effects_of_one_by_one(tmp_path) -> None:
+    """In a running loop the fast path decodes a pass's LOCAL_POSITION_NED frames in one batch,
+    at the end of the pass; outside a loop (the reference) each datagram is handled at once.
+    Both end with the same arrays, sessions, counters and per-vehicle tlog."""
+    import asyncio
+
+    ref, ref_link, ref_encs, peers = _fleet_of(5, str(tmp_path / "ref.tlog"))
+    bat, bat_link, bat_encs, _ = _fleet_of(5, str(tmp_path / "bat.tlog"))
+    traffic = _traffic(bat_encs)
+    assert traffic == _traffic(ref_encs)
+    loop = asyncio.get_running_loop()
+    for k, one in enumerate(traffic):
+        for j, (i, d) in enumerate(one):
+            bat._on_data(bat_link, d, peers[i])
+            if k >= 1 and j == 0:  # the peers are hot after the first pass: the frame waits
+                assert len(bat._rx_frames) == 1 and bat.has_new_samples()
+        await asyncio.sleep(0)
+        assert not bat._rx_frames
+    asyncio.events._set_running_loop(None)  # the reference: no running loop, one by one
+    try:
+        for one in traffic:
+            for i, d in one:
+                ref._on_data(ref_link, d, peers[i])
+    finally:
+        asyncio.events._set_running_loop(loop)
+    a, b = ref.state(), bat.state()
+    for f in ("pos_ned_m", "vel_ned_mps", "age_s", "rx_age_s", "samples", "armed"):
+        np.testing.assert_array_equal(getattr(a, f), getattr(b, f), err_msg=f)
+    assert a.mode == b.mode and b.mode[4] == "GUIDED"
+    assert bat.vehicles[4].session.local_position.pos_ned_m == (104.0, 0.0, -10.0)  # the pass's newest
+    for va, vb in zip(ref.vehicles, bat.vehicles, strict=True):
+        assert va.session.local_position == vb.session.local_position
+        assert va.session.global_position == vb.session.global_position
+        ca, cb = ref.demux.codec_for(ref_link.name, peers[va.index]), bat.demux.codec_for(bat_link.name, peers[vb.index])
+        assert (ca.stats.messages, ca.stats.lost, ca.stats.bytes_received, ca.stats.bad_data) == \
+               (cb.stats.messages, cb.stats.lost, cb.stats.bytes_received, cb.stats.bad_data)
+        assert (va.session.clock._offset, va.session.clock.rate) == (vb.session.clock._offset, vb.session.clock.rate)
+    assert ref.demux.codec_for(ref_link.name, peers[3]).stats.bad_data == 1
+    assert ref.demux.codec_for(ref_link.name, peers[0]).stats.lost == 1
+    ref.tlog.close()
+    bat.tlog.close()
+    assert _tlog_frames(str(tmp_path / "ref.tlog")) == _tlog_frames(str(tmp_path / "bat.tlog"))
+
+
+def test_tlog_write_many_writes_what_write_writes(tmp_path) -> None:
+    from gcs_swarm.link.tlog import TlogWriter
+
+    m = _encoder()
+    frames = [_lpn(m, 10 * k, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0) for k in range(5)]
+    mixed = [*frames[:2], _pack(m, m.heartbeat_encode(2, 3, 0, 0, 4))]
+    times = [1.7e9 + 0.0123456 * k for k in range(5)]
+    for name, fs in (("same", frames), ("mixed", mixed)):
+        with TlogWriter(tmp_path / f"{name}-1.tlog") as one, TlogWriter(tmp_path / f"{name}-n.tlog") as many:
+            for f, t in zip(fs, times, strict=False):
+                one.write(f, t)
+            many.write_many(fs, times[: len(fs)])
+            assert one.frames == many.frames == len(fs)
+        assert (tmp_path / f"{name}-1.tlog").read_bytes() == (tmp_path / f"{name}-n.tlog").read_bytes()

@@ -121,7 +121,9 @@ def test_status_line_and_its_figures():
     assert min_separation(pos, alive=[True, False, True, False]) == pytest.approx(5.0)
     assert min_separation(pos[:1]) == math.inf
     group = np.array([0, 1, 1, 2])
-    assert group_errors([0.1, 0.5, 0.2, 9.0], group, alive=[True, True, True, False])[:2] == [0.1, 0.5]
+    gerr = group_errors([0.1, 0.5, 0.2, 9.0], group, alive=[True, True, True, False])
+    assert gerr[:2] == [0.1, 0.5] and math.isnan(gerr[2])  # group 2 has no live vehicle
+    assert group_errors([math.nan, 0.5, 0.7, 9.0], group) == [pytest.approx(math.nan, nan_ok=True), 0.7, 9.0]
     line = format_status(mission="quick_demo", phase="mission", t_s=25.3, duration_s=58, stage="squeeze",
                          stage_index=1, stages=4, stage_progress=0.44, group_err_m=[0.1, 0.4, 0.3],
                          flying=9, total=10, lost=1, excluded=0, max_age_s=0.05, min_sep_m=1.5,

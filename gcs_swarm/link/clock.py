@@ -69,7 +69,10 @@ class VehicleClock:
         self.next_sample_s = -math.inf
         #: A vehicle time [s] below this is a reboot (the clock went back ``reboot_jump_s``).
         self.reboot_below_s = -math.inf
-        self._samples: deque[tuple[float, float]] = deque()
+        # the window's samples, ground-station and vehicle times [s] in two deques of floats
+        # (not of tuples: 1,000 vehicles would keep ~20,000 young tuples for the collector)
+        self._win_t: deque[float] = deque()
+        self._win_v: deque[float] = deque()
         self.reboots = 0
         self._table: Any = None
         self._row = 0
@@ -96,7 +99,8 @@ class VehicleClock:
 
     def reset(self) -> None:
         """Forget every sample (the vehicle rebooted)."""
-        self._samples.clear()
+        self._win_t.clear()
+        self._win_v.clear()
         self._best: tuple[float, float] | None = None  # fastest sample of the window (see _refit)
         self._best_rate = math.nan
         self._first_t = math.nan
@@ -132,10 +136,12 @@ class VehicleClock:
         self._last_t, self._last_v = gcs_s, vehicle_s
         self.next_sample_s = gcs_s + self._min_interval_s
         self.reboot_below_s = vehicle_s - self._reboot_jump_s
-        samples = self._samples
-        samples.append((gcs_s, vehicle_s))
-        while gcs_s - samples[0][0] > self._window_s:
-            samples.popleft()
+        win_t, win_v = self._win_t, self._win_v
+        win_t.append(gcs_s)
+        win_v.append(vehicle_s)
+        while gcs_s - win_t[0] > self._window_s:
+            win_t.popleft()
+            win_v.popleft()
         if math.isnan(self._first_t):
             self._first_t = gcs_s
         self._refit(gcs_s, vehicle_s)
@@ -154,7 +160,7 @@ class VehicleClock:
             # so iterate twice from the previous estimate (it converges at once).
             for _ in range(2):
                 a_t, a_v = max(self._early, key=lambda s: s[1] - rate * s[0])
-                b_t, b_v = max(self._samples, key=lambda s: s[1] - rate * s[0])
+                b_t, b_v = self._fastest(rate)
                 if b_t - a_t < self._min_span_s:
                     break
                 rate = (b_v - a_v) / (b_t - a_t)
@@ -171,8 +177,8 @@ class VehicleClock:
         # best stand, only the new sample can beat it (same result as the max over the window,
         # earliest on ties; the full max cost ~5 us a sample, 10 % of a 1,000-vehicle GCS).
         best = self._best
-        if best is None or rate != self._best_rate or best[0] < self._samples[0][0]:
-            best = max(self._samples, key=lambda s: s[1] - rate * s[0])
+        if best is None or rate != self._best_rate or best[0] < self._win_t[0]:
+            best = self._fastest(rate)
         elif v - rate * t > best[1] - rate * best[0]:
             best = (t, v)
         self._best, self._best_rate = best, rate
@@ -181,6 +187,15 @@ class VehicleClock:
         self._offset = b_v + rate * (t - b_t)
         if self._table is not None:
             self._table[self._row] = (self._offset, rate, t)
+
+    @property
+    def _samples(self) -> list[tuple[float, float]]:
+        """The window's samples as (ground-station s, vehicle s), oldest first."""
+        return list(zip(self._win_t, self._win_v, strict=True))
+
+    def _fastest(self, rate: float) -> tuple[float, float]:
+        """The window's sample with the least latency at ``rate`` (the earliest on ties)."""
+        return max(zip(self._win_t, self._win_v, strict=True), key=lambda s: s[1] - rate * s[0])
 
     def vehicle_time_s(self, now_s: float) -> float:
         """The vehicle's clock [s since boot] at ground-station time ``now_s`` (NaN before any sample)."""

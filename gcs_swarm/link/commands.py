@@ -113,6 +113,11 @@ class CommandTracker:
     def __len__(self) -> int:
         return len(self._active) + sum(len(q) for q in self._queued.values())
 
+    @property
+    def busy(self) -> bool:
+        """True while a command is in flight (a queued one waits for the one in flight)."""
+        return bool(self._active)
+
     def start(self, command: int, params: tuple[float, ...]) -> PendingCommand:
         """Track a new command; it is sent at the next :meth:`due` (at once unless queued)."""
         p = tuple(float(x) for x in params) + (0.0,) * (7 - len(params))

@@ -14,7 +14,7 @@ by differing AUTOPILOT_VERSION uids.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Hashable
+from collections.abc import Callable, Hashable, Sequence
 from dataclasses import dataclass, field
 
 from .codec import GCS_COMPONENT_ID, GCS_SYSTEM_ID, PeerCodec, mavlink2
@@ -102,6 +102,10 @@ class Demux:
         """Note a message of ``key`` routed outside :meth:`route` (the fleet's hot path, which
         only takes frames from the vehicle's known peer)."""
         self._last_heard[key] = now_s
+
+    def heard_many(self, keys: Sequence[VehicleKey], times_s: Sequence[float]) -> None:
+        """:meth:`heard` for many at once."""
+        self._last_heard.update(zip(keys, times_s, strict=True))
 
     def key_of(self, session: VehicleSession) -> VehicleKey:
         """The (link, sysid, compid) a session was registered under."""

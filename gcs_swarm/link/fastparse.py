@@ -16,11 +16,12 @@ from __future__ import annotations
 import struct
 from collections.abc import Callable
 
+import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from .crc import crc_mcrf4xx
 
-__all__ = ["FAST_TYPES", "local_position", "scan"]
+__all__ = ["FAST_TYPES", "LPN_FRAME", "local_position", "local_position_frame", "scan"]
 
 _crc: Callable[[bytes], int]
 try:  # the C implementation pymavlink itself uses when installed
@@ -125,6 +126,21 @@ _LPN_SIZE = _LPN_WIRE.size
 _LPN_EXTRA_BYTE = bytes((_LPN_EXTRA,))
 
 
+def _lpn_end(data: bytes) -> int:
+    """End of the whole, CRC-checked, unsigned MAVLink 2 LOCAL_POSITION_NED frame at the start
+    of ``data``, or -1."""
+    n = len(data)
+    if n < 12 or data[0] != 0xFD or data[2] != 0 or data[7] != _LPN_ID or data[8] or data[9]:
+        return -1
+    plen = data[1]
+    end = 12 + plen
+    if end > n or plen > _LPN_SIZE:
+        return -1
+    if _crc(data[1 : end - 2] + _LPN_EXTRA_BYTE) != data[end - 2] | (data[end - 1] << 8):
+        return -1
+    return end
+
+
 def local_position(data: bytes) -> tuple[int, int, int, tuple[int, float, float, float, float, float, float], int] | None:
     """The LOCAL_POSITION_NED frame at the start of ``data``, without building a message.
 
@@ -138,17 +154,38 @@ def local_position(data: bytes) -> tuple[int, int, int, tuple[int, float, float,
     (sysid, compid, seq, (time_boot_ms, x, y, z, vx, vy, vz), end) or None
         Fields in wire units [ms, m, m/s; the vehicle's local NED]; ``data[end:]`` is the rest.
     """
-    n = len(data)
-    if n < 12 or data[0] != 0xFD or data[2] != 0 or data[7] != _LPN_ID or data[8] or data[9]:
+    end = _lpn_end(data)
+    if end < 0:
         return None
-    plen = data[1]
-    end = 12 + plen
-    if end > n or plen > _LPN_SIZE:
-        return None
-    if _crc(data[1 : end - 2] + _LPN_EXTRA_BYTE) != data[end - 2] | (data[end - 1] << 8):
-        return None
-    if plen == _LPN_SIZE:
+    if end == 12 + _LPN_SIZE:
         fields = _LPN_WIRE.unpack_from(data, 10)
     else:  # MAVLink 2 trims trailing zero bytes of the payload
-        fields = _LPN_WIRE.unpack(data[10 : end - 2] + bytes(_LPN_SIZE - plen))
+        fields = _LPN_WIRE.unpack(data[10 : end - 2] + bytes(12 + _LPN_SIZE - end))
     return data[5], data[6], data[4], fields, end
+
+
+#: A LOCAL_POSITION_NED frame with its whole payload, as NumPy reads a run of them
+#: (:func:`local_position_frame`): header, ``time_boot_ms`` [ms], ``pos`` [m] and ``vel`` [m/s]
+#: in the vehicle's local NED, CRC.
+LPN_FRAME = np.dtype([("stx", "u1"), ("len", "u1"), ("incompat", "u1"), ("compat", "u1"), ("seq", "u1"),
+                      ("sysid", "u1"), ("compid", "u1"), ("msgid", "u1", (3,)), ("time_boot_ms", "<u4"),
+                      ("pos", "<f4", (3,)), ("vel", "<f4", (3,)), ("crc", "<u2")])
+assert LPN_FRAME.itemsize == 12 + _LPN_SIZE
+
+
+def local_position_frame(data: bytes, sysid: int, compid: int) -> tuple[bytes, int] | None:
+    """The LOCAL_POSITION_NED frame of ``(sysid, compid)`` at the start of ``data``, checked as
+    :func:`local_position` checks it, for decoding many at once with :data:`LPN_FRAME`.
+
+    Returns
+    -------
+    (frame, end) or None
+        ``frame``: ``LPN_FRAME.itemsize`` bytes (a payload that MAVLink 2 trimmed is padded
+        back with its zeros); ``data[:end]`` is the frame as it came, ``data[end:]`` the rest.
+    """
+    end = _lpn_end(data)
+    if end < 0 or data[5] != sysid or data[6] != compid:
+        return None
+    if end == 12 + _LPN_SIZE:
+        return (data if end == len(data) else data[:end]), end
+    return data[: end - 2] + bytes(12 + _LPN_SIZE - end) + data[end - 2 : end], end

@@ -24,6 +24,7 @@ import math
 import time
 from collections.abc import Awaitable, Callable, Iterable, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -37,12 +38,23 @@ from .discovery import check_discovery, discovery_complete, normalise_expected
 from .endpoints import parse_endpoints
 from .events import CommandFinished, Event, GpsGlobalOrigin, Heartbeat, LocalPosition
 from .frames import CommonFrame
-from .session import VehicleSession, gcs_heartbeat
+from .session import VehicleSession, gcs_heartbeat, store_local_positions
 from .setpoint import FRAME_LEN, AccelSetpointBatch
 from .tlog import TlogWriter, TrafficMirror
 from .transports import Link, UdpInLink, open_link
 
 __all__ = ["FleetLink", "FleetState", "FleetVehicle"]
+
+# A decoded LOCAL_POSITION_NED as a session keeps it, (time_boot_ms, x, y, z, vx, vy, vz, rx_s)
+# (.tolist() gives those tuples), and the same bytes seen as blocks to fill it column-wise.
+_RAW_LPN = np.dtype([("time_boot_ms", "<i8"), ("x", "<f8"), ("y", "<f8"), ("z", "<f8"),
+                     ("vx", "<f8"), ("vy", "<f8"), ("vz", "<f8"), ("rx", "<f8")])
+_RAW_LPN_BLOCKS = np.dtype({"names": ["time_boot_ms", "pos", "vel", "rx"],
+                            "formats": ["<i8", ("<f8", (3,)), ("<f8", (3,)), "<f8"],
+                            "offsets": [0, 8, 32, 56], "itemsize": 64})
+
+# Links or sessions served per event-loop pass by FleetLink._timers.
+_TIMER_CHUNK = 64
 
 _RETRYABLE_ARM = {"MAV_RESULT_FAILED", "MAV_RESULT_TEMPORARILY_REJECTED", "MAV_RESULT_DENIED", "TIMEOUT"}
 
@@ -229,6 +241,12 @@ class FleetVehicle:
 class FleetLink:
     """Ground-station side of a fleet: links, sessions, timers. Use as an async context manager.
 
+    Received LOCAL_POSITION_NED frames of known vehicles (the bulk of a fleet's downlink) are
+    checked on arrival and decoded together at the end of the event-loop pass that read them
+    (one NumPy batch instead of per-datagram Python): until then a session's
+    ``local_position``, its codec's counters and the tlog lag by that one pass (each vehicle's
+    own order is kept). :meth:`state` and :meth:`wait_ready` take everything received so far.
+
     Parameters
     ----------
     links : list of Link
@@ -293,6 +311,8 @@ class FleetLink:
         self._vel = np.zeros((0, 3))
         self._stamp_s = np.zeros(0)
         self._rx_s = np.zeros(0)
+        #: When each vehicle's latest setpoint left [s, :attr:`now`'s time base; NaN: none yet].
+        self.setpoint_sent_s = np.zeros(0)
         self._samples = np.zeros(0, dtype=np.int64)
         # every vehicle's clock fit, (offset, rate, ref) per row (VehicleClock.bind), and its
         # latest HEARTBEAT's mode and armed flag: snapshots read them without a per-vehicle loop
@@ -306,6 +326,15 @@ class FleetLink:
         self._pending: dict[int, tuple[float, ...]] = {}
         # (link, peer) -> the vehicle and parser behind it, for the LOCAL_POSITION_NED fast path
         self._hot: dict[tuple[str, object], tuple[FleetVehicle, PeerCodec]] = {}
+        # Fast-path LOCAL_POSITION_NED frames waiting to be decoded together, once per pass of
+        # the event loop (_flush_rx): the frames, one (vehicle, codec, link, peer, datagram,
+        # frame end, rx_s) row each, and their vehicles' indices (one frame per vehicle).
+        self._rx_frames: list[bytes] = []
+        self._rx_rows: list[tuple[FleetVehicle, PeerCodec, Link, object, bytes, int, float]] = []
+        self._rx_in: set[int] = set()
+        # samples that no state() has taken yet: how many, and the first one's reception time
+        self._fresh = 0
+        self._fresh_first_s = math.inf
 
     # ------------------------------------------------------------------ life cycle
     @classmethod
@@ -350,6 +379,7 @@ class FleetLink:
         for fut in self._waiters.values():
             if not fut.done():
                 fut.cancel()
+        self._flush_rx_soon()  # the last pass's frames, into the tlog before it closes
         if self.tlog is not None:
             self.tlog.close()
         if self.mirror is not None:
@@ -384,9 +414,22 @@ class FleetLink:
             self.mirror.send(data)
         hot = self._hot.get((link.name, peer))
         if hot is not None:
-            data = self._hot_local_position(hot[0], hot[1], data, now)
+            vehicle, codec = hot
+            if vehicle.index in self._rx_in:
+                self._flush_rx()  # its previous datagram first: each vehicle's order holds
+            if not codec.codec.buf_len():  # else a partial frame is pending in pymavlink
+                session = vehicle.session
+                got = fastparse.local_position_frame(data, session.sysid, session.compid)
+                if got is not None:
+                    self._queue_rx(vehicle, codec, link, peer, data, got, now)
+                    return
+            data = self._hot_local_position(vehicle, codec, data, now)
             if not data:
                 return
+        self._general(link, data, peer, now)
+
+    def _general(self, link: Link, data: bytes, peer: object, now: float) -> None:
+        """Bytes from ``peer`` through pymavlink and the demux (every datagram off the fast path)."""
         msgs = self.demux.messages(link.name, peer, data)
         if self.tlog is not None:
             wall = time.time()
@@ -464,12 +507,96 @@ class FleetLink:
     def _note_position(self, vehicle: FleetVehicle, time_boot_ms: int, pos: tuple[float, float, float],
                        vel: tuple[float, float, float], rx_s: float) -> None:
         """A new LOCAL_POSITION_NED of ``vehicle``: pending for the arrays, counted, waiters woken."""
+        if vehicle.index in self._rx_in:
+            self._flush_rx()  # its older sample waits in the batch: the newer one must win
         self._pending[vehicle.index] = (time_boot_ms * 1e-3, pos[0], pos[1], pos[2], vel[0], vel[1], vel[2], rx_s)
         self._samples[vehicle.index] += 1
         vehicle._changed.set()
+        self._fresh_sample(rx_s)
+
+    def _fresh_sample(self, rx_s: float) -> None:
+        if not self._fresh:
+            self._fresh_first_s = rx_s
+        self._fresh += 1
         waiter = self._sample_waiter
         if waiter is not None and not waiter.done():
             waiter.set_result(None)
+
+    def _queue_rx(self, vehicle: FleetVehicle, codec: PeerCodec, link: Link, peer: object, data: bytes,
+                  got: tuple[bytes, int], now: float) -> None:
+        """Queue a checked fast-path LOCAL_POSITION_NED frame for :meth:`_flush_rx`: at the end
+        of this event-loop pass (after the receive callbacks of the same wake-up), at once
+        without a running loop, and in any case before :meth:`state` reads the arrays."""
+        loop = asyncio._get_running_loop()
+        if loop is not None and not self._rx_frames:
+            loop.call_soon(self._flush_rx_soon)
+        self._rx_frames.append(got[0])
+        self._rx_rows.append((vehicle, codec, link, peer, data, got[1], now))
+        self._rx_in.add(vehicle.index)
+        self._fresh_sample(now)
+        if loop is None:
+            self._flush_rx()
+
+    def _flush_rx_soon(self) -> None:
+        try:
+            self._flush_rx()
+        except Exception as exc:  # as in the receive callback: state() raises it
+            self._failure = exc
+
+    def _flush_rx(self) -> None:
+        """Decode the queued LOCAL_POSITION_NED frames in one NumPy batch, with the effects of
+        :meth:`_hot_local_position` on each: the fleet's arrays, each session's
+        ``local_position`` and clock, the codec's counters and sequence gaps, the tlog; then
+        the rest of each datagram (GLOBAL_POSITION_INT, HEARTBEAT, ... coalesced behind it).
+
+        One vehicle has at most one frame here (:meth:`_on_data` flushes before a second), and
+        the general path's pending samples are applied first (they are older), so the newest
+        sample of every vehicle wins as if each datagram had been handled on arrival.
+        """
+        frames, rows = self._rx_frames, self._rx_rows
+        if not frames:
+            return
+        self._rx_frames, self._rx_rows = [], []
+        self._rx_in.clear()
+        self._apply_pending()
+        n = len(frames)
+        a = np.frombuffer(b"".join(frames), dtype=fastparse.LPN_FRAME)
+        vehicles = [r[0] for r in rows]
+        idx = np.fromiter([v.index for v in vehicles], dtype=np.intp, count=n)
+        rx = np.fromiter([r[6] for r in rows], dtype=np.float64, count=n)
+        t_ms = a["time_boot_ms"]
+        self._stamp_s[idx] = t_ms * 1e-3
+        self._pos[idx] = a["pos"]
+        self._vel[idx] = a["vel"]
+        self._rx_s[idx] = rx
+        self._samples[idx] += 1
+        raw = np.empty(n, dtype=_RAW_LPN)
+        flat = raw.view(_RAW_LPN_BLOCKS)
+        flat["time_boot_ms"] = t_ms
+        flat["pos"] = a["pos"]
+        flat["vel"] = a["vel"]
+        flat["rx"] = rx
+        raws: list[tuple[Any, ...]] = raw.tolist()  # type: ignore[assignment]  # a structured array: tuples
+        sessions = [v.session for v in vehicles]
+        for j in store_local_positions(sessions, raws):
+            session = sessions[j]
+            events = session.clock_sample(raws[j][0], raws[j][7])
+            for ev in events:
+                self._on_event(session, ev, flush=False)  # a reboot
+            if events:
+                self._flush(session)
+        for (vehicle, codec, _, _, _, end, _), seq in zip(rows, a["seq"].tolist(), strict=True):
+            codec.count_fast(end, vehicle.key[1], vehicle.key[2], seq)
+            vehicle._changed.set()
+        self.demux.heard_many([v.key for v in vehicles], rx.tolist())
+        if self.tlog is not None:
+            self.tlog.write_many([r[4] if r[5] == len(r[4]) else r[4][: r[5]] for r in rows],
+                                 time.time() - (self.now() - rx))
+        for vehicle, codec, link, peer, data, end, now in rows:
+            if end < len(data):
+                rest = self._hot_local_position(vehicle, codec, data[end:], now)
+                if rest:
+                    self._general(link, rest, peer, now)
 
     def _on_event(self, session: VehicleSession | None, ev: Event, *, flush: bool = True) -> None:
         if session is None:
@@ -522,22 +649,31 @@ class FleetLink:
                 self.tlog.write(f, wall)
 
     async def _timers(self) -> None:
+        """GCS HEARTBEAT on every link, TIMESYNC to every vehicle, command retries and origin
+        requests. A round over a big fleet (1,000 links: ~10 ms) yields to the event loop
+        every :data:`_TIMER_CHUNK` links or sessions, so that it never holds up the telemetry
+        and the setpoints for long."""
         next_hb = next_sync = self.now()
         while True:
             now = self.now()
             if now >= next_hb:
                 next_hb = now + self.heartbeat_period_s
-                for link in self.links:
+                for k, link in enumerate(self.links, 1):
                     frame = gcs_heartbeat(self._link_codecs[link.name])
                     link.send(frame)
                     if self.tlog is not None:
                         self.tlog.write(frame, time.time())
+                    if k % _TIMER_CHUNK == 0:
+                        await asyncio.sleep(0)
             do_sync = now >= next_sync
             if do_sync:
                 next_sync = now + self.timesync_period_s
-            for session in list(self.demux.sessions.values()):
+            for k, session in enumerate(list(self.demux.sessions.values()), 1):
+                if k % _TIMER_CHUNK == 0:
+                    await asyncio.sleep(0)
+                    now = self.now()
                 if do_sync and id(session) in self._by_session:
-                    session.timesync(now)
+                    session.timesync(self.now())  # stamped when it leaves (a round trip's start)
                 for ev in session.poll(now):
                     self._on_event(session, ev)
                 self._flush(session)
@@ -608,10 +744,14 @@ class FleetLink:
             self.frame.set_common_origin(*self._origin)
         self._pending.clear()
         self._hot.clear()
+        self._rx_frames, self._rx_rows = [], []
+        self._rx_in.clear()
+        self._fresh, self._fresh_first_s = 0, math.inf
         self._pos = np.full((n, 3), np.nan)
         self._vel = np.full((n, 3), np.nan)
         self._stamp_s = np.full(n, np.nan)
         self._rx_s = np.full(n, np.nan)
+        self.setpoint_sent_s = np.full(n, np.nan)
         self._samples = np.zeros(n, dtype=np.int64)
         self._clock_tab = np.full((n, 3), np.nan)
         self._mode = [""] * n
@@ -631,6 +771,11 @@ class FleetLink:
         for v in self.vehicles:
             v.session.timesync(self.now())
             self._flush(v.session)
+
+    def _collect(self) -> None:
+        """Bring every sample received so far into the arrays."""
+        self._flush_rx()
+        self._apply_pending()
 
     def _apply_pending(self) -> None:
         """Move the pending LOCAL_POSITION_NED samples into the arrays (one assignment each)."""
@@ -678,7 +823,7 @@ class FleetLink:
         self._require_vehicles()
         deadline = self.now() + timeout_s
         while True:
-            self._apply_pending()
+            self._collect()
             missing = [v for v in self.vehicles
                        if v.session.origin is None or not np.isfinite(self._stamp_s[v.index])]
             if not missing:
@@ -701,6 +846,7 @@ class FleetLink:
         vehicle's estimated ``time_boot_ms``, encoded in one NumPy batch. With ``mask`` (bool,
         shape (N,)), only the vehicles where it is True get theirs (a lost vehicle, or one that
         left GUIDED/OFFBOARD, is left to its own failsafe); rows outside the mask may be NaN.
+        They are sent oldest telemetry first, and :attr:`setpoint_sent_s` says when each left.
         """
         self._require_vehicles()
         assert self._batch is not None
@@ -722,24 +868,27 @@ class FleetLink:
         rows = np.flatnonzero(send)
         if not rows.size:
             return
+        # the vehicles whose telemetry is oldest first: theirs has waited longest
+        rows = rows[np.argsort(self._rx_s[rows], kind="stable")]
         t = self.vehicle_times_s(now)[rows]
         tms = np.where(np.isfinite(t), np.nan_to_num(t) * 1000.0, 0.0).astype(np.int64)
         vehicles = self.vehicles
         chosen = [vehicles[i] for i in rows.tolist()]
         codecs = [v.session.codec.codec for v in chosen]
         buf = self._batch.encode_buffer(local[rows], tms, [c.seq for c in codecs], rows=rows)
-        tlog = self.tlog
-        wall = time.time() if tlog is not None else 0.0
         peer_of = self.demux.peer_of
         shared = self._shared_port
-        for j, v in enumerate(chosen):
-            frame = buf[j * FRAME_LEN : (j + 1) * FRAME_LEN]
+        clock = self.now
+        frames = [buf[j * FRAME_LEN : (j + 1) * FRAME_LEN] for j in range(len(chosen))]
+        sent = []
+        for v, frame, codec in zip(chosen, frames, codecs, strict=True):
             # a shared (udpin) port sends to the vehicle's peer, any other link to its own remote
             v.link.send(frame, peer_of.get(v.key) if shared[v.index] else None)
-            codec = codecs[j]
+            sent.append(clock())
             codec.seq = (codec.seq + 1) % 256
-            if tlog is not None:
-                tlog.write(frame, wall)
+        self.setpoint_sent_s[rows] = sent
+        if self.tlog is not None:
+            self.tlog.write_many(frames, time.time() - (clock() - np.asarray(sent)))
 
     def check_alive(self) -> None:
         """Raise :class:`LinkError` if receiving or the timers failed (the fleet would fly blind)."""
@@ -755,7 +904,8 @@ class FleetLink:
         Raises :class:`LinkError` if a reader or timer task died.
         """
         self.check_alive()
-        self._apply_pending()
+        self._collect()
+        self._fresh, self._fresh_first_s = 0, math.inf
         now = self.now()
         tab = self._clock_tab
         return FleetState(
@@ -784,7 +934,17 @@ class FleetLink:
 
     def has_new_samples(self) -> bool:
         """True if a LOCAL_POSITION_NED arrived that no :meth:`state` has taken yet."""
-        return bool(self._pending)
+        return self._fresh > 0
+
+    @property
+    def new_sample_count(self) -> int:
+        """LOCAL_POSITION_NED samples received since the last :meth:`state`."""
+        return self._fresh
+
+    def oldest_new_sample_s(self) -> float:
+        """Reception time [s, :attr:`now`'s time base] of the first LOCAL_POSITION_NED since
+        the last :meth:`state` (inf if there is none)."""
+        return self._fresh_first_s
 
     async def wait_samples(self, timeout_s: float) -> bool:
         """Wait up to ``timeout_s`` [s, ground-station time] for a LOCAL_POSITION_NED that no
@@ -793,7 +953,7 @@ class FleetLink:
         The wake-up comes on the event loop's next pass after the receive callback that parsed
         the sample, so a burst of datagrams read in one pass wakes the waiter once.
         """
-        if self._pending:
+        if self._fresh:
             return True
         if timeout_s <= 0:
             return False
@@ -807,7 +967,7 @@ class FleetLink:
             timer.cancel()
             if self._sample_waiter is fut:
                 self._sample_waiter = None
-        return bool(self._pending)
+        return self._fresh > 0
 
 
 def _resolve(fut: asyncio.Future[None]) -> None:

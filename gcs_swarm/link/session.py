@@ -17,6 +17,8 @@ meaning of MAV_CMD_NAV_TAKEOFF's altitude, and the session hides both.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
+from typing import Any
 
 from pymavlink.dialects.v20.ardupilotmega import MAVLink_message
 
@@ -42,12 +44,31 @@ from .events import (
 from .modes import AutopilotKind, ModeSpec, autopilot_kind, decode_mode, encode_mode
 from .setpoint import encode_accel_setpoint
 
-__all__ = ["VehicleSession", "gcs_heartbeat"]
+__all__ = ["VehicleSession", "gcs_heartbeat", "store_local_positions"]
 
 m2 = mavlink2
 _ARMED = m2.MAV_MODE_FLAG_SAFETY_ARMED
 _FORCE_ARM_MAGIC = 21196.0  # ArduPilot and PX4: param2 = 21196 skips the pre-arm checks
 _TIMESYNC_PENDING_MAX = 16
+
+
+def store_local_positions(sessions: Sequence[VehicleSession], rows: Sequence[tuple[Any, ...]]) -> list[int]:
+    """:meth:`VehicleSession.take_local_position` for many sessions at once, clock apart.
+
+    ``rows[j]`` is session ``j``'s new LOCAL_POSITION_NED as ``(time_boot_ms, x, y, z, vx, vy,
+    vz, rx_time_s)`` [ms, m, m/s; its local NED; s]. Each becomes that session's
+    :attr:`~VehicleSession.local_position`. Returns the ``j`` whose timestamp the clock fit
+    must see (call :meth:`VehicleSession.clock_sample`): the others are ones it would ignore,
+    too soon after its last sample and not a reboot (the same rule as ``take_local_position``).
+    """
+    due: list[int] = []
+    for j, (session, row) in enumerate(zip(sessions, rows, strict=True)):
+        session._lpn_raw = row
+        session._local_position = None
+        clock = session.clock
+        if row[7] >= clock.next_sample_s or row[0] * 1e-3 < clock.reboot_below_s:
+            due.append(j)
+    return due
 
 
 def gcs_heartbeat(codec: PeerCodec) -> bytes:
@@ -101,9 +122,9 @@ class VehicleSession:
         self.autopilot: AutopilotKind | None = None
         self.heartbeat: Heartbeat | None = None
         self._local_position: LocalPosition | None = None
-        # the newest LOCAL_POSITION_NED as (time_boot_ms, pos, vel, rx_time_s), made into a
-        # LocalPosition only when read (the hot path gets 20+ a second per vehicle)
-        self._lpn_raw: tuple[int, tuple[float, float, float], tuple[float, float, float], float] | None = None
+        # the newest LOCAL_POSITION_NED as (time_boot_ms, x, y, z, vx, vy, vz, rx_time_s), made
+        # into a LocalPosition only when read (the hot path gets 20+ a second per vehicle)
+        self._lpn_raw: tuple[Any, ...] | None = None
         self.global_position: GlobalPosition | None = None
         self.origin: GpsGlobalOrigin | None = None
         self.home: HomePosition | None = None
@@ -194,13 +215,17 @@ class VehicleSession:
         """:meth:`receive_local_position` without its LocalPosition event (the new
         :attr:`local_position` is it): returns only what the clock found (a reboot), almost
         always nothing. For the fleet's hot path, which handles the position itself."""
-        self._lpn_raw = (time_boot_ms, pos_ned_m, vel_ned_mps, now_s)
+        self._lpn_raw = (time_boot_ms, *pos_ned_m, *vel_ned_mps, now_s)
         self._local_position = None
         clock = self.clock
-        vehicle_s = time_boot_ms * 1e-3
-        if now_s < clock.next_sample_s and vehicle_s >= clock.reboot_below_s:
+        if now_s < clock.next_sample_s and time_boot_ms * 1e-3 >= clock.reboot_below_s:
             return []  # what add_sample would do with it: nothing (too soon after the last one)
-        if clock.add_sample(vehicle_s, now_s):
+        return self.clock_sample(time_boot_ms, now_s)
+
+    def clock_sample(self, time_boot_ms: int, now_s: float) -> list[Event]:
+        """Give the clock fit one timestamp [ms since boot] received at ``now_s``; returns what
+        it found (a reboot), almost always nothing. :func:`store_local_positions` says when."""
+        if self.clock.add_sample(time_boot_ms * 1e-3, now_s):
             return []
         return self._on_reboot(now_s)
 
@@ -208,8 +233,9 @@ class VehicleSession:
     def local_position(self) -> LocalPosition | None:
         """The newest LOCAL_POSITION_NED [ms, m, m/s; the vehicle's own local NED], or None."""
         ev = self._local_position
-        if ev is None and self._lpn_raw is not None:
-            ev = self._local_position = LocalPosition(*self._lpn_raw)
+        r = self._lpn_raw
+        if ev is None and r is not None:
+            ev = self._local_position = LocalPosition(r[0], r[1:4], r[4:7], r[7])
         return ev
 
     def _on_global_position(self, msg: MAVLink_message, now_s: float) -> list[Event]:
@@ -296,6 +322,8 @@ class VehicleSession:
     # ------------------------------------------------------------------ time passes
     def poll(self, now_s: float) -> list[Event]:
         """Resend unanswered commands, give up on exhausted ones, re-request a missing origin."""
+        if now_s < self._origin_retry_s and not self.commands.busy:
+            return []  # the usual case in flight, for every vehicle at every poll
         events: list[Event] = []
         self._flush_commands(now_s, events)
         if now_s >= self._origin_retry_s:

@@ -10,7 +10,11 @@ from __future__ import annotations
 import os
 import socket
 import struct
+from collections.abc import Sequence
 from pathlib import Path
+
+import numpy as np
+from numpy.typing import ArrayLike
 
 from ..errors import LinkError
 from .endpoints import parse_endpoint
@@ -41,6 +45,22 @@ class TlogWriter:
         """Log one complete frame that was received or sent at ``unix_time_s`` [s since epoch]."""
         self._file.write(_STAMP.pack(int(unix_time_s * 1e6)) + bytes(frame))
         self.frames += 1
+
+    def write_many(self, frames: Sequence[bytes], unix_times_s: ArrayLike) -> None:
+        """Log many frames at once, as :meth:`write` one after another (same bytes); frames of
+        one length (a fleet's batch of one message type) go in one NumPy record array."""
+        if not frames:
+            return
+        size = len(frames[0])
+        if any(len(f) != size for f in frames):
+            for f, t in zip(frames, np.asarray(unix_times_s, dtype=np.float64).tolist(), strict=True):
+                self.write(f, t)
+            return
+        rec = np.empty(len(frames), dtype=[("t", ">u8"), ("frame", f"V{size}")])
+        rec["t"] = (np.asarray(unix_times_s, dtype=np.float64) * 1e6).astype(np.uint64)  # truncated, as int()
+        rec["frame"] = np.frombuffer(b"".join(frames), dtype=f"V{size}")
+        self._file.write(rec.tobytes())
+        self.frames += len(frames)
 
     def close(self) -> None:
         self._file.close()

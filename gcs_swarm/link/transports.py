@@ -160,15 +160,17 @@ class _DatagramPoller:
         # At most _POLL_BATCH sockets per wake-up: epoll is level-triggered, so the rest are
         # reported on the next pass of the event loop, after the tasks this batch woke (the
         # setpoint loop). Reading a whole fleet's burst at once (1,000 sockets, ~20 ms) made
-        # the first sample of the burst wait for the last.
+        # the first sample of the burst wait for the last; 32 sockets are ~1 ms of work.
         for fd, _ in self.epoll.poll(0, _POLL_BATCH):
             link = links.get(fd)
             if link is not None:
                 link._drain()
 
 
-# Ready sockets read per wake-up of the event loop (see _DatagramPoller._ready).
-_POLL_BATCH = 64
+# Ready sockets read per wake-up of the event loop (see _DatagramPoller._ready). Measured
+# at 1,000 UAVs (benchmarks/closed_loop.py, p99 telemetry-to-setpoint latency): 64: 9.0 ms,
+# 32: 7.9-8.6 ms, 16: 7.0 ms but a skipped control tick (more passes, more CPU).
+_POLL_BATCH = 32
 
 # Datagrams read from one socket per wake-up. A one-vehicle socket gets ~1 datagram per
 # wake-up, and a second ``recvfrom`` that raises BlockingIOError costs more than the read

@@ -81,6 +81,29 @@ _KEEPALIVE_PERIODS = 1.5
 # Two controller steps are at least this far apart in wall time (bounds the CPU of a loop at
 # speed-up, where the fleet-time spacing is short in wall time).
 _MIN_STEP_WALL_S = 0.002
+# A step waits for the rest of a burst of telemetry until the burst's first sample has
+# waited this long [s, wall]: a simulator sends a physics step's telemetry at once, and a
+# 1,000-vehicle burst takes ~3 ms to read.
+_BURST_WAIT_S = 0.003
+
+
+async def _take_burst(fleet: FleetLink) -> None:
+    """Let the receive callbacks parse the rest of a burst of telemetry before a step.
+
+    Yields event-loop passes while each pass brings new samples, until the first sample not
+    yet taken has waited :data:`_BURST_WAIT_S` (at once if it already has: the samples that
+    arrived during the previous step are served now, not one more pass later). Measured at
+    1,000 UAVs (``benchmarks/closed_loop.py``): p99 latency 9.0 ms with this rule, 11.3 ms
+    with one pass always.
+    """
+    limit = fleet.oldest_new_sample_s() + _BURST_WAIT_S
+    n = fleet.new_sample_count
+    while fleet.now() < limit:
+        await asyncio.sleep(0)
+        m = fleet.new_sample_count
+        if m == n:
+            return
+        n = m
 
 
 @dataclass(frozen=True)
@@ -655,7 +678,7 @@ class MissionRunner:
             wait = max((last_step + spacing - t) / rate, last_wall + _MIN_STEP_WALL_S - time.perf_counter())
             if wait > 0:
                 await asyncio.sleep(wait)
-            await asyncio.sleep(0)
+            await _take_burst(fleet)
             t = self._fleet_now()
             frame = t >= t_frame
             self._step(t, frame, keepalive)
@@ -764,7 +787,8 @@ class MissionRunner:
         s.tick_ms.append((c1 - c0) * 1e3)
         sent_fresh = send & fresh
         if sent_fresh.any():
-            rx_ms = (fleet.now() - st.time_s + st.rx_age_s[sent_fresh]) * 1e3
+            # from the arrival of its sample to the moment its own setpoint left
+            rx_ms = (fleet.setpoint_sent_s[sent_fresh] - st.time_s + st.rx_age_s[sent_fresh]) * 1e3
             s.rx_to_send_ms.append(rx_ms.astype(np.float32))
         if not frame:
             return

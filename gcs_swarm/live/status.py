@@ -38,15 +38,14 @@ def min_separation(pos_ned_m: ArrayLike, alive: ArrayLike | None = None) -> floa
 
 def group_errors(err_m: ArrayLike, group: NDArray[np.integer[Any]], alive: ArrayLike | None = None) -> list[float]:
     """Largest tracking error [m] per group 0 (the leader) .. G over live vehicles (NaN if none)."""
-    e = np.asarray(err_m, dtype=np.float64).copy()
+    e = np.asarray(err_m, dtype=np.float64)
+    ok = np.isfinite(e)
     if alive is not None:
-        e[~np.asarray(alive, dtype=bool)] = np.nan
-    out = []
-    for g in range(int(group.max()) + 1):
-        sel = e[group == g]
-        sel = sel[np.isfinite(sel)]
-        out.append(float(sel.max()) if sel.size else math.nan)
-    return out
+        ok &= np.asarray(alive, dtype=bool)
+    g = np.asarray(group, dtype=np.intp)
+    out = np.full(int(g.max()) + 1, -np.inf)
+    np.maximum.at(out, g[ok], e[ok])  # one pass over the fleet, not one per group
+    return np.where(np.isfinite(out), out, np.nan).tolist()
 
 
 @dataclass(frozen=True, slots=True)
