@@ -300,3 +300,14 @@ def test_tlog_write_many_writes_what_write_writes(tmp_path) -> None:
             many.write_many(fs, times[: len(fs)])
             assert one.frames == many.frames == len(fs)
         assert (tmp_path / f"{name}-1.tlog").read_bytes() == (tmp_path / f"{name}-n.tlog").read_bytes()
+
+
+def test_a_snapshot_does_not_change_when_later_samples_arrive() -> None:
+    fleet, link, m, peer = _fleet_with_one_vehicle()
+    fleet._on_data(link, _lpn(m, 1000, 1.0, 2.0, -3.0, 0.1, 0.2, 0.3), peer)
+    first = fleet.state()
+    for k in range(3):
+        fleet._on_data(link, _lpn(m, 1100 + 100 * k, 5.0, 5.0, -5.0, 9.0, 9.0, 9.0), peer)
+    assert fleet.state().vel_ned_mps[0].tolist() == pytest.approx([9.0, 9.0, 9.0])
+    np.testing.assert_allclose(first.pos_ned_m[0], [1.0, 2.0, -3.0])
+    np.testing.assert_allclose(first.vel_ned_mps[0], [0.1, 0.2, 0.3], rtol=1e-6)

@@ -910,7 +910,7 @@ class FleetLink:
         tab = self._clock_tab
         return FleetState(
             pos_ned_m=self.frame.to_common(self._pos),
-            vel_ned_mps=self.frame.vectors_to_common(self._vel),
+            vel_ned_mps=self.frame.vectors_to_common(self._vel.copy()),  # not a view: the arrays move on
             age_s=self.vehicle_times_s(now) - self._stamp_s,
             rx_age_s=now - self._rx_s,
             mode=list(self._mode),
