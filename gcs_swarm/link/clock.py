@@ -62,7 +62,11 @@ class VehicleClock:
         self._rebase_s = rebase_s
         self._nominal_rate = nominal_rate
         self._reboot_jump_s = reboot_jump_s
-        self._rate_period_s = 0.5  # refresh the envelope slope this often (cost)
+        # Refresh the envelope slope every 0.5 s, or every 5 % of the span once that is longer
+        # (its error is jitter / span, so a refresh moves it less and less; at 1,000 vehicles
+        # each refresh costs ~15 us, 2-3 % of a core at 0.5 s).
+        self._rate_period_s = 0.5
+        self._rate_period_frac = 0.05
         #: A sample before this ground-station time [s] that is not below :attr:`reboot_below_s`
         #: is ignored by :meth:`add_sample` (too soon after the last one): a caller with many
         #: samples may skip the call (the fleet's hot path does).
@@ -154,7 +158,8 @@ class VehicleClock:
         if since_first <= self._anchor_s:
             self._early.append((t, v))
         rate = self.rate
-        if since_first > self._anchor_s + self._min_span_s and t - self._rate_t >= self._rate_period_s:
+        if (since_first > self._anchor_s + self._min_span_s
+                and t - self._rate_t >= max(self._rate_period_s, self._rate_period_frac * since_first)):
             self._rate_t = t
             # Envelope slope; the fastest sample of each end is judged with the rate itself,
             # so iterate twice from the previous estimate (it converges at once).
