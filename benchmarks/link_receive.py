@@ -60,7 +60,11 @@ def bench_on_data(number: int = 20000, repeat: int = 5) -> dict:
         return best / number * 1e6
 
     out = {"fast_us": run(frames), "fast_with_global_us": run([f + gpi for f in frames])}
-    fleet._hot_local_position = lambda v, c, d, now: d  # type: ignore[method-assign]  # general path only
+    class _Never(dict):  # general path only: no peer ever becomes a fast-path peer
+        def __setitem__(self, key: object, value: object) -> None:
+            pass
+
+    fleet._hot = _Never()  # type: ignore[assignment]
     out["general_us"] = run(frames)
     out["general_with_global_us"] = run([f + gpi for f in frames])
     return out

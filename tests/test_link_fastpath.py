@@ -219,7 +219,7 @@ def _traffic(encs: list[mav.MAVLink]) -> list[list[tuple[int, bytes]]]:
                 d[14] ^= 1  # bad CRC: counted and dropped by the general path
                 d = bytes(d)
             one.append((i, d))
-            if i == 4:  # a second datagram of the same vehicle in the same pass, then a heartbeat
+            if i == len(encs) - 1:  # a second datagram of the same vehicle in the pass, a heartbeat
                 one.append((i, _lpn(m, t + 10, 99.0 + k, 0.0, -10.0, 0.0, 0.0, 1.0)))
                 one.append((i, _pack(m, m.heartbeat_encode(2, 3, 0x80 | 0x01, 4, 4))))
         if k == 3:
@@ -242,14 +242,25 @@ def _tlog_frames(path: str) -> dict[int, list[bytes]]:
     return out
 
 
-async def test_frames_batched_per_pass_have_the_effects_of_one_by_one(tmp_path) -> None:
+@pytest.mark.parametrize("n", [5, 12])  # fewer than _BATCH_MIN_FRAMES a pass, and a NumPy batch
+async def test_frames_batched_per_pass_have_the_effects_of_one_by_one(tmp_path, n: int) -> None:
     """In a running loop the fast path decodes a pass's LOCAL_POSITION_NED frames in one batch,
     at the end of the pass; outside a loop (the reference) each datagram is handled at once.
     Both end with the same arrays, sessions, counters and per-vehicle tlog."""
     import asyncio
 
-    ref, ref_link, ref_encs, peers = _fleet_of(5, str(tmp_path / "ref.tlog"))
-    bat, bat_link, bat_encs, _ = _fleet_of(5, str(tmp_path / "bat.tlog"))
+    from gcs_swarm.link import fleet as fleet_module
+
+    ref, ref_link, ref_encs, peers = _fleet_of(n, str(tmp_path / "ref.tlog"))
+    bat, bat_link, bat_encs, _ = _fleet_of(n, str(tmp_path / "bat.tlog"))
+    batches: list[int] = []
+    flush = bat._flush_rx
+
+    def counting_flush() -> None:
+        if bat._rx_frames:
+            batches.append(len(bat._rx_frames))
+        flush()
+    bat._flush_rx = counting_flush  # type: ignore[method-assign]
     traffic = _traffic(bat_encs)
     assert traffic == _traffic(ref_encs)
     loop = asyncio.get_running_loop()
@@ -270,8 +281,8 @@ async def test_frames_batched_per_pass_have_the_effects_of_one_by_one(tmp_path) 
     a, b = ref.state(), bat.state()
     for f in ("pos_ned_m", "vel_ned_mps", "age_s", "rx_age_s", "samples", "armed"):
         np.testing.assert_array_equal(getattr(a, f), getattr(b, f), err_msg=f)
-    assert a.mode == b.mode and b.mode[4] == "GUIDED"
-    assert bat.vehicles[4].session.local_position.pos_ned_m == (104.0, 0.0, -10.0)  # the pass's newest
+    assert a.mode == b.mode and b.mode[-1] == "GUIDED"
+    assert bat.vehicles[-1].session.local_position.pos_ned_m == (104.0, 0.0, -10.0)  # the pass's newest
     for va, vb in zip(ref.vehicles, bat.vehicles, strict=True):
         assert va.session.local_position == vb.session.local_position
         assert va.session.global_position == vb.session.global_position
@@ -284,6 +295,8 @@ async def test_frames_batched_per_pass_have_the_effects_of_one_by_one(tmp_path) 
     ref.tlog.close()
     bat.tlog.close()
     assert _tlog_frames(str(tmp_path / "ref.tlog")) == _tlog_frames(str(tmp_path / "bat.tlog"))
+    big = [b for b in batches if b >= fleet_module._BATCH_MIN_FRAMES]
+    assert (len(big) > 0) == (n > 8), batches  # both ways of taking them were exercised
 
 
 def test_tlog_write_many_writes_what_write_writes(tmp_path) -> None:

@@ -53,6 +53,10 @@ _RAW_LPN_BLOCKS = np.dtype({"names": ["time_boot_ms", "pos", "vel", "rx"],
                             "formats": ["<i8", ("<f8", (3,)), ("<f8", (3,)), "<f8"],
                             "offsets": [0, 8, 32, 56], "itemsize": 64})
 
+# Below this many queued LOCAL_POSITION_NED frames, FleetLink._flush_rx takes them one by one
+# (a NumPy batch costs ~25 us whatever its size, a frame one by one ~4 us more than batched).
+_BATCH_MIN_FRAMES = 8
+
 # Links or sessions served per event-loop pass by FleetLink._timers.
 _TIMER_CHUNK = 64
 
@@ -452,14 +456,16 @@ class FleetLink:
         if len(self.demux.sessions) != before or self.demux.duplicates:
             self._found.set()
 
-    def _hot_local_position(self, vehicle: FleetVehicle, codec: PeerCodec, data: bytes, now: float) -> bytes:
+    def _hot_local_position(self, vehicle: FleetVehicle, codec: PeerCodec, data: bytes, now: float,
+                            *, counted: bool = False) -> bytes:
         """Take the LOCAL_POSITION_NED frames at the start of ``data`` from ``vehicle``'s peer
         without message objects or routing; return the rest for the general path.
 
         Same effects as the general path: the codec's counters and sequence gaps, the
         session's clock and ``local_position``, the fleet's arrays, the tlog. A frame that is
         not a whole, CRC-checked LOCAL_POSITION_NED of this vehicle goes the general way
-        (where a bad CRC is counted and dropped)."""
+        (where a bad CRC is counted and dropped). ``counted``: the first frame was counted as a
+        new sample when :meth:`_queue_rx` queued it."""
         if codec.codec.buf_len():
             return data  # a partial frame is pending in pymavlink: keep the stream in order
         session = vehicle.session
@@ -478,7 +484,8 @@ class FleetLink:
             pos, vel = (f[1], f[2], f[3]), (f[4], f[5], f[6])
             for ev in session.take_local_position(f[0], pos, vel, now):
                 self._on_event(session, ev, flush=False)  # a reboot, before the position
-            self._note_position(vehicle, f[0], pos, vel, now)  # as _on_event, without the event
+            # as _on_event, without the event (``counted``: the first one was, when it was queued)
+            self._note_position(vehicle, f[0], pos, vel, now, fresh=not (counted and not taken))
             data = data[end:]
             taken = True
         if data:
@@ -505,14 +512,16 @@ class FleetLink:
         return data
 
     def _note_position(self, vehicle: FleetVehicle, time_boot_ms: int, pos: tuple[float, float, float],
-                       vel: tuple[float, float, float], rx_s: float) -> None:
-        """A new LOCAL_POSITION_NED of ``vehicle``: pending for the arrays, counted, waiters woken."""
+                       vel: tuple[float, float, float], rx_s: float, *, fresh: bool = True) -> None:
+        """A new LOCAL_POSITION_NED of ``vehicle``: pending for the arrays, counted, waiters woken
+        (``fresh``: also counted as new for the setpoint loop, unless :meth:`_queue_rx` did)."""
         if vehicle.index in self._rx_in:
             self._flush_rx()  # its older sample waits in the batch: the newer one must win
         self._pending[vehicle.index] = (time_boot_ms * 1e-3, pos[0], pos[1], pos[2], vel[0], vel[1], vel[2], rx_s)
         self._samples[vehicle.index] += 1
         vehicle._changed.set()
-        self._fresh_sample(rx_s)
+        if fresh:
+            self._fresh_sample(rx_s)
 
     def _fresh_sample(self, rx_s: float) -> None:
         if not self._fresh:
@@ -558,8 +567,14 @@ class FleetLink:
             return
         self._rx_frames, self._rx_rows = [], []
         self._rx_in.clear()
-        self._apply_pending()
         n = len(frames)
+        if n < _BATCH_MIN_FRAMES:  # a few frames: the per-datagram path is cheaper than NumPy
+            for vehicle, codec, link, peer, data, _, now in rows:
+                rest = self._hot_local_position(vehicle, codec, data, now, counted=True)
+                if rest:
+                    self._general(link, rest, peer, now)
+            return
+        self._apply_pending()
         a = np.frombuffer(b"".join(frames), dtype=fastparse.LPN_FRAME)
         vehicles = [r[0] for r in rows]
         idx = np.fromiter([v.index for v in vehicles], dtype=np.intp, count=n)
