@@ -212,8 +212,11 @@ def _traffic(encs: list[mav.MAVLink]) -> list[list[tuple[int, bytes]]]:
         for i, m in enumerate(encs):
             t = 1000 + 50 * k
             d = _lpn(m, t, 1.0 * k + i, -2.0, -10.0 - i, 0.5, -0.25, 0.0 if i == 2 else 0.1)  # 2: trimmed
-            if i == 1:
-                d += _pack(m, m.global_position_int_encode(t, 1, 2, 3, 4, 5, 6, 7, 8))
+            if i % 3 == 1:  # a position behind it (on 5: zeros at the end, trimmed; then SYSTEM_TIME)
+                d += _pack(m, m.global_position_int_encode(t, 1 + i, 2, 3, 4, 5, 6, 0, 0) if i == 4 else
+                           m.global_position_int_encode(t, 1 + i, 2, 3, 4, 5, 6, 7, 8))
+                if i == 4:
+                    d += _pack(m, m.system_time_encode(1_700_000_000_000_000 + t, t))
             if i == 3 and k == 2:
                 d = bytearray(d)
                 d[14] ^= 1  # bad CRC: counted and dropped by the general path

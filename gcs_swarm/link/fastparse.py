@@ -21,7 +21,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from .crc import crc_mcrf4xx
 
-__all__ = ["FAST_TYPES", "LPN_FRAME", "local_position", "local_position_frame", "scan"]
+__all__ = ["FAST_TYPES", "LPN_FRAME", "global_position_at", "local_position", "local_position_frame", "scan"]
 
 _crc: Callable[[bytes], int]
 try:  # the C implementation pymavlink itself uses when installed
@@ -126,19 +126,24 @@ _LPN_SIZE = _LPN_WIRE.size
 _LPN_EXTRA_BYTE = bytes((_LPN_EXTRA,))
 
 
-def _lpn_end(data: bytes) -> int:
-    """End of the whole, CRC-checked, unsigned MAVLink 2 LOCAL_POSITION_NED frame at the start
-    of ``data``, or -1."""
+def _frame_end(data: bytes, off: int, msgid: int, size: int, extra: bytes) -> int:
+    """End of the whole, CRC-checked, unsigned MAVLink 2 frame of ``msgid`` (< 256, payload at
+    most ``size`` bytes, CRC_EXTRA byte ``extra``) at ``data[off:]``, or -1."""
     n = len(data)
-    if n < 12 or data[0] != 0xFD or data[2] != 0 or data[7] != _LPN_ID or data[8] or data[9]:
+    if (n < off + 12 or data[off] != 0xFD or data[off + 2] != 0 or data[off + 7] != msgid
+            or data[off + 8] or data[off + 9]):
         return -1
-    plen = data[1]
-    end = 12 + plen
-    if end > n or plen > _LPN_SIZE:
+    plen = data[off + 1]
+    end = off + 12 + plen
+    if end > n or plen > size:
         return -1
-    if _crc(data[1 : end - 2] + _LPN_EXTRA_BYTE) != data[end - 2] | (data[end - 1] << 8):
+    if _crc(data[off + 1 : end - 2] + extra) != data[end - 2] | (data[end - 1] << 8):
         return -1
     return end
+
+
+def _lpn_end(data: bytes) -> int:
+    return _frame_end(data, 0, _LPN_ID, _LPN_SIZE, _LPN_EXTRA_BYTE)
 
 
 def local_position(data: bytes) -> tuple[int, int, int, tuple[int, float, float, float, float, float, float], int] | None:
@@ -189,3 +194,28 @@ def local_position_frame(data: bytes, sysid: int, compid: int) -> tuple[bytes, i
     if end == 12 + _LPN_SIZE:
         return (data if end == len(data) else data[:end]), end
     return data[: end - 2] + bytes(12 + _LPN_SIZE - end) + data[end - 2 : end], end
+
+
+_GPI_ID = mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT
+_GPI_CLS, _GPI_WIRE, _GPI_NAMES, _GPI_EXTRA = _SPECS[_GPI_ID]
+assert _GPI_NAMES == ["time_boot_ms", "lat", "lon", "alt", "relative_alt", "vx", "vy", "vz", "hdg"], _GPI_NAMES
+_GPI_SIZE = _GPI_WIRE.size
+_GPI_EXTRA_BYTE = bytes((_GPI_EXTRA,))
+
+
+def global_position_at(data: bytes, off: int, sysid: int, compid: int) -> tuple[tuple[int, ...], int] | None:
+    """The GLOBAL_POSITION_INT frame of ``(sysid, compid)`` at ``data[off:]`` (checked as
+    :func:`local_position` checks its frame), decoded without a message object.
+
+    Returns
+    -------
+    (fields, end) or None
+        ``fields``: (time_boot_ms, lat, lon, alt, relative_alt, vx, vy, vz, hdg) in wire units
+        [ms, degE7, degE7, mm, mm, cm/s, cm/s, cm/s, cdeg]; ``data[end:]`` is the rest.
+    """
+    end = _frame_end(data, off, _GPI_ID, _GPI_SIZE, _GPI_EXTRA_BYTE)
+    if end < 0 or data[off + 5] != sysid or data[off + 6] != compid:
+        return None
+    if end - off == 12 + _GPI_SIZE:
+        return _GPI_WIRE.unpack_from(data, off + 10), end
+    return _GPI_WIRE.unpack(data[off + 10 : end - 2] + bytes(12 + _GPI_SIZE - (end - off))), end

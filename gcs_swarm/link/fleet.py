@@ -607,11 +607,35 @@ class FleetLink:
         if self.tlog is not None:
             self.tlog.write_many([r[4] if r[5] == len(r[4]) else r[4][: r[5]] for r in rows],
                                  time.time() - (self.now() - rx))
+        # behind the position: GLOBAL_POSITION_INT (due with one in four at 20 / 5 Hz) straight
+        # to the session, then whatever follows the general way (each vehicle's order kept)
+        rests = []
+        gpi_frames: list[bytes] = []
+        gpi_rx: list[float] = []
         for vehicle, codec, link, peer, data, end, now in rows:
+            if end == len(data):
+                continue
+            session = vehicle.session
+            got = fastparse.global_position_at(data, end, session.sysid, session.compid)
+            if got is not None:
+                fields, g_end = got
+                codec.count_fast(g_end - end, session.sysid, session.compid, data[end + 4])
+                gpi_frames.append(data[end:g_end])
+                gpi_rx.append(now)
+                events = session.take_global_position(fields, now)
+                for ev in events:
+                    self._on_event(session, ev, flush=False)  # a reboot
+                if events:
+                    self._flush(session)
+                end = g_end
             if end < len(data):
-                rest = self._hot_local_position(vehicle, codec, data[end:], now)
-                if rest:
-                    self._general(link, rest, peer, now)
+                rests.append((vehicle, codec, link, peer, data[end:], now))
+        if gpi_frames and self.tlog is not None:
+            self.tlog.write_many(gpi_frames, time.time() - (self.now() - np.asarray(gpi_rx)))
+        for vehicle, codec, link, peer, rest, now in rests:
+            rest = self._hot_local_position(vehicle, codec, rest, now)
+            if rest:
+                self._general(link, rest, peer, now)
 
     def _on_event(self, session: VehicleSession | None, ev: Event, *, flush: bool = True) -> None:
         if session is None:

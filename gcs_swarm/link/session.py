@@ -52,6 +52,13 @@ _FORCE_ARM_MAGIC = 21196.0  # ArduPilot and PX4: param2 = 21196 skips the pre-ar
 _TIMESYNC_PENDING_MAX = 16
 
 
+def _global_position(f: Sequence[int], now_s: float) -> GlobalPosition:
+    """GLOBAL_POSITION_INT fields (time_boot_ms, lat, lon, alt, relative_alt, vx, vy, vz) in wire
+    units [ms, degE7, degE7, mm, mm, cm/s] -> the event in SI units."""
+    return GlobalPosition(f[0], f[1] * 1e-7, f[2] * 1e-7, f[3] * 1e-3, f[4] * 1e-3,
+                          (f[5] * 0.01, f[6] * 0.01, f[7] * 0.01), now_s)
+
+
 def store_local_positions(sessions: Sequence[VehicleSession], rows: Sequence[tuple[Any, ...]]) -> list[int]:
     """:meth:`VehicleSession.take_local_position` for many sessions at once, clock apart.
 
@@ -125,7 +132,8 @@ class VehicleSession:
         # the newest LOCAL_POSITION_NED as (time_boot_ms, x, y, z, vx, vy, vz, rx_time_s), made
         # into a LocalPosition only when read (the hot path gets 20+ a second per vehicle)
         self._lpn_raw: tuple[Any, ...] | None = None
-        self.global_position: GlobalPosition | None = None
+        self._global_position: GlobalPosition | None = None
+        self._gpi_raw: tuple[tuple[int, ...], float] | None = None  # as _lpn_raw: (fields, rx_time_s)
         self.origin: GpsGlobalOrigin | None = None
         self.home: HomePosition | None = None
         self.version: AutopilotVersion | None = None
@@ -178,7 +186,10 @@ class VehicleSession:
         return handler(msg, now_s)
 
     def _stamp(self, time_boot_ms: int, now_s: float, events: list[Event]) -> None:
-        if not self.clock.add_sample(time_boot_ms * 1e-3, now_s):
+        clock = self.clock
+        if now_s < clock.next_sample_s and time_boot_ms * 1e-3 >= clock.reboot_below_s:
+            return  # what add_sample would do with it: nothing (too soon after the last one)
+        if not clock.add_sample(time_boot_ms * 1e-3, now_s):
             events.extend(self._on_reboot(now_s))
 
     def _on_reboot(self, now_s: float) -> list[Event]:
@@ -239,13 +250,32 @@ class VehicleSession:
         return ev
 
     def _on_global_position(self, msg: MAVLink_message, now_s: float) -> list[Event]:
-        ev = GlobalPosition(msg.time_boot_ms, msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3,
-                            msg.relative_alt * 1e-3, (msg.vx * 0.01, msg.vy * 0.01, msg.vz * 0.01), now_s)
+        ev = _global_position((msg.time_boot_ms, msg.lat, msg.lon, msg.alt, msg.relative_alt,
+                               msg.vx, msg.vy, msg.vz), now_s)
         events: list[Event] = []
         self._stamp(msg.time_boot_ms, now_s, events)
-        self.global_position = ev
+        self._global_position, self._gpi_raw = ev, None
         events.append(ev)
         return events
+
+    def take_global_position(self, fields: tuple[int, ...], now_s: float) -> list[Event]:
+        """GLOBAL_POSITION_INT decoded by the caller (:func:`.fastparse.global_position_at`,
+        wire units) without its event: the new :attr:`global_position` is it. Returns what the
+        clock found (a reboot), almost always nothing. For the fleet's hot path."""
+        self._gpi_raw = (fields, now_s)
+        self._global_position = None
+        events: list[Event] = []
+        self._stamp(fields[0], now_s, events)
+        return events
+
+    @property
+    def global_position(self) -> GlobalPosition | None:
+        """The newest GLOBAL_POSITION_INT [WGS-84; SI units], or None."""
+        ev = self._global_position
+        r = self._gpi_raw
+        if ev is None and r is not None:
+            ev = self._global_position = _global_position(r[0], r[1])
+        return ev
 
     def _on_stamped(self, msg: MAVLink_message, now_s: float) -> list[Event]:
         events: list[Event] = []
