@@ -93,8 +93,8 @@ async def _take_burst(fleet: FleetLink) -> None:
     Yields event-loop passes while each pass brings new samples, until the first sample not
     yet taken has waited :data:`_BURST_WAIT_S` (at once if it already has: the samples that
     arrived during the previous step are served now, not one more pass later). Measured at
-    1,000 UAVs (``benchmarks/closed_loop.py``): p99 latency 9.0 ms with this rule, 11.3 ms
-    with one pass always.
+    1,000 UAVs (``benchmarks/closed_loop.py``, 64 sockets per poller wake-up): p99 latency
+    9.0 ms with this rule, 11.3 ms with one pass always.
     """
     limit = fleet.oldest_new_sample_s() + _BURST_WAIT_S
     n = fleet.new_sample_count
