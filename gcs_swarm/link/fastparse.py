@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import struct
 from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
@@ -162,11 +163,15 @@ def local_position(data: bytes) -> tuple[int, int, int, tuple[int, float, float,
     end = _lpn_end(data)
     if end < 0:
         return None
-    if end == 12 + _LPN_SIZE:
-        fields = _LPN_WIRE.unpack_from(data, 10)
-    else:  # MAVLink 2 trims trailing zero bytes of the payload
-        fields = _LPN_WIRE.unpack(data[10 : end - 2] + bytes(12 + _LPN_SIZE - end))
-    return data[5], data[6], data[4], fields, end
+    return data[5], data[6], data[4], _fields(_LPN_WIRE, data, 0, end), end
+
+
+def _fields(wire: struct.Struct, data: bytes, off: int, end: int) -> tuple[Any, ...]:
+    """The payload of the checked frame ``data[off:end]`` unpacked with ``wire`` (MAVLink 2 trims
+    a payload's trailing zero bytes: they are put back)."""
+    if end - off == 12 + wire.size:
+        return wire.unpack_from(data, off + 10)
+    return wire.unpack(data[off + 10 : end - 2] + bytes(12 + wire.size - (end - off)))
 
 
 #: A LOCAL_POSITION_NED frame with its whole payload, as NumPy reads a run of them
@@ -216,6 +221,4 @@ def global_position_at(data: bytes, off: int, sysid: int, compid: int) -> tuple[
     end = _frame_end(data, off, _GPI_ID, _GPI_SIZE, _GPI_EXTRA_BYTE)
     if end < 0 or data[off + 5] != sysid or data[off + 6] != compid:
         return None
-    if end - off == 12 + _GPI_SIZE:
-        return _GPI_WIRE.unpack_from(data, off + 10), end
-    return _GPI_WIRE.unpack(data[off + 10 : end - 2] + bytes(12 + _GPI_SIZE - (end - off))), end
+    return _fields(_GPI_WIRE, data, off, end), end

@@ -594,19 +594,13 @@ class FleetLink:
         raws: list[tuple[Any, ...]] = raw.tolist()  # type: ignore[assignment]  # a structured array: tuples
         sessions = [v.session for v in vehicles]
         for j in store_local_positions(sessions, raws):
-            session = sessions[j]
-            events = session.clock_sample(raws[j][0], raws[j][7])
-            for ev in events:
-                self._on_event(session, ev, flush=False)  # a reboot
-            if events:
-                self._flush(session)
+            self._on_clock_events(sessions[j], sessions[j].clock_sample(raws[j][0], raws[j][7]))
         for (vehicle, codec, _, _, _, end, _), seq in zip(rows, a["seq"].tolist(), strict=True):
-            codec.count_fast(end, vehicle.key[1], vehicle.key[2], seq)
+            codec.count_fast(end, vehicle.session.sysid, vehicle.session.compid, seq)
             vehicle._changed.set()
         self.demux.heard_many([v.key for v in vehicles], rx.tolist())
         if self.tlog is not None:
-            self.tlog.write_many([r[4] if r[5] == len(r[4]) else r[4][: r[5]] for r in rows],
-                                 time.time() - (self.now() - rx))
+            self.tlog.write_many([r[4] if r[5] == len(r[4]) else r[4][: r[5]] for r in rows], self._wall_times(rx))
         # behind the position: GLOBAL_POSITION_INT (due with one in four at 20 / 5 Hz) straight
         # to the session, then whatever follows the general way (each vehicle's order kept)
         rests = []
@@ -622,20 +616,27 @@ class FleetLink:
                 codec.count_fast(g_end - end, session.sysid, session.compid, data[end + 4])
                 gpi_frames.append(data[end:g_end])
                 gpi_rx.append(now)
-                events = session.take_global_position(fields, now)
-                for ev in events:
-                    self._on_event(session, ev, flush=False)  # a reboot
-                if events:
-                    self._flush(session)
+                self._on_clock_events(session, session.take_global_position(fields, now))
                 end = g_end
             if end < len(data):
                 rests.append((vehicle, codec, link, peer, data[end:], now))
         if gpi_frames and self.tlog is not None:
-            self.tlog.write_many(gpi_frames, time.time() - (self.now() - np.asarray(gpi_rx)))
+            self.tlog.write_many(gpi_frames, self._wall_times(np.asarray(gpi_rx)))
         for vehicle, codec, link, peer, rest, now in rests:
             rest = self._hot_local_position(vehicle, codec, rest, now)
             if rest:
                 self._general(link, rest, peer, now)
+
+    def _on_clock_events(self, session: VehicleSession, events: list[Event]) -> None:
+        """What a session's clock found in a timestamp (a reboot, rarely anything)."""
+        for ev in events:
+            self._on_event(session, ev, flush=False)
+        if events:
+            self._flush(session)
+
+    def _wall_times(self, gcs_s: NDArray[np.float64]) -> NDArray[np.float64]:
+        """UNIX times [s] of ground-station times [s, :attr:`now`'s time base] (for the tlog)."""
+        return time.time() - (self.now() - gcs_s)
 
     def _on_event(self, session: VehicleSession | None, ev: Event, *, flush: bool = True) -> None:
         if session is None:
@@ -927,7 +928,7 @@ class FleetLink:
             codec.seq = (codec.seq + 1) % 256
         self.setpoint_sent_s[rows] = sent
         if self.tlog is not None:
-            self.tlog.write_many(frames, time.time() - (clock() - np.asarray(sent)))
+            self.tlog.write_many(frames, self._wall_times(np.asarray(sent)))
 
     def check_alive(self) -> None:
         """Raise :class:`LinkError` if receiving or the timers failed (the fleet would fly blind)."""

@@ -189,8 +189,7 @@ class VehicleSession:
         clock = self.clock
         if now_s < clock.next_sample_s and time_boot_ms * 1e-3 >= clock.reboot_below_s:
             return  # what add_sample would do with it: nothing (too soon after the last one)
-        if not clock.add_sample(time_boot_ms * 1e-3, now_s):
-            events.extend(self._on_reboot(now_s))
+        events.extend(self.clock_sample(time_boot_ms, now_s))
 
     def _on_reboot(self, now_s: float) -> list[Event]:
         self.origin = None  # a rebooted EKF picks a new origin
@@ -228,10 +227,9 @@ class VehicleSession:
         always nothing. For the fleet's hot path, which handles the position itself."""
         self._lpn_raw = (time_boot_ms, *pos_ned_m, *vel_ned_mps, now_s)
         self._local_position = None
-        clock = self.clock
-        if now_s < clock.next_sample_s and time_boot_ms * 1e-3 >= clock.reboot_below_s:
-            return []  # what add_sample would do with it: nothing (too soon after the last one)
-        return self.clock_sample(time_boot_ms, now_s)
+        events: list[Event] = []
+        self._stamp(time_boot_ms, now_s, events)
+        return events
 
     def clock_sample(self, time_boot_ms: int, now_s: float) -> list[Event]:
         """Give the clock fit one timestamp [ms since boot] received at ``now_s``; returns what
