@@ -22,43 +22,23 @@ import asyncio
 import contextlib
 import logging
 import math
-import multiprocessing
 import time
 from collections import deque
 from collections.abc import Callable
-from concurrent.futures import ProcessPoolExecutor
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from ..errors import GcsSwarmError
-from ..mission import load_mission
-from ..mqtt import EventKind, MqttBridge, MqttConfig, SwarmCommand, SwarmState, VehicleTelemetry
+from ..mqtt import MqttBridge, MqttConfig, SwarmCommand, SwarmState, VehicleTelemetry
+from .operator import CommandExecutor, StageEnds, public_events
 from .runner import LiveSnapshot, MissionRunner
 
 __all__ = ["MqttLink"]
 
 log = logging.getLogger("gcs_swarm.mqtt")
 
-_KINDS = {k.value for k in EventKind}
-_AS_FAILSAFE = {"vehicle_mode_left", "vehicle_disarmed"}
-_RESERVED = frozenset({"v", "time", "seq", "kind"})  # the event schema's own fields
 _IDLE_PERIOD_S = 0.1  # how often the idle task looks [s, wall]
 _IDLE_AFTER_S = 0.3  # the setpoint loop counts as stopped after this long without a tick [s, wall]
-
-
-def _load_mission_file(path: str | None) -> Any:
-    """In the worker process: the Mission, or the error text (exceptions need not pickle).
-    ``None`` only warms the worker up."""
-    if path is None:
-        return None
-    try:
-        return load_mission(Path(path))
-    except GcsSwarmError as exc:
-        return str(exc)
-    except Exception as exc:  # e.g. ValueError "embedded null byte" from open()
-        return f"load_mission {path}: {type(exc).__name__}: {exc}"
 
 
 class MqttLink:
@@ -87,20 +67,13 @@ class MqttLink:
         self._last_tick_s = -math.inf
         self._idle_task: asyncio.Task[None] | None = None
         self._sysid: np.ndarray | None = None
-        self._stages_of: Any = None  # the mission whose stage ends are tracked
-        self._ended: set[int] = set()
-        self._loads: set[asyncio.Task[None]] = set()
+        self._stage_ends = StageEnds()
         self._final_sent = False
-        self._pool: ProcessPoolExecutor | None = None
-
-    def _start_pool(self) -> None:
-        if self._pool is None:
-            self._pool = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"))
-            # start the worker now (its imports take ~1 s of another core), not at the first command
-            self._pool.submit(_load_mission_file, None)
+        self._commands: CommandExecutor | None = None
 
     async def __aenter__(self) -> MqttLink:
-        self._start_pool()
+        # the same command path as every console (gcs_swarm.live.operator)
+        self._commands = CommandExecutor(problem=self._problem)
         await self.bridge.__aenter__()
         self._idle_task = asyncio.create_task(self._idle(), name="mqtt-link idle")
         return self
@@ -111,13 +84,12 @@ class MqttLink:
             task.cancel()
             with contextlib.suppress(asyncio.CancelledError):
                 await task
-        for load in list(self._loads):  # a mission being loaded: let it finish and be answered
-            with contextlib.suppress(Exception):
-                await asyncio.wait_for(asyncio.shield(load), 2.0)
+        if self._commands is not None:  # a mission being loaded: let it finish and be answered
+            await self._commands.drain()
         if self.runner is not None:
             self._service(self.runner, None)  # the last events (mission_end, landed), last answers
-        if self._pool is not None:
-            self._pool.shutdown(wait=False, cancel_futures=True)
+        if self._commands is not None:
+            self._commands.shutdown()
         # the last telemetry (landed, disarmed) is QoS 0: give it a moment to leave before
         # the bridge closes (which flushes only events and acks)
         deadline = self._clock() + 1.0
@@ -159,17 +131,12 @@ class MqttLink:
             self._problem("telemetry not published", exc)
         try:
             if snap is not None:
-                self._stage_ends(runner, snap)
+                for kind, t_s, fields in self._stage_ends.update(runner, snap):
+                    self._event(kind, t_s, fields)
         except Exception as exc:
             self._problem("stage_end not published", exc)
-        for ev in runner.drain_events():
-            kind = "failsafe" if ev.kind in _AS_FAILSAFE else ev.kind
-            if kind not in _KINDS:
-                continue
-            fields = {(f"{k}_" if k in _RESERVED else k): v for k, v in ev.fields.items()}
-            if kind != ev.kind:
-                fields.setdefault("reason", ev.kind)
-            self._event(kind, ev.t_s, fields)
+        for kind, t_s, fields in public_events(runner.drain_events()):
+            self._event(kind, t_s, fields)
         for cmd in self.bridge.poll_commands():
             self._command(runner, cmd)
 
@@ -210,69 +177,10 @@ class MqttLink:
                 min_separation_m=snap.min_separation_m, t_s=snap.t_s, stage_name=snap.stage_name or None,
                 stage_count=snap.stage_count, paused=snap.paused, vehicles=int(snap.flying.sum())))
 
-    def _stage_ends(self, runner: MissionRunner, snap: LiveSnapshot) -> None:
-        """``stage_end`` at the first tick past each stage's deadline (t_start + duration), with
-        the formation error of that tick: the prescribed-time deadline the stage had to meet."""
-        mission = runner.mission
-        if mission is not self._stages_of:
-            self._stages_of, self._ended = mission, set()
-        if snap.phase != "mission" or not math.isfinite(snap.t_s):
-            return
-        for s in mission.stages:
-            if s.index not in self._ended and s.t_start_s + s.duration_s <= snap.t_s:
-                self._ended.add(s.index)
-                self._event("stage_end", snap.t_s, {"stage": s.index, "name": s.name,
-                                                    "group_err_m": list(snap.group_err_m)})
-
-    async def _load_mission(self, runner: MissionRunner, cmd: SwarmCommand) -> None:
-        # In another process: a thread would hold the GIL for most of the 0.1-0.4 s it takes
-        # and starve the setpoint loop just as badly (seen: a 10x flight thrown off its deadlines).
-        self._start_pool()
-        assert self._pool is not None
-        try:
-            loaded = await asyncio.get_running_loop().run_in_executor(self._pool, _load_mission_file,
-                                                                      cmd.path or "")
-            if isinstance(loaded, str):
-                self._answer(cmd, error=loaded)
-                return
-            result: dict[str, Any] = {"mission": runner.load_mission(loaded).name}
-        except GcsSwarmError as exc:
-            self._answer(cmd, error=str(exc))
-        except Exception as exc:  # the worker process died, ...
-            self._problem(f"command {cmd.id!r} failed", exc)
-            self._answer(cmd, error=f"load_mission {cmd.path}: {type(exc).__name__}: {exc}")
-        else:
-            self._answer(cmd, result=result)
-
     def _command(self, runner: MissionRunner, cmd: SwarmCommand) -> None:
-        try:
-            result: dict[str, Any] = {}
-            if cmd.command == "pause":
-                runner.pause()
-            elif cmd.command == "resume":
-                runner.resume()
-            elif cmd.command == "abort":
-                runner.abort(cmd.action or "land")
-                result["action"] = cmd.action or "land"
-            elif cmd.command == "next_stage":
-                result["stage"] = runner.next_stage()
-            elif cmd.command == "load_mission":
-                # parsing and checking a mission takes 0.1-0.4 s: not inside a tick
-                task = asyncio.get_running_loop().create_task(
-                    self._load_mission(runner, cmd), name=f"mqtt-link load_mission {cmd.id}")
-                self._loads.add(task)
-                task.add_done_callback(self._loads.discard)
-                return
-            snap = runner.snapshot()
-            if snap is not None and math.isfinite(snap.t_s):
-                result["t_s"] = round(snap.t_s, 3)
-        except GcsSwarmError as exc:
-            self._answer(cmd, error=str(exc))
-        except Exception as exc:  # not ours on purpose, but the operator still gets an answer
-            self._problem(f"command {cmd.id!r} failed", exc)
-            self._answer(cmd, error=f"{cmd.command.value}: {type(exc).__name__}: {exc}")
-        else:
-            self._answer(cmd, result=result)
+        if self._commands is None:  # not entered: still an answer
+            self._commands = CommandExecutor(problem=self._problem, pool=False)
+        self._commands.execute(runner, cmd, self._answer)
 
     def _answer(self, cmd: SwarmCommand, *, result: dict[str, Any] | None = None,
                 error: str | None = None) -> None:

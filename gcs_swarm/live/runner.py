@@ -212,6 +212,7 @@ class LiveSnapshot:
     min_separation_m: float
     max_age_s: float
     fleet_state: Any  # the FleetState of the tick (common frame), for telemetry publishers
+    target_ned_m: FloatArray | None = None  # mission frame (N, 3): each one's slot now (the web view)
 
 
 @dataclass
@@ -828,7 +829,8 @@ class MissionRunner:
             phase=phase, t_s=t_m, stage=stage, stage_name=name, stage_progress=progress,
             stage_count=len(m.stages), paused=self._clock.paused, pos_ned_m=pos, vel_ned_mps=vel,
             flying=flying, conditions=counts, group_err_m=gerr, min_separation_m=sep,
-            max_age_s=max_age, fleet_state=st)
+            max_age_s=max_age, fleet_state=st,
+            target_ned_m=out.target_ned_m if out is not None and stage >= 0 else None)
         if status_due:
             n = len(flying)
             lost = counts.get("lost", 0)
