@@ -136,6 +136,7 @@ def _add_flight_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-time-scaling", action="store_true", help="nominal gains only")
     p.add_argument("--no-plots", action="store_true", help="do not draw the plots at the end")
     p.add_argument("--quiet", action="store_true", help="no live status line")
+    _add_web_option(p)
     try:
         from .mqtt import add_mqtt_arguments
     except ImportError:  # the MQTT extra is not installed
@@ -197,6 +198,90 @@ def _mqtt_link(args: argparse.Namespace, mission_name: str) -> Any:
     return MqttLink(cfg)
 
 
+# -- the web view (--web, view) ----------------------------------------------------------------
+
+
+def _add_web_option(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--web", metavar="[HOST:]PORT", default=None,
+                   help="serve the live view (top and side views, stage, errors, links, events, operator "
+                        "controls) on 127.0.0.1:PORT, or HOST:PORT; demo: on by default (127.0.0.1:8765)")
+    p.add_argument("--no-web", action="store_true", help="demo: no web view")
+
+
+def _web_view(args: argparse.Namespace, *, default: str | None) -> Any:
+    """The live web view of ``--web`` (``default`` without it; None: none), or None."""
+    listen = None if args.no_web else (args.web or default)
+    if listen is None:
+        return None
+    try:
+        from .web import LiveView, WebConfig, parse_listen
+    except ImportError:
+        if args.web:
+            raise GcsSwarmError("--web needs the web extra: pip install 'gcs-swarm[web]'") from None
+        return None  # the demo's default view without the extra: none
+    host, port = parse_listen(listen)
+    return LiveView(WebConfig(host=host, port=port, stale_s=args.stale))
+
+
+@contextlib.asynccontextmanager
+async def _consoles(args: argparse.Namespace, mission_name: str, *, web_default: str | None) -> Any:
+    """The MQTT link and the web view asked for; yields the hook binding both to a runner."""
+    link = _mqtt_link(args, mission_name)
+    view = _web_view(args, default=web_default)
+    async with contextlib.AsyncExitStack() as stack:
+        if link is not None:
+            await stack.enter_async_context(link)
+        if view is not None:
+            try:
+                await stack.enter_async_context(view)
+            except GcsSwarmError:
+                if args.web:
+                    raise
+                view = _web_view(args, default="127.0.0.1:0")  # the demo's default port is taken
+                await stack.enter_async_context(view)
+            print(f"gcs-swarm: live view at {view.url}  (the token in it allows commands)", flush=True)
+
+        def bind(runner: Any) -> None:
+            if link is not None:
+                link.bind(runner)
+            if view is not None:
+                view.bind(runner)  # after the MQTT link: it chains the link's hook
+        yield bind
+
+
+def _run_view(args: argparse.Namespace) -> int:
+    try:
+        from .web import ReplayView, WebConfig, parse_listen
+    except ImportError:
+        raise GcsSwarmError("view needs the web extra: pip install 'gcs-swarm[web]'") from None
+    host, port = parse_listen(args.web or "127.0.0.1:8765")
+    view = ReplayView(args.log_dir, WebConfig(host=host, port=port))
+
+    async def serve() -> None:
+        import asyncio
+
+        async with view:
+            print(f"gcs-swarm: replay of {args.log_dir} at {view.url}  (Ctrl-C to stop)", flush=True)
+            await asyncio.Event().wait()
+
+    try:
+        _run_async(serve())
+    except SystemExit as exc:
+        return 0 if exc.code == 130 else int(exc.code or 0)
+    return 0
+
+
+def _add_view(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "view", help="replay a flight log in the browser (the live view's page, with a timeline)",
+        description="Serve the page of the live view on a recorded flight (DIR/flight.csv, plan.json, "
+                    "summary.json): scrub the timeline, play at 1-50x, jump to each stage deadline "
+                    "with its errors. Prints the URL; Ctrl-C stops.")
+    p.add_argument("log_dir", metavar="DIR", help="flight log directory")
+    p.add_argument("--web", metavar="[HOST:]PORT", default=None, help="where to serve (default 127.0.0.1:8765)")
+    p.set_defaults(func=_run_view)
+
+
 def _run_fly(args: argparse.Namespace) -> int:
     from .live import MissionRunner
     from .mission import load_mission
@@ -206,10 +291,8 @@ def _run_fly(args: argparse.Namespace) -> int:
     runner = MissionRunner(mission, connect, _fly_options(args, sysids=args.sysids))
 
     async def go() -> None:
-        link = _mqtt_link(args, mission.name)
-        async with link if link is not None else contextlib.nullcontext():
-            if link is not None:
-                link.bind(runner)
+        async with _consoles(args, mission.name, web_default=None) as bind:
+            bind(runner)
             await runner.run()
 
     _run_async(go())
@@ -245,11 +328,9 @@ def _run_demo(args: argparse.Namespace) -> int:
     options = _fly_options(args, stale_s=max(args.stale, 0.3 * args.speedup))
 
     async def go() -> Any:
-        link = _mqtt_link(args, mission.name)
-        async with link if link is not None else contextlib.nullcontext():
+        async with _consoles(args, mission.name, web_default="127.0.0.1:8765") as bind:
             return await fly_demo(mission, options, autopilot=args.autopilot, speedup=args.speedup,
-                                  sim_args=args.sim_args, seed=args.seed,
-                                  runner_hook=link.bind if link is not None else None)
+                                  sim_args=args.sim_args, seed=args.seed, runner_hook=bind)
 
     return _report(_run_async(go()), args)
 
@@ -278,6 +359,7 @@ SUBCOMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [
     _add_plot,
     _add_fly,
     _add_demo,
+    _add_view,
 ]
 
 
