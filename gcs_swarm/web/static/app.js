@@ -44,9 +44,15 @@ function fit() {
   if (!scene) return;
   let nmin = Infinity, nmax = -Infinity, emin = Infinity, emax = -Infinity;
   const add = (n, e) => { if (isFinite(n) && isFinite(e)) { nmin = Math.min(nmin, n); nmax = Math.max(nmax, n); emin = Math.min(emin, e); emax = Math.max(emax, e); } };
-  for (const p of scene.route || []) add(p[0], p[1]);
-  for (const o of scene.obstacles || []) { const r = o.radius_m + (o.safety_distance_m || 0); add(o.center_ned_m[0] - r, o.center_ned_m[1] - r); add(o.center_ned_m[0] + r, o.center_ned_m[1] + r); }
+  // the swarm with a margin when it is known (the route may be kilometres long), else the route
   if (frame && frame.pos) for (let i = 0; i < frame.n; i++) add(frame.pos[3 * i], frame.pos[3 * i + 1]);
+  if (isFinite(nmin)) {
+    const pad = Math.max(30, 0.6 * Math.max(nmax - nmin, emax - emin));
+    nmin -= pad; nmax += pad; emin -= pad; emax += pad;
+  } else {
+    for (const p of scene.route || []) add(p[0], p[1]);
+    for (const o of scene.obstacles || []) { const r = o.radius_m + (o.safety_distance_m || 0); add(o.center_ned_m[0] - r, o.center_ned_m[1] - r); add(o.center_ned_m[0] + r, o.center_ned_m[1] + r); }
+  }
   if (!isFinite(nmin)) { nmin = -50; nmax = 50; emin = -50; emax = 50; }
   const [w, h] = resize($("top"));
   const span = Math.max((nmax - nmin) / h, (emax - emin) / w, 1e-3);
