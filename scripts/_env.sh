@@ -25,3 +25,16 @@ ensure_mosquitto() {
     fi
     return 1
 }
+
+ensure_chromium() {
+    # Debian's headless browser and its driver, for the web view's browser tests (never a
+    # downloaded browser build)
+    if [ -x /usr/bin/chromium ] && [ -x /usr/bin/chromedriver ]; then
+        return 0
+    fi
+    if [ "$(id -u)" = "0" ] && command -v apt-get >/dev/null 2>&1; then
+        (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium chromium-driver) >/dev/null 2>&1 || return 1
+        return 0
+    fi
+    return 1
+}
