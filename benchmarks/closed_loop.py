@@ -18,14 +18,20 @@ Goal: 1,000 UAVs at 20 Hz sustained on one core with p99 latency under 10 ms.
     .venv/bin/python benchmarks/closed_loop.py            # 43 @ 50 Hz and 1000 @ 20 Hz
     .venv/bin/python benchmarks/closed_loop.py --only 43  # one configuration
     .venv/bin/python benchmarks/closed_loop.py --mqtt     # 43 @ 20 Hz without / with the MQTT bridge
+    .venv/bin/python benchmarks/closed_loop.py --web      # 1000 @ 20 Hz without / with the web view
 
 ``--mqtt`` flies 43 UAVs at 20 Hz three times: without the bridge, then with
 :class:`gcs_swarm.live.mqtt_link.MqttLink` bound to the runner, publishing to a real Mosquitto
 (free port of 127.0.0.1) at 2 Hz (the default) and at 20 Hz (every tick) with a subscriber to
 everything in its own process. It adds the time spent in the bridge's per-tick hook.
 
+``--web`` flies 1,000 UAVs at 20 Hz twice: without, then with
+:class:`gcs_swarm.web.LiveView` bound to the runner and one page connected (a Python websocket
+client in another process, with the operator token, reading every frame it is sent). It adds
+the time spent in the view's per-tick hook and the frames sent and dropped.
+
 Prints the figures and writes ``benchmarks/results/closed_loop.json`` (``closed_loop_mqtt.json``
-for ``--mqtt``).
+for ``--mqtt``, ``closed_loop_web.json`` for ``--web``).
 """
 
 from __future__ import annotations
@@ -91,7 +97,7 @@ async def run_one(n: int, seconds: float, *, rate_hz: float | None = None, link:
             opts = FlyOptions(rate_hz=rate, log_dir=Path(d) / "log", on_exit="hold", plots=False,
                               status=False, stale_s=1.0, discover_timeout_s=60, ready_timeout_s=120,
                               formup_timeout_s=180, substeps=substeps)
-            runner = MissionRunner(m, sim.endpoints, opts, on_tick=on_tick)
+            runner = MissionRunner(m, sim.endpoints, opts, on_tick=on_tick if link is None else None)
             if link is not None:
                 link.bind(runner)
                 link_tick = runner.on_tick
@@ -127,10 +133,57 @@ async def run_one(n: int, seconds: float, *, rate_hz: float | None = None, link:
         "min_separation_m": summ.get("min_pairwise_distance", {}).get("distance_m"),
         "simulator": sim_stats, "total_wall_s": total_wall,
         "goal": "1000 UAVs at 20 Hz on one core (cpu share < 1), p99 latency < 10 ms" if n == 1000 else None,
+        **({"web_hook_ms": _pcts(link.hook_ms), "web_frames_made": link.frames_made}
+           if link is not None and hasattr(link, "hook_ms") else {}),
         **({"bridge_hook_ms": {"p50": float(np.percentile(hook_ms, 50)), "p99": float(np.percentile(hook_ms, 99)),
                                "max": float(np.max(hook_ms))},
-            "bridge": link.bridge.stats.as_dict()} if link is not None and hook_ms else {}),
+            "bridge": link.bridge.stats.as_dict()} if link is not None and hook_ms and hasattr(link, "bridge") else {}),
     }
+
+
+def _pcts(ms: list[float]) -> dict[str, float]:
+    a = np.asarray(ms) if ms else np.full(1, np.nan)
+    return {"p50": float(np.percentile(a, 50)), "p99": float(np.percentile(a, 99)), "max": float(np.max(a)),
+            "mean": float(np.mean(a))}
+
+
+PAGE = """
+import asyncio, json, sys, aiohttp
+async def main():
+    n = {"frames": 0, "bytes": 0, "events": 0}
+    async with aiohttp.ClientSession() as s, s.ws_connect(sys.argv[1], max_msg_size=0) as ws:
+        print("ready", flush=True)
+        async for m in ws:
+            if m.type != aiohttp.WSMsgType.TEXT:
+                break
+            kind = m.data[9:14]  # {"type":"frame",...
+            n["frames" if kind == "frame" else "events"] += 1
+            n["bytes"] += len(m.data)
+    print(json.dumps(n), flush=True)
+asyncio.run(main())
+"""
+
+
+async def run_web(seconds: float) -> list[dict]:
+    """1000 UAVs at 20 Hz: without the web view, then with it and one page reading every frame."""
+    from gcs_swarm.web import LiveView, WebConfig
+
+    out = [await run_one(1000, seconds) | {"web": False}]
+    async with LiveView(WebConfig(port=0)) as view:
+        page = await asyncio.create_subprocess_exec(
+            sys.executable, "-c", PAGE, f"ws://127.0.0.1:{view.port}/ws?token={view.token}",
+            stdout=subprocess.PIPE)
+        assert page.stdout is not None
+        assert (await page.stdout.readline()).strip() == b"ready"
+        r = await run_one(1000, seconds, link=view)
+        clients = list(view.clients)
+        r["page"] = {"frames_sent": sum(c.stats.frames_sent for c in clients),
+                     "dropped_frames": sum(c.stats.dropped_frames for c in clients)}
+    got = await page.stdout.read()
+    await page.wait()
+    r["page_received"] = json.loads(got.strip().splitlines()[-1]) if got.strip() else None
+    out.append(r | {"web": True})
+    return out
 
 
 COUNTER = """
@@ -192,6 +245,14 @@ def _print(r: dict) -> None:
           f"{100 * r['gcs_cpu_share']:.0f} % of a core, skipped ticks {r['skipped_ticks']}", flush=True)
     print(f"      substeps {r['substeps']}: {r['steps_per_s']:.0f} controller steps/s, "
           f"{r['keepalives_per_s']:.1f} keepalive setpoints/s", flush=True)
+    if "web" in r:
+        if not r["web"]:
+            print("      no web view", flush=True)
+        else:
+            h = r.get("web_hook_ms", {})
+            print(f"      web view, one page: hook p50 {h.get('p50', float('nan')):.3f} ms p99 "
+                  f"{h.get('p99', float('nan')):.3f} ms max {h.get('max', float('nan')):.2f} ms; frames made "
+                  f"{r.get('web_frames_made')}, page got {r.get('page_received')}", flush=True)
     if "mqtt_rate_hz" in r:
         if r["mqtt_rate_hz"] is None:
             print("      no MQTT bridge", flush=True)
@@ -210,7 +271,18 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=20.0, help="mission length [s] (real time)")
     ap.add_argument("--substeps", type=int, default=8, help="controller steps per control period (FlyOptions)")
     ap.add_argument("--mqtt", action="store_true", help="43 UAVs at 20 Hz without / with the MQTT bridge")
+    ap.add_argument("--web", action="store_true", help="1000 UAVs at 20 Hz without / with the web view")
     a = ap.parse_args()
+    if a.web:
+        results = asyncio.run(run_web(a.seconds))
+        for r in results:
+            _print(r)
+        out = ROOT / "benchmarks" / "results" / "closed_loop_web.json"
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(json.dumps({"benchmark": "closed_loop --web", "python": platform.python_version(),
+                                   "machine": platform.machine(), "results": results}, indent=2) + "\n")
+        print(f"wrote {out}")
+        return
     if a.mqtt:
         results = asyncio.run(run_mqtt(a.seconds))
         for r in results:

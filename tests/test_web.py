@@ -327,7 +327,7 @@ async def test_a_page_that_does_not_read_loses_frames_never_ticks():
     runner = FakeRunner()
     async with LiveView(WebConfig(port=0)) as view, aiohttp.ClientSession() as http:
         view.bind(runner)
-        async with http.ws_connect(f"http://127.0.0.1:{view.port}/ws") as ws:
+        async with http.ws_connect(f"http://127.0.0.1:{view.port}/ws"):
             while not view.clients:
                 await asyncio.sleep(0.01)
             client = next(iter(view.clients))

@@ -15,6 +15,7 @@ tests are skipped, saying why.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 import shutil
 import tempfile
@@ -166,7 +167,7 @@ async def test_live_page_sees_the_fleet_pauses_it_with_the_token_and_refuses_wit
         finally:
             if not flight.done():
                 flight.cancel()
-                with pytest.raises(BaseException):
+                with contextlib.suppress(BaseException):
                     await flight
     kinds = [e.kind for e in done.events]
     assert kinds.count("paused") == 1 and kinds.count("resumed") == 1

@@ -36,7 +36,7 @@ _RESERVED = frozenset({"v", "time", "seq", "kind"})  # the event schema's own fi
 
 
 class Answer(Protocol):
-    def __call__(self, cmd: SwarmCommand, *, result: dict[str, Any] | None = None,
+    def __call__(self, cmd: SwarmCommand, /, *, result: dict[str, Any] | None = None,
                  error: str | None = None) -> None: ...
 
 

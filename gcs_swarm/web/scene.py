@@ -143,7 +143,7 @@ def replay_data(grid: FlightGrid, plan: Mapping[str, Any], summary: Mapping[str,
     alive = grid.alive[idx].astype(np.uint8)
     n = grid.uavs
     role_names = ["leader", "co_leader", "follower"]
-    layout = plan.get("layout") if isinstance(plan.get("layout"), dict) else {}
+    layout: dict[str, Any] = plan["layout"] if isinstance(plan.get("layout"), dict) else {}
     roles = layout.get("role") if isinstance(layout.get("role"), list) else [
         role_names[r] if 0 <= r < 3 else "?" for r in grid.role.tolist()]
     # the leader's path stands in for its route (the log keeps no reference)
