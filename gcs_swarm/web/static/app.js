@@ -47,8 +47,13 @@ function fit() {
   // the swarm with a margin when it is known (the route may be kilometres long), else the route
   if (frame && frame.pos) for (let i = 0; i < frame.n; i++) add(frame.pos[3 * i], frame.pos[3 * i + 1]);
   if (isFinite(nmin)) {
-    const pad = Math.max(30, 0.6 * Math.max(nmax - nmin, emax - emin));
+    const span = Math.max(nmax - nmin, emax - emin), pad = Math.max(30, 0.6 * span);
+    const cn = (nmin + nmax) / 2, ce = (emin + emax) / 2, near = Math.max(150, 2 * span);
     nmin -= pad; nmax += pad; emin -= pad; emax += pad;
+    for (const o of scene.obstacles || []) {  // and the obstacles the swarm is about to meet
+      const r = o.radius_m + (o.safety_distance_m || 0), [on, oe] = o.center_ned_m;
+      if (Math.hypot(on - cn, oe - ce) - r < near) { add(on - r - 10, oe - r - 10); add(on + r + 10, oe + r + 10); }
+    }
   } else {
     for (const p of scene.route || []) add(p[0], p[1]);
     for (const o of scene.obstacles || []) { const r = o.radius_m + (o.safety_distance_m || 0); add(o.center_ned_m[0] - r, o.center_ned_m[1] - r); add(o.center_ned_m[0] + r, o.center_ned_m[1] + r); }
