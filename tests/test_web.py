@@ -304,7 +304,9 @@ async def test_hostile_messages_get_an_error_or_are_dropped_and_change_nothing()
                 await op.send_str(json.dumps({"id": f"f{k}", "command": "hover"}))
             got = await _recv_until(op, lambda m: m["type"] == "error" and "too many" in m["error"])
             acks = [m for m in got if m["type"] == "ack"]
-            assert 1 <= len(acks) <= 25, len(acks)
+            # a burst of 20, then 10 a second while the 500 arrive
+            assert 1 <= len(acks) < 100, len(acks)
+            assert max(c.stats.dropped_messages for c in view.clients) >= 400
             await asyncio.sleep(0.3)
             # huge: over 64 KiB closes that connection (1009), nothing else
             huge = json.dumps({"id": "h", "command": "pause", "pad": "x" * 70_000})
@@ -358,3 +360,39 @@ async def test_replay_serves_the_log_with_the_summary(tmp_path):
         assert meta["summary"] == json.loads((tmp_path / "summary.json").read_text())
         assert len(data) == meta["frames"] * meta["n"] * 17
         assert (await http.get(base + "/ws")).status == 404  # nothing to command
+
+
+# -- the command line --------------------------------------------------------------------------
+
+
+def test_cli_options_and_a_bad_log_directory(tmp_path, capsys):
+    from gcs_swarm.cli import build_parser, main
+
+    p = build_parser()
+    a = p.parse_args(["demo", str(DEMO), "--web", "0.0.0.0:9000"])
+    assert a.web == "0.0.0.0:9000" and not a.no_web
+    assert p.parse_args(["fly", str(DEMO), "--connect", "udp://127.0.0.1:14540"]).web is None
+    assert main(["view", str(tmp_path / "nothing")]) == 1
+    assert "plan.json" in capsys.readouterr().err
+
+
+def test_cli_view_serves_a_log_until_stopped(tmp_path):
+    import signal
+    import subprocess
+    import sys
+    import urllib.request
+
+    simulate(DEMO, tmp_path, progress=False)
+    proc = subprocess.Popen([sys.executable, "-m", "gcs_swarm.cli", "view", str(tmp_path), "--web", "127.0.0.1:0"],
+                            stdout=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout is not None
+        line = proc.stdout.readline()
+        assert "replay of" in line, line
+        url = line.split(" at ")[1].split()[0]
+        assert url.startswith("http://127.0.0.1:")
+        with urllib.request.urlopen(url + "api/replay/meta.json", timeout=10) as r:
+            assert json.loads(r.read())["mission"] == "quick_demo"
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(20) == 0
