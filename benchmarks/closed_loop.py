@@ -169,6 +169,7 @@ async def run_web(seconds: float) -> list[dict]:
     from gcs_swarm.web import LiveView, WebConfig
 
     out = [await run_one(1000, seconds) | {"web": False}]
+    _print(out[-1])
     async with LiveView(WebConfig(port=0)) as view:
         page = await asyncio.create_subprocess_exec(
             sys.executable, "-c", PAGE, f"ws://127.0.0.1:{view.port}/ws?token={view.token}",
@@ -183,6 +184,7 @@ async def run_web(seconds: float) -> list[dict]:
     await page.wait()
     r["page_received"] = json.loads(got.strip().splitlines()[-1]) if got.strip() else None
     out.append(r | {"web": True})
+    _print(out[-1])
     return out
 
 
@@ -274,9 +276,7 @@ def main() -> None:
     ap.add_argument("--web", action="store_true", help="1000 UAVs at 20 Hz without / with the web view")
     a = ap.parse_args()
     if a.web:
-        results = asyncio.run(run_web(a.seconds))
-        for r in results:
-            _print(r)
+        results = asyncio.run(run_web(a.seconds))  # prints each run as it ends
         out = ROOT / "benchmarks" / "results" / "closed_loop_web.json"
         out.parent.mkdir(parents=True, exist_ok=True)
         out.write_text(json.dumps({"benchmark": "closed_loop --web", "python": platform.python_version(),

@@ -58,8 +58,8 @@ class FakeState:
 class FakeRunner:
     """MissionRunner's public surface, flying nothing: records what it was told to do."""
 
-    def __init__(self, n: int = 10) -> None:
-        self.mission = load_mission(DEMO)
+    def __init__(self, mission=None) -> None:
+        self.mission = mission if mission is not None else load_mission(DEMO)
         self.n = self.mission.layout.size
         self.phase = "mission"
         self.events: deque[LiveEvent] = deque(maxlen=10000)
@@ -77,6 +77,7 @@ class FakeRunner:
         flying = np.ones(n, dtype=bool)
         flying[3] = False
         st = FakeState(n)
+        self.pos = self.pos + np.array([0.02, 0.0, 0.0])  # they move
         st.rx_age_s[3] = 5.0
         return LiveSnapshot(phase=self.phase, t_s=12.5, stage=0, stage_name="form", stage_progress=0.625,
                             stage_count=4, paused=self.paused, pos_ned_m=self.pos, vel_ned_mps=np.zeros((n, 3)),

@@ -203,3 +203,42 @@ async def test_replay_shows_the_deadline_errors_of_the_summary_and_plays(browser
         await page.js("(document.getElementById('speed').value = '50')")
         await page.click("play")
         await page.wait("playback", lambda v: v is not None and int(v) > 20, "document.body.dataset.frame", timeout_s=10)
+
+
+async def test_a_thousand_vehicles_draw_in_a_few_milliseconds(browser):
+    from test_web import FakeRunner
+
+    from gcs_swarm.mission import build_mission
+
+    mission = build_mission({
+        "name": "web_1000", "altitude_m": 20, "duration_s": 300,
+        "fleet": {"groups": 37, "followers_per_group": 26, "spacing_m": 8, "safety_radius_m": 2,
+                  "limits": {"max_accel_mps2": 4, "max_speed_mps": 15}},
+        "route": {"speed_mps": 3},
+        "stages": [{"name": "form", "kind": "form", "t_start_s": 0, "duration_s": 300}],
+    }, path="<web 1000>")
+    assert mission.layout.size == 1000
+    runner = FakeRunner(mission)
+    page = Page(browser)
+    async with LiveView(WebConfig(port=0)) as view:
+        view.bind(runner)
+
+        async def ticking() -> None:
+            while True:
+                runner.on_tick(runner)  # type: ignore[misc]
+                await asyncio.sleep(0.05)
+        ticker = asyncio.create_task(ticking())
+        try:
+            await page.get(view.url)
+            await page.wait("1,000 markers", lambda v: v == "1000", "document.getElementById('top').dataset.markers")
+            frames0 = int(await page.js("document.body.dataset.frames"))
+            await asyncio.sleep(2.0)
+            frames = int(await page.js("document.body.dataset.frames")) - frames0
+            # the whole redraw (top view with trails and slots, side view, link strip), 20 times
+            ms = await page.js("(() => { const t0 = performance.now(); for (let i = 0; i < 20; i++) "
+                               "{ drawTop(); drawSide(); drawHealth(); } return (performance.now() - t0) / 20; })()")
+        finally:
+            ticker.cancel()
+    print(f"1000 UAVs: {frames / 2.0:.1f} frames/s received, redraw {ms:.1f} ms")
+    assert frames >= 10  # ~10 a second (the view's rate), on a loaded machine at least 5
+    assert ms < 50, ms  # well within one 10 Hz frame (typically a few ms)
