@@ -133,8 +133,8 @@ async def run_one(n: int, seconds: float, *, rate_hz: float | None = None, link:
         "min_separation_m": summ.get("min_pairwise_distance", {}).get("distance_m"),
         "simulator": sim_stats, "total_wall_s": total_wall,
         "goal": "1000 UAVs at 20 Hz on one core (cpu share < 1), p99 latency < 10 ms" if n == 1000 else None,
-        **({"web_hook_ms": _pcts(link.hook_ms), "web_frames_made": link.frames_made}
-           if link is not None and hasattr(link, "hook_ms") else {}),
+        **({"web_hook_ms": _pcts(hook_ms), "web_frames_made": link.frames_made}
+           if link is not None and hasattr(link, "frames_made") else {}),
         **({"bridge_hook_ms": {"p50": float(np.percentile(hook_ms, 50)), "p99": float(np.percentile(hook_ms, 99)),
                                "max": float(np.max(hook_ms))},
             "bridge": link.bridge.stats.as_dict()} if link is not None and hook_ms and hasattr(link, "bridge") else {}),

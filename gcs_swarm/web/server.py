@@ -289,8 +289,7 @@ class LiveView(_Server):
     problems : deque of str
         The last 100 things that went wrong in the hook (also logged); the flight goes on.
     frames_made : int
-    hook_ms : list of float
-        Time spent in the per-tick hook while pages were connected [ms] (for the benchmark).
+        Frames made (once for every page) since the start.
     """
 
     mode = "live"
@@ -299,7 +298,6 @@ class LiveView(_Server):
         super().__init__(config, clock=clock)
         self.runner: MissionRunner | None = None
         self.frames_made = 0
-        self.hook_ms: list[float] = []
         self._book = CommandBook()
         self._commands: CommandExecutor | None = None
         self._stage_ends = StageEnds()
@@ -361,10 +359,7 @@ class LiveView(_Server):
 
     def _on_tick(self, runner: MissionRunner) -> None:
         self._last_tick_s = self._clock()
-        c0 = time.perf_counter()
         self._service(runner, runner.snapshot())
-        if self.clients and runner.phase == "mission":
-            self.hook_ms.append((time.perf_counter() - c0) * 1e3)
 
     async def _idle(self) -> None:
         while True:
