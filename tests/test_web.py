@@ -397,3 +397,19 @@ def test_cli_view_serves_a_log_until_stopped(tmp_path):
     finally:
         proc.send_signal(signal.SIGTERM)
         assert proc.wait(20) == 0
+
+
+def test_stage_end_carries_the_errors_of_the_stages_last_tick_not_the_next_stages_first():
+    from dataclasses import replace
+
+    from gcs_swarm.live.operator import StageEnds
+
+    runner = FakeRunner()
+    ends = StageEnds()
+    snap = runner.snapshot()
+    deadline = runner.mission.stages[0].t_start_s + runner.mission.stages[0].duration_s
+    assert ends.update(runner, replace(snap, t_s=deadline - 0.05, stage=0, group_err_m=[0.0, 0.01])) == []
+    out = ends.update(runner, replace(snap, t_s=deadline + 0.0, stage=1, group_err_m=[0.0, 9.0]))
+    assert out == [("stage_end", deadline, {"stage": 0, "name": runner.mission.stages[0].name,
+                                             "group_err_m": [0.0, 0.01]})]
+    assert ends.update(runner, replace(snap, t_s=deadline + 0.05, stage=1)) == []  # once

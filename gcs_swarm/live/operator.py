@@ -58,24 +58,31 @@ def public_events(events: Iterable[LiveEvent]) -> list[tuple[str, float, dict[st
 
 class StageEnds:
     """``stage_end`` at the first tick past each stage's deadline (t_start + duration), with the
-    formation error of that tick: the prescribed-time deadline the stage had to meet."""
+    formation error of the stage's last tick: the prescribed-time deadline the stage had to meet.
+
+    (The last tick *of that stage*, as the flight log's summary takes it: at the first tick past
+    the deadline the next stage is in force and the error is against its new slots.)"""
 
     def __init__(self) -> None:
         self._mission: Any = None
         self._ended: set[int] = set()
+        self._last_err: dict[int, list[float]] = {}
 
     def update(self, runner: MissionRunner, snap: LiveSnapshot) -> list[tuple[str, float, dict[str, Any]]]:
         mission = runner.mission
         if mission is not self._mission:
-            self._mission, self._ended = mission, set()
+            self._mission, self._ended, self._last_err = mission, set(), {}
         if snap.phase != "mission" or not math.isfinite(snap.t_s):
             return []
+        if snap.stage >= 0 and snap.group_err_m:
+            self._last_err[snap.stage] = snap.group_err_m
         out = []
         for s in mission.stages:
             if s.index not in self._ended and s.t_start_s + s.duration_s <= snap.t_s:
                 self._ended.add(s.index)
+                err = self._last_err.get(s.index, snap.group_err_m)
                 out.append(("stage_end", snap.t_s, {"stage": s.index, "name": s.name,
-                                                   "group_err_m": list(snap.group_err_m)}))
+                                                   "group_err_m": list(err)}))
         return out
 
 
