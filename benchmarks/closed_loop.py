@@ -97,7 +97,9 @@ async def run_one(n: int, seconds: float, *, rate_hz: float | None = None, link:
             opts = FlyOptions(rate_hz=rate, log_dir=Path(d) / "log", on_exit="hold", plots=False,
                               status=False, stale_s=1.0, discover_timeout_s=60, ready_timeout_s=120,
                               formup_timeout_s=180, substeps=substeps)
-            runner = MissionRunner(m, sim.endpoints, opts, on_tick=on_tick if link is None else None)
+            # more command attempts: a loaded machine loses take-off ACKs of 1,000 vehicles
+            runner = MissionRunner(m, sim.endpoints, opts, on_tick=on_tick if link is None else None,
+                                   fleet_kwargs={"command_attempts": 6})
             if link is not None:
                 link.bind(runner)
                 link_tick = runner.on_tick

@@ -89,15 +89,27 @@ def live_scene(mission: Any, *, sysid: list[int] | None = None, operator: bool =
     }
 
 
-def frame_message(snap: Any, *, stale_s: float) -> str:
-    """The ``frame`` message of one :class:`~gcs_swarm.live.LiveSnapshot` (JSON text)."""
+def frame_message(snap: Any, *, stale_s: float, pair: tuple[int, int] | bool | None = True) -> str:
+    """The ``frame`` message of one :class:`~gcs_swarm.live.LiveSnapshot` (JSON text).
+
+    ``pair``: the closest two vehicles (i, j) to name, None for none, True to find them now
+    (a k-d tree: ~0.6 ms at 1,000 vehicles, so a caller at 10 Hz may look less often and
+    pass the last pair found; the distance sent is always the pair's distance in this frame).
+    """
     pos = np.asarray(snap.pos_ned_m, dtype=np.float64)
     flying = np.asarray(snap.flying, dtype=bool)
     st = snap.fleet_state
     age = np.asarray(getattr(st, "rx_age_s", np.full(len(pos), np.nan)), dtype=np.float32)
     lost = ~flying & ~(np.isfinite(age) & (age < stale_s))
     state = np.where(flying, 0, np.where(lost, 1, 2)).astype(np.uint8)
-    pair = worst_pair(pos, flying)
+    if pair is True:
+        found = worst_pair(pos, flying)
+        pair = None if found is None else (found[1], found[2])
+    min_sep = None
+    if isinstance(pair, tuple) and max(pair) < len(pos):
+        d = float(np.linalg.norm(pos[pair[0]] - pos[pair[1]]))
+        if math.isfinite(d):
+            min_sep = {"m": round(d, 3), "uavs": [int(pair[0]), int(pair[1])]}
     slot = snap.target_ned_m if getattr(snap, "target_ned_m", None) is not None else None
     msg = {
         "type": "frame", "t_s": _num(snap.t_s), "phase": snap.phase, "stage": snap.stage,
@@ -106,7 +118,7 @@ def frame_message(snap: Any, *, stale_s: float) -> str:
         "pos": _b64(pos.astype("<f4")), "slot": None if slot is None else _b64(np.asarray(slot).astype("<f4")),
         "state": _b64(state), "age": _b64(age.astype("<f4")),
         "group_err_m": [_num(e) for e in snap.group_err_m],
-        "min_sep": None if pair is None else {"m": round(pair[0], 3), "uavs": [pair[1], pair[2]]},
+        "min_sep": min_sep,
         "conditions": dict(snap.conditions), "max_age_s": _num(snap.max_age_s),
     }
     return json.dumps(msg, separators=(",", ":"))

@@ -58,7 +58,7 @@ from ..mqtt.commands import (
     parse_command,
 )
 from ..mqtt.payloads import event_payload
-from .scene import frame_message, live_scene, phase_message, replay_data
+from .scene import frame_message, live_scene, phase_message, replay_data, worst_pair
 
 __all__ = ["DEFAULT_PORT", "MESSAGES_PER_S", "LiveView", "ReplayView", "WebConfig", "WebError", "parse_listen"]
 
@@ -72,6 +72,7 @@ _HISTORY = 200  # events a page that connects late is sent
 _QUEUE = 1000  # events and acks waiting for one page at most
 _IDLE_PERIOD_S = 0.1
 _IDLE_AFTER_S = 0.3
+_PAIR_PERIOD_S = 0.5  # how often the closest pair is looked for (its distance: every frame)
 
 
 class WebError(GcsSwarmError, ValueError):
@@ -310,6 +311,8 @@ class LiveView(_Server):
         self._last_frame_s = -math.inf
         self._last_tick_s = -math.inf
         self._last_snap: LiveSnapshot | None = None
+        self._pair: tuple[int, int] | None = None
+        self._pair_s = -math.inf
         self._idle_task: asyncio.Task[None] | None = None
 
     def _routes(self, app: web.Application) -> None:
@@ -398,7 +401,14 @@ class LiveView(_Server):
         self._last_frame_s = now
         try:
             self._check_scene(runner)
-            text = frame_message(snap, stale_s=self.config.stale_s) if snap is not None else phase_message(runner.phase)
+            if snap is None:
+                text = phase_message(runner.phase)
+            else:
+                if now - self._pair_s >= _PAIR_PERIOD_S or self._pair is None:
+                    found = worst_pair(np.asarray(snap.pos_ned_m), np.asarray(snap.flying, dtype=bool))
+                    self._pair = None if found is None else (found[1], found[2])
+                    self._pair_s = now
+                text = frame_message(snap, stale_s=self.config.stale_s, pair=self._pair)
         except Exception as exc:
             self._problem("frame not made", exc)
             return
