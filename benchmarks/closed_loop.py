@@ -150,7 +150,7 @@ def _pcts(ms: list[float]) -> dict[str, float]:
 
 
 PAGE = """
-import asyncio, json, sys, aiohttp
+import asyncio, json, sys, time, aiohttp
 async def main():
     n = {"frames": 0, "bytes": 0, "events": 0}
     async with aiohttp.ClientSession() as s, s.ws_connect(sys.argv[1], max_msg_size=0) as ws:
@@ -161,6 +161,7 @@ async def main():
             kind = m.data[9:14]  # {"type":"frame",...
             n["frames" if kind == "frame" else "events"] += 1
             n["bytes"] += len(m.data)
+    n["cpu_s"] = round(time.process_time(), 3)
     print(json.dumps(n), flush=True)
 asyncio.run(main())
 """
