@@ -39,7 +39,8 @@ def _run_simulate(args: argparse.Namespace) -> int:
     stats: dict[str, Any] = {}
     t0 = time.perf_counter()
     summary = simulate(args.mission, args.log, rate_hz=args.rate,
-                       time_scaling=not args.no_time_scaling, progress=not args.quiet, stats=stats)
+                       time_scaling=not args.no_time_scaling, progress=not args.quiet, stats=stats,
+                       plant=args.plant, setpoints=args.setpoints)
     wall = time.perf_counter() - t0
     print(format_summary(summary))
     print(f"flew {stats['mission_s']:.1f} s of mission at {stats['rate_hz']:g} Hz in {wall:.2f} s "
@@ -63,6 +64,11 @@ def _add_simulate(subparsers: argparse._SubParsersAction) -> None:
                    help="control rate [Hz] (default: the mission's control_rate_hz)")
     p.add_argument("--no-time-scaling", action="store_true",
                    help="fly the same stages with the nominal gains only (no prescribed-time scaling)")
+    p.add_argument("--plant", choices=["ideal", "ardupilot", "px4"], default="ideal",
+                   help="what flies the commands: the point-mass model (default) or that autopilot's "
+                        "position controller and airframe, as fitted to the real one")
+    p.add_argument("--setpoints", choices=["velaccel", "accel"], default="velaccel",
+                   help="with an autopilot plant: velocity + acceleration (default) or acceleration only")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_run_simulate)
 
@@ -134,6 +140,9 @@ def _add_flight_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--formup-timeout", metavar="S", type=_positive_float, default=120.0,
                    help="seconds (vehicle time) for take-off and form-up (default 120)")
     p.add_argument("--no-time-scaling", action="store_true", help="nominal gains only")
+    p.add_argument("--setpoints", choices=["velaccel", "accel"], default="velaccel",
+                   help="velocity + acceleration feed-forward (default; what real ArduCopter and PX4 "
+                        "fly as commanded) or acceleration only (type_mask 0x0C3F)")
     p.add_argument("--no-plots", action="store_true", help="do not draw the plots at the end")
     p.add_argument("--quiet", action="store_true", help="no live status line")
     try:
@@ -149,7 +158,8 @@ def _fly_options(args: argparse.Namespace, **extra: Any) -> Any:
     kwargs: dict[str, Any] = {
         "rate_hz": args.rate, "substeps": args.substeps, "log_dir": args.log, "forward": args.forward, "stale_s": args.stale,
         "on_exit": args.on_exit, "formup_timeout_s": args.formup_timeout,
-        "time_scaling": not args.no_time_scaling, "plots": not args.no_plots, "status": not args.quiet}
+        "time_scaling": not args.no_time_scaling, "plots": not args.no_plots, "status": not args.quiet,
+        "setpoints": args.setpoints}
     return FlyOptions(**(kwargs | extra))
 
 
@@ -221,7 +231,7 @@ def _add_fly(subparsers: argparse._SubParsersAction) -> None:
         "fly", help="fly a mission with vehicles that are already running (MAVLink over UDP/TCP/serial)",
         description="Discover the vehicles, request their telemetry, take off (ArduPilot: GUIDED, arm, "
                     "takeoff; PX4: setpoints, OFFBOARD, arm), form up at the mission altitude, fly the "
-                    "mission with acceleration setpoints at the control rate, then land. uav i is the "
+                    "mission with velocity + acceleration setpoints at the control rate, then land. uav i is the "
                     "i-th vehicle in discovery order (endpoint order, then system id) unless --sysids "
                     "gives the mapping.")
     _add_flight_options(p)

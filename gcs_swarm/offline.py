@@ -14,6 +14,12 @@ applied for one control period. The loop is fixed-step at the ground station's c
 so the command is held for a full period, as it is on a real link (zero-order hold). A fixed
 step is also what the prescribed-time gains need: an adaptive solver would shrink its step
 without end as the gains grow toward a deadline.
+
+``plant="ardupilot"`` or ``"px4"`` flies the same loop through that autopilot's position
+controller and airframe instead (:mod:`vehicle_sim.poscontrol`, fitted to recordings of the
+real autopilots), with the setpoints the live ground station sends (``setpoints``: velocity +
+acceleration by default, or acceleration only): a fast, in-memory prediction of how a real
+fleet answers, with no MAVLink in between.
 """
 
 from __future__ import annotations
@@ -45,6 +51,8 @@ def simulate(
     time_scaling: bool = True,
     progress: bool = False,
     stats: dict[str, Any] | None = None,
+    plant: str = "ideal",
+    setpoints: str = "velaccel",
 ) -> dict[str, Any]:
     """Fly ``mission`` on the point-mass model and write its flight log to ``log_dir``.
 
@@ -61,6 +69,12 @@ def simulate(
         False flies the same stages with the nominal gains only (no prescribed-time scaling).
     progress : bool
         Show a progress bar (tqdm) on stderr.
+    plant : "ideal", "ardupilot" or "px4"
+        What flies the commands: the point-mass model, or that autopilot's position controller
+        and airframe.
+    setpoints : "velaccel" or "accel"
+        With an autopilot plant, what the loop sends it (velocity + acceleration feed-forward,
+        as the live ground station does, or acceleration only).
     stats : dict, optional
         If given, filled with wall-clock figures of the run: ``ticks``, ``rate_hz``,
         ``mission_s``, ``wall_s``, ``speedup`` (mission time / wall time), ``controller_s``,
@@ -95,8 +109,14 @@ def simulate(
     t_wall0 = time.perf_counter()
     ctrl = SwarmController(mission, time_scaling=time_scaling)
     pos0, vel0 = ctrl.initial_state()
-    model = PointMassModel.at_rest(pos0, mission.limits)
-    model.vel_ned_mps[:] = vel0
+    if plant == "ideal":
+        model = PointMassModel.at_rest(pos0, mission.limits)
+        model.vel_ned_mps[:] = vel0
+        apply = model.step
+    elif plant in ("ardupilot", "px4"):
+        model, apply = _autopilot_plant(plant, setpoints, pos0, vel0, mission, dt)
+    else:
+        raise ValueError(f"simulate: plant must be 'ideal', 'ardupilot' or 'px4', got {plant!r}")
     stage_names: dict[int, str] = {}
     t_ctrl = t_dyn = t_rec = 0.0
     clock = time.perf_counter
@@ -116,7 +136,7 @@ def simulate(
                 stage_names[stage] = name
             recorder.record(t, model.pos_ned_m, model.vel_ned_mps, out, name or None)
             c2 = clock()
-            model.step(out.accel_ned_mps2, dt)
+            apply(out.accel_ned_mps2, dt)
             c3 = clock()
             t_ctrl += c1 - c0
             t_rec += c2 - c1
@@ -145,3 +165,48 @@ def simulate(
             "log_dir": str(Path(log_dir)),
         })
     return summary
+
+
+def _autopilot_plant(flavour: str, setpoints: str, pos0: Any, vel0: Any, mission: Mission,
+                     dt: float) -> tuple[PointMassModel, Any]:
+    """A fleet of ``flavour`` position controllers in flight at ``pos0`` and the function that
+    sends them one control period's setpoints and flies it."""
+    import numpy as np
+
+    from vehicle_sim.homes import DEFAULT_HOME
+    from vehicle_sim.state import FleetState
+
+    from .control.feedforward import VelocityReference, lead_limit_mps
+
+    if setpoints not in ("velaccel", "accel"):
+        raise ValueError(f"simulate: setpoints must be 'velaccel' or 'accel', got {setpoints!r}")
+    n = len(pos0)
+    fs = FleetState(np.tile(DEFAULT_HOME, (n, 1)), autopilot=flavour)
+    m = fs.model
+    m.ground_down_m[:] = np.inf  # free flight, like the ideal plant
+    m.pos_ned_m[:] = pos0
+    m.vel_ned_mps[:] = vel0
+    fs.armed[:] = True
+    lim = mission.limits
+    ref = VelocityReference(n, max_speed_mps=lim.max_speed_mps, max_lead_mps=lead_limit_mps(lim.max_accel_mps2))
+    everyone = np.ones(n, dtype=bool)
+    physics_dt = 0.01
+    steps = max(1, round(dt / physics_dt))
+    t = [0.0]
+
+    def apply(accel: Any, period_s: float) -> None:
+        a = np.asarray(accel, dtype=np.float64)
+        if setpoints == "velaccel":
+            v = ref.update(t[0], a, m.vel_ned_mps, everyone)
+            for i in range(n):
+                fs.set_targets(i, vel=v[i], acc=a[i])
+        else:
+            for i in range(n):
+                fs.queue_accel(i, *a[i])
+        h = period_s / steps
+        for _ in range(steps):
+            fs.step(h)
+        t[0] += period_s
+
+    return m, apply
+

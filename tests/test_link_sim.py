@@ -90,8 +90,11 @@ async def test_discover_arm_takeoff_and_fly_accel_setpoints(flavour):
         assert state.mode == ["GUIDED" if flavour == "ardupilot" else "OFFBOARD"] * 5
         dv = state.vel_ned_mps[:, 0] - v0
         north = [0, 1, 3, 4]
-        assert np.all(dv[north] > 1.0) and np.all(dv[north] < 2.6), dv  # ~2 m/s after 2 s (lag, latency)
-        assert state.vel_ned_mps[2, 1] < -1.0 and abs(state.vel_ned_mps[2, 0]) < 0.2
+        # ~2 m/s after 2 s on ArduCopter (lag, latency); PX4 flies acceleration only against its
+        # airframe's drag: (1 - e^(-k t)) / k ~ 1 m/s
+        lo, hi = (1.0, 2.6) if flavour == "ardupilot" else (0.75, 1.3)
+        assert np.all(dv[north] > lo) and np.all(dv[north] < hi), dv
+        assert state.vel_ned_mps[2, 1] < -lo and abs(state.vel_ned_mps[2, 0]) < 0.2
         truth = sim.truth()["vel_ned_mps"]
         assert np.allclose(state.vel_ned_mps, truth, atol=0.6)  # telemetry lags truth by < 1 sample
         # the ground station tracks the simulator's clock rate (K sim seconds per wall second)

@@ -238,25 +238,59 @@ def test_rtl_climbs_flies_home_and_lands():
 
 # ---- setpoints -------------------------------------------------------------------------------------
 
-@pytest.mark.parametrize("autopilot", ["ardupilot", "px4"])
-def test_acceleration_only_setpoint_changes_velocity_by_a_t_and_zero_holds_it(autopilot):
-    b = Bench(autopilot)
+def test_arducopter_integrates_the_jerk_limited_acceleration_and_zero_holds_the_velocity():
+    """ArduCopter's GUIDED acceleration-only mode: the desired acceleration slews to the command
+    at PSC_JERK_XY (5 m/s^3) and the velocity integrates *that*, so 3 s of ``a`` give
+    ``a (3 - |a| / 2J)``, not ``3 a``; a zero command then holds the velocity reached."""
+    b = Bench()
     b.airborne(10.0)
-    if autopilot == "px4":
-        b.run(1.5, every=lambda: b.setpoint(ACCEL_ONLY, acc=(0, 0, 0)))
-        assert b.set_mode("OFFBOARD").result == mav.MAV_RESULT_ACCEPTED
-    else:
-        b.setpoint(ACCEL_ONLY, acc=(0, 0, 0))
+    b.setpoint(ACCEL_ONLY, acc=(0, 0, 0))
+    b.run(1.0, every=lambda: b.setpoint(ACCEL_ONLY, acc=(0, 0, 0)))
     v0 = b.truth()[1]
-    b.run(3.0, every=lambda: b.setpoint(ACCEL_ONLY, acc=(1.0, -0.5, 0)))
-    v = b.truth()[1] - v0
-    lag = b.fleet.state.limits.accel_lag_s
-    # a.t minus what the lag costs (tau * a), within a few cm/s
-    np.testing.assert_allclose(v, [3.0 - lag, -0.5 * (3.0 - lag), 0.0], atol=0.05)
+    a = np.array([1.0, -0.5, 0.0])
+    b.run(3.0, every=lambda: b.setpoint(ACCEL_ONLY, acc=a))
+    jerk = b.fleet.state.controller.params.PSC_JERK_XY
+    np.testing.assert_allclose(b.truth()[1] - v0, a * (3.0 - np.linalg.norm(a) / (2 * jerk)), atol=0.05)
     b.run(0.5, every=lambda: b.setpoint(ACCEL_ONLY, acc=(0, 0, 0)))
     v1 = b.truth()[1]
     b.run(2.0, every=lambda: b.setpoint(ACCEL_ONLY, acc=(0, 0, 0)))
-    np.testing.assert_allclose(b.truth()[1], v1, atol=0.01)  # zero acceleration holds the velocity
+    np.testing.assert_allclose(b.truth()[1], v1, atol=0.05)  # zero acceleration holds the velocity
+    assert np.linalg.norm(v1[:2]) > 2.5
+
+
+def test_arducopter_keeps_the_velocity_offset_a_reversing_pulse_leaves():
+    """+4 then -4 m/s^2 for 1.5 s each ends at rest on a double integrator; on ArduCopter (as
+    recorded on SITL) the jerk-limited shaper leaves ~3.7 m/s, and it keeps it."""
+    b = Bench()
+    b.airborne(10.0)
+    b.setpoint(ACCEL_ONLY, acc=(0, 0, 0))
+    b.run(1.0, every=lambda: b.setpoint(ACCEL_ONLY, acc=(0, 0, 0)))
+    b.run(1.5, every=lambda: b.setpoint(ACCEL_ONLY, acc=(4.0, 0, 0)), period_s=0.05)
+    b.run(1.5, every=lambda: b.setpoint(ACCEL_ONLY, acc=(-4.0, 0, 0)), period_s=0.05)
+    b.run(3.0, every=lambda: b.setpoint(ACCEL_ONLY, acc=(0, 0, 0)), period_s=0.05)
+    assert b.truth()[1][0] == pytest.approx(3.7, abs=0.4)
+
+
+def test_px4_acceleration_only_is_damped_and_climbs_velocity_and_acceleration_is_tracked():
+    """PX4 closes no loop on an acceleration-only setpoint: the airframe's drag damps it (+1
+    m/s^2 for 3 s gives ~1.1 m/s, then it decays at a zero command) and its hover-thrust
+    estimate makes ``az = 0`` climb (~1.7 m/s), as recorded on PX4 SIH. With a velocity beside
+    the acceleration its velocity loop holds the velocity."""
+    b = Bench("px4")
+    b.airborne(20.0)
+    b.run(1.5, every=lambda: b.setpoint(ACCEL_ONLY, acc=(0, 0, 0)))
+    assert b.set_mode("OFFBOARD").result == mav.MAV_RESULT_ACCEPTED
+    b.run(3.0, every=lambda: b.setpoint(ACCEL_ONLY, acc=(1.0, 0, 0)))
+    v = b.truth()[1]
+    assert v[0] == pytest.approx(1.1, abs=0.15)
+    assert v[2] == pytest.approx(-1.6, abs=0.3)  # climbing, though az = 0
+    b.run(3.0, every=lambda: b.setpoint(ACCEL_ONLY, acc=(0, 0, 0)))
+    assert abs(b.truth()[1][0]) < 0.15
+    # its velocity loop closes; its integrator (MPC_XY_VEL_I_ACC) takes the drag over in ~15 s
+    b.run(4.0, every=lambda: b.setpoint(0x0C07, vel=(2.0, -1.0, 0.0), acc=(0, 0, 0)))
+    np.testing.assert_allclose(b.truth()[1], [2.0, -1.0, 0.0], atol=0.35)
+    b.run(16.0, every=lambda: b.setpoint(0x0C07, vel=(2.0, -1.0, 0.0), acc=(0, 0, 0)))
+    np.testing.assert_allclose(b.truth()[1], [2.0, -1.0, 0.0], atol=0.05)
 
 
 @pytest.mark.parametrize("autopilot", ["ardupilot", "px4"])
@@ -266,9 +300,12 @@ def test_velocity_then_position_setpoints_are_tracked(autopilot):
     if autopilot == "px4":
         b.run(1.5, every=lambda: b.setpoint(VEL_ONLY))
         assert b.set_mode("OFFBOARD").result == 0
-    b.run(5.0, every=lambda: b.setpoint(VEL_ONLY, vel=(2.0, -1.0, -0.5)))
+    # PX4's velocity loop fights the SIH airframe's drag with its integrator (MPC_XY_VEL_I_ACC
+    # 0.4): slower to settle than ArduCopter's
+    settle = 5.0 if autopilot == "ardupilot" else 20.0
+    b.run(settle, every=lambda: b.setpoint(VEL_ONLY, vel=(2.0, -1.0, -0.5)))
     np.testing.assert_allclose(b.truth()[1], [2.0, -1.0, -0.5], atol=0.05)
-    b.run(15.0, every=lambda: b.setpoint(POS_ONLY, pos=(40.0, 10.0, -20.0)))
+    b.run(3 * settle, every=lambda: b.setpoint(POS_ONLY, pos=(40.0, 10.0, -20.0)))
     p, v = b.truth()
     np.testing.assert_allclose(p, [40.0, 10.0, -20.0], atol=0.3)
     assert np.linalg.norm(v) < 0.3
@@ -357,7 +394,7 @@ def test_px4_offboard_needs_a_setpoint_stream_and_falls_back_to_hold():
     assert b.set_mode("OFFBOARD").result == mav.MAV_RESULT_DENIED  # < 1 s of setpoints
     b.run(0.6, every=lambda: b.setpoint(VEL_ONLY, vel=(1.0, 0, 0)))
     assert b.set_mode("OFFBOARD").result == mav.MAV_RESULT_ACCEPTED
-    b.run(3.0, every=lambda: b.setpoint(VEL_ONLY, vel=(1.0, 0, 0)))
+    b.run(15.0, every=lambda: b.setpoint(VEL_ONLY, vel=(1.0, 0, 0)))
     assert b.truth()[1][0] == pytest.approx(1.0, abs=0.05)
     t_stop = b.eng.t_s
     b.run(0.9)

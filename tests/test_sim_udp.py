@@ -60,8 +60,14 @@ async def test_arm_takeoff_and_accelerate_over_udp(mav_client, autopilot):
             await _sim_sleep(fleet, 0.1)
         dt = fleet.sim_time_s - t0 - 0.5
         dv = fleet.truth()["vel_ned_mps"][2, 0] - v0
-        # a.t within the lag and the wall-clock jitter of a 10x run
-        assert dv == pytest.approx(1.0 * (dt - fleet.state.limits.accel_lag_s), abs=0.35)
+        if autopilot == "px4":
+            # PX4 closes no loop on acceleration only: the airframe's drag k damps it
+            k = fleet.state.limits.drag_per_s
+            expect = (1.0 - np.exp(-k * dt)) / k
+        else:
+            # ArduCopter integrates the jerk-limited acceleration: a.t less the ramp and the lag
+            expect = 1.0 * (dt - fleet.state.limits.accel_lag_s - 1.0 / (2 * fleet.state.controller.params.PSC_JERK_XY))
+        assert dv == pytest.approx(expect, abs=0.35)  # within the wall-clock jitter of a 10x run
         assert fleet.vehicle(2).armed and fleet.stats.total.bad == 0
 
 

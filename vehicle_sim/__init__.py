@@ -16,7 +16,8 @@ from .faults import DelayLink, FaultChain, FunctionLink, Link, LossyLink, Silenc
 from .fleet import Endpoint, FleetStats, SimFleet, SimFleetThread, VehicleStatus
 from .homes import DEFAULT_HOME, grid_homes, load_homes, parse_home
 from .modes import ARDUCOPTER, FLAVOURS, PX4, Behaviour, Flavour, ModeSpec, flavour_named
-from .state import FleetState, InnerLoopGains
+from .poscontrol import ArduCopterParams, ArduCopterPosControl, PX4Params, PX4PosControl
+from .state import FleetState
 
 __version__ = "0.1.0"
 
@@ -25,6 +26,8 @@ __all__ = [
     "DEFAULT_HOME",
     "FLAVOURS",
     "PX4",
+    "ArduCopterParams",
+    "ArduCopterPosControl",
     "Autopilot",
     "AutopilotConfig",
     "BadInputCounters",
@@ -38,11 +41,12 @@ __all__ = [
     "FleetState",
     "FleetStats",
     "FunctionLink",
-    "InnerLoopGains",
     "Link",
     "LinkEncoder",
     "LossyLink",
     "ModeSpec",
+    "PX4Params",
+    "PX4PosControl",
     "PeerParser",
     "PointMassModel",
     "SilenceLink",

@@ -311,9 +311,11 @@ class Autopilot:
                     self._enter(self.flavour.mode("HOLD"), now_s)
                     return
             elif self._sp_times_out and now_s - self._sp_last_s > self.params["GUID_TIMEOUT"]:
-                # ArduCopter: the last velocity/acceleration ran GUID_TIMEOUT; now brake, hold
+                # ArduCopter: the last velocity/acceleration ran GUID_TIMEOUT; now its targets
+                # are zeroed on the current path (mode_guided's *_control_run): it brakes at
+                # WPNAV_ACCEL and holds where it stops
                 self._sp_times_out = False
-                st.set_hold(i)
+                st.set_brake(i)
         if b is Behaviour.TAKEOFF:
             if -m.pos_ned_m[i, 2] >= self._takeoff_alt_m - 0.1:
                 self._enter(self.flavour.mode("HOLD"), now_s)
@@ -352,7 +354,8 @@ class Autopilot:
         elif self._phase == 1 and -pos[2] >= self._takeoff_alt_m - 0.2:
             st.set_targets(i, pos=(0.0, 0.0, -self._takeoff_alt_m))
             self._phase = 2
-        elif self._phase == 2 and math.hypot(pos[0], pos[1]) < 0.5:
+        elif (self._phase == 2 and math.hypot(pos[0], pos[1]) < 0.5
+              and math.hypot(*st.model.vel_ned_mps[i, :2]) < 0.3):  # over home, and stopped
             self._land_targets()
             self._phase = 3
         elif self._phase == 3 and st.model.is_on_ground(i):

@@ -23,10 +23,10 @@ from .dynamics import Disturbance, VehicleLimits
 from .errors import SimConfigError
 from .fleet import SimFleet
 from .homes import DEFAULT_HOME, load_homes, parse_home
+from .poscontrol import AIRFRAMES
 
 __all__ = ["build_parser", "main"]
 
-_DEFAULT_LIMITS = VehicleLimits()
 
 
 def _addr(text: str) -> tuple[str, int]:
@@ -81,9 +81,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--boot-time", type=float, default=1.0, metavar="S",
                    help="sim seconds until 'ArduPilot Ready'")
     p.add_argument("--boot-text", action="store_true", help="send plain boot text before MAVLink")
-    p.add_argument("--max-accel", type=float, default=_DEFAULT_LIMITS.max_accel_mps2, help="[m/s^2]")
-    p.add_argument("--max-speed", type=float, default=_DEFAULT_LIMITS.max_speed_mps, help="[m/s]")
-    p.add_argument("--accel-lag", type=float, default=_DEFAULT_LIMITS.accel_lag_s, help="[s]")
+    p.add_argument("--max-accel", type=float, default=None,
+                   help="airframe acceleration limit [m/s^2] (default: the flavour's fitted airframe)")
+    p.add_argument("--max-speed", type=float, default=None, help="airframe speed limit [m/s]")
+    p.add_argument("--accel-lag", type=float, default=None, help="airframe acceleration lag [s]")
+    p.add_argument("--drag", type=float, default=None, help="airframe linear drag [1/s]")
     p.add_argument("--wind", default="0,0,0", metavar="AN,AE,AD",
                    help="constant wind acceleration [m/s^2; NED]")
     p.add_argument("--gust", type=float, default=0.0, help="gust acceleration std [m/s^2]")
@@ -110,9 +112,14 @@ def _fleet_from_args(a: argparse.Namespace) -> SimFleet:
         raise SimConfigError(f"expected AN,AE,AD, got {a.wind!r}", field="--wind", value=a.wind) from None
     homes = load_homes(a.homes_file, a.count) if a.homes_file else None
     try:
-        limits = VehicleLimits(a.max_accel, a.max_speed, a.accel_lag)
+        base = AIRFRAMES[a.autopilot]
+        limits = VehicleLimits(
+            base.max_accel_mps2 if a.max_accel is None else a.max_accel,
+            base.max_speed_mps if a.max_speed is None else a.max_speed,
+            base.accel_lag_s if a.accel_lag is None else a.accel_lag,
+            base.drag_per_s if a.drag is None else a.drag)
     except ValueError as e:
-        raise SimConfigError(str(e), field="--max-accel/--max-speed/--accel-lag") from None
+        raise SimConfigError(str(e), field="--max-accel/--max-speed/--accel-lag/--drag") from None
     fleet = SimFleet(
         a.count, autopilot=a.autopilot, host=a.host, base_port=a.base_port, sysid_base=a.sysid_base,
         homes=homes, home=parse_home(a.home), spacing_m=a.spacing, speedup=a.speedup,

@@ -9,7 +9,10 @@ controller must survive:
 * a **first-order lag** with time constant ``accel_lag_s`` between the commanded and the
   achieved acceleration (attitude and motor dynamics: a real airframe does not jump);
 * a **speed limit** ``max_speed_mps`` on the norm of the velocity (the autopilot's
-  WPNAV/MPC speed limit).
+  WPNAV/MPC speed limit);
+* optional **linear drag** ``drag_per_s``: the airframe decelerates by ``drag_per_s * v``
+  beyond what it was asked (PX4 SIH's airframe has it, and with acceleration-only setpoints no
+  PX4 loop compensates it; ArduCopter's velocity loop would).
 
 Optional disturbances: a constant wind acceleration plus white gusts (see :class:`Disturbance`).
 
@@ -76,19 +79,24 @@ class VehicleLimits:
         Largest speed norm [m/s].
     accel_lag_s : float
         Time constant of the first-order lag from commanded to achieved acceleration [s].
+    drag_per_s : float
+        Linear drag [1/s]: ``a = a_achieved - drag_per_s * v`` (0: none).
     """
 
     max_accel_mps2: float = 5.0
     max_speed_mps: float = 20.0
     accel_lag_s: float = 0.15
+    drag_per_s: float = 0.0
 
     def __post_init__(self) -> None:
         for name in ("max_accel_mps2", "max_speed_mps"):
             value = getattr(self, name)
             if not (np.isfinite(value) and value > 0):
                 raise ValueError(f"VehicleLimits.{name} must be a positive number, got {value!r}")
-        if not (np.isfinite(self.accel_lag_s) and self.accel_lag_s >= 0):
-            raise ValueError(f"VehicleLimits.accel_lag_s must be >= 0, got {self.accel_lag_s!r}")
+        for name in ("accel_lag_s", "drag_per_s"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value >= 0):
+                raise ValueError(f"VehicleLimits.{name} must be >= 0, got {value!r}")
 
 
 @dataclass(frozen=True, slots=True)
@@ -213,6 +221,8 @@ class PointMassModel:
         else:
             self.accel_ned_mps2[:] = cmd
         acc = self.accel_ned_mps2
+        if lim.drag_per_s > 0:
+            acc = acc - lim.drag_per_s * self.vel_ned_mps
         dist = self.disturbance
         if dist.gust_std_mps2 > 0 or any(dist.wind_accel_ned_mps2):
             acc = acc + np.asarray(dist.wind_accel_ned_mps2)

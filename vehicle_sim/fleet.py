@@ -35,7 +35,8 @@ from .engine import FleetEngine
 from .errors import SimConfigError
 from .faults import DelayLink, FaultChain, FunctionLink
 from .homes import DEFAULT_HOME, grid_homes
-from .modes import flavour_named
+from .modes import PX4, flavour_named
+from .poscontrol import ArduCopterParams, PX4Params
 from .state import FleetState
 
 __all__ = ["Endpoint", "FleetStats", "SimFleet", "SimFleetThread", "VehicleStatus"]
@@ -115,7 +116,10 @@ class SimFleet:
     physics_rate_hz : float
         Fixed physics rate [Hz, sim time].
     limits, disturbance : optional
-        Airframe limits and wind for :class:`~vehicle_sim.dynamics.PointMassModel`.
+        Airframe limits and wind for :class:`~vehicle_sim.dynamics.PointMassModel` (default
+        limits: the flavour's fitted airframe, :data:`vehicle_sim.poscontrol.AIRFRAMES`).
+    controller_params : ArduCopterParams or PX4Params, optional
+        The flavour's position-controller parameters (default: the autopilot's defaults).
     pos_noise_m, vel_noise_mps : float
         Noise on reported telemetry (truth stays clean).
     ekf_delay_s, boot_s, boot_text :
@@ -138,7 +142,8 @@ class SimFleet:
                  pos_noise_m: float = 0.0, vel_noise_mps: float = 0.0, ekf_delay_s: float = 3.0,
                  boot_s: float = 1.0, boot_text: bool = False, gcs: Addr | None = None,
                  loss: float = 0.0, latency_s: float = 0.0, seed: int | None = None,
-                 status_interval_s: float | None = None, status_stream: TextIO | None = None) -> None:
+                 status_interval_s: float | None = None, status_stream: TextIO | None = None,
+                 controller_params: ArduCopterParams | PX4Params | None = None) -> None:
         if not isinstance(count, int) or count < 1:
             raise SimConfigError(f"must be a positive integer, got {count!r}", field="count", value=count)
         if not 1 <= sysid_base <= 255:
@@ -153,6 +158,8 @@ class SimFleet:
             if not (math.isfinite(v) and v >= 0):
                 raise SimConfigError(f"must be >= 0, got {v!r}", field=name, value=v)
         self.flavour = flavour_named(autopilot)
+        #: "ardupilot" or "px4": whose position controller and airframe the fleet flies
+        self.flavour_key = "px4" if self.flavour is PX4 else "ardupilot"
         self.count = count
         self.host = host
         self.base_port = base_port
@@ -170,7 +177,9 @@ class SimFleet:
             if h.shape != (count, 3):
                 raise SimConfigError(f"must have shape ({count}, 3), got {h.shape}", field="homes")
         self.state = FleetState(h, limits, disturbance=disturbance, pos_noise_m=pos_noise_m,
-                                vel_noise_mps=vel_noise_mps, seed=None if seed is None else seed + 1)
+                                vel_noise_mps=vel_noise_mps, autopilot=self.flavour_key,
+                                controller_params=controller_params,
+                                seed=None if seed is None else seed + 1)
         cfg = AutopilotConfig(ekf_delay_s=ekf_delay_s, boot_s=boot_s, boot_text=boot_text)
         salt = int.from_bytes(os.urandom(4) if seed is None else rng.bytes(4), "little")
         phases = rng.uniform(0.0, 1.0, count)

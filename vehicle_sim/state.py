@@ -1,10 +1,11 @@
-"""The fleet's physical state and the autopilots' inner loop, vectorised over all vehicles.
+"""The fleet's physical state and the autopilots' position controllers, vectorised over all vehicles.
 
 Every vehicle flies in its *own* local NED frame, whose origin is its home (its EKF origin), as
 separate SITL instances do. :class:`FleetState` holds one :class:`~vehicle_sim.dynamics.PointMassModel`
 for the whole fleet and the setpoint arrays the per-vehicle autopilots write; :meth:`FleetState.step`
-turns them into one acceleration command for the fleet (position -> velocity -> acceleration,
-ArduPilot's AC_PosControl shape) and advances the dynamics (the paper's Eq. 1).
+turns them into one acceleration request for the fleet through the autopilot's own position
+controller (:mod:`vehicle_sim.poscontrol`: ArduCopter's AC_PosControl or PX4's PositionControl)
+and advances the dynamics.
 """
 
 from __future__ import annotations
@@ -16,36 +17,23 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .dynamics import Disturbance, PointMassModel, VehicleLimits
+from .poscontrol import (
+    ACC,
+    AIRFRAMES,
+    HOLD,
+    POS,
+    VEL,
+    ArduCopterParams,
+    ArduCopterPosControl,
+    PosControl,
+    PX4Params,
+    PX4PosControl,
+)
 
-__all__ = ["FleetState", "InnerLoopGains", "Snapshot"]
+__all__ = ["FleetState", "Snapshot"]
+
 
 GRAVITY_MPS2 = 9.80665
-
-
-@dataclass(frozen=True, slots=True)
-class InnerLoopGains:
-    """Gains of the simulated autopilot's position and velocity loops.
-
-    Attributes
-    ----------
-    kp_pos_per_s : float
-        Position error -> velocity [1/s] (ArduCopter PSC_POSXY_P / PSC_POSZ_P = 1).
-    kp_vel_per_s : float
-        Velocity error -> acceleration [1/s] (ArduCopter PSC_VELXY_P = 2).
-    brake_accel_frac : float
-        Fraction of the acceleration limit the position loop plans to brake with.
-    """
-
-    kp_pos_per_s: float = 1.0
-    kp_vel_per_s: float = 2.0
-    brake_accel_frac: float = 0.7
-
-
-def _sqrt_controller(err: NDArray[np.float64], kp: float, accel: float) -> NDArray[np.float64]:
-    """ArduPilot's ``sqrt_controller``: linear near the target, constant-deceleration far away."""
-    linear = accel / (kp * kp)
-    far = np.sqrt(2.0 * accel * np.maximum(err - 0.5 * linear, 0.0))
-    return np.where(err > linear, far, kp * err)
 
 
 @dataclass(slots=True)
@@ -89,23 +77,35 @@ class FleetState:
         Wind and gusts.
     pos_noise_m, vel_noise_mps : float
         Standard deviation of the noise on *reported* position / velocity (truth is clean).
-    gains : InnerLoopGains, optional
+    autopilot : "ardupilot" or "px4"
+        Whose position controller flies the setpoints (:mod:`vehicle_sim.poscontrol`).
+    controller_params : ArduCopterParams or PX4Params, optional
+        Its parameters (the autopilot's defaults, as fitted to the recordings, otherwise).
     seed : int or None
         Seed of the sensor noise.
     """
 
     def __init__(self, homes: ArrayLike, limits: VehicleLimits | None = None, *,
                  disturbance: Disturbance | None = None, pos_noise_m: float = 0.0,
-                 vel_noise_mps: float = 0.0, gains: InnerLoopGains | None = None,
+                 vel_noise_mps: float = 0.0, autopilot: str = "ardupilot",
+                 controller_params: ArduCopterParams | PX4Params | None = None,
                  seed: int | None = None) -> None:
         h = np.asarray(homes, dtype=np.float64).reshape(-1, 3)
         n = h.shape[0]
         self.n = n
         self.home_lla = h
-        self.limits = limits or VehicleLimits()
+        self.limits = limits or AIRFRAMES["px4" if autopilot == "px4" else "ardupilot"]
         self.model = PointMassModel.at_rest(np.zeros((n, 3)), self.limits, ground_down_m=0.0,
                                             disturbance=disturbance)
-        self.gains = gains or InnerLoopGains()
+        self.controller: PosControl
+        if autopilot == "px4":
+            if controller_params is not None and not isinstance(controller_params, PX4Params):
+                raise TypeError(f"FleetState: px4 takes PX4Params, got {type(controller_params).__name__}")
+            self.controller = PX4PosControl(n, controller_params)
+        else:
+            if controller_params is not None and not isinstance(controller_params, ArduCopterParams):
+                raise TypeError(f"FleetState: ardupilot takes ArduCopterParams, got {type(controller_params).__name__}")
+            self.controller = ArduCopterPosControl(n, controller_params)
         self.pos_noise_m = float(pos_noise_m)
         self.vel_noise_mps = float(vel_noise_mps)
         self._rng = np.random.default_rng(seed)
@@ -118,9 +118,14 @@ class FleetState:
         self._use_acc = np.zeros((n, 3), dtype=bool)
         # acceleration-only setpoints not yet written to the arrays (latest per vehicle)
         self._queued_acc: dict[int, tuple[float, float, float]] = {}
-        self.vmax_xy = np.full(n, self.limits.max_speed_mps)
-        self.vmax_up = np.full(n, 2.5)
-        self.vmax_down = np.full(n, 1.5)
+        # per-vehicle speed limits of the position controller (parameters and DO_CHANGE_SPEED
+        # write them in place)
+        c = self.controller
+        self.vmax_xy = c.vmax_xy
+        self.vmax_up = c.vmax_up
+        self.vmax_down = c.vmax_down
+        self.vmax_xy[:] = np.minimum(self.vmax_xy, self.limits.max_speed_mps)
+        self._kind = np.zeros(n, dtype=np.int8)  # the sub-mode of each vehicle's setpoint
         self.yaw_rad = np.zeros(n)
         self.wake_s = np.zeros(n)  # sim time at which each autopilot wants its step()
         # WGS-84 meridian and prime-vertical radii at each home: the local flat-earth conversion
@@ -170,23 +175,37 @@ class FleetState:
         self._vel_sp[idx] = 0.0
         self._use_acc[idx] = ok
         self._acc_sp[idx] = np.where(ok, acc, 0.0)
+        kind = np.where(ok.any(axis=1), ACC, HOLD).astype(np.int8)
+        changed = idx[self._kind[idx] != kind]
+        if changed.size:
+            self.controller.restart(changed)
+        self._kind[idx] = kind
 
     def set_hold(self, i: int) -> None:
-        """Brake vehicle ``i`` to its stopping point and hold it there (ArduPilot's init(true))."""
+        """Brake vehicle ``i`` to its stopping point and hold it there (ArduPilot's init(true):
+        the position controller starts over from the vehicle's state)."""
         pos = self.model.pos_ned_m[i]
         vel = self.model.vel_ned_mps[i]
-        a = self.gains.brake_accel_frac * self.limits.max_accel_mps2
         speed = float(np.linalg.norm(vel))
-        stop = pos + vel * (speed / (2.0 * a))
+        stop = pos + vel * (self.controller.stopping_distance_m(speed) / speed if speed > 1e-9 else 0.0)
         if self.model.is_on_ground(i) and vel[2] >= 0:
             stop[2] = self.model.ground_down_m[i]
-        self.set_targets(i, pos=stop)
+        self.set_targets(i, pos=stop, restart=True)
+
+    def set_brake(self, i: int) -> None:
+        """Vehicle ``i``'s velocity and acceleration targets to zero, on the controller's current
+        path (ArduCopter after GUID_TIMEOUT: ``input_vel_accel`` of zero, no restart): it slows
+        at the shaper's acceleration and jerk limits and holds where it stops."""
+        self.set_targets(i, vel=(0.0, 0.0, 0.0), acc=(0.0, 0.0, 0.0), restart=False)
 
     def set_targets(self, i: int, *, pos: ArrayLike | None = None, vel: ArrayLike | None = None,
-                    acc: ArrayLike | None = None) -> None:
+                    acc: ArrayLike | None = None, restart: bool | None = None) -> None:
         """Set the setpoint of vehicle ``i``; a None group is unused; NaN components are unused.
 
-        ``pos`` [m; own local NED], ``vel`` [m/s; NED], ``acc`` [m/s^2; NED].
+        ``pos`` [m; own local NED], ``vel`` [m/s; NED], ``acc`` [m/s^2; NED]. A setpoint of
+        another kind than the last (position / velocity / acceleration) restarts the position
+        controller from the vehicle's state, as entering a GUIDED sub-mode does; ``restart``
+        True or False overrides that.
         """
         if self._queued_acc:
             self.apply_queued()  # an earlier queued setpoint must not overwrite this one
@@ -200,38 +219,27 @@ class FleetState:
                 ok = np.isfinite(v)
                 use[i] = ok
                 arr[i] = np.where(ok, v, 0.0)
+        kind = (POS if self._use_pos[i].any() else VEL if self._use_vel[i].any()
+                else ACC if self._use_acc[i].any() else HOLD)
+        if restart or (restart is None and kind != self._kind[i]):
+            self.controller.restart(i)
+        self._kind[i] = kind
 
     # ---- physics ----------------------------------------------------------------------
 
-    def accel_command(self) -> NDArray[np.float64]:
-        """(N, 3) acceleration command [m/s^2; NED] of the inner loops, before saturation."""
-        g = self.gains
-        pos, vel = self.model.pos_ned_m, self.model.vel_ned_mps
-        a_brake = g.brake_accel_frac * self.limits.max_accel_mps2
-        err = np.where(self.use_pos, self.pos_sp - pos, 0.0)
-        d_xy = np.hypot(err[:, 0], err[:, 1])
-        v_xy = np.minimum(_sqrt_controller(d_xy, g.kp_pos_per_s, a_brake), self.vmax_xy)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            scale = np.where(d_xy > 1e-9, v_xy / d_xy, 0.0)
-        v_pos = np.empty_like(err)
-        v_pos[:, :2] = err[:, :2] * scale[:, None]
-        ez = err[:, 2]
-        v_pos[:, 2] = np.clip(np.sign(ez) * _sqrt_controller(np.abs(ez), g.kp_pos_per_s, a_brake),
-                              -self.vmax_up, self.vmax_down)
-        v_ff = np.where(self.use_vel, self.vel_sp, 0.0)
-        v_des = v_pos + v_ff
-        tracked = self.use_pos | self.use_vel
-        a_ff = np.where(self.use_acc, self.acc_sp, 0.0)
-        return np.where(tracked, g.kp_vel_per_s * (v_des - vel) + a_ff, a_ff)
-
     def step(self, dt_s: float) -> None:
         """Advance the fleet by ``dt_s`` [s] under the current setpoints."""
+        if self._queued_acc:
+            self.apply_queued()
         m = self.model
-        cmd = self.accel_command()
+        cmd = self.controller.accel_request(
+            m.pos_ned_m, m.vel_ned_mps, m.accel_ned_mps2, self._pos_sp, self._vel_sp,
+            self._acc_sp, self._use_pos, self._use_vel, self._use_acc, dt_s)
         off = ~self.armed
         if off.any():
             # motors off: no thrust; a vehicle disarmed in the air drops
             cmd[off] = (0.0, 0.0, self.limits.max_accel_mps2)
+            self.controller.restart(np.flatnonzero(off))
         m.step(cmd, dt_s)
         ground = m.on_ground & ((m.vel_ned_mps[:, 2] >= -1e-6) | off)
         if ground.any():

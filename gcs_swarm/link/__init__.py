@@ -45,6 +45,7 @@ from .session import VehicleSession, gcs_heartbeat
 from .setpoint import (
     MAV_FRAME_LOCAL_NED,
     TYPE_MASK_ACCEL_ONLY,
+    TYPE_MASK_VEL_ACCEL,
     AccelSetpointBatch,
     crc_mcrf4xx,
     encode_accel_setpoint,
@@ -59,6 +60,7 @@ __all__ = [
     "MAV_FRAME_LOCAL_NED",
     "PX4_MODES",
     "TYPE_MASK_ACCEL_ONLY",
+    "TYPE_MASK_VEL_ACCEL",
     "AccelSetpointBatch",
     "AutopilotKind",
     "AutopilotVersion",

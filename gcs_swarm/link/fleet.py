@@ -879,8 +879,11 @@ class FleetLink:
         """Run an async action on every vehicle concurrently (``fleet.for_each(lambda v: v.arm())``)."""
         await asyncio.gather(*(action(v) for v in self.vehicles))
 
-    def send_accel_setpoints(self, accel_ned_mps2: ArrayLike, mask: ArrayLike | None = None) -> None:
-        """Send one acceleration setpoint per vehicle [m/s^2; common NED], shape (N, 3).
+    def send_accel_setpoints(self, accel_ned_mps2: ArrayLike, mask: ArrayLike | None = None, *,
+                             vel_ned_mps: ArrayLike | None = None) -> None:
+        """Send one acceleration setpoint per vehicle [m/s^2; common NED], shape (N, 3); with
+        ``vel_ned_mps`` [m/s; common NED] (N, 3), velocity + acceleration setpoints
+        (``TYPE_MASK_VEL_ACCEL``: the velocity is the target, the acceleration its feed-forward).
 
         Rotated into each vehicle's own NED when origins are far apart, stamped with each
         vehicle's estimated ``time_boot_ms``, encoded in one NumPy batch. With ``mask`` (bool,
@@ -901,10 +904,22 @@ class FleetLink:
         if bad.any():
             names = [self.vehicles[i].name for i in np.flatnonzero(bad)[:5]]
             raise ControllerError(f"send_accel_setpoints: non-finite acceleration for {names}")
+        vel = None
+        if vel_ned_mps is not None:
+            vel = np.asarray(vel_ned_mps, dtype=np.float64)
+            if vel.shape != (n, 3):
+                raise ControllerError(f"send_accel_setpoints: vel_ned_mps must have shape ({n}, 3), got {vel.shape}")
+            bad = ~np.isfinite(vel).all(axis=1) & send
+            if bad.any():
+                names = [self.vehicles[i].name for i in np.flatnonzero(bad)[:5]]
+                raise ControllerError(f"send_accel_setpoints: non-finite velocity for {names}")
         now = self.now()
         if not send.all():
             a = np.where(send[:, None], a, 0.0)
+            if vel is not None:
+                vel = np.where(send[:, None], vel, 0.0)
         local = self.frame.vectors_to_local(a)
+        vel_local = None if vel is None else self.frame.vectors_to_local(vel)
         rows = np.flatnonzero(send)
         if not rows.size:
             return
@@ -915,7 +930,8 @@ class FleetLink:
         vehicles = self.vehicles
         chosen = [vehicles[i] for i in rows.tolist()]
         codecs = [v.session.codec.codec for v in chosen]
-        buf = self._batch.encode_buffer(local[rows], tms, [c.seq for c in codecs], rows=rows)
+        buf = self._batch.encode_buffer(local[rows], tms, [c.seq for c in codecs], rows=rows,
+                                        vel_ned_mps=None if vel_local is None else vel_local[rows])
         peer_of = self.demux.peer_of
         shared = self._shared_port
         clock = self.now

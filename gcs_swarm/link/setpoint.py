@@ -1,9 +1,19 @@
-"""Acceleration setpoints as SET_POSITION_TARGET_LOCAL_NED, encoded for a whole fleet at once.
+"""Setpoints as SET_POSITION_TARGET_LOCAL_NED, encoded for a whole fleet at once.
 
-The message: acceleration-only ``type_mask`` 0x0C3F (ignore position, velocity, yaw and yaw
-rate; accelerations used; the FORCE bit 0x200 is *not* set, since ArduCopter treats
-force + acceleration as a GUIDED reset and stops), ``MAV_FRAME_LOCAL_NED``, and the vehicle's
-``time_boot_ms``.
+Two schemes (``type_mask``), both ``MAV_FRAME_LOCAL_NED`` and stamped with the vehicle's
+``time_boot_ms``; the FORCE bit 0x200 is never set, since ArduCopter treats force +
+acceleration as a GUIDED reset and stops:
+
+* ``TYPE_MASK_VEL_ACCEL`` 0x0C07 (position, yaw and yaw rate ignored; velocity and acceleration
+  used), the ground station's stream: the velocity of the controller's own reference
+  (:mod:`gcs_swarm.control.feedforward`) with the commanded acceleration as feed-forward. The
+  autopilot's velocity loop then holds the vehicle on that reference, which ArduCopter's
+  acceleration-only mode does not (its jerk-limited shaper integrates a velocity the ground
+  station cannot see, and keeps whatever offset the shaping left) and PX4's does not either
+  (no loop closes: drag damps it and a hover-thrust error climbs). Measured: see
+  ``docs/autopilot_models.md``.
+* ``TYPE_MASK_ACCEL_ONLY`` 0x0C3F (acceleration only), the paper's own input, kept for
+  tools and for comparison.
 
 pymavlink's encoder costs ~6.5 us a message (object, struct, pure-Python CRC); 1,000 vehicles
 at 20 Hz would spend 13 % of a core on it. :class:`AccelSetpointBatch` instead fills a NumPy
@@ -25,6 +35,7 @@ from .crc import crc_mcrf4xx
 __all__ = [
     "MAV_FRAME_LOCAL_NED",
     "TYPE_MASK_ACCEL_ONLY",
+    "TYPE_MASK_VEL_ACCEL",
     "AccelSetpointBatch",
     "crc_mcrf4xx",
     "encode_accel_setpoint",
@@ -32,6 +43,8 @@ __all__ = [
 
 #: Ignore x, y, z (0x7), vx, vy, vz (0x38), yaw (0x400), yaw_rate (0x800); use afx, afy, afz.
 TYPE_MASK_ACCEL_ONLY = 0x0C3F
+#: Ignore x, y, z (0x7), yaw (0x400), yaw_rate (0x800); use vx, vy, vz and afx, afy, afz.
+TYPE_MASK_VEL_ACCEL = 0x0C07
 MAV_FRAME_LOCAL_NED = 1
 
 _MSG_ID = mavlink2.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED
@@ -50,15 +63,20 @@ assert FRAME_LEN == 10 + _PAYLOAD_LEN + 2
 
 
 def encode_accel_setpoint(codec: mavlink2.MAVLink, target_system: int, target_component: int,
-                          time_boot_ms: int, accel_ned_mps2: ArrayLike) -> bytes:
-    """One setpoint through pymavlink's own encoder (the reference the fast path must match).
+                          time_boot_ms: int, accel_ned_mps2: ArrayLike,
+                          vel_ned_mps: ArrayLike | None = None) -> bytes:
+    """One setpoint through pymavlink's own encoder (the reference the fast path must match):
+    acceleration only, or velocity + acceleration when ``vel_ned_mps`` is given.
 
     Advances ``codec.seq`` like ``codec.send`` would.
     """
     a = np.asarray(accel_ned_mps2, dtype=np.float64).reshape(3)
+    mask = TYPE_MASK_ACCEL_ONLY if vel_ned_mps is None else TYPE_MASK_VEL_ACCEL
+    v = np.zeros(3) if vel_ned_mps is None else np.asarray(vel_ned_mps, dtype=np.float64).reshape(3)
     msg = codec.set_position_target_local_ned_encode(
         int(time_boot_ms) & 0xFFFFFFFF, target_system, target_component, MAV_FRAME_LOCAL_NED,
-        TYPE_MASK_ACCEL_ONLY, 0, 0, 0, 0, 0, 0, float(a[0]), float(a[1]), float(a[2]), 0, 0)
+        mask, 0, 0, 0, float(v[0]), float(v[1]), float(v[2]), float(a[0]), float(a[1]),
+        float(a[2]), 0, 0)
     data = msg.pack(codec)
     codec.seq = (codec.seq + 1) % 256
     return data
@@ -110,7 +128,8 @@ class AccelSetpointBatch:
         self._bytes = frames.view(np.uint8).reshape(self.size, FRAME_LEN)
 
     def encode_buffer(self, accel_ned_mps2: ArrayLike, time_boot_ms: ArrayLike,
-                      seq: ArrayLike, rows: ArrayLike | None = None) -> bytes:
+                      seq: ArrayLike, rows: ArrayLike | None = None,
+                      vel_ned_mps: ArrayLike | None = None) -> bytes:
         """Encode all ``N`` setpoints into one buffer of ``N * 65`` bytes (row ``i`` at ``65 * i``).
 
         Parameters
@@ -124,6 +143,9 @@ class AccelSetpointBatch:
         rows : array_like of int, shape (M,), optional
             Encode only these vehicles (indices into the batch's ``N``): the other arguments
             then have ``M`` rows, and the buffer holds ``M`` frames in this order.
+        vel_ned_mps : array_like, shape (N, 3) or (M, 3), optional
+            Velocity per vehicle [m/s; local NED]: the frames then use ``TYPE_MASK_VEL_ACCEL``
+            (velocity + acceleration); without it, ``TYPE_MASK_ACCEL_ONLY``.
         """
         if rows is None:
             n = self.size
@@ -140,6 +162,15 @@ class AccelSetpointBatch:
         if a.shape != (n, 3):
             raise ValueError(f"AccelSetpointBatch: accel_ned_mps2 must have shape ({n}, 3), got {a.shape}")
         frames["acc"] = a
+        if vel_ned_mps is None:
+            frames["vel"] = 0.0
+            frames["type_mask"] = TYPE_MASK_ACCEL_ONLY
+        else:
+            v = np.asarray(vel_ned_mps, dtype=np.float64)
+            if v.shape != (n, 3):
+                raise ValueError(f"AccelSetpointBatch: vel_ned_mps must have shape ({n}, 3), got {v.shape}")
+            frames["vel"] = v
+            frames["type_mask"] = TYPE_MASK_VEL_ACCEL
         frames["time_boot_ms"] = np.asarray(time_boot_ms, dtype=np.int64) & 0xFFFFFFFF
         frames["seq"] = np.asarray(seq, dtype=np.int64) & 0xFF
         if n >= self.NUMPY_MIN_ROWS:

@@ -55,6 +55,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..control import SwarmController
+from ..control.feedforward import VelocityReference, lead_limit_mps
 from ..errors import CommandError, ControllerError, FlightError
 from ..flightlog import FlightRecorder
 from ..link import AutopilotKind, FleetLink, FleetVehicle, Link
@@ -145,6 +146,13 @@ class FlyOptions:
         Draw the plots into ``log_dir`` at the end.
     status : bool
         Print the live status line to stderr.
+    setpoints : {"velaccel", "accel"}
+        What each setpoint carries: ``"velaccel"`` (default), the velocity of the controller's
+        reference plus the acceleration as feed-forward (``TYPE_MASK_VEL_ACCEL``: the
+        autopilot's velocity loop holds the vehicle on the reference, see
+        :mod:`gcs_swarm.control.feedforward`); ``"accel"``, the acceleration alone
+        (``TYPE_MASK_ACCEL_ONLY``, the paper's input; real ArduCopter and PX4 do not fly it as a
+        double integrator).
     """
 
     rate_hz: float = 20.0
@@ -163,6 +171,7 @@ class FlyOptions:
     time_scaling: bool = True
     plots: bool = True
     status: bool = True
+    setpoints: Literal["velaccel", "accel"] = "velaccel"
 
     def __post_init__(self) -> None:
         for name in ("rate_hz", "stale_s", "discover_timeout_s", "ready_timeout_s", "arm_timeout_s",
@@ -172,6 +181,8 @@ class FlyOptions:
                 raise ValueError(f"FlyOptions.{name} must be a positive number, got {v!r}")
         if not (isinstance(self.substeps, int) and not isinstance(self.substeps, bool) and 1 <= self.substeps <= 100):
             raise ValueError(f"FlyOptions.substeps must be an integer within 1..100, got {self.substeps!r}")
+        if self.setpoints not in ("velaccel", "accel"):
+            raise ValueError(f"FlyOptions.setpoints must be 'velaccel' or 'accel', got {self.setpoints!r}")
         if self.on_exit not in ("land", "hold"):
             raise ValueError(f"FlyOptions.on_exit must be 'land' or 'hold', got {self.on_exit!r}")
         if self.stale_s * self.rate_hz < 2:
@@ -415,6 +426,9 @@ class MissionRunner:
         self.stats.setpoints = np.zeros(n, dtype=np.int64)
         self._last_sp_fleet_s = np.full(n, np.nan)
         self._sp_samples = np.zeros(n, dtype=np.int64)  # samples count at each one's last setpoint
+        lim = self.mission.limits
+        self._vref = VelocityReference(n, max_speed_mps=lim.max_speed_mps,
+                                       max_lead_mps=lead_limit_mps(lim.max_accel_mps2))
         self._flying = None
         self._send_mask = None
         kinds = sorted({k.value for k in self._kinds})
@@ -773,7 +787,13 @@ class MissionRunner:
         owed = ~(fleet_s - self._last_sp_fleet_s < keepalive_s - 1e-9)  # NaN (never sent): owed
         send = mask & (fresh | owed)
         if send.any():
-            fleet.send_accel_setpoints(np.where(send[:, None], accel, 0.0), mask=send)
+            a_send = np.where(send[:, None], accel, 0.0)
+            if o.setpoints == "velaccel":
+                # the reference moves on with what each was last sent, from its measured velocity
+                v_ref = self._vref.update(fleet_s, a_send, vel, send)
+                fleet.send_accel_setpoints(a_send, mask=send, vel_ned_mps=np.where(send[:, None], v_ref, 0.0))
+            else:
+                fleet.send_accel_setpoints(a_send, mask=send)
         c1 = time.perf_counter()
         s = self.stats
         s.steps += 1

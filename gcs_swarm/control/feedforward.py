@@ -1,0 +1,111 @@
+"""The velocity reference sent beside the acceleration command (velocity + acceleration setpoints).
+
+The paper's controller commands accelerations (Eq. 7, 21) for a double integrator. A real
+autopilot is not one: ArduCopter's GUIDED mode runs every acceleration setpoint through a
+jerk-limited shaper and integrates a velocity target the ground station never sees (a "+a, -a"
+pair the shaper smoothed leaves a velocity offset it then holds), and PX4 closes no loop at all
+on an acceleration-only setpoint (its airframe's drag damps the motion; a hover-thrust error
+climbs). Both fly a velocity setpoint with their own velocity loop, so the ground station sends
+(``TYPE_MASK_VEL_ACCEL``) the velocity its double integrator would have, with the acceleration
+as feed-forward: the autopilot's loop then absorbs its shaper, drag and thrust errors and the
+vehicle behaves as the lagged double integrator the controller was designed for. The choice was
+made by measurement (``docs/autopilot_models.md``, ``benchmarks/README.md``).
+
+:class:`VelocityReference` keeps that velocity per vehicle:
+
+* it integrates the acceleration *last sent* over the time since it was sent, as the autopilot
+  itself extrapolates its velocity target between setpoints (ArduCopter's ``update_vel_accel``);
+* it starts (and restarts, after a gap of more than ``max_gap_s`` without a setpoint: a vehicle
+  lost and back, a pause of the stream) from the vehicle's measured velocity;
+* anti-windup: it never leads the measured velocity by more than ``max_lead_mps``, so a vehicle
+  that cannot follow (saturated, blocked, a wind it cannot beat) does not build up a velocity
+  it would fly once released; ``lead_mps`` is how far each is ahead, for the health report;
+* it never exceeds ``max_speed_mps``.
+
+Pure numpy, no I/O, no clock of its own (the caller passes the time).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+__all__ = ["LEAD_TIME_S", "VelocityReference", "lead_limit_mps"]
+
+FloatArray = NDArray[np.float64]
+
+
+#: The anti-windup bound in time: a reference leads the measured velocity by at most this many
+#: seconds of full acceleration (more than the autopilots' own velocity lag, ~0.3-0.4 s, so a
+#: vehicle that follows is never held back).
+LEAD_TIME_S = 0.6
+
+
+def lead_limit_mps(max_accel_mps2: float) -> float:
+    """The anti-windup bound [m/s] for a mission whose acceleration limit is ``max_accel_mps2``:
+    ``LEAD_TIME_S`` of full acceleration, and at least 0.5 m/s."""
+    return max(0.5, LEAD_TIME_S * float(max_accel_mps2))
+
+
+def _limit_rows(v: FloatArray, limit: float) -> FloatArray:
+    n = np.linalg.norm(v, axis=1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s = np.where(n > limit, limit / np.where(n > 0, n, 1.0), 1.0)
+    return v * s[:, None]
+
+
+class VelocityReference:
+    """Velocity references of ``n`` vehicles [m/s; NED].
+
+    Parameters
+    ----------
+    n : int
+        Number of vehicles.
+    max_speed_mps : float
+        Largest reference speed [m/s] (the mission's speed limit).
+    max_lead_mps : float
+        Largest lead of the reference over the measured velocity [m/s] (anti-windup).
+    max_gap_s : float
+        A vehicle whose last setpoint is older than this restarts from its measured velocity [s].
+    """
+
+    def __init__(self, n: int, *, max_speed_mps: float, max_lead_mps: float,
+                 max_gap_s: float = 0.5) -> None:
+        for name, v in (("max_speed_mps", max_speed_mps), ("max_lead_mps", max_lead_mps),
+                        ("max_gap_s", max_gap_s)):
+            if not (np.isfinite(v) and v > 0):
+                raise ValueError(f"VelocityReference: {name} must be a positive number, got {v!r}")
+        self.n = int(n)
+        self.max_speed_mps = float(max_speed_mps)
+        self.max_lead_mps = float(max_lead_mps)
+        self.max_gap_s = float(max_gap_s)
+        self.vel_ned_mps = np.zeros((n, 3))
+        self._acc = np.zeros((n, 3))
+        self._t = np.full(n, -np.inf)
+        #: (N,) how far each reference led the measured velocity at its last update [m/s]
+        self.lead_mps = np.zeros(n)
+
+    def update(self, t_s: float, accel_ned_mps2: ArrayLike, vel_meas_ned_mps: ArrayLike,
+               rows: ArrayLike) -> FloatArray:
+        """The references to send at ``t_s`` [s] with ``accel_ned_mps2`` (N, 3) to the vehicles
+        where ``rows`` (bool, (N,)) is True, measured velocity ``vel_meas_ned_mps`` (N, 3).
+        Returns the (N, 3) references (rows not sent: their last value)."""
+        sel = np.asarray(rows, dtype=bool)
+        if sel.shape != (self.n,):
+            raise ValueError(f"VelocityReference.update: rows must have shape ({self.n},), got {sel.shape}")
+        if not sel.any():
+            return self.vel_ned_mps
+        a = np.asarray(accel_ned_mps2, dtype=np.float64)[sel]
+        v_meas = np.asarray(vel_meas_ned_mps, dtype=np.float64)[sel]
+        dt = t_s - self._t[sel]
+        cont = (dt >= 0) & (dt <= self.max_gap_s) & np.isfinite(v_meas).all(axis=1)
+        v = np.where(cont[:, None], self.vel_ned_mps[sel] + self._acc[sel] * np.where(cont, dt, 0.0)[:, None],
+                     np.nan_to_num(v_meas))
+        lead = v - np.nan_to_num(v_meas)
+        self.lead_mps[sel] = np.linalg.norm(lead, axis=1)
+        v = np.nan_to_num(v_meas) + _limit_rows(lead, self.max_lead_mps)
+        v = _limit_rows(v, self.max_speed_mps)
+        self.vel_ned_mps[sel] = v
+        self._acc[sel] = a
+        self._t[sel] = t_s
+        return self.vel_ned_mps
