@@ -122,6 +122,20 @@ def _substeps(text: str) -> int:
     return k
 
 
+def _start(text: str) -> str:
+    kind, _, arg = text.partition(":")
+    try:
+        if kind == "grid" and not arg:
+            return text
+        if kind == "line" and (not arg or float(arg) > 0):
+            return text
+        if kind == "scatter" and (not arg or int(arg) >= 0):
+            return text
+    except ValueError:
+        pass
+    raise argparse.ArgumentTypeError(f"expected grid, line[:SPACING_M > 0] or scatter[:SEED], got {text!r}")
+
+
 def _add_flight_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("mission", metavar="MISSION", help="mission YAML file (missions/*.yaml)")
     p.add_argument("--log", metavar="DIR", default=None,
@@ -143,6 +157,9 @@ def _add_flight_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--setpoints", choices=["velaccel", "accel"], default="velaccel",
                    help="velocity + acceleration feed-forward (default; what real ArduCopter and PX4 "
                         "fly as commanded) or acceleration only (type_mask 0x0C3F)")
+    p.add_argument("--px4-drag", metavar="PER_S", type=float, default=None,
+                   help="drag feed-forward for PX4 vehicles [1/s] (default 0.78, PX4 SIH's airframe; "
+                        "0: off)")
     p.add_argument("--no-plots", action="store_true", help="do not draw the plots at the end")
     p.add_argument("--quiet", action="store_true", help="no live status line")
     try:
@@ -160,6 +177,8 @@ def _fly_options(args: argparse.Namespace, **extra: Any) -> Any:
         "on_exit": args.on_exit, "formup_timeout_s": args.formup_timeout,
         "time_scaling": not args.no_time_scaling, "plots": not args.no_plots, "status": not args.quiet,
         "setpoints": args.setpoints}
+    if args.px4_drag is not None:
+        kwargs["px4_drag_per_s"] = args.px4_drag
     return FlyOptions(**(kwargs | extra))
 
 
@@ -258,7 +277,7 @@ def _run_demo(args: argparse.Namespace) -> int:
         link = _mqtt_link(args, mission.name)
         async with link if link is not None else contextlib.nullcontext():
             return await fly_demo(mission, options, autopilot=args.autopilot, speedup=args.speedup,
-                                  sim_args=args.sim_args, seed=args.seed,
+                                  sim_args=args.sim_args, seed=args.seed, start=args.start,
                                   runner_hook=link.bind if link is not None else None)
 
     return _report(_run_async(go()), args)
@@ -277,6 +296,10 @@ def _add_demo(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--sim-args", metavar="ARGS", default="",
                    help='more vehicle-sim options, quoted (e.g. "--loss 0.1 --silent 5@60")')
     p.add_argument("--seed", type=int, default=None, help="the simulator's seed")
+    p.add_argument("--start", metavar="HOW", type=_start, default="grid",
+                   help="where the vehicles stand before take-off: grid (the mission's launch grid, "
+                        "default), line[:SPACING_M] (due east, default 15 m apart) or scatter[:SEED]; "
+                        "the ground station assigns and forms them up on the launch grid either way")
     p.set_defaults(func=_run_demo)
 
 

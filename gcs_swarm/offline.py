@@ -53,6 +53,7 @@ def simulate(
     stats: dict[str, Any] | None = None,
     plant: str = "ideal",
     setpoints: str = "velaccel",
+    latency_s: float = 0.0,
 ) -> dict[str, Any]:
     """Fly ``mission`` on the point-mass model and write its flight log to ``log_dir``.
 
@@ -75,6 +76,9 @@ def simulate(
     setpoints : "velaccel" or "accel"
         With an autopilot plant, what the loop sends it (velocity + acceleration feed-forward,
         as the live ground station does, or acceleration only).
+    latency_s : float
+        Telemetry latency [s], rounded to whole control periods: the controller sees the state
+        that old, extrapolated by its velocity over the age (as the live loop does).
     stats : dict, optional
         If given, filled with wall-clock figures of the run: ``ticks``, ``rate_hz``,
         ``mission_s``, ``wall_s``, ``speedup`` (mission time / wall time), ``controller_s``,
@@ -117,6 +121,8 @@ def simulate(
         model, apply = _autopilot_plant(plant, setpoints, pos0, vel0, mission, dt)
     else:
         raise ValueError(f"simulate: plant must be 'ideal', 'ardupilot' or 'px4', got {plant!r}")
+    lag_ticks = max(0, round(float(latency_s) * rate))
+    history: list[tuple[Any, Any]] = []
     stage_names: dict[int, str] = {}
     t_ctrl = t_dyn = t_rec = 0.0
     clock = time.perf_counter
@@ -127,7 +133,14 @@ def simulate(
         for k in range(ticks):
             t = k / rate
             c0 = clock()
-            out = ctrl.step(t, model.pos_ned_m, model.vel_ned_mps)
+            if lag_ticks:
+                history.append((model.pos_ned_m.copy(), model.vel_ned_mps.copy()))
+                p_seen, v_seen = history[max(0, len(history) - 1 - lag_ticks)]
+                if len(history) > lag_ticks + 1:
+                    history.pop(0)
+                out = ctrl.step(t, p_seen + v_seen * (lag_ticks * dt), v_seen)
+            else:
+                out = ctrl.step(t, model.pos_ned_m, model.vel_ned_mps)
             c1 = clock()
             stage = out.stage
             name = stage_names.get(stage)
@@ -176,7 +189,7 @@ def _autopilot_plant(flavour: str, setpoints: str, pos0: Any, vel0: Any, mission
     from vehicle_sim.homes import DEFAULT_HOME
     from vehicle_sim.state import FleetState
 
-    from .control.feedforward import VelocityReference, lead_limit_mps
+    from .control.feedforward import DRAG_FEEDFORWARD_PER_S, VelocityReference, lead_limit_mps
 
     if setpoints not in ("velaccel", "accel"):
         raise ValueError(f"simulate: setpoints must be 'velaccel' or 'accel', got {setpoints!r}")
@@ -188,7 +201,8 @@ def _autopilot_plant(flavour: str, setpoints: str, pos0: Any, vel0: Any, mission
     m.vel_ned_mps[:] = vel0
     fs.armed[:] = True
     lim = mission.limits
-    ref = VelocityReference(n, max_speed_mps=lim.max_speed_mps, max_lead_mps=lead_limit_mps(lim.max_accel_mps2))
+    ref = VelocityReference(n, max_speed_mps=lim.max_speed_mps, max_lead_mps=lead_limit_mps(lim.max_accel_mps2),
+                            drag_per_s=DRAG_FEEDFORWARD_PER_S[flavour])
     everyone = np.ones(n, dtype=bool)
     physics_dt = 0.01
     steps = max(1, round(dt / physics_dt))
@@ -197,9 +211,9 @@ def _autopilot_plant(flavour: str, setpoints: str, pos0: Any, vel0: Any, mission
     def apply(accel: Any, period_s: float) -> None:
         a = np.asarray(accel, dtype=np.float64)
         if setpoints == "velaccel":
-            v = ref.update(t[0], a, m.vel_ned_mps, everyone)
+            v, ff = ref.update(t[0], a, m.vel_ned_mps, everyone)
             for i in range(n):
-                fs.set_targets(i, vel=v[i], acc=a[i])
+                fs.set_targets(i, vel=v[i], acc=ff[i])
         else:
             for i in range(n):
                 fs.queue_accel(i, *a[i])

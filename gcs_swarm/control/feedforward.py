@@ -20,7 +20,12 @@ made by measurement (``docs/autopilot_models.md``, ``benchmarks/README.md``).
 * anti-windup: it never leads the measured velocity by more than ``max_lead_mps``, so a vehicle
   that cannot follow (saturated, blocked, a wind it cannot beat) does not build up a velocity
   it would fly once released; ``lead_mps`` is how far each is ahead, for the health report;
-* it never exceeds ``max_speed_mps``.
+* it never exceeds ``max_speed_mps``;
+* ``drag_per_s`` adds ``drag * v_ref`` to the acceleration sent: the airframe drag an autopilot
+  leaves to its velocity integrator. PX4's (MPC_XY_VEL_I_ACC 0.4) takes ~15 s to carry SIH's
+  drag (0.78 1/s), and then ~6 s to let go of it: braking from 3 m/s at 3 m/s^2 took 5.5 m
+  instead of 1.5 m without the feed-forward, 1.7 m with it (``docs/autopilot_models.md``).
+  ArduCopter needs none (0): its velocity loop has a faster integrator and its own shaper.
 
 Pure numpy, no I/O, no clock of its own (the caller passes the time).
 """
@@ -30,7 +35,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-__all__ = ["LEAD_TIME_S", "VelocityReference", "lead_limit_mps"]
+__all__ = ["DRAG_FEEDFORWARD_PER_S", "LEAD_TIME_S", "VelocityReference", "lead_limit_mps"]
 
 FloatArray = NDArray[np.float64]
 
@@ -39,6 +44,12 @@ FloatArray = NDArray[np.float64]
 #: seconds of full acceleration (more than the autopilots' own velocity lag, ~0.3-0.4 s, so a
 #: vehicle that follows is never held back).
 LEAD_TIME_S = 0.6
+
+
+#: The drag feed-forward the ground station uses by default per autopilot [1/s]: PX4's is the
+#: linear drag of its SIH airframe, fitted to the recording (a real airframe has less: set
+#: ``--px4-drag`` to its own); ArduCopter's velocity loop needs none.
+DRAG_FEEDFORWARD_PER_S: dict[str, float] = {"ardupilot": 0.0, "px4": 0.78}
 
 
 def lead_limit_mps(max_accel_mps2: float) -> float:
@@ -67,15 +78,21 @@ class VelocityReference:
         Largest lead of the reference over the measured velocity [m/s] (anti-windup).
     max_gap_s : float
         A vehicle whose last setpoint is older than this restarts from its measured velocity [s].
+    drag_per_s : float or array_like, shape (N,)
+        Linear drag feed-forward per vehicle [1/s] (0: none).
     """
 
     def __init__(self, n: int, *, max_speed_mps: float, max_lead_mps: float,
-                 max_gap_s: float = 0.5) -> None:
+                 max_gap_s: float = 0.5, drag_per_s: ArrayLike = 0.0) -> None:
         for name, v in (("max_speed_mps", max_speed_mps), ("max_lead_mps", max_lead_mps),
                         ("max_gap_s", max_gap_s)):
             if not (np.isfinite(v) and v > 0):
                 raise ValueError(f"VelocityReference: {name} must be a positive number, got {v!r}")
         self.n = int(n)
+        drag = np.broadcast_to(np.asarray(drag_per_s, dtype=np.float64), (self.n,)).copy()
+        if not (np.isfinite(drag).all() and (drag >= 0).all()):
+            raise ValueError(f"VelocityReference: drag_per_s must be >= 0, got {drag_per_s!r}")
+        self.drag_per_s = drag
         self.max_speed_mps = float(max_speed_mps)
         self.max_lead_mps = float(max_lead_mps)
         self.max_gap_s = float(max_gap_s)
@@ -86,16 +103,17 @@ class VelocityReference:
         self.lead_mps = np.zeros(n)
 
     def update(self, t_s: float, accel_ned_mps2: ArrayLike, vel_meas_ned_mps: ArrayLike,
-               rows: ArrayLike) -> FloatArray:
-        """The references to send at ``t_s`` [s] with ``accel_ned_mps2`` (N, 3) to the vehicles
-        where ``rows`` (bool, (N,)) is True, measured velocity ``vel_meas_ned_mps`` (N, 3).
-        Returns the (N, 3) references (rows not sent: their last value)."""
+               rows: ArrayLike) -> tuple[FloatArray, FloatArray]:
+        """What to send at ``t_s`` [s] to the vehicles where ``rows`` (bool, (N,)) is True, for
+        the commanded ``accel_ned_mps2`` (N, 3) and the measured ``vel_meas_ned_mps`` (N, 3):
+        ``(vel_ref, accel_ff)``, both (N, 3) (rows not sent: their last reference, the command)."""
         sel = np.asarray(rows, dtype=bool)
         if sel.shape != (self.n,):
             raise ValueError(f"VelocityReference.update: rows must have shape ({self.n},), got {sel.shape}")
+        acc_all = np.asarray(accel_ned_mps2, dtype=np.float64)
         if not sel.any():
-            return self.vel_ned_mps
-        a = np.asarray(accel_ned_mps2, dtype=np.float64)[sel]
+            return self.vel_ned_mps, acc_all
+        a = acc_all[sel]
         v_meas = np.asarray(vel_meas_ned_mps, dtype=np.float64)[sel]
         dt = t_s - self._t[sel]
         cont = (dt >= 0) & (dt <= self.max_gap_s) & np.isfinite(v_meas).all(axis=1)
@@ -108,4 +126,6 @@ class VelocityReference:
         self.vel_ned_mps[sel] = v
         self._acc[sel] = a
         self._t[sel] = t_s
-        return self.vel_ned_mps
+        ff = acc_all.copy()
+        ff[sel] = a + self.drag_per_s[sel, None] * v
+        return self.vel_ned_mps, ff

@@ -60,14 +60,26 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-__all__ = ["PrescribedTimeScaling", "UnitResponse", "choose_a0", "default_omega_max", "unit_response"]
+__all__ = ["LOOP_LATENCY_S", "PrescribedTimeScaling", "UnitResponse", "choose_a0", "default_omega_max",
+           "unit_response"]
 
 FloatArray = NDArray[np.float64]
 
 
-def default_omega_max(accel_lag_s: float, dt_s: float) -> float:
-    """Largest safe closed-loop natural frequency [rad/s] for a loop at ``dt_s`` and a lag ``accel_lag_s``."""
-    return 0.5 / (accel_lag_s + dt_s)
+#: The loop delay [s] the default cap allows for beyond the airframe's lag and the control
+#: period: telemetry that is 50-100 ms old when it is used (a real link, a loaded host) and the
+#: autopilot's own answer to a changed setpoint (ArduCopter's jerk-limited shaper: ~0.1 s for the
+#: swings of a time-scaled law). Measured: on ArduCopter's fitted model with 0.1 s of latency,
+#: seven_real missed its deadlines by 2.4-3.9 m with the cap at 0.5 / (lag + dt) = 2.5 rad/s,
+#: and by 0.01 m at 1.5 rad/s (benchmarks/README.md).
+LOOP_LATENCY_S = 0.15
+
+
+def default_omega_max(accel_lag_s: float, dt_s: float, latency_s: float = LOOP_LATENCY_S) -> float:
+    """Largest safe closed-loop natural frequency [rad/s] for a loop at ``dt_s`` with an airframe
+    lag ``accel_lag_s`` and a further loop delay ``latency_s`` (telemetry age and the autopilot's
+    response): ``0.5 / (accel_lag_s + dt_s + latency_s)``, half a radian of phase at the cap."""
+    return 0.5 / (accel_lag_s + dt_s + latency_s)
 
 
 @dataclass(frozen=True, slots=True)

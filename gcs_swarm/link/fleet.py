@@ -770,6 +770,19 @@ class FleetLink:
         self._set_vehicles(keys)
         return self.vehicles
 
+    def reorder(self, order: Sequence[int]) -> list[FleetVehicle]:
+        """Renumber the discovered vehicles: the new vehicle ``i`` is the one that was
+        ``order[i]`` (a permutation). Every array, the setpoint encoder and each vehicle's
+        ``index`` follow; what the sessions know (origin, latest position) is kept. Call it
+        before any setpoint stream starts."""
+        old = [v.key for v in self.vehicles]
+        idx = [int(i) for i in order]
+        if sorted(idx) != list(range(len(old))):
+            raise ValueError(f"FleetLink.reorder: not a permutation of 0..{len(old) - 1}: {idx}")
+        self._by_session.clear()
+        self._set_vehicles([old[i] for i in idx])
+        return self.vehicles
+
     def _set_vehicles(self, keys: list[VehicleKey]) -> None:
         n = len(keys)
         self.vehicles = []

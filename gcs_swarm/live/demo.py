@@ -27,7 +27,8 @@ from ..errors import FlightError
 from ..mission import Mission, load_mission
 from .runner import FlyOptions, MissionRunner
 
-__all__ = ["DEFAULT_HOME", "SimProcess", "fly_demo", "launch_homes", "write_homes_file"]
+__all__ = ["DEFAULT_HOME", "SimProcess", "fly_demo", "fly_sitl", "launch_homes", "start_homes",
+           "write_homes_file"]
 
 #: Where the demo fleet stands: ArduPilot SITL's default location (CMAC) [deg, deg, m AMSL].
 DEFAULT_HOME = (-35.363261, 149.165230, 584.0)
@@ -38,6 +39,41 @@ def launch_homes(mission: Mission, home: tuple[float, float, float] = DEFAULT_HO
     the leader (uav 0) at ``home``."""
     ne = mission.launch_ned_m[:, :2] - mission.launch_ned_m[0, :2]
     lat, lon, alt = pymap3d.ned2geodetic(ne[:, 0], ne[:, 1], np.zeros(len(ne)), *home)
+    return np.column_stack([lat, lon, alt])
+
+
+def start_homes(mission: Mission, start: str = "grid",
+                home: tuple[float, float, float] = DEFAULT_HOME) -> np.ndarray:
+    """Homes (N, 3) [lat deg, lon deg, alt m AMSL] of a fleet started ``start``:
+
+    * ``"grid"``: the mission's launch grid (:func:`launch_homes`);
+    * ``"line"`` or ``"line:SPACING"``: in a line due east, SPACING m apart (default 15);
+    * ``"scatter"`` or ``"scatter:SEED"``: at random in a square around ``home``, no two closer
+      than twice the safety radius.
+
+    The ground station starts from wherever the vehicles are: it lays the launch grid over the
+    fleet, gives each vehicle its nearest launch point and forms up there."""
+    kind, _, arg = start.partition(":")
+    n = mission.layout.size
+    if kind == "grid" and not arg:
+        return launch_homes(mission, home)
+    if kind == "line":
+        spacing = float(arg) if arg else 15.0
+        if not spacing > 0:
+            raise ValueError(f"start {start!r}: the spacing must be > 0")
+        ne = np.column_stack([np.zeros(n), spacing * np.arange(n)])
+    elif kind == "scatter":
+        rng = np.random.default_rng(int(arg) if arg else 0)
+        side = 2.0 * mission.spacing_m * np.sqrt(n)
+        pts: list[np.ndarray] = []
+        while len(pts) < n:
+            p = rng.uniform(-side / 2, side / 2, 2)
+            if all(np.hypot(*(p - q)) >= 2.0 * mission.safety_radius_m + 1.0 for q in pts):
+                pts.append(p)
+        ne = np.array(pts)
+    else:
+        raise ValueError(f"start {start!r}: expected grid, line[:SPACING_M] or scatter[:SEED]")
+    lat, lon, alt = pymap3d.ned2geodetic(ne[:, 0], ne[:, 1], np.zeros(n), *home)
     return np.column_stack([lat, lon, alt])
 
 
@@ -145,8 +181,10 @@ class SimProcess:
 async def fly_demo(mission: Mission | str | os.PathLike[str], options: FlyOptions, *,
                    autopilot: str = "ardupilot", speedup: float = 1.0, sim_args: Sequence[str] | str = (),
                    home: tuple[float, float, float] = DEFAULT_HOME, seed: int | None = None,
-                   runner_hook: Any = None, status_stream: Any = None) -> MissionRunner:
-    """Start a ``vehicle-sim`` fleet at the mission's launch grid, fly the mission, land, stop it.
+                   runner_hook: Any = None, status_stream: Any = None,
+                   start: str = "grid") -> MissionRunner:
+    """Start a ``vehicle-sim`` fleet (at the mission's launch grid, or as ``start`` says, see
+    :func:`start_homes`), fly the mission, land, stop it.
 
     Returns the finished :class:`MissionRunner` (its ``summary``, ``stats``, ``events``).
     ``runner_hook(runner)`` is called once the runner exists (to wire a bridge to it).
@@ -158,7 +196,7 @@ async def fly_demo(mission: Mission | str | os.PathLike[str], options: FlyOption
     else:
         homes_dir = tempfile.TemporaryDirectory(prefix="gcs-swarm-demo-")
     with homes_dir as d:
-        homes = write_homes_file(Path(d) / "homes.json", launch_homes(m, home))
+        homes = write_homes_file(Path(d) / "homes.json", start_homes(m, start, home))
         async with SimProcess(m.layout.size, homes, autopilot=autopilot, speedup=speedup,
                               extra_args=sim_args, seed=seed) as sim:
             # command timeouts are wall time: at speed-up K an ACK lost for 1 s is K sim seconds,
@@ -175,4 +213,26 @@ async def fly_demo(mission: Mission | str | os.PathLike[str], options: FlyOption
                 await sim._stop()
                 if sim.last_stats:
                     runner.printer.message(sim.last_stats)
+    return runner
+
+
+async def fly_sitl(mission: Mission | str | os.PathLike[str], options: FlyOptions, *,
+                   kind: str, binary: str | os.PathLike[str], speedup: float = 1.0,
+                   start: str = "line", home: tuple[float, float, float] = DEFAULT_HOME,
+                   port: int | None = None, status_stream: Any = None) -> MissionRunner:
+    """Fly ``mission`` on real SITL instances (``kind`` "arducopter" or "px4", see
+    :class:`vehicle_sim.sitl.SitlFleet`) started ``start`` (:func:`start_homes`), all pushing
+    to one UDP port of the ground station (``udpin``). Returns the finished runner."""
+    from vehicle_sim.sitl import PX4_GCS_PORT, SitlFleet
+
+    m = mission if isinstance(mission, Mission) else load_mission(Path(mission))
+    homes = start_homes(m, start, home)
+    if port is None:
+        port = PX4_GCS_PORT if kind == "px4" else 14650
+    with SitlFleet(kind, binary, homes, port=port, speedup=speedup) as sitl:  # type: ignore[arg-type]
+        fleet_kwargs = {"command_timeout_s": max(0.3, 1.5 / speedup), "command_attempts": 8}
+        runner = MissionRunner(m, [f"udpin://127.0.0.1:{port}"], options, status_stream=status_stream,
+                               fleet_kwargs=fleet_kwargs)
+        runner.sitl = sitl  # type: ignore[attr-defined]
+        await runner.run()
     return runner

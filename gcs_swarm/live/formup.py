@@ -11,10 +11,11 @@ from __future__ import annotations
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+from scipy.optimize import linear_sum_assignment
 
 from vehicle_sim.dynamics import saturate_norm
 
-__all__ = ["goto_accel", "settled"]
+__all__ = ["goto_accel", "launch_assignment", "settled"]
 
 FloatArray = NDArray[np.float64]
 
@@ -46,3 +47,43 @@ def settled(pos_ned_m: ArrayLike, vel_ned_mps: ArrayLike, target_ned_m: ArrayLik
     d = np.linalg.norm(np.asarray(pos_ned_m, dtype=np.float64) - np.asarray(target_ned_m), axis=1)
     s = np.linalg.norm(np.asarray(vel_ned_mps, dtype=np.float64), axis=1)
     return (d <= tol_m) & (s <= speed_tol_mps)
+
+
+def launch_assignment(ground_ne_m: ArrayLike, launch_ne_m: ArrayLike, *,
+                      keep_order: bool = False) -> tuple[NDArray[np.intp], FloatArray]:
+    """Which vehicle takes which uav's place on the launch grid, and where the grid lies.
+
+    The mission's launch grid (uav ``i`` at ``launch_ne_m[i]``, relative to the leader's start
+    point) is laid where the fleet is: translated so that its centroid is the fleet's. Then,
+    unless ``keep_order`` (an explicit ``--sysids`` mapping), each vehicle is given the uav whose
+    launch point is nearest in the minimum-sum-of-squares sense (``linear_sum_assignment``):
+    straight synchronous paths of such an assignment do not cross (Turpin et al., CAPT), and
+    every vehicle is the same airframe, so any may take any role.
+
+    Parameters
+    ----------
+    ground_ne_m : array_like, shape (N, 2)
+        Where the vehicles are [m; north, east of a common frame].
+    launch_ne_m : array_like, shape (N, 2)
+        The launch grid [m; north, east relative to the leader's start point].
+
+    Returns
+    -------
+    order : ndarray of int, shape (N,)
+        uav ``i`` is the vehicle ``order[i]`` (the identity with ``keep_order``).
+    origin_ne_m : ndarray, shape (2,)
+        The leader's start point in the common frame: launch point ``i`` lies at
+        ``origin_ne_m + launch_ne_m[i]``.
+    """
+    g = np.asarray(ground_ne_m, dtype=np.float64).reshape(-1, 2)
+    grid = np.asarray(launch_ne_m, dtype=np.float64).reshape(-1, 2)
+    if g.shape != grid.shape:
+        raise ValueError(f"launch_assignment: {len(g)} vehicles for a launch grid of {len(grid)}")
+    origin = g.mean(axis=0) - grid.mean(axis=0)
+    if keep_order:
+        return np.arange(len(g)), origin
+    cost = (((origin + grid)[:, None, :] - g[None, :, :]) ** 2).sum(axis=2)
+    rows, cols = linear_sum_assignment(cost)
+    order = np.empty(len(g), dtype=np.intp)
+    order[rows] = cols
+    return order, origin

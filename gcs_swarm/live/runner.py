@@ -55,12 +55,12 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..control import SwarmController
-from ..control.feedforward import VelocityReference, lead_limit_mps
+from ..control.feedforward import DRAG_FEEDFORWARD_PER_S, VelocityReference, lead_limit_mps
 from ..errors import CommandError, ControllerError, FlightError
 from ..flightlog import FlightRecorder
 from ..link import AutopilotKind, FleetLink, FleetVehicle, Link
 from ..mission import Mission, load_mission
-from .formup import goto_accel, settled
+from .formup import goto_accel, launch_assignment, settled
 from .health import HealthTracker
 from .status import StatusPrinter, format_status, group_errors, min_separation
 from .timing import FleetTime, MissionClock
@@ -153,6 +153,10 @@ class FlyOptions:
         :mod:`gcs_swarm.control.feedforward`); ``"accel"``, the acceleration alone
         (``TYPE_MASK_ACCEL_ONLY``, the paper's input; real ArduCopter and PX4 do not fly it as a
         double integrator).
+    px4_drag_per_s : float
+        Drag feed-forward for PX4 vehicles [1/s]: ``drag * v_ref`` is added to the acceleration
+        sent, the airframe drag PX4's slow velocity integrator would otherwise carry (default:
+        PX4 SIH's; 0 turns it off). ArduPilot vehicles get none.
     """
 
     rate_hz: float = 20.0
@@ -172,6 +176,7 @@ class FlyOptions:
     plots: bool = True
     status: bool = True
     setpoints: Literal["velaccel", "accel"] = "velaccel"
+    px4_drag_per_s: float = DRAG_FEEDFORWARD_PER_S["px4"]
 
     def __post_init__(self) -> None:
         for name in ("rate_hz", "stale_s", "discover_timeout_s", "ready_timeout_s", "arm_timeout_s",
@@ -181,6 +186,9 @@ class FlyOptions:
                 raise ValueError(f"FlyOptions.{name} must be a positive number, got {v!r}")
         if not (isinstance(self.substeps, int) and not isinstance(self.substeps, bool) and 1 <= self.substeps <= 100):
             raise ValueError(f"FlyOptions.substeps must be an integer within 1..100, got {self.substeps!r}")
+        if not (isinstance(self.px4_drag_per_s, int | float) and math.isfinite(self.px4_drag_per_s)
+                and 0 <= self.px4_drag_per_s <= 5):
+            raise ValueError(f"FlyOptions.px4_drag_per_s must be within 0..5 1/s, got {self.px4_drag_per_s!r}")
         if self.setpoints not in ("velaccel", "accel"):
             raise ValueError(f"FlyOptions.setpoints must be 'velaccel' or 'accel', got {self.setpoints!r}")
         if self.on_exit not in ("land", "hold"):
@@ -408,27 +416,42 @@ class MissionRunner:
         if generic:
             raise FlightError(f"not an ArduPilot or PX4 autopilot (HEARTBEAT.autopilot): {generic}")
         self.vehicles = vehicles
-        # every kind is ArduPilot or PX4 from here on (checked just above)
-        self._kinds: list[AutopilotKind] = [k for v in vehicles if (k := v.session.autopilot) is not None]
-        self._flying_modes = [_FLYING_MODE[k] for k in self._kinds]
         self.phase = "preparing"
         await fleet.request_telemetry(rate_hz=o.rate_hz)
         await fleet.wait_ready(timeout_s=o.ready_timeout_s)
+        # the fleet's clock: a few vehicles' clocks (their sessions'; a reorder keeps them)
         self._refs = vehicles[: min(5, n)]
         now = fleet.now()
         self._fleet_time = FleetTime([v.session.clock.vehicle_time_s(now) for v in self._refs])
         await self._check_telemetry()
+        # Start from where the vehicles are: the launch grid is laid over the fleet and, unless
+        # --sysids fixed the roles, each vehicle takes the uav whose launch point is nearest
+        # (minimum sum of squares: paths that do not cross). The mission frame's origin is the
+        # leader's start point on the ground.
         st = fleet.state()
-        # The mission frame's origin is the leader's start point on the ground.
-        self._offset_m = st.pos_ned_m[0].copy()
+        order, origin_ne = launch_assignment(st.pos_ned_m[:, :2], self.mission.launch_ned_m[:, :2],
+                                             keep_order=o.sysids is not None)
+        if not np.array_equal(order, np.arange(n)):
+            self.vehicles = vehicles = fleet.reorder(order.tolist())
+            st = fleet.state()
+        # every kind is ArduPilot or PX4 from here on (checked just above)
+        self._kinds: list[AutopilotKind] = [k for v in vehicles if (k := v.session.autopilot) is not None]
+        self._flying_modes = [_FLYING_MODE[k] for k in self._kinds]
+        self._offset_m = np.array([origin_ne[0], origin_ne[1], st.pos_ned_m[0, 2]])
         self._ground_m = st.pos_ned_m - self._offset_m
+        travel = np.linalg.norm(self._ground_m[:, :2] - self.mission.launch_ned_m[:, :2], axis=1)
+        self._emit("assigned", vehicles=n, reordered=not np.array_equal(order, np.arange(n)),
+                   max_to_launch_m=round(float(travel.max()), 2),
+                   order=[v.name for v in vehicles][:50])
         self.health = HealthTracker([v.name for v in vehicles], self._flying_modes, stale_s=o.stale_s)
         self.stats.setpoints = np.zeros(n, dtype=np.int64)
         self._last_sp_fleet_s = np.full(n, np.nan)
         self._sp_samples = np.zeros(n, dtype=np.int64)  # samples count at each one's last setpoint
         lim = self.mission.limits
+        drag = [o.px4_drag_per_s if k is AutopilotKind.PX4 else DRAG_FEEDFORWARD_PER_S["ardupilot"]
+                for k in self._kinds]
         self._vref = VelocityReference(n, max_speed_mps=lim.max_speed_mps,
-                                       max_lead_mps=lead_limit_mps(lim.max_accel_mps2))
+                                       max_lead_mps=lead_limit_mps(lim.max_accel_mps2), drag_per_s=drag)
         self._flying = None
         self._send_mask = None
         kinds = sorted({k.value for k in self._kinds})
@@ -482,7 +505,9 @@ class MissionRunner:
         self.phase = "takeoff"
         alt = self.mission.altitude_m
         n = len(self.vehicles)
-        self._target_m = np.column_stack([self._ground_m[:, :2], np.full(n, -alt)])
+        # form up on the mission's launch grid at altitude: the start its first stage was checked
+        # for (a fleet that took off elsewhere is brought there inside the collision guard)
+        self._target_m = np.column_stack([self.mission.launch_ned_m[:, :2], np.full(n, -alt)])
         px4 = np.array([k is AutopilotKind.PX4 for k in self._kinds])
         ardu = ~px4
         if px4.any():
@@ -790,8 +815,9 @@ class MissionRunner:
             a_send = np.where(send[:, None], accel, 0.0)
             if o.setpoints == "velaccel":
                 # the reference moves on with what each was last sent, from its measured velocity
-                v_ref = self._vref.update(fleet_s, a_send, vel, send)
-                fleet.send_accel_setpoints(a_send, mask=send, vel_ned_mps=np.where(send[:, None], v_ref, 0.0))
+                v_ref, a_ff = self._vref.update(fleet_s, a_send, vel, send)
+                fleet.send_accel_setpoints(np.where(send[:, None], a_ff, 0.0), mask=send,
+                                           vel_ned_mps=np.where(send[:, None], v_ref, 0.0))
             else:
                 fleet.send_accel_setpoints(a_send, mask=send)
         c1 = time.perf_counter()
