@@ -39,6 +39,8 @@ class MissionError(GcsSwarmError, ValueError):
         The dotted path of the bad field inside it (``stages[2].duration_s``).
     value : object
         The offending value (``None`` when the field is missing).
+    errors : list of (field, message, value)
+        Every problem found (the first is ``field`` / ``value``).
     """
 
     def __init__(self, message: str, *, path: str | None = None, field: str | None = None,
@@ -52,6 +54,8 @@ class MissionError(GcsSwarmError, ValueError):
         self.path = path
         self.field = field
         self.value = value
+        #: every problem found, as ``(field, message, value)`` (the schema lists them all)
+        self.errors: list[tuple[str, str, object]] = [(field or "", message, value)]
 
 
 class InfeasibleStageError(MissionError):

@@ -89,7 +89,8 @@ def test_infeasible_stage_is_refused_with_the_numbers():
 def test_stage_through_an_obstacle_is_refused():
     data = _demo()
     data["obstacles"]["items"].append({"type": "sphere", "center_ned_m": [40, 0, -20], "radius_m": 3})
-    with pytest.raises(InfeasibleStageError, match="from an obstacle"):
+    with pytest.raises(InfeasibleStageError,
+                       match=r"uav \d+ comes \d+\.\d\d m inside obstacle 0 \(sphere at \[40, 0, -20\]\)"):
         build_mission(data, path="missions/wall.yaml")
 
 

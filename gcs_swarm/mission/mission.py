@@ -2,15 +2,16 @@
 
 from __future__ import annotations
 
+import difflib
 import math
+import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 from numpy.typing import NDArray
-from pydantic import ValidationError
+from pydantic import BaseModel, ValidationError
 from scipy.spatial import cKDTree
 
 from vehicle_sim.dynamics import VehicleLimits
@@ -27,9 +28,10 @@ from .formation import (
 )
 from .obstacles import ObstacleSet
 from .route import Route, RouteSegment
-from .schema import MissionSpec, StageSpec
+from .schema import CylinderSpec, MissionSpec, ObstaclesSpec, SphereSpec, StageSpec
+from .yamlload import MAX_FILE_BYTES, read_mission_yaml, short_repr
 
-__all__ = ["Mission", "Stage", "build_mission", "load_mission"]
+__all__ = ["Mission", "Stage", "build_mission", "load_mission", "validate_spec"]
 
 FloatArray = NDArray[np.float64]
 
@@ -110,6 +112,10 @@ class Mission:
     launch_ned_m: FloatArray
     perm: NDArray[np.int64]
     standard_slots_m: FloatArray = field(repr=False)
+    #: near misses the feasibility check found (within 20 % of a margin); the mission flies
+    warnings: list[str] = field(default_factory=list)
+    #: the feasibility check's per-stage predictions (:class:`~.feasibility.Feasibility`)
+    feasibility: Any = None
 
     @property
     def deadline_tolerance_m(self) -> float:
@@ -140,62 +146,116 @@ def _field(loc: tuple[Any, ...]) -> str:
     return out
 
 
-def _value_at(data: Any, loc: tuple[Any, ...]) -> Any:
-    cur = data
+def _model_at(loc: tuple[Any, ...]) -> type[BaseModel] | None:
+    """The schema model that holds the field at ``loc`` (for "did you mean")."""
+    model: type[BaseModel] = MissionSpec
     for part in loc:
-        try:
-            cur = cur[part]
-        except (KeyError, IndexError, TypeError):
-            return None
-    return cur
+        if isinstance(part, int):
+            continue
+        if part in ("sphere", "cylinder") and model is ObstaclesSpec:
+            model = SphereSpec if part == "sphere" else CylinderSpec
+            continue
+        info = model.model_fields.get(str(part))
+        if info is None:
+            return model
+        found = [t for t in _types_in(info.annotation) if isinstance(t, type) and issubclass(t, BaseModel)]
+        if not found:
+            return model
+        model = found[0]
+    return model
+
+
+def _types_in(annotation: Any) -> list[Any]:
+    args = typing.get_args(annotation)
+    if not args:
+        return [annotation]
+    return [t for a in args for t in _types_in(a)]
+
+
+def _describe(err: Any) -> tuple[str, str, Any]:
+    """(field path, message, value) of one pydantic error, the message with "did you mean"."""
+    loc = tuple(err["loc"])
+    shown = tuple(p for p in loc if not (isinstance(p, str) and p in ("sphere", "cylinder")))
+    fld = _field(shown)
+    value = err.get("input") if err["type"] != "missing" else None
+    if err["type"] == "extra_forbidden":
+        model = _model_at(loc[:-1])
+        known = sorted(model.model_fields) if model is not None else []
+        close = difflib.get_close_matches(str(loc[-1]), known, n=1, cutoff=0.6)
+        hint = f"; did you mean `{close[0]}`?" if close else (f"; known fields: {', '.join(known)}" if known else "")
+        return fld, f"unknown field{hint} (got {short_repr(value)})", value
+    if err["type"] == "missing":
+        return fld, "required field missing", None
+    return fld, f"{err['msg']}; got {short_repr(value)}", value
 
 
 def load_mission(path: str | Path) -> Mission:
     """Read, validate and feasibility-check a mission YAML file.
 
+    The YAML is read by :func:`gcs_swarm.mission.yamlload.read_mission_yaml` (core-schema
+    scalars, unique keys, bounded size, depth and alias expansion).
+
     Raises
     ------
     MissionError
-        The file is missing, not YAML, or a field is bad (the error names file, field, value).
+        The file is missing, not YAML, or a field is bad (the error names file, field, value;
+        every bad field is listed).
     InfeasibleStageError
         A stage cannot reach its formation by its deadline within the vehicle limits.
     """
     p = str(path)
     try:
+        size = Path(p).stat().st_size
+        if size > MAX_FILE_BYTES:
+            raise MissionError(f"the mission file is {size:,} bytes, more than the {MAX_FILE_BYTES:,} a "
+                               "mission may have", path=p)
         text = Path(p).read_text(encoding="utf-8")
     except OSError as exc:
         raise MissionError(f"cannot read the mission file ({exc.strerror or exc})", path=p) from exc
     except UnicodeDecodeError as exc:
         raise MissionError(f"the mission file is not UTF-8 text (byte {exc.start})", path=p) from exc
     except ValueError as exc:  # a path Python cannot even open (an embedded NUL byte)
+        if isinstance(exc, MissionError):
+            raise
         raise MissionError(f"not a usable file path ({exc})", path=repr(p)) from exc
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
-        raise MissionError(f"not valid YAML{where}: {getattr(exc, 'problem', exc)}", path=p) from exc
+    data = read_mission_yaml(text, path=p)
     return build_mission(data, path=p)
 
 
-def build_mission(data: Any, *, path: str = "<memory>") -> Mission:
-    """Validate a mission given as plain data (the parsed YAML) and check its feasibility."""
+def validate_spec(data: Any, *, path: str = "<memory>") -> MissionSpec:
+    """Validate plain data against the schema, listing *every* bad field in one error.
+
+    The error's ``field`` and ``value`` are the first problem's (unknown fields first: a typo
+    usually also makes a required field "missing"); ``errors`` holds all of them as
+    ``(field, message, value)``.
+    """
     if not isinstance(data, dict):
         raise MissionError(f"the mission must be a mapping of fields, got {type(data).__name__}", path=path,
                            value=data)
     try:
-        spec = MissionSpec.model_validate(data)
+        return MissionSpec.model_validate(data)
     except ValidationError as exc:
-        err = exc.errors()[0]
-        loc = tuple(p for p in err["loc"] if not (isinstance(p, str) and p in ("sphere", "cylinder")))
-        value = err.get("input") if err["type"] != "missing" else None
-        more = f" (and {exc.error_count() - 1} more errors)" if exc.error_count() > 1 else ""
-        raise MissionError(f"{err['msg']}; got {value!r}{more}", path=path, field=_field(loc),
-                           value=value) from None
+        errs = [_describe(e) for e in exc.errors()]
+        errs.sort(key=lambda e: not e[1].startswith("unknown field"))
+        fld, msg, value = errs[0]
+        if len(errs) > 1:
+            msg += f"\n  ({len(errs)} problems; all of them:)\n" + "\n".join(f"  - {f}: {m}" for f, m, _ in errs)
+        error = MissionError(msg, path=path, field=fld, value=value)
+        error.errors = errs
+        raise error from None
+
+
+def build_mission(data: Any, *, path: str = "<memory>", start_ned_m: Any = None) -> Mission:
+    """Validate a mission given as plain data (the parsed YAML) and check its feasibility.
+
+    ``start_ned_m`` (N, 3) [m; NED]: where the fleet starts, if not on the planned launch grid
+    (see :func:`gcs_swarm.mission.feasibility.check_feasibility`).
+    """
+    spec = validate_spec(data, path=path)
     mission = _resolve(spec, path)
     from .feasibility import check_feasibility  # imports the controller's pure parts
 
-    check_feasibility(mission)
+    check_feasibility(mission, start_ned_m=start_ned_m)
     return mission
 
 
@@ -237,16 +297,18 @@ def _resolve(spec: MissionSpec, path: str) -> Mission:
             segs.append(RouteSegment(length_m=math.radians(abs(s.turn.angle_deg)) * s.turn.radius_m,
                                      radius_m=s.turn.radius_m, direction=1 if s.turn.angle_deg > 0 else -1))
     route = Route(spec.route.heading_deg, spec.route.speed_mps, spec.route.accel_mps2, segs, spec.altitude_m)
-    if spec.route.speed_mps >= limits.max_speed_mps * spec.control.speed_margin:
-        raise err(f"the leader's speed must leave room under max_speed_mps {limits.max_speed_mps} "
-                  f"x speed_margin {spec.control.speed_margin}", "route.speed_mps", spec.route.speed_mps)
+    v_room = limits.max_speed_mps * spec.control.speed_margin
+    if spec.route.speed_mps >= v_room:
+        raise err(f"the leader's speed must leave room for the formation: {spec.route.speed_mps:g} >= "
+                  f"{v_room:g} = max_speed_mps {limits.max_speed_mps:g} x speed_margin {spec.control.speed_margin:g}",
+                  "route.speed_mps", spec.route.speed_mps)
     for i, s in enumerate(spec.route.segments):
         if s.turn is not None:
             a_c = spec.route.speed_mps**2 / s.turn.radius_m
             if a_c > 0.5 * limits.max_accel_mps2:
-                raise err(f"the turn needs {a_c:.2f} m/s^2 centripetal at {spec.route.speed_mps} m/s, more than half "
-                          f"of max_accel_mps2 {limits.max_accel_mps2}", f"route.segments[{i}].turn.radius_m",
-                          s.turn.radius_m)
+                raise err(f"the turn needs {a_c:.2f} m/s^2 centripetal ({spec.route.speed_mps:g} m/s)^2 / "
+                          f"{s.turn.radius_m:g} m > {0.5 * limits.max_accel_mps2:g} = 0.5 x max_accel_mps2 "
+                          f"{limits.max_accel_mps2:g}", f"route.segments[{i}].turn.radius_m", s.turn.radius_m)
 
     # --- stages ----------------------------------------------------------------------------------
     stages: list[Stage] = []
@@ -306,8 +368,13 @@ def _resolve(spec: MissionSpec, path: str) -> Mission:
     start_clear = obstacles.clearance_m(launch)
     if np.any(start_clear < ob.safety_distance_m + band):
         i = int(np.argmin(start_clear))
-        raise err(f"uav {i} would start {start_clear[i]:.1f} m from an obstacle (launch grid around the leader's "
-                  "start); move the obstacle or the route", "obstacles.items", None)
+        k = int(np.argmin(obstacles.surfaces(launch[i:i + 1])[0][0]))
+        c = obstacles.sphere_center_ned_m[k] if k < len(sph) else obstacles.cylinder_center_ne_m[k - len(sph)]
+        what = f"obstacle {k} ({'sphere' if k < len(sph) else 'cylinder'} at [{', '.join(f'{x:g}' for x in c)}])"
+        dist = f"{-start_clear[i]:.2f} m inside" if start_clear[i] < 0 else f"{start_clear[i]:.2f} m from"
+        raise err(f"uav {i} would start {dist} {what}, < {ob.safety_distance_m + band:g} = safety_distance_m "
+                  f"{ob.safety_distance_m:g} + sensing_band_m {band:g} (launch grid around the leader's start); "
+                  "move the obstacle or the route", f"obstacles.items[{k}]", None)
     perm = np.arange(layout.size)  # the launch grid is laid out for the identity assignment
     return Mission(
         name=spec.name, path=path, layout=layout, limits=limits, spacing_m=fl.spacing_m, group_spacing_m=gsp,
