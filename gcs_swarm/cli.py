@@ -4,6 +4,10 @@ Each subcommand is registered by a small ``_add_NAME(subparsers)`` function list
 :data:`SUBCOMMANDS`; it sets ``func`` on its parser to the function that runs it, which takes the
 parsed arguments and returns the exit status. Errors gcs_swarm raises on purpose
 (:class:`~gcs_swarm.errors.GcsSwarmError`) are printed as one line and exit with status 1.
+
+Exit status: 0 done (and, for ``simulate`` / ``fly`` / ``demo``, the flight's verdict passed);
+1 an error (a bad or refused mission, a link or vehicle failure); 2 bad usage; 3 the flight
+ended but its verdict failed (:mod:`gcs_swarm.verdict`); 130 interrupted.
 """
 
 from __future__ import annotations
@@ -18,6 +22,35 @@ from typing import Any
 
 from . import __version__
 from .errors import GcsSwarmError
+from .verdict import EXIT_VERDICT_FAILED
+
+EXIT_CODES_HELP = (
+    "exit status: 0 the flight ended and its verdict passed (every deadline met within its "
+    "tolerance, the safety radius and obstacle distances held); 1 an error (bad or refused mission, "
+    f"link or vehicle failure); 2 bad usage; {EXIT_VERDICT_FAILED} the flight ended but its verdict "
+    "failed (the verdict line names the worst stage, uav and figure); 130 interrupted")
+
+
+def _load(path: str) -> Any:
+    """Load a mission; print the feasibility check's near misses (warnings) to stderr."""
+    from .mission import load_mission
+
+    mission = load_mission(Path(path))
+    for w in mission.warnings:
+        print(f"gcs-swarm: warning: {mission.path}: {w}", file=sys.stderr)
+    return mission
+
+
+def _verdict(summary: Any) -> int:
+    """Print the verdict line of a flight's summary; the exit status it gives."""
+    from .verdict import flight_verdict
+
+    if summary is None:
+        print("verdict: none (no flight log: pass --log DIR to get one)")
+        return 0
+    v = flight_verdict(summary)
+    print(v.line)
+    return v.exit_code
 
 # -- simulate ----------------------------------------------------------------------------------
 
@@ -38,7 +71,7 @@ def _run_simulate(args: argparse.Namespace) -> int:
 
     stats: dict[str, Any] = {}
     t0 = time.perf_counter()
-    summary = simulate(args.mission, args.log, rate_hz=args.rate,
+    summary = simulate(_load(args.mission), args.log, rate_hz=args.rate,
                        time_scaling=not args.no_time_scaling, progress=not args.quiet, stats=stats)
     wall = time.perf_counter() - t0
     print(format_summary(summary))
@@ -47,7 +80,7 @@ def _run_simulate(args: argparse.Namespace) -> int:
           + ("" if not args.no_time_scaling else "; time scaling off"))
     log = Path(args.log)
     print(f"log: {log / 'flight.csv'}, {log / 'plan.json'}, {log / 'summary.json'}")
-    return 0
+    return _verdict(summary)
 
 
 def _add_simulate(subparsers: argparse._SubParsersAction) -> None:
@@ -56,7 +89,8 @@ def _add_simulate(subparsers: argparse._SubParsersAction) -> None:
         help="fly a mission offline on the simulator's dynamics model and write its flight log",
         description="Fly MISSION in-process: the swarm controller at the control rate on "
                     "vehicle_sim's point-mass model (no MAVLink). Writes DIR/flight.csv, "
-                    "DIR/plan.json and DIR/summary.json, and prints the summary.")
+                    "DIR/plan.json and DIR/summary.json, and prints the summary and the verdict.",
+        epilog=EXIT_CODES_HELP)
     p.add_argument("mission", metavar="MISSION", help="mission YAML file (missions/*.yaml)")
     p.add_argument("--log", metavar="DIR", required=True, help="flight log directory (created if missing)")
     p.add_argument("--rate", metavar="HZ", type=_positive_float, default=None,
@@ -133,6 +167,8 @@ def _add_flight_options(p: argparse.ArgumentParser) -> None:
                    help="what the vehicles do at the end, on Ctrl-C and on errors (default land)")
     p.add_argument("--formup-timeout", metavar="S", type=_positive_float, default=120.0,
                    help="seconds (vehicle time) for take-off and form-up (default 120)")
+    p.add_argument("--discovery-timeout", metavar="S", type=_positive_float, default=30.0,
+                   help="seconds (wall clock) to wait for every vehicle's heartbeat (default 30)")
     p.add_argument("--no-time-scaling", action="store_true", help="nominal gains only")
     p.add_argument("--no-plots", action="store_true", help="do not draw the plots at the end")
     p.add_argument("--quiet", action="store_true", help="no live status line")
@@ -149,6 +185,7 @@ def _fly_options(args: argparse.Namespace, **extra: Any) -> Any:
     kwargs: dict[str, Any] = {
         "rate_hz": args.rate, "substeps": args.substeps, "log_dir": args.log, "forward": args.forward, "stale_s": args.stale,
         "on_exit": args.on_exit, "formup_timeout_s": args.formup_timeout,
+        "discover_timeout_s": args.discovery_timeout,
         "time_scaling": not args.no_time_scaling, "plots": not args.no_plots, "status": not args.quiet}
     return FlyOptions(**(kwargs | extra))
 
@@ -167,7 +204,7 @@ def _report(runner: Any, args: argparse.Namespace) -> int:
         log = Path(args.log)
         print(f"log: {log / 'flight.csv'}, {log / 'plan.json'}, {log / 'summary.json'}, {log / 'flight.tlog'}"
               + ("" if args.no_plots else f", {log / 'trajectories.png'}, {log / 'errors.png'}"))
-    return 0
+    return _verdict(runner.summary)
 
 
 def _run_async(coro: Any) -> Any:
@@ -199,10 +236,11 @@ def _mqtt_link(args: argparse.Namespace, mission_name: str) -> Any:
 
 def _run_fly(args: argparse.Namespace) -> int:
     from .live import MissionRunner
-    from .mission import load_mission
+    from .live.fleetcheck import check_fleet_arguments
 
-    mission = load_mission(Path(args.mission))
+    mission = _load(args.mission)
     connect = [e for item in args.connect for e in item.split(",") if e.strip()]
+    check_fleet_arguments(mission.name, mission.layout.size, connect, args.sysids)
     runner = MissionRunner(mission, connect, _fly_options(args, sysids=args.sysids))
 
     async def go() -> None:
@@ -223,7 +261,11 @@ def _add_fly(subparsers: argparse._SubParsersAction) -> None:
                     "takeoff; PX4: setpoints, OFFBOARD, arm), form up at the mission altitude, fly the "
                     "mission with acceleration setpoints at the control rate, then land. uav i is the "
                     "i-th vehicle in discovery order (endpoint order, then system id) unless --sysids "
-                    "gives the mapping.")
+                    "gives the mapping. fly follows the vehicles' own clock (their message "
+                    "timestamps): a simulator run faster than real time (vehicle-sim --speedup K) "
+                    "is flown at its pace, so fly has no speed-up option. The endpoint and system-id "
+                    "counts are checked against the mission's uavs before discovery.",
+        epilog=EXIT_CODES_HELP)
     _add_flight_options(p)
     p.add_argument("--connect", metavar="ENDPOINTS", required=True, action="append",
                    help="udp://HOST:PORT or a range udp://127.0.0.1:14540-14582 (one vehicle per port), "
@@ -236,9 +278,8 @@ def _add_fly(subparsers: argparse._SubParsersAction) -> None:
 
 def _run_demo(args: argparse.Namespace) -> int:
     from .live import fly_demo
-    from .mission import load_mission
 
-    mission = load_mission(Path(args.mission))
+    mission = _load(args.mission)
     if args.log is None:
         args.log = str(Path("logs") / mission.name)
     # at speed-up K the ground station's own hiccups age telemetry K times faster
@@ -259,7 +300,8 @@ def _add_demo(subparsers: argparse._SubParsersAction) -> None:
         "demo", help="fly a mission live with a simulated fleet (vehicle-sim as a child process)",
         description="Start vehicle-sim with one vehicle per uav, each on the ground at its launch "
                     "position around the home, fly MISSION over MAVLink/UDP as `gcs-swarm fly` does, "
-                    "land, stop the fleet, and leave the log (default logs/MISSION_NAME) and the plots.")
+                    "land, stop the fleet, and leave the log (default logs/MISSION_NAME) and the plots.",
+        epilog=EXIT_CODES_HELP)
     _add_flight_options(p)
     p.add_argument("--speedup", metavar="K", type=_positive_float, default=1.0,
                    help="run the simulator K times faster than real time (default 1)")
@@ -270,10 +312,55 @@ def _add_demo(subparsers: argparse._SubParsersAction) -> None:
     p.set_defaults(func=_run_demo)
 
 
+# -- check -------------------------------------------------------------------------------------
+
+
+def _run_check(args: argparse.Namespace) -> int:
+    import json
+
+    from .mission import load_mission
+    from .mission.feasibility import predict_feasibility
+    from .mission.report import check_report, format_check
+
+    t0 = time.perf_counter()
+    mission = load_mission(Path(args.mission), check=False)
+    result = predict_feasibility(mission, closed_loop=True if args.closed_loop else None)
+    report = check_report(mission, result)
+    report["check_s"] = time.perf_counter() - t0
+    if args.json:
+        print(json.dumps(report, indent=2, default=str))
+    else:
+        print(format_check(report))
+        print(f"checked in {report['check_s']:.2f} s"
+              + (" (closed-loop prediction: the safety terms act)" if result.closed_loop else ""))
+    return 0 if result.ok else 1
+
+
+def _add_check(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "check", help="dry-run a mission: per stage the formation, the predicted peaks, clearances and verdict",
+        description="Load MISSION and predict every stage without flying it (the feasibility check "
+                    "the other commands run): per stage the formation's extent (length along its "
+                    "heading x width), the leader's position and heading at the deadline, the "
+                    "predicted peak acceleration and speed against what the stage may use, the "
+                    "predicted miss at the deadline, the minimum separation and the minimum "
+                    "clearance to each obstacle, and the stage's verdict; then the near misses "
+                    "(within 20 % of a margin) and the reasons for any refusal.",
+        epilog="exit status: 0 the mission is admitted (warnings allowed); 1 it is refused or the "
+               "file is bad; 2 bad usage")
+    p.add_argument("mission", metavar="MISSION", help="mission YAML file (missions/*.yaml)")
+    p.add_argument("--json", action="store_true", help="print the report as JSON (for tools)")
+    p.add_argument("--closed-loop", action="store_true",
+                   help="predict every stage by flying the controller with its safety terms (slower), "
+                        "not only where they act")
+    p.set_defaults(func=_run_check)
+
+
 # -- the parser --------------------------------------------------------------------------------
 
 #: The subcommands, in the order ``--help`` lists them. Add one by writing ``_add_NAME``.
 SUBCOMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [
+    _add_check,
     _add_simulate,
     _add_plot,
     _add_fly,

@@ -858,6 +858,8 @@ def summarize_grid(grid: FlightGrid, plan: Mapping[str, Any]) -> dict[str, Any]:
     alive = grid.alive & np.all(np.isfinite(grid.pos_ned_m), axis=2)
     summary: dict[str, Any] = {
         "mission": plan.get("mission"),
+        # what a deadline is judged against (gcs_swarm.verdict reads it from here)
+        "deadline_tolerance_m": plan.get("deadline_tolerance_m"),
         "flight": {
             "ticks": grid.ticks,
             "uavs": grid.uavs,

@@ -72,6 +72,9 @@ def test_the_installed_console_script_runs(tmp_path):
     proc = subprocess.run([str(exe), "simulate", str(QUICK_DEMO), "--log", str(tmp_path),
                            "--quiet", "--no-time-scaling"], capture_output=True, text=True,
                           timeout=120, check=False)
-    assert proc.returncode == 0, proc.stderr
+    # without the prescribed-time clocks the nominal law misses its deadlines: the flight ends,
+    # and its verdict says so with the documented exit status
+    assert proc.returncode == 3, proc.stderr
+    assert "verdict: FAIL - stage '" in proc.stdout and "missed its deadline" in proc.stdout
     assert "time scaling off" in proc.stdout
     assert (tmp_path / "summary.json").exists()

@@ -169,13 +169,13 @@ class Feasibility:
         return not self.refusals
 
 
-def _near_safety(mission: Mission, preds: list[StagePrediction], slack_m: list[float]) -> bool:
+def _near_safety(mission: Mission, preds: list[StagePrediction], slack_m: list[tuple[float, float]]) -> bool:
     """Do the linear paths come within reach of a safety term (so the repulsion would act)?"""
     reach_ob = mission.obstacles.safety_distance_m + mission.obstacle_band_m
-    for p, slack in zip(preds, slack_m, strict=True):
-        if p.min_separation_m < mission.sensing_radius_m + slack:
+    for p, (slack_ob, slack_pair) in zip(preds, slack_m, strict=True):
+        if p.min_separation_m < mission.sensing_radius_m + slack_pair:
             return True
-        if p.clearance_m and min(p.clearance_m) < reach_ob + slack:
+        if p.clearance_m and min(p.clearance_m) < reach_ob + slack_ob:
             return True
     return False
 
@@ -229,7 +229,7 @@ def predict_feasibility(mission: Mission, start_ned_m: ArrayLike | None = None, 
     prev = rel0
     preds: list[StagePrediction] = []
     scalings: list[PrescribedTimeScaling] = []
-    slack: list[float] = []
+    slack: list[tuple[float, float]] = []
     n_ob = mission.obstacles.count
     sample = max(1, round(_SAMPLE_S / dt))
     for st in mission.stages:
@@ -248,25 +248,27 @@ def predict_feasibility(mission: Mission, start_ned_m: ArrayLike | None = None, 
         lead_p, lead_v, lead_a, _ = mission.route.states(times)
         v = np.zeros((n, 3))
         acc = np.zeros((n, 3))
+        rel_speed = 0.0
+        sampled: list[FloatArray] = []
         for m in range(steps):
             ks, bs, cs = scaling.gains(m * dt)
             u = formation_accel(e, v, g, ks * k0, bs * b0, cs)
             tot = u + lead_a[m]
             tot[0] = lead_a[m]
-            a_norm = np.sqrt((tot * tot).sum(axis=1))
+            a_norm = np.einsum("ij,ij->i", tot, tot)
             i = int(a_norm.argmax())
-            if a_norm[i] > p.accel_mps2:
-                p.accel_mps2, p.accel_uav, p.accel_t_s = float(a_norm[i]), i, m * dt
+            if a_norm[i] > p.accel_mps2**2:
+                p.accel_mps2, p.accel_uav, p.accel_t_s = math.sqrt(a_norm[i]), i, m * dt
             acc += (u - acc) * alpha
             e += v * dt + 0.5 * acc * dt * dt
             v += acc * dt
             e[0] = 0.0
             v[0] = 0.0
             vel = v + lead_v[m + 1]
-            v_norm = np.sqrt((vel * vel).sum(axis=1))
+            v_norm = np.einsum("ij,ij->i", vel, vel)
             i = int(v_norm.argmax())
-            if v_norm[i] > p.speed_mps:
-                p.speed_mps, p.speed_uav, p.speed_t_s = float(v_norm[i]), i, (m + 1) * dt
+            if v_norm[i] > p.speed_mps**2:
+                p.speed_mps, p.speed_uav, p.speed_t_s = math.sqrt(v_norm[i]), i, (m + 1) * dt
             if m % sample == 0 or m == steps - 1:
                 pos = lead_p[m + 1] + new + e
                 if n > 1:
@@ -276,17 +278,22 @@ def predict_feasibility(mission: Mission, start_ned_m: ArrayLike | None = None, 
                         p.min_separation_m = float(d[i, 1])
                         p.separation_uavs, p.separation_t_s = (i, int(j[i, 1])), (m + 1) * dt
                 if n_ob:
-                    cl, _ = mission.obstacles.surfaces(pos)
-                    who = cl.argmin(axis=0)
-                    for k in range(n_ob):
-                        if cl[who[k], k] < p.clearance_m[k]:
-                            p.clearance_m[k], p.clearance_uav[k] = float(cl[who[k], k]), int(who[k])
+                    sampled.append(pos)
+            if m % sample == 0:
+                rel_speed = max(rel_speed, float(np.sqrt((v * v).sum(axis=1)).max()))
+        if n_ob and sampled:  # one call for the stage's samples
+            cl, _ = mission.obstacles.surfaces(np.concatenate(sampled))
+            who = cl.argmin(axis=0)
+            p.clearance_m = [float(cl[who[k], k]) for k in range(n_ob)]
+            p.clearance_uav = [int(who[k]) % n for k in range(n_ob)]
         res = np.sqrt((e * e).sum(axis=1))
         p.residual_uav = int(res.argmax())
         p.residual_m = float(res[p.residual_uav])
         preds.append(p)
-        # between two samples a uav moves up to speed * sample time relative to an obstacle
-        slack.append(p.speed_mps * sample * dt)
+        # between two samples a uav moves up to speed x sample time relative to an obstacle, and
+        # a pair closes by up to twice the fastest motion relative to the leader (with a margin
+        # for the peak falling between the samples where it was measured)
+        slack.append((p.speed_mps * sample * dt, 3.0 * rel_speed * sample * dt))
         prev = new
 
     refusals = _problems(mission, preds, w_max)

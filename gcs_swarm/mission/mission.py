@@ -189,11 +189,13 @@ def _describe(err: Any) -> tuple[str, str, Any]:
     return fld, f"{err['msg']}; got {short_repr(value)}", value
 
 
-def load_mission(path: str | Path) -> Mission:
+def load_mission(path: str | Path, *, check: bool = True) -> Mission:
     """Read, validate and feasibility-check a mission YAML file.
 
     The YAML is read by :func:`gcs_swarm.mission.yamlload.read_mission_yaml` (core-schema
     scalars, unique keys, bounded size, depth and alias expansion).
+
+    ``check=False``: see :func:`build_mission`.
 
     Raises
     ------
@@ -219,7 +221,7 @@ def load_mission(path: str | Path) -> Mission:
             raise
         raise MissionError(f"not a usable file path ({exc})", path=repr(p)) from exc
     data = read_mission_yaml(text, path=p)
-    return build_mission(data, path=p)
+    return build_mission(data, path=p, check=check)
 
 
 def validate_spec(data: Any, *, path: str = "<memory>") -> MissionSpec:
@@ -245,14 +247,20 @@ def validate_spec(data: Any, *, path: str = "<memory>") -> MissionSpec:
         raise error from None
 
 
-def build_mission(data: Any, *, path: str = "<memory>", start_ned_m: Any = None) -> Mission:
+def build_mission(data: Any, *, path: str = "<memory>", start_ned_m: Any = None,
+                  check: bool = True) -> Mission:
     """Validate a mission given as plain data (the parsed YAML) and check its feasibility.
 
     ``start_ned_m`` (N, 3) [m; NED]: where the fleet starts, if not on the planned launch grid
-    (see :func:`gcs_swarm.mission.feasibility.check_feasibility`).
+    (see :func:`gcs_swarm.mission.feasibility.check_feasibility`). ``check=False`` stops after
+    the geometry (``gcs-swarm check`` then runs
+    :func:`~gcs_swarm.mission.feasibility.predict_feasibility` itself to show a refused
+    mission's figures); such a mission has no stage clocks and must not be flown.
     """
     spec = validate_spec(data, path=path)
     mission = _resolve(spec, path)
+    if not check:
+        return mission
     from .feasibility import check_feasibility  # imports the controller's pure parts
 
     check_feasibility(mission, start_ned_m=start_ned_m)
