@@ -1,0 +1,215 @@
+"""Issue 12: a check that agrees with the flight, ``gcs-swarm check``, a verdict on every flight,
+and ``fly``'s checks before discovery. One test (at least) per row of the issue's table."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from gcs_swarm.cli import main
+from gcs_swarm.control import saturate_with_priority
+from gcs_swarm.errors import FlightError, InfeasibleStageError
+from gcs_swarm.live.fleetcheck import check_fleet_arguments
+from gcs_swarm.mission import build_mission, load_mission
+from gcs_swarm.mission.feasibility import predict_feasibility
+from gcs_swarm.offline import simulate
+from gcs_swarm.verdict import EXIT_VERDICT_FAILED, flight_verdict
+
+ROOT = Path(__file__).resolve().parents[1]
+MISSIONS = ROOT / "missions"
+
+
+def _mast_in_reach() -> dict:
+    """quick_demo with its mast moved to 26 m east of the route: the squeezed formation's slots
+    lie within the mast's repulsion reach (safety 3 m + band 6 m), but the planned (linear) paths
+    keep 3.8 m clear of it, so a check without the safety terms admits the stage."""
+    data = yaml.safe_load((MISSIONS / "quick_demo.yaml").read_text())
+    data["obstacles"]["items"] = [{"type": "cylinder", "center_ne_m": [75, 26], "radius_m": 6, "height_m": 40}]
+    return data
+
+
+# -- the check agrees with the flight ---------------------------------------------------------
+
+
+def test_slots_within_an_obstacles_reach_are_refused_with_the_predicted_miss(tmp_path):
+    data = _mast_in_reach()
+    with pytest.raises(InfeasibleStageError) as info:
+        build_mission(data, path="mast.yaml")
+    msg = str(info.value)
+    assert info.value.field == "stages[1]" and info.value.value == "squeeze"
+    assert "stage 'squeeze': predicted miss" in msg and "> 0.300 = deadline_tolerance_frac 0.05 x spacing_m 6" in msg
+    assert "the repulsion of obstacle 0 (cylinder at [75, 26]) holds uavs off their slots" in msg
+
+    # and the flight agrees: flown anyway (the linear-only prediction admits it), it misses the
+    # deadline by what the check predicted, and its verdict fails naming the stage
+    m = build_mission(data, path="mast.yaml", check=False)
+    linear = predict_feasibility(m, closed_loop=False)
+    assert linear.ok  # what the check used to say
+    closed = predict_feasibility(m)
+    assert not closed.ok and closed.closed_loop
+    for st, sc, p in zip(m.stages, linear.scalings, linear.stages, strict=True):
+        st.scaling = sc
+        st.needed_accel_mps2, st.needed_speed_mps = p.accel_mps2, p.speed_mps
+    summary = simulate(m, tmp_path)
+    flown = summary["stages"][1]["max_err_m"]
+    assert flown == pytest.approx(closed.stages[1].residual_m, abs=1e-3)  # the log keeps 4 decimals
+    assert flown > 10 * m.deadline_tolerance_m
+    v = flight_verdict(summary)
+    assert not v.ok and v.exit_code == EXIT_VERDICT_FAILED
+    assert v.line.startswith("verdict: FAIL - stage 'squeeze' missed its deadline: uav ")
+
+
+def test_feasibility_takes_the_start_positions_as_an_argument():
+    m = load_mission(MISSIONS / "quick_demo.yaml")
+    grid = predict_feasibility(m)
+    same = predict_feasibility(m, m.launch_ned_m.copy())
+    assert [p.residual_m for p in grid.stages] == [p.residual_m for p in same.stages]
+    # the fleet found spread out 1.4 times wider than the grid (a live start): still flyable
+    start = m.launch_ned_m[0] + 1.4 * (m.launch_ned_m - m.launch_ned_m[0])
+    moved = predict_feasibility(m, start)
+    assert moved.ok, [p.message for p in moved.refusals]
+    assert moved.stages[0].change_m != grid.stages[0].change_m
+    with pytest.raises(ValueError, match=r"shape \(10, 3\)"):
+        predict_feasibility(m, np.zeros((3, 3)))
+
+
+# -- gcs-swarm check ---------------------------------------------------------------------------
+
+
+def test_check_prints_the_design_table_for_paper_obstacle_in_under_2_s():
+    exe = Path(sys.executable).with_name("gcs-swarm")
+    t0 = time.perf_counter()
+    proc = subprocess.run([str(exe), "check", str(MISSIONS / "paper_obstacle.yaml")], capture_output=True,
+                          text=True, timeout=60, check=False)
+    wall = time.perf_counter() - t0
+    assert proc.returncode == 0, proc.stderr
+    out = proc.stdout
+    for head in ("extent L x W", "leader N, E at deadline", "accel", "speed", "miss", "min sep", "clear 0",
+                 "clear 1", "verdict"):
+        assert head in out
+    assert "obstacle 0 (cylinder at [1350, -70])" in out
+    for name in ("compose", "squeeze", "column", "reconstruct"):
+        assert any(line.strip().startswith(name) and line.rstrip().endswith("ok") for line in out.splitlines())
+    assert "check: ADMITTED" in out
+    # "in under 2 s" on an idle machine; the CI hosts are shared, so the bound here is looser
+    assert wall < 6.0, wall
+    checked = float(out.split("checked in ")[1].split(" s")[0])
+    assert checked < 1.5, checked
+
+
+def test_check_json_for_tools_and_a_refused_mission_exits_1(tmp_path, capsys):
+    assert main(["check", str(MISSIONS / "quick_demo.yaml"), "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["admitted"] is True and report["uavs"] == 10
+    st = report["stages"][1]
+    assert st["name"] == "squeeze" and len(st["min_clearance_m"]) == 1 and st["status"] in ("ok", "warning")
+    assert {"extent_m", "leader_ned_m", "route_heading_deg", "peak_accel_mps2", "peak_speed_mps",
+            "min_separation_m", "predicted_miss_m"} <= set(st)
+    bad = tmp_path / "mast.yaml"
+    bad.write_text(yaml.safe_dump(_mast_in_reach()))
+    assert main(["check", str(bad)]) == 1
+    out = capsys.readouterr().out
+    assert "check: REFUSED" in out and "refused: stages[1]: stage 'squeeze': predicted miss" in out
+
+
+# -- a verdict on every flight -----------------------------------------------------------------
+
+
+def test_simulate_ends_with_a_verdict_line_and_exit_status(tmp_path, capsys):
+    assert main(["simulate", str(MISSIONS / "quick_demo.yaml"), "--log", str(tmp_path / "ok"), "--quiet"]) == 0
+    assert "verdict: PASS - 4/4 deadlines met within 0.300 m (worst: stage '" in capsys.readouterr().out
+    rc = main(["simulate", str(MISSIONS / "quick_demo.yaml"), "--log", str(tmp_path / "nominal"), "--quiet",
+               "--no-time-scaling"])
+    assert rc == EXIT_VERDICT_FAILED
+    assert "verdict: FAIL - stage '" in capsys.readouterr().out
+
+
+def test_the_verdict_is_a_pure_function_of_summary_json(tmp_path):
+    summary = {
+        "deadline_tolerance_m": 0.3,
+        "flight": {"lost_uavs": []},
+        "stages": [{"name": "form", "max_err_m": 0.01, "worst_uav": 2},
+                   {"name": "squeeze", "max_err_m": 0.2, "worst_uav": 5}],
+        "min_pairwise_distance": {"distance_m": 4.0, "t": 3.0, "uavs": [1, 2], "safety_radius_m": 2.0,
+                                  "below_safety_radius": False},
+        "min_obstacle_clearance": {"clearance_m": 5.0, "t": 9.0, "uav": 4, "obstacle": 0,
+                                   "safety_distance_m": 3.0, "below_safety_distance": False,
+                                   "inside_obstacle": False},
+    }
+    v = flight_verdict(summary)
+    assert v.ok and v.exit_code == 0
+    assert v.line == ("verdict: PASS - 2/2 deadlines met within 0.300 m (worst: stage 'squeeze', uav 5, 0.200 m); "
+                      "min separation 4.00 m (safety radius 2 m); min obstacle clearance 5.00 m (obstacle 0, "
+                      "safety distance 3 m)")
+    summary["min_pairwise_distance"].update(distance_m=1.5, below_safety_radius=True)
+    summary["min_obstacle_clearance"].update(clearance_m=-0.5, below_safety_distance=True, inside_obstacle=True)
+    summary["stages"][1]["max_err_m"] = 0.9
+    v = flight_verdict(summary)
+    assert not v.ok and v.exit_code == 3 and len(v.failures) == 3
+    assert "stage 'squeeze' missed its deadline: uav 5 0.900 m off its slot > tolerance 0.300 m" in v.line
+    assert "uavs 1 and 2 came 1.50 m apart" in v.line and "uav 4 came 0.50 m inside obstacle 0" in v.line
+    summary["stages"][1]["max_err_m"] = None
+    assert "not flown to the deadline: 'squeeze'" in flight_verdict(summary).line
+
+
+def test_fly_and_demo_document_the_exit_status(capsys):
+    for cmd in ("simulate", "fly", "demo"):
+        with pytest.raises(SystemExit):
+            main([cmd, "--help"])
+        assert "3 the flight ended but its verdict failed" in " ".join(capsys.readouterr().out.split())
+
+
+# -- fly checks what it can at once ------------------------------------------------------------
+
+
+def test_fly_with_fewer_endpoints_or_sysids_than_uavs_fails_at_once(capsys):
+    t0 = time.perf_counter()
+    assert main(["fly", str(MISSIONS / "quick_demo.yaml"), "--connect", "udp://127.0.0.1:14540-14542",
+                 "--quiet"]) == 1
+    err = capsys.readouterr().err
+    assert "mission quick_demo has 10 uavs but --connect gives 3 udp endpoints" in err
+    assert "udp://127.0.0.1:14540-14549" in err
+    assert main(["fly", str(MISSIONS / "quick_demo.yaml"), "--connect", "udpin://0.0.0.0:14550",
+                 "--sysids", "1-7", "--quiet"]) == 1
+    assert "has 10 uavs but --sysids lists 7 system ids" in capsys.readouterr().err
+    assert time.perf_counter() - t0 < 10.0  # no discovery wait
+    with pytest.raises(FlightError, match="more than once"):
+        check_fleet_arguments("m", 2, ["udpin://0.0.0.0:14550"], [3, 3])
+    check_fleet_arguments("m", 10, ["udpin://0.0.0.0:14550"], None)  # a shared port: count unknown
+    check_fleet_arguments("m", 10, ["udp://127.0.0.1:14540-14549"], list(range(1, 11)))
+
+
+def test_fly_has_a_discovery_timeout_and_says_it_follows_the_vehicles_clock(capsys):
+    from gcs_swarm.cli import _fly_options, build_parser
+
+    args = build_parser().parse_args(["fly", "m.yaml", "--connect", "udp://127.0.0.1:14540",
+                                      "--discovery-timeout", "2.5"])
+    assert _fly_options(args).discover_timeout_s == 2.5
+    with pytest.raises(SystemExit):
+        main(["fly", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    assert "--discovery-timeout" in text
+    assert "fly follows the vehicles' own clock" in text and "no speed-up option" in text
+    with pytest.raises(SystemExit) as info:
+        main(["fly", "m.yaml", "--connect", "udp://127.0.0.1:14540", "--speedup", "3"])
+    assert info.value.code == 2
+
+
+# -- the saturated column ----------------------------------------------------------------------
+
+
+def test_saturated_means_what_the_readme_says():
+    # safety overriding the formation at tiny accelerations also sets the flag: the README says so
+    safety = np.array([[0.1, 0.0, 0.0]])
+    formation = np.array([[-0.05, 0.0, 0.0]])
+    acc, sat = saturate_with_priority(safety, formation, 4.0)
+    assert sat[0] and np.linalg.norm(acc) < 0.2
+    readme = " ".join((ROOT / "README.md").read_text().split())
+    assert "`saturated` is 1 when the command was cut to the acceleration limit, or when a safety term" in readme
