@@ -327,12 +327,19 @@ def _run_check(args: argparse.Namespace) -> int:
     result = predict_feasibility(mission, closed_loop=True if args.closed_loop else None)
     report = check_report(mission, result)
     report["check_s"] = time.perf_counter() - t0
+    if args.homes_file:
+        from .live.demo import launch_homes, write_homes_file
+
+        report["homes_file"] = str(write_homes_file(args.homes_file, launch_homes(mission)))
     if args.json:
         print(json.dumps(report, indent=2, default=str))
     else:
         print(format_check(report))
         print(f"checked in {report['check_s']:.2f} s"
               + (" (closed-loop prediction: the safety terms act)" if result.closed_loop else ""))
+        if args.homes_file:
+            print(f"launch grid: {report['homes_file']} (vehicle-sim --count {mission.layout.size} "
+                  f"--homes-file {report['homes_file']})")
     return 0 if result.ok else 1
 
 
@@ -350,6 +357,9 @@ def _add_check(subparsers: argparse._SubParsersAction) -> None:
                "file is bad; 2 bad usage")
     p.add_argument("mission", metavar="MISSION", help="mission YAML file (missions/*.yaml)")
     p.add_argument("--json", action="store_true", help="print the report as JSON (for tools)")
+    p.add_argument("--homes-file", metavar="FILE", default=None,
+                   help="also write the mission's launch grid (one [lat, lon, alt] per uav, the leader at "
+                        "vehicle-sim's default home) for vehicle-sim --homes-file, as demo does")
     p.add_argument("--closed-loop", action="store_true",
                    help="predict every stage by flying the controller with its safety terms (slower), "
                         "not only where they act")
