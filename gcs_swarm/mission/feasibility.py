@@ -50,6 +50,7 @@ from .formation import assign_slots
 from .mission import Mission
 
 __all__ = [
+    "CLOSED_LOOP_BUDGET",
     "NEAR_MISS",
     "Feasibility",
     "Problem",
@@ -64,8 +65,13 @@ FloatArray = NDArray[np.float64]
 
 #: A figure within this fraction of its margin is reported as a near miss (a warning).
 NEAR_MISS = 0.2
-#: Seconds between the linear prediction's samples of separation and clearance.
+#: Seconds between the linear prediction's samples of separation and clearance (at least).
 _SAMPLE_S = 0.25
+#: At most this many uav-samples per stage (a 10,000-uav fleet is sampled less often).
+_SAMPLE_BUDGET = 2_000_000
+#: The closed-loop prediction runs only up to this many uav-ticks (43 uavs x 8,600 ticks for
+#: paper_obstacle is 0.37 M); beyond, the near approach is a warning instead (see check_feasibility).
+CLOSED_LOOP_BUDGET = 2_000_000
 
 
 def omega_max_of(mission: Mission) -> float:
@@ -231,7 +237,6 @@ def predict_feasibility(mission: Mission, start_ned_m: ArrayLike | None = None, 
     scalings: list[PrescribedTimeScaling] = []
     slack: list[tuple[float, float]] = []
     n_ob = mission.obstacles.count
-    sample = max(1, round(_SAMPLE_S / dt))
     for st in mission.stages:
         new = st.slots_virtual_ned_m[perm]
         e = prev - new  # error relative to the leader at the stage start
@@ -244,6 +249,7 @@ def predict_feasibility(mission: Mission, start_ned_m: ArrayLike | None = None, 
         p = StagePrediction(index=st.index, name=st.name, a0=a0, change_m=delta,
                             clearance_m=[math.inf] * n_ob, clearance_uav=[0] * n_ob)
         steps = round(st.duration_s / dt)
+        sample = max(1, round(_SAMPLE_S / dt), math.ceil(steps * n / _SAMPLE_BUDGET))
         times = st.t_start_s + dt * np.arange(steps + 1)
         lead_p, lead_v, lead_a, _ = mission.route.states(times)
         v = np.zeros((n, 3))
@@ -279,13 +285,11 @@ def predict_feasibility(mission: Mission, start_ned_m: ArrayLike | None = None, 
                         p.separation_uavs, p.separation_t_s = (i, int(j[i, 1])), (m + 1) * dt
                 if n_ob:
                     sampled.append(pos)
+                    if len(sampled) * n >= 200_000 or m == steps - 1:
+                        _clearances(mission, np.concatenate(sampled), p)
+                        sampled.clear()
             if m % sample == 0:
                 rel_speed = max(rel_speed, float(np.sqrt((v * v).sum(axis=1)).max()))
-        if n_ob and sampled:  # one call for the stage's samples
-            cl, _ = mission.obstacles.surfaces(np.concatenate(sampled))
-            who = cl.argmin(axis=0)
-            p.clearance_m = [float(cl[who[k], k]) for k in range(n_ob)]
-            p.clearance_uav = [int(who[k]) % n for k in range(n_ob)]
         res = np.sqrt((e * e).sum(axis=1))
         p.residual_uav = int(res.argmax())
         p.residual_m = float(res[p.residual_uav])
@@ -297,12 +301,32 @@ def predict_feasibility(mission: Mission, start_ned_m: ArrayLike | None = None, 
         prev = new
 
     refusals = _problems(mission, preds, w_max)
-    run_closed = closed_loop if closed_loop is not None else (not refusals and _near_safety(mission, preds, slack))
+    near = not refusals and _near_safety(mission, preds, slack)
+    ticks = math.floor(mission.duration_s * c.rate_hz + 1e-9) + 1
+    over_budget = n * ticks > CLOSED_LOOP_BUDGET
+    run_closed = closed_loop if closed_loop is not None else (near and not over_budget)
     if run_closed:
         _closed_loop(mission, start, scalings, preds)
         refusals = _problems(mission, preds, w_max)
+    warnings = _near_misses(mission, preds)
+    if near and not run_closed:
+        warnings.append(Problem(-1, "stages", None, (
+            f"the planned paths come within reach of the safety terms, where the repulsion bends them, "
+            f"but {n} uavs x {ticks} ticks is over the closed-loop prediction's budget "
+            f"({CLOSED_LOOP_BUDGET:,} uav-ticks): the deadlines are checked on the planned paths only "
+            "(gcs-swarm check --closed-loop predicts the flight)"), "budget"))
     return Feasibility(stages=preds, scalings=scalings, refusals=refusals,
-                       warnings=_near_misses(mission, preds), closed_loop=bool(run_closed), start_ned_m=start)
+                       warnings=warnings, closed_loop=bool(run_closed), start_ned_m=start)
+
+
+def _clearances(mission: Mission, pos: FloatArray, p: StagePrediction) -> None:
+    """Lower ``p``'s per-obstacle clearances with the positions ``pos`` (rows: uav-samples)."""
+    n = mission.layout.size
+    cl, _ = mission.obstacles.surfaces(pos)
+    who = cl.argmin(axis=0)
+    for k in range(cl.shape[1]):
+        if cl[who[k], k] < p.clearance_m[k]:
+            p.clearance_m[k], p.clearance_uav[k] = float(cl[who[k], k]), int(who[k]) % n
 
 
 def _closed_loop(mission: Mission, start: FloatArray, scalings: list[PrescribedTimeScaling],

@@ -108,7 +108,7 @@ def format_check(report: dict[str, Any]) -> str:
         lines.append(f"  refused: {r['field']}: {r['message']}")
     if report["admitted"]:
         n = len(report["warnings"])
-        lines.append(f"check: ADMITTED - every stage predicted within its limits"
+        lines.append("check: ADMITTED - every stage predicted within its limits"
                      + (f" ({n} near miss{'es' if n > 1 else ''} within 20 % of a margin)" if n else ""))
     else:
         lines.append(f"check: REFUSED - {len(report['refusals'])} problem(s); the mission would not fly")

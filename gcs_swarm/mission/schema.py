@@ -23,15 +23,15 @@ __all__ = [
 
 # Numbers are numbers: a YAML string or boolean is never coerced into a float or an int
 # (``speed_mps: "4"`` and ``speed_mps: true`` are refused; an int is a valid float).
-F = Annotated[float, Strict()]
-I = Annotated[int, Strict()]
+Num = Annotated[float, Strict()]
+Int = Annotated[int, Strict()]
 
-#: Most UAVs a mission may have (the controller and the link are benchmarked at 1,000).
-MAX_UAVS = 5000
-Vec2 = Annotated[list[F], Field(min_length=2, max_length=2)]
-Vec3 = Annotated[list[F], Field(min_length=3, max_length=3)]
-Pos = Annotated[F, Field(gt=0, allow_inf_nan=False)]
-NonNeg = Annotated[F, Field(ge=0, allow_inf_nan=False)]
+#: Most UAVs a mission may have (the link is benchmarked at 1,000 UAVs, the controller step at 10,000).
+MAX_UAVS = 10_000
+Vec2 = Annotated[list[Num], Field(min_length=2, max_length=2)]
+Vec3 = Annotated[list[Num], Field(min_length=3, max_length=3)]
+Pos = Annotated[Num, Field(gt=0, allow_inf_nan=False)]
+NonNeg = Annotated[Num, Field(ge=0, allow_inf_nan=False)]
 
 
 class _Strict(BaseModel):
@@ -45,8 +45,8 @@ class LimitsSpec(_Strict):
 
 
 class FleetSpec(_Strict):
-    groups: Annotated[I, Field(ge=1, title="number of groups (co-leaders)")]
-    followers_per_group: Annotated[I, Field(ge=0, title="followers in each group")]
+    groups: Annotated[Int, Field(ge=1, title="number of groups (co-leaders)")]
+    followers_per_group: Annotated[Int, Field(ge=0, title="followers in each group")]
     spacing_m: Pos = Field(title="nearest-neighbour distance inside a group in the standard configuration [m]")
     group_spacing_m: Pos | None = Field(None, title="nearest distance between co-leader slots [m]; default 2 r_group + spacing")
     coleader_pattern: list[Vec2] | None = Field(
@@ -69,7 +69,7 @@ class FleetSpec(_Strict):
 
 class TurnSpec(_Strict):
     radius_m: Pos = Field(title="turn radius [m]")
-    angle_deg: F = Field(title="heading change [deg], positive to the right", allow_inf_nan=False)
+    angle_deg: Num = Field(title="heading change [deg], positive to the right", allow_inf_nan=False)
 
 
 class SegmentSpec(_Strict):
@@ -84,7 +84,7 @@ class SegmentSpec(_Strict):
 
 
 class RouteSpec(_Strict):
-    heading_deg: F = Field(0.0, title="initial heading [deg from north, clockwise]", allow_inf_nan=False)
+    heading_deg: Num = Field(0.0, title="initial heading [deg from north, clockwise]", allow_inf_nan=False)
     speed_mps: Pos = Field(title="cruise speed of the swarm leader [m/s]")
     accel_mps2: Pos = Field(0.5, title="acceleration from rest to cruise [m/s^2]")
     segments: list[SegmentSpec] = Field(default_factory=list)
@@ -118,7 +118,7 @@ class StageSpec(_Strict):
     coleader_slots_m: list[Vec2] | None = Field(
         None, title="reshape: co-leader slots relative to the leader [forward, right; m]")
     stretch: Vec2 | None = Field(None, title="reshape: scale the standard co-leader slots by [forward, right]")
-    heading_deg: F | None = Field(None, title="formation heading at the deadline [deg]; default the route's",
+    heading_deg: Num | None = Field(None, title="formation heading at the deadline [deg]; default the route's",
                                       allow_inf_nan=False)
 
 
@@ -130,9 +130,9 @@ class ControlSpec(_Strict):
     mutual_weight: NonNeg = Field(0.5, title="weight of the co-leader / follower mutual terms (1 = Eq. 48)")
     omega_max_rad_s: Pos | None = Field(None, title="cap on the time-scaled frequency [rad/s]; default 0.5/(lag+dt)")
     repulsion_mps2: Pos | None = Field(None, title="barrier scale [m/s^2]; default max_accel_mps2")
-    accel_margin: Annotated[F, Field(gt=0, le=1)] = Field(0.8, title="share of max_accel a stage may plan to use")
-    speed_margin: Annotated[F, Field(gt=0, le=1)] = Field(0.9, title="share of max_speed a stage may plan to use")
-    deadline_tolerance_frac: Annotated[F, Field(gt=0, le=0.5)] = Field(
+    accel_margin: Annotated[Num, Field(gt=0, le=1)] = Field(0.8, title="share of max_accel a stage may plan to use")
+    speed_margin: Annotated[Num, Field(gt=0, le=1)] = Field(0.9, title="share of max_speed a stage may plan to use")
+    deadline_tolerance_frac: Annotated[Num, Field(gt=0, le=0.5)] = Field(
         0.05, title="allowed error at a deadline, as a fraction of spacing_m")
 
 

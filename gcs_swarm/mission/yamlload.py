@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import re
 import reprlib
-from typing import Any
+from typing import Any, ClassVar
 
 import yaml
 
@@ -74,7 +74,7 @@ _CORE_RESOLVERS: list[tuple[str, re.Pattern[str], list[str]]] = [
 class _MissionLoader(yaml.SafeLoader):
     """SafeLoader with the core schema, unique keys and bounded depth and expansion."""
 
-    yaml_implicit_resolvers: dict[str, list[tuple[str, re.Pattern[str]]]] = {}
+    yaml_implicit_resolvers: ClassVar[dict[str, list[tuple[str, re.Pattern[str]]]]] = {}
 
     def __init__(self, stream: str) -> None:
         super().__init__(stream)
