@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import tempfile
 
+import numpy as np
 from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
@@ -39,10 +40,14 @@ def missions(draw: st.DrawFn) -> dict:
             stage["group_scale"] = draw(st.floats(0.7, 1.2))
         stages.append(stage)
         t += dur
+    heading = draw(st.floats(-180.0, 180.0))
+    fwd = np.array([np.cos(np.radians(heading)), np.sin(np.radians(heading))])
+    right = np.array([-fwd[1], fwd[0]])
     items = []
     for _ in range(draw(st.integers(0, 2))):
-        north = draw(st.floats(20.0, 160.0))
-        east = draw(st.floats(-45.0, 45.0))  # near or across the corridor
+        # along the first leg, beside or across the corridor
+        along, across = draw(st.floats(20.0, 160.0)), draw(st.floats(-45.0, 45.0))
+        north, east = (along * fwd + across * right).round(2).tolist()
         if draw(st.booleans()):
             items.append({"type": "cylinder", "center_ne_m": [north, east], "radius_m": draw(st.floats(2.0, 8.0)),
                           "height_m": 60.0})
@@ -52,7 +57,7 @@ def missions(draw: st.DrawFn) -> dict:
         "name": "random", "altitude_m": 20.0,
         "fleet": {"groups": groups, "followers_per_group": followers, "spacing_m": spacing, "safety_radius_m": 2.0,
                   "limits": {"max_accel_mps2": 3.5, "max_speed_mps": 8.0, "accel_lag_s": 0.15}},
-        "route": {"heading_deg": draw(st.floats(-180.0, 180.0)), "speed_mps": speed, "accel_mps2": 0.5,
+        "route": {"heading_deg": heading, "speed_mps": speed, "accel_mps2": 0.5,
                   "segments": segments},
         "obstacles": {"safety_distance_m": 3.0, "items": items},
         "stages": stages,

@@ -9,6 +9,15 @@ raises :class:`~gcs_swarm.errors.MissionError` naming the file, the field path a
 infeasible stage raises :class:`~gcs_swarm.errors.InfeasibleStageError` with the numbers. Nothing
 flies from a file that does not load.
 
+The YAML is read by :func:`gcs_swarm.mission.yamlload.read_mission_yaml` (YAML 1.2 core scalars,
+unique keys, bounded file size, nesting and alias expansion); every schema error is listed at
+once, an unknown field with "did you mean". The feasibility check is
+:func:`gcs_swarm.mission.feasibility.predict_feasibility` (pure; takes the fleet's start
+positions, default the launch grid) behind
+:func:`~gcs_swarm.mission.feasibility.check_feasibility`; near misses land in
+``Mission.warnings``. ``gcs-swarm check MISSION`` prints its per-stage figures
+(:mod:`gcs_swarm.mission.report`).
+
 Format (all lengths in metres, times in seconds, angles in degrees; see ``missions/README.md``)::
 
     name: quick_demo

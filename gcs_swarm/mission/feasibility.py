@@ -208,6 +208,16 @@ def predict_feasibility(mission: Mission, start_ned_m: ArrayLike | None = None, 
     Returns
     -------
     Feasibility
+        Per stage its figures and the clock (``scalings``, one
+        :class:`~gcs_swarm.control.timescale.PrescribedTimeScaling` per stage) chosen for this
+        start; ``refusals`` (empty: admitted) and ``warnings`` (near misses).
+
+    Raises
+    ------
+    InfeasibleStageError
+        ``control.nominal_omega_rad_s`` is not below the loop's frequency cap.
+    ValueError
+        ``start_ned_m`` does not have shape (N, 3).
     """
     c = mission.spec.control
     lim = mission.limits
