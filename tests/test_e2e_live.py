@@ -239,8 +239,14 @@ def test_duplicated_system_id_on_a_shared_port_is_refused_by_the_cli(tmp_path):
             for k in range(2)]
     try:
         ports = [json.loads(p.stdout.readline())["endpoints"][0]["port"] for p in sims]
-        res = subprocess.run([sys.executable, "-m", "gcs_swarm.cli", "fly", str(DEMO), "--connect",
-                              f"udpin://127.0.0.1:{port}", "--sysids", "7", "--quiet"],
+        # a two-uav mission (fly refuses a --sysids list shorter than the mission before discovery)
+        pair = tmp_path / "pair.yaml"
+        pair.write_text(json.dumps({
+            "name": "pair", "altitude_m": 20,
+            "fleet": {"groups": 1, "followers_per_group": 0, "spacing_m": 6, "safety_radius_m": 2},
+            "route": {"speed_mps": 2}, "stages": [{"name": "form", "kind": "form", "t_start_s": 0, "duration_s": 20}]}))
+        res = subprocess.run([sys.executable, "-m", "gcs_swarm.cli", "fly", str(pair), "--connect",
+                              f"udpin://127.0.0.1:{port}", "--sysids", "7,8", "--quiet"],
                              capture_output=True, text=True, timeout=60)
     finally:
         for p in sims:
