@@ -65,6 +65,8 @@ def test_a_yaml_11_boolean_or_sexagesimal_is_not_taken_for_a_number(tmp_path, wo
         load_mission(_write(tmp_path, text))
     assert info.value.field == "route.speed_mps"
     assert "valid number" in str(info.value)
+    if word == "yes":
+        assert "got 'yes' (a YAML 1.1 boolean word is a string here, not a number)" in str(info.value)
 
 
 def test_plain_words_stay_strings_and_core_numbers_still_parse(tmp_path):

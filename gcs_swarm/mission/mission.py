@@ -186,7 +186,20 @@ def _describe(err: Any) -> tuple[str, str, Any]:
         return fld, f"unknown field{hint} (got {short_repr(value)})", value
     if err["type"] == "missing":
         return fld, "required field missing", None
-    return fld, f"{err['msg']}; got {short_repr(value)}", value
+    if isinstance(value, dict) and err["type"] == "value_error":  # a check across a section's fields
+        return fld, str(err["msg"]).removeprefix("Value error, "), value
+    hint = ""
+    if err["type"] in ("float_type", "int_type") and isinstance(value, str):
+        if value.lower() in _YAML11_BOOLS:
+            hint = " (a YAML 1.1 boolean word is a string here, not a number)"
+        elif ":" in value:
+            hint = " (sexagesimal numbers like 1:30 are strings here)"
+        else:
+            hint = " (quoted: a string, not a number)"
+    return fld, f"{err['msg']}; got {short_repr(value)}{hint}", value
+
+
+_YAML11_BOOLS = {"y", "n", "yes", "no", "on", "off", "true", "false"}
 
 
 def load_mission(path: str | Path, *, check: bool = True) -> Mission:
