@@ -147,3 +147,11 @@ def test_a_near_miss_is_a_warning_and_the_mission_still_flies():
     data["route"]["segments"] = [{"leg_m": 400}]
     m = build_mission(data, path="near.yaml")
     assert any("within 20% of the 7.20 allowed" in w for w in m.warnings), m.warnings
+
+
+def test_core_schema_scalars_and_merge_keys():
+    from gcs_swarm.mission.yamlload import read_mission_yaml
+
+    data = read_mission_yaml("d: &d {a: 1, b: 2}\nx: {<<: *d, b: 3}\nn: [0x1F, 0o17, 017, 1_000, off, ~]\n",
+                             path="t.yaml")
+    assert data == {"d": {"a": 1, "b": 2}, "x": {"a": 1, "b": 3}, "n": [31, 15, 17, "1_000", "off", None]}

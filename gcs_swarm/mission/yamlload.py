@@ -68,6 +68,8 @@ _CORE_RESOLVERS: list[tuple[str, re.Pattern[str], list[str]]] = [
         r"^(?:[-+]?(?:\.[0-9]+|[0-9]+(?:\.[0-9]*)?)(?:[eE][-+]?[0-9]+)?"
         r"|[-+]?\.(?:inf|Inf|INF)|\.(?:nan|NaN|NAN))$"), list("-+.0123456789")),
     ("tag:yaml.org,2002:null", re.compile(r"^(?:~|null|Null|NULL|)$"), ["~", "n", "N", ""]),
+    # merge keys (``<<: *defaults``) are YAML 1.1 only but harmless and handy for shared stage fields
+    ("tag:yaml.org,2002:merge", re.compile(r"^(?:<<)$"), ["<"]),
 ]
 
 
