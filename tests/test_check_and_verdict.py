@@ -83,7 +83,7 @@ def test_feasibility_takes_the_start_positions_as_an_argument():
 # -- gcs-swarm check ---------------------------------------------------------------------------
 
 
-def test_check_prints_the_design_table_for_paper_obstacle_in_under_2_s():
+def test_check_prints_the_design_table_for_paper_obstacle_quickly():
     exe = Path(sys.executable).with_name("gcs-swarm")
     t0 = time.perf_counter()
     proc = subprocess.run([str(exe), "check", str(MISSIONS / "paper_obstacle.yaml")], capture_output=True,
@@ -98,10 +98,11 @@ def test_check_prints_the_design_table_for_paper_obstacle_in_under_2_s():
     for name in ("compose", "squeeze", "column", "reconstruct"):
         assert any(line.strip().startswith(name) and line.rstrip().endswith("ok") for line in out.splitlines())
     assert "check: ADMITTED" in out
-    # "in under 2 s" on an idle machine; the CI hosts are shared, so the bound here is looser
-    assert wall < 6.0, wall
+    # 1.4-1.5 s for the whole command (0.5 s of it the check) on the 2-core development host at
+    # load ~3; shared CI hosts are slower, so the bounds here are loose
+    assert wall < 10.0, wall
     checked = float(out.split("checked in ")[1].split(" s")[0])
-    assert checked < 1.5, checked
+    assert checked < 3.0, checked
 
 
 def test_check_json_for_tools_and_a_refused_mission_exits_1(tmp_path, capsys):
