@@ -122,6 +122,7 @@ def simulate(
     else:
         raise ValueError(f"simulate: plant must be 'ideal', 'ardupilot' or 'px4', got {plant!r}")
     lag_ticks = max(0, round(float(latency_s) * rate))
+    last_accel = None
     history: list[tuple[Any, Any]] = []
     stage_names: dict[int, str] = {}
     t_ctrl = t_dyn = t_rec = 0.0
@@ -138,7 +139,10 @@ def simulate(
                 p_seen, v_seen = history[max(0, len(history) - 1 - lag_ticks)]
                 if len(history) > lag_ticks + 1:
                     history.pop(0)
-                out = ctrl.step(t, p_seen + v_seen * (lag_ticks * dt), v_seen)
+                age = lag_ticks * dt
+                a_last = last_accel if last_accel is not None else 0.0
+                out = ctrl.step(t, p_seen + v_seen * age + (0.5 * age * age) * a_last, v_seen + age * a_last)
+                last_accel = out.accel_ned_mps2
             else:
                 out = ctrl.step(t, model.pos_ned_m, model.vel_ned_mps)
             c1 = clock()
