@@ -69,7 +69,16 @@ def test_px4_answers_acceleration_setpoints_as_recorded():
     _check(compare(rec, sim, until_s=PROFILE_END_S + 1.0), 0.25, 1.0)
 
 
-@pytest.mark.parametrize("name", ["arducopter_accel_response", "px4_accel_response"])
+def test_px4_answers_velocity_and_acceleration_setpoints_as_recorded():
+    """PX4 OFFBOARD, velocity + acceleration: its velocity loop closes, and its integrator
+    (MPC_XY_VEL_I_ACC 0.4) takes the SIH airframe's drag over only slowly: after +1 m/s^2 for 3 s
+    it is at 2.1 m/s, not 3. Recorded with benchmarks/record_response.py on this machine."""
+    rec = load_recording(DATA / "px4_velaccel_response.csv")
+    sim = replay(rec, "px4", scheme="velaccel")
+    _check(compare(rec, sim, until_s=PROFILE_END_S + 1.0), 0.25, 1.0)
+
+
+@pytest.mark.parametrize("name", ["arducopter_accel_response", "px4_accel_response", "px4_velaccel_response"])
 def test_recordings_load_with_their_profile(name):
     rec = load_recording(DATA / f"{name}.csv")
     times, accs = rec.setpoints()

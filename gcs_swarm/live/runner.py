@@ -60,6 +60,7 @@ from ..errors import CommandError, ControllerError, FlightError
 from ..flightlog import FlightRecorder
 from ..link import AutopilotKind, FleetLink, FleetVehicle, Link
 from ..mission import Mission, load_mission
+from .following import FollowMonitor
 from .formup import goto_accel, launch_assignment, settled
 from .health import HealthTracker
 from .status import StatusPrinter, format_status, group_errors, min_separation
@@ -326,6 +327,7 @@ class MissionRunner:
         self._last_sp_fleet_s: FloatArray = np.zeros(0)
         self._sp_samples: NDArray[np.int64] = np.zeros(0, dtype=np.int64)
         self._flying: NDArray[np.bool_] | None = None  # the health tracker's verdict, per frame
+        self._follow: FollowMonitor | None = None  # who cannot follow (set once the fleet is known)
         self._send_mask: NDArray[np.bool_] | None = None  # who got setpoints at the last step
 
     # ------------------------------------------------------------------ setup
@@ -452,6 +454,8 @@ class MissionRunner:
                 for k in self._kinds]
         self._vref = VelocityReference(n, max_speed_mps=lim.max_speed_mps,
                                        max_lead_mps=lead_limit_mps(lim.max_accel_mps2), drag_per_s=drag)
+        self._follow = FollowMonitor([v.name for v in vehicles], max_accel_mps2=lim.max_accel_mps2,
+                                     lead_limit_mps=lead_limit_mps(lim.max_accel_mps2))
         self._flying = None
         self._send_mask = None
         kinds = sorted({k.value for k in self._kinds})
@@ -620,7 +624,12 @@ class MissionRunner:
             summary["live"] = self.stats.as_dict() | {
                 "lost_events": int(self.health.lost_count.sum()),
                 "vehicles": [{"uav": i, "name": v.name, "sysid": v.sysid, "autopilot": self._kinds[i].value,
-                              "condition": self.health.condition[i].value} for i, v in enumerate(self.vehicles)],
+                              "condition": self.health.condition[i].value,
+                              "max_saturated_s": round(float(self._follow.worst_saturated_s[i]), 2) if self._follow else None,
+                              "max_reference_lead_mps": round(float(self._follow.worst_lead_mps[i]), 2) if self._follow else None}
+                             for i, v in enumerate(self.vehicles)],
+                "cannot_follow": [{"t": e.t_s, "uav": e.fields.get("uav"), "vehicle": e.fields.get("vehicle"),
+                                   "detail": e.fields.get("detail")} for e in self.events if e.kind == "cannot_follow"],
             }
             import json
             (rec.log_dir / "summary.json").write_text(json.dumps(summary, indent=2, default=_json_default) + "\n")
@@ -839,6 +848,11 @@ class MissionRunner:
         if not frame:
             return
         s.ticks += 1
+        if phase in ("formup", "mission") and self._follow is not None:
+            sat = out.saturated if (out is not None and phase == "mission") else None
+            lead = self._vref.lead_mps if o.setpoints == "velaccel" else None
+            for fev in self._follow.update(fleet_s, flying, sat, lead):
+                self._emit(fev.kind, uav=fev.uav, vehicle=fev.name, detail=fev.detail)
         lag = st.age_s[mask] - age[mask]
         if lag.size and np.isfinite(lag).any():
             s.telemetry_lag_s.append(float(np.nanmedian(lag)))
@@ -883,7 +897,8 @@ class MissionRunner:
                 stage_index=stage, stages=len(m.stages), stage_progress=progress, group_err_m=gerr,
                 flying=int(flying.sum()), total=n, lost=lost, excluded=n - int(flying.sum()) - lost,
                 max_age_s=max_age, min_sep_m=sep, safety_radius_m=m.safety_radius_m,
-                paused=self._clock.paused), key=phase)
+                paused=self._clock.paused,
+                note=self._follow.laggards() if self._follow is not None else ""), key=phase)
 
     def snapshot(self) -> LiveSnapshot | None:
         """The state at the last tick (None before the setpoint loop ran)."""

@@ -62,8 +62,8 @@ def format_status(*, mission: str, phase: str, t_s: float, duration_s: float, st
                   stage_index: int, stages: int, stage_progress: float, group_err_m: Sequence[float],
                   flying: int, total: int, lost: int, excluded: int, max_age_s: float,
                   min_sep_m: float, safety_radius_m: float, paused: bool = False,
-                  max_groups: int = 8) -> str:
-    """One status line (no newline)."""
+                  max_groups: int = 8, note: str = "") -> str:
+    """One status line (no newline); ``note`` (the vehicles that cannot follow) goes last."""
     parts = [f"{mission} {phase}{' PAUSED' if paused else ''}"]
     if stage_index >= 0:
         parts.append(f"[{stage} {stage_index + 1}/{stages} |{_Bar()(stage_progress)}| "
@@ -88,6 +88,8 @@ def format_status(*, mission: str, phase: str, t_s: float, duration_s: float, st
     if math.isfinite(min_sep_m):
         flag = "" if min_sep_m >= safety_radius_m else " BELOW SAFETY RADIUS"
         parts.append(f"sep {min_sep_m:.1f} m (>= {safety_radius_m:g}){flag}")
+    if note:
+        parts.append(note)
     return " ".join(parts)
 
 
