@@ -57,7 +57,7 @@ def test_the_reference_restarts_after_a_gap_and_never_winds_up():
 
 def test_drag_feed_forward_is_added_per_vehicle():
     ref = VelocityReference(2, max_speed_mps=8.0, max_lead_mps=5.0, drag_per_s=[0.0, 0.78])
-    v, a = ref.update(0.0, [[0.0, 0.0, 0.0]] * 2, [[3.0, 0.0, 0.0]] * 2, np.array([True, True]))
+    _, a = ref.update(0.0, [[0.0, 0.0, 0.0]] * 2, [[3.0, 0.0, 0.0]] * 2, np.array([True, True]))
     assert a[0, 0] == 0.0 and a[1, 0] == pytest.approx(0.78 * 3.0)
     with pytest.raises(ValueError, match="drag_per_s"):
         VelocityReference(1, max_speed_mps=8.0, max_lead_mps=1.0, drag_per_s=-1.0)
