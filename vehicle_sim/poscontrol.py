@@ -265,85 +265,105 @@ class ArduCopterPosControl(PosControl):
             self._start(np.flatnonzero(self._restart), pos, vel, acc)
         any_pos = np.asarray(use_pos.any(axis=1))
         any_vel = np.asarray(use_vel.any(axis=1))
-        self.mode[:] = np.where(any_pos, POS, np.where(any_vel, VEL, np.where(use_acc.any(axis=1), ACC, HOLD)))
-        a_in = np.where(use_acc, acc_sp, 0.0)
+        is_acc = ~any_pos & ~any_vel & np.asarray(use_acc.any(axis=1))
+        self.mode[:] = np.where(any_pos, POS, np.where(any_vel, VEL, np.where(is_acc, ACC, HOLD)))
+        # the setpoint arrays hold 0 wherever their use_* is False (FleetState writes them so)
+        a_in = acc_sp
+        has_limit = (self.limit[:, 0] != 0.0) | (self.limit[:, 1] != 0.0)
 
         # 1. move the desired state on by its acceleration, unless a saturated controller's
         #    error would grow (update_pos_vel_accel[_xy])
-        self._advance_desired(dt)
+        self._advance_desired(dt, has_limit)
 
         # 2. shape: a new desired acceleration
         jerk_xy, jerk_z = p.PSC_JERK_XY, p.PSC_JERK_Z
         amax_xy, amax_z = p.WPNAV_ACCEL, p.WPNAV_ACCEL_Z
-        vel_cmd = np.where(use_vel, vel_sp, 0.0)
-        # position shaping (shape_pos_vel_accel): a velocity towards the position target
-        if any_pos.any():
-            perr = np.where(use_pos, pos_sp - self.pos_d, 0.0)
-            v_xy = _limit_xy(_sqrt_controller_xy(perr[:, :2], 0.5 * jerk_xy / amax_xy,
-                                                 0.5 * amax_xy, dt), self.vmax_xy)
-            v_z = np.clip(_sqrt_controller(perr[:, 2], 0.5 * jerk_z / amax_z, 0.5 * amax_z, dt),
-                          -self.vmax_up, self.vmax_down)
-            vel_cmd = np.where(any_pos[:, None], vel_cmd + np.column_stack((v_xy, v_z)), vel_cmd)
-        # velocity shaping (shape_vel_accel): towards the velocity, plus the feed-forward
-        verr = vel_cmd - self.vel_d
-        a_xy = _limit_xy(_sqrt_controller_xy(verr[:, :2], jerk_xy / amax_xy, jerk_xy, dt), amax_xy)
-        a_z = np.clip(_sqrt_controller(verr[:, 2], jerk_z / amax_z, jerk_z, dt), -amax_z, amax_z)
-        shaped = np.column_stack((a_xy, a_z)) + a_in
-        target = np.where((self.mode == ACC)[:, None], a_in, shaped)
+        if is_acc.all():
+            target = a_in  # shape_accel only
+        else:
+            vel_cmd = vel_sp
+            # position shaping (shape_pos_vel_accel): a velocity towards the position target
+            if any_pos.any():
+                perr = np.where(use_pos, pos_sp - self.pos_d, 0.0)
+                v_pos = np.empty_like(perr)
+                v_pos[:, :2] = _limit_xy(_sqrt_controller_xy(perr[:, :2], 0.5 * jerk_xy / amax_xy,
+                                                             0.5 * amax_xy, dt), self.vmax_xy)
+                v_pos[:, 2] = np.clip(_sqrt_controller(perr[:, 2], 0.5 * jerk_z / amax_z, 0.5 * amax_z, dt),
+                                      -self.vmax_up, self.vmax_down)
+                vel_cmd = vel_cmd + v_pos * any_pos[:, None]
+            # velocity shaping (shape_vel_accel): towards the velocity, plus the feed-forward
+            verr = vel_cmd - self.vel_d
+            target = np.empty_like(verr)
+            target[:, :2] = _limit_xy(_sqrt_controller_xy(verr[:, :2], jerk_xy / amax_xy, jerk_xy, dt), amax_xy)
+            target[:, 2] = np.clip(_sqrt_controller(verr[:, 2], jerk_z / amax_z, jerk_z, dt), -amax_z, amax_z)
+            target += a_in
+            if is_acc.any():
+                target[is_acc] = a_in[is_acc]
         # shape_accel: slew the desired acceleration at most jerk * dt
         d = target - self.acc_d
         self.acc_d[:, :2] += _limit_xy(d[:, :2], jerk_xy * dt)
         self.acc_d[:, 2] += np.clip(d[:, 2], -jerk_z * dt, jerk_z * dt)
         # the commanded velocity moves on with the commanded acceleration between setpoints
-        moving = use_vel & use_acc
-        if moving.any():
-            vel_sp += np.where(moving, acc_sp * dt, 0.0)
-            pos_sp += np.where(use_pos & use_vel, vel_sp * dt, 0.0)
+        if any_vel.any():
+            vel_sp += (acc_sp * dt) * use_vel
+            both = use_pos & use_vel
+            if both.any():
+                pos_sp += (vel_sp * dt) * both
 
         # 3. track the desired state
         e_pos = self.pos_d - pos
         v_t = np.empty_like(pos)
-        v_t[:, :2] = _sqrt_controller_xy(e_pos[:, :2], p.PSC_POSXY_P, amax_xy, 0.0) + self.vel_d[:, :2]
-        v_t[:, 2] = _sqrt_controller(e_pos[:, 2], p.PSC_POSZ_P, amax_z, 0.0) + self.vel_d[:, 2]
+        v_t[:, :2] = _sqrt_controller_xy(e_pos[:, :2], p.PSC_POSXY_P, amax_xy, 0.0)
+        v_t[:, 2] = _sqrt_controller(e_pos[:, 2], p.PSC_POSZ_P, amax_z, 0.0)
+        v_t += self.vel_d
         e_vel = v_t - vel
         self.pos_err, self.vel_err = e_pos, e_vel
         # velocity PID (AC_PID_2D): filtered error, filtered derivative, integrator that does not
         # wind up along a limit
         a_e = dt / (dt + 1.0 / (2 * np.pi * p.PSC_VELXY_FLTE))
         a_d = dt / (dt + 1.0 / (2 * np.pi * p.PSC_VELXY_FLTD))
-        last = self.err_f.copy()
-        self.err_f += (e_vel[:, :2] - self.err_f) * a_e
-        self.deriv += ((self.err_f - last) / dt - self.deriv) * a_d
-        lim_xy = self.limit[:, :2]
-        grow = p.PSC_VELXY_I * self.err_f * dt
-        winding = (np.einsum("ij,ij->i", grow, lim_xy) > 0) & (_norm_xy(lim_xy) > 0)
-        self.integ += np.where(winding[:, None], 0.0, grow)
+        step_e = (e_vel[:, :2] - self.err_f) * a_e
+        self.err_f += step_e
+        self.deriv += (step_e / dt - self.deriv) * a_d
+        grow = (p.PSC_VELXY_I * dt) * self.err_f
+        if has_limit.any():
+            lim_xy = self.limit[:, :2]
+            winding = has_limit & (np.einsum("ij,ij->i", grow, lim_xy) > 0)
+            grow[winding] = 0.0
+        self.integ += grow
         self.integ[:] = _limit_xy(self.integ, p.PSC_VELXY_IMAX)
         out = np.empty_like(pos)
-        out[:, :2] = (p.PSC_VELXY_P * self.err_f + self.integ + p.PSC_VELXY_D * self.deriv
-                      + self.acc_d[:, :2])
-        out[:, 2] = p.PSC_VELZ_P * e_vel[:, 2] + self.acc_d[:, 2]
+        out[:, :2] = p.PSC_VELXY_P * self.err_f
+        out[:, :2] += self.integ
+        out[:, :2] += p.PSC_VELXY_D * self.deriv
+        out[:, 2] = p.PSC_VELZ_P * e_vel[:, 2]
+        out += self.acc_d
         # lean-angle limit; the limit vector is the unbounded target where it bit
         amax_lean = GRAVITY_MPS2 * np.tan(np.radians(p.ANGLE_MAX_DEG))
-        over = _norm_xy(out) > amax_lean
-        self.limit[:, :2] = np.where(over[:, None], out[:, :2], 0.0)
-        out[:, :2] = _limit_xy(out[:, :2], amax_lean)
+        n_out = _norm_xy(out)
+        over = n_out > amax_lean
+        if over.any():
+            self.limit[:, :2] = out[:, :2] * over[:, None]
+            out[over, :2] *= (amax_lean / n_out[over])[:, None]
+        elif has_limit.any():
+            self.limit[:, :2] = 0.0
         return out
 
-    def _advance_desired(self, dt: float) -> None:
-        lim = self.limit
-        dp = self.vel_d * dt + self.acc_d * (0.5 * dt * dt)
+    def _advance_desired(self, dt: float, has_limit: BoolArray) -> None:
+        dp = self.vel_d * dt
+        dp += self.acc_d * (0.5 * dt * dt)
         dv = self.acc_d * dt
-        has = _norm_xy(lim[:, :2]) > 0
-        if has.any():
-            l2 = lim[:, :2]
-            stop_p = has & (np.einsum("ij,ij->i", dp[:, :2], l2) > 0) & (
-                np.einsum("ij,ij->i", self.pos_err[:, :2], l2) > 0)
-            stop_v = has & (np.einsum("ij,ij->i", dv[:, :2], l2) > 0) & (
-                np.einsum("ij,ij->i", self.vel_err[:, :2], l2) > 0) & ~(
-                np.einsum("ij,ij->i", self.vel_d[:, :2], l2) < 0)
-            dp[stop_p, :2] = 0.0
-            dv[stop_v, :2] = 0.0
+        if has_limit.any():
+            i = np.flatnonzero(has_limit)
+            l2 = self.limit[i, :2]
+
+            def dot(a: FloatArray) -> FloatArray:
+                return np.einsum("ij,ij->i", a[i, :2], l2)
+
+            stop_p = (dot(dp) > 0) & (dot(self.pos_err) > 0)
+            stop_v = (dot(dv) > 0) & (dot(self.vel_err) > 0) & ~(dot(self.vel_d) < 0)
+            dp[i[stop_p], :2] = 0.0
+            dv[i[stop_v], :2] = 0.0
         self.pos_d += dp
         self.vel_d += dv
 
