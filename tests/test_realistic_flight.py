@@ -172,3 +172,38 @@ async def test_a_fleet_started_anywhere_is_assigned_formed_up_and_flies_within_t
     assert s["min_pairwise_distance"]["distance_m"] >= m.safety_radius_m
     live = json.loads((tmp_path / "log" / "summary.json").read_text())["live"]
     assert all("max_saturated_s" in v for v in live["vehicles"])
+
+
+# ---- an estimator's velocity that disagrees with its own position ------------------------------
+
+def test_a_biased_velocity_is_made_consistent_with_the_position():
+    """PX4 SIH reports a velocity ~0.2 m/s off the derivative of its own position; the
+    controller gets the velocity of the position it regulates."""
+    from gcs_swarm.live.estimate import ConsistentVelocity
+
+    est = ConsistentVelocity(2, tau_s=1.0)
+    true_v = np.array([[2.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+    bias = np.array([[0.0, 0.25, 0.0], [0.0, 0.0, 0.0]])
+    pos = np.zeros((2, 3))
+    out = None
+    for k in range(200):  # 10 s at 20 Hz
+        pos = pos + true_v * 0.05
+        out = est.update(np.full(2, 0.05 * k), pos, true_v + bias, np.ones(2, dtype=bool))
+    np.testing.assert_allclose(out, true_v, atol=0.01)
+    # a gap (the vehicle lost and back) starts over instead of differentiating across it
+    est.update(np.full(2, 30.0), pos + 50.0, true_v + bias, np.array([True, False]))
+    assert np.all(est.bias_mps[0] == 0.0)
+
+
+def test_vehicle_sims_px4_reports_the_velocity_bias_of_px4_sih():
+    from vehicle_sim.state import FleetState
+
+    st = FleetState(np.tile([[-35.36, 149.16, 584.0]], (20, 1)), autopilot="px4", seed=4)
+    biases = []
+    for k in range(1, 2001):
+        st.step(0.01)
+        if k % 10 == 0:
+            biases.append(np.array(st.snapshot(k * 0.01).vel_ned_mps) - st.model.vel_ned_mps)
+    b = np.array(biases)
+    assert 0.12 < b[..., :2].std() < 0.28  # ~0.2 m/s, wandering
+    assert FleetState(np.tile([[-35.36, 149.16, 584.0]], (2, 1))).vel_bias_mps == 0.0  # ArduCopter: none

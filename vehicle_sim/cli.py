@@ -91,6 +91,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--gust", type=float, default=0.0, help="gust acceleration std [m/s^2]")
     p.add_argument("--pos-noise", type=float, default=0.0, help="reported position noise std [m]")
     p.add_argument("--vel-noise", type=float, default=0.0, help="reported velocity noise std [m/s]")
+    p.add_argument("--vel-bias", default=None, metavar="STD[:TAU]",
+                   help="reported velocity's wandering bias against the position [m/s, s] "
+                        "(default: the flavour's, PX4 0.2:5, ArduPilot 0)")
     p.add_argument("--loss", type=_per_vehicle("P"), action="append", default=[], metavar="[IDX=]P",
                    help="packet loss probability, fleet-wide or for vehicle IDX (repeatable)")
     p.add_argument("--latency", type=_per_vehicle("S"), action="append", default=[], metavar="[IDX=]S",
@@ -111,6 +114,16 @@ def _fleet_from_args(a: argparse.Namespace) -> SimFleet:
     except ValueError:
         raise SimConfigError(f"expected AN,AE,AD, got {a.wind!r}", field="--wind", value=a.wind) from None
     homes = load_homes(a.homes_file, a.count) if a.homes_file else None
+    bias: tuple[float | None, float | None] = (None, None)
+    if a.vel_bias is not None:
+        try:
+            std_s, _, tau_s = a.vel_bias.partition(":")
+            bias = (float(std_s), float(tau_s) if tau_s else 5.0)
+            if not (bias[0] >= 0 and bias[1] > 0):
+                raise ValueError
+        except ValueError:
+            raise SimConfigError(f"expected STD[:TAU] with STD >= 0 and TAU > 0, got {a.vel_bias!r}",
+                                 field="--vel-bias", value=a.vel_bias) from None
     try:
         base = AIRFRAMES[a.autopilot]
         limits = VehicleLimits(
@@ -126,6 +139,7 @@ def _fleet_from_args(a: argparse.Namespace) -> SimFleet:
         physics_rate_hz=a.physics_rate, limits=limits,
         disturbance=Disturbance(wind, a.gust, a.seed), pos_noise_m=a.pos_noise,
         vel_noise_mps=a.vel_noise, ekf_delay_s=a.ekf_delay, boot_s=a.boot_time,
+        vel_bias_mps=bias[0], vel_bias_tau_s=bias[1],
         boot_text=a.boot_text, gcs=a.gcs, seed=a.seed,
         status_interval_s=a.status_interval or None)
     for idx, p in a.loss:

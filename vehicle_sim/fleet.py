@@ -118,6 +118,9 @@ class SimFleet:
     limits, disturbance : optional
         Airframe limits and wind for :class:`~vehicle_sim.dynamics.PointMassModel` (default
         limits: the flavour's fitted airframe, :data:`vehicle_sim.poscontrol.AIRFRAMES`).
+    vel_bias_mps, vel_bias_tau_s : float, optional
+        The reported velocity's wandering bias (std, correlation time); default the flavour's
+        (:data:`vehicle_sim.poscontrol.VELOCITY_BIAS`: PX4 SIH's 0.2 m/s, 5 s).
     controller_params : ArduCopterParams or PX4Params, optional
         The flavour's position-controller parameters (default: the autopilot's defaults).
     pos_noise_m, vel_noise_mps : float
@@ -143,7 +146,8 @@ class SimFleet:
                  boot_s: float = 1.0, boot_text: bool = False, gcs: Addr | None = None,
                  loss: float = 0.0, latency_s: float = 0.0, seed: int | None = None,
                  status_interval_s: float | None = None, status_stream: TextIO | None = None,
-                 controller_params: ArduCopterParams | PX4Params | None = None) -> None:
+                 controller_params: ArduCopterParams | PX4Params | None = None,
+                 vel_bias_mps: float | None = None, vel_bias_tau_s: float | None = None) -> None:
         if not isinstance(count, int) or count < 1:
             raise SimConfigError(f"must be a positive integer, got {count!r}", field="count", value=count)
         if not 1 <= sysid_base <= 255:
@@ -178,7 +182,8 @@ class SimFleet:
                 raise SimConfigError(f"must have shape ({count}, 3), got {h.shape}", field="homes")
         self.state = FleetState(h, limits, disturbance=disturbance, pos_noise_m=pos_noise_m,
                                 vel_noise_mps=vel_noise_mps, autopilot=self.flavour_key,
-                                controller_params=controller_params,
+                                controller_params=controller_params, vel_bias_mps=vel_bias_mps,
+                                vel_bias_tau_s=vel_bias_tau_s,
                                 seed=None if seed is None else seed + 1)
         cfg = AutopilotConfig(ekf_delay_s=ekf_delay_s, boot_s=boot_s, boot_text=boot_text)
         salt = int.from_bytes(os.urandom(4) if seed is None else rng.bytes(4), "little")

@@ -61,7 +61,7 @@ from numpy.typing import NDArray
 
 from .dynamics import VehicleLimits
 
-__all__ = ["AIRFRAMES", "ArduCopterParams", "ArduCopterPosControl", "PX4Params", "PX4PosControl",
+__all__ = ["AIRFRAMES", "VELOCITY_BIAS", "ArduCopterParams", "ArduCopterPosControl", "PX4Params", "PX4PosControl",
            "PosControl"]
 
 FloatArray = NDArray[np.float64]
@@ -133,6 +133,13 @@ def _airframes() -> dict[str, VehicleLimits]:
 #: The airframe each flavour flies by default (:class:`~vehicle_sim.dynamics.VehicleLimits`),
 #: fitted with its position controller to the recordings (``docs/autopilot_models.md``).
 AIRFRAMES: dict[str, VehicleLimits] = _airframes()
+
+
+#: The wandering error of each flavour's *reported* velocity: (std [m/s], correlation time [s])
+#: of a Gauss-Markov bias per axis. PX4 SIH's LOCAL_POSITION_NED departs from the integral of its
+#: own velocity by 0.22 / 1.0 / 1.6 m (std) over 1 / 5 / 20 s in both of its recordings, a bias of
+#: ~0.2 m/s that decorrelates in ~5 s; ArduCopter SITL's stays within the sampling error.
+VELOCITY_BIAS: dict[str, tuple[float, float]] = {"ardupilot": (0.0, 0.0), "px4": (0.2, 5.0)}
 
 
 def _norm_xy(v: FloatArray) -> FloatArray:

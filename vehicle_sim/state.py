@@ -23,6 +23,7 @@ from .poscontrol import (
     HOLD,
     POS,
     VEL,
+    VELOCITY_BIAS,
     ArduCopterParams,
     ArduCopterPosControl,
     PosControl,
@@ -75,6 +76,12 @@ class FleetState:
         Airframe limits (shared by the fleet).
     disturbance : Disturbance, optional
         Wind and gusts.
+    vel_bias_mps, vel_bias_tau_s : float, optional
+        A slowly wandering error of the *reported* velocity against the position's own
+        derivative (Gauss-Markov, std [m/s] and correlation time [s], per vehicle and axis):
+        PX4 SIH's EKF reports one (fitted to its recordings: its position departs from the
+        integral of its velocity by ~0.22 m in 1 s and ~1 m in 5 s). Default: the flavour's
+        (:data:`vehicle_sim.poscontrol.VELOCITY_BIAS`).
     pos_noise_m, vel_noise_mps : float
         Standard deviation of the noise on *reported* position / velocity (truth is clean).
     autopilot : "ardupilot" or "px4"
@@ -89,6 +96,7 @@ class FleetState:
                  disturbance: Disturbance | None = None, pos_noise_m: float = 0.0,
                  vel_noise_mps: float = 0.0, autopilot: str = "ardupilot",
                  controller_params: ArduCopterParams | PX4Params | None = None,
+                 vel_bias_mps: float | None = None, vel_bias_tau_s: float | None = None,
                  seed: int | None = None) -> None:
         h = np.asarray(homes, dtype=np.float64).reshape(-1, 3)
         n = h.shape[0]
@@ -108,6 +116,14 @@ class FleetState:
             self.controller = ArduCopterPosControl(n, controller_params)
         self.pos_noise_m = float(pos_noise_m)
         self.vel_noise_mps = float(vel_noise_mps)
+        std, tau = VELOCITY_BIAS["px4" if autopilot == "px4" else "ardupilot"]
+        self.vel_bias_mps = float(std if vel_bias_mps is None else vel_bias_mps)
+        self.vel_bias_tau_s = float(tau if vel_bias_tau_s is None else vel_bias_tau_s)
+        if not (self.vel_bias_mps >= 0 and (self.vel_bias_mps == 0 or self.vel_bias_tau_s > 0)):
+            raise ValueError(f"FleetState: vel_bias needs std >= 0 and tau > 0, got "
+                             f"{self.vel_bias_mps!r}, {self.vel_bias_tau_s!r}")
+        self._vel_bias = np.zeros((n, 3))
+        self._vel_bias_t = 0.0
         self._rng = np.random.default_rng(seed)
         self.armed = np.zeros(n, dtype=bool)
         self._pos_sp = np.zeros((n, 3))
@@ -308,6 +324,15 @@ class FleetState:
             pos = pos + self._rng.normal(0.0, self.pos_noise_m, pos.shape)
         if self.vel_noise_mps > 0:
             vel = vel + self._rng.normal(0.0, self.vel_noise_mps, vel.shape)
+        if self.vel_bias_mps > 0:
+            # exact Ornstein-Uhlenbeck update over the time since the last draw
+            dt = max(0.0, time_s - self._vel_bias_t)
+            self._vel_bias_t = time_s
+            phi = np.exp(-dt / self.vel_bias_tau_s)
+            self._vel_bias *= phi
+            self._vel_bias += self._rng.normal(0.0, self.vel_bias_mps * np.sqrt(1.0 - phi * phi),
+                                               self._vel_bias.shape)
+            vel = vel + self._vel_bias
         self._noise = (time_s, pos, vel)
         return pos, vel
 

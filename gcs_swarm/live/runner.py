@@ -60,6 +60,7 @@ from ..errors import CommandError, ControllerError, FlightError
 from ..flightlog import FlightRecorder
 from ..link import AutopilotKind, FleetLink, FleetVehicle, Link
 from ..mission import Mission, load_mission
+from .estimate import ConsistentVelocity
 from .following import FollowMonitor
 from .formup import goto_accel, launch_assignment, settled
 from .health import HealthTracker
@@ -455,6 +456,8 @@ class MissionRunner:
                 for k in self._kinds]
         self._vref = VelocityReference(n, max_speed_mps=lim.max_speed_mps,
                                        max_lead_mps=lead_limit_mps(lim.max_accel_mps2), drag_per_s=drag)
+        self._vcons = ConsistentVelocity(n)
+        self._vcons_samples = np.zeros(n, dtype=np.int64)
         self._follow = FollowMonitor([v.name for v in vehicles], max_accel_mps2=lim.max_accel_mps2,
                                      lead_limit_mps=lead_limit_mps(lim.max_accel_mps2))
         self._flying = None
@@ -767,9 +770,13 @@ class MissionRunner:
         rate = st.clock_rate if st.clock_rate is not None else np.ones(len(self.vehicles))
         age = st.rx_age_s * rate
         fresh_age = np.clip(np.fmin(np.nan_to_num(st.age_s, nan=0.0), age + 2.0 / o.rate_hz), 0.0, o.stale_s)
+        # the velocity of the position the controller regulates (estimators' velocities can be
+        # biased against their own positions: gcs_swarm.live.estimate)
+        vel = self._vcons.update(fleet_s - np.nan_to_num(st.age_s, nan=0.0), st.pos_ned_m,
+                                 st.vel_ned_mps, st.samples > self._vcons_samples)
+        self._vcons_samples = st.samples.copy()
         # compensate the telemetry's age: where the vehicle is now, not when it reported
-        pos = st.pos_ned_m + st.vel_ned_mps * fresh_age[:, None] - self._offset_m
-        vel = st.vel_ned_mps
+        pos = st.pos_ned_m + vel * fresh_age[:, None] - self._offset_m
         phase = self.phase
         if self._stream_mask is not None:
             mask = self._stream_mask & np.isfinite(age) & (age < o.stale_s)
