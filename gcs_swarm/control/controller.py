@@ -82,7 +82,6 @@ class SwarmController:
         self._slots = np.zeros((self._n, 3))
         self._scaling = None
         self._last_pos = mission.launch_ned_m.copy()
-        self._ever_alive = np.zeros(self._n, dtype=bool)
 
     # ------------------------------------------------------------------------------------------
     @property

@@ -42,7 +42,6 @@ from .events import (
     VehicleRebooted,
 )
 from .modes import AutopilotKind, ModeSpec, autopilot_kind, decode_mode, encode_mode
-from .setpoint import encode_accel_setpoint
 
 __all__ = ["VehicleSession", "gcs_heartbeat", "store_local_positions"]
 
@@ -492,23 +491,11 @@ class VehicleSession:
         self._timesync_sent[ts1] = now_s
         self._outbox.append(self.codec.pack(self.codec.codec.timesync_encode(0, ts1)))
 
-    def heartbeat_to_vehicle(self) -> None:
-        """Queue our GCS HEARTBEAT (send about 1 Hz; autopilots watch for a lost GCS)."""
-        self._outbox.append(gcs_heartbeat(self.codec))
-
     # ------------------------------------------------------------------ setpoints
     def vehicle_time_ms(self, now_s: float) -> int:
         """The vehicle's ``time_boot_ms`` now, estimated (0 before any timestamp arrived)."""
         t = self.clock.vehicle_time_s(now_s)
         return int(t * 1000.0) & 0xFFFFFFFF if math.isfinite(t) else 0
-
-    def accel_setpoint(self, accel_ned_mps2: tuple[float, float, float], now_s: float) -> bytes:
-        """One acceleration-only setpoint [m/s^2; the vehicle's local NED], encoded by pymavlink.
-
-        The fleet encodes all vehicles at once with :class:`~.setpoint.AccelSetpointBatch`.
-        """
-        return encode_accel_setpoint(self.codec.codec, self.sysid, self.compid,
-                                     self.vehicle_time_ms(now_s), accel_ned_mps2)
 
     # ------------------------------------------------------------------ results
     def command_error(self, finished: CommandFinished) -> CommandError:

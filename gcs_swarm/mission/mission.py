@@ -127,14 +127,6 @@ class Mission:
         p = self.perm if perm is None else perm
         return self.stages[index].slots_virtual_ned_m[p]
 
-    def stage_at(self, t_s: float) -> int:
-        """Index of the stage in force at mission time ``t_s`` (the last started; -1 before the first)."""
-        k = -1
-        for s in self.stages:
-            if t_s >= s.t_start_s:
-                k = s.index
-        return k
-
 
 def _field(loc: tuple[Any, ...]) -> str:
     out = ""
