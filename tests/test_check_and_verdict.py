@@ -54,10 +54,7 @@ def test_slots_within_an_obstacles_reach_are_refused_with_the_predicted_miss(tmp
     assert linear.ok  # what the check used to say
     closed = predict_feasibility(m)
     assert not closed.ok and closed.closed_loop
-    for st, sc, p in zip(m.stages, linear.scalings, linear.stages, strict=True):
-        st.scaling = sc
-        st.needed_accel_mps2, st.needed_speed_mps = p.accel_mps2, p.speed_mps
-    summary = simulate(m, tmp_path)
+    summary = simulate(m.checked(linear), tmp_path)
     flown = summary["stages"][1]["max_err_m"]
     assert flown == pytest.approx(closed.stages[1].residual_m, abs=1e-3)  # the log keeps 4 decimals
     assert flown > 10 * m.deadline_tolerance_m

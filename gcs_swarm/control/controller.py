@@ -1,6 +1,6 @@
 """The swarm controller: one pure, vectorised step from the fleet's state to acceleration commands.
 
-``SwarmController(mission).step(t_s, pos_ned_m, vel_ned_mps, alive)`` computes, for N UAVs:
+``SwarmController(plan).step(t_s, pos_ned_m, vel_ned_mps, alive)`` computes, for N UAVs:
 
 1. the leader's route tracking ``u_L = a_ref + k_L (r - q_L) + b_L (v_ref - v_L)``;
 2. the formation law of the stage in force (:mod:`gcs_swarm.control.laws`, Eq. 7 / Eq. 21 in
@@ -11,7 +11,8 @@
    within the sensing radius (a k-d tree) and obstacle repulsion;
 4. saturation to ``max_accel_mps2`` with the safety terms served first.
 
-No I/O and no clock: the caller passes the mission time. The object's state is only what a
+It flies a frozen :class:`~.plan.ControlPlan` (``mission.control_plan()``; a loaded mission
+may be passed as is and its plan is taken). No I/O and no clock: the caller passes the mission time. The object's state is only what a
 stage change needs (the stage in force and the slot assignment) and the last known position of
 each UAV (for lost ones). Lost UAVs (``alive[i] == False``) get a zero command; their last known
 position is a static obstacle for the others; a lost co-leader's followers keep their slots
@@ -24,26 +25,26 @@ Choices where the paper is vague (tested in ``tests/test_control_*.py``)
 * the formation's slots change at the start of a stage and the error is brought to zero by its
   deadline (the paper's Fig. 5 / 7 error curves);
 * the fleet starts on a launch grid laid out for the planned slot assignment
-  (:func:`gcs_swarm.mission.formation.launch_grid`); if, when the first stage starts, it is
+  (``gcs_swarm.mission.formation.launch_grid``); if, when the first stage starts, it is
   elsewhere (a live start), slots are assigned from where it actually is
-  (:func:`gcs_swarm.mission.formation.assign_slots`);
+  (:func:`.assignment.assign_slots`);
 * ``time_scaling=False`` flies the same stages with the nominal gains only (``a' = 1``).
 """
 
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ..errors import ControllerError
-from ..mission.formation import assign_slots
-from ..mission.mission import Mission
 from ..swarm import ControlOutput
+from .assignment import assign_slots
 from .laws import FormationGraph, formation_accel
+from .plan import ControlPlan
 from .repulsion import obstacle_repulsion, pair_repulsion, saturate_with_priority
-from .timescale import default_omega_max
 
 __all__ = ["SwarmController"]
 
@@ -55,33 +56,35 @@ class SwarmController:
 
     Parameters
     ----------
-    mission : Mission
-        A loaded mission (:func:`gcs_swarm.mission.load_mission`).
+    plan : ControlPlan
+        What to fly (:meth:`gcs_swarm.mission.Mission.control_plan`). A loaded mission
+        (anything with a ``control_plan()`` method) is taken as its plan.
     time_scaling : bool
         ``True``: prescribed-time gains per stage; ``False``: nominal gains only.
     """
 
-    def __init__(self, mission: Mission, time_scaling: bool = True) -> None:
-        self.mission = mission
+    def __init__(self, plan: ControlPlan | Any, time_scaling: bool = True) -> None:
+        if not isinstance(plan, ControlPlan):
+            plan = plan.control_plan()
+        self.control_plan: ControlPlan = plan
         self.time_scaling = bool(time_scaling)
-        c = mission.spec.control
-        self.graph = FormationGraph.build(mission.layout, c.mutual_weight)
-        self._k0 = c.nominal_omega_rad_s**2
-        self._b0 = 2.0 * c.zeta * c.nominal_omega_rad_s
-        w_max = c.omega_max_rad_s or default_omega_max(mission.limits.accel_lag_s, 1.0 / c.rate_hz)
-        wl = min(c.leader_omega_rad_s, w_max)
+        g = plan.gains
+        self.graph = FormationGraph.build(plan.layout, g.mutual_weight)
+        self._k0 = g.nominal_omega_rad_s**2
+        self._b0 = 2.0 * g.zeta * g.nominal_omega_rad_s
+        wl = min(g.leader_omega_rad_s, g.omega_max_rad_s)
         self._kl = wl * wl
-        self._bl = 2.0 * c.zeta * wl
-        self._amax = mission.limits.max_accel_mps2
-        self._rep = c.repulsion_mps2 if c.repulsion_mps2 is not None else self._amax
-        self._n = mission.layout.size
-        self._starts = [s.t_start_s for s in mission.stages]
-        self._perm = mission.perm.copy()
+        self._bl = 2.0 * g.zeta * wl
+        self._amax = plan.limits.max_accel_mps2
+        self._rep = g.repulsion_mps2
+        self._n = plan.layout.size
+        self._starts = [s.t_start_s for s in plan.stages]
+        self._perm = plan.perm.copy()
         self._assigned = False
         self._stage = -1
         self._slots = np.zeros((self._n, 3))
-        self._scaling = None
-        self._last_pos = mission.launch_ned_m.copy()
+        self._scaling: Any = None
+        self._last_pos = plan.launch_ned_m.copy()
 
     # ------------------------------------------------------------------------------------------
     @property
@@ -95,7 +98,7 @@ class SwarmController:
         The launch grid around the leader at the mission altitude, in the common NED frame whose
         origin is the leader's start point on the ground.
         """
-        return self.mission.launch_ned_m.copy(), np.zeros((self._n, 3))
+        return self.control_plan.launch_ned_m.copy(), np.zeros((self._n, 3))
 
     def guard(self, pos_ned_m: ArrayLike, vel_ned_mps: ArrayLike, accel_ned_mps2: ArrayLike, *,
               alive: ArrayLike | None = None, closing_speed_mps: float | None = None) -> FloatArray:
@@ -145,7 +148,7 @@ class SwarmController:
         brake_band = None
         if closing_speed_mps is not None and closing_speed_mps > 0:
             v = float(closing_speed_mps)
-            brake_band = 1.5 * (v * v / (4.0 * self._amax) + 2.0 * v * self.mission.limits.accel_lag_s)
+            brake_band = 1.5 * (v * v / (4.0 * self._amax) + 2.0 * v * self.control_plan.limits.accel_lag_s)
         out, _ = self._safety_then_limit(pos[idx], v_all, lv, nominal, brake_band_m=brake_band)
         out[~lv] = acc[idx][~lv]  # not flying: theirs unchanged (they get no setpoint anyway)
         acc[idx] = out
@@ -156,7 +159,7 @@ class SwarmController:
                            brake_band_m: float | None = None) -> tuple[FloatArray, NDArray[np.bool_]]:
         """Pair and obstacle repulsion, then ``u_nominal`` within the acceleration limit, safety first
         (``brake_band_m``: a braking-only pair field that wide beyond the safety radius)."""
-        m = self.mission
+        m = self.control_plan
         u_safe, d_min = pair_repulsion(p_all, v_all, safety_radius_m=m.safety_radius_m,
                                        sensing_radius_m=m.sensing_radius_m, scale_mps2=self._rep, alive=live)
         have_safety = d_min < m.sensing_radius_m
@@ -188,7 +191,7 @@ class SwarmController:
         """The name of stage ``index`` (``""`` for -1, before the first stage)."""
         if index < 0:
             return ""
-        return self.mission.stages[index].name
+        return self.control_plan.stages[index].name
 
     def plan(self) -> dict:
         """The plan (``plan.json``): limits, obstacles, layout and each stage's targets.
@@ -196,7 +199,7 @@ class SwarmController:
         A stage's ``targets`` are the slots of every uav relative to the swarm leader at the
         deadline [n, e, d; m], under the current slot assignment.
         """
-        m = self.mission
+        m = self.control_plan
         lay = m.layout
         stages = []
         for s in m.stages:
@@ -213,7 +216,7 @@ class SwarmController:
                 "a0": None if s.scaling is None else s.scaling.a0,
                 "needed_accel_mps2": s.needed_accel_mps2,
                 "needed_speed_mps": s.needed_speed_mps,
-                "targets": m.stages[s.index].slots_virtual_ned_m[self._perm].round(4).tolist(),
+                "targets": s.slots_virtual_ned_m[self._perm].round(4).tolist(),
             })
         return {
             "mission": m.name,
@@ -233,7 +236,7 @@ class SwarmController:
 
     # ------------------------------------------------------------------------------------------
     def _enter_stage(self, k: int, pos: FloatArray, alive: NDArray[np.bool_] | None) -> None:
-        m = self.mission
+        m = self.control_plan
         if not self._assigned and k >= 0:
             # the launch grid is laid out for the planned assignment; a fleet found elsewhere
             # (a live start) is assigned afresh from where it actually is
@@ -310,7 +313,7 @@ class SwarmController:
                 k = i
         if k != self._stage:
             self._enter_stage(k, pos, live)
-        m = self.mission
+        m = self.control_plan
         r, vr, ar, _ = m.route.state(t)
         ref_p = np.array(r)
         ref_v = np.array(vr)

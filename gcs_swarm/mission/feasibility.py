@@ -4,7 +4,8 @@ A prescribed-time profile that saturates for long both misses its deadline (the 
 system is no longer the nominal one) and causes collisions (the repulsion cannot stop high
 closing speeds), so stages are checked *before* anything flies.
 :func:`predict_feasibility` is a pure function of the mission and the fleet's start positions;
-:func:`check_feasibility` (what the loader calls) stores its figures on the mission and raises.
+:func:`check_feasibility` (what the loader calls) raises if a stage is refused; neither changes
+the mission (the loader puts the result on a new one, :meth:`~.mission.Mission.checked`).
 
 1. ``a0`` is chosen (:func:`gcs_swarm.control.timescale.choose_a0`) for the largest slot change
    of the stage, so that the unit residual at the deadline is within the planning tolerance
@@ -18,7 +19,8 @@ closing speeds), so stages are checked *before* anything flies.
    (``safety_distance_m + sensing_band_m``). If the linear paths come that close (with a margin
    for the sampling), the repulsion will bend them: the mission is then predicted by flying the
    controller itself (:class:`gcs_swarm.control.SwarmController`, safety terms and saturation
-   included) on the simulator's dynamics model (:class:`vehicle_sim.dynamics.PointMassModel`)
+   included) on the one dynamics model (:class:`gcs_swarm.dynamics.PointMassModel`, which the
+   simulator flies too)
    from the start positions, as ``gcs-swarm simulate`` does. A slot held off by an obstacle's
    repulsion then shows as the predicted miss at the deadline.
 4. A stage is **refused** (:class:`~gcs_swarm.errors.InfeasibleStageError`, every reason listed,
@@ -34,20 +36,23 @@ The margins leave room for the safety terms, which are served first.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.spatial import cKDTree
 
+from ..control.assignment import assign_slots
+from ..control.controller import SwarmController
 from ..control.laws import FormationGraph, formation_accel
 from ..control.timescale import PrescribedTimeScaling, choose_a0, default_omega_max
+from ..dynamics import PointMassModel
 from ..errors import InfeasibleStageError
-from .formation import assign_slots
-from .mission import Mission
+
+if TYPE_CHECKING:  # the mission module imports this one
+    from .mission import Mission
 
 __all__ = [
     "CLOSED_LOOP_BUDGET",
@@ -191,7 +196,7 @@ def predict_feasibility(mission: Mission, start_ned_m: ArrayLike | None = None, 
                         closed_loop: bool | None = None) -> Feasibility:
     """Predict every stage of ``mission`` from the start positions; list what is refused.
 
-    Pure: the mission is not changed (:func:`check_feasibility` stores the result on it).
+    Pure: the mission is not changed (:meth:`~.mission.Mission.checked` takes the result).
 
     Parameters
     ----------
@@ -342,12 +347,7 @@ def _clearances(mission: Mission, pos: FloatArray, p: StagePrediction) -> None:
 def _closed_loop(mission: Mission, start: FloatArray, scalings: list[PrescribedTimeScaling],
                  preds: list[StagePrediction]) -> None:
     """Fly the controller on the dynamics model from ``start``; overwrite ``preds``' figures."""
-    from vehicle_sim.dynamics import PointMassModel
-
-    from ..control.controller import SwarmController
-
-    stages = [dataclasses.replace(s, scaling=sc) for s, sc in zip(mission.stages, scalings, strict=True)]
-    ctrl = SwarmController(dataclasses.replace(mission, stages=stages, warnings=[], feasibility=None))
+    ctrl = SwarmController(mission.control_plan(scalings))
     model = PointMassModel.at_rest(start, mission.limits)
     rate = mission.control_rate_hz
     dt = 1.0 / rate
@@ -506,10 +506,9 @@ def _near_misses(mission: Mission, preds: list[StagePrediction]) -> list[Problem
 
 def check_feasibility(mission: Mission, graph: FormationGraph | None = None, *,
                       start_ned_m: ArrayLike | None = None) -> Feasibility:
-    """Predict the mission (:func:`predict_feasibility`), store the figures, raise if refused.
+    """Predict the mission (:func:`predict_feasibility`); raise if a stage is refused.
 
-    Sets each stage's clock (``scaling``) and predictions, ``mission.warnings`` (near misses,
-    as text) and ``mission.feasibility``.
+    Pure: returns the result (:meth:`~.mission.Mission.checked` puts it on a new mission).
 
     Raises
     ------
@@ -518,15 +517,6 @@ def check_feasibility(mission: Mission, graph: FormationGraph | None = None, *,
         (``errors`` holds them all).
     """
     result = predict_feasibility(mission, start_ned_m, graph=graph)
-    for st, p, sc in zip(mission.stages, result.stages, result.scalings, strict=True):
-        st.scaling = sc
-        st.needed_accel_mps2 = p.accel_mps2
-        st.needed_speed_mps = p.speed_mps
-        st.predicted_residual_m = p.residual_m
-        st.predicted_min_distance_m = p.min_separation_m
-        st.predicted_min_clearance_m = min(p.clearance_m, default=math.inf)
-    mission.warnings = [w.message for w in result.warnings]
-    mission.feasibility = result
     if result.refusals:
         first = result.refusals[0]
         msg = first.message

@@ -1,11 +1,17 @@
-"""The validated mission: what the controller and the recorder read."""
+"""The validated mission: the file parsed, resolved into geometry and checked, frozen.
+
+:func:`load_mission` / :func:`build_mission` give a :class:`Mission`; its
+:meth:`Mission.control_plan` is what the controller flies. Nothing here changes a mission once
+built: the feasibility check's clocks and figures come in through :meth:`Mission.checked`,
+which returns a new one.
+"""
 
 from __future__ import annotations
 
 import difflib
 import math
 import typing
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -14,10 +20,12 @@ from numpy.typing import NDArray
 from pydantic import BaseModel, ValidationError
 from scipy.spatial import cKDTree
 
-from vehicle_sim.dynamics import VehicleLimits
-
+from ..control.plan import ControlGains, ControlPlan, StagePlan
+from ..control.timescale import default_omega_max
+from ..dynamics import VehicleLimits
 from ..errors import MissionError
 from ..swarm import Role, SwarmLayout
+from .feasibility import Feasibility, check_feasibility
 from .formation import (
     FanBijection,
     launch_grid,
@@ -36,7 +44,7 @@ __all__ = ["Mission", "Stage", "build_mission", "load_mission", "validate_spec"]
 FloatArray = NDArray[np.float64]
 
 
-@dataclass
+@dataclass(frozen=True)
 class Stage:
     """One stage of the mission: a formation to reach by a prescribed deadline.
 
@@ -60,7 +68,7 @@ class Stage:
         The leader's turning angle during the stage from the chord (Eq. 40-41) and the angular
         velocity ``theta / T_pre`` (Eq. 42); 0 off arcs.
     scaling : PrescribedTimeScaling or None
-        The stage's clock (set by the feasibility check).
+        The stage's clock (chosen by the feasibility check, :meth:`Mission.checked`).
     needed_accel_mps2, needed_speed_mps, predicted_residual_m : float
         The feasibility check's predictions (see :mod:`gcs_swarm.mission.feasibility`).
     """
@@ -89,9 +97,9 @@ class Stage:
         return self.t_start_s + self.duration_s
 
 
-@dataclass
+@dataclass(frozen=True)
 class Mission:
-    """A loaded, validated and feasibility-checked mission (see :func:`load_mission`)."""
+    """A loaded, validated and feasibility-checked mission (see :func:`load_mission`), frozen."""
 
     name: str
     path: str
@@ -106,16 +114,16 @@ class Mission:
     altitude_m: float
     obstacles: ObstacleSet
     obstacle_band_m: float
-    stages: list[Stage]
+    stages: tuple[Stage, ...]
     route: Route
     spec: MissionSpec
     launch_ned_m: FloatArray
     perm: NDArray[np.int64]
     standard_slots_m: FloatArray = field(repr=False)
     #: near misses the feasibility check found (within 20 % of a margin); the mission flies
-    warnings: list[str] = field(default_factory=list)
-    #: the feasibility check's per-stage predictions (:class:`~.feasibility.Feasibility`)
-    feasibility: Any = None
+    warnings: tuple[str, ...] = ()
+    #: the feasibility check's per-stage predictions (None: not checked)
+    feasibility: Feasibility | None = None
 
     @property
     def deadline_tolerance_m(self) -> float:
@@ -126,6 +134,45 @@ class Mission:
         """(N, 3) slots of stage ``index`` relative to the leader for each uav [m; NED]."""
         p = self.perm if perm is None else perm
         return self.stages[index].slots_virtual_ned_m[p]
+
+    def checked(self, result: Feasibility) -> Mission:
+        """A copy with the feasibility check's clocks and figures (``result`` of
+        :func:`~.feasibility.predict_feasibility`) on its stages, its warnings and ``feasibility``."""
+        stages = tuple(
+            replace(st, scaling=sc, needed_accel_mps2=p.accel_mps2, needed_speed_mps=p.speed_mps,
+                    predicted_residual_m=p.residual_m, predicted_min_distance_m=p.min_separation_m,
+                    predicted_min_clearance_m=min(p.clearance_m, default=math.inf))
+            for st, p, sc in zip(self.stages, result.stages, result.scalings, strict=True))
+        return replace(self, stages=stages, warnings=tuple(w.message for w in result.warnings),
+                       feasibility=result)
+
+    def control_plan(self, scalings: Any = None) -> ControlPlan:
+        """The frozen plan the controller flies (:class:`gcs_swarm.control.ControlPlan`).
+
+        ``scalings``: one stage clock per stage, instead of the stages' own (the feasibility
+        check's closed-loop prediction flies the clocks it is choosing).
+        """
+        c = self.spec.control
+        clocks = [s.scaling for s in self.stages] if scalings is None else list(scalings)
+        gains = ControlGains(
+            nominal_omega_rad_s=c.nominal_omega_rad_s, zeta=c.zeta, leader_omega_rad_s=c.leader_omega_rad_s,
+            mutual_weight=c.mutual_weight,
+            omega_max_rad_s=c.omega_max_rad_s or default_omega_max(self.limits.accel_lag_s, 1.0 / c.rate_hz),
+            repulsion_mps2=c.repulsion_mps2 if c.repulsion_mps2 is not None else self.limits.max_accel_mps2)
+        stages = tuple(
+            StagePlan(name=s.name, kind=s.kind, t_start_s=s.t_start_s, duration_s=s.duration_s,
+                      slots_virtual_ned_m=s.slots_virtual_ned_m, scaling=sc, heading_rad=s.heading_rad,
+                      group_scale=s.group_scale, turn_angle_rad=s.turn_angle_rad,
+                      turn_rate_rad_s=s.turn_rate_rad_s, needed_accel_mps2=s.needed_accel_mps2,
+                      needed_speed_mps=s.needed_speed_mps)
+            for s, sc in zip(self.stages, clocks, strict=True))
+        return ControlPlan(
+            name=self.name, layout=self.layout, limits=self.limits, gains=gains, spacing_m=self.spacing_m,
+            safety_radius_m=self.safety_radius_m, sensing_radius_m=self.sensing_radius_m,
+            obstacles=self.obstacles, obstacle_band_m=self.obstacle_band_m,
+            control_rate_hz=self.control_rate_hz, duration_s=self.duration_s,
+            deadline_tolerance_m=self.deadline_tolerance_m, route=self.route, stages=stages,
+            launch_ned_m=self.launch_ned_m, perm=self.perm)
 
 
 def _field(loc: tuple[Any, ...]) -> str:
@@ -266,10 +313,7 @@ def build_mission(data: Any, *, path: str = "<memory>", start_ned_m: Any = None,
     mission = _resolve(spec, path)
     if not check:
         return mission
-    from .feasibility import check_feasibility  # imports the controller's pure parts
-
-    check_feasibility(mission, start_ned_m=start_ned_m)
-    return mission
+    return mission.checked(check_feasibility(mission, start_ned_m=start_ned_m))
 
 
 def _resolve(spec: MissionSpec, path: str) -> Mission:
@@ -393,7 +437,7 @@ def _resolve(spec: MissionSpec, path: str) -> Mission:
         name=spec.name, path=path, layout=layout, limits=limits, spacing_m=fl.spacing_m, group_spacing_m=gsp,
         safety_radius_m=fl.safety_radius_m, sensing_radius_m=float(sensing), control_rate_hz=spec.control.rate_hz,
         duration_s=float(duration), altitude_m=spec.altitude_m, obstacles=obstacles, obstacle_band_m=float(band),
-        stages=stages, route=route, spec=spec, launch_ned_m=launch, perm=perm, standard_slots_m=standard,
+        stages=tuple(stages), route=route, spec=spec, launch_ned_m=launch, perm=perm, standard_slots_m=standard,
     )
 
 
