@@ -33,8 +33,7 @@ from typing import TYPE_CHECKING, Any
 
 from tqdm import tqdm
 
-from vehicle_sim.dynamics import PointMassModel
-
+from .dynamics import PointMassModel
 from .flightlog import FlightRecorder
 
 if TYPE_CHECKING:

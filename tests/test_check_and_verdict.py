@@ -77,6 +77,32 @@ def test_feasibility_takes_the_start_positions_as_an_argument():
         predict_feasibility(m, np.zeros((3, 3)))
 
 
+def test_the_check_changes_nothing_and_the_mission_is_frozen():
+    import dataclasses
+
+    from gcs_swarm.control import ControlPlan, SwarmController
+    from gcs_swarm.mission.feasibility import check_feasibility
+
+    raw = load_mission(MISSIONS / "quick_demo.yaml", check=False)
+    before = [(s.scaling, s.needed_accel_mps2) for s in raw.stages]
+    result = check_feasibility(raw)
+    assert [(s.scaling, s.needed_accel_mps2) for s in raw.stages] == before  # untouched
+    assert raw.feasibility is None and raw.warnings == ()
+    checked = raw.checked(result)
+    assert [s.scaling for s in checked.stages] == result.scalings
+    assert checked.feasibility is result
+    loaded = load_mission(MISSIONS / "quick_demo.yaml")
+    assert [s.scaling for s in loaded.stages] == [s.scaling for s in checked.stages]
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        loaded.warnings = ()  # type: ignore[misc]
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        loaded.stages[0].scaling = None  # type: ignore[misc]
+    # the controller flies the plan; a mission passed as is is taken as its plan
+    plan = loaded.control_plan()
+    assert isinstance(plan, ControlPlan)
+    assert SwarmController(loaded).plan() == SwarmController(plan).plan()
+
+
 # -- gcs-swarm check ---------------------------------------------------------------------------
 
 
