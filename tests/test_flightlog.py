@@ -327,6 +327,54 @@ def test_obstacle_clearance_sphere_and_cylinders():
     assert cl[4, 0] == pytest.approx(-2.0)
 
 
+def test_obstacle_clearance_is_the_controllers_geometry():
+    """One geometry: the summary judges a flight against what the controller avoided."""
+    from gcs_swarm.control import ObstacleSet
+
+    obstacles = [
+        {"type": "cylinder", "center_ned_m": [0.0, 10.0, 0.0], "radius_m": 1.0, "top_down_m": -20.0},
+        {"type": "sphere", "center_ned_m": [5.0, -5.0, -10.0], "radius_m": 2.0},
+        {"type": "cylinder", "center_ned_m": [-10.0, 0.0], "radius_m": 3.0, "top_down_m": None},
+    ]
+    rng = np.random.default_rng(3)
+    pts = rng.uniform([-20, -15, -30], [15, 20, 5], size=(500, 3))
+    ours = obstacle_clearance_m(obstacles, pts)
+    ctrl, _ = ObstacleSet.from_json(obstacles).surfaces(pts)
+    np.testing.assert_allclose(ours, ctrl[:, [1, 0, 2]])  # ObstacleSet lists the spheres first
+    # a cylinder stands on the ground and goes on into it: a point in its footprint just below
+    # the start level is inside it (no bottom face to be "under")
+    legacy = [dict(obstacles[0], bottom_down_m=0.0)]
+    assert obstacle_clearance_m(legacy, [[0.0, 10.5, 1.0]])[0, 0] == pytest.approx(-0.5)
+
+
+def test_a_floating_cylinder_is_refused_by_name(tmp_path):
+    plan = make_plan(1, [("form", 0.0, 1.0)], obstacles=[
+        {"type": "cylinder", "center_ned_m": [0.0, 0.0], "radius_m": 1.0, "top_down_m": -20.0,
+         "bottom_down_m": -5.0}])
+    (tmp_path / "plan.json").write_text(json.dumps(plan))
+    with pytest.raises(FlightLogError, match=r"bottom_down_m must be >= 0") as info:
+        read_plan(tmp_path)
+    assert info.value.column == "obstacles[0].bottom_down_m"
+
+
+def test_summary_json_is_always_valid_json(tmp_path):
+    """The recorder is the one writer of summary.json; a live flight's figures go in as ``extra``,
+    and a NaN among them is written as null, never as the non-JSON ``NaN``."""
+    layout = SwarmLayout.hierarchical(1, 1)
+    n = layout.size
+    rec = FlightRecorder(tmp_path, layout, plan=make_plan(n, [("form", 0.0, 1.0)]))
+    for k in range(3):
+        rec.record(0.5 * k, np.zeros((n, 3)) + [0.0, 10.0, 0.0] * np.arange(n)[:, None],
+                   np.zeros((n, 3)), output(n), "form")
+    summary = rec.close(extra={"live": {"p99_ms": float("nan"), "late": np.int64(2), "inf": math.inf}})
+
+    def refuse(name):
+        raise ValueError(f"not JSON: {name}")
+    on_disk = json.loads((tmp_path / "summary.json").read_text(), parse_constant=refuse)
+    assert on_disk["live"] == {"p99_ms": None, "late": 2, "inf": None}
+    assert summary == on_disk and rec.close() is summary
+
+
 def test_grid_fills_missing_rows_as_not_alive(tmp_path):
     hand_built_flight(tmp_path)
     plan = read_plan(tmp_path)

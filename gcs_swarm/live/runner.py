@@ -614,16 +614,13 @@ class MissionRunner:
         rec, self._recorder = self._recorder, None
         if rec is None:
             return
-        summary = rec.close(summarize_flight=rec.ticks > 0)
+        live = self.stats.as_dict() | {
+            "lost_events": int(self.health.lost_count.sum()),
+            "vehicles": [{"uav": i, "name": v.name, "sysid": v.sysid, "autopilot": self._kinds[i].value,
+                          "condition": self.health.condition[i].value} for i, v in enumerate(self.vehicles)],
+        }
+        summary = rec.close(summarize_flight=rec.ticks > 0, extra={"live": live})  # writes summary.json
         if summary is not None:
-            summary = dict(summary)
-            summary["live"] = self.stats.as_dict() | {
-                "lost_events": int(self.health.lost_count.sum()),
-                "vehicles": [{"uav": i, "name": v.name, "sysid": v.sysid, "autopilot": self._kinds[i].value,
-                              "condition": self.health.condition[i].value} for i, v in enumerate(self.vehicles)],
-            }
-            import json
-            (rec.log_dir / "summary.json").write_text(json.dumps(summary, indent=2, default=_json_default) + "\n")
             self.summary = summary
         if self.options.plots and rec.ticks > 1:
             from ..plotting import plot_flight
