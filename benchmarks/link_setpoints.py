@@ -24,14 +24,9 @@ from pathlib import Path
 
 import numpy as np
 
-from gcs_swarm.link import (
-    AccelSetpointBatch,
-    FleetLink,
-    UdpLink,
-    VehicleSession,
-    encode_accel_setpoint,
-    make_codec,
-)
+from gcs_swarm.link import FleetLink, UdpLink, VehicleSession
+from gcs_swarm.link.codec import make_codec
+from gcs_swarm.link.setpoint import AccelSetpointBatch, encode_accel_setpoint
 
 ROOT = Path(__file__).resolve().parents[1]
 

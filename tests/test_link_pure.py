@@ -10,18 +10,16 @@ from hypothesis import strategies as st
 from pymavlink import mavutil
 
 from gcs_swarm.errors import EndpointError
-from gcs_swarm.link import (
+from gcs_swarm.link import TlogWriter, parse_endpoint, parse_endpoints
+from gcs_swarm.link.clock import VehicleClock
+from gcs_swarm.link.codec import make_codec
+from gcs_swarm.link.frames import CommonFrame
+from gcs_swarm.link.setpoint import (
+    TYPE_MASK_ACCEL_ONLY,
     AccelSetpointBatch,
-    CommonFrame,
-    TlogWriter,
-    VehicleClock,
     crc_mcrf4xx,
     encode_accel_setpoint,
-    make_codec,
-    parse_endpoint,
-    parse_endpoints,
 )
-from gcs_swarm.link.setpoint import TYPE_MASK_ACCEL_ONLY
 
 
 # ---------------------------------------------------------------- clocks

@@ -10,7 +10,6 @@ from gcs_swarm.link import (
     AutopilotKind,
     CommandAck,
     CommandFinished,
-    Demux,
     DuplicateSystem,
     GlobalPosition,
     GpsGlobalOrigin,
@@ -19,9 +18,9 @@ from gcs_swarm.link import (
     StatusText,
     UnknownSystem,
     VehicleSession,
-    decode_mode,
-    encode_mode,
 )
+from gcs_swarm.link.demux import Demux
+from gcs_swarm.link.modes import decode_mode, encode_mode
 
 
 def vehicle(sysid: int = 1, compid: int = 1) -> m2.MAVLink:
@@ -350,7 +349,7 @@ def _mixed_stream(seed: int) -> bytes:
 def test_fast_telemetry_decoder_agrees_with_pymavlink(seed):
     import random
 
-    from gcs_swarm.link import PeerCodec
+    from gcs_swarm.link.codec import PeerCodec
 
     stream = _mixed_stream(seed)
     rng = random.Random(seed)

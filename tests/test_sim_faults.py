@@ -5,12 +5,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from vehicle_sim import FaultChain, FunctionLink
+from vehicle_sim import FaultChain, FunctionChannel
 
 
 def _chain(seed: int = 0) -> tuple[FaultChain, list[tuple[bytes, float]]]:
     got: list[tuple[bytes, float]] = []
-    return FaultChain(FunctionLink(lambda d, a, t: got.append((d, t))),
+    return FaultChain(FunctionChannel(lambda d, a, t: got.append((d, t))),
                       rng=np.random.default_rng(seed)), got
 
 

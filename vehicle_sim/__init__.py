@@ -12,8 +12,8 @@ from .codec import BadInputCounters, LinkEncoder, PeerParser
 from .dynamics import Disturbance, PointMassModel, VehicleLimits, saturate_norm
 from .engine import FleetEngine
 from .errors import SimConfigError, SimError
-from .faults import DelayLink, FaultChain, FunctionLink, Link, LossyLink, SilenceLink
-from .fleet import Endpoint, FleetStats, SimFleet, SimFleetThread, VehicleStatus
+from .faults import Channel, DelayChannel, FaultChain, FunctionChannel, LossyChannel, SilenceChannel
+from .fleet import FleetStats, SimFleet, SimFleetThread, VehicleEndpoint, VehicleStatus
 from .homes import DEFAULT_HOME, grid_homes, load_homes, parse_home
 from .modes import ARDUCOPTER, FLAVOURS, PX4, Behaviour, Flavour, ModeSpec, flavour_named
 from .poscontrol import ArduCopterParams, ArduCopterPosControl, PX4Params, PX4PosControl
@@ -32,29 +32,29 @@ __all__ = [
     "AutopilotConfig",
     "BadInputCounters",
     "Behaviour",
-    "DelayLink",
+    "Channel",
+    "DelayChannel",
     "Disturbance",
-    "Endpoint",
     "FaultChain",
     "Flavour",
     "FleetEngine",
     "FleetState",
     "FleetStats",
-    "FunctionLink",
-    "Link",
+    "FunctionChannel",
     "LinkEncoder",
-    "LossyLink",
+    "LossyChannel",
     "ModeSpec",
     "PX4Params",
     "PX4PosControl",
     "PeerParser",
     "PointMassModel",
-    "SilenceLink",
+    "SilenceChannel",
     "SimClock",
     "SimConfigError",
     "SimError",
     "SimFleet",
     "SimFleetThread",
+    "VehicleEndpoint",
     "VehicleLimits",
     "VehicleStatus",
     "__version__",

@@ -1,13 +1,13 @@
 """Fault injection as wrappers around a datagram link: loss, latency, silence.
 
-A :class:`Link` moves one datagram towards a destination at a sim time. The real link at the
+A :class:`Channel` moves one datagram towards a destination at a sim time. The real link at the
 end of a chain sends on a socket (or hands the datagram to the autopilot); the wrappers in front
 of it drop, delay or swallow datagrams, so the code that moves bytes has no fault ``if`` in it
 (Skybrush's lossy channel, same idea). A vehicle has one chain per direction, and the fleet's
 fault methods set both.
 
 A chain with no fault active costs nothing: its :meth:`FaultChain.send` is then the end link's
-own ``send`` (for a :class:`FunctionLink`, the function itself), and only the wrappers whose
+own ``send`` (for a :class:`FunctionChannel`, the function itself), and only the wrappers whose
 fault is active sit in front of it. Setting a fault on a wrapper (``loss.p``,
 ``delay.latency_s``, ``silence.silent``, ``silence.windows`` / ``add_window``) rebuilds the chain at once.
 """
@@ -20,10 +20,10 @@ from collections.abc import Callable, Hashable, Iterable
 
 import numpy as np
 
-__all__ = ["DelayLink", "FaultChain", "FunctionLink", "Link", "LossyLink", "SilenceLink"]
+__all__ = ["Channel", "DelayChannel", "FaultChain", "FunctionChannel", "LossyChannel", "SilenceChannel"]
 
 
-class Link:
+class Channel:
     """Something that takes a datagram for ``addr`` at sim time ``now_s``."""
 
     def send(self, data: bytes, addr: Hashable, now_s: float) -> None:
@@ -33,7 +33,7 @@ class Link:
         """Release whatever is due at ``now_s`` (delays); the default has nothing to do."""
 
 
-class FunctionLink(Link):
+class FunctionChannel(Channel):
     """The end of a chain: calls ``fn(data, addr, now_s)``."""
 
     def __init__(self, fn: Callable[[bytes, Hashable, float], None]) -> None:
@@ -45,8 +45,8 @@ class FunctionLink(Link):
         self._fn(data, addr, now_s)
 
 
-class _Wrapper(Link):
-    def __init__(self, inner: Link) -> None:
+class _Wrapper(Channel):
+    def __init__(self, inner: Channel) -> None:
         self.inner = inner
         self.dropped = 0
         self.on_change: Callable[[], None] | None = None  # the chain rebuilds itself
@@ -67,10 +67,10 @@ class _Wrapper(Link):
         self.inner.poll(now_s)
 
 
-class LossyLink(_Wrapper):
+class LossyChannel(_Wrapper):
     """Drops each datagram with probability ``p`` (0..1)."""
 
-    def __init__(self, inner: Link, p: float = 0.0, rng: np.random.Generator | None = None) -> None:
+    def __init__(self, inner: Channel, p: float = 0.0, rng: np.random.Generator | None = None) -> None:
         super().__init__(inner)
         self._p = 0.0
         self.p = p
@@ -98,15 +98,15 @@ class LossyLink(_Wrapper):
         self.inner.send(data, addr, now_s)
 
 
-class DelayLink(_Wrapper):
+class DelayChannel(_Wrapper):
     """Delivers each datagram ``latency_s`` sim seconds late (order kept).
 
     ``on_pending`` is called when the queue becomes non-empty, so the owner polls only links
     that hold something.
     """
 
-    def __init__(self, inner: Link, latency_s: float = 0.0,
-                 on_pending: Callable[[DelayLink], None] | None = None) -> None:
+    def __init__(self, inner: Channel, latency_s: float = 0.0,
+                 on_pending: Callable[[DelayChannel], None] | None = None) -> None:
         super().__init__(inner)
         self._latency = 0.0
         self._queue: list[tuple[float, int, bytes, Hashable]] = []
@@ -154,10 +154,10 @@ class DelayLink(_Wrapper):
         self.inner.poll(now_s)
 
 
-class SilenceLink(_Wrapper):
+class SilenceChannel(_Wrapper):
     """Swallows every datagram while silent: always (``silent = True``) or in sim-time windows."""
 
-    def __init__(self, inner: Link) -> None:
+    def __init__(self, inner: Channel) -> None:
         super().__init__(inner)
         self._silent = False
         self._windows: tuple[tuple[float, float], ...] = ()
@@ -209,13 +209,13 @@ class FaultChain:
     and :meth:`send` is ``end.send`` itself (:attr:`bypassed`).
     """
 
-    def __init__(self, end: Link, *, rng: np.random.Generator | None = None,
-                 on_pending: Callable[[DelayLink], None] | None = None) -> None:
+    def __init__(self, end: Channel, *, rng: np.random.Generator | None = None,
+                 on_pending: Callable[[DelayChannel], None] | None = None) -> None:
         self.end = end
-        self.delay = DelayLink(end, on_pending=on_pending)
-        self.loss = LossyLink(self.delay, rng=rng)
-        self.silence = SilenceLink(self.loss)
-        self.entry: Link = end
+        self.delay = DelayChannel(end, on_pending=on_pending)
+        self.loss = LossyChannel(self.delay, rng=rng)
+        self.silence = SilenceChannel(self.loss)
+        self.entry: Channel = end
         self.bypassed = True
         self.send: Callable[[bytes, Hashable, float], None] = end.send
         for w in (self.delay, self.loss, self.silence):
@@ -223,7 +223,7 @@ class FaultChain:
         self._rebuild()
 
     def _rebuild(self) -> None:
-        nxt: Link = self.end
+        nxt: Channel = self.end
         for w in (self.delay, self.loss, self.silence):  # from the end towards the entry
             w.inner = nxt if w is not self.delay else self.end
             if w.active:

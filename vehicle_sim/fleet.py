@@ -33,19 +33,19 @@ from .codec import BadInputCounters
 from .dynamics import Disturbance, VehicleLimits
 from .engine import FleetEngine
 from .errors import SimConfigError
-from .faults import DelayLink, FaultChain, FunctionLink
+from .faults import DelayChannel, FaultChain, FunctionChannel
 from .homes import DEFAULT_HOME, grid_homes
 from .modes import PX4, flavour_named
 from .poscontrol import ArduCopterParams, PX4Params
 from .state import FleetState
 
-__all__ = ["Endpoint", "FleetStats", "SimFleet", "SimFleetThread", "VehicleStatus"]
+__all__ = ["FleetStats", "SimFleet", "SimFleetThread", "VehicleEndpoint", "VehicleStatus"]
 
 Addr = tuple[str, int]
 _RECV_BATCH = 64
 
 
-class Endpoint(NamedTuple):
+class VehicleEndpoint(NamedTuple):
     """Where a vehicle listens and who it is: UDP host and port, MAVLink system id."""
 
     host: str
@@ -195,10 +195,10 @@ class SimFleet:
         self._epoll: Any = None
         self._fd_index: dict[int, int] = {}
         self._last_peer: list[Addr | None] = [None] * count
-        self._pending_delays: set[DelayLink] = set()
-        self.uplinks = [FaultChain(FunctionLink(self._make_deliver(i)), rng=rng,
+        self._pending_delays: set[DelayChannel] = set()
+        self.uplinks = [FaultChain(FunctionChannel(self._make_deliver(i)), rng=rng,
                                    on_pending=self._pending_delays.add) for i in range(count)]
-        self.downlinks = [FaultChain(FunctionLink(self._make_sender(i)), rng=rng,
+        self.downlinks = [FaultChain(FunctionChannel(self._make_sender(i)), rng=rng,
                                      on_pending=self._pending_delays.add) for i in range(count)]
         self.set_loss(loss)
         self.set_latency(latency_s)
@@ -211,7 +211,7 @@ class SimFleet:
         self._dgrams_out = 0
         self._send_errors = 0
         self._behind_s = 0.0
-        self.endpoints: list[Endpoint] = []
+        self.endpoints: list[VehicleEndpoint] = []
 
     # ---- lifecycle --------------------------------------------------------------------------
 
@@ -242,7 +242,7 @@ class SimFleet:
                 except OSError as e:
                     raise SimConfigError(f"cannot bind UDP {self.host}:{port} for vehicle {i}: {e.strerror}",
                                          field="base_port", value=port) from None
-                self.endpoints.append(Endpoint(self.host, s.getsockname()[1], self.autopilots[i].sysid))
+                self.endpoints.append(VehicleEndpoint(self.host, s.getsockname()[1], self.autopilots[i].sysid))
                 if self._epoll is not None:
                     self._epoll.register(s.fileno(), select.EPOLLIN)
                     self._fd_index[s.fileno()] = i

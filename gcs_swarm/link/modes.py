@@ -18,7 +18,7 @@ __all__ = [
     "ARDUCOPTER_MODES",
     "PX4_MODES",
     "AutopilotKind",
-    "ModeSpec",
+    "ModeCommand",
     "autopilot_kind",
     "decode_mode",
     "encode_mode",
@@ -75,7 +75,7 @@ _PX4_NAMES = {main | (sub << 8): name for name, (main, sub) in PX4_MODES.items()
 
 
 @dataclass(frozen=True, slots=True)
-class ModeSpec:
+class ModeCommand:
     """One flight mode of one autopilot, ready to command and to check.
 
     Attributes
@@ -93,8 +93,8 @@ class ModeSpec:
     params: tuple[float, float, float]
 
 
-def encode_mode(kind: AutopilotKind, name: str) -> ModeSpec:
-    """The :class:`ModeSpec` of mode ``name`` (case-insensitive) on autopilot ``kind``.
+def encode_mode(kind: AutopilotKind, name: str) -> ModeCommand:
+    """The :class:`ModeCommand` of mode ``name`` (case-insensitive) on autopilot ``kind``.
 
     Raises
     ------
@@ -107,14 +107,14 @@ def encode_mode(kind: AutopilotKind, name: str) -> ModeSpec:
         if key not in PX4_MODES:
             raise ModeError(f"PX4 has no mode {name!r}; known: {', '.join(sorted(PX4_MODES))}")
         main, sub = PX4_MODES[key]
-        return ModeSpec(key, (main << 16) | (sub << 24),
+        return ModeCommand(key, (main << 16) | (sub << 24),
                         (float(_MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), float(main), float(sub)))
     if kind is AutopilotKind.ARDUPILOT:
         if key not in ARDUCOPTER_MODES:
             raise ModeError(f"ArduCopter has no mode {name!r}; known: "
                             f"{', '.join(sorted(ARDUCOPTER_MODES))}")
         number = ARDUCOPTER_MODES[key]
-        return ModeSpec(key, number, (float(_MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), float(number), 0.0))
+        return ModeCommand(key, number, (float(_MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), float(number), 0.0))
     raise ModeError(f"cannot set mode {name!r}: autopilot kind {kind} has no known mode table")
 
 

@@ -41,7 +41,7 @@ from .events import (
     Timesync,
     VehicleRebooted,
 )
-from .modes import AutopilotKind, ModeSpec, autopilot_kind, decode_mode, encode_mode
+from .modes import AutopilotKind, ModeCommand, autopilot_kind, decode_mode, encode_mode
 
 __all__ = ["VehicleSession", "gcs_heartbeat", "store_local_positions"]
 
@@ -397,14 +397,14 @@ class VehicleSession:
         return self.command_long(m2.MAV_CMD_COMPONENT_ARM_DISARM,
                                  (0.0, _FORCE_ARM_MAGIC if force else 0.0), now_s)
 
-    def mode_spec(self, mode: str) -> ModeSpec:
+    def mode_spec(self, mode: str) -> ModeCommand:
         """The autopilot-specific encoding of ``mode`` (needs a HEARTBEAT first)."""
         if self.autopilot is None:
             raise CommandError(self.name, "MAV_CMD_DO_SET_MODE", "NO_HEARTBEAT",
                                f"cannot set mode {mode!r} before the vehicle's autopilot is known")
         return encode_mode(self.autopilot, mode)
 
-    def set_mode(self, mode: str, now_s: float) -> tuple[PendingCommand, ModeSpec]:
+    def set_mode(self, mode: str, now_s: float) -> tuple[PendingCommand, ModeCommand]:
         """MAV_CMD_DO_SET_MODE for ``mode`` ("GUIDED", "OFFBOARD", "HOLD", "LAND", ...).
 
         An ACK is not proof: confirm with ``heartbeat.custom_mode == spec.custom_mode``.
