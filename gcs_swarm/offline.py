@@ -2,7 +2,7 @@
 
 :func:`simulate` flies a mission in-process, with no MAVLink in between: at every control tick
 the controller (:class:`gcs_swarm.control.SwarmController`) reads the state of
-:class:`vehicle_sim.dynamics.PointMassModel` (the same model the simulated autopilots use), its
+:class:`gcs_swarm.dynamics.PointMassModel` (the same model the simulated autopilots use), its
 acceleration command is recorded with :class:`gcs_swarm.flightlog.FlightRecorder` and then
 applied for one control period. The loop is fixed-step at the ground station's control rate::
 
@@ -110,7 +110,7 @@ def simulate(
     ticks = math.floor(duration * rate + 1e-9) + 1
 
     t_wall0 = time.perf_counter()
-    ctrl = SwarmController(mission, time_scaling=time_scaling)
+    ctrl = SwarmController(mission.control_plan(), time_scaling=time_scaling)
     pos0, vel0 = ctrl.initial_state()
     if plant == "ideal":
         model = PointMassModel.at_rest(pos0, mission.limits)

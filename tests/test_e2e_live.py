@@ -42,7 +42,7 @@ from gcs_swarm.live import (
 from gcs_swarm.mission import load_mission
 from gcs_swarm.offline import simulate
 
-pytestmark = pytest.mark.timeout(400)
+pytestmark = [pytest.mark.timeout(400), pytest.mark.slow]  # live missions over UDP: not in the quick tier
 ROOT = Path(__file__).resolve().parents[1]
 DEMO = ROOT / "missions" / "quick_demo.yaml"
 DEMO_SPEEDUP = 5.0  # 10 vehicles: ~0.25 core for the simulator, ~0.2 for the ground station

@@ -48,6 +48,7 @@ async def streaming(fleet: FleetLink, accel: np.ndarray, period_s: float = 0.01)
             await task
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("flavour", ["ardupilot", "px4"])
 async def test_discover_arm_takeoff_and_fly_accel_setpoints(flavour):
     async with SimFleet(count=5, autopilot=flavour, speedup=SPEEDUP, ekf_delay_s=2.0, seed=3) as sim, \
@@ -129,6 +130,7 @@ async def test_mode_set_during_boot_is_confirmed_after_the_reset():
         assert sim.vehicle(0).mode == "GUIDED" and sim.vehicle(0).armed
 
 
+@pytest.mark.slow
 async def test_commands_survive_a_lossy_link():
     async with SimFleet(count=2, speedup=SPEEDUP, ekf_delay_s=1.0, seed=4) as sim:
         links = [LossyLink(UdpLink(e.host, e.port), loss=0.3, latency_s=0.01, seed=k)

@@ -140,6 +140,7 @@ async def test_udp_per_vehicle_endpoint_gcs_speaks_first():
 
 
 # ---------------------------------------------------------------- TCP with reconnect
+@pytest.mark.slow
 async def test_tcp_client_flies_and_reconnects_after_the_vehicle_drops_it():
     vehicle = MiniVehicle(sysid=1)
     connections: list[asyncio.StreamWriter] = []
@@ -194,6 +195,7 @@ async def test_tcp_to_nobody_reports_the_refusal_in_the_discovery_error():
 
 
 # ---------------------------------------------------------------- serial (pty pair)
+@pytest.mark.slow
 async def test_serial_link_over_a_pty_pair():
     pytest.importorskip("serial")
     master, slave = os.openpty()

@@ -280,6 +280,7 @@ def test_a_crashed_ground_station_shows_offline(broker, tmp_path):
         assert late.on(cfg.topics.status)[0].json()["state"] == "offline"
 
 
+@pytest.mark.slow
 async def test_broker_killed_and_restarted_mid_flight(broker):
     cfg = _config(broker, telemetry_rate_hz=5.0)
     async with MqttBridge(cfg) as bridge:

@@ -19,6 +19,7 @@ async def _sim_sleep(fleet: SimFleet, sim_s: float) -> None:
     await fleet.wait_until(fleet.sim_time_s + sim_s)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("autopilot", ["ardupilot", "px4"])
 async def test_arm_takeoff_and_accelerate_over_udp(mav_client, autopilot):
     async with SimFleet(3, autopilot=autopilot, speedup=10, ekf_delay_s=2.0) as fleet:
@@ -111,6 +112,7 @@ async def test_answers_the_last_sender_and_pushes_to_the_fixed_gcs(mav_client):
         assert not [m for m in a.poll() if m.get_type() == "HEARTBEAT"]  # b sent last: b gets it
 
 
+@pytest.mark.slow
 async def test_loss_latency_and_silence_faults(mav_client):
     async with SimFleet(3, speedup=10, seed=3) as fleet:
         clients = [mav_client(e[:2]) for e in fleet.endpoints]
@@ -139,6 +141,7 @@ async def test_loss_latency_and_silence_faults(mav_client):
         await clients[0].wait_for(lambda m: m.get_type() == "HEARTBEAT", 3.0)
 
 
+@pytest.mark.slow
 async def test_speedup_runs_sim_time_faster_than_the_wall_clock():
     """Sim time runs at speed-up x wall time, less what a starved simulator could not
     simulate, which it reports (``behind_s``, like a lockstep SITL slowing down): the sum is

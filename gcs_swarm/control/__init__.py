@@ -4,7 +4,7 @@ from .assignment import assign_slots
 from .controller import SwarmController
 from .laws import FormationGraph, formation_accel, group_laplacian
 from .obstacles import ObstacleSet
-from .plan import ControlGains, ControlPlan, LeaderRoute, StagePlan
+from .plan import ControlGains, ControlPlan, LeaderRoute, PlanSource, StagePlan
 from .repulsion import barrier_accel, obstacle_repulsion, pair_repulsion, saturate_with_priority
 from .timescale import PrescribedTimeScaling, choose_a0, default_omega_max, unit_response
 
@@ -14,6 +14,7 @@ __all__ = [
     "FormationGraph",
     "LeaderRoute",
     "ObstacleSet",
+    "PlanSource",
     "PrescribedTimeScaling",
     "StagePlan",
     "SwarmController",

@@ -43,7 +43,7 @@ from ..errors import ControllerError
 from ..swarm import ControlOutput
 from .assignment import assign_slots
 from .laws import FormationGraph, formation_accel
-from .plan import ControlPlan
+from .plan import ControlPlan, PlanSource
 from .repulsion import obstacle_repulsion, pair_repulsion, saturate_with_priority
 
 __all__ = ["SwarmController"]
@@ -63,7 +63,7 @@ class SwarmController:
         ``True``: prescribed-time gains per stage; ``False``: nominal gains only.
     """
 
-    def __init__(self, plan: ControlPlan | Any, time_scaling: bool = True) -> None:
+    def __init__(self, plan: ControlPlan | PlanSource, time_scaling: bool = True) -> None:
         if not isinstance(plan, ControlPlan):
             plan = plan.control_plan()
         self.control_plan: ControlPlan = plan

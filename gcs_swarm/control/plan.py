@@ -19,7 +19,7 @@ from ..swarm import SwarmLayout
 from .obstacles import ObstacleSet
 from .timescale import PrescribedTimeScaling
 
-__all__ = ["ControlGains", "ControlPlan", "LeaderRoute", "StagePlan"]
+__all__ = ["ControlGains", "ControlPlan", "LeaderRoute", "PlanSource", "StagePlan"]
 
 FloatArray = NDArray[np.float64]
 
@@ -138,3 +138,11 @@ class ControlPlan:
     stages: tuple[StagePlan, ...]
     launch_ned_m: FloatArray
     perm: NDArray[np.int64]
+
+
+class PlanSource(Protocol):
+    """Anything that builds a :class:`ControlPlan` (a loaded :class:`gcs_swarm.mission.Mission`)."""
+
+    def control_plan(self) -> ControlPlan:
+        """The frozen plan to fly."""
+        ...

@@ -2,7 +2,8 @@
 
 With 1,000 vehicles each streaming LOCAL_POSITION_NED, GLOBAL_POSITION_INT and ATTITUDE at
 10-20 Hz, the ground station parses 30,000-60,000 messages a second; pymavlink's generic
-parser costs ~12-25 us each (byte-wise state machine, message objects, CRC), most of a core.
+parser (byte-wise state machine, message objects, CRC) then takes most of a core
+(``benchmarks/README.md``, "Link layer").
 :func:`scan` decodes whole, unsigned MAVLink 2 frames of a few hot message types directly
 with ``struct`` (CRC checked with the same CRC-16/MCRF4XX and CRC_EXTRA as pymavlink), and
 stops at the first byte it does not handle, so the caller hands the rest of the buffer to

@@ -15,12 +15,12 @@ acceleration as a GUIDED reset and stops:
 * ``TYPE_MASK_ACCEL_ONLY`` 0x0C3F (acceleration only), the paper's own input, kept for
   tools and for comparison.
 
-pymavlink's encoder costs ~6.5 us a message (object, struct, pure-Python CRC); 1,000 vehicles
-at 20 Hz would spend 13 % of a core on it. :class:`AccelSetpointBatch` instead fills a NumPy
+pymavlink's encoder builds an object, packs it and runs a pure-Python CRC per message, which a
+1,000-vehicle fleet at 20 Hz notices. :class:`AccelSetpointBatch` instead fills a NumPy
 structured array laid out exactly as the MAVLink 2 frame (10-byte header, 53-byte payload,
 CRC) and computes the CRC-16/MCRF4XX of every row at once with a 256-entry table, one byte
 column at a time. The result is byte-identical to pymavlink's (tested), for a fraction of
-the cost (see ``benchmarks/setpoint_encode.py``).
+the cost (``benchmarks/link_setpoints.py``; the figures are in ``benchmarks/README.md``).
 """
 
 from __future__ import annotations

@@ -5,6 +5,9 @@ Every link has the same small interface, :class:`Link`: ``await open()``, ``send
 ``await close()``. No MAVLink in here: parsing lives in the sans-IO sessions.
 
 Faults are injected by wrapping a link (:class:`LossyLink`), not by ``if`` inside one.
+
+Over 500 lines because it holds all four transports (UDP out, UDP in, TCP, serial), the shared
+epoll poller and the lossy wrapper: one interface, read side by side.
 """
 
 from __future__ import annotations
@@ -167,9 +170,8 @@ class _DatagramPoller:
                 link._drain()
 
 
-# Ready sockets read per wake-up of the event loop (see _DatagramPoller._ready). Measured
-# at 1,000 UAVs (benchmarks/closed_loop.py, p99 telemetry-to-setpoint latency): 64: 9.0 ms,
-# 32: 7.9-8.6 ms, 16: 7.0 ms but a skipped control tick (more passes, more CPU).
+# Ready sockets read per wake-up of the event loop (see _DatagramPoller._ready); chosen on
+# benchmarks/closed_loop.py at 1,000 UAVs (the figures per value: benchmarks/README.md).
 _POLL_BATCH = 32
 
 # Datagrams read from one socket per wake-up. A one-vehicle socket gets ~1 datagram per

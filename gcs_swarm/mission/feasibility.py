@@ -32,6 +32,9 @@ the mission (the loader puts the result on a new one, :meth:`~.mission.Mission.c
    (``Mission.warnings``): the mission flies, but a small change may tip it over.
 
 The margins leave room for the safety terms, which are served first.
+
+Over 500 lines because the two predictions (linear, closed-loop) and the refusal and near-miss
+texts they feed read the same figures; split, each would need the other's private layout.
 """
 
 from __future__ import annotations
@@ -205,7 +208,7 @@ def predict_feasibility(mission: Mission, start_ned_m: ArrayLike | None = None, 
     start_ned_m : array_like, shape (N, 3), optional
         Where the fleet is when the first stage starts [m; the mission's NED frame]; default the
         planned launch grid (``mission.launch_ned_m``). A start off the grid is assigned to the
-        first stage's slots as the controller will (:func:`~.formation.assign_slots`).
+        first stage's slots as the controller will (:func:`gcs_swarm.control.assign_slots`).
     closed_loop : bool, optional
         Force (True) or skip (False) the closed-loop prediction; default: only where the linear
         paths come within reach of a safety term.
