@@ -116,6 +116,7 @@ async def test_arm_is_retried_until_the_ekf_has_a_position():
         assert "Need Position Estimate" in v.refusals[0].statustext
 
 
+@pytest.mark.slow
 async def test_mode_set_during_boot_is_confirmed_after_the_reset():
     # the simulated ArduPilot resets the mode to STABILIZE when it says "ArduPilot Ready"
     async with SimFleet(count=1, speedup=2.0, boot_s=2.0, ekf_delay_s=3.0, seed=2) as sim, \

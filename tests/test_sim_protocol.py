@@ -221,6 +221,7 @@ def test_takeoff_needs_arming_then_climbs_to_the_altitude_and_land_disarms():
     assert b.truth()[0][2] == 0.0 and not b.fleet.vehicle(0).armed
 
 
+@pytest.mark.slow
 def test_rtl_climbs_flies_home_and_lands():
     b = Bench()
     b.airborne(5.0)

@@ -12,9 +12,10 @@
 4. saturation to ``max_accel_mps2`` with the safety terms served first.
 
 It flies a frozen :class:`~.plan.ControlPlan` (``mission.control_plan()``; a loaded mission
-may be passed as is and its plan is taken). No I/O and no clock: the caller passes the mission time. The object's state is only what a
-stage change needs (the stage in force and the slot assignment) and the last known position of
-each UAV (for lost ones). Lost UAVs (``alive[i] == False``) get a zero command; their last known
+may be passed as is and its plan is taken) and never imports ``gcs_swarm.mission``. No I/O and
+no clock: the caller passes the mission time. The object's state is only what a stage change
+needs (the stage in force and the slot assignment) and the last known position of each UAV (for
+lost ones). Lost UAVs (``alive[i] == False``) get a zero command; their last known
 position is a static obstacle for the others; a lost co-leader's followers keep their slots
 relative to where it should be, and a lost leader is replaced by its route reference.
 
@@ -34,7 +35,6 @@ Choices where the paper is vague (tested in ``tests/test_control_*.py``)
 from __future__ import annotations
 
 import math
-from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -45,6 +45,7 @@ from .assignment import assign_slots
 from .laws import FormationGraph, formation_accel
 from .plan import ControlPlan, PlanSource
 from .repulsion import obstacle_repulsion, pair_repulsion, saturate_with_priority
+from .timescale import PrescribedTimeScaling
 
 __all__ = ["SwarmController"]
 
@@ -83,7 +84,7 @@ class SwarmController:
         self._assigned = False
         self._stage = -1
         self._slots = np.zeros((self._n, 3))
-        self._scaling: Any = None
+        self._scaling: PrescribedTimeScaling | None = None
         self._last_pos = plan.launch_ned_m.copy()
 
     # ------------------------------------------------------------------------------------------
