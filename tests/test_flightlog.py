@@ -340,6 +340,7 @@ def test_obstacle_clearance_is_the_controllers_geometry():
     pts = rng.uniform([-20, -15, -30], [15, 20, 5], size=(500, 3))
     ours = obstacle_clearance_m(obstacles, pts)
     ctrl, _ = ObstacleSet.from_json(obstacles).surfaces(pts)
+    np.testing.assert_array_equal(ObstacleSet.from_json(obstacles).clearances_m(pts), ctrl)  # no normals, same numbers
     np.testing.assert_allclose(ours, ctrl[:, [1, 0, 2]])  # ObstacleSet lists the spheres first
     # a cylinder stands on the ground and goes on into it: a point in its footprint just below
     # the start level is inside it (no bottom face to be "under")

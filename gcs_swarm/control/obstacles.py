@@ -60,6 +60,15 @@ class ObstacleSet:
         normal_ned : ndarray, shape (N, M, 3)
             Unit vector from the nearest surface point towards the uav.
         """
+        clear, normal = self._surfaces(pos_ned_m, normals=True)
+        assert normal is not None
+        return clear, normal
+
+    def clearances_m(self, pos_ned_m: ArrayLike) -> FloatArray:
+        """(N, M) the clearance part of :meth:`surfaces` alone (no normals: cheaper) [m]."""
+        return self._surfaces(pos_ned_m, normals=False)[0]
+
+    def _surfaces(self, pos_ned_m: ArrayLike, *, normals: bool) -> tuple[FloatArray, FloatArray | None]:
         p = np.asarray(pos_ned_m, dtype=np.float64).reshape(-1, 3)
         n = p.shape[0]
         parts_c = []
@@ -67,33 +76,36 @@ class ObstacleSet:
         if self.sphere_radius_m.size:
             d = p[:, None, :] - self.sphere_center_ned_m[None, :, :]
             r = np.sqrt(np.einsum("nmk,nmk->nm", d, d))
-            unit = d / np.where(r > 1e-9, r, 1.0)[..., None]
-            unit[r <= 1e-9] = (0.0, 0.0, -1.0)
             parts_c.append(r - self.sphere_radius_m[None, :])
-            parts_n.append(unit)
+            if normals:
+                unit = d / np.where(r > 1e-9, r, 1.0)[..., None]
+                unit[r <= 1e-9] = (0.0, 0.0, -1.0)
+                parts_n.append(unit)
         if self.cylinder_radius_m.size:
             h = p[:, None, :2] - self.cylinder_center_ne_m[None, :, :]
             rho = np.sqrt(np.einsum("nmk,nmk->nm", h, h))
-            h_unit = h / np.where(rho > 1e-9, rho, 1.0)[..., None]
-            h_unit[rho <= 1e-9] = (1.0, 0.0)
             dr = rho - self.cylinder_radius_m[None, :]
             dz = self.cylinder_top_down_m[None, :] - p[:, 2][:, None]  # > 0: above the top
             above = dz > 0
             rim = above & (dr > 0)
             rim_len = np.where(rim, np.hypot(dr, dz), 1.0)
             # above: the rim or the top disc; beside: radial; inside: the nearer of side and top
-            inside_top = ~above & (dr < 0) & (dz > dr)
             clear = np.where(above, np.where(rim, rim_len, dz), np.where(dr >= 0, dr, np.maximum(dr, dz)))
-            radial = np.concatenate((h_unit, np.zeros((n, h.shape[1], 1))), axis=2)
-            up = np.array([0.0, 0.0, -1.0])
-            rim_dir = (radial * np.maximum(dr, 0)[..., None] + up * np.maximum(dz, 0)[..., None]) / rim_len[..., None]
-            nrm = np.where(((above & ~rim) | inside_top)[..., None], up, radial)
-            nrm = np.where(rim[..., None], rim_dir, nrm)
             parts_c.append(clear)
-            parts_n.append(nrm)
+            if normals:
+                h_unit = h / np.where(rho > 1e-9, rho, 1.0)[..., None]
+                h_unit[rho <= 1e-9] = (1.0, 0.0)
+                inside_top = ~above & (dr < 0) & (dz > dr)
+                radial = np.concatenate((h_unit, np.zeros((n, h.shape[1], 1))), axis=2)
+                up = np.array([0.0, 0.0, -1.0])
+                rim_dir = (radial * np.maximum(dr, 0)[..., None]
+                           + up * np.maximum(dz, 0)[..., None]) / rim_len[..., None]
+                nrm = np.where(((above & ~rim) | inside_top)[..., None], up, radial)
+                nrm = np.where(rim[..., None], rim_dir, nrm)
+                parts_n.append(nrm)
         if not parts_c:
-            return np.zeros((n, 0)), np.zeros((n, 0, 3))
-        return np.concatenate(parts_c, axis=1), np.concatenate(parts_n, axis=1)
+            return np.zeros((n, 0)), (np.zeros((n, 0, 3)) if normals else None)
+        return np.concatenate(parts_c, axis=1), (np.concatenate(parts_n, axis=1) if normals else None)
 
     def lower_bound_m(self, pos_ned_m: FloatArray) -> FloatArray:
         """(N,) a cheap lower bound of :meth:`clearance_m`: horizontal distance to the nearest
@@ -105,7 +117,7 @@ class ObstacleSet:
 
     def clearance_m(self, pos_ned_m: ArrayLike) -> FloatArray:
         """(N,) distance from each position to the nearest obstacle surface [m] (inf if none)."""
-        c, _ = self.surfaces(pos_ned_m)
+        c = self.clearances_m(pos_ned_m)
         if c.shape[1] == 0:
             return np.full(c.shape[0], np.inf)
         return c.min(axis=1)

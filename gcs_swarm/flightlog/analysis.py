@@ -20,7 +20,7 @@ __all__ = ["obstacle_clearance_m", "stage_deadline_ticks", "summarize", "summari
 def obstacle_clearance_m(obstacles: Sequence[Mapping[str, Any]], pos_ned_m: ArrayLike) -> NDArray[np.float64]:
     """Signed distance from each point to each obstacle's surface [m] (< 0 inside).
 
-    The controller's own geometry (:meth:`gcs_swarm.control.ObstacleSet.surfaces`): what the
+    The controller's own geometry (:meth:`gcs_swarm.control.ObstacleSet.clearances_m`): what the
     flight is judged against is what it avoided. A cylinder stands on the ground and goes on into
     it, so it has a top (or none: an infinite column) and no bottom face above the ground.
 
@@ -45,7 +45,7 @@ def obstacle_clearance_m(obstacles: Sequence[Mapping[str, Any]], pos_ned_m: Arra
     p = np.asarray(pos_ned_m, dtype=np.float64).reshape(-1, 3)
     order = [k for k, ob in enumerate(obstacles) if ob["type"] == "sphere"]
     order += [k for k, ob in enumerate(obstacles) if ob["type"] != "sphere"]
-    clearance, _ = ObstacleSet.from_json([dict(ob) for ob in obstacles], safety_distance_m=0.0).surfaces(p)
+    clearance = ObstacleSet.from_json([dict(ob) for ob in obstacles], safety_distance_m=0.0).clearances_m(p)
     out = np.empty_like(clearance)
     out[:, order] = clearance  # ObstacleSet puts the spheres first
     return out

@@ -340,7 +340,7 @@ def predict_feasibility(mission: Mission, start_ned_m: ArrayLike | None = None, 
 def _clearances(mission: Mission, pos: FloatArray, p: StagePrediction) -> None:
     """Lower ``p``'s per-obstacle clearances with the positions ``pos`` (rows: uav-samples)."""
     n = mission.layout.size
-    cl, _ = mission.obstacles.surfaces(pos)
+    cl = mission.obstacles.clearances_m(pos)
     who = cl.argmin(axis=0)
     for k in range(cl.shape[1]):
         if cl[who[k], k] < p.clearance_m[k]:
@@ -387,7 +387,7 @@ def _closed_loop(mission: Mission, start: FloatArray, scalings: list[PrescribedT
                 if d[i, 1] < p.min_separation_m:
                     p.min_separation_m, p.separation_uavs, p.separation_t_s = float(d[i, 1]), (i, int(j[i, 1])), ts
             if n_ob:
-                cl, _ = mission.obstacles.surfaces(pos)
+                cl = mission.obstacles.clearances_m(pos)
                 who = cl.argmin(axis=0)
                 for m in range(n_ob):
                     if cl[who[m], m] < p.clearance_m[m]:

@@ -425,7 +425,7 @@ def _resolve(spec: MissionSpec, path: str) -> Mission:
     start_clear = obstacles.clearance_m(launch)
     if np.any(start_clear < ob.safety_distance_m + band):
         i = int(np.argmin(start_clear))
-        k = int(np.argmin(obstacles.surfaces(launch[i:i + 1])[0][0]))
+        k = int(np.argmin(obstacles.clearances_m(launch[i:i + 1])[0]))
         c = obstacles.sphere_center_ned_m[k] if k < len(sph) else obstacles.cylinder_center_ne_m[k - len(sph)]
         what = f"obstacle {k} ({'sphere' if k < len(sph) else 'cylinder'} at [{', '.join(f'{x:g}' for x in c)}])"
         dist = f"{-start_clear[i]:.2f} m inside" if start_clear[i] < 0 else f"{start_clear[i]:.2f} m from"
