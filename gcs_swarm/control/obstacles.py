@@ -60,15 +60,6 @@ class ObstacleSet:
         normal_ned : ndarray, shape (N, M, 3)
             Unit vector from the nearest surface point towards the uav.
         """
-        clear, normal = self._surfaces(pos_ned_m, normals=True)
-        assert normal is not None
-        return clear, normal
-
-    def clearances_m(self, pos_ned_m: ArrayLike) -> FloatArray:
-        """(N, M) the clearance part of :meth:`surfaces` alone (no normals: cheaper) [m]."""
-        return self._surfaces(pos_ned_m, normals=False)[0]
-
-    def _surfaces(self, pos_ned_m: ArrayLike, *, normals: bool) -> tuple[FloatArray, FloatArray | None]:
         p = np.asarray(pos_ned_m, dtype=np.float64).reshape(-1, 3)
         n = p.shape[0]
         parts_c = []
@@ -76,36 +67,56 @@ class ObstacleSet:
         if self.sphere_radius_m.size:
             d = p[:, None, :] - self.sphere_center_ned_m[None, :, :]
             r = np.sqrt(np.einsum("nmk,nmk->nm", d, d))
+            unit = d / np.where(r > 1e-9, r, 1.0)[..., None]
+            unit[r <= 1e-9] = (0.0, 0.0, -1.0)
             parts_c.append(r - self.sphere_radius_m[None, :])
-            if normals:
-                unit = d / np.where(r > 1e-9, r, 1.0)[..., None]
-                unit[r <= 1e-9] = (0.0, 0.0, -1.0)
-                parts_n.append(unit)
+            parts_n.append(unit)
         if self.cylinder_radius_m.size:
             h = p[:, None, :2] - self.cylinder_center_ne_m[None, :, :]
             rho = np.sqrt(np.einsum("nmk,nmk->nm", h, h))
+            h_unit = h / np.where(rho > 1e-9, rho, 1.0)[..., None]
+            h_unit[rho <= 1e-9] = (1.0, 0.0)
             dr = rho - self.cylinder_radius_m[None, :]
             dz = self.cylinder_top_down_m[None, :] - p[:, 2][:, None]  # > 0: above the top
             above = dz > 0
             rim = above & (dr > 0)
             rim_len = np.where(rim, np.hypot(dr, dz), 1.0)
             # above: the rim or the top disc; beside: radial; inside: the nearer of side and top
+            inside_top = ~above & (dr < 0) & (dz > dr)
             clear = np.where(above, np.where(rim, rim_len, dz), np.where(dr >= 0, dr, np.maximum(dr, dz)))
+            radial = np.concatenate((h_unit, np.zeros((n, h.shape[1], 1))), axis=2)
+            up = np.array([0.0, 0.0, -1.0])
+            rim_dir = (radial * np.maximum(dr, 0)[..., None] + up * np.maximum(dz, 0)[..., None]) / rim_len[..., None]
+            nrm = np.where(((above & ~rim) | inside_top)[..., None], up, radial)
+            nrm = np.where(rim[..., None], rim_dir, nrm)
             parts_c.append(clear)
-            if normals:
-                h_unit = h / np.where(rho > 1e-9, rho, 1.0)[..., None]
-                h_unit[rho <= 1e-9] = (1.0, 0.0)
-                inside_top = ~above & (dr < 0) & (dz > dr)
-                radial = np.concatenate((h_unit, np.zeros((n, h.shape[1], 1))), axis=2)
-                up = np.array([0.0, 0.0, -1.0])
-                rim_dir = (radial * np.maximum(dr, 0)[..., None]
-                           + up * np.maximum(dz, 0)[..., None]) / rim_len[..., None]
-                nrm = np.where(((above & ~rim) | inside_top)[..., None], up, radial)
-                nrm = np.where(rim[..., None], rim_dir, nrm)
-                parts_n.append(nrm)
+            parts_n.append(nrm)
         if not parts_c:
-            return np.zeros((n, 0)), (np.zeros((n, 0, 3)) if normals else None)
-        return np.concatenate(parts_c, axis=1), (np.concatenate(parts_n, axis=1) if normals else None)
+            return np.zeros((n, 0)), np.zeros((n, 0, 3))
+        return np.concatenate(parts_c, axis=1), np.concatenate(parts_n, axis=1)
+
+    def clearances_m(self, pos_ned_m: ArrayLike) -> FloatArray:
+        """(N, M) the clearances of :meth:`surfaces` without the normals (cheaper) [m].
+
+        The same arithmetic as :meth:`surfaces`, term for term (``tests/test_flightlog.py``
+        checks they are equal); for the flight log's analysis and the feasibility check.
+        """
+        p = np.asarray(pos_ned_m, dtype=np.float64).reshape(-1, 3)
+        parts = []
+        if self.sphere_radius_m.size:
+            d = p[:, None, :] - self.sphere_center_ned_m[None, :, :]
+            parts.append(np.sqrt(np.einsum("nmk,nmk->nm", d, d)) - self.sphere_radius_m[None, :])
+        if self.cylinder_radius_m.size:
+            h = p[:, None, :2] - self.cylinder_center_ne_m[None, :, :]
+            dr = np.sqrt(np.einsum("nmk,nmk->nm", h, h)) - self.cylinder_radius_m[None, :]
+            dz = self.cylinder_top_down_m[None, :] - p[:, 2][:, None]  # > 0: above the top
+            above = dz > 0
+            rim = above & (dr > 0)
+            rim_len = np.where(rim, np.hypot(dr, dz), 1.0)
+            parts.append(np.where(above, np.where(rim, rim_len, dz), np.where(dr >= 0, dr, np.maximum(dr, dz))))
+        if not parts:
+            return np.zeros((p.shape[0], 0))
+        return np.concatenate(parts, axis=1)
 
     def lower_bound_m(self, pos_ned_m: FloatArray) -> FloatArray:
         """(N,) a cheap lower bound of :meth:`clearance_m`: horizontal distance to the nearest
