@@ -373,7 +373,9 @@ def test_summary_json_is_always_valid_json(tmp_path):
         raise ValueError(f"not JSON: {name}")
     on_disk = json.loads((tmp_path / "summary.json").read_text(), parse_constant=refuse)
     assert on_disk["live"] == {"p99_ms": None, "late": 2, "inf": None}
-    assert summary == on_disk and rec.close() is summary
+    assert math.isnan(summary["live"]["p99_ms"])  # in memory as the flight computed it
+    assert {k: v for k, v in summary.items() if k != "live"} == {k: v for k, v in on_disk.items() if k != "live"}
+    assert rec.close() is summary
 
 
 def test_grid_fills_missing_rows_as_not_alive(tmp_path):

@@ -23,7 +23,6 @@ from .format import (
     NO_STAGE,
     PLAN_JSON,
     SUMMARY_JSON,
-    json_ready,
     write_json,
     write_summary,
 )
@@ -248,9 +247,10 @@ class FlightRecorder:
         Returns
         -------
         dict or None
-            The summary (:func:`~.analysis.summarize` of the directory, with ``extra``), or None
-            when there is no plan or ``summarize_flight`` is False. Calling close again returns
-            the same summary.
+            The summary (:func:`~.analysis.summarize` of the directory, with ``extra``; a
+            non-finite number in ``extra`` is kept here and written as null), or None when there
+            is no plan or ``summarize_flight`` is False. Calling close again returns the same
+            summary.
         """
         if self._closed:
             return self.summary
@@ -263,7 +263,7 @@ class FlightRecorder:
             summary = summarize(self.log_dir)
             if extra:
                 summary.update(extra)
-            self.summary = json_ready(summary)  # what the file holds (NaN: None)
+            self.summary = summary  # in memory as computed (a NaN stays NaN); the file has null
             write_summary(self.log_dir, summary)
         return self.summary
 
