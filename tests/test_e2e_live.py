@@ -70,7 +70,15 @@ def assert_flown_well(log: Path, runner: MissionRunner | None = None, *,
     assert not sep["below_safety_radius"], sep
     clear = s["min_obstacle_clearance"]
     assert clear is None or not clear["inside_obstacle"], clear
+    if runner is not None and runner.summary is not None:  # the recorder wrote the live figures too
+        on_disk = json.loads((log / "summary.json").read_text(), parse_constant=_not_json)
+        assert on_disk["live"]["lost_events"] == runner.summary["live"]["lost_events"]
+        assert on_disk["stages"] == s["stages"]
     return s
+
+
+def _not_json(name: str) -> None:
+    raise AssertionError(f"summary.json holds {name}, which is not JSON")
 
 
 def _load(runner: MissionRunner | None) -> str:
