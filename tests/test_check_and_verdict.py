@@ -54,10 +54,7 @@ def test_slots_within_an_obstacles_reach_are_refused_with_the_predicted_miss(tmp
     assert linear.ok  # what the check used to say
     closed = predict_feasibility(m)
     assert not closed.ok and closed.closed_loop
-    for st, sc, p in zip(m.stages, linear.scalings, linear.stages, strict=True):
-        st.scaling = sc
-        st.needed_accel_mps2, st.needed_speed_mps = p.accel_mps2, p.speed_mps
-    summary = simulate(m, tmp_path)
+    summary = simulate(m.checked(linear), tmp_path)
     flown = summary["stages"][1]["max_err_m"]
     assert flown == pytest.approx(closed.stages[1].residual_m, abs=1e-3)  # the log keeps 4 decimals
     assert flown > 10 * m.deadline_tolerance_m
@@ -78,6 +75,32 @@ def test_feasibility_takes_the_start_positions_as_an_argument():
     assert moved.stages[0].change_m != grid.stages[0].change_m
     with pytest.raises(ValueError, match=r"shape \(10, 3\)"):
         predict_feasibility(m, np.zeros((3, 3)))
+
+
+def test_the_check_changes_nothing_and_the_mission_is_frozen():
+    import dataclasses
+
+    from gcs_swarm.control import ControlPlan, SwarmController
+    from gcs_swarm.mission.feasibility import check_feasibility
+
+    raw = load_mission(MISSIONS / "quick_demo.yaml", check=False)
+    before = [(s.scaling, s.needed_accel_mps2) for s in raw.stages]
+    result = check_feasibility(raw)
+    assert [(s.scaling, s.needed_accel_mps2) for s in raw.stages] == before  # untouched
+    assert raw.feasibility is None and raw.warnings == ()
+    checked = raw.checked(result)
+    assert [s.scaling for s in checked.stages] == result.scalings
+    assert checked.feasibility is result
+    loaded = load_mission(MISSIONS / "quick_demo.yaml")
+    assert [s.scaling for s in loaded.stages] == [s.scaling for s in checked.stages]
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        loaded.warnings = ()  # type: ignore[misc]
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        loaded.stages[0].scaling = None  # type: ignore[misc]
+    # the controller flies the plan; a mission passed as is is taken as its plan
+    plan = loaded.control_plan()
+    assert isinstance(plan, ControlPlan)
+    assert SwarmController(loaded).plan() == SwarmController(plan).plan()
 
 
 # -- gcs-swarm check ---------------------------------------------------------------------------

@@ -42,7 +42,7 @@ from gcs_swarm.live import (
 from gcs_swarm.mission import load_mission
 from gcs_swarm.offline import simulate
 
-pytestmark = pytest.mark.timeout(400)
+pytestmark = [pytest.mark.timeout(400), pytest.mark.slow]  # live missions over UDP: not in the quick tier
 ROOT = Path(__file__).resolve().parents[1]
 DEMO = ROOT / "missions" / "quick_demo.yaml"
 DEMO_SPEEDUP = 5.0  # 10 vehicles: ~0.25 core for the simulator, ~0.2 for the ground station
@@ -70,7 +70,15 @@ def assert_flown_well(log: Path, runner: MissionRunner | None = None, *,
     assert not sep["below_safety_radius"], sep
     clear = s["min_obstacle_clearance"]
     assert clear is None or not clear["inside_obstacle"], clear
+    if runner is not None and runner.summary is not None:  # the recorder wrote the live figures too
+        on_disk = json.loads((log / "summary.json").read_text(), parse_constant=_not_json)
+        assert on_disk["live"]["lost_events"] == runner.summary["live"]["lost_events"]
+        assert on_disk["stages"] == s["stages"]
     return s
+
+
+def _not_json(name: str) -> None:
+    raise AssertionError(f"summary.json holds {name}, which is not JSON")
 
 
 def _load(runner: MissionRunner | None) -> str:

@@ -35,6 +35,8 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from ..dynamics import saturate_norm
+
 __all__ = ["DRAG_FEEDFORWARD_PER_S", "LEAD_TIME_S", "VelocityReference", "lead_limit_mps"]
 
 FloatArray = NDArray[np.float64]
@@ -56,13 +58,6 @@ def lead_limit_mps(max_accel_mps2: float) -> float:
     """The anti-windup bound [m/s] for a mission whose acceleration limit is ``max_accel_mps2``:
     ``LEAD_TIME_S`` of full acceleration, and at least 0.5 m/s."""
     return max(0.5, LEAD_TIME_S * float(max_accel_mps2))
-
-
-def _limit_rows(v: FloatArray, limit: float) -> FloatArray:
-    n = np.linalg.norm(v, axis=1)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        s = np.where(n > limit, limit / np.where(n > 0, n, 1.0), 1.0)
-    return v * s[:, None]
 
 
 class VelocityReference:
@@ -121,8 +116,8 @@ class VelocityReference:
                      np.nan_to_num(v_meas))
         lead = v - np.nan_to_num(v_meas)
         self.lead_mps[sel] = np.linalg.norm(lead, axis=1)
-        v = np.nan_to_num(v_meas) + _limit_rows(lead, self.max_lead_mps)
-        v = _limit_rows(v, self.max_speed_mps)
+        v = np.nan_to_num(v_meas) + saturate_norm(lead, self.max_lead_mps)
+        v = saturate_norm(v, self.max_speed_mps)
         self.vel_ned_mps[sel] = v
         self._acc[sel] = a
         self._t[sel] = t_s

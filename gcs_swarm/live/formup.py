@@ -4,7 +4,7 @@ Used outside the mission clock: holding on the ground while PX4 wants a setpoint
 OFFBOARD, the PX4 climb, the form-up to the mission's initial formation at altitude, and
 holding position while paused. A cascade: the position error gives a speed-limited velocity
 demand, its error an acceleration-limited command. The same saturation as the controller
-(:func:`vehicle_sim.dynamics.saturate_norm`).
+(:func:`gcs_swarm.dynamics.saturate_norm`).
 """
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import linear_sum_assignment
 
-from vehicle_sim.dynamics import saturate_norm
+from ..dynamics import saturate_norm
 
 __all__ = ["goto_accel", "launch_assignment", "settled"]
 

@@ -622,21 +622,19 @@ class MissionRunner:
         rec, self._recorder = self._recorder, None
         if rec is None:
             return
-        summary = rec.close(summarize_flight=rec.ticks > 0)
+        follow = self._follow
+        live = self.stats.as_dict() | {
+            "lost_events": int(self.health.lost_count.sum()),
+            "vehicles": [{"uav": i, "name": v.name, "sysid": v.sysid, "autopilot": self._kinds[i].value,
+                          "condition": self.health.condition[i].value,
+                          "max_saturated_s": round(float(follow.worst_saturated_s[i]), 2) if follow else None,
+                          "max_reference_lead_mps": round(float(follow.worst_lead_mps[i]), 2) if follow else None}
+                         for i, v in enumerate(self.vehicles)],
+            "cannot_follow": [{"t": e.t_s, "uav": e.fields.get("uav"), "vehicle": e.fields.get("vehicle"),
+                               "detail": e.fields.get("detail")} for e in self.events if e.kind == "cannot_follow"],
+        }
+        summary = rec.close(summarize_flight=rec.ticks > 0, extra={"live": live})  # writes summary.json
         if summary is not None:
-            summary = dict(summary)
-            summary["live"] = self.stats.as_dict() | {
-                "lost_events": int(self.health.lost_count.sum()),
-                "vehicles": [{"uav": i, "name": v.name, "sysid": v.sysid, "autopilot": self._kinds[i].value,
-                              "condition": self.health.condition[i].value,
-                              "max_saturated_s": round(float(self._follow.worst_saturated_s[i]), 2) if self._follow else None,
-                              "max_reference_lead_mps": round(float(self._follow.worst_lead_mps[i]), 2) if self._follow else None}
-                             for i, v in enumerate(self.vehicles)],
-                "cannot_follow": [{"t": e.t_s, "uav": e.fields.get("uav"), "vehicle": e.fields.get("vehicle"),
-                                   "detail": e.fields.get("detail")} for e in self.events if e.kind == "cannot_follow"],
-            }
-            import json
-            (rec.log_dir / "summary.json").write_text(json.dumps(summary, indent=2, default=_json_default) + "\n")
             self.summary = summary
         if self.options.plots and rec.ticks > 1:
             from ..plotting import plot_flight
@@ -1063,10 +1061,3 @@ def _id_ranges(ids: Sequence[int]) -> str:
         out.append(f"{start}-{prev}" if prev != start else f"{start}")
     return ",".join(out)
 
-
-def _json_default(obj: object) -> object:
-    if isinstance(obj, np.generic):
-        return obj.item()
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
