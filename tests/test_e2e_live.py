@@ -177,7 +177,11 @@ def _leader_at(rows, t: float) -> np.ndarray:
 
 
 async def test_px4_flavour_streams_then_offboard_and_flies_the_demo(tmp_path):
-    runner, log = await fly(DEMO, tmp_path / "log", DEMO_SPEEDUP, autopilot="px4", seed=12)
+    # the protocol and the precision of the scheme, with an ideal estimator: PX4 SIH's wandering
+    # velocity bias (the flavour's default) costs quick_demo's 0.3 m tolerance, as it costs the
+    # real one (benchmarks/README.md, real autopilots)
+    runner, log = await fly(DEMO, tmp_path / "log", DEMO_SPEEDUP, autopilot="px4", seed=12,
+                            sim_args="--vel-bias 0")
     assert_flown_well(log, runner)
     assert {v.session.autopilot.value for v in runner.vehicles} == {"px4"}
     assert runner.events[-1].kind == "landed"

@@ -51,7 +51,10 @@ async def streaming(fleet: FleetLink, accel: np.ndarray, period_s: float = 0.01)
 @pytest.mark.slow
 @pytest.mark.parametrize("flavour", ["ardupilot", "px4"])
 async def test_discover_arm_takeoff_and_fly_accel_setpoints(flavour):
-    async with SimFleet(count=5, autopilot=flavour, speedup=SPEEDUP, ekf_delay_s=2.0, seed=3) as sim, \
+    # vel_bias_mps=0: the telemetry is compared with the truth below (PX4's default reports a
+    # wandering bias, as PX4 SIH does)
+    async with SimFleet(count=5, autopilot=flavour, speedup=SPEEDUP, ekf_delay_s=2.0, seed=3,
+                        vel_bias_mps=0.0) as sim, \
             FleetLink.connect(endpoints(sim), expected=[1, 2, 3, 4, 5]) as fleet:
         vehicles = await fleet.discover(timeout_s=10, settle_s=0.3)
         assert [v.sysid for v in vehicles] == [1, 2, 3, 4, 5]

@@ -83,6 +83,9 @@ class FleetState:
     clock_rate : ndarray, shape (N,)
         Each vehicle's clock rate [vehicle s per ground-station s]: K for a simulator at
         speed-up K, ~1 for a real vehicle (1.0 until the clock fit has one).
+    stamp_s : ndarray, shape (N,)
+        Each latest sample's own time stamp (``time_boot_ms``) [s, that vehicle's clock];
+        NaN before the first sample.
     mode : list of str
         Mode from the latest HEARTBEAT ("" before one).
     armed : ndarray of bool, shape (N,)
@@ -99,6 +102,7 @@ class FleetState:
     time_s: float
     samples: NDArray[np.int64]
     clock_rate: NDArray[np.float64] | None = None
+    stamp_s: NDArray[np.float64] | None = None
 
 
 class FleetVehicle:
@@ -981,6 +985,7 @@ class FleetLink:
             pos_ned_m=self.frame.to_common(self._pos),
             vel_ned_mps=self.frame.vectors_to_common(self._vel.copy()),  # not a view: the arrays move on
             age_s=self.vehicle_times_s(now) - self._stamp_s,
+            stamp_s=self._stamp_s.copy(),
             rx_age_s=now - self._rx_s,
             mode=list(self._mode),
             armed=self._armed.copy(),

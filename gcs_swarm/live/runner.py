@@ -458,6 +458,9 @@ class MissionRunner:
                                        max_lead_mps=lead_limit_mps(lim.max_accel_mps2), drag_per_s=drag)
         self._vcons = ConsistentVelocity(n)
         self._vcons_samples = np.zeros(n, dtype=np.int64)
+        # only where the estimator is known to disagree with itself: PX4 (its SIH recordings);
+        # ArduCopter's velocity and position agree, and differentiating noise gains nothing
+        self._vcons_on = np.array([k is AutopilotKind.PX4 for k in self._kinds])
         self._follow = FollowMonitor([v.name for v in vehicles], max_accel_mps2=lim.max_accel_mps2,
                                      lead_limit_mps=lead_limit_mps(lim.max_accel_mps2))
         self._flying = None
@@ -770,8 +773,9 @@ class MissionRunner:
         fresh_age = np.clip(np.fmin(np.nan_to_num(st.age_s, nan=0.0), age + 2.0 / o.rate_hz), 0.0, o.stale_s)
         # the velocity of the position the controller regulates (estimators' velocities can be
         # biased against their own positions: gcs_swarm.live.estimate)
-        vel = self._vcons.update(fleet_s - np.nan_to_num(st.age_s, nan=0.0), st.pos_ned_m,
-                                 st.vel_ned_mps, st.samples > self._vcons_samples)
+        stamps = st.stamp_s if st.stamp_s is not None else fleet_s - np.nan_to_num(st.age_s, nan=0.0)
+        vel = self._vcons.update(stamps, st.pos_ned_m, st.vel_ned_mps,
+                                 (st.samples > self._vcons_samples) & self._vcons_on)
         self._vcons_samples = st.samples.copy()
         # compensate the telemetry's age: where the vehicle is now, not when it reported
         pos = st.pos_ned_m + vel * fresh_age[:, None] - self._offset_m
