@@ -32,7 +32,7 @@ def _binary(kind: str) -> str:
     var = {"arducopter": "GCS_SWARM_ARDUCOPTER", "px4": "GCS_SWARM_PX4"}[kind]
     path = os.environ.get(var)
     if not path:
-        pytest.skip(f"${var} is not set: the real-autopilot tier needs a {kind} SITL binary "
+        pytest.skip(f"${var} is not set: the real-autopilot tier needs the {kind} SITL binary "
                     "(docs/real_autopilots.md)")
     if not (Path(path).is_file() and os.access(path, os.X_OK)):
         pytest.fail(f"${var}={path} is not an executable file")
