@@ -191,16 +191,18 @@ class PosControl:
         self.mode = np.zeros(n, dtype=np.int8)  # HOLD, POS, VEL or ACC
         self._restart = np.ones(n, dtype=bool)
         # per-vehicle speed limits [m/s] (parameters and MAV_CMD_DO_CHANGE_SPEED set them)
-        self.vmax_xy = np.full(n, self._default_speeds()[0])
-        self.vmax_up = np.full(n, self._default_speeds()[1])
-        self.vmax_down = np.full(n, self._default_speeds()[2])
+        xy, up, down = self._default_speeds()
+        self.vmax_xy = np.full(n, xy)
+        self.vmax_up = np.full(n, up)
+        self.vmax_down = np.full(n, down)
 
     def _default_speeds(self) -> tuple[float, float, float]:
         return 10.0, 2.5, 1.5
 
-    def stopping_distance_m(self, speed_mps: float) -> float:
-        """How far the controller needs to stop from ``speed_mps`` (where a brake holds)."""
-        return speed_mps * speed_mps / (2.0 * 0.7 * 5.0)
+    def stopping_distance_m(self, speed_mps: float, max_accel_mps2: float) -> float:
+        """How far the controller needs to stop from ``speed_mps`` (where a brake holds), braking
+        at 70 % of the airframe's ``max_accel_mps2``."""
+        return speed_mps * speed_mps / (2.0 * 0.7 * max_accel_mps2)
 
     def restart(self, i: int | NDArray[np.intp]) -> None:
         """Vehicle(s) ``i`` start a new sub-mode at the next step (ArduCopter's
@@ -236,9 +238,9 @@ class ArduCopterPosControl(PosControl):
         self.err_f = np.zeros((n, 2))       # filtered velocity error [m/s]
         self.deriv = np.zeros((n, 2))       # filtered derivative [m/s^2]
 
-    def stopping_distance_m(self, speed_mps: float) -> float:
+    def stopping_distance_m(self, speed_mps: float, max_accel_mps2: float) -> float:
         """``get_stopping_point_NE``: ``stopping_distance(v, PSC_POSXY_P, WPNAV_ACCEL)``, the
-        inverse of the square-root controller."""
+        inverse of the square-root controller (the airframe's limit plays no part)."""
         p, a = self.params.PSC_POSXY_P, self.params.WPNAV_ACCEL
         if speed_mps <= a / p:
             return speed_mps / p

@@ -203,7 +203,7 @@ class FleetState:
         pos = self.model.pos_ned_m[i]
         vel = self.model.vel_ned_mps[i]
         speed = float(np.linalg.norm(vel))
-        stop = pos + vel * (self.controller.stopping_distance_m(speed) / speed if speed > 1e-9 else 0.0)
+        stop = pos + vel * (self.controller.stopping_distance_m(speed, self.limits.max_accel_mps2) / speed if speed > 1e-9 else 0.0)
         if self.model.is_on_ground(i) and vel[2] >= 0:
             stop[2] = self.model.ground_down_m[i]
         self.set_targets(i, pos=stop, restart=True)

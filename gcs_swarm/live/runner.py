@@ -435,7 +435,8 @@ class MissionRunner:
         st = fleet.state()
         order, origin_ne = launch_assignment(st.pos_ned_m[:, :2], self.mission.launch_ned_m[:, :2],
                                              keep_order=o.sysids is not None)
-        if not np.array_equal(order, np.arange(n)):
+        reordered = not np.array_equal(order, np.arange(n))
+        if reordered:
             self.vehicles = vehicles = fleet.reorder(order.tolist())
             st = fleet.state()
         # every kind is ArduPilot or PX4 from here on (checked just above)
@@ -444,7 +445,7 @@ class MissionRunner:
         self._offset_m = np.array([origin_ne[0], origin_ne[1], st.pos_ned_m[0, 2]])
         self._ground_m = st.pos_ned_m - self._offset_m
         travel = np.linalg.norm(self._ground_m[:, :2] - self.mission.launch_ned_m[:, :2], axis=1)
-        self._emit("assigned", vehicles=n, reordered=not np.array_equal(order, np.arange(n)),
+        self._emit("assigned", vehicles=n, reordered=reordered,
                    max_to_launch_m=round(float(travel.max()), 2),
                    order=[v.name for v in vehicles][:50])
         self.health = HealthTracker([v.name for v in vehicles], self._flying_modes, stale_s=o.stale_s)
@@ -773,10 +774,11 @@ class MissionRunner:
         fresh_age = np.clip(np.fmin(np.nan_to_num(st.age_s, nan=0.0), age + 2.0 / o.rate_hz), 0.0, o.stale_s)
         # the velocity of the position the controller regulates (estimators' velocities can be
         # biased against their own positions: gcs_swarm.live.estimate)
-        stamps = st.stamp_s if st.stamp_s is not None else fleet_s - np.nan_to_num(st.age_s, nan=0.0)
-        vel = self._vcons.update(stamps, st.pos_ned_m, st.vel_ned_mps,
-                                 (st.samples > self._vcons_samples) & self._vcons_on)
-        self._vcons_samples = st.samples.copy()
+        vel = st.vel_ned_mps
+        if self._vcons_on.any():
+            stamps = st.stamp_s if st.stamp_s is not None else fleet_s - np.nan_to_num(st.age_s, nan=0.0)
+            vel = self._vcons.update(stamps, st.pos_ned_m, vel, (st.samples > self._vcons_samples) & self._vcons_on)
+            self._vcons_samples = st.samples.copy()
         # compensate the telemetry's age: where the vehicle is now, not when it reported
         pos = st.pos_ned_m + vel * fresh_age[:, None] - self._offset_m
         phase = self.phase
@@ -834,9 +836,9 @@ class MissionRunner:
             a_send = np.where(send[:, None], accel, 0.0)
             if o.setpoints == "velaccel":
                 # the reference moves on with what each was last sent, from its measured velocity
+                # (rows outside ``send`` are not sent: send_accel_setpoints masks them itself)
                 v_ref, a_ff = self._vref.update(fleet_s, a_send, vel, send)
-                fleet.send_accel_setpoints(np.where(send[:, None], a_ff, 0.0), mask=send,
-                                           vel_ned_mps=np.where(send[:, None], v_ref, 0.0))
+                fleet.send_accel_setpoints(a_ff, mask=send, vel_ned_mps=v_ref)
             else:
                 fleet.send_accel_setpoints(a_send, mask=send)
         c1 = time.perf_counter()
