@@ -67,6 +67,21 @@ def test_clock_follows_a_rate_change_after_rebasing():
     assert clock.vehicle_time_s(t) == pytest.approx(v, abs=8.0 * 0.01)
 
 
+def test_clock_survives_a_silence_right_after_rebasing():
+    # the fit rebases its baseline after rebase_s; a vehicle that goes silent for longer than
+    # anchor_s + min_span_s at any moment around then, and comes back, must be fitted again
+    for n_before in range(100, 200):  # 5-10 s of samples at 20 Hz: the rebase falls in there
+        clock = VehicleClock(rebase_s=5.0)
+        for k in range(n_before):
+            t = 0.05 * k
+            clock.add_sample(10.0 + 2.0 * t, t + 0.002)
+        for j in range(100):
+            t = 0.05 * n_before + 10.0 + 0.05 * j  # after 10 s of silence
+            clock.add_sample(10.0 + 2.0 * t, t + 0.002)
+        assert clock.rate == pytest.approx(2.0, rel=1e-2), n_before
+        assert clock.vehicle_time_s(t) == pytest.approx(10.0 + 2.0 * t, abs=0.05), n_before
+
+
 def test_clock_detects_reboot_and_restarts():
     clock = VehicleClock()
     for k in range(20):

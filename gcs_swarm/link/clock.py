@@ -171,7 +171,10 @@ class VehicleClock:
                 rate = (b_v - a_v) / (b_t - a_t)
                 self._enveloped = True
             if b_t - a_t > self._rebase_s:
-                self._early = []  # start a fresh baseline from here, keeping the rate meanwhile
+                # start a fresh baseline from this sample, keeping the rate meanwhile (the sample
+                # itself opens it: a vehicle silent for longer than the anchor right after a
+                # rebase would otherwise come back to an empty baseline)
+                self._early = [(t, v)]
                 self._first_t = t
         elif not self._enveloped and len(self._ls) >= 3 and self._ls[-1][0] - self._ls[0][0] >= 0.2:
             rate = _ls_slope(self._ls)
