@@ -9,7 +9,8 @@
    hierarchy with the parent's acceleration fed forward;
 3. the safety terms (:mod:`gcs_swarm.control.repulsion`): pair repulsion between every pair
    within the sensing radius (a k-d tree) and obstacle repulsion;
-4. saturation to ``max_accel_mps2`` with the safety terms served first.
+4. saturation to ``max_accel_mps2`` with the safety terms served first, then the speed
+   governor (:mod:`gcs_swarm.control.speed`: no command carries a vehicle past ``max_speed_mps``).
 
 It flies a frozen :class:`~.plan.ControlPlan` (``mission.control_plan()``; a loaded mission
 may be passed as is and its plan is taken) and never imports ``gcs_swarm.mission``. No I/O and
@@ -45,6 +46,7 @@ from .assignment import assign_slots
 from .laws import FormationGraph, formation_accel
 from .plan import ControlPlan, PlanSource
 from .repulsion import obstacle_repulsion, pair_repulsion, saturate_with_priority
+from .speed import govern_speed, speed_band_mps
 from .timescale import PrescribedTimeScaling
 
 __all__ = ["SwarmController"]
@@ -77,6 +79,8 @@ class SwarmController:
         self._kl = wl * wl
         self._bl = 2.0 * g.zeta * wl
         self._amax = plan.limits.max_accel_mps2
+        self._vmax = plan.limits.max_speed_mps
+        self._vband = speed_band_mps(self._amax, plan.limits.accel_lag_s, 1.0 / plan.control_rate_hz)
         self._rep = g.repulsion_mps2
         self._n = plan.layout.size
         self._starts = [s.t_start_s for s in plan.stages]
@@ -151,6 +155,7 @@ class SwarmController:
             v = float(closing_speed_mps)
             brake_band = 1.5 * (v * v / (4.0 * self._amax) + 2.0 * v * self.control_plan.limits.accel_lag_s)
         out, _ = self._safety_then_limit(pos[idx], v_all, lv, nominal, brake_band_m=brake_band)
+        out = govern_speed(v_all, out, self._vmax, band_mps=self._vband, max_accel_mps2=self._amax)
         out[~lv] = acc[idx][~lv]  # not flying: theirs unchanged (they get no setpoint anyway)
         acc[idx] = out
         return acc
@@ -353,8 +358,10 @@ class SwarmController:
         u_form = formation_accel(x, v, self.graph, ks * self._k0, bs * self._b0, cs,
                                  None if live is None else ~live)
         u_form += u_lead
-        # 3. safety, 4. limits (safety first)
+        # 3. safety, 4. limits (safety first), then no command carries a vehicle past the speed
+        # limit (:mod:`.speed`; on the limited command, so that its fade is what the vehicle does)
         acc, sat = self._safety_then_limit(p_all, v_all, live, u_form)
+        acc = govern_speed(v_all, acc, self._vmax, band_mps=self._vband, max_accel_mps2=self._amax)
         target = x[0] + self._slots
         target[0] = ref_p
         d = p_all - target
