@@ -15,13 +15,14 @@ import numpy as np
 import pytest
 
 from gcs_swarm.control.feedforward import VelocityReference, lead_limit_mps
-from gcs_swarm.control.timescale import LOOP_LATENCY_S, default_omega_max
+from gcs_swarm.control.timescale import AUTOPILOT_LOOP_LATENCY_S, LOOP_LATENCY_S, default_omega_max
 from gcs_swarm.flightlog import summarize
 from gcs_swarm.live import FlyOptions
 from gcs_swarm.live.demo import fly_demo, start_homes
 from gcs_swarm.live.following import FollowMonitor
 from gcs_swarm.live.formup import launch_assignment
 from gcs_swarm.mission import load_mission
+from gcs_swarm.mission.feasibility import omega_max_of
 from gcs_swarm.offline import simulate
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -140,6 +141,36 @@ def test_seven_real_flies_its_deadlines_on_the_autopilot_models_with_100_ms_of_l
     assert s["min_pairwise_distance"]["distance_m"] >= 2.5
 
 
+def test_a_mission_is_replanned_for_px4s_later_answer():
+    """PX4 answers later than ArduCopter: the ground station re-plans for its loop delay (a
+    lower cap, every stage's clock chosen and checked again); a mission that sets its own cap
+    keeps it."""
+    m = load_mission(SEVEN)
+    px4 = m.with_loop_latency(AUTOPILOT_LOOP_LATENCY_S["px4"])
+    assert omega_max_of(m) == pytest.approx(0.5 / (0.15 + 0.05 + LOOP_LATENCY_S))
+    assert omega_max_of(px4) == pytest.approx(1.0)
+    assert px4.control_plan().gains.omega_max_rad_s == pytest.approx(1.0)
+    assert all(st.scaling is not None and st.scaling.omega_max_rad_s == pytest.approx(1.0) for st in px4.stages)
+    assert px4.feasibility is not None and not px4.feasibility.refusals
+    assert m.with_loop_latency(LOOP_LATENCY_S) is m
+    with pytest.raises(ValueError, match="latency_s"):
+        m.with_loop_latency(-1.0)
+
+
+@pytest.mark.slow
+def test_px4_with_its_allowance_rides_out_the_delay_that_made_it_oscillate(tmp_path):
+    """Real PX4 SIH flew seven_real like its model with 0.15 s more latency: at the default cap
+    the last seconds of every stage oscillated, saturated (measured: 938 uav-ticks); re-planned
+    for PX4's loop delay it does not."""
+    m = load_mission(SEVEN)
+    before = simulate(m, tmp_path / "default", plant="px4", latency_s=0.15)
+    after = simulate(m.with_loop_latency(AUTOPILOT_LOOP_LATENCY_S["px4"]), tmp_path / "px4", plant="px4",
+                     latency_s=0.15)
+    assert before["limits"]["saturated_uav_ticks"] > 500
+    assert after["limits"]["saturated_uav_ticks"] < 100
+    assert max(st["max_formation_err_m"] for st in after["stages"]) < 0.5 * 0.05 * m.spacing_m
+
+
 def test_px4_flown_with_acceleration_only_misses_by_metres(tmp_path):
     """The measured reason for the scheme: PX4 closes no loop on an acceleration-only setpoint."""
     m = ROOT / "missions" / "quick_demo.yaml"
@@ -167,6 +198,12 @@ async def test_a_fleet_started_anywhere_is_assigned_formed_up_and_flies_within_t
     assert runner.phase == "done"
     kinds = [e.kind for e in runner.events]
     assert "assigned" in kinds and kinds.index("assigned") < kinds.index("formed_up")
+    replanned = [e.fields for e in runner.events if e.kind == "replanned"]
+    if autopilot == "px4":  # re-planned for PX4's later answer before take-off
+        assert replanned and replanned[0]["omega_max_rad_s"] == pytest.approx(1.0)
+        assert kinds.index("replanned") < kinds.index("armed")
+    else:
+        assert not replanned
     s = summarize(tmp_path / "log")
     m = load_mission(SEVEN)
     errs = [st["max_formation_err_m"] for st in s["stages"]]

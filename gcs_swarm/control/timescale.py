@@ -60,7 +60,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-__all__ = ["LOOP_LATENCY_S", "PrescribedTimeScaling", "UnitResponse", "choose_a0", "default_omega_max",
+__all__ = ["AUTOPILOT_LOOP_LATENCY_S", "LOOP_LATENCY_S", "PrescribedTimeScaling", "UnitResponse", "choose_a0", "default_omega_max",
            "unit_response"]
 
 FloatArray = NDArray[np.float64]
@@ -73,6 +73,21 @@ FloatArray = NDArray[np.float64]
 #: seven_real missed its deadlines by 2.4-3.9 m with the cap at 0.5 / (lag + dt) = 2.5 rad/s,
 #: and by 0.01 m at 1.5 rad/s (benchmarks/README.md).
 LOOP_LATENCY_S = 0.15
+
+
+#: The loop delay [s] to allow for per autopilot (``HEARTBEAT.autopilot`` as "ardupilot" /
+#: "px4"): the live ground station re-plans a mission for the largest of its fleet's
+#: (:meth:`gcs_swarm.mission.Mission.with_loop_latency`). PX4 answers later than ArduCopter.
+#: Measured on PX4 SIH (7 instances, seven_real, cap 1.43 rad/s at 0.15 s): the last ~4 s of
+#: every stage oscillated at ~5 rad/s, saturated at 3 m/s^2 (938 saturated uav-ticks, deadline
+#: errors 0.21-0.55 m against a 0.4 m tolerance); PX4's fitted model flies the same way offline
+#: with 0.15 s more telemetry latency than the link had, so the real autopilot answers
+#: ~0.1-0.15 s later than its model at those frequencies. Offline on that model, a cap of
+#: 1.0 rad/s (0.3 s) rides out 0.15 s of extra latency and 0.8 rad/s (0.43 s) 0.2 s; a lower cap
+#: costs precision (a velocity-estimate bias ``b`` leaves ``2 b / omega`` of position error, and
+#: quick_demo's reshape ends 0.14 m off at 0.8 rad/s, 0.11 m at 1.0). 0.3 s gives 1.0 rad/s
+#: (benchmarks/README.md has the runs).
+AUTOPILOT_LOOP_LATENCY_S: dict[str, float] = {"ardupilot": LOOP_LATENCY_S, "px4": 0.3}
 
 
 def default_omega_max(accel_lag_s: float, dt_s: float, latency_s: float = LOOP_LATENCY_S) -> float:

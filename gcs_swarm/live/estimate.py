@@ -8,7 +8,7 @@ velocity turns into a steady position error: ``b_s * bias / k_s``, ~0.3 m at the
 
 :class:`ConsistentVelocity` estimates each vehicle's bias as the slow part of the disagreement
 between the position's derivative (between two samples, from the vehicle's own time stamps) and
-the reported velocity (their trapezoidal mean), low-passed with time constant ``tau_s``, and
+the reported velocity (their trapezoidal mean), low-passed with time constant ``tau_s`` (:data:`TAU_S`), and
 returns ``reported + bias``: the velocity of the position the controller regulates. A gap
 longer than ``max_gap_s`` (a lost vehicle) restarts a vehicle's estimate at zero.
 """
@@ -18,15 +18,24 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-__all__ = ["ConsistentVelocity"]
+__all__ = ["TAU_S", "ConsistentVelocity"]
 
 FloatArray = NDArray[np.float64]
+
+#: The bias filter's time constant [s], chosen on a real PX4 SIH flight (7 vehicles, seven_real,
+#: 16,770 samples at 20 Hz; horizontal, against the derivative of the position over +-0.5 s):
+#: the reported velocity is off by 0.21 m/s rms; corrected with tau 2 / 1 / 0.5 / 0.3 / 0.2 s it
+#: is off by 0.112 / 0.076 / 0.048 / 0.033 / 0.024 m/s, while the correction's own sample noise
+#: grows 0.004 / 0.008 / 0.013 / 0.018 / 0.022 m/s. PX4's positions are smooth (an estimator's
+#: output), so 0.3 s: both under 0.035 m/s. (The formation law turns a velocity error ``dv`` into
+#: ``2 dv / omega`` of position error: 0.15 m at 1 rad/s with tau 1 s, 0.07 m with 0.3 s.)
+TAU_S = 0.3
 
 
 class ConsistentVelocity:
     """Per-vehicle velocity-bias estimates for ``n`` vehicles [m/s; NED]."""
 
-    def __init__(self, n: int, *, tau_s: float = 1.0, max_gap_s: float = 1.0) -> None:
+    def __init__(self, n: int, *, tau_s: float = TAU_S, max_gap_s: float = 1.0) -> None:
         if not (tau_s > 0 and max_gap_s > 0):
             raise ValueError(f"ConsistentVelocity: tau_s and max_gap_s must be > 0, got {tau_s!r}, {max_gap_s!r}")
         self.tau_s = float(tau_s)

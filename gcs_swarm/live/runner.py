@@ -56,10 +56,12 @@ from numpy.typing import NDArray
 
 from ..control import SwarmController
 from ..control.feedforward import DRAG_FEEDFORWARD_PER_S, VelocityReference, lead_limit_mps
+from ..control.timescale import AUTOPILOT_LOOP_LATENCY_S, LOOP_LATENCY_S
 from ..errors import CommandError, ControllerError, FlightError
 from ..flightlog import FlightRecorder
 from ..link import AutopilotKind, FleetLink, FleetVehicle, Link
 from ..mission import Mission, load_mission
+from ..mission.feasibility import omega_max_of
 from .estimate import ConsistentVelocity
 from .following import FollowMonitor
 from .formup import goto_accel, launch_assignment, settled
@@ -442,6 +444,7 @@ class MissionRunner:
         # every kind is ArduPilot or PX4 from here on (checked just above)
         self._kinds: list[AutopilotKind] = [k for v in vehicles if (k := v.session.autopilot) is not None]
         self._flying_modes = [_FLYING_MODE[k] for k in self._kinds]
+        await self._plan_for_autopilots()
         self._offset_m = np.array([origin_ne[0], origin_ne[1], st.pos_ned_m[0, 2]])
         self._ground_m = st.pos_ned_m - self._offset_m
         travel = np.linalg.norm(self._ground_m[:, :2] - self.mission.launch_ned_m[:, :2], axis=1)
@@ -469,6 +472,21 @@ class MissionRunner:
         kinds = sorted({k.value for k in self._kinds})
         self._emit("fleet_ready", vehicles=n, autopilots="/".join(kinds),
                    sysids=_id_ranges([v.sysid for v in vehicles]))
+
+    async def _plan_for_autopilots(self) -> None:
+        """Re-plan the mission for the slowest autopilot of the fleet: the time-scaling cap
+        allows for its loop delay (:data:`gcs_swarm.control.timescale.AUTOPILOT_LOOP_LATENCY_S`;
+        PX4 answers later than ArduCopter). A stage that cannot meet its deadline with the lower
+        cap refuses the flight here, before take-off (InfeasibleStageError names it)."""
+        latency = max(AUTOPILOT_LOOP_LATENCY_S.get(k.value, LOOP_LATENCY_S) for k in self._kinds)
+        mission = self.mission
+        if latency <= mission.loop_latency_s or mission.spec.control.omega_max_rad_s is not None:
+            return
+        before = omega_max_of(mission)
+        # the closed-loop check takes a second or two: in a thread, so that the links' timers run
+        self._setup_mission(await asyncio.to_thread(mission.with_loop_latency, latency))
+        self._emit("replanned", reason="autopilot loop delay", loop_latency_s=latency,
+                   omega_max_rad_s=round(omega_max_of(self.mission), 3), was_rad_s=round(before, 3))
 
     def _describe_links(self) -> str:
         c = self._connect

@@ -87,7 +87,7 @@ def omega_max_of(mission: Mission) -> float:
     c = mission.spec.control
     if c.omega_max_rad_s is not None:
         return float(c.omega_max_rad_s)
-    return default_omega_max(mission.limits.accel_lag_s, 1.0 / c.rate_hz)
+    return default_omega_max(mission.limits.accel_lag_s, 1.0 / c.rate_hz, mission.loop_latency_s)
 
 
 def describe_obstacle(mission: Mission, index: int) -> str:

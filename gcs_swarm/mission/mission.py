@@ -21,7 +21,7 @@ from pydantic import BaseModel, ValidationError
 from scipy.spatial import cKDTree
 
 from ..control.plan import ControlGains, ControlPlan, StagePlan
-from ..control.timescale import default_omega_max
+from ..control.timescale import LOOP_LATENCY_S, default_omega_max
 from ..dynamics import VehicleLimits
 from ..errors import MissionError
 from ..swarm import Role, SwarmLayout
@@ -124,6 +124,10 @@ class Mission:
     warnings: tuple[str, ...] = ()
     #: the feasibility check's per-stage predictions (None: not checked)
     feasibility: Feasibility | None = None
+    #: the loop delay [s] the default time-scaling cap allows for beyond the airframe's lag and
+    #: the control period (:func:`gcs_swarm.control.timescale.default_omega_max`); the live
+    #: ground station raises it for an autopilot that answers later (:meth:`with_loop_latency`)
+    loop_latency_s: float = LOOP_LATENCY_S
 
     @property
     def deadline_tolerance_m(self) -> float:
@@ -146,6 +150,27 @@ class Mission:
         return replace(self, stages=stages, warnings=tuple(w.message for w in result.warnings),
                        feasibility=result)
 
+    def with_loop_latency(self, latency_s: float, *, start_ned_m: Any = None) -> Mission:
+        """This mission re-planned for a loop that answers ``latency_s`` [s] late (beyond the
+        airframe's lag and the control period): the default time-scaling cap is lowered to
+        ``0.5 / (lag + dt + latency_s)`` and every stage's clock is chosen and checked again
+        (``start_ned_m`` (N, 3) [m; NED]: where the fleet starts, if not on the launch grid).
+
+        A mission whose ``control.omega_max_rad_s`` is set keeps its cap and is returned as is.
+
+        Raises
+        ------
+        InfeasibleStageError
+            A stage cannot meet its deadline with the lower cap.
+        """
+        if not (math.isfinite(latency_s) and latency_s >= 0):
+            raise ValueError(f"with_loop_latency: latency_s must be a number >= 0, got {latency_s!r}")
+        if self.spec.control.omega_max_rad_s is not None or latency_s == self.loop_latency_s:
+            return self
+        m = replace(self, loop_latency_s=float(latency_s), stages=tuple(
+            replace(st, scaling=None) for st in self.stages), feasibility=None, warnings=())
+        return m.checked(check_feasibility(m, start_ned_m=start_ned_m))
+
     def control_plan(self, scalings: Any = None) -> ControlPlan:
         """The frozen plan the controller flies (:class:`gcs_swarm.control.ControlPlan`).
 
@@ -157,7 +182,8 @@ class Mission:
         gains = ControlGains(
             nominal_omega_rad_s=c.nominal_omega_rad_s, zeta=c.zeta, leader_omega_rad_s=c.leader_omega_rad_s,
             mutual_weight=c.mutual_weight,
-            omega_max_rad_s=c.omega_max_rad_s or default_omega_max(self.limits.accel_lag_s, 1.0 / c.rate_hz),
+            omega_max_rad_s=c.omega_max_rad_s or default_omega_max(self.limits.accel_lag_s, 1.0 / c.rate_hz,
+                                                                   self.loop_latency_s),
             repulsion_mps2=c.repulsion_mps2 if c.repulsion_mps2 is not None else self.limits.max_accel_mps2)
         stages = tuple(
             StagePlan(name=s.name, kind=s.kind, t_start_s=s.t_start_s, duration_s=s.duration_s,
