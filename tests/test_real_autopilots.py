@@ -25,7 +25,8 @@ from gcs_swarm.mission import load_mission
 ROOT = Path(__file__).resolve().parents[1]
 SEVEN = ROOT / "missions" / "seven_real.yaml"
 DEMO = ROOT / "missions" / "quick_demo.yaml"
-SPEEDUP = {"arducopter": 4.0, "px4": 2.0}  # PX4 SIH costs ~0.5 core per instance at 5x
+SPEEDUP = {"arducopter": 4.0, "px4": 1.0}  # PX4 SIH: ~0.13 core per instance at 1x, ~0.5 at 5x; its
+# offboard-loss timeout (1 s) shrinks by the speed factor, and a busy host then trips it
 
 
 def _binary(kind: str) -> str:

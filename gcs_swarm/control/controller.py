@@ -106,7 +106,8 @@ class SwarmController:
         return self.control_plan.launch_ned_m.copy(), np.zeros((self._n, 3))
 
     def guard(self, pos_ned_m: ArrayLike, vel_ned_mps: ArrayLike, accel_ned_mps2: ArrayLike, *,
-              alive: ArrayLike | None = None, closing_speed_mps: float | None = None) -> FloatArray:
+              alive: ArrayLike | None = None, closing_speed_mps: float | None = None,
+              pos_uncertainty_m: ArrayLike | None = None) -> FloatArray:
         """The mission's collision avoidance around any acceleration command [m/s^2; NED].
 
         For the flight outside the mission clock (form-up from wherever the vehicles are,
@@ -132,6 +133,8 @@ class SwarmController:
             State [m, m/s; the common NED frame] and the nominal command.
         alive : array_like of bool, shape (N,), optional
             Which vehicles are flying (default: all with a finite state).
+        pos_uncertainty_m : array_like, shape (N,), optional
+            How far each position may be from the truth [m] (see :meth:`step`).
         """
         pos = np.asarray(pos_ned_m, dtype=np.float64)
         vel = np.asarray(vel_ned_mps, dtype=np.float64)
@@ -154,25 +157,30 @@ class SwarmController:
         if closing_speed_mps is not None and closing_speed_mps > 0:
             v = float(closing_speed_mps)
             brake_band = 1.5 * (v * v / (4.0 * self._amax) + 2.0 * v * self.control_plan.limits.accel_lag_s)
-        out, _ = self._safety_then_limit(pos[idx], v_all, lv, nominal, brake_band_m=brake_band)
+        unc = None if pos_uncertainty_m is None else self._uncertainty(pos_uncertainty_m)[idx]
+        out, _ = self._safety_then_limit(pos[idx], v_all, lv, nominal, brake_band_m=brake_band,
+                                         uncertainty_m=unc)
         out = govern_speed(v_all, out, self._vmax, band_mps=self._vband, max_accel_mps2=self._amax)
         out[~lv] = acc[idx][~lv]  # not flying: theirs unchanged (they get no setpoint anyway)
         acc[idx] = out
         return acc
 
     def _safety_then_limit(self, p_all: FloatArray, v_all: FloatArray, live: NDArray[np.bool_] | None,
-                           u_nominal: FloatArray, *,
-                           brake_band_m: float | None = None) -> tuple[FloatArray, NDArray[np.bool_]]:
+                           u_nominal: FloatArray, *, brake_band_m: float | None = None,
+                           uncertainty_m: FloatArray | None = None) -> tuple[FloatArray, NDArray[np.bool_]]:
         """Pair and obstacle repulsion, then ``u_nominal`` within the acceleration limit, safety first
-        (``brake_band_m``: a braking-only pair field that wide beyond the safety radius)."""
+        (``brake_band_m``: a braking-only pair field that wide beyond the safety radius;
+        ``uncertainty_m`` (N,): how far each position may be off, widening its pairs' margins)."""
         m = self.control_plan
         u_safe, d_min = pair_repulsion(p_all, v_all, safety_radius_m=m.safety_radius_m,
-                                       sensing_radius_m=m.sensing_radius_m, scale_mps2=self._rep, alive=live)
+                                       sensing_radius_m=m.sensing_radius_m, scale_mps2=self._rep, alive=live,
+                                       uncertainty_m=uncertainty_m)
         have_safety = d_min < m.sensing_radius_m
         if brake_band_m is not None and m.safety_radius_m + brake_band_m > m.sensing_radius_m:
             reach = m.safety_radius_m + brake_band_m
             u_brk, d_brk = pair_repulsion(p_all, v_all, safety_radius_m=m.safety_radius_m,
-                                          sensing_radius_m=reach, scale_mps2=0.0, alive=live)
+                                          sensing_radius_m=reach, scale_mps2=0.0, alive=live,
+                                          uncertainty_m=uncertainty_m)
             u_safe += u_brk
             have_safety = have_safety or d_brk < reach
         if m.obstacles.count:
@@ -287,9 +295,17 @@ class SwarmController:
             return pos, vel, None
         return pos, vel, live
 
+    def _uncertainty(self, pos_uncertainty_m: ArrayLike) -> FloatArray:
+        u = np.asarray(pos_uncertainty_m, dtype=np.float64)
+        if u.shape != (self._n,):
+            raise ControllerError(f"pos_uncertainty_m must have shape ({self._n},), got {u.shape}")
+        if np.any(u < 0):
+            raise ControllerError(f"pos_uncertainty_m must be >= 0, got {u[u < 0][:5].tolist()}")
+        return u
+
     def step(self, t_s: float, pos_ned_m: ArrayLike, vel_ned_mps: ArrayLike,
              alive: ArrayLike | None = None, *, time_rate: float = 1.0,
-             time_rate_dot: float = 0.0) -> ControlOutput:
+             time_rate_dot: float = 0.0, pos_uncertainty_m: ArrayLike | None = None) -> ControlOutput:
         """One control step.
 
         Parameters
@@ -306,6 +322,11 @@ class SwarmController:
             The leader's route reference is then followed as it moves in physical time:
             velocity ``r v(t)`` and acceleration ``r^2 a(t) + r' v(t)`` (chain rule). Default
             1 and 0: mission time is physical time.
+        pos_uncertainty_m : array_like, shape (N,), optional
+            How far each position may be from the truth [m]: telemetry that is old or late
+            (the live loop extrapolates it, but not what the vehicle did meanwhile). The pair
+            repulsion treats each pair ``u_i + u_j`` closer than it looks, so a stale or late
+            sample widens the margin. Default: exact positions.
 
         Returns
         -------
@@ -360,7 +381,8 @@ class SwarmController:
         u_form += u_lead
         # 3. safety, 4. limits (safety first), then no command carries a vehicle past the speed
         # limit (:mod:`.speed`; on the limited command, so that its fade is what the vehicle does)
-        acc, sat = self._safety_then_limit(p_all, v_all, live, u_form)
+        unc = None if pos_uncertainty_m is None else self._uncertainty(pos_uncertainty_m)
+        acc, sat = self._safety_then_limit(p_all, v_all, live, u_form, uncertainty_m=unc)
         acc = govern_speed(v_all, acc, self._vmax, band_mps=self._vband, max_accel_mps2=self._amax)
         target = x[0] + self._slots
         target[0] = ref_p

@@ -20,10 +20,11 @@ place of ``d``, the safety distance in place of ``r`` and ``safety + band`` in p
 from __future__ import annotations
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 from scipy.spatial import cKDTree
 
-__all__ = ["barrier_accel", "obstacle_repulsion", "pair_repulsion", "saturate_with_priority"]
+__all__ = ["barrier_accel", "obstacle_repulsion", "pair_repulsion", "position_uncertainty_m",
+           "saturate_with_priority"]
 
 FloatArray = NDArray[np.float64]
 
@@ -39,6 +40,22 @@ def barrier_accel(dist: FloatArray, closing_mps: FloatArray, r_safe: float, r_se
     return bar + brk
 
 
+def position_uncertainty_m(age_s: ArrayLike, speed_mps: ArrayLike, *, max_accel_mps2: float,
+                           jitter_s: ArrayLike = 0.0) -> FloatArray:
+    """How far an extrapolated position may be from the truth [m], per vehicle.
+
+    A position ``age_s`` old, carried forward by its velocity, misses what the vehicle's
+    acceleration did meanwhile (at most ``max_accel_mps2 * age^2 / 2``), and an age known only
+    to within ``jitter_s`` misplaces it by ``speed * jitter`` along its track. NaN ages (no
+    telemetry) give 0: such a vehicle is handled as lost, not as uncertain.
+    """
+    age = np.nan_to_num(np.asarray(age_s, dtype=np.float64), nan=0.0).clip(min=0.0)
+    speed = np.nan_to_num(np.asarray(speed_mps, dtype=np.float64), nan=0.0)
+    jit = np.asarray(jitter_s, dtype=np.float64)
+    out: FloatArray = 0.5 * float(max_accel_mps2) * age * age + np.abs(speed) * jit
+    return out
+
+
 def pair_repulsion(
     pos_ned_m: FloatArray,
     vel_ned_mps: FloatArray,
@@ -47,6 +64,7 @@ def pair_repulsion(
     sensing_radius_m: float,
     scale_mps2: float,
     alive: NDArray[np.bool_] | None = None,
+    uncertainty_m: FloatArray | None = None,
 ) -> tuple[FloatArray, float]:
     """Repulsion between every pair closer than ``sensing_radius_m`` [m/s^2; NED].
 
@@ -56,26 +74,42 @@ def pair_repulsion(
         Positions [m] and velocities [m/s] (lost UAVs: their last position, zero velocity).
     alive : ndarray of bool, shape (N,), optional
         Only live UAVs are pushed; a lost one is a static obstacle to the others.
+    uncertainty_m : ndarray, shape (N,), optional
+        How far each position may be from the truth [m] (telemetry age and jitter): a pair is
+        treated as ``u_i + u_j`` closer than it looks, so its barrier and braking start that
+        much earlier. Default: none.
 
     Returns
     -------
     accel : ndarray, shape (N, 3)
         The repulsion on each uav (zero for lost ones).
     min_dist_m : float
-        The smallest pair distance within the sensing radius (inf if no pair).
+        The smallest pair distance within the sensing radius (inf if no pair), less the pair's
+        uncertainty where one is given.
     """
     n = pos_ned_m.shape[0]
     out = np.zeros((n, 3))
-    pairs = cKDTree(pos_ned_m).query_pairs(sensing_radius_m, output_type="ndarray")
+    u = None
+    reach = sensing_radius_m
+    if uncertainty_m is not None:
+        u = np.nan_to_num(np.asarray(uncertainty_m, dtype=np.float64), nan=0.0, posinf=0.0).clip(min=0.0)
+        reach = sensing_radius_m + 2.0 * float(u.max(initial=0.0))
+    pairs = cKDTree(pos_ned_m).query_pairs(reach, output_type="ndarray")
     if pairs.shape[0] == 0:
         return out, float("inf")
     i = pairs[:, 0]
     j = pairs[:, 1]
     d_vec = pos_ned_m[i] - pos_ned_m[j]
-    d = np.sqrt(np.einsum("ij,ij->i", d_vec, d_vec))
-    safe_d = np.where(d > 1e-9, d, 1.0)
+    d_seen = np.sqrt(np.einsum("ij,ij->i", d_vec, d_vec))
+    d = d_seen if u is None else d_seen - (u[i] + u[j])
+    if u is not None:
+        near = d < sensing_radius_m
+        i, j, d_vec, d_seen, d = i[near], j[near], d_vec[near], d_seen[near], d[near]
+        if i.size == 0:
+            return out, float("inf")
+    safe_d = np.where(d_seen > 1e-9, d_seen, 1.0)
     unit = d_vec / safe_d[:, None]
-    unit[d <= 1e-9] = (1.0, 0.0, 0.0)  # coincident: any fixed direction
+    unit[d_seen <= 1e-9] = (1.0, 0.0, 0.0)  # coincident: any fixed direction
     closing = -np.einsum("ij,ij->i", vel_ned_mps[i] - vel_ned_mps[j], unit)
     bar_scale = barrier_accel(d, np.zeros_like(d), safety_radius_m, sensing_radius_m, scale_mps2)
     brk = barrier_accel(d, closing, safety_radius_m, sensing_radius_m, 0.0)
