@@ -1,7 +1,7 @@
 """Cost of receiving telemetry on the ground station, per datagram (issue 4's hot path).
 
 * ``FleetLink._on_data`` of one LOCAL_POSITION_NED datagram from a fleet vehicle's known peer:
-  the fast path (:func:`gcs_swarm.link.fastparse.local_position`, no message objects) vs the
+  the fast path (:func:`gcs_swarm.wire.local_position_frame`, no message objects) vs the
   general path (PeerCodec + Demux + VehicleSession), and a LOCAL_POSITION_NED +
   GLOBAL_POSITION_INT datagram (what a vehicle sends when both are due);
 * real UDP: ``--vehicles`` UdpLinks on 127.0.0.1 in one event loop, a sender socket pushing one

@@ -26,7 +26,7 @@ import numpy as np
 
 from gcs_swarm.link import FleetLink, UdpLink, VehicleSession
 from gcs_swarm.link.codec import make_codec
-from gcs_swarm.link.setpoint import AccelSetpointBatch, encode_accel_setpoint
+from gcs_swarm.wire import AccelSetpointBatch, FrameEncoder, encode_accel_setpoint
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -47,11 +47,11 @@ def bench_encode(n: int) -> dict:
     tms = rng.integers(0, 2**32, n)
     seq = rng.integers(0, 256, n)
     ids = np.arange(n) % 255 + 1
-    codec = make_codec()
+    encoder = FrameEncoder(255, 190)
 
     def pymavlink_all() -> None:
         for i in range(n):
-            encode_accel_setpoint(codec, int(ids[i]), 1, int(tms[i]), accel[i])
+            encode_accel_setpoint(encoder, int(ids[i]), 1, int(tms[i]), accel[i])
 
     batch = AccelSetpointBatch(ids, np.ones(n, dtype=int))
     t_ref = best_of(pymavlink_all, 3, 1) / n

@@ -38,8 +38,8 @@ from pathlib import Path
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
+from gcs_swarm.wire import FrameEncoder
 from vehicle_sim import FleetState
-from vehicle_sim.codec import LinkEncoder
 
 STREAMS = (mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED, mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
            mav.MAVLINK_MSG_ID_ATTITUDE)
@@ -139,7 +139,7 @@ def run_size(n: int, window_s: float, warmup_s: float) -> dict:
 
 def micro() -> dict:
     vals = (123456, -353632610, 1491652300, 584123, 10500, -12, 0, 35, 27000)
-    enc = LinkEncoder(1, 1)
+    enc = FrameEncoder(1, 1)
     ref = mav.MAVLink(None, srcSystem=1, srcComponent=1)
     k = 20000
     t = time.perf_counter()

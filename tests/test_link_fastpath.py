@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from gcs_swarm.link import fastparse
+from gcs_swarm import wire
 from gcs_swarm.link.codec import PeerCodec
 from gcs_swarm.link.fleet import FleetLink
 from gcs_swarm.link.transports import UdpLink
@@ -36,7 +36,7 @@ def _lpn(m: mav.MAVLink, t_ms: int, *xyz_v: float) -> bytes:
 ])
 def test_local_position_matches_pymavlink(fields: tuple) -> None:
     frame = _lpn(_encoder(), *fields)
-    got = fastparse.local_position(frame + b"tail")
+    got = wire.local_position(frame + b"tail")
     ref = _encoder(255, 190).parse_buffer(frame)[0]
     assert got is not None
     sysid, compid, seq, vals, end = got
@@ -51,7 +51,7 @@ def test_local_position_refuses_what_it_does_not_handle() -> None:
     bad[12] ^= 0x40  # a payload bit flipped in transit
     hb = _pack(m, m.heartbeat_encode(2, 3, 0, 0, 4))
     for data in (bytes(bad), frame[:-1], hb, b"", b"\xfd", b"ArduPilot Ready\n" + frame):
-        assert fastparse.local_position(data) is None
+        assert wire.local_position(data) is None
     # the general parser then counts the bad CRC and drops it
     codec = PeerCodec()
     assert codec.feed(bytes(bad)) == []

@@ -14,9 +14,10 @@ from gcs_swarm.link import TlogWriter, parse_endpoint, parse_endpoints
 from gcs_swarm.link.clock import VehicleClock
 from gcs_swarm.link.codec import make_codec
 from gcs_swarm.link.frames import CommonFrame
-from gcs_swarm.link.setpoint import (
+from gcs_swarm.wire import (
     TYPE_MASK_ACCEL_ONLY,
     AccelSetpointBatch,
+    FrameEncoder,
     crc_mcrf4xx,
     encode_accel_setpoint,
 )
@@ -133,9 +134,9 @@ def test_setpoint_batch_is_byte_identical_to_pymavlink(n, seed):
     compid = rng.integers(0, 256, n)
     frames = AccelSetpointBatch(sysid, compid).encode(accel, tms, seq)
     for i in range(n):
-        codec = make_codec()
-        codec.seq = int(seq[i])
-        ref = encode_accel_setpoint(codec, int(sysid[i]), int(compid[i]), int(tms[i]), accel[i])
+        encoder = FrameEncoder(255, 190)
+        encoder.take_seq(int(seq[i]))  # the frame's sequence number is next
+        ref = encode_accel_setpoint(encoder, int(sysid[i]), int(compid[i]), int(tms[i]), accel[i])
         assert frames[i] == ref
 
 

@@ -6,7 +6,8 @@ from __future__ import annotations
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from vehicle_sim.codec import BadInputCounters, DecodedSetpoint, PeerParser
+from gcs_swarm.wire import WireMessage
+from vehicle_sim.codec import BadInputCounters, PeerParser
 
 
 def _gcs() -> mav.MAVLink:
@@ -29,7 +30,7 @@ def test_setpoints_decode_like_pymavlink(a: tuple) -> None:
     want = ref.parse_buffer(frame)[0]
     c = BadInputCounters()
     got = PeerParser(c).feed(frame)
-    assert len(got) == 1 and isinstance(got[0], DecodedSetpoint)
+    assert len(got) == 1 and isinstance(got[0], WireMessage)
     g = got[0]
     assert g.get_type() == want.get_type() and g.get_msgId() == want.get_msgId()
     assert (g.get_srcSystem(), g.get_srcComponent(), g.get_seq()) == (255, 190, want.get_seq())

@@ -14,8 +14,8 @@ import pymap3d
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
+from gcs_swarm.wire import FrameEncoder
 from vehicle_sim import PX4, SimFleet
-from vehicle_sim.codec import LinkEncoder
 
 ACCEL_ONLY = 0x0C3F
 VEL_ONLY = 0x0DC7
@@ -107,7 +107,7 @@ class Bench:
 # ---- framing -----------------------------------------------------------------------------------
 
 def test_fast_framing_is_byte_identical_to_pymavlink():
-    enc = LinkEncoder(42, 1)
+    enc = FrameEncoder(42, 1)
     ref = mav.MAVLink(None, srcSystem=42, srcComponent=1)
     for _ in range(3):
         vals = (123456, -353632610, 1491652300, 584123, 10500, -12, 0, 35, 27000)

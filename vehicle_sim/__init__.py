@@ -8,7 +8,7 @@ of a vehicle (:class:`Autopilot`) is sans-IO; the physics is the project's one d
 
 from .autopilot import Autopilot, AutopilotConfig
 from .clock import SimClock
-from .codec import BadInputCounters, LinkEncoder, PeerParser
+from .codec import BadInputCounters, PeerParser
 from .dynamics import Disturbance, PointMassModel, VehicleLimits, saturate_norm
 from .engine import FleetEngine
 from .errors import SimConfigError, SimError
@@ -41,7 +41,6 @@ __all__ = [
     "FleetState",
     "FleetStats",
     "FunctionChannel",
-    "LinkEncoder",
     "LossyChannel",
     "ModeSpec",
     "PX4Params",

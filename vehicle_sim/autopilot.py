@@ -22,13 +22,10 @@ from typing import Any
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from .codec import (
-    BadInputCounters,
-    LinkEncoder,
-    PeerParser,
-    decode_setpoint_frames,
-    setpoint_message,
-)
+from gcs_swarm.wire import FrameEncoder, layout, scan_fields
+from gcs_swarm.wire.hot import SET_POSITION_TARGET_LOCAL_NED as _SP
+
+from .codec import BadInputCounters, PeerParser
 from .modes import Behaviour, Flavour, ModeSpec
 from .params import ParamStore, default_params
 from .state import FleetState, Snapshot
@@ -59,13 +56,12 @@ _PX4_SP_MIN_S = 1.0  # PX4 needs more than 1 s of setpoints before OFFBOARD
 _SP_GROUPS = _POS_BITS | _VEL_BITS | _ACC_BITS | _FORCE
 _ACC_ONLY = _POS_BITS | _VEL_BITS  # bits as set by an acceleration-only setpoint (0x0C3F & _SP_GROUPS)
 _FRAME_LOCAL_NED = mav.MAV_FRAME_LOCAL_NED
-_SP_MSGID = mav.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED.to_bytes(3, "little")
+_SP_MSGID = _SP.msgid.to_bytes(3, "little")
 _SENSORS = 0x0021_802F  # gyro, accel, mag, baro, GPS, motors, AHRS
 _FORCE_ARM, _FORCE_DISARM = 2989, 21196
 
 _C = mav  # message classes
-_HB, _LPN, _GPI, _ATT = (mav.MAVLink_heartbeat_message, mav.MAVLink_local_position_ned_message,
-                         mav.MAVLink_global_position_int_message, mav.MAVLink_attitude_message)
+_HB, _LPN, _GPI, _ATT = (layout(n) for n in ("HEARTBEAT", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT", "ATTITUDE"))
 
 
 @dataclass(frozen=True, slots=True)
@@ -140,7 +136,7 @@ class Autopilot:
         self.px4 = flavour.mav_autopilot == mav.MAV_AUTOPILOT_PX4
         self.counters = BadInputCounters()
         self.internal_errors = 0
-        self.encoder = LinkEncoder(sysid, self.compid)
+        self.encoder = FrameEncoder(sysid, self.compid)
         self._mav = self.encoder.mav
         self._parsers: dict[Hashable, PeerParser] = {}
         self.params = ParamStore(default_params(flavour.name, sysid), bytewise=self.px4)
@@ -214,7 +210,7 @@ class Autopilot:
         if data[:1] == b"\xfd" and data[7:10] == _SP_MSGID:
             # the ground station's setpoint stream: a datagram of nothing but setpoints skips
             # pymavlink and the handler table (same outcome, see _fast_setpoint)
-            frames, off = decode_setpoint_frames(data)
+            frames, off = scan_fields(data, _SP)
             if frames and off == len(data):
                 for f in frames:
                     self._fast_setpoint(f, now_s)
@@ -556,7 +552,7 @@ class Autopilot:
         v = frame[0]
         if self.px4 or v[15] != _FRAME_LOCAL_NED or (v[12] & _SP_GROUPS) != _ACC_ONLY:
             self._handle("SET_POSITION_TARGET_LOCAL_NED", v[13],
-                         lambda: self._on_sp_local(setpoint_message(frame), now_s))
+                         lambda: self._on_sp_local(_SP.message_of(*frame), now_s))
         else:
             self._handle("SET_POSITION_TARGET_LOCAL_NED", v[13], self._accel_only, v[7], v[8], v[9], now_s)
 

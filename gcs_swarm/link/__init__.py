@@ -6,8 +6,9 @@
 :class:`TrafficMirror` / :class:`TlogWriter` keep the traffic. Under it, the sans-IO
 :class:`VehicleSession` (bytes in -> the events below, commands -> bytes, ``now_s`` passed in).
 
-The pieces behind them (codec, demux, clocks, frames, setpoint encoding, mode tables) are
-imported from their modules: ``gcs_swarm.link.setpoint``, ``gcs_swarm.link.modes``, ...
+The pieces behind them (codec, demux, clocks, frames, mode tables) are imported from their
+modules: ``gcs_swarm.link.modes``, ...; MAVLink framing and the setpoint encoder are
+:mod:`gcs_swarm.wire`.
 """
 
 from .endpoints import Endpoint, parse_endpoint, parse_endpoints

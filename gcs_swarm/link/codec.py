@@ -13,14 +13,9 @@ from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-from . import fastparse
+from ..wire import GCS_COMPONENT_ID, GCS_SYSTEM_ID, TELEMETRY, scan
 
 __all__ = ["GCS_COMPONENT_ID", "GCS_SYSTEM_ID", "CodecStats", "PeerCodec", "make_codec", "mavlink2"]
-
-#: Our own identity on the link: system 255 is the conventional ground station,
-#: component 190 is MAV_COMP_ID_MISSIONPLANNER (what autopilots expect from a GCS).
-GCS_SYSTEM_ID = 255
-GCS_COMPONENT_ID = 190
 
 
 def make_codec(gcs_system: int = GCS_SYSTEM_ID, gcs_component: int = GCS_COMPONENT_ID) -> mavlink2.MAVLink:
@@ -69,7 +64,7 @@ class PeerCodec:
                  fast: bool = True) -> None:
         self.codec = make_codec(gcs_system, gcs_component)
         self.stats = CodecStats()
-        self.fast = fast  # decode hot telemetry with :mod:`.fastparse` (same results, ~4x cheaper)
+        self.fast = fast  # decode hot telemetry with :mod:`gcs_swarm.wire` (same results, ~4x cheaper)
 
     def feed(self, data: bytes) -> list[mavlink2.MAVLink_message]:
         """Parse ``data`` (any split of the stream); return the valid messages it completes."""
@@ -80,7 +75,7 @@ class PeerCodec:
         if self.fast and codec.buf_len() == 0:
             # Nothing half-received is pending, so whole frames at the start of ``data`` can be
             # decoded directly; the rest (if any) continues through pymavlink.
-            msgs, off = fastparse.scan(bytes(data))
+            msgs, off = scan(bytes(data), TELEMETRY)
             data = data[off:]
         if data:
             try:

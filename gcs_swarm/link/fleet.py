@@ -30,7 +30,16 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ..errors import CommandError, ControllerError, DiscoveryError, LinkError
-from . import fastparse
+from ..wire import (
+    FRAME_LEN,
+    LPN_FRAME,
+    TELEMETRY,
+    AccelSetpointBatch,
+    global_position_at,
+    local_position,
+    local_position_frame,
+    scan,
+)
 from .codec import GCS_COMPONENT_ID, GCS_SYSTEM_ID, PeerCodec, mavlink2
 from .commands import PendingCommand
 from .demux import Demux, VehicleKey
@@ -39,7 +48,6 @@ from .endpoints import parse_endpoints
 from .events import CommandFinished, Event, GpsGlobalOrigin, Heartbeat, LocalPosition
 from .frames import CommonFrame
 from .session import VehicleSession, gcs_heartbeat, store_local_positions
-from .setpoint import FRAME_LEN, AccelSetpointBatch
 from .tlog import TlogWriter, TrafficMirror
 from .transports import Link, UdpInLink, open_link
 
@@ -427,7 +435,7 @@ class FleetLink:
                 self._flush_rx()  # its previous datagram first: each vehicle's order holds
             if not codec.codec.buf_len():  # else a partial frame is pending in pymavlink
                 session = vehicle.session
-                got = fastparse.local_position_frame(data, session.sysid, session.compid)
+                got = local_position_frame(data, session.sysid, session.compid)
                 if got is not None:
                     self._queue_rx(vehicle, codec, link, peer, data, got, now)
                     return
@@ -478,7 +486,7 @@ class FleetLink:
         wall = time.time() if tlog is not None else 0.0
         taken = False
         while data:
-            r = fastparse.local_position(data)
+            r = local_position(data)
             if r is None or r[0] != sysid or r[1] != compid:
                 break
             _, _, seq, f, end = r
@@ -494,16 +502,17 @@ class FleetLink:
             taken = True
         if data:
             # the other hot telemetry coalesced behind it (GLOBAL_POSITION_INT, HEARTBEAT, ...):
-            # decoded by fastparse.scan and given to the session without the demux's routing
-            msgs, _ = fastparse.scan(data)
+            # decoded by gcs_swarm.wire.scan and given to the session without the demux's routing
+            msgs, _ = scan(data, TELEMETRY)
             used = 0
             for msg in msgs:
-                if msg._sys != sysid or msg._comp != compid:
+                if msg.get_srcSystem() != sysid or msg.get_srcComponent() != compid:
                     break
-                n = len(msg._buf)
-                codec.count_fast(n, sysid, compid, msg._seq)
+                buf = msg.get_msgbuf()
+                n = len(buf)
+                codec.count_fast(n, sysid, compid, msg.get_seq())
                 if tlog is not None:
-                    tlog.write(msg._buf, wall)
+                    tlog.write(buf, wall)
                 for ev in session.receive_message(msg, now):
                     self._on_event(session, ev, flush=False)
                 used += n
@@ -579,7 +588,7 @@ class FleetLink:
                     self._general(link, rest, peer, now)
             return
         self._apply_pending()
-        a = np.frombuffer(b"".join(frames), dtype=fastparse.LPN_FRAME)
+        a = np.frombuffer(b"".join(frames), dtype=LPN_FRAME)
         vehicles = [r[0] for r in rows]
         idx = np.fromiter([v.index for v in vehicles], dtype=np.intp, count=n)
         rx = np.fromiter([r[6] for r in rows], dtype=np.float64, count=n)
@@ -614,7 +623,7 @@ class FleetLink:
             if end == len(data):
                 continue
             session = vehicle.session
-            got = fastparse.global_position_at(data, end, session.sysid, session.compid)
+            got = global_position_at(data, end, session.sysid, session.compid)
             if got is not None:
                 fields, g_end = got
                 codec.count_fast(g_end - end, session.sysid, session.compid, data[end + 4])

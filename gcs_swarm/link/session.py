@@ -212,7 +212,7 @@ class VehicleSession:
     def receive_local_position(self, time_boot_ms: int, pos_ned_m: tuple[float, float, float],
                                vel_ned_mps: tuple[float, float, float], now_s: float) -> list[Event]:
         """Apply LOCAL_POSITION_NED fields [ms, m, m/s; local NED] decoded by the caller (the
-        fleet's hot path, :func:`.fastparse.local_position`); same effect as the message."""
+        fleet's hot path, :func:`gcs_swarm.wire.local_position`); same effect as the message."""
         events = self.take_local_position(time_boot_ms, pos_ned_m, vel_ned_mps, now_s)
         ev = self.local_position
         assert ev is not None
@@ -256,7 +256,7 @@ class VehicleSession:
         return events
 
     def take_global_position(self, fields: tuple[int, ...], now_s: float) -> list[Event]:
-        """GLOBAL_POSITION_INT decoded by the caller (:func:`.fastparse.global_position_at`,
+        """GLOBAL_POSITION_INT decoded by the caller (:func:`gcs_swarm.wire.global_position_at`,
         wire units) without its event: the new :attr:`global_position` is it. Returns what the
         clock found (a reboot), almost always nothing. For the fleet's hot path."""
         self._gpi_raw = (fields, now_s)

@@ -1,4 +1,4 @@
-"""Setpoints as SET_POSITION_TARGET_LOCAL_NED, encoded for a whole fleet at once.
+"""SET_POSITION_TARGET_LOCAL_NED framed for a whole fleet at once.
 
 Two schemes (``type_mask``), both ``MAV_FRAME_LOCAL_NED`` and stamped with the vehicle's
 ``time_boot_ms``; the FORCE bit 0x200 is never set, since ArduCopter treats force +
@@ -18,9 +18,9 @@ acceleration as a GUIDED reset and stops:
 pymavlink's encoder builds an object, packs it and runs a pure-Python CRC per message, which a
 1,000-vehicle fleet at 20 Hz notices. :class:`AccelSetpointBatch` instead fills a NumPy
 structured array laid out exactly as the MAVLink 2 frame (10-byte header, 53-byte payload,
-CRC) and computes the CRC-16/MCRF4XX of every row at once with a 256-entry table, one byte
-column at a time. The result is byte-identical to pymavlink's (tested), for a fraction of
-the cost (``benchmarks/link_setpoints.py``; the figures are in ``benchmarks/README.md``).
+CRC) and computes the CRC of every row at once (:func:`~.crc.crc_rows`). The result is
+byte-identical to pymavlink's (tested), for a fraction of the cost
+(``benchmarks/link_setpoints.py``; the figures are in ``benchmarks/README.md``).
 """
 
 from __future__ import annotations
@@ -28,16 +28,16 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike
 
-from .codec import GCS_COMPONENT_ID, GCS_SYSTEM_ID, mavlink2
-from .crc import CRC_TABLE as _CRC_TABLE
-from .crc import crc_mcrf4xx
+from .crc import crc_rows
+from .framing import GCS_COMPONENT_ID, GCS_SYSTEM_ID, FrameEncoder
+from .hot import SET_POSITION_TARGET_LOCAL_NED
 
 __all__ = [
+    "FRAME_LEN",
     "MAV_FRAME_LOCAL_NED",
     "TYPE_MASK_ACCEL_ONLY",
     "TYPE_MASK_VEL_ACCEL",
     "AccelSetpointBatch",
-    "crc_mcrf4xx",
     "encode_accel_setpoint",
 ]
 
@@ -47,9 +47,9 @@ TYPE_MASK_ACCEL_ONLY = 0x0C3F
 TYPE_MASK_VEL_ACCEL = 0x0C07
 MAV_FRAME_LOCAL_NED = 1
 
-_MSG_ID = mavlink2.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED
-_CRC_EXTRA = mavlink2.MAVLink_set_position_target_local_ned_message.crc_extra
-_PAYLOAD_LEN = 53  # <IfffffffffffHBBB, never truncated: its last byte (frame = 1) is non-zero
+_SP = SET_POSITION_TARGET_LOCAL_NED
+_PAYLOAD_LEN = 53  # <IfffffffffffHBBB, never trimmed: its last byte (frame = 1) is non-zero
+assert _SP.size == _PAYLOAD_LEN
 
 _FRAME_DTYPE = np.dtype([
     ("stx", "u1"), ("len", "u1"), ("incompat", "u1"), ("compat", "u1"), ("seq", "u1"),
@@ -58,28 +58,25 @@ _FRAME_DTYPE = np.dtype([
     ("yaw", "<f4"), ("yaw_rate", "<f4"), ("type_mask", "<u2"), ("target_system", "u1"),
     ("target_component", "u1"), ("frame", "u1"), ("crc", "<u2"),
 ])
-FRAME_LEN = _FRAME_DTYPE.itemsize  # 65
+#: Bytes of one setpoint frame (65).
+FRAME_LEN = _FRAME_DTYPE.itemsize
 assert FRAME_LEN == 10 + _PAYLOAD_LEN + 2
 
 
-def encode_accel_setpoint(codec: mavlink2.MAVLink, target_system: int, target_component: int,
+def encode_accel_setpoint(encoder: FrameEncoder, target_system: int, target_component: int,
                           time_boot_ms: int, accel_ned_mps2: ArrayLike,
                           vel_ned_mps: ArrayLike | None = None) -> bytes:
-    """One setpoint through pymavlink's own encoder (the reference the fast path must match):
-    acceleration only, or velocity + acceleration when ``vel_ned_mps`` is given.
-
-    Advances ``codec.seq`` like ``codec.send`` would.
-    """
+    """One setpoint through pymavlink's own encoder (the reference :class:`AccelSetpointBatch`
+    must match): acceleration only, or velocity + acceleration when ``vel_ned_mps`` is given.
+    Takes the encoder's next sequence number."""
     a = np.asarray(accel_ned_mps2, dtype=np.float64).reshape(3)
     mask = TYPE_MASK_ACCEL_ONLY if vel_ned_mps is None else TYPE_MASK_VEL_ACCEL
     v = np.zeros(3) if vel_ned_mps is None else np.asarray(vel_ned_mps, dtype=np.float64).reshape(3)
-    msg = codec.set_position_target_local_ned_encode(
+    msg = encoder.mav.set_position_target_local_ned_encode(
         int(time_boot_ms) & 0xFFFFFFFF, target_system, target_component, MAV_FRAME_LOCAL_NED,
         mask, 0, 0, 0, float(v[0]), float(v[1]), float(v[2]), float(a[0]), float(a[1]),
         float(a[2]), 0, 0)
-    data = msg.pack(codec)
-    codec.seq = (codec.seq + 1) % 256
-    return data
+    return encoder.encode(msg)
 
 
 class AccelSetpointBatch:
@@ -100,9 +97,6 @@ class AccelSetpointBatch:
     (2, 65)
     """
 
-    #: Below this many vehicles a per-row table loop beats the column-wise NumPy CRC.
-    NUMPY_MIN_ROWS = 24
-
     def __init__(self, target_system: ArrayLike, target_component: ArrayLike, *,
                  gcs_system: int = GCS_SYSTEM_ID, gcs_component: int = GCS_COMPONENT_ID) -> None:
         ts = np.asarray(target_system, dtype=np.int64).reshape(-1)
@@ -118,8 +112,8 @@ class AccelSetpointBatch:
         frames["len"] = _PAYLOAD_LEN
         frames["sysid"] = gcs_system
         frames["compid"] = gcs_component
-        frames["msgid"] = _MSG_ID & 0xFFFF
-        frames["msgid_hi"] = _MSG_ID >> 16
+        frames["msgid"] = _SP.msgid & 0xFFFF
+        frames["msgid_hi"] = _SP.msgid >> 16
         frames["type_mask"] = TYPE_MASK_ACCEL_ONLY
         frames["target_system"] = ts
         frames["target_component"] = tc
@@ -173,20 +167,7 @@ class AccelSetpointBatch:
             frames["type_mask"] = TYPE_MASK_VEL_ACCEL
         frames["time_boot_ms"] = np.asarray(time_boot_ms, dtype=np.int64) & 0xFFFFFFFF
         frames["seq"] = np.asarray(seq, dtype=np.int64) & 0xFF
-        if n >= self.NUMPY_MIN_ROWS:
-            # Column-wise CRC: bytes 1..62 of every frame, then the message's CRC_EXTRA.
-            cols = np.ascontiguousarray(raw[:, 1 : FRAME_LEN - 2].T).astype(np.uint16)
-            crc = np.full(n, 0xFFFF, dtype=np.uint16)
-            table = _CRC_TABLE
-            for col in cols:
-                crc = (crc >> 8) ^ table[(crc ^ col) & 0xFF]
-            crc = (crc >> 8) ^ table[(crc ^ _CRC_EXTRA) & 0xFF]
-            frames["crc"] = crc
-        else:
-            for i in range(n):
-                row = raw[i]
-                frames["crc"][i] = crc_mcrf4xx(bytes((_CRC_EXTRA,)),
-                                               crc_mcrf4xx(row[1 : FRAME_LEN - 2].tobytes()))
+        frames["crc"] = crc_rows(raw[:, 1 : FRAME_LEN - 2], _SP.crc_extra)  # bytes 1..62 of each
         return raw.tobytes()
 
     def encode(self, accel_ned_mps2: ArrayLike, time_boot_ms: ArrayLike, seq: ArrayLike) -> list[bytes]:

@@ -1,0 +1,65 @@
+"""MAVLink 2 on the wire, for the ground station and the simulator alike.
+
+One place for what both ends do to bytes without pymavlink's message objects: the CRC-16/MCRF4XX
+with CRC_EXTRA (:mod:`.crc`), framing with precomputed layouts (:mod:`.framing`: pack one
+message, check a frame, :func:`scan` a run of known messages), the hot messages' decoders
+(:mod:`.hot`: LOCAL_POSITION_NED, GLOBAL_POSITION_INT, the setpoint stream) and the fleet's
+setpoint encoder (:mod:`.setpoints`). Every byte is pymavlink's (``tests/test_wire.py``); what
+is not a whole, unsigned MAVLink 2 frame of a known message is left to pymavlink, which
+decodes or counts it. A leaf: it imports numpy and pymavlink only.
+"""
+
+from .crc import crc16, crc_mcrf4xx
+from .framing import (
+    GCS_COMPONENT_ID,
+    GCS_SYSTEM_ID,
+    FrameEncoder,
+    MessageLayout,
+    WireMessage,
+    layout,
+    layouts,
+    scan,
+    scan_fields,
+)
+from .hot import (
+    LPN_FRAME,
+    SETPOINT,
+    TELEMETRY,
+    global_position_at,
+    local_position,
+    local_position_frame,
+)
+from .setpoints import (
+    FRAME_LEN,
+    MAV_FRAME_LOCAL_NED,
+    TYPE_MASK_ACCEL_ONLY,
+    TYPE_MASK_VEL_ACCEL,
+    AccelSetpointBatch,
+    encode_accel_setpoint,
+)
+
+__all__ = [
+    "FRAME_LEN",
+    "GCS_COMPONENT_ID",
+    "GCS_SYSTEM_ID",
+    "LPN_FRAME",
+    "MAV_FRAME_LOCAL_NED",
+    "SETPOINT",
+    "TELEMETRY",
+    "TYPE_MASK_ACCEL_ONLY",
+    "TYPE_MASK_VEL_ACCEL",
+    "AccelSetpointBatch",
+    "FrameEncoder",
+    "MessageLayout",
+    "WireMessage",
+    "crc16",
+    "crc_mcrf4xx",
+    "encode_accel_setpoint",
+    "global_position_at",
+    "layout",
+    "layouts",
+    "local_position",
+    "local_position_frame",
+    "scan",
+    "scan_fields",
+]
