@@ -21,7 +21,7 @@ import pytest
 from mosquitto import OPERATOR_ACL, Mosquitto, Subscriber, require_mosquitto
 
 from gcs_swarm.flightlog import read_flight, read_plan, summarize
-from gcs_swarm.live import DEFAULT_HOME, FlyOptions, fly_demo
+from gcs_swarm.live import DEMO_HOME, FlyOptions, fly_demo
 from gcs_swarm.live.mqtt_link import MqttLink
 from gcs_swarm.mqtt import MqttConfig
 
@@ -208,10 +208,10 @@ async def test_operator_watches_the_flight_pauses_and_resumes_it_and_bad_command
         flying = [m for m in msgs if m["z"] is not None and m["z"] < -19.0]
         assert len(flying) > 50, (uav, len(flying))
         for m in flying[:: max(1, len(flying) // 10)]:
-            lat, lon, alt = pymap3d.ned2geodetic(m["x"], m["y"], m["z"], *DEFAULT_HOME)
+            lat, lon, alt = pymap3d.ned2geodetic(m["x"], m["y"], m["z"], *DEMO_HOME)
             assert (m["lat"], m["lon"]) == pytest.approx((lat, lon), abs=1e-6), m  # ~0.1 m
             assert m["alt"] == pytest.approx(alt, abs=2e-3), m  # published to the mm
-            assert m["alt"] == pytest.approx(DEFAULT_HOME[2] - m["z"], abs=0.01)
+            assert m["alt"] == pytest.approx(DEMO_HOME[2] - m["z"], abs=0.01)
     # seen on the ground before take-off (the very first messages may precede the first
     # position, published as null)
     known_z = [m["z"] for m in op.telemetry(0) if m["z"] is not None]

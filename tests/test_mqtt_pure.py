@@ -240,14 +240,14 @@ def test_freeze_copies_and_checks_shapes():
 
 
 def test_from_fleet_state_uses_its_attributes():
-    class FakeFleetState:  # the link layer's FleetState has these attributes
+    class FakeFleetTelemetry:  # the link layer's FleetTelemetry has these attributes
         pos_ned_m = np.ones((2, 3))
         vel_ned_mps = np.zeros((2, 3))
         rx_age_s = np.array([0.1, 0.2])
         mode = ("GUIDED", "LAND")
         armed = np.array([True, False])
 
-    body = json.loads(VehicleTelemetry.from_fleet_state(FakeFleetState(), sysid=[1, 2]).freeze().pop()[1])
+    body = json.loads(VehicleTelemetry.from_fleet_state(FakeFleetTelemetry(), sysid=[1, 2]).freeze().pop()[1])
     assert (body["sysid"], body["link_age_s"], body["mode"]) == (1, 0.1, "GUIDED")
 
 

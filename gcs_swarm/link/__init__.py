@@ -29,7 +29,7 @@ from .events import (
     UnknownSystem,
     VehicleRebooted,
 )
-from .fleet import FleetLink, FleetState, FleetVehicle
+from .fleet import FleetLink, FleetTelemetry, FleetVehicle
 from .modes import AutopilotKind
 from .session import VehicleSession
 from .tlog import TlogWriter, TrafficMirror
@@ -44,7 +44,7 @@ __all__ = [
     "Endpoint",
     "Event",
     "FleetLink",
-    "FleetState",
+    "FleetTelemetry",
     "FleetVehicle",
     "GlobalPosition",
     "GpsGlobalOrigin",

@@ -51,7 +51,7 @@ from .session import VehicleSession, gcs_heartbeat, store_local_positions
 from .tlog import TlogWriter, TrafficMirror
 from .transports import Link, UdpInLink, open_link
 
-__all__ = ["FleetLink", "FleetState", "FleetVehicle"]
+__all__ = ["FleetLink", "FleetTelemetry", "FleetVehicle"]
 
 # A decoded LOCAL_POSITION_NED as a session keeps it, (time_boot_ms, x, y, z, vx, vy, vz, rx_s)
 # (.tolist() gives those tuples), and the same bytes seen as blocks to fill it column-wise.
@@ -72,7 +72,7 @@ _RETRYABLE_ARM = {"MAV_RESULT_FAILED", "MAV_RESULT_TEMPORARILY_REJECTED", "MAV_R
 
 
 @dataclass(frozen=True)
-class FleetState:
+class FleetTelemetry:
     """The fleet at one instant, in the common local NED frame.
 
     Attributes
@@ -980,8 +980,8 @@ class FleetLink:
             if task.done() and not task.cancelled() and task.exception() is not None:
                 raise LinkError(f"fleet task {task.get_name()!r} died: {task.exception()!r}") from task.exception()
 
-    def state(self) -> FleetState:
-        """Snapshot of positions, velocities and ages in the common frame (see :class:`FleetState`).
+    def state(self) -> FleetTelemetry:
+        """Snapshot of positions, velocities and ages in the common frame (see :class:`FleetTelemetry`).
 
         Raises :class:`LinkError` if a reader or timer task died.
         """
@@ -990,7 +990,7 @@ class FleetLink:
         self._fresh, self._fresh_first_s = 0, math.inf
         now = self.now()
         tab = self._clock_tab
-        return FleetState(
+        return FleetTelemetry(
             pos_ned_m=self.frame.to_common(self._pos),
             vel_ned_mps=self.frame.vectors_to_common(self._vel.copy()),  # not a view: the arrays move on
             age_s=self.vehicle_times_s(now) - self._stamp_s,

@@ -7,7 +7,7 @@ a ``vehicle-sim`` child process spawned at the mission's launch grid. The pure p
 from the vehicles' clocks), :func:`goto_accel` (form-up and hold) and :func:`format_status`.
 """
 
-from .demo import DEFAULT_HOME, SimProcess, fly_demo, launch_homes, write_homes_file
+from .demo import DEMO_HOME, SimProcess, fly_demo, launch_homes, write_homes_file
 from .formup import goto_accel, settled
 from .health import HealthEvent, HealthTracker, VehicleCondition
 from .runner import FlyOptions, LiveEvent, LiveSnapshot, LoopStats, MissionRunner
@@ -15,7 +15,7 @@ from .status import StatusPrinter, format_status, group_errors, min_separation
 from .timing import FleetTime, MissionClock
 
 __all__ = [
-    "DEFAULT_HOME",
+    "DEMO_HOME",
     "FleetTime",
     "FlyOptions",
     "HealthEvent",

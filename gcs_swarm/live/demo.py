@@ -27,14 +27,14 @@ from ..errors import FlightError
 from ..mission import Mission, load_mission
 from .runner import FlyOptions, MissionRunner
 
-__all__ = ["DEFAULT_HOME", "SimProcess", "fly_demo", "fly_sitl", "launch_homes", "start_homes",
+__all__ = ["DEMO_HOME", "SimProcess", "fly_demo", "fly_sitl", "launch_homes", "start_homes",
            "write_homes_file"]
 
 #: Where the demo fleet stands: ArduPilot SITL's default location (CMAC) [deg, deg, m AMSL].
-DEFAULT_HOME = (-35.363261, 149.165230, 584.0)
+DEMO_HOME = (-35.363261, 149.165230, 584.0)
 
 
-def launch_homes(mission: Mission, home: tuple[float, float, float] = DEFAULT_HOME) -> np.ndarray:
+def launch_homes(mission: Mission, home: tuple[float, float, float] = DEMO_HOME) -> np.ndarray:
     """Home of every uav (N, 3) [lat deg, lon deg, alt m AMSL]: its launch position on the ground,
     the leader (uav 0) at ``home``."""
     ne = mission.launch_ned_m[:, :2] - mission.launch_ned_m[0, :2]
@@ -43,7 +43,7 @@ def launch_homes(mission: Mission, home: tuple[float, float, float] = DEFAULT_HO
 
 
 def start_homes(mission: Mission, start: str = "grid",
-                home: tuple[float, float, float] = DEFAULT_HOME) -> np.ndarray:
+                home: tuple[float, float, float] = DEMO_HOME) -> np.ndarray:
     """Homes (N, 3) [lat deg, lon deg, alt m AMSL] of a fleet started ``start``:
 
     * ``"grid"``: the mission's launch grid (:func:`launch_homes`);
@@ -180,7 +180,7 @@ class SimProcess:
 
 async def fly_demo(mission: Mission | str | os.PathLike[str], options: FlyOptions, *,
                    autopilot: str = "ardupilot", speedup: float = 1.0, sim_args: Sequence[str] | str = (),
-                   home: tuple[float, float, float] = DEFAULT_HOME, seed: int | None = None,
+                   home: tuple[float, float, float] = DEMO_HOME, seed: int | None = None,
                    runner_hook: Any = None, status_stream: Any = None,
                    start: str = "grid") -> MissionRunner:
     """Start a ``vehicle-sim`` fleet (at the mission's launch grid, or as ``start`` says, see
@@ -218,7 +218,7 @@ async def fly_demo(mission: Mission | str | os.PathLike[str], options: FlyOption
 
 async def fly_sitl(mission: Mission | str | os.PathLike[str], options: FlyOptions, *,
                    kind: str, binary: str | os.PathLike[str], speedup: float = 1.0,
-                   start: str = "line", home: tuple[float, float, float] = DEFAULT_HOME,
+                   start: str = "line", home: tuple[float, float, float] = DEMO_HOME,
                    port: int | None = None, status_stream: Any = None) -> MissionRunner:
     """Fly ``mission`` on real SITL instances (``kind`` "arducopter" or "px4", see
     :class:`vehicle_sim.sitl.SitlFleet`) started ``start`` (:func:`start_homes`), all pushing

@@ -84,7 +84,7 @@ class HealthTracker:
 
     def update(self, t_s: float, age_s: NDArray[np.float64], mode: list[str],
                armed: NDArray[np.bool_]) -> list[HealthEvent]:
-        """Classify the fleet from one :class:`~gcs_swarm.link.FleetState`; return the changes.
+        """Classify the fleet from one :class:`~gcs_swarm.link.FleetTelemetry`; return the changes.
 
         Parameters
         ----------

@@ -232,7 +232,7 @@ class LiveSnapshot:
     group_err_m: list[float]
     min_separation_m: float
     max_age_s: float
-    fleet_state: Any  # the FleetState of the tick (common frame), for telemetry publishers
+    fleet_state: Any  # the FleetTelemetry of the tick (common frame), for telemetry publishers
     target_ned_m: FloatArray | None = None  # mission frame (N, 3): each one's slot now (the web view)
 
 

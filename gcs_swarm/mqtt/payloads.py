@@ -181,7 +181,7 @@ class VehicleTelemetry:
         Flight mode names from HEARTBEAT (``""`` when unknown).
     armed : array_like of bool, shape (N,)
     link_age_s : array_like, shape (N,)
-        Ground-station seconds since each vehicle's last position sample (``FleetState.rx_age_s``).
+        Ground-station seconds since each vehicle's last position sample (``FleetTelemetry.rx_age_s``).
     uav : array_like of int, shape (N,), optional
         Swarm indices (default ``0 .. N-1``); give it to publish a subset of the fleet.
     sysid : array_like of int, shape (N,), optional
@@ -208,7 +208,7 @@ class VehicleTelemetry:
     @classmethod
     def from_fleet_state(cls, state: Any, *, sysid: ArrayLike | None = None,
                          origin_lla: tuple[float, float, float] | None = None) -> VehicleTelemetry:
-        """From a :class:`gcs_swarm.link.FleetState` (or anything with the same attributes)."""
+        """From a :class:`gcs_swarm.link.FleetTelemetry` (or anything with the same attributes)."""
         return cls(pos_ned_m=state.pos_ned_m, vel_ned_mps=state.vel_ned_mps, mode=state.mode,
                    armed=state.armed, link_age_s=state.rx_age_s, sysid=sysid, origin_lla=origin_lla)
 
