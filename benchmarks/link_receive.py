@@ -1,6 +1,7 @@
 """Cost of receiving telemetry on the ground station, per datagram (issue 4's hot path).
 
-* ``FleetLink._on_data`` of one LOCAL_POSITION_NED datagram from a fleet vehicle's known peer:
+* ``FleetLink._on_data`` (no event loop: each datagram taken at once) of one LOCAL_POSITION_NED
+  datagram from a fleet vehicle's known peer:
   the fast path (:func:`gcs_swarm.wire.local_position_frame`, no message objects) vs the
   general path (PeerCodec + Demux + VehicleSession), and a LOCAL_POSITION_NED +
   GLOBAL_POSITION_INT datagram (what a vehicle sends when both are due);
@@ -28,6 +29,7 @@ from pathlib import Path
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from gcs_swarm.link import FleetLink, UdpLink
+from gcs_swarm.link.protocol import FleetProtocol
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -38,14 +40,20 @@ def _pack(m: mav.MAVLink, msg: mav.MAVLink_message) -> bytes:
     return data
 
 
-def bench_on_data(number: int = 20000, repeat: int = 5) -> dict:
-    link = UdpLink("127.0.0.1", 9)  # never opened: what the fleet would send is counted as dropped
+def _fleet(link: UdpLink, m: mav.MAVLink, peer: tuple[str, int], *, hot_path: bool) -> FleetLink:
     fleet = FleetLink([link])
-    m = mav.MAVLink(None, srcSystem=7, srcComponent=1)
-    peer = ("127.0.0.1", 14555)
+    fleet.protocol = FleetProtocol(hot_path=hot_path)  # before any byte: nothing to carry over
     fleet._on_data(link, _pack(m, m.heartbeat_encode(2, 3, 0, 0, 4)), peer)
     fleet._set_vehicles(list(fleet.demux.sessions))
     fleet._on_data(link, _pack(m, m.gps_global_origin_encode(-353632610, 1491652300, 584000, 0)), peer)
+    return fleet
+
+
+def bench_on_data(number: int = 20000, repeat: int = 5) -> dict:
+    link = UdpLink("127.0.0.1", 9)  # never opened: what the fleet would send is counted as dropped
+    m = mav.MAVLink(None, srcSystem=7, srcComponent=1)
+    peer = ("127.0.0.1", 14555)
+    fleet = _fleet(link, m, peer, hot_path=True)
     frames = [_pack(m, m.local_position_ned_encode(1000 + 50 * k, 1.0 + k, 2.0, -3.0, 0.1, 0.2, 0.3))
               for k in range(256)]
     gpi = _pack(m, m.global_position_int_encode(1000, 1, 2, 3, 4, 5, 6, 7, 8))
@@ -60,11 +68,7 @@ def bench_on_data(number: int = 20000, repeat: int = 5) -> dict:
         return best / number * 1e6
 
     out = {"fast_us": run(frames), "fast_with_global_us": run([f + gpi for f in frames])}
-    class _Never(dict):  # general path only: no peer ever becomes a fast-path peer
-        def __setitem__(self, key: object, value: object) -> None:
-            pass
-
-    fleet._hot = _Never()  # type: ignore[assignment]
+    fleet = _fleet(link, m, peer, hot_path=False)  # the general path only
     out["general_us"] = run(frames)
     out["general_with_global_us"] = run([f + gpi for f in frames])
     return out

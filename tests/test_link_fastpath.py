@@ -1,5 +1,5 @@
 """The ground station's LOCAL_POSITION_NED fast path: byte-exact against pymavlink, CRC checked,
-and the same effects on the fleet as the general path (pure: literal bytes, no sockets)."""
+and the same effects on the fleet protocol as the general path (pure: literal bytes, no sockets)."""
 
 from __future__ import annotations
 
@@ -8,9 +8,9 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from gcs_swarm import wire
+from gcs_swarm.link import protocol as protocol_module
 from gcs_swarm.link.codec import PeerCodec
-from gcs_swarm.link.fleet import FleetLink
-from gcs_swarm.link.transports import UdpLink
+from gcs_swarm.link.protocol import FleetProtocol
 
 
 def _encoder(sysid: int = 7, compid: int = 1) -> mav.MAVLink:
@@ -58,82 +58,93 @@ def test_local_position_refuses_what_it_does_not_handle() -> None:
     assert codec.stats.bad_data == 1
 
 
-def _fleet_with_one_vehicle() -> tuple[FleetLink, UdpLink, mav.MAVLink, tuple[str, int]]:
-    link = UdpLink("127.0.0.1", 9)  # never opened: what the fleet sends is dropped and counted
-    fleet = FleetLink([link])
+LINK = "udp://127.0.0.1:9"
+
+
+def _fleet_with_one_vehicle() -> tuple[FleetProtocol, mav.MAVLink, tuple[str, int]]:
+    proto = FleetProtocol()
     m = _encoder(sysid=7)
     peer = ("127.0.0.1", 14555)
-    fleet._on_data(link, _pack(m, m.heartbeat_encode(2, 3, 0, 0, 4)), peer)
-    fleet._set_vehicles(list(fleet.demux.sessions))
-    fleet._on_data(link, _pack(m, m.gps_global_origin_encode(-353632610, 1491652300, 584000, 0)), peer)
-    return fleet, link, m, peer
+    proto.receive_data(LINK, peer, _pack(m, m.heartbeat_encode(2, 3, 0, 0, 4)), 1.0)
+    proto.set_vehicles(list(proto.demux.sessions))
+    proto.receive_data(LINK, peer, _pack(m, m.gps_global_origin_encode(-353632610, 1491652300, 584000, 0)), 1.0)
+    return proto, m, peer
+
+
+def _receive(proto: FleetProtocol, peer: tuple[str, int], data: bytes, now_s: float = 2.0) -> bool:
+    """One datagram, taken at once (what the pump does outside a burst)."""
+    queued = proto.receive_data(LINK, peer, data, now_s)
+    proto.flush()
+    return queued
 
 
 def test_fleet_fast_path_same_effects_as_general_path() -> None:
-    fleet, link, m, peer = _fleet_with_one_vehicle()
-    codec = fleet.demux.codec_for(link.name, peer)
-    fleet._on_data(link, _lpn(m, 1000, 1.0, 2.0, -3.0, 0.1, 0.2, 0.3), peer)  # general path
-    assert (link.name, peer) in fleet._hot
-    # two frames in one datagram (real links coalesce), then one lost (seq gap), then a bad CRC
+    proto, m, peer = _fleet_with_one_vehicle()
+    codec = proto.demux.codec_for(LINK, peer)
+    assert _receive(proto, peer, _lpn(m, 1000, 1.0, 2.0, -3.0, 0.1, 0.2, 0.3))  # the peer is hot: queued
+    # two frames in one datagram (real links coalesce)
     both = _lpn(m, 1100, 1.5, 2.0, -3.0, 0.1, 0.2, 0.3) + _lpn(m, 1200, 2.0, 2.0, -3.0, 0.1, 0.2, 0.3)
-    fleet._on_data(link, both, peer)
-    st = fleet.state()
+    assert _receive(proto, peer, both)
+    st = proto.telemetry(3.0)
     np.testing.assert_allclose(st.pos_ned_m[0], [2.0, 2.0, -3.0])
-    assert fleet.vehicles[0].session.local_position.time_boot_ms == 1200
+    assert proto.session(0).local_position.time_boot_ms == 1200
     _lpn(m, 1300, 9.0, 9.0, 9.0, 0.0, 0.0, 0.0)  # encoded, never delivered: a lost datagram
     bad = bytearray(_lpn(m, 1400, 9.0, 9.0, 9.0, 0.0, 0.0, 0.0))
     bad[14] ^= 1
-    fleet._on_data(link, bytes(bad), peer)
-    st = fleet.state()
+    assert not _receive(proto, peer, bytes(bad))
+    st = proto.telemetry(3.0)
     np.testing.assert_allclose(st.pos_ned_m[0], [2.0, 2.0, -3.0])  # the bad frame changed nothing
     assert codec.stats.bad_data == 1
     assert codec.stats.messages == 5  # heartbeat, origin, 3 positions
     assert codec.stats.lost == 0  # the bad frame's seq was not taken
-    fleet._on_data(link, _lpn(m, 1500, 3.0, 2.0, -3.0, 0.1, 0.2, 0.3), peer)
+    _receive(proto, peer, _lpn(m, 1500, 3.0, 2.0, -3.0, 0.1, 0.2, 0.3))
     assert codec.stats.lost == 2  # seq 1300's and the bad frame's
-    np.testing.assert_allclose(fleet.state().pos_ned_m[0], [3.0, 2.0, -3.0])
-    # a frame with GLOBAL_POSITION_INT behind it: the rest goes through the general path
+    np.testing.assert_allclose(proto.telemetry(3.0).pos_ned_m[0], [3.0, 2.0, -3.0])
+    # a frame with GLOBAL_POSITION_INT behind it
     gpi = _pack(m, m.global_position_int_encode(1600, 1, 2, 3, 4, 0, 0, 0, 0))
-    fleet._on_data(link, _lpn(m, 1600, 4.0, 2.0, -3.0, 0.0, 0.0, 0.0) + gpi, peer)
-    assert fleet.vehicles[0].session.global_position.time_boot_ms == 1600
-    np.testing.assert_allclose(fleet.state().pos_ned_m[0], [4.0, 2.0, -3.0])
+    _receive(proto, peer, _lpn(m, 1600, 4.0, 2.0, -3.0, 0.0, 0.0, 0.0) + gpi)
+    assert proto.session(0).global_position.time_boot_ms == 1600
+    np.testing.assert_allclose(proto.telemetry(3.0).pos_ned_m[0], [4.0, 2.0, -3.0])
     # a heartbeat on its own (armed, GUIDED) and a command ACK: same session state as routed
-    fleet._on_data(link, _pack(m, m.heartbeat_encode(2, 3, 0x80 | 0x01, 4, 4)), peer)
-    assert fleet.state().armed[0] and fleet.state().mode[0] == "GUIDED"
+    proto.next_events()
+    _receive(proto, peer, _pack(m, m.heartbeat_encode(2, 3, 0x80 | 0x01, 4, 4)))
+    assert proto.telemetry(3.0).armed[0] and proto.telemetry(3.0).mode[0] == "GUIDED"
+    assert [type(e).__name__ for _, e in proto.next_events()] == ["Heartbeat"]
+    assert proto.take_changed() == {0}
     before = codec.stats.messages
-    fleet._on_data(link, _pack(m, m.command_ack_encode(400, 0)), peer)
+    _receive(proto, peer, _pack(m, m.command_ack_encode(400, 0)))
     assert codec.stats.messages == before + 1 and codec.stats.bad_data == 1
 
 
 def test_fleet_snapshot_reads_every_clock_and_heartbeat_without_asking_the_sessions() -> None:
-    """FleetLink.state() takes clocks, modes and armed flags from arrays the sessions publish
+    """The snapshot takes clocks, modes and armed flags from arrays the sessions publish
     into: they must say what the sessions themselves say, after every kind of update."""
-    fleet, link, m, peer = _fleet_with_one_vehicle()
-    clock = fleet.vehicles[0].session.clock
-    assert np.isnan(fleet.vehicle_times_s(100.0)[0]) and not clock.synced  # before any timestamp
+    proto, m, peer = _fleet_with_one_vehicle()
+    clock = proto.session(0).clock
+    assert np.isnan(proto.vehicle_times_s(100.0)[0]) and not clock.synced  # before any timestamp
     for k in range(30):  # 3 s of samples at 10 Hz: the fit moves its offset and rate
-        fleet.now = lambda k=k: 50.0 + 0.1 * k  # type: ignore[method-assign]
-        fleet._on_data(link, _lpn(m, 1000 + 100 * k, 1.0, 2.0, -3.0, 0.0, 0.0, 0.0), peer)
+        _receive(proto, peer, _lpn(m, 1000 + 100 * k, 1.0, 2.0, -3.0, 0.0, 0.0, 0.0), 50.0 + 0.1 * k)
         for t in (50.0 + 0.1 * k, 60.0):
-            assert fleet.vehicle_times_s(t)[0] == pytest.approx(clock.vehicle_time_s(t), abs=1e-12)
-    st = fleet.state()
+            assert proto.vehicle_times_s(t)[0] == pytest.approx(clock.vehicle_time_s(t), abs=1e-12)
+    st = proto.telemetry(53.0)
     assert st.clock_rate[0] == pytest.approx(clock.rate)
     assert st.mode == ["STABILIZE"] and not st.armed[0]  # the heartbeat seen before discovery
-    fleet._on_data(link, _pack(m, m.heartbeat_encode(2, 3, 0x80 | 0x01, 4, 4)), peer)
-    st = fleet.state()
+    _receive(proto, peer, _pack(m, m.heartbeat_encode(2, 3, 0x80 | 0x01, 4, 4)), 53.0)
+    st = proto.telemetry(53.0)
     assert st.mode == ["GUIDED"] and st.armed[0]
     # a reboot (the clock runs back) resets the fit: the snapshot says NaN like the session
-    fleet._on_data(link, _lpn(m, 10, 1.0, 2.0, -3.0, 0.0, 0.0, 0.0), peer)
-    assert fleet.vehicle_times_s(60.0)[0] == pytest.approx(clock.vehicle_time_s(60.0), abs=1e-12, nan_ok=True)
+    _receive(proto, peer, _lpn(m, 10, 1.0, 2.0, -3.0, 0.0, 0.0, 0.0), 53.1)
+    assert [type(e).__name__ for _, e in proto.next_events()][-1] == "VehicleRebooted"
+    assert proto.vehicle_times_s(60.0)[0] == pytest.approx(clock.vehicle_time_s(60.0), abs=1e-12, nan_ok=True)
 
 
 def test_fleet_fast_path_ignores_another_system_on_the_same_peer() -> None:
-    fleet, link, _, peer = _fleet_with_one_vehicle()
+    proto, _, peer = _fleet_with_one_vehicle()
     m = _encoder(sysid=7)
-    fleet._on_data(link, _lpn(m, 1000, 1.0, 2.0, -3.0, 0.0, 0.0, 0.0), peer)
+    _receive(proto, peer, _lpn(m, 1000, 1.0, 2.0, -3.0, 0.0, 0.0, 0.0))
     other = _encoder(sysid=8)
-    fleet._on_data(link, _lpn(other, 1100, 50.0, 50.0, 50.0, 0.0, 0.0, 0.0), peer)
-    np.testing.assert_allclose(fleet.state().pos_ned_m[0], [1.0, 2.0, -3.0])
+    _receive(proto, peer, _lpn(other, 1100, 50.0, 50.0, 50.0, 0.0, 0.0, 0.0))
+    np.testing.assert_allclose(proto.telemetry(3.0).pos_ned_m[0], [1.0, 2.0, -3.0])
 
 
 def test_clock_keeps_the_fastest_sample_of_its_window_incrementally() -> None:
@@ -187,21 +198,16 @@ def test_skipping_samples_the_clock_would_ignore_changes_nothing() -> None:
     assert skipped > 500 and reboots == 1
 
 
-def _fleet_of(n: int, tlog: str) -> tuple[FleetLink, UdpLink, list[mav.MAVLink], list[tuple[str, int]]]:
-    from gcs_swarm.link.tlog import TlogWriter
-
-    link = UdpLink("127.0.0.1", 9)
-    fleet = FleetLink([link])
-    fleet.now = lambda: 100.0  # type: ignore[method-assign]
+def _fleet_of(n: int, *, hot_path: bool = True) -> tuple[FleetProtocol, list[mav.MAVLink], list[tuple[str, int]]]:
+    proto = FleetProtocol(record_frames=True, hot_path=hot_path)
     encs = [_encoder(sysid=i + 1) for i in range(n)]
     peers = [("127.0.0.1", 14600 + i) for i in range(n)]
     for m, p in zip(encs, peers, strict=True):
-        fleet._on_data(link, _pack(m, m.heartbeat_encode(2, 3, 0, 0, 4)), p)
-    fleet._set_vehicles(sorted(fleet.demux.sessions, key=lambda k: k[1]))
+        proto.receive_data(LINK, p, _pack(m, m.heartbeat_encode(2, 3, 0, 0, 4)), 100.0)
+    proto.set_vehicles(sorted(proto.demux.sessions, key=lambda k: k[1]))
     for m, p in zip(encs, peers, strict=True):
-        fleet._on_data(link, _pack(m, m.gps_global_origin_encode(-353632610, 1491652300, 584000, 0)), p)
-    fleet.tlog = TlogWriter(tlog)
-    return fleet, link, encs, peers
+        proto.receive_data(LINK, p, _pack(m, m.gps_global_origin_encode(-353632610, 1491652300, 584000, 0)), 100.0)
+    return proto, encs, peers
 
 
 def _traffic(encs: list[mav.MAVLink]) -> list[list[tuple[int, bytes]]]:
@@ -212,7 +218,7 @@ def _traffic(encs: list[mav.MAVLink]) -> list[list[tuple[int, bytes]]]:
         for i, m in enumerate(encs):
             t = 1000 + 50 * k
             d = _lpn(m, t, 1.0 * k + i, -2.0, -10.0 - i, 0.5, -0.25, 0.0 if i == 2 else 0.1)  # 2: trimmed
-            if i % 3 == 1:  # a position behind it (on 5: zeros at the end, trimmed; then SYSTEM_TIME)
+            if i % 3 == 1:  # a position behind it (on 4: zeros at the end, trimmed; then SYSTEM_TIME)
                 d += _pack(m, m.global_position_int_encode(t, 1 + i, 2, 3, 4, 5, 6, 0, 0) if i == 4 else
                            m.global_position_int_encode(t, 1 + i, 2, 3, 4, 5, 6, 7, 8))
                 if i == 4:
@@ -231,75 +237,65 @@ def _traffic(encs: list[mav.MAVLink]) -> list[list[tuple[int, bytes]]]:
     return passes
 
 
-def _tlog_frames(path: str) -> dict[int, list[bytes]]:
-    from pathlib import Path
-
-    data = Path(path).read_bytes()
-    out: dict[int, list[bytes]] = {}
-    off = 0
-    while off < len(data):
-        off += 8  # the timestamp
-        end = off + 12 + data[off + 1] + (13 if data[off + 2] & 1 else 0)
-        out.setdefault(data[off + 5], []).append(data[off:end])
-        off = end
+def _by_vehicle(frames: list[tuple[bytes, float]]) -> dict[int, list[tuple[bytes, float]]]:
+    out: dict[int, list[tuple[bytes, float]]] = {}
+    for f, t in frames:
+        out.setdefault(f[5], []).append((bytes(f), t))
     return out
 
 
 @pytest.mark.parametrize("n", [5, 12])  # fewer than _BATCH_MIN_FRAMES a pass, and a NumPy batch
-async def test_frames_batched_per_pass_have_the_effects_of_one_by_one(tmp_path, n: int) -> None:
-    """In a running loop the fast path decodes a pass's LOCAL_POSITION_NED frames in one batch,
-    at the end of the pass; outside a loop (the reference) each datagram is handled at once.
-    Both end with the same arrays, sessions, counters and per-vehicle tlog."""
-    import asyncio
-
-    from gcs_swarm.link import fleet as fleet_module
-
-    ref, ref_link, ref_encs, peers = _fleet_of(n, str(tmp_path / "ref.tlog"))
-    bat, bat_link, bat_encs, _ = _fleet_of(n, str(tmp_path / "bat.tlog"))
-    batches: list[int] = []
-    flush = bat._flush_rx
-
-    def counting_flush() -> None:
-        if bat._rx_frames:
-            batches.append(len(bat._rx_frames))
-        flush()
-    bat._flush_rx = counting_flush  # type: ignore[method-assign]
+def test_frames_taken_per_pass_have_the_effects_of_one_by_one(n: int) -> None:
+    """The same bytes, flushed once per pass (the pump: a pass's LOCAL_POSITION_NED frames
+    decoded together), after every datagram (one by one), and all through the demux (the
+    general path): the same table, sessions, events, counters and frames kept."""
+    ref, ref_encs, peers = _fleet_of(n)
+    bat, bat_encs, _ = _fleet_of(n)
+    gen, gen_encs, _ = _fleet_of(n, hot_path=False)
     traffic = _traffic(bat_encs)
-    assert traffic == _traffic(ref_encs)
-    loop = asyncio.get_running_loop()
+    assert traffic == _traffic(ref_encs) == _traffic(gen_encs)
+    batches: list[int] = []
+    ref_events: list = []
+    bat_events: list = []
+    gen_events: list = []
     for k, one in enumerate(traffic):
+        now = 100.0 + 0.05 * k
+        queued = 0
         for j, (i, d) in enumerate(one):
-            bat._on_data(bat_link, d, peers[i])
+            queued += bat.receive_data(LINK, peers[i], d, now)
             if k >= 1 and j == 0:  # the peers are hot after the first pass: the frame waits
-                assert len(bat._rx_frames) == 1 and bat.has_new_samples()
-        await asyncio.sleep(0)
-        assert not bat._rx_frames
-    asyncio.events._set_running_loop(None)  # the reference: no running loop, one by one
-    try:
-        for one in traffic:
-            for i, d in one:
-                ref._on_data(ref_link, d, peers[i])
-    finally:
-        asyncio.events._set_running_loop(loop)
-    a, b = ref.state(), bat.state()
-    for f in ("pos_ned_m", "vel_ned_mps", "age_s", "rx_age_s", "samples", "armed"):
-        np.testing.assert_array_equal(getattr(a, f), getattr(b, f), err_msg=f)
-    assert a.mode == b.mode and b.mode[-1] == "GUIDED"
-    assert bat.vehicles[-1].session.local_position.pos_ned_m == (104.0, 0.0, -10.0)  # the pass's newest
-    for va, vb in zip(ref.vehicles, bat.vehicles, strict=True):
-        assert va.session.local_position == vb.session.local_position
-        assert va.session.global_position == vb.session.global_position
-        ca, cb = ref.demux.codec_for(ref_link.name, peers[va.index]), bat.demux.codec_for(bat_link.name, peers[vb.index])
-        assert (ca.stats.messages, ca.stats.lost, ca.stats.bytes_received, ca.stats.bad_data) == \
-               (cb.stats.messages, cb.stats.lost, cb.stats.bytes_received, cb.stats.bad_data)
-        assert (va.session.clock._offset, va.session.clock.rate) == (vb.session.clock._offset, vb.session.clock.rate)
-    assert ref.demux.codec_for(ref_link.name, peers[3]).stats.bad_data == 1
-    assert ref.demux.codec_for(ref_link.name, peers[0]).stats.lost == 1
-    ref.tlog.close()
-    bat.tlog.close()
-    assert _tlog_frames(str(tmp_path / "ref.tlog")) == _tlog_frames(str(tmp_path / "bat.tlog"))
-    big = [b for b in batches if b >= fleet_module._BATCH_MIN_FRAMES]
-    assert (len(big) > 0) == (n > 8), batches  # both ways of taking them were exercised
+                assert queued == 1 and bat.fresh_samples == 1
+            ref.receive_data(LINK, peers[i], d, now)
+            ref.flush()
+            ref_events += ref.next_events()
+            assert not gen.receive_data(LINK, peers[i], d, now)  # never queued
+            gen_events += gen.next_events()
+        bat.flush()
+        bat_events += bat.next_events()
+        batches.append(queued)
+        a, b, c = ref.telemetry(now), bat.telemetry(now), gen.telemetry(now)
+        for f in ("pos_ned_m", "vel_ned_mps", "age_s", "rx_age_s", "samples", "armed", "stamp_s"):
+            np.testing.assert_array_equal(getattr(a, f), getattr(b, f), err_msg=f)
+            np.testing.assert_array_equal(getattr(a, f), getattr(c, f), err_msg=f)
+        assert a.mode == b.mode == c.mode
+    assert b.mode[-1] == "GUIDED"
+    assert bat.session(n - 1).local_position.pos_ned_m == (104.0, 0.0, -10.0)  # the pass's newest
+    for i in range(n):
+        sa, sb, sc = ref.session(i), bat.session(i), gen.session(i)
+        assert sa.local_position == sb.local_position == sc.local_position
+        assert sa.global_position == sb.global_position == sc.global_position
+        stats = [p.demux.codec_for(LINK, peers[i]).stats for p in (ref, bat, gen)]
+        assert len({(st.messages, st.lost, st.bytes_received, st.bad_data) for st in stats}) == 1, stats
+        clocks = {(s.clock.vehicle_time_s(101.0), s.clock.rate) for s in (sa, sb, sc)}
+        assert len(clocks) == 1, clocks
+        assert [e for s, e in ref_events if s is sa] == [e for s, e in bat_events if s is sb] == \
+               [e for s, e in gen_events if s is sc]
+    assert ref.demux.codec_for(LINK, peers[3]).stats.bad_data == 1
+    assert ref.demux.codec_for(LINK, peers[0]).stats.lost == 1
+    assert _by_vehicle(ref.received_frames()) == _by_vehicle(bat.received_frames()) == \
+           _by_vehicle(gen.received_frames())
+    big = [q for q in batches if q >= protocol_module._BATCH_MIN_FRAMES]
+    assert (len(big) > 0) == (n > 8), batches  # both ways of taking a queue were exercised
 
 
 def test_tlog_write_many_writes_what_write_writes(tmp_path) -> None:
@@ -319,11 +315,11 @@ def test_tlog_write_many_writes_what_write_writes(tmp_path) -> None:
 
 
 def test_a_snapshot_does_not_change_when_later_samples_arrive() -> None:
-    fleet, link, m, peer = _fleet_with_one_vehicle()
-    fleet._on_data(link, _lpn(m, 1000, 1.0, 2.0, -3.0, 0.1, 0.2, 0.3), peer)
-    first = fleet.state()
+    proto, m, peer = _fleet_with_one_vehicle()
+    _receive(proto, peer, _lpn(m, 1000, 1.0, 2.0, -3.0, 0.1, 0.2, 0.3))
+    first = proto.telemetry(3.0)
     for k in range(3):
-        fleet._on_data(link, _lpn(m, 1100 + 100 * k, 5.0, 5.0, -5.0, 9.0, 9.0, 9.0), peer)
-    assert fleet.state().vel_ned_mps[0].tolist() == pytest.approx([9.0, 9.0, 9.0])
+        _receive(proto, peer, _lpn(m, 1100 + 100 * k, 5.0, 5.0, -5.0, 9.0, 9.0, 9.0))
+    assert proto.telemetry(3.0).vel_ned_mps[0].tolist() == pytest.approx([9.0, 9.0, 9.0])
     np.testing.assert_allclose(first.pos_ned_m[0], [1.0, 2.0, -3.0])
     np.testing.assert_allclose(first.vel_ned_mps[0], [0.1, 0.2, 0.3], rtol=1e-6)

@@ -119,6 +119,24 @@ async def test_arm_is_retried_until_the_ekf_has_a_position():
         assert "Need Position Estimate" in v.refusals[0].statustext
 
 
+async def test_telemetry_yields_a_state_per_burst_of_new_samples():
+    async with SimFleet(count=3, speedup=SPEEDUP, ekf_delay_s=0.5, seed=4) as sim, \
+            FleetLink.connect(endpoints(sim), expected=3) as fleet:
+        await fleet.discover(timeout_s=10, settle_s=0.0)
+        await fleet.request_telemetry(rate_hz=20)
+        await fleet.wait_ready(timeout_s=20)
+        states = []
+        async for state in fleet.telemetry(timeout_s=5.0):
+            states.append(state)
+            if len(states) == 10:
+                break
+        assert all(np.isfinite(s.pos_ned_m).all() for s in states)
+        samples = np.array([s.samples for s in states])
+        assert (np.diff(samples.sum(axis=1)) > 0).all()  # each state after the first has news
+        assert states[-1].time_s > states[0].time_s
+        assert not fleet.has_new_samples() or fleet.new_sample_count < 3 * 20  # taken as they came
+
+
 @pytest.mark.slow
 async def test_mode_set_during_boot_is_confirmed_after_the_reset():
     # the simulated ArduPilot resets the mode to STABILIZE when it says "ArduPilot Ready"

@@ -29,11 +29,12 @@ from .events import (
     UnknownSystem,
     VehicleRebooted,
 )
-from .fleet import FleetLink, FleetTelemetry, FleetVehicle
+from .fleet import FleetLink, FleetTelemetry
 from .modes import AutopilotKind
 from .session import VehicleSession
 from .tlog import TlogWriter, TrafficMirror
 from .transports import Link, LossyLink, SerialLink, TcpLink, UdpInLink, UdpLink, open_link
+from .vehicle import FleetVehicle
 
 __all__ = [
     "AutopilotKind",

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-from ..wire import GCS_COMPONENT_ID, GCS_SYSTEM_ID, TELEMETRY, scan
+from ..wire import GCS_COMPONENT_ID, GCS_SYSTEM_ID, TELEMETRY, FrameEncoder, scan
 
 __all__ = ["GCS_COMPONENT_ID", "GCS_SYSTEM_ID", "CodecStats", "PeerCodec", "make_codec", "mavlink2"]
 
@@ -48,9 +48,25 @@ class CodecStats:
     lost: int = 0
     _last_seq: dict[tuple[int, int], int] = field(default_factory=dict, repr=False)
 
+    def count_message(self, sysid: int, compid: int, seq: int) -> None:
+        """One valid message of ``(sysid, compid)`` with sequence number ``seq``: counted, and
+        the messages its sender's sequence skipped counted as lost."""
+        self.messages += 1
+        key = (sysid, compid)
+        prev = self._last_seq.get(key)
+        if prev is not None:
+            gap = (seq - prev - 1) % 256
+            if gap < 128:  # a larger "gap" is a duplicate or a reordered datagram
+                self.lost += gap
+        self._last_seq[key] = seq
+
 
 class PeerCodec:
-    """Parser (and sequence counter) for one remote peer.
+    """Parser (and our sequence numbers) for one remote peer.
+
+    ``codec`` parses and builds messages (``codec.heartbeat_encode(...)``); :meth:`pack` frames
+    them with our next sequence number, which :meth:`take_seq` reserves for frames framed
+    elsewhere (the fleet's setpoint batch).
 
     Parameters
     ----------
@@ -58,11 +74,12 @@ class PeerCodec:
         The ids we send as.
     """
 
-    __slots__ = ("codec", "fast", "stats")
+    __slots__ = ("_encoder", "codec", "fast", "stats")
 
     def __init__(self, gcs_system: int = GCS_SYSTEM_ID, gcs_component: int = GCS_COMPONENT_ID, *,
                  fast: bool = True) -> None:
         self.codec = make_codec(gcs_system, gcs_component)
+        self._encoder = FrameEncoder(gcs_system, gcs_component)
         self.stats = CodecStats()
         self.fast = fast  # decode hot telemetry with :mod:`gcs_swarm.wire` (same results, ~4x cheaper)
 
@@ -83,14 +100,13 @@ class PeerCodec:
             except Exception:  # robust_parsing should prevent this; never let a peer crash us
                 more = None
                 stats.bad_data += 1
-                codec.buf = bytearray()
-                codec.buf_index = 0
+                self.codec = make_codec(codec.srcSystem, codec.srcComponent)  # forget its buffer
             if more:
                 msgs += more
         if not msgs:
             return []
         out = []
-        last_seq = stats._last_seq
+        count = stats.count_message
         for msg in msgs:
             msg_id = msg.get_msgId()
             if msg_id == mavlink2.MAVLINK_MSG_ID_BAD_DATA:
@@ -99,15 +115,7 @@ class PeerCodec:
             if msg_id == mavlink2.MAVLINK_MSG_ID_UNKNOWN:
                 stats.unknown_ids += 1
                 continue
-            stats.messages += 1
-            key = (msg.get_srcSystem(), msg.get_srcComponent())
-            seq = msg.get_seq()
-            prev = last_seq.get(key)
-            if prev is not None:
-                gap = (seq - prev - 1) % 256
-                if gap < 128:  # a larger "gap" is a duplicate or a reordered datagram
-                    stats.lost += gap
-            last_seq[key] = seq
+            count(msg.get_srcSystem(), msg.get_srcComponent(), msg.get_seq())
             out.append(msg)
         return out
 
@@ -116,18 +124,17 @@ class PeerCodec:
         bytes, messages and sequence gaps exactly as :meth:`feed` would."""
         stats = self.stats
         stats.bytes_received += nbytes
-        stats.messages += 1
-        key = (sysid, compid)
-        prev = stats._last_seq.get(key)
-        if prev is not None:
-            gap = (seq - prev - 1) % 256
-            if gap < 128:
-                stats.lost += gap
-        stats._last_seq[key] = seq
+        stats.count_message(sysid, compid, seq)
+
+    @property
+    def idle(self) -> bool:
+        """True when no partial frame waits in the parser (the next byte starts a frame)."""
+        return self.codec.buf_len() == 0
 
     def pack(self, msg: mavlink2.MAVLink_message) -> bytes:
         """Encode ``msg`` with our ids and the next sequence number."""
-        codec = self.codec
-        data = msg.pack(codec)
-        codec.seq = (codec.seq + 1) % 256
-        return data
+        return self._encoder.encode(msg)
+
+    def take_seq(self) -> int:
+        """Our next sequence number towards this peer, for a frame framed elsewhere."""
+        return self._encoder.take_seq()

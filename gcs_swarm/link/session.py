@@ -43,7 +43,7 @@ from .events import (
 )
 from .modes import AutopilotKind, ModeCommand, autopilot_kind, decode_mode, encode_mode
 
-__all__ = ["VehicleSession", "gcs_heartbeat", "store_local_positions"]
+__all__ = ["VehicleSession", "gcs_heartbeat"]
 
 m2 = mavlink2
 _ARMED = m2.MAV_MODE_FLAG_SAFETY_ARMED
@@ -56,25 +56,6 @@ def _global_position(f: Sequence[int], now_s: float) -> GlobalPosition:
     units [ms, degE7, degE7, mm, mm, cm/s] -> the event in SI units."""
     return GlobalPosition(f[0], f[1] * 1e-7, f[2] * 1e-7, f[3] * 1e-3, f[4] * 1e-3,
                           (f[5] * 0.01, f[6] * 0.01, f[7] * 0.01), now_s)
-
-
-def store_local_positions(sessions: Sequence[VehicleSession], rows: Sequence[tuple[Any, ...]]) -> list[int]:
-    """:meth:`VehicleSession.take_local_position` for many sessions at once, clock apart.
-
-    ``rows[j]`` is session ``j``'s new LOCAL_POSITION_NED as ``(time_boot_ms, x, y, z, vx, vy,
-    vz, rx_time_s)`` [ms, m, m/s; its local NED; s]. Each becomes that session's
-    :attr:`~VehicleSession.local_position`. Returns the ``j`` whose timestamp the clock fit
-    must see (call :meth:`VehicleSession.clock_sample`): the others are ones it would ignore,
-    too soon after its last sample and not a reboot (the same rule as ``take_local_position``).
-    """
-    due: list[int] = []
-    for j, (session, row) in enumerate(zip(sessions, rows, strict=True)):
-        session._lpn_raw = row
-        session._local_position = None
-        clock = session.clock
-        if row[7] >= clock.next_sample_s or row[0] * 1e-3 < clock.reboot_below_s:
-            due.append(j)
-    return due
 
 
 def gcs_heartbeat(codec: PeerCodec) -> bytes:
@@ -230,9 +211,23 @@ class VehicleSession:
         self._stamp(time_boot_ms, now_s, events)
         return events
 
+    def store_local_position(self, row: tuple[Any, ...]) -> bool:
+        """:meth:`take_local_position` without the clock, for a caller that decoded many at once.
+
+        ``row`` is the new LOCAL_POSITION_NED as ``(time_boot_ms, x, y, z, vx, vy, vz,
+        rx_time_s)`` [ms, m, m/s; its local NED; s]; it becomes :attr:`local_position`. Returns
+        whether the clock fit must see its timestamp (then call :meth:`clock_sample`): False
+        for one it would ignore, too soon after its last sample and not a reboot (the rule of
+        ``take_local_position``).
+        """
+        self._lpn_raw = row
+        self._local_position = None
+        clock = self.clock
+        return row[7] >= clock.next_sample_s or row[0] * 1e-3 < clock.reboot_below_s
+
     def clock_sample(self, time_boot_ms: int, now_s: float) -> list[Event]:
         """Give the clock fit one timestamp [ms since boot] received at ``now_s``; returns what
-        it found (a reboot), almost always nothing. :func:`store_local_positions` says when."""
+        it found (a reboot), almost always nothing. :meth:`store_local_position` says when."""
         if self.clock.add_sample(time_boot_ms * 1e-3, now_s):
             return []
         return self._on_reboot(now_s)

@@ -1,0 +1,551 @@
+"""The sans-IO fleet protocol: datagrams in, a telemetry table and events out (h11's shape).
+
+    proto = FleetProtocol(expected=[1, 2, 3])
+    proto.receive_data("udp://127.0.0.1:14540", peer, datagram, now_s)   # bytes in
+    proto.flush()                                    # once per event-loop pass (see below)
+    for session, event in proto.next_events(): ...   # commands finished, vehicles found, ...
+    for key, data in proto.data_to_send(): ...       # replies the sessions queued
+    snapshot = proto.telemetry(now_s)                # (N, 3) arrays in the common NED frame
+
+No socket, no clock, no event loop: every call takes the ground-station time ``now_s`` [s].
+:class:`~gcs_swarm.link.FleetLink` is the asyncio pump around it.
+
+A datagram of a fleet vehicle from its known peer that starts with its LOCAL_POSITION_NED (the
+bulk of a fleet's downlink) is checked on arrival and queued; :meth:`FleetProtocol.flush`
+decodes the queue, and every reader of the table flushes first. How the queue is decoded is
+private: many frames in one NumPy batch, a few one datagram at a time (:meth:`_take_queued`);
+both have the effects of handling each datagram on arrival (``tests/test_link_fastpath.py``).
+Everything else goes through the vehicle's :class:`~.codec.PeerCodec` and the :class:`~.demux.Demux`.
+(Over 500 lines on purpose: the batch, its one-by-one twin and the general path side by side,
+since their agreement is the point.)
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Hashable, Iterable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ..wire import (
+    LPN_FRAME,
+    TELEMETRY,
+    global_position_at,
+    local_position,
+    local_position_frame,
+    scan,
+)
+from .codec import GCS_COMPONENT_ID, GCS_SYSTEM_ID, PeerCodec
+from .demux import Demux, VehicleKey
+from .events import Event, GlobalPosition, GpsGlobalOrigin, Heartbeat, LocalPosition
+from .frames import CommonFrame
+from .session import VehicleSession
+
+__all__ = ["FleetProtocol", "FleetTelemetry"]
+
+Peer = Hashable
+
+# A decoded LOCAL_POSITION_NED as a session keeps it, (time_boot_ms, x, y, z, vx, vy, vz, rx_s)
+# (.tolist() gives those tuples), and the same bytes seen as blocks to fill it column-wise.
+_RAW_LPN = np.dtype([("time_boot_ms", "<i8"), ("x", "<f8"), ("y", "<f8"), ("z", "<f8"),
+                     ("vx", "<f8"), ("vy", "<f8"), ("vz", "<f8"), ("rx", "<f8")])
+_RAW_LPN_BLOCKS = np.dtype({"names": ["time_boot_ms", "pos", "vel", "rx"],
+                            "formats": ["<i8", ("<f8", (3,)), ("<f8", (3,)), "<f8"],
+                            "offsets": [0, 8, 32, 56], "itemsize": 64})
+
+# Below this many queued LOCAL_POSITION_NED frames, _take_queued takes them one datagram at a
+# time (a NumPy batch costs ~25 us whatever its size, a frame one by one ~4 us more than batched).
+_BATCH_MIN_FRAMES = 8
+
+
+@dataclass(frozen=True)
+class FleetTelemetry:
+    """The fleet at one instant, in the common local NED frame.
+
+    Attributes
+    ----------
+    pos_ned_m, vel_ned_mps : ndarray, shape (N, 3)
+        Latest LOCAL_POSITION_NED [m, m/s; common NED]; NaN until a vehicle's origin and
+        position are known.
+    age_s : ndarray, shape (N,)
+        Age of that sample in *vehicle* time [s] (a simulator at speed-up K ages K times
+        faster than the wall clock); NaN before the first sample.
+    rx_age_s : ndarray, shape (N,)
+        Ground-station seconds since it arrived.
+    samples : ndarray of int64, shape (N,)
+        LOCAL_POSITION_NED samples received from each vehicle since discovery (to measure the
+        rate that really arrives, whatever the ground station's own scheduling delays).
+    clock_rate : ndarray, shape (N,)
+        Each vehicle's clock rate [vehicle s per ground-station s]: K for a simulator at
+        speed-up K, ~1 for a real vehicle (1.0 until the clock fit has one).
+    stamp_s : ndarray, shape (N,)
+        Each latest sample's own time stamp (``time_boot_ms``) [s, that vehicle's clock];
+        NaN before the first sample.
+    mode : list of str
+        Mode from the latest HEARTBEAT ("" before one).
+    armed : ndarray of bool, shape (N,)
+    time_s : float
+        The ground-station time of this snapshot.
+    """
+
+    pos_ned_m: NDArray[np.float64]
+    vel_ned_mps: NDArray[np.float64]
+    age_s: NDArray[np.float64]
+    rx_age_s: NDArray[np.float64]
+    mode: list[str]
+    armed: NDArray[np.bool_]
+    time_s: float
+    samples: NDArray[np.int64]
+    clock_rate: NDArray[np.float64] | None = None
+    stamp_s: NDArray[np.float64] | None = None
+
+
+@dataclass(slots=True)
+class _Hot:
+    """A fleet vehicle's known peer: where its LOCAL_POSITION_NED may skip the demux."""
+
+    index: int
+    key: VehicleKey
+    session: VehicleSession
+    codec: PeerCodec
+
+
+class FleetProtocol:
+    """A fleet's MAVLink traffic, sans-IO: sessions, discovery, the telemetry table.
+
+    Parameters
+    ----------
+    expected : list of int, optional
+        The system ids to accept before :meth:`set_vehicles` (default: any vehicle).
+    origin : (lat_deg, lon_deg, alt_m), optional
+        The common NED frame's origin; default vehicle 0's (the leader's) GPS_GLOBAL_ORIGIN.
+    record_frames : bool
+        Keep every frame received, for :meth:`received_frames` (a tlog, a mirror).
+    hot_path : bool
+        Take the LOCAL_POSITION_NED of fleet vehicles outside the demux (the default); False
+        sends every datagram through the peer's parser and the demux, the reference the hot
+        path must agree with (tests, benchmarks).
+    gcs_system, gcs_component : int
+        Our ids.
+    session_kwargs : dict, optional
+        Extra arguments for new :class:`VehicleSession` s (timeouts, attempts).
+    """
+
+    def __init__(self, *, expected: Iterable[int] | None = None,
+                 origin: tuple[float, float, float] | None = None, record_frames: bool = False,
+                 hot_path: bool = True, gcs_system: int = GCS_SYSTEM_ID, gcs_component: int = GCS_COMPONENT_ID,
+                 session_kwargs: dict[str, Any] | None = None) -> None:
+        self._expected = None if expected is None else set(expected)
+        self._origin = origin
+        self.record_frames = record_frames
+        self._hot_path = hot_path
+        self.demux = Demux(accept=self._accept, gcs_system=gcs_system, gcs_component=gcs_component,
+                           session_kwargs=session_kwargs)
+        #: Link-level events so far (unknown systems, duplicates), for the flight log.
+        self.link_events: list[Event] = []
+        self._events: list[tuple[VehicleSession | None, Event]] = []
+        self._outgoing: list[VehicleSession] = []
+        self._rx_log: list[tuple[bytes, float]] = []
+        self._changed: set[int] = set()
+        self._found = False
+        self._keys: list[VehicleKey] = []
+        self._sessions: list[VehicleSession] = []
+        self._index: dict[int, int] = {}  # id(session) -> fleet index
+        self._hot: dict[tuple[str, Peer], _Hot] = {}
+        self._queue: list[tuple[_Hot, str, Peer, bytes, bytes, int, float]] = []
+        self._queued: set[int] = set()
+        self.set_vehicles([])
+
+    # ------------------------------------------------------------------ the fleet
+    def _accept(self, link: str, sysid: int, compid: int) -> bool:
+        if self._keys:
+            return False  # after discovery the fleet is fixed; newcomers are reported
+        return self._expected is None or sysid in self._expected
+
+    @property
+    def vehicles(self) -> list[VehicleKey]:
+        """The fleet's vehicles in order (empty before :meth:`set_vehicles`)."""
+        return list(self._keys)
+
+    def session(self, index: int) -> VehicleSession:
+        """Vehicle ``index``'s session."""
+        return self._sessions[index]
+
+    def set_vehicles(self, keys: Sequence[VehicleKey]) -> None:
+        """Fix the fleet: vehicle ``i`` is the session registered as ``keys[i]``. The table
+        starts again from what each session already knows (origin, latest position)."""
+        self.flush()
+        sessions = [self.demux.sessions[k] for k in keys]
+        n = len(sessions)
+        self._keys = list(keys)
+        self._sessions = sessions
+        self._index = {id(s): i for i, s in enumerate(sessions)}
+        self._hot.clear()
+        self.frame = CommonFrame(n)
+        if self._origin is not None:
+            self.frame.set_common_origin(*self._origin)
+        self._pending: dict[int, tuple[float, ...]] = {}
+        self._pos = np.full((n, 3), np.nan)
+        self._vel = np.full((n, 3), np.nan)
+        self._stamp_s = np.full(n, np.nan)
+        self._rx_s = np.full(n, np.nan)
+        self._samples = np.zeros(n, dtype=np.int64)
+        # every vehicle's clock fit, (offset, rate, ref) per row (VehicleClock.bind), and its
+        # latest HEARTBEAT's mode and armed flag: snapshots read them without a per-vehicle loop
+        self._clock_tab = np.full((n, 3), np.nan)
+        self._mode = [""] * n
+        self._armed = np.zeros(n, dtype=bool)
+        self._fresh = 0
+        self._fresh_first_s = math.inf
+        for i, s in enumerate(sessions):
+            s.clock.bind(self._clock_tab, i)
+            if s.heartbeat is not None:
+                self._mode[i] = s.heartbeat.mode
+                self._armed[i] = s.heartbeat.armed
+            if s.origin is not None:
+                self._set_origin(i, s.origin)
+            lpn = s.local_position
+            if lpn is not None:
+                self._note_position(i, lpn.time_boot_ms, lpn.pos_ned_m, lpn.vel_ned_mps, lpn.rx_time_s)
+        self._changed.clear()
+
+    # ------------------------------------------------------------------ bytes in
+    def receive_data(self, link: str, peer: Peer, data: bytes, now_s: float) -> bool:
+        """Take one datagram that arrived on ``link`` from ``peer`` at ``now_s``.
+
+        Returns True when it was queued (its LOCAL_POSITION_NED waits for :meth:`flush`, which
+        the caller should run once it has read everything that arrived together).
+        """
+        hot = self._hot.get((link, peer))
+        if hot is not None:
+            if hot.index in self._queued:
+                self.flush()  # its previous datagram first: each vehicle's order holds
+            if hot.codec.idle:  # else a partial frame is pending in the parser: keep the order
+                session = hot.session
+                got = local_position_frame(data, session.sysid, session.compid)
+                if got is not None:
+                    self._queue.append((hot, link, peer, data, got[0], got[1], now_s))
+                    self._queued.add(hot.index)
+                    self._fresh_sample(now_s)
+                    return True
+            data = self._take_hot(hot, data, now_s)
+            if not data:
+                return False
+        self._general(link, peer, data, now_s)
+        return False
+
+    def flush(self) -> None:
+        """Decode the queued datagrams (:meth:`receive_data` returned True for them)."""
+        if self._queue:
+            rows, self._queue = self._queue, []
+            self._queued.clear()
+            self._take_queued(rows)
+
+    def _general(self, link: str, peer: Peer, data: bytes, now_s: float) -> None:
+        """Bytes through the peer's parser and the demux (every datagram off the hot path)."""
+        demux = self.demux
+        msgs = demux.messages(link, peer, data)
+        if self.record_frames:
+            self._rx_log.extend((bytes(m.get_msgbuf()), now_s) for m in msgs)
+        before = len(demux.sessions)
+        touched: VehicleSession | None = None
+        for session, ev in demux.route(link, peer, msgs, now_s):
+            self._on_event(session, ev)
+            if session is not None and session is not touched:
+                if touched is not None:
+                    self._note_outgoing(touched)
+                touched = session
+        if touched is not None:
+            self._note_outgoing(touched)  # once per datagram, not per event
+            i = self._index.get(id(touched))
+            if i is not None and self._hot_path and demux.peer_of.get(self._keys[i]) == peer:
+                # this peer is a fleet vehicle's: its LOCAL_POSITION_NED may take the hot path
+                self._hot[(link, peer)] = _Hot(i, self._keys[i], touched, demux.codec_for(link, peer))
+        if len(demux.sessions) != before or demux.duplicates:
+            self._found = True
+
+    def _take_hot(self, hot: _Hot, data: bytes, now_s: float, *, counted: bool = False) -> bytes:
+        """Take the frames of ``hot``'s vehicle at the start of ``data`` without message objects
+        or routing: its LOCAL_POSITION_NED frames, then the other telemetry of
+        :data:`~gcs_swarm.wire.TELEMETRY` behind them; return the rest for :meth:`_general`.
+
+        Same effects as the general path: the codec's counters and sequence gaps, the
+        session's clock and ``local_position``, the table. A frame that is not a whole,
+        CRC-checked frame of this vehicle goes the general way (where a bad CRC is counted and
+        dropped). ``counted``: the first frame was counted as fresh when it was queued."""
+        session, codec = hot.session, hot.codec
+        if not codec.idle:
+            return data  # a partial frame is pending in the parser: keep the stream in order
+        sysid, compid = session.sysid, session.compid
+        record = self.record_frames
+        taken = False
+        while data:
+            r = local_position(data)
+            if r is None or r[0] != sysid or r[1] != compid:
+                break
+            _, _, seq, f, end = r
+            codec.count_fast(end, sysid, compid, seq)
+            if record:
+                self._rx_log.append((data[:end], now_s))
+            pos, vel = (f[1], f[2], f[3]), (f[4], f[5], f[6])
+            for ev in session.take_local_position(f[0], pos, vel, now_s):
+                self._on_event(session, ev)  # a reboot, before the position
+            self._note_position(hot.index, f[0], pos, vel, now_s, fresh=not (counted and not taken))
+            data = data[end:]
+            taken = True
+        if data:
+            msgs, _ = scan(data, TELEMETRY)
+            used = 0
+            for msg in msgs:
+                if msg.get_srcSystem() != sysid or msg.get_srcComponent() != compid:
+                    break
+                buf = msg.get_msgbuf()
+                codec.count_fast(len(buf), sysid, compid, msg.get_seq())
+                if record:
+                    self._rx_log.append((buf, now_s))
+                for ev in session.receive_message(msg, now_s):
+                    self._on_event(session, ev)
+                used += len(buf)
+            if used:
+                data = data[used:]
+                taken = True
+        if taken:
+            self.demux.heard(hot.key, now_s)
+            self._note_outgoing(session)
+        return data
+
+    def _take_queued(self, rows: list[tuple[_Hot, str, Peer, bytes, bytes, int, float]]) -> None:
+        """The queued datagrams, each as :meth:`receive_data` would have taken it on arrival:
+        a few one at a time (:meth:`_take_hot`, then :meth:`_general` for the rest), many with
+        their LOCAL_POSITION_NED frames in one NumPy batch (:meth:`_take_batch`)."""
+        if len(rows) < _BATCH_MIN_FRAMES:
+            for hot, link, peer, data, _, _, now_s in rows:
+                rest = self._take_hot(hot, data, now_s, counted=True)
+                if rest:
+                    self._general(link, peer, rest, now_s)
+        else:
+            self._take_batch(rows)
+
+    def _take_batch(self, rows: list[tuple[_Hot, str, Peer, bytes, bytes, int, float]]) -> None:
+        """:meth:`_take_queued` for many: the frames decoded together, with the effects of
+        :meth:`_take_hot` on each (the table, each session's ``local_position`` and clock, the
+        codec's counters and sequence gaps, the frames kept); then the rest of each datagram
+        (GLOBAL_POSITION_INT, HEARTBEAT, ... coalesced behind it).
+
+        One vehicle has at most one frame here (:meth:`receive_data` flushes before a second),
+        and the general path's pending samples are applied first (they are older), so the
+        newest sample of every vehicle wins as if each datagram had been handled on arrival.
+        """
+        self._apply_pending()
+        n = len(rows)
+        a = np.frombuffer(b"".join(r[4] for r in rows), dtype=LPN_FRAME)
+        hots = [r[0] for r in rows]
+        idx = np.fromiter([h.index for h in hots], dtype=np.intp, count=n)
+        rx = np.fromiter([r[6] for r in rows], dtype=np.float64, count=n)
+        t_ms = a["time_boot_ms"]
+        self._stamp_s[idx] = t_ms * 1e-3
+        self._pos[idx] = a["pos"]
+        self._vel[idx] = a["vel"]
+        self._rx_s[idx] = rx
+        self._samples[idx] += 1
+        raw = np.empty(n, dtype=_RAW_LPN)
+        flat = raw.view(_RAW_LPN_BLOCKS)
+        flat["time_boot_ms"] = t_ms
+        flat["pos"] = a["pos"]
+        flat["vel"] = a["vel"]
+        flat["rx"] = rx
+        raws: list[tuple[Any, ...]] = raw.tolist()  # type: ignore[assignment]  # a structured array: tuples
+        for hot, row in zip(hots, raws, strict=True):
+            session = hot.session
+            if session.store_local_position(row):
+                self._on_clock_events(session, session.clock_sample(row[0], row[7]))
+        for hot, seq, (_, _, _, _, _, end, _) in zip(hots, a["seq"].tolist(), rows, strict=True):
+            hot.codec.count_fast(end, hot.session.sysid, hot.session.compid, seq)
+        self._changed.update(idx.tolist())
+        self.demux.heard_many([h.key for h in hots], rx.tolist())
+        if self.record_frames:
+            self._rx_log.extend((r[3] if r[5] == len(r[3]) else r[3][: r[5]], r[6]) for r in rows)
+        # behind the position: GLOBAL_POSITION_INT (due with one in four at 20 / 5 Hz) straight
+        # to the session, then whatever follows the general way (each vehicle's order kept)
+        rests = []
+        for hot, link, peer, data, _, end, now_s in rows:
+            if end == len(data):
+                continue
+            session = hot.session
+            got = global_position_at(data, end, session.sysid, session.compid)
+            if got is not None:
+                fields, g_end = got
+                hot.codec.count_fast(g_end - end, session.sysid, session.compid, data[end + 4])
+                if self.record_frames:
+                    self._rx_log.append((data[end:g_end], now_s))
+                self._on_clock_events(session, session.take_global_position(fields, now_s))
+                end = g_end
+            if end < len(data):
+                rests.append((hot, link, peer, data[end:], now_s))
+        for hot, link, peer, rest, now_s in rests:
+            rest = self._take_hot(hot, rest, now_s)
+            if rest:
+                self._general(link, peer, rest, now_s)
+
+    def _on_clock_events(self, session: VehicleSession, events: list[Event]) -> None:
+        """What a session's clock found in a timestamp (a reboot, rarely anything)."""
+        for ev in events:
+            self._on_event(session, ev)
+        if events:
+            self._note_outgoing(session)
+
+    def _on_event(self, session: VehicleSession | None, ev: Event) -> None:
+        if session is None:
+            self.link_events.append(ev)
+            self._events.append((None, ev))
+            return
+        i = self._index.get(id(session))
+        if type(ev) is LocalPosition:  # the bulk of the traffic first
+            if i is not None:
+                self._note_position(i, ev.time_boot_ms, ev.pos_ned_m, ev.vel_ned_mps, ev.rx_time_s)
+            return
+        if type(ev) is GlobalPosition:
+            return  # the session keeps it (global_position); the batch makes none
+        self._events.append((session, ev))
+        if i is None:
+            return
+        if isinstance(ev, GpsGlobalOrigin):
+            self._set_origin(i, ev)
+            self._changed.add(i)
+        elif isinstance(ev, Heartbeat):
+            self._mode[i] = ev.mode
+            self._armed[i] = ev.armed
+            self._changed.add(i)
+
+    def _set_origin(self, i: int, ev: GpsGlobalOrigin) -> None:
+        if self.frame.origin is None and i == 0:  # default: the leader's origin
+            self.frame.set_common_origin(ev.lat_deg, ev.lon_deg, ev.alt_m)
+        self.frame.set_vehicle_origin(i, ev.lat_deg, ev.lon_deg, ev.alt_m)
+
+    def _note_position(self, i: int, time_boot_ms: int, pos: tuple[float, float, float],
+                       vel: tuple[float, float, float], rx_s: float, *, fresh: bool = True) -> None:
+        """A new LOCAL_POSITION_NED of vehicle ``i``: pending for the table, counted, changed
+        (``fresh``: also counted as new for the setpoint loop, unless the queue did)."""
+        if i in self._queued:
+            self.flush()  # its older sample waits in the queue: the newer one must win
+        self._pending[i] = (time_boot_ms * 1e-3, pos[0], pos[1], pos[2], vel[0], vel[1], vel[2], rx_s)
+        self._samples[i] += 1
+        self._changed.add(i)
+        if fresh:
+            self._fresh_sample(rx_s)
+
+    def _fresh_sample(self, rx_s: float) -> None:
+        if not self._fresh:
+            self._fresh_first_s = rx_s
+        self._fresh += 1
+
+    def _note_outgoing(self, session: VehicleSession) -> None:
+        if session.has_data_to_send:
+            self._outgoing.append(session)
+
+    def _apply_pending(self) -> None:
+        """Move the pending LOCAL_POSITION_NED samples into the table (one assignment each)."""
+        if not self._pending:
+            return
+        idx = np.fromiter(self._pending.keys(), dtype=np.intp, count=len(self._pending))
+        rows = np.array(list(self._pending.values()), dtype=np.float64)
+        self._pending.clear()
+        self._stamp_s[idx] = rows[:, 0]
+        self._pos[idx] = rows[:, 1:4]
+        self._vel[idx] = rows[:, 4:7]
+        self._rx_s[idx] = rows[:, 7]
+
+    # ------------------------------------------------------------------ what comes out
+    def next_events(self) -> list[tuple[VehicleSession | None, Event]]:
+        """The events since the last call, in order, with their session (None: link-level),
+        except the positions (LocalPosition is in the table, GlobalPosition in the session)."""
+        out = self._events
+        if out:
+            self._events = []
+        return out
+
+    @property
+    def has_output(self) -> bool:
+        """Whether any of :meth:`next_events`, :meth:`data_to_send`, :meth:`received_frames`,
+        :meth:`take_changed` or :meth:`take_found` has something."""
+        return bool(self._events or self._outgoing or self._changed or self._found or self._rx_log)
+
+    def data_to_send(self) -> list[tuple[VehicleKey, list[bytes]]]:
+        """The frames the sessions touched by received data want to send, per vehicle key."""
+        sessions = self._outgoing
+        if not sessions:
+            return []
+        self._outgoing = []
+        out = []
+        for session in sessions:
+            if session.has_data_to_send:
+                out.append((self.demux.key_of(session), session.data_to_send()))
+        return out
+
+    def received_frames(self) -> list[tuple[bytes, float]]:
+        """The frames taken since the last call with their arrival times [s], when
+        ``record_frames`` (each vehicle's in order; queued ones once :meth:`flush` took them)."""
+        out, self._rx_log = self._rx_log, []
+        return out
+
+    def take_changed(self) -> set[int]:
+        """The vehicles whose heartbeat, origin or position changed since the last call."""
+        out, self._changed = self._changed, set()
+        return out
+
+    def take_found(self) -> bool:
+        """Whether a new vehicle or a duplicate appeared since the last call."""
+        found, self._found = self._found, False
+        return found
+
+    # ------------------------------------------------------------------ the table
+    @property
+    def fresh_samples(self) -> int:
+        """LOCAL_POSITION_NED samples received since the last :meth:`telemetry`."""
+        return self._fresh
+
+    @property
+    def oldest_fresh_s(self) -> float:
+        """Arrival [s] of the first LOCAL_POSITION_NED since the last :meth:`telemetry` (inf: none)."""
+        return self._fresh_first_s
+
+    @property
+    def rx_time_s(self) -> NDArray[np.float64]:
+        """When each vehicle's latest LOCAL_POSITION_NED arrived [s] (NaN: none yet). A copy."""
+        self.flush()
+        self._apply_pending()
+        return self._rx_s.copy()
+
+    def has_position(self) -> NDArray[np.bool_]:
+        """Bool (N,): a LOCAL_POSITION_NED has arrived from the vehicle."""
+        self.flush()
+        self._apply_pending()
+        return np.isfinite(self._stamp_s)
+
+    def vehicle_times_s(self, now_s: float) -> NDArray[np.float64]:
+        """Every vehicle's clock [s since its boot] at ground-station time ``now_s``, from its
+        clock fit; NaN where not synced yet. Shape (N,)."""
+        tab = self._clock_tab
+        return tab[:, 0] + tab[:, 1] * (now_s - tab[:, 2])
+
+    def telemetry(self, now_s: float) -> FleetTelemetry:
+        """The table at ``now_s`` in the common frame; the samples in it stop being fresh."""
+        self.flush()
+        self._apply_pending()
+        self._fresh, self._fresh_first_s = 0, math.inf
+        tab = self._clock_tab
+        return FleetTelemetry(
+            pos_ned_m=self.frame.to_common(self._pos),
+            vel_ned_mps=self.frame.vectors_to_common(self._vel.copy()),  # not a view: the table moves on
+            age_s=self.vehicle_times_s(now_s) - self._stamp_s,
+            stamp_s=self._stamp_s.copy(),
+            rx_age_s=now_s - self._rx_s,
+            mode=list(self._mode),
+            armed=self._armed.copy(),
+            time_s=now_s,
+            samples=self._samples.copy(),
+            clock_rate=np.where(np.isfinite(tab[:, 1]) & (tab[:, 1] > 0), tab[:, 1], 1.0),
+        )

@@ -1,0 +1,173 @@
+"""One vehicle of a :class:`~.fleet.FleetLink`: its commands as awaitables.
+
+Each command is tracked by the vehicle's sans-IO :class:`~.session.VehicleSession` (retries,
+ACKs) and resolved by the fleet when it finishes; a refusal raises :class:`CommandError`
+carrying the vehicle, the command and the result. Mode and arming are confirmed in HEARTBEAT.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+from collections.abc import Callable
+from typing import TYPE_CHECKING
+
+from ..errors import CommandError
+from .commands import PendingCommand
+from .demux import VehicleKey
+from .events import CommandFinished, Heartbeat
+from .session import VehicleSession
+from .transports import Link
+
+if TYPE_CHECKING:
+    from .fleet import FleetLink
+
+__all__ = ["FleetVehicle"]
+
+_RETRYABLE_ARM = {"MAV_RESULT_FAILED", "MAV_RESULT_TEMPORARILY_REJECTED", "MAV_RESULT_DENIED", "TIMEOUT"}
+
+
+class FleetVehicle:
+    """One discovered vehicle: awaitable commands that raise :class:`CommandError`."""
+
+    def __init__(self, fleet: FleetLink, index: int, key: VehicleKey, link: Link,
+                 session: VehicleSession) -> None:
+        self.fleet = fleet
+        self.index = index
+        self.key = key
+        self.link = link
+        self.session = session
+        self._changed = asyncio.Event()
+        self.refusals: list[CommandFinished] = []  # arm attempts the autopilot refused
+
+    def __repr__(self) -> str:
+        return f"FleetVehicle({self.index}, {self.name})"
+
+    @property
+    def name(self) -> str:
+        return self.session.name
+
+    @property
+    def sysid(self) -> int:
+        return self.session.sysid
+
+    @property
+    def heartbeat(self) -> Heartbeat | None:
+        return self.session.heartbeat
+
+    def mark_changed(self) -> None:
+        """Wake whoever waits for news of this vehicle (the fleet calls it)."""
+        self._changed.set()
+
+    async def wait_change(self, timeout_s: float) -> None:
+        """Wait up to ``timeout_s`` [s] for news of this vehicle (heartbeat, origin, position)."""
+        self._changed.clear()
+        with contextlib.suppress(TimeoutError):
+            await asyncio.wait_for(self._changed.wait(), timeout_s)
+
+    async def command(self, make: Callable[[float], PendingCommand], *, check: bool = True) -> CommandFinished:
+        """Run one tracked command to its end; raise :class:`CommandError` unless accepted."""
+        pending = make(self.fleet.now())
+        fin = await self.fleet.register_command(self, pending)
+        if check and not fin.ok:
+            raise self.session.command_error(fin)
+        return fin
+
+    async def set_mode(self, mode: str, *, timeout_s: float = 15.0, confirm_s: float = 2.0) -> None:
+        """Switch mode and wait until HEARTBEAT shows it.
+
+        The command is resent while the heartbeat disagrees: an ArduPilot booting resets the
+        mode to STABILIZE when it reports "ArduPilot Ready", after having acknowledged ours.
+        """
+        fleet = self.fleet
+        deadline = fleet.now() + timeout_s
+        spec = self.session.mode_spec(mode)
+        last = "no ACK"
+        while fleet.now() < deadline:
+            fin = await self.command(lambda now: self.session.set_mode(mode, now)[0], check=False)
+            last = fin.result
+            if fin.ok or fin.result == "TIMEOUT":
+                # Wait for HEARTBEATs sent after the ACK; two that disagree mean the mode
+                # did not stick (or was reset): send the command again.
+                acked_s = fleet.now()
+                until = min(deadline, acked_s + confirm_s)
+                disagree = 0
+                seen: Heartbeat | None = None
+                while fleet.now() < until and disagree < 2:
+                    hb = self.session.heartbeat
+                    if hb is not None and hb is not seen and hb.rx_time_s >= acked_s:
+                        seen = hb
+                        if hb.custom_mode == spec.custom_mode:
+                            return
+                        disagree += 1
+                    await self.wait_change(until - fleet.now())
+                hb = self.session.heartbeat
+                if hb is not None and hb.custom_mode == spec.custom_mode and hb.rx_time_s >= acked_s:
+                    return
+                last = f"{fin.result}, heartbeat still shows {hb.mode if hb else '?'}"
+            else:
+                raise self.session.command_error(fin)
+        raise CommandError(self.name, "MAV_CMD_DO_SET_MODE", "NOT_CONFIRMED",
+                           f"mode {spec.name} not seen in HEARTBEAT within {timeout_s:g} s (last: {last})")
+
+    async def ensure_mode(self, mode: str, **kwargs: float) -> None:
+        """Set ``mode`` unless HEARTBEAT already shows it (a booting ArduPilot may have reset it)."""
+        hb = self.session.heartbeat
+        if hb is None or hb.custom_mode != self.session.mode_spec(mode).custom_mode:
+            await self.set_mode(mode, **kwargs)
+
+    async def arm(self, *, mode: str | None = None, timeout_s: float = 90.0, retry_s: float = 2.0,
+                  force: bool = False) -> None:
+        """Arm, retrying while the autopilot refuses (no position estimate yet) until ``timeout_s``.
+
+        With ``mode``, the mode is checked in HEARTBEAT (and set again if needed) before every
+        attempt. Confirmed by HEARTBEAT's armed flag.
+        """
+        fleet = self.fleet
+        deadline = fleet.now() + timeout_s
+        last: CommandFinished | None = None
+        while True:
+            if mode is not None:
+                await self.ensure_mode(mode)
+            fin = await self.command(lambda now: self.session.arm(now, force=force), check=False)
+            last = fin
+            if fin.ok:
+                until = min(deadline, fleet.now() + 3.0)
+                while fleet.now() < until:
+                    hb = self.session.heartbeat
+                    if hb is not None and hb.armed:
+                        return
+                    await self.wait_change(until - fleet.now())
+                if self.session.heartbeat is not None and self.session.heartbeat.armed:
+                    return
+            elif fin.result not in _RETRYABLE_ARM:
+                raise self.session.command_error(fin)
+            else:
+                self.refusals.append(fin)
+            if fleet.now() + retry_s > deadline:
+                break
+            await fleet.sleep(retry_s)
+        err = self.session.command_error(last)
+        raise CommandError(self.name, last.command_name, last.result,
+                           f"not armed after {timeout_s:g} s; {err}")
+
+    async def disarm(self, *, force: bool = False) -> None:
+        """Disarm (``force`` stops the motors even in flight)."""
+        await self.command(lambda now: self.session.disarm(now, force=force))
+
+    async def takeoff(self, alt_m: float, *, mode: str | None = None) -> None:
+        """MAV_CMD_NAV_TAKEOFF to ``alt_m`` above home (needs GUIDED on ArduPilot, armed).
+
+        With ``mode``, first make sure HEARTBEAT shows it (see :meth:`ensure_mode`).
+        """
+        if mode is not None:
+            await self.ensure_mode(mode)
+        await self.command(lambda now: self.session.takeoff(alt_m, now))
+
+    async def land(self) -> None:
+        """MAV_CMD_NAV_LAND where it is."""
+        await self.command(self.session.land)
+
+    async def return_to_launch(self) -> None:
+        """MAV_CMD_NAV_RETURN_TO_LAUNCH."""
+        await self.command(self.session.return_to_launch)
