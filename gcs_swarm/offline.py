@@ -1,13 +1,14 @@
 """The offline closed-loop flight: the swarm controller flying the simulator's dynamics model.
 
 :func:`simulate` flies a mission in-process, with no MAVLink in between: at every control tick
-the controller (:class:`gcs_swarm.control.SwarmController`) reads the state of
+the controller (:class:`gcs_swarm.control.SwarmController`, through the loop policy the live
+ground station flies: :class:`gcs_swarm.live.policy.ControlPolicy`) reads the state of
 :class:`gcs_swarm.dynamics.PointMassModel` (the same model the simulated autopilots use), its
 acceleration command is recorded with :class:`gcs_swarm.flightlog.FlightRecorder` and then
 applied for one control period. The loop is fixed-step at the ground station's control rate::
 
     for k in range(ticks):                 # t = k / rate_hz, 0 <= t <= mission.duration_s
-        out = ctrl.step(t, model.pos_ned_m, model.vel_ned_mps)
+        _, out, _ = policy.accel("mission", t, model.pos_ned_m, model.vel_ned_mps)
         recorder.record(t, model.pos_ned_m, model.vel_ned_mps, out, stage_name)
         model.step(out.accel_ned_mps2, 1 / rate_hz)
 
@@ -95,7 +96,7 @@ def simulate(
     ValueError
         ``rate_hz`` is not a positive number.
     """
-    from .control import SwarmController
+    from .live.policy import ControlPolicy
     from .mission import load_mission
 
     if isinstance(mission, str | os.PathLike):
@@ -110,7 +111,12 @@ def simulate(
     ticks = math.floor(duration * rate + 1e-9) + 1
 
     t_wall0 = time.perf_counter()
-    ctrl = SwarmController(mission.control_plan(), time_scaling=time_scaling)
+    # What the live loop's controller does, on a mission clock that reads t = k / rate_hz: the
+    # fleet time of this fixed-step flight, started at 0 (every vehicle flown: alive=None).
+    policy = ControlPolicy(mission, time_scaling=time_scaling)
+    policy.start_mission(0.0)
+    ctrl = policy.ctrl
+    step = policy.accel
     pos0, vel0 = ctrl.initial_state()
     if plant == "ideal":
         model = PointMassModel.at_rest(pos0, mission.limits)
@@ -140,10 +146,13 @@ def simulate(
                     history.pop(0)
                 age = lag_ticks * dt
                 a_last = last_accel if last_accel is not None else 0.0
-                out = ctrl.step(t, p_seen + v_seen * age + (0.5 * age * age) * a_last, v_seen + age * a_last)
+                _, out, _ = step("mission", t, p_seen + v_seen * age + (0.5 * age * age) * a_last,
+                                 v_seen + age * a_last)
+                assert out is not None  # a running mission
                 last_accel = out.accel_ned_mps2
             else:
-                out = ctrl.step(t, model.pos_ned_m, model.vel_ned_mps)
+                _, out, _ = step("mission", t, model.pos_ned_m, model.vel_ned_mps)
+                assert out is not None
             c1 = clock()
             stage = out.stage
             name = stage_names.get(stage)

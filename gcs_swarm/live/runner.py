@@ -44,43 +44,38 @@ import contextlib
 import gc
 import math
 import os
-import time
 from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 from numpy.typing import NDArray
 
-from ..control import SwarmController
-from ..control.feedforward import DRAG_FEEDFORWARD_PER_S, VelocityReference, lead_limit_mps
-from ..errors import CommandError, ControllerError, FlightError
+from ..control.feedforward import DRAG_FEEDFORWARD_PER_S
+from ..errors import CommandError, FlightError
 from ..flightlog import FlightRecorder
 from ..link import AutopilotKind, FleetLink, FleetVehicle, Link
 from ..mission import Mission, load_mission
-from .estimate import ConsistentVelocity
-from .following import FollowMonitor
-from .formup import goto_accel, launch_assignment, settled
+from .clock import Clock, LoopClock
+from .formup import launch_assignment, settled
 from .health import HealthTracker
+from .phases import Phase, PhaseMachine
+from .policy import ControlPolicy, LiveEvent, LoopCommand, LoopPolicy
 from .status import StatusPrinter, format_status, group_errors, min_separation
-from .timing import FleetTime, MissionClock
+from .timing import FleetTime
+
+if TYPE_CHECKING:
+    from ..control import SwarmController
 
 __all__ = ["FlyOptions", "LiveEvent", "LiveSnapshot", "LoopStats", "MissionRunner"]
 
 FloatArray = NDArray[np.float64]
-Phase = Literal["connecting", "preparing", "takeoff", "formup", "mission", "landing", "done", "failed"]
 
 _FLYING_MODE = {AutopilotKind.ARDUPILOT: "GUIDED", AutopilotKind.PX4: "OFFBOARD"}
 _HOLD_MODE = {AutopilotKind.ARDUPILOT: "BRAKE", AutopilotKind.PX4: "HOLD"}
 _PX4_STREAM_S = 1.5  # PX4 enters OFFBOARD only after > 1 s of setpoints at > 2 Hz
-_FORMUP_SPEED_MPS = 3.0  # top speed to the start points (and while paused), under the limits
-# A vehicle whose telemetry pauses still gets a setpoint (from its extrapolated state) this
-# many control periods after its last one, until it is marked lost (far under GUID_TIMEOUT 3 s
-# and PX4's COM_OF_LOSS_T 1 s; more than one period so that a sample a little late does not
-# draw two setpoints).
-_KEEPALIVE_PERIODS = 1.5
 # Two controller steps are at least this far apart in wall time (bounds the CPU of a loop at
 # speed-up, where the fleet-time spacing is short in wall time).
 _MIN_STEP_WALL_S = 0.002
@@ -200,20 +195,6 @@ class FlyOptions:
                              f"at {self.rate_hz:g} Hz")
 
 
-@dataclass(frozen=True, slots=True)
-class LiveEvent:
-    """Something that happened: ``kind`` (``stage_start``, ``vehicle_lost``...), when and details."""
-
-    t_s: float  # mission time (NaN before the mission clock runs)
-    kind: str
-    fields: dict[str, Any]
-
-    def __str__(self) -> str:
-        detail = " ".join(f"{k}={v}" for k, v in self.fields.items())
-        when = f"t={self.t_s:.1f}s " if math.isfinite(self.t_s) else ""
-        return f"{when}{self.kind} {detail}".rstrip()
-
-
 @dataclass(frozen=True)
 class LiveSnapshot:
     """The state of the flight at one tick (cheap: arrays are the loop's own, do not modify)."""
@@ -290,18 +271,29 @@ class MissionRunner:
         Where the status line goes (default stderr).
     on_tick : callable, optional
         Called with the runner after every tick of the setpoint loop (the MQTT bridge's hook).
+    fleet_kwargs : dict, optional
+        More keyword arguments of :meth:`FleetLink.connect` (its ``clock`` defaults to ours).
+    clock : Clock, optional
+        The ground station's monotonic clock [s] (default: the running event loop's time). The
+        loop's wall-time figures and spacing read it; a test flying in simulated time injects
+        the clock its event loop runs on.
+
+    The flight's decisions (who is flown, what each is sent) are :class:`LoopPolicy`'s; the
+    runner schedules its steps, moves the bytes and reports. Its phases change only along
+    :data:`gcs_swarm.live.phases.TRANSITIONS`.
     """
 
     def __init__(self, mission: Mission | str | os.PathLike[str], connect: str | Sequence[str | Link],
                  options: FlyOptions | None = None, *, status_stream: Any = None,
                  on_tick: Callable[[MissionRunner], None] | None = None,
-                 fleet_kwargs: dict[str, Any] | None = None) -> None:
+                 fleet_kwargs: dict[str, Any] | None = None, clock: Clock | None = None) -> None:
         self.options = options or FlyOptions()
         self.mission = mission if isinstance(mission, Mission) else load_mission(Path(mission))
+        self.clock: Clock = clock if clock is not None else LoopClock()
         self._connect = connect
         self._fleet_kwargs = dict(fleet_kwargs or {})
         self.on_tick = on_tick
-        self.phase: Phase = "connecting"
+        self._phases = PhaseMachine("connecting")
         self.events: deque[LiveEvent] = deque(maxlen=10000)
         self._new_events: list[LiveEvent] = []
         self.stats = LoopStats()
@@ -310,41 +302,56 @@ class MissionRunner:
         self.printer = StatusPrinter(status_stream, enabled=self.options.status)
         self.log_dir = Path(self.options.log_dir) if self.options.log_dir is not None else None
         self.summary: dict[str, Any] | None = None
-        self._setup_mission(self.mission)
-        self._clock = MissionClock()
+        #: what the controller does (shared with the offline flight)
+        self.control = ControlPolicy(self.mission, time_scaling=self.options.time_scaling)
+        #: the live step around it (built once the fleet is known, in _prepare)
+        self.policy: LoopPolicy | None = None
         self._abort: str | None = None
         self._abort_event = asyncio.Event()
         self._loop_task: asyncio.Task[None] | None = None
         self._froze_gc = False  # gc.freeze() while the setpoint loop runs (see _start_loop)
-        self._loop_error: BaseException | None = None
-        self._stream_mask: NDArray[np.bool_] | None = None  # who gets setpoints outside health
-        self._target_m: FloatArray | None = None
-        self._hold_m: FloatArray | None = None
         self._snapshot: LiveSnapshot | None = None
         self._recorder: FlightRecorder | None = None
         self._missions_flown = 0
         self._plan_written = False
         self._next_mission: Mission | None = None
         self._refs: list[FleetVehicle] = []
-        self._last_sp_fleet_s: FloatArray = np.zeros(0)
-        self._sp_samples: NDArray[np.int64] = np.zeros(0, dtype=np.int64)
-        self._flying: NDArray[np.bool_] | None = None  # the health tracker's verdict, per frame
-        self._follow: FollowMonitor | None = None  # who cannot follow (set once the fleet is known)
-        self._send_mask: NDArray[np.bool_] | None = None  # who got setpoints at the last step
 
-    # ------------------------------------------------------------------ setup
-    def _setup_mission(self, mission: Mission) -> None:
-        self.mission = mission
-        self.ctrl = SwarmController(mission, time_scaling=self.options.time_scaling)
-        self._stage = -1
-        self._last_out: Any = None
+    @property
+    def phase(self) -> Phase:
+        """``connecting``, ``preparing``, ``takeoff``, ``formup``, ``mission``, ``landing``,
+        ``done`` or ``failed`` (:data:`gcs_swarm.live.phases.TRANSITIONS`)."""
+        return self._phases.phase
 
+    @property
+    def ctrl(self) -> SwarmController:
+        """The swarm controller flying the current mission."""
+        return self.control.ctrl
+
+    @property
+    def health(self) -> HealthTracker:
+        """Who is flown (raises FlightError before the fleet is prepared)."""
+        return self._live_policy().health
+
+    def _live_policy(self) -> LoopPolicy:
+        if self.policy is None:
+            raise FlightError(f"no fleet prepared yet (phase {self.phase})")
+        return self.policy
+
+    # ------------------------------------------------------------------ events
     def _emit(self, kind: str, **fields: Any) -> None:
-        t = self._clock.now(self._fleet_now()) if self._clock.started and self.fleet else math.nan
-        ev = LiveEvent(t, kind, fields)
+        clock = self.control.clock
+        t = clock.now(self._fleet_now()) if clock.started and self.fleet else math.nan
+        self._record(LiveEvent(t, kind, fields))
+
+    def _record(self, ev: LiveEvent) -> None:
         self.events.append(ev)
         self._new_events.append(ev)
         self.printer.message(f"gcs-swarm: {ev}")
+
+    def _record_control_events(self) -> None:
+        for ev in self.control.take_events():
+            self._record(ev)
 
     def drain_events(self) -> list[LiveEvent]:
         """Events since the last call (for publishers)."""
@@ -373,6 +380,7 @@ class MissionRunner:
         o = self.options
         log = self.log_dir
         kwargs = dict(self._fleet_kwargs)
+        kwargs.setdefault("clock", self.clock.now)
         if log is not None:
             log.mkdir(parents=True, exist_ok=True)
             kwargs.setdefault("tlog", str(log / "flight.tlog"))
@@ -394,9 +402,10 @@ class MissionRunner:
                             break
                         self._start_next_mission()
                     await self._finish(self._abort or o.on_exit)
-                    self.phase = "done"
+                    self._phases.go("done")
                 except BaseException as exc:
-                    self.phase = "failed"
+                    if self.phase != "done":
+                        self._phases.go("failed")
                     await self._emergency(exc)
                     raise
                 finally:
@@ -410,7 +419,6 @@ class MissionRunner:
         fleet = self.fleet
         assert fleet is not None
         n = self.mission.layout.size
-        self.phase = "connecting"
         self.printer.message(f"gcs-swarm: discovering {n} vehicles on {self._describe_links()}")
         vehicles = await fleet.discover(timeout_s=o.discover_timeout_s)
         if len(vehicles) != n:
@@ -420,7 +428,7 @@ class MissionRunner:
         if generic:
             raise FlightError(f"not an ArduPilot or PX4 autopilot (HEARTBEAT.autopilot): {generic}")
         self.vehicles = vehicles
-        self.phase = "preparing"
+        self._phases.go("preparing")
         await fleet.request_telemetry(rate_hz=o.rate_hz)
         await fleet.wait_ready(timeout_s=o.ready_timeout_s)
         # the fleet's clock: a few vehicles' clocks (their sessions'; a reorder keeps them)
@@ -442,30 +450,17 @@ class MissionRunner:
         # every kind is ArduPilot or PX4 from here on (checked just above)
         self._kinds: list[AutopilotKind] = [k for v in vehicles if (k := v.session.autopilot) is not None]
         self._flying_modes = [_FLYING_MODE[k] for k in self._kinds]
-        self._offset_m = np.array([origin_ne[0], origin_ne[1], st.pos_ned_m[0, 2]])
-        self._ground_m = st.pos_ned_m - self._offset_m
+        offset_m = np.array([origin_ne[0], origin_ne[1], st.pos_ned_m[0, 2]])
+        self._ground_m = st.pos_ned_m - offset_m
         travel = np.linalg.norm(self._ground_m[:, :2] - self.mission.launch_ned_m[:, :2], axis=1)
         self._emit("assigned", vehicles=n, reordered=reordered,
                    max_to_launch_m=round(float(travel.max()), 2),
                    order=[v.name for v in vehicles][:50])
-        self.health = HealthTracker([v.name for v in vehicles], self._flying_modes, stale_s=o.stale_s)
         self.stats.setpoints = np.zeros(n, dtype=np.int64)
-        self._last_sp_fleet_s = np.full(n, np.nan)
-        self._sp_samples = np.zeros(n, dtype=np.int64)  # samples count at each one's last setpoint
-        lim = self.mission.limits
-        drag = [o.px4_drag_per_s if k is AutopilotKind.PX4 else DRAG_FEEDFORWARD_PER_S["ardupilot"]
-                for k in self._kinds]
-        self._vref = VelocityReference(n, max_speed_mps=lim.max_speed_mps,
-                                       max_lead_mps=lead_limit_mps(lim.max_accel_mps2), drag_per_s=drag)
-        self._vcons = ConsistentVelocity(n)
-        self._vcons_samples = np.zeros(n, dtype=np.int64)
-        # only where the estimator is known to disagree with itself: PX4 (its SIH recordings);
-        # ArduCopter's velocity and position agree, and differentiating noise gains nothing
-        self._vcons_on = np.array([k is AutopilotKind.PX4 for k in self._kinds])
-        self._follow = FollowMonitor([v.name for v in vehicles], max_accel_mps2=lim.max_accel_mps2,
-                                     lead_limit_mps=lead_limit_mps(lim.max_accel_mps2))
-        self._flying = None
-        self._send_mask = None
+        self.policy = LoopPolicy(self.control, names=[v.name for v in vehicles], flying_modes=self._flying_modes,
+                                 px4=np.array([k is AutopilotKind.PX4 for k in self._kinds]),
+                                 offset_ned_m=offset_m, rate_hz=o.rate_hz, stale_s=o.stale_s,
+                                 setpoints=o.setpoints, px4_drag_per_s=o.px4_drag_per_s)
         kinds = sorted({k.value for k in self._kinds})
         self._emit("fleet_ready", vehicles=n, autopilots="/".join(kinds),
                    sysids=_id_ranges([v.sysid for v in vehicles]))
@@ -514,18 +509,20 @@ class MissionRunner:
         fleet = self.fleet
         assert fleet is not None
         o = self.options
-        self.phase = "takeoff"
+        self._phases.go("takeoff")
         alt = self.mission.altitude_m
         n = len(self.vehicles)
         # form up on the mission's launch grid at altitude: the start its first stage was checked
         # for (a fleet that took off elsewhere is brought there inside the collision guard)
-        self._target_m = np.column_stack([self.mission.launch_ned_m[:, :2], np.full(n, -alt)])
+        control, policy = self.control, self._live_policy()
+        control.target_ned_m = np.column_stack([self.mission.launch_ned_m[:, :2], np.full(n, -alt)])
+        offset_m = policy.offset_ned_m
         px4 = np.array([k is AutopilotKind.PX4 for k in self._kinds])
         ardu = ~px4
         if px4.any():
             # PX4: a setpoint stream first (hold where it stands), then OFFBOARD, then arm.
-            self._hold_m = self._ground_m.copy()
-            self._stream_mask = px4.copy()
+            control.hold_ned_m = self._ground_m.copy()
+            policy.stream_mask = px4.copy()
             self._start_loop()
             await self._sleep_fleet(_PX4_STREAM_S)
             self._check_loop()
@@ -541,7 +538,7 @@ class MissionRunner:
             except CommandError:
                 # the first MAV_CMD_NAV_TAKEOFF took and its ACK was lost: the retry is refused
                 # because the vehicle is no longer on the ground. Accept it only if it climbs.
-                z = fleet.state().pos_ned_m[v.index, 2] - self._offset_m[2]
+                z = fleet.state().pos_ned_m[v.index, 2] - offset_m[2]
                 if not z < self._ground_m[v.index, 2] - 0.3:
                     raise
 
@@ -552,7 +549,7 @@ class MissionRunner:
         await self._guarded(asyncio.gather(*(ardupilot(v) for v in ap), *(px4_vehicle(v) for v in p4)))
         self._emit("armed", vehicles=n)
         if px4.any():  # the PX4 stream climbs them now
-            self._hold_m = None
+            control.hold_ned_m = None
         if ap:
             # ArduPilot climbs on its own take-off; wait before streaming (a setpoint would
             # replace the take-off target). PX4 vehicles climb meanwhile with the form-up law.
@@ -560,31 +557,32 @@ class MissionRunner:
             deadline = self._fleet_now() + o.formup_timeout_s
             while self._abort is None:
                 self._check_loop()
-                z = fleet.state().pos_ned_m[idx, 2] - self._offset_m[2]
+                z = fleet.state().pos_ned_m[idx, 2] - offset_m[2]
                 if np.all(z <= -alt + 1.0):
                     break
                 if self._fleet_now() > deadline:
                     low = [f"{ap[k].name} ({-z[k]:.1f} m)" for k in np.flatnonzero(z > -alt + 1.0)[:10]]
                     raise FlightError(f"take-off: not at {alt:g} m after {o.formup_timeout_s:g} s: {low}")
                 await self._sleep_fleet(0.25)
-        self._stream_mask = None  # from now on the health tracker decides
+        policy.stream_mask = None  # from now on the health tracker decides
         self._start_loop()
 
     async def _form_up(self) -> None:
         o = self.options
-        self.phase = "formup"
-        assert self._target_m is not None
+        self._phases.go("formup")
+        target = self.control.target_ned_m
+        assert target is not None  # set by _take_off
         deadline = self._fleet_now() + o.formup_timeout_s
         while self._abort is None:
             self._check_loop()
             snap = self._snapshot
             if snap is not None and snap.phase == "formup":
-                ok = settled(snap.pos_ned_m, snap.vel_ned_mps, self._target_m, tol_m=o.formup_tol_m,
+                ok = settled(snap.pos_ned_m, snap.vel_ned_mps, target, tol_m=o.formup_tol_m,
                              speed_tol_mps=0.3)
                 if ok.all() and snap.flying.all():
                     break
                 if self._fleet_now() > deadline:
-                    d = np.linalg.norm(snap.pos_ned_m - self._target_m, axis=1)
+                    d = np.linalg.norm(snap.pos_ned_m - target, axis=1)
                     bad = np.flatnonzero(~ok | ~snap.flying)
                     names = ", ".join(f"uav {i} ({self.vehicles[i].name}) {d[i]:.1f} m, "
                                       f"{self.health.condition[i].value}" for i in bad[:10])
@@ -598,15 +596,14 @@ class MissionRunner:
     async def _fly_mission(self) -> None:
         self._next_mission = None
         self._open_recorder()
-        self._stage = -1
-        self._clock.start(self._fleet_now(), 0.0)
-        self.phase = "mission"
+        self.control.start_mission(self._fleet_now())
+        self._phases.go("mission")
         self._emit("mission_start", mission=self.mission.name, duration_s=self.mission.duration_s)
         while True:
             self._check_loop()
             if self._abort is not None or self._next_mission is not None:
                 return
-            if self._clock.now(self._fleet_now()) >= self.mission.duration_s:
+            if self.control.clock.now(self._fleet_now()) >= self.mission.duration_s:
                 break
             with contextlib.suppress(TimeoutError):
                 await asyncio.wait_for(self._abort_event.wait(), 0.05)
@@ -626,13 +623,14 @@ class MissionRunner:
         rec, self._recorder = self._recorder, None
         if rec is None:
             return
-        follow = self._follow
+        policy = self._live_policy()
+        follow = policy.follow
         live = self.stats.as_dict() | {
-            "lost_events": int(self.health.lost_count.sum()),
+            "lost_events": int(policy.health.lost_count.sum()),
             "vehicles": [{"uav": i, "name": v.name, "sysid": v.sysid, "autopilot": self._kinds[i].value,
-                          "condition": self.health.condition[i].value,
-                          "max_saturated_s": round(float(follow.worst_saturated_s[i]), 2) if follow else None,
-                          "max_reference_lead_mps": round(float(follow.worst_lead_mps[i]), 2) if follow else None}
+                          "condition": policy.health.condition[i].value,
+                          "max_saturated_s": round(float(follow.worst_saturated_s[i]), 2),
+                          "max_reference_lead_mps": round(float(follow.worst_lead_mps[i]), 2)}
                          for i, v in enumerate(self.vehicles)],
             "cannot_follow": [{"t": e.t_s, "uav": e.fields.get("uav"), "vehicle": e.fields.get("vehicle"),
                                "detail": e.fields.get("detail")} for e in self.events if e.kind == "cannot_follow"],
@@ -691,7 +689,7 @@ class MissionRunner:
                 raise
 
     async def _setpoint_loop(self) -> None:
-        """Step the controller when telemetry arrives; send each vehicle one setpoint per sample.
+        """Step the policy when telemetry arrives; send each vehicle one setpoint per sample.
 
         Phase-locked to the telemetry rather than to a free-running tick (whose latency is
         spread over a whole telemetry interval, p99 ~ T): the loop sleeps until a
@@ -705,182 +703,111 @@ class MissionRunner:
         time (and :data:`_MIN_STEP_WALL_S` of wall time) apart, which bounds the CPU when
         samples trickle in at random phases (real fleets) at the cost of up to that much
         latency; a vehicle whose telemetry pauses still gets a setpoint every
-        ``_KEEPALIVE_PERIODS`` control periods (from the extrapolated state) until it is marked
-        lost. The *control frame* work (health, flight log row, status, the ``on_tick`` hook)
-        runs once per control period on the fleet-time grid.
+        :data:`~gcs_swarm.live.policy.KEEPALIVE_PERIODS` control periods (from the extrapolated
+        state) until it is marked lost. The *control frame* work (health, flight log row,
+        status, the ``on_tick`` hook) runs once per control period on the fleet-time grid.
         """
         o = self.options
         period = 1.0 / o.rate_hz
         spacing = period / o.substeps
-        keepalive = _KEEPALIVE_PERIODS * period
         fleet = self.fleet
+        policy = self._live_policy()
         assert fleet is not None
+        wall = self.clock.now
         t_frame = self._fleet_now()
-        wall0 = time.perf_counter()
+        wall0 = wall()
         fleet0 = t_frame
         last_step = -math.inf
         last_wall = -math.inf
         while True:
             t = self._fleet_now()
             rate = self._clock_rate()
-            due = self._next_keepalive(keepalive)
+            due = policy.next_keepalive_s()
             wake_at = min(t_frame, due)  # fleet time when a step is due without new samples
             if t < wake_at and not fleet.has_new_samples():
                 await fleet.wait_samples((wake_at - t) / rate)
                 continue
             # a step is due: respect the minimum spacing, then take the burst in one pass
-            wait = max((last_step + spacing - t) / rate, last_wall + _MIN_STEP_WALL_S - time.perf_counter())
+            wait = max((last_step + spacing - t) / rate, last_wall + _MIN_STEP_WALL_S - wall())
             if wait > 0:
                 await asyncio.sleep(wait)
             await _take_burst(fleet)
             t = self._fleet_now()
             frame = t >= t_frame
-            self._step(t, frame, keepalive)
-            last_step, last_wall = t, time.perf_counter()
+            self._step(t, frame)
+            last_step, last_wall = t, wall()
             if frame:
                 late = t - t_frame
                 steps = 1 + (math.floor(late / period) if late > period else 0)
                 self.stats.skipped_ticks += steps - 1
                 t_frame += steps * period
                 self.stats.fleet_s = t - fleet0
-                self.stats.wall_s = time.perf_counter() - wall0
+                self.stats.wall_s = wall() - wall0
                 if self.on_tick is not None:
                     self.on_tick(self)
             await asyncio.sleep(0)
 
-    def _next_keepalive(self, keepalive_s: float) -> float:
-        """Fleet time at which the first vehicle that gets setpoints is owed one by keepalive."""
-        last = self._last_sp_fleet_s
-        mask = self._send_mask
-        if mask is None or not mask.any():
-            return math.inf
-        sel = last[mask]
-        return float(np.min(np.where(np.isfinite(sel), sel, -math.inf))) + keepalive_s
-
-    def _step(self, fleet_s: float, frame: bool, keepalive_s: float) -> None:
-        """One controller step at fleet time ``fleet_s``; ``frame``: also the once-per-period
-        work (health, flight log, snapshot). Sends to the vehicles with a new sample or owed a
-        keepalive."""
+    def _step(self, fleet_s: float, frame: bool) -> None:
+        """One step at fleet time ``fleet_s``: the policy decides, the runner sends and reports;
+        ``frame``: also the once-per-period work (health, flight log, snapshot)."""
         fleet = self.fleet
-        assert fleet is not None
-        c0 = time.perf_counter()
-        o = self.options
+        policy = self.policy
+        assert fleet is not None and policy is not None
+        c0 = self.clock.now()
         st = fleet.state()  # raises LinkError if the receiver died: never fly blind
-        # Staleness: ground-station time since the last sample, in vehicle seconds. (The age on
-        # the vehicle's own clock also holds the link latency, but a simulator that fell behind
-        # and slowed its clock makes it too large until the clock fit catches up.)
-        rate = st.clock_rate if st.clock_rate is not None else np.ones(len(self.vehicles))
-        age = st.rx_age_s * rate
-        fresh_age = np.clip(np.fmin(np.nan_to_num(st.age_s, nan=0.0), age + 2.0 / o.rate_hz), 0.0, o.stale_s)
-        # the velocity of the position the controller regulates (estimators' velocities can be
-        # biased against their own positions: gcs_swarm.live.estimate)
-        vel = st.vel_ned_mps
-        if self._vcons_on.any():
-            stamps = st.stamp_s if st.stamp_s is not None else fleet_s - np.nan_to_num(st.age_s, nan=0.0)
-            vel = self._vcons.update(stamps, st.pos_ned_m, vel, (st.samples > self._vcons_samples) & self._vcons_on)
-            self._vcons_samples = st.samples.copy()
-        # compensate the telemetry's age: where the vehicle is now, not when it reported
-        pos = st.pos_ned_m + vel * fresh_age[:, None] - self._offset_m
         phase = self.phase
-        if self._stream_mask is not None:
-            mask = self._stream_mask & np.isfinite(age) & (age < o.stale_s)
-            flying = mask
-        else:
-            if frame or self._flying is None:
-                t_ev = self._clock.now(fleet_s) if self._clock.started else math.nan
-                for ev in self.health.update(t_ev, age, st.mode, st.armed):
-                    self._emit(ev.kind, uav=ev.uav, vehicle=ev.name, detail=ev.detail)
-                self._flying = self.health.flying.copy()
-            flying = self._flying & np.isfinite(age) & (age < o.stale_s)
-            mask = flying
-        self._send_mask = mask
-        lim = self.mission.limits
-        out = None
-        t_m = math.nan
-        if phase == "mission" and not self._clock.paused:
-            t_m = self._clock.now(fleet_s)
-            if not flying.any():
-                raise FlightError("every vehicle is lost or out of GUIDED/OFFBOARD: stopping the mission")
-            r, r_dot = self._clock.rate(fleet_s)
-            try:
-                out = self.ctrl.step(t_m, pos, vel, alive=flying, time_rate=r, time_rate_dot=r_dot)
-            except ControllerError:
-                raise
-            except Exception as exc:  # any controller failure stops the setpoints
-                raise ControllerError(f"controller failed at t={t_m:.2f} s: {type(exc).__name__}: {exc}") from exc
-            accel = out.accel_ned_mps2
-            self._last_out = out
-            if out.stage != self._stage:
-                self._stage = out.stage
-                if out.stage >= 0:
-                    self._emit("stage_start", stage=out.stage, name=self.ctrl.stage_name(out.stage))
-        else:
-            if phase == "mission":  # paused: hold where the pause found them
-                t_m = self._clock.now(fleet_s)
-                if self._hold_m is None:
-                    self._hold_m = np.where(np.isfinite(pos), pos, 0.0)
-            target = self._hold_m if self._hold_m is not None else self._target_m
-            assert target is not None  # set by _take_off before the loop starts
-            speed = min(_FORMUP_SPEED_MPS, lim.max_speed_mps)
-            accel = goto_accel(pos, vel, target, max_speed_mps=speed, max_accel_mps2=0.5 * lim.max_accel_mps2)
-            if phase in ("formup", "mission"):
-                # the mission's collision avoidance around it: vehicles start wherever they
-                # are and their straight paths to the start points may cross (lost ones are
-                # obstacles); the hold while paused keeps it too
-                accel = self.ctrl.guard(pos, vel, accel, alive=flying, closing_speed_mps=2.0 * speed)
-        # who gets a setpoint now: a new sample since its last setpoint, or owed a keepalive
-        fresh = st.samples > self._sp_samples
-        owed = ~(fleet_s - self._last_sp_fleet_s < keepalive_s - 1e-9)  # NaN (never sent): owed
-        send = mask & (fresh | owed)
+        cmd = policy.step(phase, fleet_s, st, frame=frame)
+        send = cmd.send
         if send.any():
-            a_send = np.where(send[:, None], accel, 0.0)
-            if o.setpoints == "velaccel":
-                # the reference moves on with what each was last sent, from its measured velocity
-                # (rows outside ``send`` are not sent: send_accel_setpoints masks them itself)
-                v_ref, a_ff = self._vref.update(fleet_s, a_send, vel, send)
-                fleet.send_accel_setpoints(a_ff, mask=send, vel_ned_mps=v_ref)
+            if cmd.vel_ned_mps is not None:
+                fleet.send_accel_setpoints(cmd.accel_ned_mps2, mask=send, vel_ned_mps=cmd.vel_ned_mps)
             else:
-                fleet.send_accel_setpoints(a_send, mask=send)
-        c1 = time.perf_counter()
+                fleet.send_accel_setpoints(cmd.accel_ned_mps2, mask=send)
+        c1 = self.clock.now()
+        for ev in cmd.events:
+            self._record(ev)
+        self._count(cmd, st, c1 - c0, fleet)
+        if not frame:
+            return
+        self.stats.ticks += 1
+        mask, age = cmd.mask, cmd.age_s
+        lag = st.age_s[mask] - age[mask]
+        if lag.size and np.isfinite(lag).any():
+            self.stats.telemetry_lag_s.append(float(np.nanmedian(lag)))
+        out = cmd.output
+        if out is not None and self._recorder is not None:
+            flying = cmd.flying
+            rec_pos = np.where(flying[:, None], cmd.pos_ned_m, st.pos_ned_m - policy.offset_ned_m)
+            self._recorder.record(cmd.t_mission_s, rec_pos, cmd.vel_meas_ned_mps, out,
+                                  self.ctrl.stage_name(out.stage) or None, alive=flying)
+            if not self._plan_written:  # slots are assigned on the first step of a live start
+                self._recorder.set_plan(self.ctrl.plan())
+                self._plan_written = True
+        self._update_snapshot(phase, cmd, st)
+
+    def _count(self, cmd: LoopCommand, st: Any, step_s: float, fleet: FleetLink) -> None:
+        """The loop's figures of one step (:class:`LoopStats`)."""
         s = self.stats
+        send, fresh = cmd.send, cmd.fresh
         s.steps += 1
         s.setpoints += send
         s.keepalives += int(np.count_nonzero(send & ~fresh))
-        gap = fleet_s - self._last_sp_fleet_s[send]
-        if gap.size and np.isfinite(gap).any() and phase in ("formup", "mission"):
-            s.max_gap_fleet_s = max(s.max_gap_fleet_s, float(np.nanmax(gap)))
-        self._last_sp_fleet_s[send] = fleet_s
-        self._sp_samples[send] = st.samples[send]
-        s.tick_ms.append((c1 - c0) * 1e3)
+        if math.isfinite(cmd.max_gap_s):
+            s.max_gap_fleet_s = max(s.max_gap_fleet_s, cmd.max_gap_s)
+        s.tick_ms.append(step_s * 1e3)
         sent_fresh = send & fresh
         if sent_fresh.any():
             # from the arrival of its sample to the moment its own setpoint left
             rx_ms = (fleet.setpoint_sent_s[sent_fresh] - st.time_s + st.rx_age_s[sent_fresh]) * 1e3
             s.rx_to_send_ms.append(rx_ms.astype(np.float32))
-        if not frame:
-            return
-        s.ticks += 1
-        if phase in ("formup", "mission") and self._follow is not None:
-            sat = out.saturated if (out is not None and phase == "mission") else None
-            lead = self._vref.lead_mps if o.setpoints == "velaccel" else None
-            for fev in self._follow.update(fleet_s, flying, sat, lead):
-                self._emit(fev.kind, uav=fev.uav, vehicle=fev.name, detail=fev.detail)
-        lag = st.age_s[mask] - age[mask]
-        if lag.size and np.isfinite(lag).any():
-            s.telemetry_lag_s.append(float(np.nanmedian(lag)))
-        if out is not None and self._recorder is not None:
-            rec_pos = np.where(flying[:, None], pos, st.pos_ned_m - self._offset_m)
-            self._recorder.record(t_m, rec_pos, vel, out, self.ctrl.stage_name(out.stage) or None, alive=flying)
-            if not self._plan_written:  # slots are assigned on the first step of a live start
-                self._recorder.set_plan(self.ctrl.plan())
-                self._plan_written = True
-        self._update_snapshot(phase, t_m, pos, vel, flying, age, st, out)
 
-    def _update_snapshot(self, phase: str, t_m: float, pos: FloatArray, vel: FloatArray,
-                         flying: NDArray[np.bool_], age: FloatArray, st: Any, out: Any) -> None:
+    def _update_snapshot(self, phase: str, cmd: LoopCommand, st: Any) -> None:
         m = self.mission
-        out = out if out is not None else self._last_out
-        stage = self._stage if phase == "mission" else -1
+        control = self.control
+        policy = self._live_policy()
+        t_m, pos, vel, flying, age = cmd.t_mission_s, cmd.pos_ned_m, cmd.vel_meas_ned_mps, cmd.flying, cmd.age_s
+        out = cmd.output if cmd.output is not None else control.last_output
+        stage = control.stage if phase == "mission" else -1
         progress = math.nan
         name = ""
         if stage >= 0 and math.isfinite(t_m):
@@ -895,10 +822,11 @@ class MissionRunner:
             gerr, sep = [], math.nan
         fin = age[np.isfinite(age) & flying]
         max_age = float(fin.max()) if fin.size else math.nan
-        counts = self.health.counts() if self._stream_mask is None else {"flying": int(flying.sum())}
+        counts = policy.health.counts() if policy.stream_mask is None else {"flying": int(flying.sum())}
+        paused = control.clock.paused
         self._snapshot = LiveSnapshot(
             phase=phase, t_s=t_m, stage=stage, stage_name=name, stage_progress=progress,
-            stage_count=len(m.stages), paused=self._clock.paused, pos_ned_m=pos, vel_ned_mps=vel,
+            stage_count=len(m.stages), paused=paused, pos_ned_m=pos, vel_ned_mps=vel,
             flying=flying, conditions=counts, group_err_m=gerr, min_separation_m=sep,
             max_age_s=max_age, fleet_state=st,
             target_ned_m=out.target_ned_m if out is not None and stage >= 0 else None)
@@ -910,8 +838,7 @@ class MissionRunner:
                 stage_index=stage, stages=len(m.stages), stage_progress=progress, group_err_m=gerr,
                 flying=int(flying.sum()), total=n, lost=lost, excluded=n - int(flying.sum()) - lost,
                 max_age_s=max_age, min_sep_m=sep, safety_radius_m=m.safety_radius_m,
-                paused=self._clock.paused,
-                note=self._follow.laggards() if self._follow is not None else ""), key=phase)
+                paused=paused, note=policy.follow.laggards()), key=phase)
 
     def snapshot(self) -> LiveSnapshot | None:
         """The state at the last tick (None before the setpoint loop ran)."""
@@ -922,10 +849,8 @@ class MissionRunner:
         """Hold position: the mission clock stops, every vehicle holds where it is."""
         if self.phase != "mission":
             raise FlightError(f"pause: no mission is running (phase {self.phase})")
-        if not self._clock.paused:
-            self._clock.pause(self._fleet_now())
-            self._hold_m = None  # set from the positions at the next tick
-            self._emit("paused")
+        self.control.pause(self._fleet_now())
+        self._record_control_events()
 
     def resume(self) -> None:
         """Run the mission clock again from where it stopped.
@@ -937,26 +862,16 @@ class MissionRunner:
         then ends that many seconds / 2 later than it would have."""
         if self.phase != "mission":
             raise FlightError(f"resume: no mission is running (phase {self.phase})")
-        if self._clock.paused:
-            route = self.mission.route
-            ramp = route.speed_mps / route.accel_mps2 if route.accel_mps2 > 0 else 0.0
-            ramp = min(max(ramp, 0.0), 30.0)
-            self._clock.resume(self._fleet_now(), ramp_s=ramp)
-            self._hold_m = None
-            self._emit("resumed", ramp_s=round(ramp, 2))
+        self.control.resume(self._fleet_now())
+        self._record_control_events()
 
     def next_stage(self) -> int:
         """Jump the mission clock to the next stage's start; returns its index."""
         if self.phase != "mission":
             raise FlightError(f"next_stage: no mission is running (phase {self.phase})")
-        now = self._fleet_now()
-        t = self._clock.now(now)
-        later = [s for s in self.mission.stages if s.t_start_s > t + 1e-9]
-        if not later:
-            raise FlightError(f"next_stage: {self.mission.stages[-1].name!r} is the last stage")
-        self._clock.jump(now, later[0].t_start_s)
-        self._emit("next_stage", stage=later[0].index, name=later[0].name)
-        return later[0].index
+        index = self.control.next_stage(self._fleet_now())
+        self._record_control_events()
+        return index
 
     def abort(self, action: Literal["land", "rtl", "hold"] = "land") -> None:
         """Stop the mission; every vehicle lands where it is (``land``), returns to launch
@@ -986,12 +901,14 @@ class MissionRunner:
 
     def _start_next_mission(self) -> None:
         mission = self._next_mission
+        policy = self._live_policy()
         assert mission is not None and self._snapshot is not None
         self._abort_event.clear()
         lead = self._snapshot.pos_ned_m[0]
         if np.isfinite(lead).all():
-            self._offset_m = self._offset_m + np.array([lead[0], lead[1], 0.0])
-        self._setup_mission(mission)
+            policy.offset_ned_m = policy.offset_ned_m + np.array([lead[0], lead[1], 0.0])
+        self.mission = mission
+        self.control.set_mission(mission)
         self._emit("mission_loaded", mission=mission.name)
 
     # ---------------------------------------------------------------- landing
@@ -999,7 +916,7 @@ class MissionRunner:
         """Stop the setpoints and land (or hold / RTL) every vehicle, then wait for landing."""
         fleet = self.fleet
         assert fleet is not None
-        self.phase = "landing"
+        self._phases.go("landing")
         await self._stop_loop()
         failures = await self._command_all(action)
         if action in ("land", "rtl"):

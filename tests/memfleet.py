@@ -1,0 +1,203 @@
+"""The ground station against ``vehicle_sim``'s :class:`FleetEngine` in memory, in simulated time.
+
+No sockets and no wall clock: every vehicle is a :class:`MemoryLink` whose bytes go straight to
+its autopilot (``FleetEngine.receive``) and whose telemetry comes from ``FleetEngine.advance``;
+the event loop runs on a :class:`~gcs_swarm.live.clock.ManualClock` that jumps to the next timer
+whenever nothing is ready (:class:`SimulatedTimeLoop`), so a minute of flight takes about as
+long as the CPU needs to compute it, and the same seed flies the same flight. The runner, the
+fleet link and the simulator get that one clock.
+
+    with SimulatedTimeLoop() as loop:
+        summary = loop.run_until_complete(fly(mission, options, script=...))
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import selectors
+from collections.abc import Awaitable, Callable, Hashable
+from typing import Any
+
+import numpy as np
+
+from gcs_swarm.link import Link
+from gcs_swarm.live import FlyOptions, MissionRunner, launch_homes
+from gcs_swarm.live.clock import ManualClock
+from gcs_swarm.mission import Mission
+from vehicle_sim.engine import FleetEngine
+from vehicle_sim.fleet import SimFleet
+
+GCS_PEER = ("gcs", 0)
+_PASS_S = 1e-6  # simulated time one pass of the event loop takes [s]
+
+
+class _JumpingSelector(selectors.DefaultSelector):
+    """Polls the real selector (the loop's self-pipe) without blocking; when nothing is ready,
+    moves the clock on by the time the loop would have slept, instead of sleeping."""
+
+    def __init__(self, clock: ManualClock) -> None:
+        super().__init__()
+        self._clock = clock
+
+    def select(self, timeout: float | None = None) -> list[tuple[selectors.SelectorKey, int]]:
+        ready = super().select(0)
+        if timeout is None and not ready:
+            raise RuntimeError("simulated time: nothing is scheduled and nothing can arrive (deadlock)")
+        # Every pass of the loop takes a little time, as it does on a real machine: a loop
+        # that waits for the clock to move by polling (a timeout below the clock's float
+        # resolution) still gets there.
+        self._clock.advance(max(timeout or 0.0, _PASS_S))
+        return ready
+
+
+class SimulatedTimeLoop(asyncio.SelectorEventLoop):
+    """An asyncio loop whose ``time()`` is :attr:`clock` (simulated seconds).
+
+    Raises RuntimeError from ``run_until_complete`` if simulated time passes ``limit_s``
+    (a flight that never ends)."""
+
+    def __init__(self, clock: ManualClock | None = None, *, limit_s: float = 3600.0) -> None:
+        self.clock = clock if clock is not None else ManualClock(1000.0)
+        super().__init__(selector=_JumpingSelector(self.clock))
+        self._limit_s = self.clock.now() + limit_s
+
+    def time(self) -> float:
+        now = self.clock.now()
+        if now > self._limit_s:
+            raise RuntimeError(f"simulated time passed its limit ({self._limit_s:g} s)")
+        return now
+
+    def __enter__(self) -> SimulatedTimeLoop:
+        asyncio.set_event_loop(self)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        with contextlib.suppress(Exception):
+            pending = [t for t in asyncio.all_tasks(self) if not t.done()]
+            for t in pending:
+                t.cancel()
+            if pending:
+                self.run_until_complete(asyncio.gather(*pending, return_exceptions=True))
+        asyncio.set_event_loop(None)
+        self.close()
+
+
+class MemoryLink(Link):
+    """One vehicle of a :class:`FleetEngine` reached in memory (the ground station's side).
+
+    ``silent`` cuts the vehicle off both ways (a radio out of range), as ``vehicle-sim --silent``
+    does on UDP."""
+
+    def __init__(self, engine: FleetEngine, index: int) -> None:
+        super().__init__(f"mem://vehicle{index}")
+        self.engine = engine
+        self.index = index
+        self.silent = False
+
+    @property
+    def peers(self) -> list[Hashable]:
+        return [GCS_PEER]
+
+    def send(self, data: bytes, peer: Hashable | None = None) -> None:
+        if self._closed or self.silent:
+            self.dropped_tx += 0 if self._closed else 1
+            return
+        self.bytes_tx += len(data)
+        reply = self.engine.receive(self.index, data, GCS_PEER)
+        if reply:  # after the caller's send returns, as a socket would deliver it
+            asyncio.get_running_loop().call_soon(self.deliver, reply)
+
+    def deliver(self, data: bytes) -> None:
+        """Bytes from the vehicle to the ground station."""
+        if not (self._closed or self.silent):
+            self._received(data, GCS_PEER)
+
+
+class MemoryFleet:
+    """``count`` simulated vehicles (``SimFleet``'s engine, never its sockets), stepped in
+    simulated time by a task of the running loop.
+
+    Parameters are ``SimFleet``'s (``homes``, ``autopilot``, ``seed``...); ``physics_rate_hz``
+    defaults to 50 Hz (the paper missions' UDP tests fly 50 Hz too)."""
+
+    def __init__(self, count: int, **sim_kwargs: Any) -> None:
+        sim_kwargs.setdefault("physics_rate_hz", 50.0)
+        self.sim = SimFleet(count, **sim_kwargs)
+        self.engine = self.sim.engine
+        self.links = [MemoryLink(self.engine, i) for i in range(count)]
+        self._task: asyncio.Task[None] | None = None
+
+    async def __aenter__(self) -> MemoryFleet:
+        self._task = asyncio.create_task(self._run(), name="memory fleet physics")
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        if self._task is not None:
+            self._task.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await self._task
+
+    def _emit(self, i: int, data: bytes, t: float) -> None:
+        self.links[i].deliver(data)
+
+    async def _run(self) -> None:
+        loop = asyncio.get_running_loop()
+        eng = self.engine
+        t0 = loop.time() - eng.t_s
+        eng.service(self._emit)
+        while True:
+            await asyncio.sleep(eng.dt_s)
+            eng.advance(loop.time() - t0, self._emit)
+
+    def silence(self, uav_links: list[int], silent: bool = True) -> None:
+        """Cut these vehicles' links (both ways), or restore them."""
+        for i in uav_links:
+            self.links[i].silent = silent
+
+    def armed(self) -> np.ndarray:
+        return np.array(self.engine.state.armed, dtype=bool)
+
+    def altitude_m(self) -> np.ndarray:
+        """Height of every vehicle above its ground [m] (the simulator's truth)."""
+        m = self.engine.state.model
+        return np.asarray(m.ground_down_m - m.pos_ned_m[:, 2])
+
+
+Script = Callable[[MissionRunner, MemoryFleet], Awaitable[None]]
+
+
+async def fly(mission: Mission, options: FlyOptions, *, script: Script | None = None, seed: int = 1,
+              **sim_kwargs: Any) -> tuple[MissionRunner, MemoryFleet]:
+    """Fly ``mission`` with a :class:`MemoryFleet` on its launch grid; ``script(runner, fleet)``
+    runs beside the flight (the operator, faults). Returns the runner (after landing) and the fleet."""
+    loop = asyncio.get_running_loop()
+    clock = getattr(loop, "clock", None)
+    if clock is None:
+        raise RuntimeError("fly: run it on a SimulatedTimeLoop")
+    sim_kwargs.setdefault("homes", launch_homes(mission))
+    async with MemoryFleet(mission.layout.size, seed=seed, **sim_kwargs) as fleet:
+        runner = MissionRunner(mission, fleet.links, options, clock=clock)
+        side = asyncio.create_task(script(runner, fleet), name="test script") if script is not None else None
+        try:
+            await runner.run()
+        finally:
+            if side is not None:
+                if not side.done():
+                    side.cancel()
+                with contextlib.suppress(asyncio.CancelledError):
+                    await side  # a failed check in the script fails the test
+    return runner, fleet
+
+
+async def until(runner: MissionRunner, what: str, cond: Callable[[], bool], *, timeout_s: float = 300.0,
+                poll_s: float = 0.05) -> None:
+    """Wait (simulated time) until ``cond()``; AssertionError naming ``what`` after ``timeout_s``."""
+    loop = asyncio.get_running_loop()
+    deadline = loop.time() + timeout_s
+    while not cond():
+        if runner.phase in ("done", "failed"):
+            raise AssertionError(f"the flight ended ({runner.phase}) before {what}")
+        if loop.time() > deadline:
+            raise AssertionError(f"not {what} after {timeout_s:g} s (phase {runner.phase})")
+        await asyncio.sleep(poll_s)

@@ -1,0 +1,163 @@
+"""The live ground station against the simulator in memory, in simulated time (no sockets).
+
+Each test is an operator's story, flown by the real :class:`MissionRunner`, :class:`FleetLink`
+and pymavlink on both sides, against ``vehicle_sim``'s :class:`FleetEngine` through
+:class:`memfleet.MemoryLink` (``tests/memfleet.py``). The event loop runs on a simulated clock
+injected into the runner and the fleet link, so a flight of a minute takes seconds and does not
+depend on how busy the machine is. The same stories over loopback UDP, with a simulator in a
+child process, are in ``test_e2e_live.py``.
+"""
+
+from __future__ import annotations
+
+import asyncio
+
+import numpy as np
+import pytest
+from memfleet import MemoryFleet, SimulatedTimeLoop, fly, until
+
+from gcs_swarm.flightlog import read_plan, summarize
+from gcs_swarm.live import FlyOptions, MissionRunner
+from gcs_swarm.mission import build_mission
+
+pytestmark = pytest.mark.timeout(120)
+
+#: three multirotors (a leader and two co-leaders): form up, then squeeze and restore
+TRIO = {
+    "name": "trio", "altitude_m": 15, "duration_s": 30,
+    "fleet": {"groups": 2, "followers_per_group": 0, "spacing_m": 6, "safety_radius_m": 2,
+              "limits": {"max_accel_mps2": 3.5, "max_speed_mps": 8, "accel_lag_s": 0.15}},
+    "route": {"heading_deg": 0, "speed_mps": 2, "accel_mps2": 0.5},
+    "stages": [{"name": "form", "kind": "form", "t_start_s": 0, "duration_s": 14},
+               {"name": "squeeze", "kind": "reshape", "t_start_s": 14, "duration_s": 8,
+                "stretch": [1.3, 0.75], "group_scale": 1.0},
+               {"name": "restore", "kind": "restore", "t_start_s": 22, "duration_s": 8}],
+    "control": {"rate_hz": 20, "nominal_omega_rad_s": 0.08},
+}
+
+
+@pytest.fixture(scope="module")
+def trio():
+    return build_mission(TRIO, path="trio")
+
+
+def options(log, **kw) -> FlyOptions:
+    kw.setdefault("plots", False)
+    kw.setdefault("status", False)
+    return FlyOptions(log_dir=log, **kw)
+
+
+def run(coro):
+    with SimulatedTimeLoop() as loop:
+        return loop.run_until_complete(coro)
+
+
+def kinds(runner: MissionRunner) -> list[str]:
+    return [e.kind for e in runner.events]
+
+
+def in_mission_after(runner: MissionRunner, t_s: float):
+    def ok() -> bool:
+        snap = runner.snapshot()
+        return runner.phase == "mission" and snap is not None and snap.phase == "mission" and snap.t_s >= t_s
+    return ok
+
+
+def test_the_fleet_takes_off_forms_up_flies_the_mission_and_lands(trio, tmp_path):
+    runner, fleet = run(fly(trio, options(tmp_path)))
+    assert runner.phase == "done"
+    story = [k for k in kinds(runner) if k in ("fleet_ready", "armed", "formed_up", "mission_start",
+                                                "stage_start", "mission_end", "landed")]
+    assert story == ["fleet_ready", "armed", "formed_up", "mission_start", "stage_start", "stage_start",
+                     "stage_start", "mission_end", "landed"]
+    # every deadline met within the mission's tolerance, nobody closer than the safety radius
+    s = summarize(tmp_path)
+    tol = read_plan(tmp_path)["deadline_tolerance_m"]
+    assert [st["name"] for st in s["stages"]] == ["form", "squeeze", "restore"]
+    for st in s["stages"]:
+        assert st["max_formation_err_m"] <= tol, st
+    assert not s["min_pairwise_distance"]["below_safety_radius"]
+    assert runner.summary is not None and runner.summary["live"]["lost_events"] == 0
+    # one setpoint per telemetry sample, on the 20 Hz of the vehicles' clocks
+    rate = runner.summary["live"]["setpoint_rate_hz"]
+    assert rate["min"] > 0.9 * 20 and rate["median"] < 1.1 * 20
+    # landed and disarmed where they flew
+    assert not fleet.armed().any()
+    assert np.all(fleet.altitude_m() < 0.2)
+
+
+def test_pause_holds_the_swarm_where_it_is_and_resume_finishes_the_mission(trio, tmp_path):
+    seen: dict[str, object] = {}
+
+    async def operator(runner: MissionRunner, fleet: MemoryFleet) -> None:
+        await until(runner, "6 s into the mission", in_mission_after(runner, 6.0))
+        snap = runner.snapshot()
+        assert snap is not None
+        where = snap.pos_ned_m.copy()
+        runner.pause()
+        await asyncio.sleep(1.0)
+        snap = runner.snapshot()
+        assert snap is not None and snap.paused
+        t_paused = snap.t_s
+        await asyncio.sleep(8.0)  # the hold brakes the swarm and brings it back where it was
+        snap = runner.snapshot()
+        assert snap is not None
+        seen["clock_moved_s"] = snap.t_s - t_paused
+        seen["off_m"] = float(np.linalg.norm(snap.pos_ned_m - where, axis=1).max())
+        seen["speed_mps"] = float(np.linalg.norm(snap.vel_ned_mps, axis=1).max())
+        runner.resume()
+
+    runner, _ = run(fly(trio, options(tmp_path), script=operator))
+    assert runner.phase == "done"
+    assert seen["clock_moved_s"] == 0.0  # the mission clock stood still while paused
+    assert seen["off_m"] < 0.5 and seen["speed_mps"] < 0.2, seen  # the swarm held where it was paused
+    k = kinds(runner)
+    assert k.index("paused") < k.index("resumed") < k.index("mission_end") < k.index("landed")
+    tol = read_plan(tmp_path)["deadline_tolerance_m"]
+    for st in summarize(tmp_path)["stages"]:  # the ramped resume still meets every deadline
+        assert st["max_formation_err_m"] <= tol, st
+
+
+def test_a_vehicle_lost_mid_mission_is_avoided_and_rejoins_when_its_link_returns(trio, tmp_path):
+    log: dict[str, object] = {}
+
+    async def radio(runner: MissionRunner, fleet: MemoryFleet) -> None:
+        await until(runner, "4 s into the mission", in_mission_after(runner, 4.0))
+        fleet.silence([2])  # a co-leader's radio drops out
+        await until(runner, "uav 2 lost", lambda: "vehicle_lost" in kinds(runner), timeout_s=5.0)
+        snap = runner.snapshot()
+        assert snap is not None
+        log["flying_while_lost"] = snap.flying.tolist()
+        sent = runner.stats.setpoints.copy()
+        await asyncio.sleep(1.0)
+        log["setpoints_while_lost"] = (runner.stats.setpoints - sent).tolist()
+        fleet.silence([2], silent=False)
+        await until(runner, "uav 2 back", lambda: "vehicle_rejoined" in kinds(runner), timeout_s=5.0)
+
+    runner, fleet = run(fly(trio, options(tmp_path), script=radio))
+    assert runner.phase == "done"
+    lost = [e for e in runner.events if e.kind == "vehicle_lost"]
+    back = [e for e in runner.events if e.kind == "vehicle_rejoined"]
+    assert [e.fields["uav"] for e in lost] == [2] and [e.fields["uav"] for e in back] == [2]
+    assert log["flying_while_lost"] == [True, True, False]
+    sent = log["setpoints_while_lost"]
+    assert sent[2] == 0 and min(sent[:2]) >= 15  # none to the lost one; the others flew on at 20 Hz
+    assert runner.summary is not None and runner.summary["live"]["lost_events"] == 1
+    assert runner.summary["live"]["vehicles"][2]["condition"] == "flying"  # it finished the mission
+    s = summarize(tmp_path)
+    assert s["flight"]["lost_uavs"] in ([], [2])
+    assert not s["min_pairwise_distance"]["below_safety_radius"]
+    assert "mission_end" in kinds(runner) and not fleet.armed().any()
+
+
+def test_an_abort_mid_mission_lands_every_vehicle_where_it_is(trio, tmp_path):
+    async def operator(runner: MissionRunner, fleet: MemoryFleet) -> None:
+        await until(runner, "5 s into the mission", in_mission_after(runner, 5.0))
+        runner.abort("land")
+
+    runner, fleet = run(fly(trio, options(tmp_path), script=operator))
+    assert runner.phase == "done"
+    k = kinds(runner)
+    assert "abort" in k and k[-1] == "landed" and "mission_end" not in k
+    assert not fleet.armed().any() and np.all(fleet.altitude_m() < 0.2)
+    assert summarize(tmp_path)["flight"]["t_end"] < 6.0  # the log ends at the abort, not at 30 s
