@@ -63,8 +63,13 @@ def in_mission_after(runner: MissionRunner, t_s: float):
     return ok
 
 
-def test_the_fleet_takes_off_forms_up_flies_the_mission_and_lands(trio, tmp_path):
-    runner, fleet = run(fly(trio, options(tmp_path)))
+@pytest.mark.parametrize("flavour", ["ardupilot", "px4"])
+def test_the_fleet_takes_off_forms_up_flies_the_mission_and_lands(trio, tmp_path, flavour):
+    # ArduPilot: GUIDED, arm, take-off; PX4: a setpoint stream first, then OFFBOARD and arm
+    # (an ideal estimator: PX4 SIH's wandering velocity bias is not what is tested here)
+    sim = {"vel_bias_mps": 0.0} if flavour == "px4" else {}
+    runner, fleet = run(fly(trio, options(tmp_path), autopilot=flavour, **sim))
+    assert {v.session.autopilot.value for v in runner.vehicles} == {flavour}
     assert runner.phase == "done"
     story = [k for k in kinds(runner) if k in ("fleet_ready", "armed", "formed_up", "mission_start",
                                                 "stage_start", "mission_end", "landed")]
