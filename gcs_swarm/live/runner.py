@@ -26,6 +26,12 @@ The sequence (:meth:`MissionRunner.run`):
    :meth:`MissionRunner._setpoint_loop`), so each vehicle gets one setpoint per sample.
 7. **land** (or hold) every vehicle; the log is summarised and plotted.
 
+The phases change only along the table :data:`gcs_swarm.live.phases.TRANSITIONS`. What each step
+commands is decided by the pure loop policy (:mod:`gcs_swarm.live.policy`: the controller and the
+go-to law in :class:`ControlPolicy`, shared with the offline flight; extrapolation, health, who
+is sent what in :class:`LoopPolicy`); the runner schedules the steps, moves the bytes and
+reports (flight log, stats, status line). Its own clock is injected (:mod:`.clock`).
+
 Time: the loop's control period (health, flight log row, status) is ``1 / rate_hz`` seconds of
 *fleet time* (the vehicles' clocks, :mod:`gcs_swarm.live.timing`), so a simulator at speed-up K is flown K times faster in wall time
 by the same code. Faults (:mod:`gcs_swarm.live.health`): a vehicle with stale telemetry, or one
