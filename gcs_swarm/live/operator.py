@@ -86,13 +86,15 @@ class StageEnds:
         return out
 
 
-def _load_mission_file(path: str | None) -> Any:
-    """In the worker process: the Mission, or the error text (exceptions need not pickle).
-    ``None`` only warms the worker up."""
+def _load_mission_file(path: str | None, loop_latency_s: float | None = None) -> Any:
+    """In the worker process: the Mission (planned for ``loop_latency_s``, the flying fleet's:
+    :meth:`~gcs_swarm.mission.Mission.with_loop_latency`), or the error text (exceptions need
+    not pickle). ``None`` only warms the worker up."""
     if path is None:
         return None
     try:
-        return load_mission(Path(path))
+        mission = load_mission(Path(path))
+        return mission if loop_latency_s is None else mission.with_loop_latency(loop_latency_s)
     except GcsSwarmError as exc:
         return str(exc)
     except Exception as exc:  # e.g. ValueError "embedded null byte" from open()
@@ -179,7 +181,8 @@ class CommandExecutor:
         assert self._pool is not None
         try:
             loaded = await asyncio.get_running_loop().run_in_executor(self._pool, _load_mission_file,
-                                                                      cmd.path or "")
+                                                                      cmd.path or "",
+                                                                      runner.mission.loop_latency_s)
             if isinstance(loaded, str):
                 answer(cmd, error=loaded)
                 return
