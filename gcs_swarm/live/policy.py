@@ -30,7 +30,6 @@ from numpy.typing import NDArray
 
 from ..control import SwarmController
 from ..control.feedforward import DRAG_FEEDFORWARD_PER_S, VelocityReference, lead_limit_mps
-from ..control.repulsion import position_uncertainty_m
 from ..errors import ControllerError, FlightError
 from .estimate import ConsistentVelocity
 from .following import FollowMonitor
@@ -399,10 +398,7 @@ class LoopPolicy:
             flying = self._flying & np.isfinite(age) & (age < stale_s)
             mask = flying
         self._send_mask = mask
-        # what the vehicle may have done since it reported, which the extrapolation cannot know
-        # (1/2 a_max age^2): a stale or late sample widens its pairs' margins
-        unc = position_uncertainty_m(fresh_age, 0.0, max_accel_mps2=ctl.mission.limits.max_accel_mps2)
-        accel, out, t_m = ctl.accel(phase, fleet_s, pos, vel, flying, pos_uncertainty_m=unc)
+        accel, out, t_m = ctl.accel(phase, fleet_s, pos, vel, flying)
         events.extend(ctl.take_events())
         # who gets a setpoint now: a new sample since its last setpoint, or owed a keepalive
         fresh = st.samples > self._sp_samples
