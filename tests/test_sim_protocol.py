@@ -589,3 +589,112 @@ def test_the_setpoint_fast_path_flies_exactly_like_pymavlinks_path():
     # the guided timeout still runs off the fast path's setpoints: 3 s on, then a brake to a stop
     fast.run(8.0)
     assert np.linalg.norm(fast.truth()[1]) < 0.1
+
+
+# ---- the GCS-loss failsafe (vehicle_sim.failsafe) -------------------------------------------------
+
+def _gcs_heartbeat(b: Bench, sysid: int = 255, mav_type: int = mav.MAV_TYPE_GCS) -> None:
+    hb = mav.MAVLink(None, srcSystem=sysid, srcComponent=190)
+    b.raw(hb.heartbeat_encode(mav_type, mav.MAV_AUTOPILOT_INVALID, 0, 0, mav.MAV_STATE_ACTIVE).pack(hb))
+
+
+def _set_param(b: Bench, name: str, value: float, ptype: int) -> float:
+    if b.fleet.flavour is PX4 and ptype != mav.MAV_PARAM_TYPE_REAL32:
+        value = struct.unpack("<f", struct.pack("<i", int(value)))[0]
+    (echo,) = b.send(b.gcs.param_set_encode(1, 1, name.encode(), value, ptype))
+    assert echo.param_id == name
+    if b.fleet.flavour is PX4 and ptype != mav.MAV_PARAM_TYPE_REAL32:
+        return float(struct.unpack("<i", struct.pack("<f", echo.param_value))[0])
+    return echo.param_value
+
+
+def _mode(b: Bench) -> str:
+    return b.fleet.autopilots[0].mode.name
+
+
+def test_gcs_failsafe_defaults_are_the_autopilots_own_off_with_5_and_10_s_timeouts():
+    ap = Bench().fleet.autopilots[0].params
+    assert (ap["FS_GCS_ENABLE"], ap["FS_GCS_TIMEOUT"], ap["SYSID_MYGCS"]) == (0, 5.0, 255)
+    px = Bench("px4").fleet.autopilots[0].params
+    assert (px["NAV_DLL_ACT"], px["COM_DL_LOSS_T"]) == (0, 10)
+
+
+def test_ardupilot_without_fs_gcs_enable_hovers_armed_when_the_gcs_goes_silent():
+    b = Bench()
+    _gcs_heartbeat(b)
+    b.airborne(8.0)
+    b.run(30.0)
+    assert b.fleet.autopilots[0].armed and _mode(b) == "GUIDED"
+    assert b.truth()[0][2] == pytest.approx(-8.0, abs=0.3)
+
+
+def test_ardupilot_fs_gcs_land_pauses_then_lands_and_disarms_after_fs_gcs_timeout():
+    b = Bench()
+    assert _set_param(b, "FS_GCS_ENABLE", 5, mav.MAV_PARAM_TYPE_INT8) == 5
+    assert _set_param(b, "FS_GCS_TIMEOUT", 3.0, mav.MAV_PARAM_TYPE_REAL32) == 3.0
+    b.airborne(8.0)
+    b.run(2.0, every=lambda: _gcs_heartbeat(b), period_s=1.0)
+    last_hb = b.eng.t_s - 1.0
+    b.run(1.5)
+    assert _mode(b) == "GUIDED"  # 2.5 s of silence: not yet
+    b.run(1.0)
+    assert _mode(b) == "LAND" and "GCS Failsafe" in b.texts()
+    b.run(3.0)  # ArduCopter's land_with_pause: 4 s at altitude first
+    assert b.truth()[0][2] == pytest.approx(-8.0, abs=0.3)
+    b.run(30.0)
+    ap = b.fleet.autopilots[0]
+    assert not ap.armed and b.fleet.state.model.is_on_ground(0)
+    assert ap.gcs.losses == 1 and ap.gcs.last_heard_s == pytest.approx(last_hb, abs=1e-6)
+
+
+def test_ardupilot_counts_only_heartbeats_of_sysid_mygcs_and_rtl_is_value_1():
+    b = Bench()
+    _set_param(b, "FS_GCS_ENABLE", 1, mav.MAV_PARAM_TYPE_INT8)
+    b.airborne(8.0)
+    _gcs_heartbeat(b)
+    b.run(6.0, every=lambda: _gcs_heartbeat(b, sysid=254), period_s=1.0)  # another GCS
+    assert _mode(b) == "RTL"
+
+
+def test_ardupilot_gcs_regained_clears_the_failsafe_and_keeps_the_mode():
+    b = Bench()
+    _set_param(b, "FS_GCS_ENABLE", 7, mav.MAV_PARAM_TYPE_INT8)  # brake or land
+    b.airborne(8.0)
+    _gcs_heartbeat(b)
+    b.run(5.5)
+    assert _mode(b) == "BRAKE"
+    b.run(2.0, every=lambda: _gcs_heartbeat(b), period_s=1.0)
+    assert "GCS Failsafe Cleared" in b.texts() and _mode(b) == "BRAKE"
+
+
+def test_a_vehicle_that_never_heard_a_gcs_does_not_fail_safe():
+    b = Bench()
+    _set_param(b, "FS_GCS_ENABLE", 5, mav.MAV_PARAM_TYPE_INT8)
+    b.airborne(8.0)
+    b.run(10.0)
+    assert _mode(b) == "GUIDED" and b.fleet.autopilots[0].gcs.losses == 0
+
+
+@pytest.mark.parametrize(("act", "mode"), [(1, "HOLD"), (2, "RTL"), (3, "LAND")])
+def test_px4_nav_dll_act_after_com_dl_loss_t(act, mode):
+    b = Bench("px4")
+    assert _set_param(b, "NAV_DLL_ACT", act, mav.MAV_PARAM_TYPE_INT32) == act
+    assert _set_param(b, "COM_DL_LOSS_T", 5, mav.MAV_PARAM_TYPE_INT32) == 5
+    assert _set_param(b, "COM_DL_LOSS_T", 2, mav.MAV_PARAM_TYPE_INT32) == 5  # under PX4's minimum
+    _gcs_heartbeat(b, mav_type=mav.MAV_TYPE_ONBOARD_CONTROLLER)  # not a GCS: does not count
+    assert b.fleet.autopilots[0].gcs.last_heard_s == -math.inf
+    b.airborne(8.0)
+    _gcs_heartbeat(b, sysid=200)  # PX4 takes any GCS
+    b.run(4.9)
+    assert "Connection to ground station lost" not in b.texts() and b.fleet.autopilots[0].gcs.losses == 0
+    b.run(0.3)
+    assert _mode(b) == mode and "Connection to ground station lost" in b.texts()
+
+
+def test_px4_nav_dll_act_disarm():
+    b = Bench("px4")
+    _set_param(b, "NAV_DLL_ACT", 6, mav.MAV_PARAM_TYPE_INT32)
+    b.airborne(8.0)
+    _gcs_heartbeat(b)
+    b.run(11.0)
+    assert not b.fleet.autopilots[0].armed

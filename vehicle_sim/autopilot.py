@@ -29,6 +29,7 @@ from .codec import (
     decode_setpoint_frames,
     setpoint_message,
 )
+from .failsafe import LAND_PAUSE_S, GcsWatch, ardupilot_gcs_action, px4_gcs_action
 from .modes import Behaviour, Flavour, ModeSpec
 from .params import ParamStore, default_params
 from .state import FleetState, Snapshot
@@ -162,6 +163,8 @@ class Autopilot:
         self._armed_s = 0.0
         self._flight_s = 0.0
         self._missions: dict[int, list[mav.MAVLink_mission_item_int_message]] = {}
+        self.gcs = GcsWatch()  # the ground station's HEARTBEATs, for the GCS-loss failsafe
+        self._land_pause_s = -math.inf  # a failsafe Land descends from then on (ArduCopter)
         self._upload: tuple[int, int, list[Any]] | None = None  # (mission_type, count, items)
         self._apply_params()
         self.state.wake_s[index] = 0.0
@@ -186,6 +189,7 @@ class Autopilot:
             "TIMESYNC": self._on_timesync,
             "PING": self._on_ping,
             "AUTOPILOT_VERSION_REQUEST": self._on_version_request,
+            "HEARTBEAT": self._on_heartbeat,
         }
 
     # ---- public state ------------------------------------------------------------------
@@ -303,6 +307,8 @@ class Autopilot:
         b = self.mode.behaviour
         if not on_ground:
             self._flight_s += _POLL_S
+        if self._gcs_failsafe(now_s, on_ground):
+            return
         # guided failsafe
         if b is Behaviour.GUIDED and self._sp_last_s > -math.inf:
             if self.px4:
@@ -322,6 +328,9 @@ class Autopilot:
                 return
         elif b is Behaviour.RTL:
             self._rtl_progress(now_s)
+        elif b is Behaviour.LAND and self._land_pause_s > -math.inf and now_s >= self._land_pause_s:
+            self._land_pause_s = -math.inf  # the failsafe's pause is over: descend
+            self._land_targets()
         elif b is Behaviour.LAND and on_ground:
             delay = self.params["COM_DISARM_LAND"] if self.px4 else 0.0
             if now_s - self._ground_since_s >= delay:
@@ -341,6 +350,46 @@ class Autopilot:
                 self._text(mav.MAV_SEVERITY_INFO, "Disarming: landed" if not self.px4 else
                            "Disarmed by auto preflight disarming")
                 self._set_armed(False, now_s)
+
+    def _gcs_failsafe(self, now_s: float, on_ground: bool) -> bool:
+        """The GCS-loss failsafe (:mod:`vehicle_sim.failsafe`); True if it changed the mode."""
+        pr = self.params
+        timeout = pr["COM_DL_LOSS_T"] if self.px4 else pr["FS_GCS_TIMEOUT"]
+        change = self.gcs.check(now_s, timeout)
+        if change == "regained":
+            self._text(mav.MAV_SEVERITY_INFO if self.px4 else mav.MAV_SEVERITY_WARNING,
+                       "Data link regained" if self.px4 else "GCS Failsafe Cleared")
+            return False
+        if change != "lost":
+            return False
+        act = px4_gcs_action(pr["NAV_DLL_ACT"]) if self.px4 else ardupilot_gcs_action(pr["FS_GCS_ENABLE"])
+        if act.mode is None and not act.disarm:
+            if act.text:
+                self._text(mav.MAV_SEVERITY_WARNING, act.text)
+            return False
+        if on_ground and not self.px4:
+            # ArduCopter's should_disarm_on_failsafe(): landed, it disarms instead
+            self._text(mav.MAV_SEVERITY_WARNING, "GCS Failsafe - Disarming")
+            self._set_armed(False, now_s)
+            return True
+        self._text(mav.MAV_SEVERITY_CRITICAL if self.px4 else mav.MAV_SEVERITY_WARNING, act.text)
+        if act.disarm:
+            self._set_armed(False, now_s)
+            return True
+        assert act.mode is not None
+        spec = self.flavour.mode(act.mode)
+        if spec is not self.mode:
+            self._enter(spec, now_s)
+            if spec.behaviour is Behaviour.LAND and not self.px4:
+                self._land_pause_s = now_s + LAND_PAUSE_S  # set_mode_land_with_pause
+                self.state.set_hold(self.index)
+        return True
+
+    def _on_heartbeat(self, m: Any, now_s: float) -> bytes:
+        # ArduCopter: HEARTBEATs from SYSID_MYGCS; PX4: from any MAV_TYPE_GCS
+        if (m.type == mav.MAV_TYPE_GCS) if self.px4 else (m.get_srcSystem() == self.params["SYSID_MYGCS"]):
+            self.gcs.heard(now_s)
+        return b""
 
     def _rtl_progress(self, now_s: float) -> None:
         st, i = self.state, self.index
@@ -375,6 +424,7 @@ class Autopilot:
         st, i = self.state, self.index
         self.mode = spec
         self._phase = 0
+        self._land_pause_s = -math.inf
         b = spec.behaviour
         self._sp_times_out = False
         if b is Behaviour.GUIDED:

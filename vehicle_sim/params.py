@@ -42,6 +42,7 @@ def default_params(flavour: str, sysid: int) -> list[Param]:
             Param("MPC_Z_VEL_MAX_DN", 1.5, f, 0.5, 4.0),
             Param("MPC_LAND_SPEED", 0.7, f, 0.6, 4.0),
             Param("NAV_DLL_ACT", 0, i32, 0, 6),
+            Param("COM_DL_LOSS_T", 10, i32, 5, 300),
             Param("SYS_AUTOSTART", 4001, i32, 0, 9999999),
         ]
     return [
@@ -56,6 +57,8 @@ def default_params(flavour: str, sysid: int) -> list[Param]:
         Param("ARMING_CHECK", 1, i32, 0, 0x7FFFFFFF),
         Param("FRAME_CLASS", 1, i8, 0, 20),
         Param("FS_GCS_ENABLE", 0, i8, 0, 7),
+        Param("FS_GCS_TIMEOUT", 5.0, f, 2.0, 120.0),
+        Param("SYSID_MYGCS", 255, i16, 1, 255),
     ]
 
 
