@@ -11,6 +11,7 @@ from .errors import (
     LinkError,
     MissionError,
     ModeError,
+    ParamError,
 )
 from .flightlog import FlightRecorder, read_flight, read_plan, summarize
 from .swarm import ControlOutput, Role, SwarmLayout
@@ -30,6 +31,7 @@ __all__ = [
     "LinkError",
     "MissionError",
     "ModeError",
+    "ParamError",
     "Role",
     "SwarmLayout",
     "__version__",

@@ -21,6 +21,7 @@ __all__ = [
     "ModeError",
     "MqttBridgeError",
     "MqttConfigError",
+    "ParamError",
 ]
 
 
@@ -132,6 +133,39 @@ class CommandError(GcsSwarmError, RuntimeError):
         self.vehicle = vehicle
         self.command = command
         self.result = result
+
+
+class ParamError(GcsSwarmError, RuntimeError):
+    """A vehicle did not take (or did not answer for) a parameter.
+
+    Attributes
+    ----------
+    vehicle : str
+        The vehicle, as ``link/sysid``.
+    param : str
+        The parameter's name (``FS_GCS_ENABLE``).
+    value : float or None
+        The value asked for (None for a read).
+    result : str
+        ``"REJECTED"`` (the vehicle answered with another value) or ``"TIMEOUT"``.
+    got : float or None
+        The value the vehicle answered with, if any.
+    """
+
+    def __init__(self, vehicle: str, param: str, value: float | None, result: str, got: float | None = None,
+                 detail: str = "") -> None:
+        what = f"PARAM_SET {param} = {value:g}" if value is not None else f"PARAM_REQUEST_READ {param}"
+        msg = f"vehicle {vehicle}: {what} -> {result}"
+        if got is not None and value is not None:
+            msg += f" (the vehicle kept {got:g})"
+        if detail:
+            msg += f" ({detail})"
+        super().__init__(msg)
+        self.vehicle = vehicle
+        self.param = param
+        self.value = value
+        self.result = result
+        self.got = got
 
 
 class MqttConfigError(GcsSwarmError, ValueError):

@@ -12,6 +12,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from .modes import AutopilotKind
+from .params import ParamFinished, ParamValue
 
 __all__ = [
     "AutopilotVersion",
@@ -24,6 +25,8 @@ __all__ = [
     "Heartbeat",
     "HomePosition",
     "LocalPosition",
+    "ParamFinished",
+    "ParamValue",
     "StatusText",
     "SystemTime",
     "Timesync",
@@ -213,5 +216,5 @@ class DuplicateSystem:
 Event = (
     Heartbeat | LocalPosition | GlobalPosition | GpsGlobalOrigin | HomePosition | AutopilotVersion
     | CommandAck | CommandFinished | StatusText | SystemTime | Timesync | VehicleRebooted
-    | UnknownSystem | DuplicateSystem
+    | UnknownSystem | DuplicateSystem | ParamValue | ParamFinished
 )

@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from ..errors import CommandError, ControllerError, DiscoveryError, LinkError
+from ..errors import CommandError, ControllerError, DiscoveryError, LinkError, ParamError
 from . import fastparse
 from .codec import GCS_COMPONENT_ID, GCS_SYSTEM_ID, PeerCodec, mavlink2
 from .commands import PendingCommand
@@ -38,6 +38,7 @@ from .discovery import check_discovery, discovery_complete, normalise_expected
 from .endpoints import parse_endpoints
 from .events import CommandFinished, Event, GpsGlobalOrigin, Heartbeat, LocalPosition
 from .frames import CommonFrame
+from .params import ParamFinished, ParamOp
 from .session import VehicleSession, gcs_heartbeat, store_local_positions
 from .setpoint import FRAME_LEN, AccelSetpointBatch
 from .tlog import TlogWriter, TrafficMirror
@@ -245,6 +246,34 @@ class FleetVehicle:
         """MAV_CMD_NAV_RETURN_TO_LAUNCH."""
         await self.command(self.session.return_to_launch)
 
+    async def read_param(self, name: str) -> float:
+        """PARAM_REQUEST_READ ``name``, retried; its value. Raises :class:`ParamError`."""
+        fin = await self._param(self.session.read_param(name, self.fleet.now()))
+        if not fin.ok or fin.value is None:
+            raise ParamError(self.name, name, None, fin.result, detail=f"after {fin.attempts} attempt(s)")
+        return fin.value
+
+    async def set_param(self, name: str, value: float) -> float:
+        """PARAM_SET ``name`` = ``value``, confirmed by the vehicle's echo of that value
+        (read first if its type is not known yet); returns it. Raises :class:`ParamError`
+        when the vehicle keeps another value or does not answer."""
+        if name not in self.session.params.values:
+            await self.read_param(name)
+        try:
+            op = self.session.set_param(name, value, self.fleet.now())
+        except ValueError as exc:
+            raise ParamError(self.name, name, value, "BAD_VALUE", detail=str(exc)) from None
+        fin = await self._param(op)
+        if not fin.ok or fin.value is None:
+            raise ParamError(self.name, name, value, fin.result, fin.value,
+                             detail=f"after {fin.attempts} attempt(s)")
+        return fin.value
+
+    async def _param(self, op: ParamOp) -> ParamFinished:
+        fin = await self.fleet._register(self, op)
+        assert isinstance(fin, ParamFinished)
+        return fin
+
 
 class FleetLink:
     """Ground-station side of a fleet: links, sessions, timers. Use as an async context manager.
@@ -308,7 +337,7 @@ class FleetLink:
         self._gcs = (gcs_system, gcs_component)
         self.vehicles: list[FleetVehicle] = []
         self._by_session: dict[int, FleetVehicle] = {}
-        self._waiters: dict[tuple[int, int], asyncio.Future[CommandFinished]] = {}
+        self._waiters: dict[tuple[int, int], asyncio.Future[Any]] = {}
         self._tasks: list[asyncio.Task[None]] = []
         self._failure: Exception | None = None
         self._found = asyncio.Event()
@@ -650,7 +679,7 @@ class FleetLink:
         if type(ev) is LocalPosition:  # the bulk of the traffic first
             if vehicle is not None:
                 self._note_position(vehicle, ev.time_boot_ms, ev.pos_ned_m, ev.vel_ned_mps, ev.rx_time_s)
-        elif isinstance(ev, CommandFinished):
+        elif isinstance(ev, CommandFinished | ParamFinished):  # parameter tokens are negative
             fut = self._waiters.pop((id(session), ev.token), None)
             if fut is not None and not fut.done():
                 fut.set_result(ev)
@@ -723,9 +752,9 @@ class FleetLink:
                 self._flush(session)
             await asyncio.sleep(self.poll_period_s)
 
-    def _register(self, vehicle: FleetVehicle, pending: PendingCommand) -> asyncio.Future[CommandFinished]:
+    def _register(self, vehicle: FleetVehicle, pending: PendingCommand | ParamOp) -> asyncio.Future[Any]:
         session = vehicle.session
-        fut: asyncio.Future[CommandFinished] = asyncio.get_running_loop().create_future()
+        fut: asyncio.Future[Any] = asyncio.get_running_loop().create_future()
         self._waiters[(id(session), pending.token)] = fut
         self._flush(session)
         return fut

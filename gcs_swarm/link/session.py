@@ -42,6 +42,7 @@ from .events import (
     VehicleRebooted,
 )
 from .modes import AutopilotKind, ModeCommand, autopilot_kind, decode_mode, encode_mode
+from .params import ParamOp, ParamProtocol
 
 __all__ = ["VehicleSession", "gcs_heartbeat", "store_local_positions"]
 
@@ -124,6 +125,9 @@ class VehicleSession:
         self.codec = codec or PeerCodec(gcs_system, gcs_component)
         self.commands = CommandTracker(timeout_s=command_timeout_s, max_attempts=command_attempts,
                                        backoff=command_backoff)
+        # parameter reads and writes (gcs_swarm.link.params), retried like the commands
+        self.params = ParamProtocol(self.codec, target_system=sysid, target_component=compid,
+                                    timeout_s=command_timeout_s, max_attempts=max(5, command_attempts))
         self.clock = VehicleClock()
         self.autopilot: AutopilotKind | None = None
         self.heartbeat: Heartbeat | None = None
@@ -155,6 +159,7 @@ class VehicleSession:
             "SYSTEM_TIME": self._on_system_time,
             "TIMESYNC": self._on_timesync,
             "ATTITUDE": self._on_stamped,
+            "PARAM_VALUE": self._on_param_value,
         }
 
     def __repr__(self) -> str:
@@ -200,6 +205,7 @@ class VehicleSession:
         kind = autopilot_kind(msg.autopilot)
         if self.autopilot is None or self.autopilot is AutopilotKind.GENERIC:
             self.autopilot = kind
+            self.params.bytewise = kind is AutopilotKind.PX4  # PX4 copies an int's bytes
         hb = Heartbeat(kind, msg.type, decode_mode(kind, msg.custom_mode), msg.custom_mode,
                        msg.base_mode, bool(msg.base_mode & _ARMED), msg.system_status, now_s)
         self.heartbeat = hb
@@ -346,13 +352,26 @@ class VehicleSession:
         return CommandFinished(pending.token, pending.command, pending.name, pending.result or "",
                                pending.attempts, text, now_s)
 
+    def _on_param_value(self, msg: MAVLink_message, now_s: float) -> list[Event]:
+        events: list[Event] = list(self.params.receive(msg, now_s))
+        self._poll_params(now_s, events)  # the next write of a queue, or a resend
+        return events
+
+    def _poll_params(self, now_s: float, events: list[Event]) -> None:
+        frames, failed = self.params.poll(now_s)
+        self._outbox += frames
+        events += failed
+
     # ------------------------------------------------------------------ time passes
     def poll(self, now_s: float) -> list[Event]:
-        """Resend unanswered commands, give up on exhausted ones, re-request a missing origin."""
-        if now_s < self._origin_retry_s and not self.commands.busy:
+        """Resend unanswered commands and parameter requests, give up on exhausted ones,
+        re-request a missing origin."""
+        if now_s < self._origin_retry_s and not self.commands.busy and not self.params.busy:
             return []  # the usual case in flight, for every vehicle at every poll
         events: list[Event] = []
         self._flush_commands(now_s, events)
+        if self.params.busy:
+            self._poll_params(now_s, events)
         if now_s >= self._origin_retry_s:
             self._origin_retry_s = now_s + self._origin_period_s
             self.request_message(m2.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN, now_s)
@@ -443,6 +462,19 @@ class VehicleSession:
     def return_to_launch(self, now_s: float) -> PendingCommand:
         """MAV_CMD_NAV_RETURN_TO_LAUNCH."""
         return self.command_long(m2.MAV_CMD_NAV_RETURN_TO_LAUNCH, (), now_s)
+
+    def read_param(self, name: str, now_s: float) -> ParamOp:
+        """PARAM_REQUEST_READ ``name``; its end arrives as a ParamFinished event."""
+        op, frames = self.params.read(name, now_s)
+        self._outbox += frames
+        return op
+
+    def set_param(self, name: str, value: float, now_s: float, *, param_type: int | None = None) -> ParamOp:
+        """PARAM_SET ``name`` = ``value`` (type: the last PARAM_VALUE's, see
+        :meth:`ParamProtocol.set`); confirmed by the echo, as a ParamFinished event."""
+        op, frames = self.params.set(name, value, now_s, param_type=param_type)
+        self._outbox += frames
+        return op
 
     def set_message_interval(self, msg_id: int, rate_hz: float, now_s: float) -> PendingCommand:
         """MAV_CMD_SET_MESSAGE_INTERVAL: stream ``msg_id`` at ``rate_hz`` (0 stops it)."""
