@@ -170,6 +170,17 @@ def _start(text: str) -> str:
     raise argparse.ArgumentTypeError(f"expected grid, line[:SPACING_M > 0] or scatter[:SEED], got {text!r}")
 
 
+def _gcs_loss_timeout(text: str) -> float:
+    from .live.failsafe import check_gcs_loss
+
+    value = _positive_float(text)
+    try:
+        check_gcs_loss("land", value)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    return value
+
+
 def _add_flight_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("mission", metavar="MISSION", help="mission YAML file (missions/*.yaml)")
     p.add_argument("--log", metavar="DIR", default=None,
@@ -185,6 +196,13 @@ def _add_flight_options(p: argparse.ArgumentParser) -> None:
                    help="telemetry older than S seconds (vehicle time) marks a vehicle lost (default 1)")
     p.add_argument("--on-exit", choices=["land", "hold"], default="land",
                    help="what the vehicles do at the end, on Ctrl-C and on errors (default land)")
+    p.add_argument("--gcs-loss", choices=["land", "rtl", "off", "keep"], default="land",
+                   help="what each vehicle does by itself if this ground station falls silent in flight "
+                        "(set before take-off, read back, restored after landing: ArduCopter FS_GCS_ENABLE, "
+                        "PX4 NAV_DLL_ACT); keep: leave the vehicles' own setting (default land)")
+    p.add_argument("--gcs-loss-timeout", metavar="S", type=_gcs_loss_timeout, default=5.0,
+                   help="after S seconds (vehicle time) without this ground station's heartbeat "
+                        "(ArduCopter FS_GCS_TIMEOUT 2-120, PX4 COM_DL_LOSS_T whole seconds 5-300; default 5)")
     p.add_argument("--formup-timeout", metavar="S", type=_positive_float, default=120.0,
                    help="seconds (vehicle time) for take-off and form-up (default 120)")
     p.add_argument("--discovery-timeout", metavar="S", type=_positive_float, default=30.0,
@@ -214,7 +232,7 @@ def _fly_options(args: argparse.Namespace, **extra: Any) -> Any:
         "on_exit": args.on_exit, "formup_timeout_s": args.formup_timeout,
         "discover_timeout_s": args.discovery_timeout,
         "time_scaling": not args.no_time_scaling, "plots": not args.no_plots, "status": not args.quiet,
-        "setpoints": args.setpoints}
+        "setpoints": args.setpoints, "gcs_loss": args.gcs_loss, "gcs_loss_timeout_s": args.gcs_loss_timeout}
     if args.px4_drag is not None:
         kwargs["px4_drag_per_s"] = args.px4_drag
     return FlyOptions(**(kwargs | extra))

@@ -730,7 +730,7 @@ class FleetLink:
         while True:
             now = self.now()
             if now >= next_hb:
-                next_hb = now + self.heartbeat_period_s
+                next_hb = now + self.heartbeat_period_s / self._clock_speed()
                 for k, link in enumerate(self.links, 1):
                     frame = gcs_heartbeat(self._link_codecs[link.name])
                     link.send(frame)
@@ -751,6 +751,15 @@ class FleetLink:
                     self._on_event(session, ev)
                 self._flush(session)
             await asyncio.sleep(self.poll_period_s)
+
+    def _clock_speed(self) -> float:
+        """How much faster than ours the fastest vehicle clock runs (a simulator's speed-up;
+        1 for real vehicles, within 1..100): our HEARTBEAT goes out once per
+        :attr:`heartbeat_period_s` of *vehicle* time, so that a GCS-loss failsafe timeout (in
+        vehicle seconds) never sees a gap the ground station did not make."""
+        rates = self._clock_tab[:, 1] if len(self._clock_tab) else ()
+        fast = max((r for r in rates if math.isfinite(r)), default=1.0)
+        return min(max(fast, 1.0), 100.0)
 
     def _register(self, vehicle: FleetVehicle, pending: PendingCommand | ParamOp) -> asyncio.Future[Any]:
         session = vehicle.session

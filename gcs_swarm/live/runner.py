@@ -61,6 +61,7 @@ from ..flightlog import FlightRecorder
 from ..link import AutopilotKind, FleetLink, FleetVehicle, Link
 from ..mission import Mission, load_mission
 from .estimate import ConsistentVelocity
+from .failsafe import GcsLossFailsafe, check_gcs_loss
 from .following import FollowMonitor
 from .formup import goto_accel, launch_assignment, settled
 from .health import HealthTracker
@@ -159,6 +160,13 @@ class FlyOptions:
         Drag feed-forward for PX4 vehicles [1/s]: ``drag * v_ref`` is added to the acceleration
         sent, the airframe drag PX4's slow velocity integrator would otherwise carry (default:
         PX4 SIH's; 0 turns it off). ArduPilot vehicles get none.
+    gcs_loss : {"land", "rtl", "off", "keep"}
+        What each vehicle does by itself when this ground station falls silent in flight
+        (:mod:`gcs_swarm.live.failsafe`: set before take-off, checked, restored after landing);
+        ``keep`` leaves the vehicles' own setting alone.
+    gcs_loss_timeout_s : float
+        After how long without our HEARTBEAT [s, vehicle time]: 2-120 s on ArduCopter, whole
+        seconds 5-300 on PX4 (default 5).
     """
 
     rate_hz: float = 20.0
@@ -179,6 +187,8 @@ class FlyOptions:
     status: bool = True
     setpoints: Literal["velaccel", "accel"] = "velaccel"
     px4_drag_per_s: float = DRAG_FEEDFORWARD_PER_S["px4"]
+    gcs_loss: Literal["land", "rtl", "off", "keep"] = "land"
+    gcs_loss_timeout_s: float = 5.0
 
     def __post_init__(self) -> None:
         for name in ("rate_hz", "stale_s", "discover_timeout_s", "ready_timeout_s", "arm_timeout_s",
@@ -195,6 +205,10 @@ class FlyOptions:
             raise ValueError(f"FlyOptions.setpoints must be 'velaccel' or 'accel', got {self.setpoints!r}")
         if self.on_exit not in ("land", "hold"):
             raise ValueError(f"FlyOptions.on_exit must be 'land' or 'hold', got {self.on_exit!r}")
+        try:
+            check_gcs_loss(self.gcs_loss, self.gcs_loss_timeout_s)
+        except ValueError as exc:
+            raise ValueError(f"FlyOptions.gcs_loss / gcs_loss_timeout_s: {exc}") from None
         if self.stale_s * self.rate_hz < 2:
             raise ValueError(f"FlyOptions.stale_s = {self.stale_s:g} s is under two control periods "
                              f"at {self.rate_hz:g} Hz")
@@ -331,6 +345,8 @@ class MissionRunner:
         self._flying: NDArray[np.bool_] | None = None  # the health tracker's verdict, per frame
         self._follow: FollowMonitor | None = None  # who cannot follow (set once the fleet is known)
         self._send_mask: NDArray[np.bool_] | None = None  # who got setpoints at the last step
+        self.failsafe = GcsLossFailsafe(self.options.gcs_loss, self.options.gcs_loss_timeout_s,
+                                        message=self.printer.message)
 
     # ------------------------------------------------------------------ setup
     def _setup_mission(self, mission: Mission) -> None:
@@ -383,6 +399,8 @@ class MissionRunner:
                 self.fleet = fleet
                 try:
                     await self._prepare()
+                    # the vehicles' own failsafe for a dead ground station, before they fly
+                    await self.failsafe.apply(self.vehicles, self._kinds)
                     # an operator's abort takes effect in every phase, not only in the mission
                     if self._abort is None:
                         await self._take_off()
@@ -1011,6 +1029,7 @@ class MissionRunner:
                     raise FlightError(f"{action}: still armed after {self.options.land_timeout_s:g} s: {still[:10]}")
                 await self._sleep_fleet(0.5)
             self._emit("landed" if action == "land" else "returned", vehicles=len(reachable))
+        await self.failsafe.restore(self.vehicles)
         if failures:
             self.printer.message("gcs-swarm: could not command " + "; ".join(f"{k}: {v}" for k, v in failures.items()))
 
@@ -1042,6 +1061,8 @@ class MissionRunner:
             failures = {"fleet": "land/hold commands did not finish"}
         if failures:
             self.printer.message("gcs-swarm: could not command " + "; ".join(f"{k}: {v}" for k, v in failures.items()))
+        with contextlib.suppress(Exception):  # the disarmed get their values back; the rest keep it
+            await asyncio.wait_for(asyncio.shield(self.failsafe.restore(self.vehicles)), 15.0)
 
 
 def _percentiles(values: Sequence[float]) -> dict[str, float]:

@@ -1,0 +1,166 @@
+"""The vehicles' own failsafe for a dead ground station: set before take-off, restored after landing.
+
+If the ground station dies in flight (a crash, ``kill -9``, a flat laptop battery), nothing it
+does can bring the fleet down: each vehicle must do that by itself. Both autopilots can, once
+told to, when the ground station's HEARTBEAT stops:
+
+============  =================================  ======================  ========================
+autopilot     action parameter                   ``land`` / ``rtl`` /    timeout parameter
+                                                 ``off``
+============  =================================  ======================  ========================
+ArduCopter    ``FS_GCS_ENABLE`` (default 0)      5 / 1 / 0               ``FS_GCS_TIMEOUT`` [s],
+                                                                         2-120, default 5
+PX4           ``NAV_DLL_ACT`` (default 0)        3 / 2 / 0               ``COM_DL_LOSS_T`` [s],
+                                                                         whole, 5-300, default 10
+============  =================================  ======================  ========================
+
+Both ship with it off. :class:`GcsLossFailsafe` reads each vehicle's values, writes the ones
+asked for (the timeout first, so the action never runs with the old one), reads them back and
+refuses the flight naming every vehicle that did not take them; it restores what it read once
+a vehicle has landed (disarmed). A vehicle still armed at the end (``--on-exit hold``, or one
+that did not land) keeps the failsafe, and the operator is told so. ``keep`` leaves the
+parameters alone.
+
+A simulator at speed-up K ages a timeout K times faster than the wall clock: the ground
+station sends its HEARTBEAT once a second of *vehicle* time (:class:`gcs_swarm.link.FleetLink`).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+from collections.abc import Callable, Sequence
+from typing import Literal
+
+from ..errors import FlightError, ParamError
+from ..link import AutopilotKind, FleetVehicle
+
+__all__ = ["GCS_LOSS_ACTIONS", "GcsLossAction", "GcsLossFailsafe", "check_gcs_loss", "gcs_loss_params"]
+
+GcsLossAction = Literal["land", "rtl", "off", "keep"]
+#: The ``--gcs-loss`` choices.
+GCS_LOSS_ACTIONS: tuple[str, ...] = ("land", "rtl", "off", "keep")
+
+_ACTION = {AutopilotKind.ARDUPILOT: ("FS_GCS_ENABLE", {"land": 5, "rtl": 1, "off": 0}),
+           AutopilotKind.PX4: ("NAV_DLL_ACT", {"land": 3, "rtl": 2, "off": 0})}
+_TIMEOUT = {AutopilotKind.ARDUPILOT: ("FS_GCS_TIMEOUT", 2.0, 120.0, False),
+            AutopilotKind.PX4: ("COM_DL_LOSS_T", 5.0, 300.0, True)}  # (name, min, max, whole seconds)
+
+
+def check_gcs_loss(action: str, timeout_s: float) -> None:
+    """Raise ValueError unless ``action`` is a ``--gcs-loss`` choice and ``timeout_s`` [s] one
+    that at least one of the autopilots takes (2-300 s)."""
+    if action not in GCS_LOSS_ACTIONS:
+        raise ValueError(f"the GCS-loss action must be one of {', '.join(GCS_LOSS_ACTIONS)}, got {action!r}")
+    if not (isinstance(timeout_s, int | float) and math.isfinite(timeout_s) and 2.0 <= timeout_s <= 300.0):
+        raise ValueError(f"the GCS-loss timeout must be within 2..300 s (ArduCopter's FS_GCS_TIMEOUT "
+                         f"takes 2-120 s, PX4's COM_DL_LOSS_T whole seconds 5-300), got {timeout_s!r}")
+
+
+def gcs_loss_params(kind: AutopilotKind, action: str, timeout_s: float) -> dict[str, float]:
+    """The parameters (in the order to write them) that make a ``kind`` autopilot ``action``
+    after ``timeout_s`` [s, vehicle time] without our HEARTBEAT; ``{}`` for ``keep``.
+
+    Raises
+    ------
+    FlightError
+        The autopilot cannot take ``timeout_s``, naming its parameter and range.
+    """
+    check_gcs_loss(action, timeout_s)
+    if action == "keep":
+        return {}
+    name, values = _ACTION[kind]
+    if action == "off":
+        return {name: values["off"]}
+    t_name, lo, hi, whole = _TIMEOUT[kind]
+    if not lo <= timeout_s <= hi or (whole and timeout_s != int(timeout_s)):
+        raise FlightError(f"GCS-loss timeout {timeout_s:g} s: {kind.value}'s {t_name} takes "
+                          f"{'whole seconds ' if whole else ''}{lo:g}-{hi:g} s")
+    return {t_name: float(timeout_s), name: values[action]}
+
+
+class GcsLossFailsafe:
+    """Set every vehicle's GCS-loss failsafe, check it, and put the old values back.
+
+    Parameters
+    ----------
+    action : {"land", "rtl", "off", "keep"}
+    timeout_s : float
+        Silence [s, vehicle time] after which the vehicles act.
+    message : callable
+        Where notes for the operator go (the runner's status printer).
+    """
+
+    def __init__(self, action: str, timeout_s: float, *, message: Callable[[str], None] = print) -> None:
+        check_gcs_loss(action, timeout_s)
+        self.action = action
+        self.timeout_s = float(timeout_s)
+        self._message = message
+        #: per vehicle name: the values read before writing, in the order they were written
+        self.saved: dict[str, dict[str, float]] = {}
+        self._vehicles: dict[str, FleetVehicle] = {}
+
+    async def apply(self, vehicles: Sequence[FleetVehicle], kinds: Sequence[AutopilotKind]) -> None:
+        """Read, write and read back every vehicle's failsafe parameters, all at once.
+
+        Raises
+        ------
+        FlightError
+            Naming each vehicle that did not take them (parameter, value asked, value it has,
+            or why not); the vehicles already changed are restored first.
+        """
+        wanted = {v.name: gcs_loss_params(k, self.action, self.timeout_s) for v, k in zip(vehicles, kinds, strict=True)}
+        if not any(wanted.values()):
+            return
+
+        async def one(v: FleetVehicle) -> None:
+            params = wanted[v.name]
+            old = {name: await v.read_param(name) for name in params}
+            self.saved[v.name] = old
+            self._vehicles[v.name] = v
+            for name, value in params.items():
+                await v.set_param(name, value)
+            for name, value in params.items():  # read back: what the vehicle holds now
+                got = await v.read_param(name)
+                if got != value:
+                    raise ParamError(v.name, name, value, "NOT_KEPT", got)
+
+        results = await asyncio.gather(*(one(v) for v in vehicles), return_exceptions=True)
+        bad = [(v, r) for v, r in zip(vehicles, results, strict=True) if isinstance(r, BaseException)]
+        if not bad:
+            names = ", ".join(f"{k}={v:g}" for k, v in next(p for p in wanted.values() if p).items())
+            self._message(f"gcs-swarm: GCS-loss failsafe set on {len(vehicles)} vehicle(s) ({self.action} after "
+                          f"{self.timeout_s:g} s without this ground station; {names})")
+            return
+        for _, r in bad:
+            if not isinstance(r, ParamError | asyncio.TimeoutError | OSError):
+                raise r
+        await self.restore(vehicles, quiet=True)
+        raise FlightError(f"GCS-loss failsafe not taken by {len(bad)} vehicle(s), not flying: "
+                          + "; ".join(str(r) for _, r in bad[:10]))
+
+    async def restore(self, vehicles: Sequence[FleetVehicle], *, quiet: bool = False) -> dict[str, str]:
+        """Write back the values read by :meth:`apply` on every vehicle of ``vehicles`` that is
+        disarmed; the armed ones keep the failsafe (and the operator is told). Returns the
+        failures by vehicle name."""
+        todo = [v for v in vehicles if v.name in self.saved]
+        armed = [v for v in todo if v.heartbeat is None or v.heartbeat.armed]
+        down = [v for v in todo if v not in armed]
+
+        async def one(v: FleetVehicle) -> None:
+            for name, value in reversed(list(self.saved[v.name].items())):  # the action first
+                await v.set_param(name, value)
+            del self.saved[v.name]
+
+        results = await asyncio.gather(*(one(v) for v in down), return_exceptions=True)
+        failures = {v.name: str(r) for v, r in zip(down, results, strict=True) if isinstance(r, BaseException)}
+        if not quiet:
+            if down and not failures:
+                self._message(f"gcs-swarm: GCS-loss failsafe restored on {len(down)} vehicle(s)")
+            if failures:
+                self._message("gcs-swarm: could not restore the GCS-loss failsafe: " + "; ".join(failures.values()))
+            if armed:
+                self._message(f"gcs-swarm: {len(armed)} vehicle(s) still armed keep the GCS-loss failsafe "
+                              f"({self.action} after {self.timeout_s:g} s without a ground station): "
+                              + ", ".join(v.name for v in armed[:10]))
+        return failures
