@@ -88,3 +88,33 @@ async def test_mavsdk_action_arm_and_takeoff(autopilot):
             alt = -fleet.truth()["pos_ned_m"][1, 2]
             assert 1.5 < alt < 3.0  # MAVSDK's default takeoff altitude (2-2.5 m)
             assert not fleet.vehicle(0).armed
+
+
+@pytest.mark.parametrize(("autopilot", "action", "timeout"),
+                         [("ardupilot", ("FS_GCS_ENABLE", 5), ("FS_GCS_TIMEOUT", 3.5)),
+                          ("px4", ("NAV_DLL_ACT", 3), ("COM_DL_LOSS_T", 7))])
+async def test_mavsdk_reads_and_writes_the_gcs_loss_failsafe_parameters(autopilot, action, timeout):
+    """MAVSDK decodes parameters per autopilot (ArduPilot casts integers to float, PX4 copies
+    their bytes) and checks their types: it reads and writes the GCS-loss failsafe of vehicle-sim
+    as of the real autopilots, the default off."""
+    from mavsdk.asyncio.plugins.param import ParamAsync
+
+    async with SimFleet(1, autopilot=autopilot, speedup=5, ekf_delay_s=1.0) as fleet:
+        cfg = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+        async with Mavsdk(cfg) as m:
+            host, port, _ = fleet.endpoints[0]
+            await m.add_any_connection(f"udpout://{host}:{port}")
+            system = (await _connected_systems(m, 1))[1]
+            param = ParamAsync(system)
+            async with asyncio.timeout(20):
+                assert await param.get_param_int(action[0]) == 0
+                await param.set_param_int(action[0], action[1])
+                assert await param.get_param_int(action[0]) == action[1]
+                if autopilot == "px4":  # an INT32 on PX4
+                    await param.set_param_int(timeout[0], timeout[1])
+                    assert await param.get_param_int(timeout[0]) == timeout[1]
+                else:  # a float on ArduPilot
+                    await param.set_param_float(timeout[0], timeout[1])
+                    assert await param.get_param_float(timeout[0]) == pytest.approx(timeout[1])
+            ap = fleet.autopilots[0]
+            assert (ap.params[action[0]], ap.params[timeout[0]]) == (action[1], timeout[1])
