@@ -7,7 +7,8 @@ parsed arguments and returns the exit status. Errors gcs_swarm raises on purpose
 
 Exit status: 0 done (and, for ``simulate`` / ``fly`` / ``demo``, the flight's verdict passed);
 1 an error (a bad or refused mission, a link or vehicle failure); 2 bad usage; 3 the flight
-ended but its verdict failed (:mod:`gcs_swarm.verdict`); 130 interrupted.
+ended but its verdict failed (:mod:`gcs_swarm.verdict`); 4 a vehicle was not confirmed landed
+(or holding); 130 interrupted.
 """
 
 from __future__ import annotations
@@ -22,13 +23,15 @@ from typing import Any
 
 from . import __version__
 from .errors import GcsSwarmError
-from .verdict import EXIT_VERDICT_FAILED
+from .verdict import EXIT_NOT_CONFIRMED, EXIT_VERDICT_FAILED
 
 EXIT_CODES_HELP = (
     "exit status: 0 the flight ended and its verdict passed (every deadline met within its "
     "tolerance, the safety radius and obstacle distances held); 1 an error (bad or refused mission, "
     f"link or vehicle failure); 2 bad usage; {EXIT_VERDICT_FAILED} the flight ended but its verdict "
-    "failed (the verdict line names the worst stage, uav and figure); 130 interrupted")
+    "failed (the verdict line names the worst stage, uav and figure); "
+    f"{EXIT_NOT_CONFIRMED} a vehicle was not confirmed landed and disarmed (or holding) by the landing "
+    "deadline (the last line names each); 130 interrupted")
 
 
 def _load(path: str) -> Any:
@@ -252,7 +255,12 @@ def _report(runner: Any, args: argparse.Namespace) -> int:
         log = Path(args.log)
         print(f"log: {log / 'flight.csv'}, {log / 'plan.json'}, {log / 'summary.json'}, {log / 'flight.tlog'}"
               + ("" if args.no_plots else f", {log / 'trajectories.png'}, {log / 'errors.png'}"))
-    return _verdict(runner.summary)
+    status = _verdict(runner.summary)
+    landing = getattr(runner, "landing", None)
+    if landing is not None and not landing.ok:
+        print(landing.line)  # the last line: who is still up
+        return EXIT_NOT_CONFIRMED
+    return status
 
 
 def _run_async(coro: Any) -> Any:

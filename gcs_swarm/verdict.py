@@ -12,6 +12,9 @@ on the exit status:
  3     the flight ended but the verdict failed: a deadline missed beyond its tolerance, two
        uavs closer than the safety radius, or a uav closer to an obstacle than its safety
        distance (the line names the worst stage, uav and figure)
+ 4     the flight ended but a vehicle was not confirmed landed and disarmed (or, for
+       ``--on-exit hold``, holding) by the landing deadline: the last line names each one with
+       what it last reported (:mod:`gcs_swarm.live.landing`); this wins over 3
  130   interrupted (Ctrl-C or SIGTERM); the vehicles were told to land or hold
 =====  ===================================================================================
 
@@ -27,10 +30,12 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
-__all__ = ["EXIT_VERDICT_FAILED", "Verdict", "flight_verdict"]
+__all__ = ["EXIT_NOT_CONFIRMED", "EXIT_VERDICT_FAILED", "Verdict", "flight_verdict"]
 
 #: Exit status of ``simulate`` / ``fly`` / ``demo`` when the flight ended but its verdict failed.
 EXIT_VERDICT_FAILED = 3
+#: Exit status of ``fly`` / ``demo`` when a vehicle was not confirmed landed (or holding).
+EXIT_NOT_CONFIRMED = 4
 
 
 @dataclass(frozen=True)

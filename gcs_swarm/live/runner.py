@@ -65,6 +65,7 @@ from .failsafe import GcsLossFailsafe, check_gcs_loss
 from .following import FollowMonitor
 from .formup import goto_accel, launch_assignment, settled
 from .health import HealthTracker
+from .landing import LandingReport, bring_down
 from .status import StatusPrinter, format_status, group_errors, min_separation
 from .timing import FleetTime, MissionClock
 
@@ -345,6 +346,8 @@ class MissionRunner:
         self._flying: NDArray[np.bool_] | None = None  # the health tracker's verdict, per frame
         self._follow: FollowMonitor | None = None  # who cannot follow (set once the fleet is known)
         self._send_mask: NDArray[np.bool_] | None = None  # who got setpoints at the last step
+        #: how the last land / RTL / hold ended (who was not confirmed), None before one
+        self.landing: LandingReport | None = None
         self.failsafe = GcsLossFailsafe(self.options.gcs_loss, self.options.gcs_loss_timeout_s,
                                         message=self.printer.message)
 
@@ -652,6 +655,7 @@ class MissionRunner:
                           "max_saturated_s": round(float(follow.worst_saturated_s[i]), 2) if follow else None,
                           "max_reference_lead_mps": round(float(follow.worst_lead_mps[i]), 2) if follow else None}
                          for i, v in enumerate(self.vehicles)],
+            "landing": self.landing.as_dict() if self.landing is not None else None,
             "cannot_follow": [{"t": e.t_s, "uav": e.fields.get("uav"), "vehicle": e.fields.get("vehicle"),
                                "detail": e.fields.get("detail")} for e in self.events if e.kind == "cannot_follow"],
         }
@@ -1014,53 +1018,40 @@ class MissionRunner:
 
     # ---------------------------------------------------------------- landing
     async def _finish(self, action: str) -> None:
-        """Stop the setpoints and land (or hold / RTL) every vehicle, then wait for landing."""
-        fleet = self.fleet
-        assert fleet is not None
+        """Stop the setpoints and land (or hold / RTL) every vehicle, retried until each is
+        confirmed (:func:`gcs_swarm.live.landing.bring_down`, within ``land_timeout_s``); the
+        vehicles not confirmed are in :attr:`landing` and its line."""
         self.phase = "landing"
         await self._stop_loop()
-        failures = await self._command_all(action)
+        report = await self._bring_down(action, self.options.land_timeout_s)
         if action in ("land", "rtl"):
-            deadline = self._fleet_now() + self.options.land_timeout_s
-            reachable = [v for v in self.vehicles if v.name not in failures]
-            while any(v.heartbeat is not None and v.heartbeat.armed for v in reachable):
-                if self._fleet_now() > deadline:
-                    still = [v.name for v in reachable if v.heartbeat and v.heartbeat.armed]
-                    raise FlightError(f"{action}: still armed after {self.options.land_timeout_s:g} s: {still[:10]}")
-                await self._sleep_fleet(0.5)
-            self._emit("landed" if action == "land" else "returned", vehicles=len(reachable))
+            self._emit("landed" if action == "land" else "returned", vehicles=len(report.confirmed))
         await self.failsafe.restore(self.vehicles)
-        if failures:
-            self.printer.message("gcs-swarm: could not command " + "; ".join(f"{k}: {v}" for k, v in failures.items()))
+        if not report.ok:
+            self.printer.message(f"gcs-swarm: {report.line}")
 
-    async def _command_all(self, action: str) -> dict[str, str]:
-        """Send land / rtl / hold to every armed vehicle at once; returns the failures by name."""
-        async def one(v: FleetVehicle) -> None:
-            if v.heartbeat is not None and not v.heartbeat.armed:
-                return
-            if action == "land":
-                await v.land()
-            elif action == "rtl":
-                await v.return_to_launch()
-            else:
-                await v.set_mode(_HOLD_MODE[self._kinds[v.index]], timeout_s=10.0)
-        results = await asyncio.gather(*(one(v) for v in self.vehicles), return_exceptions=True)
-        return {v.name: str(r) for v, r in zip(self.vehicles, results, strict=True)
-                if isinstance(r, CommandError | TimeoutError | OSError)}
+    async def _bring_down(self, action: str, timeout_s: float, *, wait_disarmed: bool = True) -> LandingReport:
+        """Land / RTL / hold every vehicle until confirmed or ``timeout_s`` [s, fleet time]."""
+        holds = [_HOLD_MODE.get(v.session.autopilot, "BRAKE") for v in self.vehicles]  # type: ignore[arg-type]
+        report = await bring_down(self.vehicles, action, hold_modes=holds, deadline_s=self._fleet_now() + timeout_s,
+                                  now=self._fleet_now, sleep=self._sleep_fleet, wait_disarmed=wait_disarmed)
+        self.landing = report
+        return report
 
     async def _emergency(self, exc: BaseException) -> None:
-        """On any failure: no more setpoints, then land (or hold) whatever is armed."""
+        """On any failure: no more setpoints, then land (or hold) whatever is armed (each
+        retried until its mode is confirmed, for at most 30 s of fleet time)."""
         await self._stop_loop()
         if self.fleet is None or not self.vehicles:
             return
         self.printer.message(f"gcs-swarm: {type(exc).__name__}: {exc}; "
                              f"{'landing' if self.options.on_exit == 'land' else 'holding'} every vehicle")
         try:
-            failures = await asyncio.wait_for(asyncio.shield(self._command_all(self.options.on_exit)), 15.0)
-        except (TimeoutError, asyncio.CancelledError):
-            failures = {"fleet": "land/hold commands did not finish"}
-        if failures:
-            self.printer.message("gcs-swarm: could not command " + "; ".join(f"{k}: {v}" for k, v in failures.items()))
+            report = await asyncio.shield(self._bring_down(self.options.on_exit, 30.0, wait_disarmed=False))
+            if not report.ok:
+                self.printer.message(f"gcs-swarm: {report.line}")
+        except (asyncio.CancelledError, Exception) as err:
+            self.printer.message(f"gcs-swarm: land/hold commands did not finish: {err!r}")
         with contextlib.suppress(Exception):  # the disarmed get their values back; the rest keep it
             await asyncio.wait_for(asyncio.shield(self.failsafe.restore(self.vehicles)), 15.0)
 
