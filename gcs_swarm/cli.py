@@ -199,6 +199,9 @@ def _add_flight_options(p: argparse.ArgumentParser) -> None:
                    help="telemetry older than S seconds (vehicle time) marks a vehicle lost (default 1)")
     p.add_argument("--on-exit", choices=["land", "hold"], default="land",
                    help="what the vehicles do at the end, on Ctrl-C and on errors (default land)")
+    p.add_argument("--land-timeout", metavar="S", type=_positive_float, default=180.0,
+                   help="seconds (vehicle time) for every vehicle to confirm the end (landed and disarmed, "
+                        "or holding); land / RTL / hold are retried until then (default 180)")
     p.add_argument("--gcs-loss", choices=["land", "rtl", "off", "keep"], default="land",
                    help="what each vehicle does by itself if this ground station falls silent in flight "
                         "(set before take-off, read back, restored after landing: ArduCopter FS_GCS_ENABLE, "
@@ -235,7 +238,8 @@ def _fly_options(args: argparse.Namespace, **extra: Any) -> Any:
         "on_exit": args.on_exit, "formup_timeout_s": args.formup_timeout,
         "discover_timeout_s": args.discovery_timeout,
         "time_scaling": not args.no_time_scaling, "plots": not args.no_plots, "status": not args.quiet,
-        "setpoints": args.setpoints, "gcs_loss": args.gcs_loss, "gcs_loss_timeout_s": args.gcs_loss_timeout}
+        "setpoints": args.setpoints, "gcs_loss": args.gcs_loss, "gcs_loss_timeout_s": args.gcs_loss_timeout,
+        "land_timeout_s": args.land_timeout}
     if args.px4_drag is not None:
         kwargs["px4_drag_per_s"] = args.px4_drag
     return FlyOptions(**(kwargs | extra))
