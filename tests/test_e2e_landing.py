@@ -1,6 +1,7 @@
-"""Landings that finish (gcs_swarm.live.landing) through the real `gcs-swarm fly` CLI: with half
-the datagrams lost during the landing every vehicle is confirmed down and the exit status is 0;
-a vehicle that never confirms is named on the last line and the exit status is 4.
+"""A lossy link through the real `gcs-swarm fly` CLI: with half the datagrams lost during the
+landing every vehicle is confirmed down (gcs_swarm.live.landing) and the exit status is 0; a
+vehicle that never confirms is named on the last line and the exit status is 4; 30 % loss
+during the start-up (discovery to form-up) is survived (gcs_swarm.live.startup).
 
 vehicle-sim runs in this process (SimFleetThread, UDP on loopback) so that its fault injection
 starts when the mission ends, and its own view of the vehicles is checked afterwards.
@@ -31,14 +32,21 @@ QUAD = {"name": "quad", "altitude_m": 12,
         "stages": [{"name": "form", "kind": "form", "t_start_s": 0, "duration_s": 15}]}
 
 
-def _fly(tmp_path: Path, fault, *extra: str) -> tuple[subprocess.CompletedProcess, list, dict, list[str]]:
-    """Fly QUAD with `gcs-swarm fly`; ``fault(sim)`` when the mission ends. Returns the finished
-    process (stdout lines in ``.stdout``), the sim's vehicles, its truth, the stderr lines."""
-    path = tmp_path / "quad.yaml"
-    path.write_text(json.dumps(QUAD))
+TEN = QUAD | {"name": "ten", "fleet": {"groups": 3, "followers_per_group": 2, "spacing_m": 6, "safety_radius_m": 2}}
+
+
+def _fly(tmp_path: Path, fault, *extra: str, spec: dict = QUAD, when: str = "mission_end",
+         start=None) -> tuple[subprocess.CompletedProcess, list, dict, list[str]]:
+    """Fly ``spec`` with `gcs-swarm fly`; ``start(sim)`` before it starts, ``fault(sim)`` at the
+    first stderr line with ``when``. Returns the finished process (stdout lines in ``.stdout``),
+    the sim's vehicles, its truth, the stderr lines."""
+    path = tmp_path / f"{spec['name']}.yaml"
+    path.write_text(json.dumps(spec))
     mission = load_mission(path)
     n = mission.layout.size
     with SimFleetThread(count=n, homes=launch_homes(mission), speedup=SPEEDUP, ekf_delay_s=2.0, seed=5) as sim:
+        if start is not None:
+            start(sim)
         connect = ",".join(f"udp://{e.host}:{e.port}" for e in sim.endpoints)
         proc = subprocess.Popen(
             [sys.executable, "-m", "gcs_swarm.cli", "fly", str(path), "--connect", connect, "--log",
@@ -51,7 +59,7 @@ def _fly(tmp_path: Path, fault, *extra: str) -> tuple[subprocess.CompletedProces
             assert proc.stderr is not None
             for line in proc.stderr:
                 err.append(line.rstrip())
-                if "mission_end" in line and not ended.is_set():
+                if when in line and not ended.is_set():
                     fault(sim)
                     ended.set()
 
@@ -95,3 +103,13 @@ def test_a_vehicle_that_never_confirms_is_named_on_the_last_line_and_exit_is_4(t
     assert landing["confirmed"] == 3 and len(landing["not_confirmed"]) == 1
     assert landing["tries"][next(iter(landing["not_confirmed"]))] >= 2  # it was retried (each try: 3 sends)
     assert not any(s.armed for s in status)  # the silent one landed by itself (GCS-loss failsafe)
+
+
+def test_thirty_percent_loss_during_the_start_up_is_survived(tmp_path):
+    # discovery, stream requests, the failsafe parameters, modes, arming, take-off and form-up
+    # of ten vehicles, each datagram lost with p = 0.3 both ways (a round trip: one in two)
+    res, status, truth, err = _fly(tmp_path, lambda sim: sim.set_loss(0.0), spec=TEN, when="formed_up",
+                                   start=lambda sim: sim.set_loss(0.3))
+    assert res.returncode == 0, (res.stdout[-5:], err[-15:])
+    assert any("GCS-loss failsafe set on 10 vehicle(s)" in ln for ln in err)
+    assert not any(s.armed for s in status) and np.all(-truth["pos_ned_m"][:, 2] < 0.2)

@@ -890,11 +890,14 @@ class FleetLink:
 
     # ------------------------------------------------------------------ fleet-wide
     async def request_telemetry(self, rate_hz: float = 20.0, *, attitude: bool = False,
-                                global_rate_hz: float | None = None) -> None:
+                                global_rate_hz: float | None = None,
+                                check: bool = True) -> list[tuple[FleetVehicle, int, CommandFinished]]:
         """Ask every vehicle for the controller's telemetry at ``rate_hz`` (see
         :meth:`VehicleSession.request_telemetry`); raise :class:`CommandError` if a vehicle
         refuses a stream. One-shot requests that the vehicle cannot serve yet (the origin
-        before its EKF has one) are not errors: the session asks again."""
+        before its EKF has one) are not errors: the session asks again. With ``check=False``,
+        return the SET_MESSAGE_INTERVAL requests that failed as (vehicle, message id, result)
+        instead (a lost ACK of a stream that runs: :mod:`gcs_swarm.live.startup` decides)."""
         self._require_vehicles()
         now = self.now()
         jobs = []
@@ -903,9 +906,11 @@ class FleetLink:
                                                        global_rate_hz=global_rate_hz):
                 jobs.append((v, pending, self._register(v, pending)))
         results = await asyncio.gather(*(j[2] for j in jobs))
-        for (v, pending, _), fin in zip(jobs, results, strict=True):
-            if pending.command == mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL and not fin.ok:
-                raise v.session.command_error(fin)
+        failed = [(v, int(pending.params[0]), fin) for (v, pending, _), fin in zip(jobs, results, strict=True)
+                  if pending.command == mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL and not fin.ok]
+        if check and failed:
+            raise failed[0][0].session.command_error(failed[0][2])
+        return failed
 
     async def wait_ready(self, timeout_s: float = 60.0) -> None:
         """Wait until every vehicle has reported its origin and a local position.

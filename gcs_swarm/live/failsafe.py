@@ -21,16 +21,19 @@ a vehicle has landed (disarmed). A vehicle still armed at the end (``--on-exit h
 that did not land) keeps the failsafe, and the operator is told so. ``keep`` leaves the
 parameters alone.
 
-A simulator at speed-up K ages a timeout K times faster than the wall clock: the ground
-station sends its HEARTBEAT once a second of *vehicle* time (:class:`gcs_swarm.link.FleetLink`).
+Our HEARTBEAT is what holds the failsafe off, so with it set the runner sends 20 per timeout
+(every 0.25 s for 5 s) rather than MAVLink's usual one a second: on a link losing 30 % of its
+datagrams five lost in a row (0.2 % of the windows at 1 Hz) would land a healthy vehicle. The
+period is in *vehicle* time (:class:`gcs_swarm.link.FleetLink`): a simulator at speed-up K ages
+a timeout K times faster than the wall clock.
 """
 
 from __future__ import annotations
 
 import asyncio
 import math
-from collections.abc import Callable, Sequence
-from typing import Literal
+from collections.abc import Awaitable, Callable, Sequence
+from typing import Any, Literal
 
 from ..errors import FlightError, ParamError
 from ..link import AutopilotKind, FleetVehicle
@@ -43,6 +46,7 @@ GCS_LOSS_ACTIONS: tuple[str, ...] = ("land", "rtl", "off", "keep")
 
 _ACTION = {AutopilotKind.ARDUPILOT: ("FS_GCS_ENABLE", {"land": 5, "rtl": 1, "off": 0}),
            AutopilotKind.PX4: ("NAV_DLL_ACT", {"land": 3, "rtl": 2, "off": 0})}
+_ROUNDS = 3  # reads / writes that time out are tried this many times (each with the link's resends)
 _TIMEOUT = {AutopilotKind.ARDUPILOT: ("FS_GCS_TIMEOUT", 2.0, 120.0, False),
             AutopilotKind.PX4: ("COM_DL_LOSS_T", 5.0, 300.0, True)}  # (name, min, max, whole seconds)
 
@@ -77,6 +81,19 @@ def gcs_loss_params(kind: AutopilotKind, action: str, timeout_s: float) -> dict[
         raise FlightError(f"GCS-loss timeout {timeout_s:g} s: {kind.value}'s {t_name} takes "
                           f"{'whole seconds ' if whole else ''}{lo:g}-{hi:g} s")
     return {t_name: float(timeout_s), name: values[action]}
+
+
+async def _patient(op: Callable[..., Awaitable[float]], *args: Any, rounds: int = _ROUNDS) -> float:
+    """``op(*args)`` (a parameter read or write, itself resent with backoff), again after a
+    ``"TIMEOUT"``: on a link losing 30 % of its datagrams each way a round trip fails half the
+    time, and a fleet's start-up makes dozens of them."""
+    for k in range(rounds):
+        try:
+            return await op(*args)
+        except ParamError as exc:
+            if exc.result != "TIMEOUT" or k == rounds - 1:
+                raise
+    raise AssertionError("unreachable")
 
 
 class GcsLossFailsafe:
@@ -115,13 +132,13 @@ class GcsLossFailsafe:
 
         async def one(v: FleetVehicle) -> None:
             params = wanted[v.name]
-            old = {name: await v.read_param(name) for name in params}
+            old = {name: await _patient(v.read_param, name) for name in params}
             self.saved[v.name] = old
             self._vehicles[v.name] = v
             for name, value in params.items():
-                await v.set_param(name, value)
+                await _patient(v.set_param, name, value)
             for name, value in params.items():  # read back: what the vehicle holds now
-                got = await v.read_param(name)
+                got = await _patient(v.read_param, name)
                 if got != value:
                     raise ParamError(v.name, name, value, "NOT_KEPT", got)
 
@@ -149,7 +166,7 @@ class GcsLossFailsafe:
 
         async def one(v: FleetVehicle) -> None:
             for name, value in reversed(list(self.saved[v.name].items())):  # the action first
-                await v.set_param(name, value)
+                await _patient(v.set_param, name, value)
             del self.saved[v.name]
 
         results = await asyncio.gather(*(one(v) for v in down), return_exceptions=True)

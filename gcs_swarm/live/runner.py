@@ -56,7 +56,7 @@ from numpy.typing import NDArray
 
 from ..control import SwarmController
 from ..control.feedforward import DRAG_FEEDFORWARD_PER_S, VelocityReference, lead_limit_mps
-from ..errors import CommandError, ControllerError, FlightError
+from ..errors import ControllerError, FlightError
 from ..flightlog import FlightRecorder
 from ..link import AutopilotKind, FleetLink, FleetVehicle, Link
 from ..mission import Mission, load_mission
@@ -66,6 +66,7 @@ from .following import FollowMonitor
 from .formup import goto_accel, launch_assignment, settled
 from .health import HealthTracker
 from .landing import LandingReport, bring_down
+from .startup import request_telemetry, take_off
 from .status import StatusPrinter, format_status, group_errors, min_separation
 from .timing import FleetTime, MissionClock
 
@@ -392,6 +393,13 @@ class MissionRunner:
         o = self.options
         log = self.log_dir
         kwargs = dict(self._fleet_kwargs)
+        # five tries (1, 2, 4, 4, 4 s) before a command fails on silence: a lossy link's start-up
+        kwargs.setdefault("command_attempts", 5)
+        if o.gcs_loss in ("land", "rtl"):
+            # our HEARTBEAT is what keeps each vehicle's GCS-loss failsafe from firing: 20 per
+            # timeout, so that a link losing 30 % of them trips it once in ~1e10 timeouts (at
+            # the 1 Hz MAVLink suggests, five lost in a row would land a vehicle: 0.3^5 = 0.2 %)
+            kwargs.setdefault("heartbeat_period_s", min(1.0, o.gcs_loss_timeout_s / 20.0))
         if log is not None:
             log.mkdir(parents=True, exist_ok=True)
             kwargs.setdefault("tlog", str(log / "flight.tlog"))
@@ -442,7 +450,7 @@ class MissionRunner:
             raise FlightError(f"not an ArduPilot or PX4 autopilot (HEARTBEAT.autopilot): {generic}")
         self.vehicles = vehicles
         self.phase = "preparing"
-        await fleet.request_telemetry(rate_hz=o.rate_hz)
+        await request_telemetry(fleet, o.rate_hz, message=self.printer.message)  # lost ACKs survived
         await fleet.wait_ready(timeout_s=o.ready_timeout_s)
         # the fleet's clock: a few vehicles' clocks (their sessions'; a reorder keeps them)
         self._refs = vehicles[: min(5, n)]
@@ -557,14 +565,13 @@ class MissionRunner:
             await v.set_mode("GUIDED")
             await v.arm(mode="GUIDED", timeout_s=o.arm_timeout_s)
             # climb from its own ground to the mission altitude above the leader's start
-            try:
-                await v.takeoff(max(1.0, alt + float(self._ground_m[v.index, 2])), mode="GUIDED")
-            except CommandError:
-                # the first MAV_CMD_NAV_TAKEOFF took and its ACK was lost: the retry is refused
-                # because the vehicle is no longer on the ground. Accept it only if it climbs.
+            def climbing() -> bool:
                 z = fleet.state().pos_ned_m[v.index, 2] - self._offset_m[2]
-                if not z < self._ground_m[v.index, 2] - 0.3:
-                    raise
+                return bool(z < self._ground_m[v.index, 2] - 0.3)
+
+            # retried until it climbs (a lost ACK is not a failure: gcs_swarm.live.startup)
+            await take_off(v, max(1.0, alt + float(self._ground_m[v.index, 2])), mode="GUIDED",
+                           climbing=climbing, arm_timeout_s=o.arm_timeout_s)
 
         async def px4_vehicle(v: FleetVehicle) -> None:
             await v.set_mode("OFFBOARD")
