@@ -230,7 +230,29 @@ def _add_flight_options(p: argparse.ArgumentParser) -> None:
     add_mqtt_arguments(p)
 
 
+class UsageError(GcsSwarmError, ValueError):
+    """Options that are each valid but do not fit together (exit status 2, as argparse's)."""
+
+
+#: The command-line flag of each FlyOptions field, for errors that name them.
+_FLAGS = {"rate_hz": "--rate", "stale_s": "--stale", "substeps": "--substeps", "on_exit": "--on-exit",
+          "formup_timeout_s": "--formup-timeout", "discover_timeout_s": "--discovery-timeout",
+          "px4_drag_per_s": "--px4-drag", "land_timeout_s": "--land-timeout", "setpoints": "--setpoints",
+          "gcs_loss_timeout_s": "--gcs-loss-timeout", "gcs_loss": "--gcs-loss"}
+
+
 def _fly_options(args: argparse.Namespace, **extra: Any) -> Any:
+    """The FlyOptions of ``args``; :class:`UsageError` naming the flags if they do not fit."""
+    try:
+        return _make_fly_options(args, **extra)
+    except ValueError as exc:
+        text = str(exc)
+        for attr, flag in sorted(_FLAGS.items(), key=lambda kv: -len(kv[0])):
+            text = text.replace(f"FlyOptions.{attr}", flag)
+        raise UsageError(text) from None
+
+
+def _make_fly_options(args: argparse.Namespace, **extra: Any) -> Any:
     from .live import FlyOptions
 
     kwargs: dict[str, Any] = {
@@ -541,6 +563,9 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     try:
         return int(args.func(args))
+    except UsageError as exc:
+        print(f"gcs-swarm {args.command}: error: {exc}", file=sys.stderr)
+        return 2
     except GcsSwarmError as exc:
         print(f"gcs-swarm {args.command}: error: {exc}", file=sys.stderr)
         return 1

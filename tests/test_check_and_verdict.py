@@ -210,6 +210,45 @@ def test_fly_with_fewer_endpoints_or_sysids_than_uavs_fails_at_once(capsys):
     check_fleet_arguments("m", 10, ["udp://127.0.0.1:14540-14549"], list(range(1, 11)))
 
 
+def test_fly_options_that_do_not_fit_together_are_a_usage_error_naming_the_flags(capsys):
+    assert main(["fly", str(MISSIONS / "quick_demo.yaml"), "--connect", "udp://127.0.0.1:14540-14549",
+                 "--rate", "1", "--stale", "0.05", "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("gcs-swarm fly: error: --stale = 0.05 s is under two control periods at 1 Hz (--rate)")
+    assert "Traceback" not in err and "FlyOptions" not in err
+
+
+def test_fly_to_a_refused_tcp_port_or_an_unknown_host_fails_at_once_naming_it(capsys):
+    import socket
+
+    probe = socket.socket()
+    probe.bind(("127.0.0.1", 0))
+    port = probe.getsockname()[1]
+    probe.close()  # nobody listens there
+    t0 = time.perf_counter()
+    assert main(["fly", str(MISSIONS / "quick_demo.yaml"), "--connect", f"tcp://127.0.0.1:{port}",
+                 "--quiet"]) == 1
+    err = capsys.readouterr().err
+    assert f"error: tcp://127.0.0.1:{port}: cannot connect: Connection refused" in err
+    assert main(["fly", str(MISSIONS / "quick_demo.yaml"), "--connect", "udp://no-such-host.invalid:14540-14549",
+                 "--quiet"]) == 1
+    err = capsys.readouterr().err
+    assert "error: udp://no-such-host.invalid:14540: unknown host 'no-such-host.invalid'" in err
+    assert time.perf_counter() - t0 < 10.0  # not the 30 s discovery timeout
+
+
+def test_fly_documents_the_not_confirmed_exit_status_and_the_gcs_loss_options(capsys):
+    with pytest.raises(SystemExit):
+        main(["fly", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    assert "4 a vehicle was not confirmed landed and disarmed (or holding)" in text
+    assert "--gcs-loss {land,rtl,off,keep}" in text and "--gcs-loss-timeout S" in text and "--land-timeout S" in text
+    with pytest.raises(SystemExit) as info:
+        main(["fly", "m.yaml", "--connect", "udp://127.0.0.1:14540", "--gcs-loss-timeout", "1"])
+    assert info.value.code == 2
+    assert "within 2..300 s" in capsys.readouterr().err
+
+
 def test_fly_has_a_discovery_timeout_and_says_it_follows_the_vehicles_clock(capsys):
     from gcs_swarm.cli import _fly_options, build_parser
 

@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as m2
 
-from gcs_swarm.errors import DiscoveryError, LinkError
+from gcs_swarm.errors import LinkError
 from gcs_swarm.link import FleetLink, SerialLink, TcpLink, TrafficMirror, UdpLink
 
 pytestmark = pytest.mark.timeout(60)
@@ -183,15 +183,25 @@ async def _until(cond) -> None:
         await asyncio.sleep(0.01)
 
 
-async def test_tcp_to_nobody_reports_the_refusal_in_the_discovery_error():
+async def test_tcp_to_nobody_fails_at_once_naming_the_endpoint_and_the_refusal():
     probe = socket.socket()
     probe.bind(("127.0.0.1", 0))
     port = probe.getsockname()[1]
     probe.close()  # a port nobody listens on
-    async with FleetLink.connect(f"tcp://127.0.0.1:{port}", expected=1) as fleet:
-        with pytest.raises(DiscoveryError, match="connect failed") as info:
-            await fleet.discover(timeout_s=0.5)
-        assert f"tcp://127.0.0.1:{port}" in str(info.value)
+    t0 = time.monotonic()
+    with pytest.raises(LinkError, match="cannot connect: Connection refused") as info:
+        async with FleetLink.connect(f"tcp://127.0.0.1:{port}", expected=1):
+            pass
+    assert time.monotonic() - t0 < 2.0
+    assert str(info.value).startswith(f"tcp://127.0.0.1:{port}: ")
+
+
+@pytest.mark.parametrize("scheme", ["udp", "tcp"])
+async def test_an_unknown_host_fails_at_once_naming_it(scheme):
+    with pytest.raises(LinkError, match=r"unknown host 'no-such-host\.invalid'") as info:
+        async with FleetLink.connect(f"{scheme}://no-such-host.invalid:14540", expected=1):
+            pass
+    assert str(info.value).startswith(f"{scheme}://no-such-host.invalid:14540: ")
 
 
 # ---------------------------------------------------------------- serial (pty pair)

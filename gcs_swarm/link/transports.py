@@ -268,6 +268,7 @@ class UdpLink(_UdpBase):
     async def open(self) -> None:
         if self._sock is not None:
             return
+        await _resolve(self.name, *self.remote, socket.SOCK_DGRAM)  # an unknown host fails now
         bind = "127.0.0.1" if self.remote[0] in ("127.0.0.1", "localhost") else "0.0.0.0"
         self._open_socket((bind, 0), "cannot open UDP socket")
 
@@ -327,14 +328,18 @@ class _StreamLink(Link):
 class TcpLink(_StreamLink):
     """TCP client with reconnect (ArduPilot SITL listens on 5760 + 10 * instance).
 
-    ``open()`` does not wait for the connection: a vehicle that is not up yet is retried every
-    ``reconnect_s`` and reported by discovery with ``last_error`` if it never comes.
+    ``open()`` makes the first connection: an unknown host or a refused connection (nobody
+    listens there) raises :class:`LinkError` at once, naming the endpoint; a connection that
+    gets no answer within ``connect_timeout_s`` is retried in the background, as is any lost
+    later, every ``reconnect_s`` (discovery reports ``last_error`` if it never comes).
     """
 
-    def __init__(self, host: str, port: int, *, reconnect_s: float = 1.0, name: str | None = None) -> None:
+    def __init__(self, host: str, port: int, *, reconnect_s: float = 1.0, connect_timeout_s: float = 3.0,
+                 name: str | None = None) -> None:
         super().__init__(name or f"tcp://{host}:{port}")
         self.address = (host, port)
         self.reconnect_s = reconnect_s
+        self.connect_timeout_s = connect_timeout_s
         self.connections = 0
         self._writer: asyncio.StreamWriter | None = None
         self._task: asyncio.Task[None] | None = None
@@ -343,16 +348,29 @@ class TcpLink(_StreamLink):
     async def open(self) -> None:
         if self._task is not None:
             return
-        self._task = asyncio.create_task(self._run(), name=f"tcp-link {self.name}")
+        await _resolve(self.name, *self.address, socket.SOCK_STREAM)
+        first: tuple[asyncio.StreamReader, asyncio.StreamWriter] | None = None
+        try:
+            first = await asyncio.wait_for(asyncio.open_connection(*self.address), self.connect_timeout_s)
+        except TimeoutError:
+            self.last_error = f"connect: no answer within {self.connect_timeout_s:g} s"  # retried below
+        except OSError as exc:
+            why = os.strerror(exc.errno) if exc.errno else str(exc)  # "Connection refused"
+            raise LinkError(f"{self.name}: cannot connect: {why}; is the vehicle (or SITL) "
+                            "up and listening on that port?") from exc
+        self._task = asyncio.create_task(self._run(first), name=f"tcp-link {self.name}")
 
-    async def _run(self) -> None:
+    async def _run(self, first: tuple[asyncio.StreamReader, asyncio.StreamWriter] | None = None) -> None:
         while not self._closed:
-            try:
-                reader, writer = await asyncio.open_connection(*self.address)
-            except OSError as exc:
-                self.last_error = f"connect failed: {exc}"
-                await asyncio.sleep(self.reconnect_s)
-                continue
+            if first is not None:
+                (reader, writer), first = first, None
+            else:
+                try:
+                    reader, writer = await asyncio.open_connection(*self.address)
+                except OSError as exc:
+                    self.last_error = f"connect failed: {exc}"
+                    await asyncio.sleep(self.reconnect_s)
+                    continue
             self._writer = writer
             self.connections += 1
             self.connected.set()
@@ -546,6 +564,14 @@ class LossyLink(Link):
             with contextlib.suppress(asyncio.CancelledError):
                 await self._pump
         await super().close()
+
+
+async def _resolve(name: str, host: str, port: int, kind: int) -> None:
+    """Raise :class:`LinkError` naming the link if ``host`` does not resolve."""
+    try:
+        await asyncio.get_running_loop().getaddrinfo(host, port, type=kind)
+    except socket.gaierror as exc:
+        raise LinkError(f"{name}: unknown host {host!r} ({exc.strerror})") from exc
 
 
 def open_link(endpoint: Endpoint) -> Link:

@@ -213,7 +213,8 @@ class FlyOptions:
             raise ValueError(f"FlyOptions.gcs_loss / gcs_loss_timeout_s: {exc}") from None
         if self.stale_s * self.rate_hz < 2:
             raise ValueError(f"FlyOptions.stale_s = {self.stale_s:g} s is under two control periods "
-                             f"at {self.rate_hz:g} Hz")
+                             f"at {self.rate_hz:g} Hz (FlyOptions.rate_hz): raise one or the other, "
+                             f"e.g. FlyOptions.stale_s {2.0 / self.rate_hz:g}")
 
 
 @dataclass(frozen=True, slots=True)
