@@ -144,7 +144,10 @@ class FlyOptions:
     on_exit : {"land", "hold"}
         What the vehicles are told at the end, on Ctrl-C and on errors.
     land_timeout_s : float
-        Wait this long [s, fleet time] for the fleet to land and disarm.
+        The landing's deadline [s, fleet time]: land / RTL / hold are retried until each
+        vehicle's HEARTBEAT confirms the mode or the disarm, and landing then waits for the
+        disarm, until then (:mod:`gcs_swarm.live.landing`); the vehicles not confirmed are in
+        :attr:`MissionRunner.landing` (``fly`` exits with status 4 naming them).
     time_scaling : bool
         The controller's prescribed-time scaling (see :class:`SwarmController`).
     plots : bool
