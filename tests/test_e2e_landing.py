@@ -101,7 +101,8 @@ def test_a_vehicle_that_never_confirms_is_named_on_the_last_line_and_exit_is_4(t
     assert sum(f"/{s.sysid} (" in last for s in status) == 1  # only that one is named
     landing = json.loads((tmp_path / "log" / "summary.json").read_text())["live"]["landing"]
     assert landing["confirmed"] == 3 and len(landing["not_confirmed"]) == 1
-    assert landing["tries"][next(iter(landing["not_confirmed"]))] >= 2  # it was retried (each try: 3 sends)
+    name, why = next(iter(landing["not_confirmed"].items()))
+    assert landing["tries"][name] >= 1 and "MAV_CMD_NAV_LAND -> TIMEOUT" in why  # each try: 5 sends
     assert not any(s.armed for s in status)  # the silent one landed by itself (GCS-loss failsafe)
 
 

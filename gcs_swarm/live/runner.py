@@ -1057,8 +1057,9 @@ class MissionRunner:
             return
         self.printer.message(f"gcs-swarm: {type(exc).__name__}: {exc}; "
                              f"{'landing' if self.options.on_exit == 'land' else 'holding'} every vehicle")
-        try:
-            report = await asyncio.shield(self._bring_down(self.options.on_exit, 30.0, wait_disarmed=False))
+        try:  # 30 s of fleet time; a try in flight may add its own resends (at most 45 s of ours)
+            report = await asyncio.wait_for(
+                asyncio.shield(self._bring_down(self.options.on_exit, 30.0, wait_disarmed=False)), 45.0)
             if not report.ok:
                 self.printer.message(f"gcs-swarm: {report.line}")
         except (asyncio.CancelledError, Exception) as err:
