@@ -115,7 +115,6 @@ class GcsLossFailsafe:
         self._message = message
         #: per vehicle name: the values read before writing, in the order they were written
         self.saved: dict[str, dict[str, float]] = {}
-        self._vehicles: dict[str, FleetVehicle] = {}
 
     async def apply(self, vehicles: Sequence[FleetVehicle], kinds: Sequence[AutopilotKind]) -> None:
         """Read, write and read back every vehicle's failsafe parameters, all at once.
@@ -134,7 +133,6 @@ class GcsLossFailsafe:
             params = wanted[v.name]
             old = {name: await _patient(v.read_param, name) for name in params}
             self.saved[v.name] = old
-            self._vehicles[v.name] = v
             for name, value in params.items():
                 await _patient(v.set_param, name, value)
             for name, value in params.items():  # read back: what the vehicle holds now
