@@ -50,7 +50,9 @@ def _fly(tmp_path: Path, fault, *extra: str, spec: dict = QUAD, when: str = "mis
         connect = ",".join(f"udp://{e.host}:{e.port}" for e in sim.endpoints)
         proc = subprocess.Popen(
             [sys.executable, "-m", "gcs_swarm.cli", "fly", str(path), "--connect", connect, "--log",
-             str(tmp_path / "log"), "--no-plots", "--stale", str(0.3 * SPEEDUP), *extra],
+             str(tmp_path / "log"), "--no-plots", "--stale", str(0.3 * SPEEDUP),
+             # the GCS-loss timeout as 5 s of wall time: a busy host must not land the fleet
+             "--gcs-loss-timeout", f"{5 * SPEEDUP:g}", *extra],
             stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         err: list[str] = []
         ended = threading.Event()

@@ -11,7 +11,9 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import dataclasses
 import json
+import math
 import os
 import shlex
 import sys
@@ -190,6 +192,11 @@ async def fly_demo(mission: Mission | str | os.PathLike[str], options: FlyOption
     ``runner_hook(runner)`` is called once the runner exists (to wire a bridge to it).
     """
     m = mission if isinstance(mission, Mission) else load_mission(Path(mission))
+    if options.gcs_loss in ("land", "rtl") and speedup > 1:
+        # the GCS-loss timeout in wall seconds: at speed-up K a stall of the ground station of
+        # 1/K of it (a busy host) would otherwise land the fleet (ArduCopter takes at most 120 s)
+        options = dataclasses.replace(options, gcs_loss_timeout_s=float(
+            min(120, math.ceil(options.gcs_loss_timeout_s * speedup))))
     if options.log_dir is not None:
         Path(options.log_dir).mkdir(parents=True, exist_ok=True)
         homes_dir: Any = contextlib.nullcontext(str(options.log_dir))
