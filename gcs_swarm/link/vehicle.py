@@ -12,10 +12,11 @@ import contextlib
 from collections.abc import Callable
 from typing import TYPE_CHECKING
 
-from ..errors import CommandError
+from ..errors import CommandError, ParamError
 from .commands import PendingCommand
 from .demux import VehicleKey
 from .events import CommandFinished, Heartbeat
+from .params import ParamFinished, ParamOp
 from .session import VehicleSession
 from .transports import Link
 
@@ -171,3 +172,31 @@ class FleetVehicle:
     async def return_to_launch(self) -> None:
         """MAV_CMD_NAV_RETURN_TO_LAUNCH."""
         await self.command(self.session.return_to_launch)
+
+    async def read_param(self, name: str) -> float:
+        """PARAM_REQUEST_READ ``name``, retried; its value. Raises :class:`ParamError`."""
+        fin = await self._param(self.session.read_param(name, self.fleet.now()))
+        if not fin.ok or fin.value is None:
+            raise ParamError(self.name, name, None, fin.result, detail=f"after {fin.attempts} attempt(s)")
+        return fin.value
+
+    async def set_param(self, name: str, value: float) -> float:
+        """PARAM_SET ``name`` = ``value``, confirmed by the vehicle's echo of that value
+        (read first if its type is not known yet); returns it. Raises :class:`ParamError`
+        when the vehicle keeps another value or does not answer."""
+        if name not in self.session.params.values:
+            await self.read_param(name)
+        try:
+            op = self.session.set_param(name, value, self.fleet.now())
+        except ValueError as exc:
+            raise ParamError(self.name, name, value, "BAD_VALUE", detail=str(exc)) from None
+        fin = await self._param(op)
+        if not fin.ok or fin.value is None:
+            raise ParamError(self.name, name, value, fin.result, fin.value,
+                             detail=f"after {fin.attempts} attempt(s)")
+        return fin.value
+
+    async def _param(self, op: ParamOp) -> ParamFinished:
+        fin = await self.fleet.register_command(self, op)
+        assert isinstance(fin, ParamFinished)
+        return fin
