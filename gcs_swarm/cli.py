@@ -7,7 +7,8 @@ parsed arguments and returns the exit status. Errors gcs_swarm raises on purpose
 
 Exit status: 0 done (and, for ``simulate`` / ``fly`` / ``demo``, the flight's verdict passed);
 1 an error (a bad or refused mission, a link or vehicle failure); 2 bad usage; 3 the flight
-ended but its verdict failed (:mod:`gcs_swarm.verdict`); 130 interrupted.
+ended but its verdict failed (:mod:`gcs_swarm.verdict`); 4 a vehicle was not confirmed landed
+(or holding); 130 interrupted.
 """
 
 from __future__ import annotations
@@ -22,13 +23,15 @@ from typing import Any
 
 from . import __version__
 from .errors import GcsSwarmError
-from .verdict import EXIT_VERDICT_FAILED
+from .verdict import EXIT_NOT_CONFIRMED, EXIT_VERDICT_FAILED
 
 EXIT_CODES_HELP = (
     "exit status: 0 the flight ended and its verdict passed (every deadline met within its "
     "tolerance, the safety radius and obstacle distances held); 1 an error (bad or refused mission, "
     f"link or vehicle failure); 2 bad usage; {EXIT_VERDICT_FAILED} the flight ended but its verdict "
-    "failed (the verdict line names the worst stage, uav and figure); 130 interrupted")
+    "failed (the verdict line names the worst stage, uav and figure); "
+    f"{EXIT_NOT_CONFIRMED} a vehicle was not confirmed landed and disarmed (or holding) by the landing "
+    "deadline (the last line names each); 130 interrupted")
 
 
 def _load(path: str) -> Any:
@@ -170,6 +173,17 @@ def _start(text: str) -> str:
     raise argparse.ArgumentTypeError(f"expected grid, line[:SPACING_M > 0] or scatter[:SEED], got {text!r}")
 
 
+def _gcs_loss_timeout(text: str) -> float:
+    from .live.failsafe import check_gcs_loss
+
+    value = _positive_float(text)
+    try:
+        check_gcs_loss("land", value)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    return value
+
+
 def _add_flight_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("mission", metavar="MISSION", help="mission YAML file (missions/*.yaml)")
     p.add_argument("--log", metavar="DIR", default=None,
@@ -185,6 +199,16 @@ def _add_flight_options(p: argparse.ArgumentParser) -> None:
                    help="telemetry older than S seconds (vehicle time) marks a vehicle lost (default 1)")
     p.add_argument("--on-exit", choices=["land", "hold"], default="land",
                    help="what the vehicles do at the end, on Ctrl-C and on errors (default land)")
+    p.add_argument("--land-timeout", metavar="S", type=_positive_float, default=180.0,
+                   help="seconds (vehicle time) for every vehicle to confirm the end (landed and disarmed, "
+                        "or holding); land / RTL / hold are retried until then (default 180)")
+    p.add_argument("--gcs-loss", choices=["land", "rtl", "off", "keep"], default="land",
+                   help="what each vehicle does by itself if this ground station falls silent in flight "
+                        "(set before take-off, read back, restored after landing: ArduCopter FS_GCS_ENABLE, "
+                        "PX4 NAV_DLL_ACT); keep: leave the vehicles' own setting (default land)")
+    p.add_argument("--gcs-loss-timeout", metavar="S", type=_gcs_loss_timeout, default=5.0,
+                   help="after S seconds (vehicle time) without this ground station's heartbeat "
+                        "(ArduCopter FS_GCS_TIMEOUT 2-120, PX4 COM_DL_LOSS_T whole seconds 5-300; default 5)")
     p.add_argument("--formup-timeout", metavar="S", type=_positive_float, default=120.0,
                    help="seconds (vehicle time) for take-off and form-up (default 120)")
     p.add_argument("--discovery-timeout", metavar="S", type=_positive_float, default=30.0,
@@ -206,7 +230,29 @@ def _add_flight_options(p: argparse.ArgumentParser) -> None:
     add_mqtt_arguments(p)
 
 
+class UsageError(GcsSwarmError, ValueError):
+    """Options that are each valid but do not fit together (exit status 2, as argparse's)."""
+
+
+#: The command-line flag of each FlyOptions field, for errors that name them.
+_FLAGS = {"rate_hz": "--rate", "stale_s": "--stale", "substeps": "--substeps", "on_exit": "--on-exit",
+          "formup_timeout_s": "--formup-timeout", "discover_timeout_s": "--discovery-timeout",
+          "px4_drag_per_s": "--px4-drag", "land_timeout_s": "--land-timeout", "setpoints": "--setpoints",
+          "gcs_loss_timeout_s": "--gcs-loss-timeout", "gcs_loss": "--gcs-loss"}
+
+
 def _fly_options(args: argparse.Namespace, **extra: Any) -> Any:
+    """The FlyOptions of ``args``; :class:`UsageError` naming the flags if they do not fit."""
+    try:
+        return _make_fly_options(args, **extra)
+    except ValueError as exc:
+        text = str(exc)
+        for attr, flag in sorted(_FLAGS.items(), key=lambda kv: -len(kv[0])):
+            text = text.replace(f"FlyOptions.{attr}", flag)
+        raise UsageError(text) from None
+
+
+def _make_fly_options(args: argparse.Namespace, **extra: Any) -> Any:
     from .live import FlyOptions
 
     kwargs: dict[str, Any] = {
@@ -214,7 +260,8 @@ def _fly_options(args: argparse.Namespace, **extra: Any) -> Any:
         "on_exit": args.on_exit, "formup_timeout_s": args.formup_timeout,
         "discover_timeout_s": args.discovery_timeout,
         "time_scaling": not args.no_time_scaling, "plots": not args.no_plots, "status": not args.quiet,
-        "setpoints": args.setpoints}
+        "setpoints": args.setpoints, "gcs_loss": args.gcs_loss, "gcs_loss_timeout_s": args.gcs_loss_timeout,
+        "land_timeout_s": args.land_timeout}
     if args.px4_drag is not None:
         kwargs["px4_drag_per_s"] = args.px4_drag
     return FlyOptions(**(kwargs | extra))
@@ -234,7 +281,12 @@ def _report(runner: Any, args: argparse.Namespace) -> int:
         log = Path(args.log)
         print(f"log: {log / 'flight.csv'}, {log / 'plan.json'}, {log / 'summary.json'}, {log / 'flight.tlog'}"
               + ("" if args.no_plots else f", {log / 'trajectories.png'}, {log / 'errors.png'}"))
-    return _verdict(runner.summary)
+    status = _verdict(runner.summary)
+    landing = getattr(runner, "landing", None)
+    if landing is not None and not landing.ok:
+        print(landing.line)  # the last line: who is still up
+        return EXIT_NOT_CONFIRMED
+    return status
 
 
 def _run_async(coro: Any) -> Any:
@@ -511,6 +563,9 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     try:
         return int(args.func(args))
+    except UsageError as exc:
+        print(f"gcs-swarm {args.command}: error: {exc}", file=sys.stderr)
+        return 2
     except GcsSwarmError as exc:
         print(f"gcs-swarm {args.command}: error: {exc}", file=sys.stderr)
         return 1

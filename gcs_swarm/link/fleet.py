@@ -26,6 +26,7 @@ import contextlib
 import math
 import time
 from collections.abc import AsyncIterator, Awaitable, Callable, Iterable, Sequence
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -39,6 +40,7 @@ from .discovery import check_discovery, discovery_complete, normalise_expected
 from .endpoints import parse_endpoints
 from .events import CommandFinished, Event
 from .frames import CommonFrame
+from .params import ParamFinished, ParamOp
 from .protocol import FleetProtocol, FleetTelemetry
 from .session import VehicleSession, gcs_heartbeat
 from .tlog import TlogWriter, TrafficMirror
@@ -112,7 +114,7 @@ class FleetLink:
         self._gcs = (gcs_system, gcs_component)
         self.vehicles: list[FleetVehicle] = []
         self._by_session: dict[int, FleetVehicle] = {}
-        self._waiters: dict[tuple[int, int], asyncio.Future[CommandFinished]] = {}
+        self._waiters: dict[tuple[int, int], asyncio.Future[Any]] = {}
         self._tasks: list[asyncio.Task[None]] = []
         self._failure: Exception | None = None
         self._found = asyncio.Event()
@@ -252,7 +254,7 @@ class FleetLink:
                 for f in frames:
                     tlog.write(f, wall)
         for session, ev in proto.next_events():
-            if isinstance(ev, CommandFinished) and session is not None:
+            if isinstance(ev, CommandFinished | ParamFinished) and session is not None:
                 self._finish(session, ev)
         changed = proto.take_changed()
         if changed:
@@ -305,7 +307,9 @@ class FleetLink:
         while True:
             now = self.now()
             if now >= next_hb:
-                next_hb = now + self.heartbeat_period_s
+                # once per heartbeat_period_s of *vehicle* time: a GCS-loss failsafe timeout
+                # (vehicle seconds) must never see a gap the ground station did not make
+                next_hb = now + self.heartbeat_period_s / self.protocol.clock_speed()
                 for k, link in enumerate(self.links, 1):
                     frame = gcs_heartbeat(self._link_codecs[link.name])
                     link.send(frame)
@@ -323,20 +327,21 @@ class FleetLink:
                 if do_sync and id(session) in self._by_session:
                     session.timesync(self.now())  # stamped when it leaves (a round trip's start)
                 for ev in session.poll(now):
-                    if isinstance(ev, CommandFinished):
+                    if isinstance(ev, CommandFinished | ParamFinished):  # parameter tokens are negative
                         self._finish(session, ev)
                 self._flush(session)
             await asyncio.sleep(self.poll_period_s)
 
-    def _finish(self, session: VehicleSession, ev: CommandFinished) -> None:
+    def _finish(self, session: VehicleSession, ev: CommandFinished | ParamFinished) -> None:
         fut = self._waiters.pop((id(session), ev.token), None)
         if fut is not None and not fut.done():
             fut.set_result(ev)
 
-    def register_command(self, vehicle: FleetVehicle, pending: PendingCommand) -> asyncio.Future[CommandFinished]:
-        """Send a command the vehicle's session queued; the future resolves when it finishes."""
+    def register_command(self, vehicle: FleetVehicle, pending: PendingCommand | ParamOp) -> asyncio.Future[Any]:
+        """Send a command (or a parameter operation) the vehicle's session queued; the future
+        resolves with its :class:`CommandFinished` (:class:`ParamFinished`) when it finishes."""
         session = vehicle.session
-        fut: asyncio.Future[CommandFinished] = asyncio.get_running_loop().create_future()
+        fut: asyncio.Future[Any] = asyncio.get_running_loop().create_future()
         self._waiters[(id(session), pending.token)] = fut
         self._flush(session)
         return fut
@@ -422,11 +427,14 @@ class FleetLink:
 
     # ------------------------------------------------------------------ fleet-wide
     async def request_telemetry(self, rate_hz: float = 20.0, *, attitude: bool = False,
-                                global_rate_hz: float | None = None) -> None:
+                                global_rate_hz: float | None = None,
+                                check: bool = True) -> list[tuple[FleetVehicle, int, CommandFinished]]:
         """Ask every vehicle for the controller's telemetry at ``rate_hz`` (see
         :meth:`VehicleSession.request_telemetry`); raise :class:`CommandError` if a vehicle
         refuses a stream. One-shot requests that the vehicle cannot serve yet (the origin
-        before its EKF has one) are not errors: the session asks again."""
+        before its EKF has one) are not errors: the session asks again. With ``check=False``,
+        return the SET_MESSAGE_INTERVAL requests that failed as (vehicle, message id, result)
+        instead (a lost ACK of a stream that runs: :mod:`gcs_swarm.live.startup` decides)."""
         self._require_vehicles()
         now = self.now()
         jobs = []
@@ -435,9 +443,11 @@ class FleetLink:
                                                        global_rate_hz=global_rate_hz):
                 jobs.append((v, pending, self.register_command(v, pending)))
         results = await asyncio.gather(*(j[2] for j in jobs))
-        for (v, pending, _), fin in zip(jobs, results, strict=True):
-            if pending.command == mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL and not fin.ok:
-                raise v.session.command_error(fin)
+        failed = [(v, int(pending.params[0]), fin) for (v, pending, _), fin in zip(jobs, results, strict=True)
+                  if pending.command == mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL and not fin.ok]
+        if check and failed:
+            raise failed[0][0].session.command_error(failed[0][2])
+        return failed
 
     async def wait_ready(self, timeout_s: float = 60.0) -> None:
         """Wait until every vehicle has reported its origin and a local position.

@@ -525,6 +525,13 @@ class FleetProtocol:
         self._apply_pending()
         return np.isfinite(self._stamp_s)
 
+    def clock_speed(self) -> float:
+        """How much faster than ours the fastest vehicle clock runs (a simulator's speed-up;
+        ~1 for real vehicles), within 1..100 (1 before any clock fit)."""
+        rates = self._clock_tab[:, 1]
+        ok = rates[np.isfinite(rates)]
+        return float(min(max(float(ok.max()) if ok.size else 1.0, 1.0), 100.0))
+
     def vehicle_times_s(self, now_s: float) -> NDArray[np.float64]:
         """Every vehicle's clock [s since its boot] at ground-station time ``now_s``, from its
         clock fit; NaN where not synced yet. Shape (N,)."""

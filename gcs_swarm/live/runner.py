@@ -61,16 +61,19 @@ from numpy.typing import NDArray
 
 from ..control.feedforward import DRAG_FEEDFORWARD_PER_S
 from ..control.timescale import AUTOPILOT_LOOP_LATENCY_S, LOOP_LATENCY_S
-from ..errors import CommandError, FlightError
+from ..errors import FlightError
 from ..flightlog import FlightRecorder
 from ..link import AutopilotKind, FleetLink, FleetVehicle, Link
 from ..mission import Mission, load_mission
 from ..mission.feasibility import omega_max_of
 from .clock import Clock, LoopClock
+from .failsafe import GcsLossFailsafe, check_gcs_loss
 from .formup import launch_assignment, settled
 from .health import HealthTracker
+from .landing import LandingReport, bring_down
 from .phases import Phase, PhaseMachine
 from .policy import ControlPolicy, LiveEvent, LoopCommand, LoopPolicy
+from .startup import request_telemetry, take_off
 from .status import StatusPrinter, format_status, group_errors, min_separation
 from .timing import FleetTime
 
@@ -144,7 +147,10 @@ class FlyOptions:
     on_exit : {"land", "hold"}
         What the vehicles are told at the end, on Ctrl-C and on errors.
     land_timeout_s : float
-        Wait this long [s, fleet time] for the fleet to land and disarm.
+        The landing's deadline [s, fleet time]: land / RTL / hold are retried until each
+        vehicle's HEARTBEAT confirms the mode or the disarm, and landing then waits for the
+        disarm, until then (:mod:`gcs_swarm.live.landing`); the vehicles not confirmed are in
+        :attr:`MissionRunner.landing` (``fly`` exits with status 4 naming them).
     time_scaling : bool
         The controller's prescribed-time scaling (see :class:`SwarmController`).
     plots : bool
@@ -162,6 +168,13 @@ class FlyOptions:
         Drag feed-forward for PX4 vehicles [1/s]: ``drag * v_ref`` is added to the acceleration
         sent, the airframe drag PX4's slow velocity integrator would otherwise carry (default:
         PX4 SIH's; 0 turns it off). ArduPilot vehicles get none.
+    gcs_loss : {"land", "rtl", "off", "keep"}
+        What each vehicle does by itself when this ground station falls silent in flight
+        (:mod:`gcs_swarm.live.failsafe`: set before take-off, checked, restored after landing);
+        ``keep`` leaves the vehicles' own setting alone.
+    gcs_loss_timeout_s : float
+        After how long without our HEARTBEAT [s, vehicle time]: 2-120 s on ArduCopter, whole
+        seconds 5-300 on PX4 (default 5).
     """
 
     rate_hz: float = 20.0
@@ -182,6 +195,8 @@ class FlyOptions:
     status: bool = True
     setpoints: Literal["velaccel", "accel"] = "velaccel"
     px4_drag_per_s: float = DRAG_FEEDFORWARD_PER_S["px4"]
+    gcs_loss: Literal["land", "rtl", "off", "keep"] = "land"
+    gcs_loss_timeout_s: float = 5.0
 
     def __post_init__(self) -> None:
         for name in ("rate_hz", "stale_s", "discover_timeout_s", "ready_timeout_s", "arm_timeout_s",
@@ -198,9 +213,14 @@ class FlyOptions:
             raise ValueError(f"FlyOptions.setpoints must be 'velaccel' or 'accel', got {self.setpoints!r}")
         if self.on_exit not in ("land", "hold"):
             raise ValueError(f"FlyOptions.on_exit must be 'land' or 'hold', got {self.on_exit!r}")
+        try:
+            check_gcs_loss(self.gcs_loss, self.gcs_loss_timeout_s)
+        except ValueError as exc:
+            raise ValueError(f"FlyOptions.gcs_loss / gcs_loss_timeout_s: {exc}") from None
         if self.stale_s * self.rate_hz < 2:
             raise ValueError(f"FlyOptions.stale_s = {self.stale_s:g} s is under two control periods "
-                             f"at {self.rate_hz:g} Hz")
+                             f"at {self.rate_hz:g} Hz (FlyOptions.rate_hz): raise one or the other, "
+                             f"e.g. FlyOptions.stale_s {2.0 / self.rate_hz:g}")
 
 
 @dataclass(frozen=True)
@@ -324,6 +344,9 @@ class MissionRunner:
         self._plan_written = False
         self._next_mission: Mission | None = None
         self._refs: list[FleetVehicle] = []
+        self.landing: LandingReport | None = None
+        self.failsafe = GcsLossFailsafe(self.options.gcs_loss, self.options.gcs_loss_timeout_s,
+                                        message=self.printer.message)
 
     @property
     def phase(self) -> Phase:
@@ -389,6 +412,13 @@ class MissionRunner:
         log = self.log_dir
         kwargs = dict(self._fleet_kwargs)
         kwargs.setdefault("clock", self.clock.now)
+        # five tries (1, 2, 4, 4, 4 s) before a command fails on silence: a lossy link's start-up
+        kwargs.setdefault("command_attempts", 5)
+        if o.gcs_loss in ("land", "rtl"):
+            # our HEARTBEAT is what keeps each vehicle's GCS-loss failsafe from firing: 20 per
+            # timeout, so that a link losing 30 % of them trips it once in ~1e10 timeouts (at
+            # the 1 Hz MAVLink suggests, five lost in a row would land a vehicle: 0.3^5 = 0.2 %)
+            kwargs.setdefault("heartbeat_period_s", min(1.0, o.gcs_loss_timeout_s / 20.0))
         if log is not None:
             log.mkdir(parents=True, exist_ok=True)
             kwargs.setdefault("tlog", str(log / "flight.tlog"))
@@ -399,6 +429,8 @@ class MissionRunner:
                 self.fleet = fleet
                 try:
                     await self._prepare()
+                    # the vehicles' own failsafe for a dead ground station, before they fly
+                    await self.failsafe.apply(self.vehicles, self._kinds)
                     # an operator's abort takes effect in every phase, not only in the mission
                     if self._abort is None:
                         await self._take_off()
@@ -437,7 +469,7 @@ class MissionRunner:
             raise FlightError(f"not an ArduPilot or PX4 autopilot (HEARTBEAT.autopilot): {generic}")
         self.vehicles = vehicles
         self._phases.go("preparing")
-        await fleet.request_telemetry(rate_hz=o.rate_hz)
+        await request_telemetry(fleet, o.rate_hz, message=self.printer.message)  # lost ACKs survived
         await fleet.wait_ready(timeout_s=o.ready_timeout_s)
         # the fleet's clock: a few vehicles' clocks (their sessions'; a reorder keeps them)
         self._refs = vehicles[: min(5, n)]
@@ -559,14 +591,13 @@ class MissionRunner:
             await v.set_mode("GUIDED")
             await v.arm(mode="GUIDED", timeout_s=o.arm_timeout_s)
             # climb from its own ground to the mission altitude above the leader's start
-            try:
-                await v.takeoff(max(1.0, alt + float(self._ground_m[v.index, 2])), mode="GUIDED")
-            except CommandError:
-                # the first MAV_CMD_NAV_TAKEOFF took and its ACK was lost: the retry is refused
-                # because the vehicle is no longer on the ground. Accept it only if it climbs.
+            def climbing() -> bool:
                 z = fleet.state().pos_ned_m[v.index, 2] - offset_m[2]
-                if not z < self._ground_m[v.index, 2] - 0.3:
-                    raise
+                return bool(z < self._ground_m[v.index, 2] - 0.3)
+
+            # retried until it climbs (a lost ACK is not a failure: gcs_swarm.live.startup)
+            await take_off(v, max(1.0, alt + float(self._ground_m[v.index, 2])), mode="GUIDED",
+                           climbing=climbing, arm_timeout_s=o.arm_timeout_s)
 
         async def px4_vehicle(v: FleetVehicle) -> None:
             await v.set_mode("OFFBOARD")
@@ -658,6 +689,7 @@ class MissionRunner:
                           "max_saturated_s": round(float(follow.worst_saturated_s[i]), 2),
                           "max_reference_lead_mps": round(float(follow.worst_lead_mps[i]), 2)}
                          for i, v in enumerate(self.vehicles)],
+            "landing": self.landing.as_dict() if self.landing is not None else None,
             "cannot_follow": [{"t": e.t_s, "uav": e.fields.get("uav"), "vehicle": e.fields.get("vehicle"),
                                "detail": e.fields.get("detail")} for e in self.events if e.kind == "cannot_follow"],
         }
@@ -939,52 +971,43 @@ class MissionRunner:
 
     # ---------------------------------------------------------------- landing
     async def _finish(self, action: str) -> None:
-        """Stop the setpoints and land (or hold / RTL) every vehicle, then wait for landing."""
-        fleet = self.fleet
-        assert fleet is not None
+        """Stop the setpoints and land (or hold / RTL) every vehicle, retried until each is
+        confirmed (:func:`gcs_swarm.live.landing.bring_down`, within ``land_timeout_s``); the
+        vehicles not confirmed are in :attr:`landing` and its line."""
         self._phases.go("landing")
         await self._stop_loop()
-        failures = await self._command_all(action)
+        report = await self._bring_down(action, self.options.land_timeout_s)
         if action in ("land", "rtl"):
-            deadline = self._fleet_now() + self.options.land_timeout_s
-            reachable = [v for v in self.vehicles if v.name not in failures]
-            while any(v.heartbeat is not None and v.heartbeat.armed for v in reachable):
-                if self._fleet_now() > deadline:
-                    still = [v.name for v in reachable if v.heartbeat and v.heartbeat.armed]
-                    raise FlightError(f"{action}: still armed after {self.options.land_timeout_s:g} s: {still[:10]}")
-                await self._sleep_fleet(0.5)
-            self._emit("landed" if action == "land" else "returned", vehicles=len(reachable))
-        if failures:
-            self.printer.message("gcs-swarm: could not command " + "; ".join(f"{k}: {v}" for k, v in failures.items()))
+            self._emit("landed" if action == "land" else "returned", vehicles=len(report.confirmed))
+        await self.failsafe.restore(self.vehicles)
+        if not report.ok:
+            self.printer.message(f"gcs-swarm: {report.line}")
 
-    async def _command_all(self, action: str) -> dict[str, str]:
-        """Send land / rtl / hold to every armed vehicle at once; returns the failures by name."""
-        async def one(v: FleetVehicle) -> None:
-            if v.heartbeat is not None and not v.heartbeat.armed:
-                return
-            if action == "land":
-                await v.land()
-            elif action == "rtl":
-                await v.return_to_launch()
-            else:
-                await v.set_mode(_HOLD_MODE[self._kinds[v.index]], timeout_s=10.0)
-        results = await asyncio.gather(*(one(v) for v in self.vehicles), return_exceptions=True)
-        return {v.name: str(r) for v, r in zip(self.vehicles, results, strict=True)
-                if isinstance(r, CommandError | TimeoutError | OSError)}
+    async def _bring_down(self, action: str, timeout_s: float, *, wait_disarmed: bool = True) -> LandingReport:
+        """Land / RTL / hold every vehicle until confirmed or ``timeout_s`` [s, fleet time]."""
+        holds = [_HOLD_MODE.get(v.session.autopilot, "BRAKE") for v in self.vehicles]  # type: ignore[arg-type]
+        report = await bring_down(self.vehicles, action, hold_modes=holds, deadline_s=self._fleet_now() + timeout_s,
+                                  now=self._fleet_now, sleep=self._sleep_fleet, wait_disarmed=wait_disarmed)
+        self.landing = report
+        return report
 
     async def _emergency(self, exc: BaseException) -> None:
-        """On any failure: no more setpoints, then land (or hold) whatever is armed."""
+        """On any failure: no more setpoints, then land (or hold) whatever is armed (each
+        retried until its mode is confirmed, for at most 30 s of fleet time)."""
         await self._stop_loop()
         if self.fleet is None or not self.vehicles:
             return
         self.printer.message(f"gcs-swarm: {type(exc).__name__}: {exc}; "
                              f"{'landing' if self.options.on_exit == 'land' else 'holding'} every vehicle")
-        try:
-            failures = await asyncio.wait_for(asyncio.shield(self._command_all(self.options.on_exit)), 15.0)
-        except (TimeoutError, asyncio.CancelledError):
-            failures = {"fleet": "land/hold commands did not finish"}
-        if failures:
-            self.printer.message("gcs-swarm: could not command " + "; ".join(f"{k}: {v}" for k, v in failures.items()))
+        try:  # 30 s of fleet time; a try in flight may add its own resends (at most 45 s of ours)
+            report = await asyncio.wait_for(
+                asyncio.shield(self._bring_down(self.options.on_exit, 30.0, wait_disarmed=False)), 45.0)
+            if not report.ok:
+                self.printer.message(f"gcs-swarm: {report.line}")
+        except (asyncio.CancelledError, Exception) as err:
+            self.printer.message(f"gcs-swarm: land/hold commands did not finish: {err!r}")
+        with contextlib.suppress(Exception):  # the disarmed get their values back; the rest keep it
+            await asyncio.wait_for(asyncio.shield(self.failsafe.restore(self.vehicles)), 15.0)
 
 
 def _percentiles(values: Sequence[float]) -> dict[str, float]:
