@@ -9,6 +9,9 @@ Exit status: 0 done (and, for ``simulate`` / ``fly`` / ``demo``, the flight's ve
 1 an error (a bad or refused mission, a link or vehicle failure); 2 bad usage; 3 the flight
 ended but its verdict failed (:mod:`gcs_swarm.verdict`); 4 a vehicle was not confirmed landed
 (or holding); 130 interrupted.
+
+Over 500 lines because every subcommand's parser (its flags and their help) lives here beside
+the small function that runs it; the work is in the packages they call.
 """
 
 from __future__ import annotations

@@ -8,6 +8,9 @@ is needed, so a fleet of thousands only calls the autopilots that have something
 
 The vehicle's physics live in :class:`~vehicle_sim.state.FleetState` (vectorised); the
 autopilot only writes its setpoints there.
+
+Over 500 lines because it is one autopilot's whole MAVLink side (modes, arming, commands,
+parameters, missions, streams, failsafes) for two flavours, as one state machine.
 """
 
 from __future__ import annotations

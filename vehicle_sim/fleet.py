@@ -8,6 +8,9 @@ vectorised physics at the physics rate in sim time and calls only the autopilots
 
 Use it as ``async with SimFleet(count=5, speedup=10) as fleet:`` in an event loop, with
 :class:`SimFleetThread` from synchronous code, or as the ``vehicle-sim`` command.
+
+Over 500 lines because the sockets, the sim clock and the physics loop share the fleet's
+schedule; :class:`SimFleetThread` is a thin wrapper around it.
 """
 
 from __future__ import annotations

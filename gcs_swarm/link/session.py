@@ -12,6 +12,10 @@ and every byte it wants sent waits in :meth:`VehicleSession.data_to_send` for th
 
 It knows both autopilot families: ArduPilot and PX4 differ in mode numbers and in the
 meaning of MAV_CMD_NAV_TAKEOFF's altitude, and the session hides both.
+
+Over 500 lines because one vehicle's whole protocol is one state machine: heartbeat and mode,
+clock sync, origin, commands with retries, parameters, streams; split, its handlers would share
+its state across modules.
 """
 
 from __future__ import annotations

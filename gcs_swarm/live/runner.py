@@ -41,6 +41,12 @@ so do Ctrl-C and any other error.
 
 Operator commands (the MQTT bridge calls them): :meth:`pause`, :meth:`resume`, :meth:`abort`,
 :meth:`next_stage`, :meth:`load_mission`; :meth:`snapshot` is the per-tick state.
+
+Over 500 lines because it holds the fly options (:class:`FlyOptions`, with their checks), the
+snapshot and stats it publishes, and the asyncio sequence of every phase (take-off, form-up,
+mission, landing, emergency); what a step decides is in :mod:`gcs_swarm.live.policy`, the
+phases' table in :mod:`gcs_swarm.live.phases`, landing and start-up retries in
+:mod:`~gcs_swarm.live.landing` / :mod:`~gcs_swarm.live.startup`.
 """
 
 from __future__ import annotations

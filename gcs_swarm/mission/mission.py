@@ -4,6 +4,9 @@
 :meth:`Mission.control_plan` is what the controller flies. Nothing here changes a mission once
 built: the feasibility check's clocks and figures come in through :meth:`Mission.checked`,
 which returns a new one.
+
+Over 500 lines because resolving a validated file into geometry (layout, stages, route,
+obstacles) and the errors that name its fields are one job over one schema.
 """
 
 from __future__ import annotations

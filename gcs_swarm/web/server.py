@@ -22,6 +22,9 @@ sending more than :data:`MESSAGES_PER_S` messages a second has the excess droppe
 error. A command is validated and answered exactly as one from MQTT
 (:func:`gcs_swarm.mqtt.parse_command`, :class:`gcs_swarm.live.operator.CommandExecutor`,
 :func:`gcs_swarm.mqtt.ack_payload`). Nothing listens beyond 127.0.0.1 unless a host is given.
+
+Over 500 lines because the live and the replay view share one aiohttp application, its
+security checks (token, Origin, Host, message size and rate) and the per-page sender.
 """
 
 from __future__ import annotations
