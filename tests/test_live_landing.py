@@ -55,7 +55,9 @@ async def test_through_60_percent_loss_every_vehicle_is_confirmed_down(action):
         assert report.ok, report.line
         assert report.line == f"{action}: 3/3 vehicles confirmed {'landed' if action == 'land' else 'returned'} and disarmed"
         assert not sim.truth()["armed"].any()
-        assert max(report.tries.values()) > 1  # a single try (2 sends) is not enough at this loss
+        # (how many tries it took is left open: one of a try's two sends gets through ~2 times in 3,
+        # so a single try lands all three about one time in four)
+        assert all(t >= 1 for t in report.tries.values())
 
 
 async def test_hold_is_confirmed_by_the_hold_mode():

@@ -85,6 +85,7 @@ class FleetVehicle:
         spec = self.session.mode_spec(mode)
         last = "no ACK"
         while fleet.now() < deadline:
+            sent_s = fleet.now()
             fin = await self.command(lambda now: self.session.set_mode(mode, now)[0], check=False)
             last = fin.result
             if fin.ok or fin.result == "TIMEOUT":
@@ -103,7 +104,10 @@ class FleetVehicle:
                         disagree += 1
                     await self.wait_change(until - fleet.now())
                 hb = self.session.heartbeat
-                if hb is not None and hb.custom_mode == spec.custom_mode and hb.rx_time_s >= acked_s:
+                # the latest HEARTBEAT, if it came after our first send, is the mode now: on a
+                # lossy link every ACK may be lost and the retries use up the whole timeout, so
+                # the window after the "ACK" can be empty
+                if hb is not None and hb.custom_mode == spec.custom_mode and hb.rx_time_s >= sent_s:
                     return
                 last = f"{fin.result}, heartbeat still shows {hb.mode if hb else '?'}"
             else:
