@@ -346,3 +346,39 @@ async def test_a_whole_fleets_burst_is_read_in_batches_that_let_waiting_tasks_ru
         tx.close()
         for link in links:
             await link.close()
+
+
+async def test_while_setpoints_stream_our_heartbeat_rides_in_their_datagrams_and_goes_alone_when_they_stop():
+    """HEARTBEAT (what holds a vehicle's GCS-loss failsafe off) at 5 Hz: streaming at 50 Hz it
+    travels in a setpoint's datagram (no datagram of its own); with the stream stopped it still
+    comes, alone, at its rate."""
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind(("127.0.0.1", 0))
+    sock.setblocking(False)
+    link = UdpLink("127.0.0.1", sock.getsockname()[1])
+    from gcs_swarm.link import VehicleSession
+
+    def drain() -> list[list[str]]:
+        out = []
+        with contextlib.suppress(BlockingIOError):
+            while True:
+                out.append([m.get_type() for m in m2.MAVLink(None).parse_buffer(sock.recv(65535)) or []])
+        return out
+
+    async with FleetLink([link], heartbeat_period_s=0.2, poll_period_s=0.01) as fleet:
+        fleet.demux.add_session(link.name, VehicleSession(sysid=1, name=f"{link.name}/1"))
+        fleet._set_vehicles(list(fleet.demux.sessions))
+        await asyncio.sleep(0.05)
+        drain()
+        for _ in range(50):  # 1 s of setpoints at 50 Hz
+            fleet.send_accel_setpoints(np.array([[0.5, 0.0, 0.0]]))
+            await asyncio.sleep(0.02)
+        streaming = drain()
+        await asyncio.sleep(1.0)  # no setpoints
+        alone = drain()
+    sock.close()
+    hb_streaming = [d for d in streaming if "HEARTBEAT" in d]
+    assert len(hb_streaming) >= 4, streaming  # ~5 in the second
+    assert all(d == ["SET_POSITION_TARGET_LOCAL_NED", "HEARTBEAT"] for d in hb_streaming), hb_streaming
+    assert sum(1 for d in streaming if d == ["HEARTBEAT"]) <= 1  # (the one due as the stream began)
+    assert sum(1 for d in alone if d == ["HEARTBEAT"]) >= 4, alone

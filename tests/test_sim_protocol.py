@@ -386,8 +386,37 @@ def test_ardupilot_guided_timeout_continues_then_brakes_and_holds():
     assert b.fleet.vehicle(0).mode == "GUIDED" and b.fleet.vehicle(0).armed
 
 
+def _offboard_then_silence(b):
+    b.airborne(10.0)
+    assert b.set_mode("OFFBOARD").result == mav.MAV_RESULT_DENIED  # no setpoints yet
+    b.run(1.2, every=lambda: b.setpoint(VEL_ONLY, vel=(1.0, 0, 0)))
+    assert b.set_mode("OFFBOARD").result == mav.MAV_RESULT_ACCEPTED
+    b.run(2.0, every=lambda: b.setpoint(VEL_ONLY, vel=(1.0, 0, 0)))
+    b.run(1.2)  # COM_OF_LOSS_T = 1 s
+
+
+def test_px4_offboard_loss_without_rc_returns_as_real_px4_does():
+    # COM_OBL_RC_ACT = 0 (Position) needs RC; none here, so NAV_RCL_ACT = 2 (Return) applies
+    # (commander/failsafe/failsafe.cpp); real PX4 SIH went to RTL the same way
+    b = Bench("px4")
+    _offboard_then_silence(b)
+    assert b.fleet.vehicle(0).mode == "RTL"
+    assert any("offboard lost" in t for t in b.texts())
+
+
+@pytest.mark.parametrize(("obl", "rcl", "mode"), [(5, 2, "HOLD"), (4, 2, "LAND"), (3, 1, "RTL"), (0, 1, "HOLD"),
+                                                  (0, 3, "LAND"), (0, 0, "RTL")])
+def test_px4_offboard_loss_action_follows_com_obl_rc_act_and_nav_rcl_act(obl, rcl, mode):
+    b = Bench("px4")
+    assert _set_param(b, "COM_OBL_RC_ACT", obl, mav.MAV_PARAM_TYPE_INT32) == obl  # by PARAM_SET
+    assert _set_param(b, "NAV_RCL_ACT", rcl, mav.MAV_PARAM_TYPE_INT32) == rcl
+    _offboard_then_silence(b)
+    assert b.fleet.vehicle(0).mode == mode
+
+
 def test_px4_offboard_needs_a_setpoint_stream_and_falls_back_to_hold():
     b = Bench("px4")
+    _set_param(b, "COM_OBL_RC_ACT", 5, mav.MAV_PARAM_TYPE_INT32)  # Hold
     b.airborne(10.0)
     ack = b.set_mode("OFFBOARD")
     assert ack.result == mav.MAV_RESULT_DENIED

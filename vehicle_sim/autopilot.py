@@ -29,7 +29,13 @@ from gcs_swarm.wire import FrameEncoder, layout, scan_fields
 from gcs_swarm.wire.hot import SET_POSITION_TARGET_LOCAL_NED as _SP
 
 from .codec import BadInputCounters, PeerParser
-from .failsafe import LAND_PAUSE_S, GcsWatch, ardupilot_gcs_action, px4_gcs_action
+from .failsafe import (
+    LAND_PAUSE_S,
+    GcsWatch,
+    ardupilot_gcs_action,
+    px4_gcs_action,
+    px4_offboard_loss_action,
+)
 from .modes import Behaviour, Flavour, ModeSpec
 from .params import ParamStore, default_params
 from .state import FleetState, Snapshot
@@ -312,8 +318,13 @@ class Autopilot:
         if b is Behaviour.GUIDED and self._sp_last_s > -math.inf:
             if self.px4:
                 if now_s - self._sp_last_s > self.params["COM_OF_LOSS_T"]:
-                    self._text(mav.MAV_SEVERITY_CRITICAL, "Failsafe activated: offboard lost")
-                    self._enter(self.flavour.mode("HOLD"), now_s)
+                    act = px4_offboard_loss_action(self.params["COM_OBL_RC_ACT"], self.params["NAV_RCL_ACT"])
+                    self._text(mav.MAV_SEVERITY_CRITICAL, act.text)
+                    if act.disarm:
+                        self._set_armed(False, now_s)
+                    else:
+                        assert act.mode is not None
+                        self._enter(self.flavour.mode(act.mode), now_s)
                     return
             elif self._sp_times_out and now_s - self._sp_last_s > self.params["GUID_TIMEOUT"]:
                 # ArduCopter: the last velocity/acceleration ran GUID_TIMEOUT; now its targets

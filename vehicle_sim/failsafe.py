@@ -79,6 +79,28 @@ def px4_gcs_action(nav_dll_act: float) -> GcsLossAction:
     return GcsLossAction(None, text=text)  # warn only
 
 
+def px4_offboard_loss_action(com_obl_rc_act: float, nav_rcl_act: float) -> GcsLossAction:
+    """PX4's action when OFFBOARD's setpoints stop for COM_OF_LOSS_T, on a vehicle without RC
+    (every simulated one, and PX4 SIH without a joystick), as commander's failsafe decides it
+    (``failsafe.cpp``: ``fromOffboardLossActParam`` then ``checkModeFallback``).
+
+    ``COM_OBL_RC_ACT`` 0-2 (the default 0: Position, Altitude, Stabilized) are manual modes:
+    without RC PX4 takes ``NAV_RCL_ACT`` instead (default 2: Return), and where that is
+    disabled the manual mode cannot run and it falls back to Return too. 3 Return, 4 Land,
+    5 Hold; 6 (terminate) and 7 (disarm) stop the motors."""
+    value = int(com_obl_rc_act)
+    text = "Failsafe activated: offboard lost"
+    if value in (0, 1, 2):
+        rc = int(nav_rcl_act)
+        mode = {1: "HOLD", 3: "LAND"}.get(rc, "RTL")  # 2 Return; 0 (disabled), 4, others: Return
+        if rc in (5, 6):
+            return GcsLossAction(None, disarm=True, text=text)
+        return GcsLossAction(mode, text=text)
+    if value in (6, 7):
+        return GcsLossAction(None, disarm=True, text=text)
+    return GcsLossAction({3: "RTL", 4: "LAND", 5: "HOLD"}.get(value, "RTL"), text=text)
+
+
 class GcsWatch:
     """When the ground station was last heard, and whether its loss is in effect.
 

@@ -42,6 +42,7 @@ def default_params(flavour: str, sysid: int) -> list[Param]:
             Param("MPC_Z_VEL_MAX_DN", 1.5, f, 0.5, 4.0),
             Param("MPC_LAND_SPEED", 0.7, f, 0.6, 4.0),
             Param("NAV_DLL_ACT", 0, i32, 0, 6),
+            Param("NAV_RCL_ACT", 2, i32, 0, 6),
             Param("COM_DL_LOSS_T", 10, i32, 5, 300),
             Param("SYS_AUTOSTART", 4001, i32, 0, 9999999),
         ]

@@ -125,6 +125,13 @@ class FleetLink:
         self.setpoint_sent_s = np.zeros(0)
         self._sample_waiter: asyncio.Future[None] | None = None
         self._shared_port: list[bool] = []  # per vehicle: behind a shared (udpin) port
+        # Links whose HEARTBEAT is due [link name -> when, :attr:`now`'s time base]: while the
+        # setpoints stream, it rides in the datagram of the link's next setpoint (one sendto,
+        # not two: at 1,000 links and 4 Hz that is 4,000 datagrams a second fewer), or goes
+        # alone after a quarter period if no setpoint came.
+        self._hb_due: dict[str, float] = {}
+        self._hb_wait_s = 0.0
+        self._last_batch_s = -math.inf
 
     # ------------------------------------------------------------------ life cycle
     @classmethod
@@ -309,12 +316,22 @@ class FleetLink:
             if now >= next_hb:
                 # once per heartbeat_period_s of *vehicle* time: a GCS-loss failsafe timeout
                 # (vehicle seconds) must never see a gap the ground station did not make
-                next_hb = now + self.heartbeat_period_s / self.protocol.clock_speed()
+                period = self.heartbeat_period_s / self.protocol.clock_speed()
+                next_hb = now + period
+                self._hb_wait_s = period / 4.0
+                streaming = now - self._last_batch_s < self._hb_wait_s
                 for k, link in enumerate(self.links, 1):
-                    frame = gcs_heartbeat(self._link_codecs[link.name])
-                    link.send(frame)
-                    if self.tlog is not None:
-                        self.tlog.write(frame, time.time())
+                    if streaming and not self._behind_shared_port(link):
+                        self._hb_due.setdefault(link.name, now)  # sent with the next setpoint
+                    else:
+                        self._send_heartbeat(link)
+                    if k % _TIMER_CHUNK == 0:
+                        await asyncio.sleep(0)
+            if self._hb_due:  # no setpoint took them (the stream paused): alone, late by a quarter period
+                late = [name for name, due in self._hb_due.items() if now - due >= self._hb_wait_s]
+                for k, name in enumerate(late, 1):
+                    del self._hb_due[name]
+                    self._send_heartbeat(self._link_by_name[name])
                     if k % _TIMER_CHUNK == 0:
                         await asyncio.sleep(0)
             do_sync = now >= next_sync
@@ -331,6 +348,12 @@ class FleetLink:
                         self._finish(session, ev)
                 self._flush(session)
             await asyncio.sleep(self.poll_period_s)
+
+    def _send_heartbeat(self, link: Link) -> None:
+        frame = gcs_heartbeat(self._link_codecs[link.name])
+        link.send(frame)
+        if self.tlog is not None:
+            self.tlog.write(frame, time.time())
 
     def _finish(self, session: VehicleSession, ev: CommandFinished | ParamFinished) -> None:
         fut = self._waiters.pop((id(session), ev.token), None)
@@ -534,13 +557,24 @@ class FleetLink:
         clock = self.now
         frames = [buf[j * FRAME_LEN : (j + 1) * FRAME_LEN] for j in range(len(chosen))]
         sent = []
+        hb_due = self._hb_due
+        riders: list[bytes] = []
         for v, f in zip(chosen, frames, strict=True):
+            if hb_due and not shared[v.index] and v.link.name in hb_due:
+                # the link's HEARTBEAT rides in this datagram (see _hb_due)
+                del hb_due[v.link.name]
+                hb = gcs_heartbeat(self._link_codecs[v.link.name])
+                riders.append(hb)
+                f = f + hb
             # a shared (udpin) port sends to the vehicle's peer, any other link to its own remote
             v.link.send(f, peer_of.get(v.key) if shared[v.index] else None)
             sent.append(clock())
         self.setpoint_sent_s[rows] = sent
+        self._last_batch_s = sent[-1]
         if self.tlog is not None:
             self.tlog.write_many(frames, self._wall_times(np.asarray(sent)))
+            if riders:
+                self.tlog.write_many(riders, [time.time()] * len(riders))
 
     def check_alive(self) -> None:
         """Raise :class:`LinkError` if receiving or the timers failed (the fleet would fly blind)."""

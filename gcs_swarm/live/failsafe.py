@@ -25,7 +25,10 @@ Our HEARTBEAT is what holds the failsafe off, so with it set the runner sends 20
 (every 0.25 s for 5 s) rather than MAVLink's usual one a second: on a link losing 30 % of its
 datagrams five lost in a row (0.2 % of the windows at 1 Hz) would land a healthy vehicle. The
 period is in *vehicle* time (:class:`gcs_swarm.link.FleetLink`): a simulator at speed-up K ages
-a timeout K times faster than the wall clock.
+a timeout K times faster than the wall clock. While the setpoints stream, each HEARTBEAT rides
+in the datagram of the link's next setpoint, so the faster rate costs no datagram of its own.
+Only HEARTBEAT holds it off: ArduPilot resets its GCS-loss timer on our HEARTBEAT (and on
+MANUAL_CONTROL / RC overrides), not on setpoints.
 """
 
 from __future__ import annotations

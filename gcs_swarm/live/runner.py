@@ -79,7 +79,7 @@ from .health import HealthTracker
 from .landing import LandingReport, bring_down
 from .phases import Phase, PhaseMachine
 from .policy import ControlPolicy, LiveEvent, LoopCommand, LoopPolicy
-from .startup import request_telemetry, take_off
+from .startup import delivered_fraction, request_telemetry, take_off
 from .status import StatusPrinter, format_status, group_errors, min_separation
 from .timing import FleetTime
 
@@ -542,13 +542,17 @@ class MissionRunner:
 
         The rate is judged by the samples that arrived, not by the largest gap seen: a gap
         can be the ground station's own scheduling (the samples wait in the socket buffer and
-        all arrive), while a missing interval request shows as too few samples."""
+        all arrive), while a missing interval request shows as too few samples. It is the rate
+        the vehicle *sends*: the samples that arrived over the fraction of its frames that
+        arrived (by MAVLink sequence numbers). A vehicle at its default rate is refused; one
+        that sends at the rate over a lossy link flies, and the operator is told of the loss."""
         fleet = self.fleet
         assert fleet is not None
         rate = self.options.rate_hz
         window_s = 2.0
         limit = max(5.0 / rate, self.options.stale_s)
         first = fleet.state()
+        stats0 = [(v.session.codec.stats.messages, v.session.codec.stats.lost) for v in self.vehicles]
         t0 = self._fleet_now()
         worst = np.zeros(len(self.vehicles))
         while self._fleet_now() - t0 < window_s:
@@ -557,11 +561,21 @@ class MissionRunner:
             age = st.rx_age_s * (st.clock_rate if st.clock_rate is not None else 1.0)
             worst = np.fmax(worst, np.where(np.isfinite(age), age, np.inf))
         got = (fleet.state().samples - first.samples) / (self._fleet_now() - t0)
-        slow = np.flatnonzero(got < 0.5 * rate)
+        delivered = np.array([delivered_fraction(v.session.codec.stats, m0, l0)
+                              for v, (m0, l0) in zip(self.vehicles, stats0, strict=True)])
+        sent = got / np.maximum(delivered, 0.05)
+        slow = np.flatnonzero(sent < 0.5 * rate)
         if slow.size:
-            names = ", ".join(f"{self.vehicles[i].name} ({got[i]:.1f} Hz)" for i in slow[:10])
+            names = ", ".join(f"{self.vehicles[i].name} ({got[i]:.1f} Hz, {100 * (1 - delivered[i]):.0f} % of "
+                              f"its frames lost)" for i in slow[:10])
             raise FlightError(f"LOCAL_POSITION_NED was requested at {rate:g} Hz but arrives slower "
                               f"on {slow.size} vehicle(s): {names}")
+        lossy = np.flatnonzero(got < 0.5 * rate)
+        if lossy.size:
+            names = ", ".join(f"{self.vehicles[i].name} ({got[i]:.1f} Hz, {100 * (1 - delivered[i]):.0f} % lost)"
+                              for i in lossy[:10])
+            self.printer.message(f"gcs-swarm: LOCAL_POSITION_NED is sent at {rate:g} Hz but the link loses "
+                                 f"much of it on {lossy.size} vehicle(s): {names}")
         bad = np.flatnonzero(worst > limit)
         if bad.size:
             names = ", ".join(f"{self.vehicles[i].name} ({worst[i]:.2f} s)" for i in bad[:10])

@@ -25,14 +25,22 @@ from collections.abc import Callable
 
 from ..errors import CommandError
 from ..link import FleetLink, FleetVehicle
-from ..link.codec import mavlink2
+from ..link.codec import CodecStats, mavlink2
 from ..link.commands import PendingCommand
 
-__all__ = ["request_telemetry", "stream_arrived", "take_off"]
+__all__ = ["delivered_fraction", "request_telemetry", "stream_arrived", "take_off"]
 
 _LPN = mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED
 _GPI = mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT
 _NAMES = {k: v.msgname for k, v in mavlink2.mavlink_map.items()}
+
+
+def delivered_fraction(stats: CodecStats, messages_before: int, lost_before: int) -> float:
+    """The fraction of a peer's frames that arrived since the counters read ``messages_before``
+    and ``lost_before``, by the senders' MAVLink sequence numbers (1.0 with nothing heard)."""
+    got = stats.messages - messages_before
+    lost = stats.lost - lost_before
+    return got / (got + lost) if got + lost > 0 else 1.0
 
 
 def stream_arrived(v: FleetVehicle, msg_id: int, since_s: float) -> bool | None:
