@@ -169,7 +169,8 @@ def test_clock_keeps_the_fastest_sample_of_its_window_incrementally() -> None:
 def test_skipping_samples_the_clock_would_ignore_changes_nothing() -> None:
     """The hot path skips ``add_sample`` for a sample before ``next_sample_s`` that is not a
     reboot; a clock fed everything and one fed with that rule agree exactly (20 Hz samples
-    with jitter, reordering and a reboot), and so do the sessions' positions."""
+    with jitter, reordering and a reboot). The session keeps the newest sample: a reordered
+    one is dropped and counted, the reboot's first sample is taken."""
     from gcs_swarm.link import VehicleSession
     from gcs_swarm.link.clock import VehicleClock
 
@@ -177,7 +178,8 @@ def test_skipping_samples_the_clock_would_ignore_changes_nothing() -> None:
     full, skipping = VehicleClock(), VehicleClock()
     session = VehicleSession(sysid=1)
     t, boot = 10.0, 0.0
-    skipped = reboots = 0
+    skipped = reboots = late = 0
+    newest: tuple[int, int] = (-1, -1)  # (time_boot_ms, k) of the newest sample since the boot
     for k in range(2000):
         t += 0.05 + rng.exponential(0.005)
         if k == 1200:
@@ -192,10 +194,17 @@ def test_skipping_samples_the_clock_would_ignore_changes_nothing() -> None:
         assert ok_full == ok_skip
         reboots += not ok_full
         assert (full._offset, full.rate, full._ref) == (skipping._offset, skipping.rate, skipping._ref)
-        events = session.take_local_position(int(vehicle_s * 1000), (k, 0.0, -1.0), (1.0, 0.0, 0.0), t)
-        assert session.local_position.pos_ned_m == (k, 0.0, -1.0) and session.local_position.rx_time_s == t
+        t_ms = int(vehicle_s * 1000)
+        taken, events = session.take_local_position(t_ms, (k, 0.0, -1.0), (1.0, 0.0, 0.0), t)
         assert [type(e).__name__ for e in events] == ([] if ok_full else ["VehicleRebooted"])
+        assert taken == (t_ms > newest[0] or not ok_full)
+        if taken:
+            newest = (t_ms, k)
+        else:
+            late += 1
+        assert session.local_position.pos_ned_m == (newest[1], 0.0, -1.0)
     assert skipped > 500 and reboots == 1
+    assert session.stale_dropped == late and 30 <= late <= 45, late  # one in 50 is 0.2 s late
 
 
 def _fleet_of(n: int, *, hot_path: bool = True) -> tuple[FleetProtocol, list[mav.MAVLink], list[tuple[str, int]]]:

@@ -3,6 +3,8 @@
 :class:`FleetLink` flies a fleet over one or more links (:func:`open_link` or the transports
 :class:`UdpLink`, :class:`UdpInLink`, :class:`TcpLink`, :class:`SerialLink`, with
 :class:`LossyLink` to add loss and latency); :func:`parse_endpoints` reads ``udp://...`` strings;
+:class:`GateLimits` says what a vehicle's position may move between two samples (the
+:class:`PositionGate` every LOCAL_POSITION_NED passes: none older than the newest, none out of reach);
 :class:`TrafficMirror` / :class:`TlogWriter` keep the traffic. Under it, the sans-IO
 :class:`VehicleSession` (bytes in -> the events below, commands -> bytes, ``now_s`` passed in).
 
@@ -31,6 +33,7 @@ from .events import (
 )
 from .fleet import FleetLink, FleetTelemetry
 from .modes import AutopilotKind
+from .ordering import GateLimits, PositionGate
 from .session import VehicleSession
 from .tlog import TlogWriter, TrafficMirror
 from .transports import Link, LossyLink, SerialLink, TcpLink, UdpInLink, UdpLink, open_link
@@ -47,11 +50,13 @@ __all__ = [
     "FleetLink",
     "FleetTelemetry",
     "FleetVehicle",
+    "GateLimits",
     "GlobalPosition",
     "GpsGlobalOrigin",
     "Heartbeat",
     "HomePosition",
     "Link",
+    "PositionGate",
     "LocalPosition",
     "LossyLink",
     "SerialLink",

@@ -40,6 +40,7 @@ from .discovery import check_discovery, discovery_complete, normalise_expected
 from .endpoints import parse_endpoints
 from .events import CommandFinished, Event
 from .frames import CommonFrame
+from .ordering import GateLimits
 from .params import ParamFinished, ParamOp
 from .protocol import FleetProtocol, FleetTelemetry
 from .session import VehicleSession, gcs_heartbeat
@@ -80,6 +81,11 @@ class FleetLink:
     command_timeout_s, command_attempts, command_backoff : float, int, float
         First ACK timeout, tries before ``"TIMEOUT"``, and the growth of the timeout per retry
         (defaults: 1 s, 3 tries, x2: a command fails after 7 s of silence).
+    gate : GateLimits, optional
+        What a vehicle's LOCAL_POSITION_NED may move from its last one (:mod:`.ordering`; the
+        fly loop passes the mission's ``max_speed_mps``); default: the order only. Samples
+        dropped or flagged are counted per vehicle (:attr:`FleetTelemetry.stale_dropped`,
+        :attr:`FleetTelemetry.position_jumps`).
     """
 
     def __init__(self, links: Sequence[Link], *, expected: int | Iterable[int] | None = None,
@@ -87,8 +93,8 @@ class FleetLink:
                  forward: str | None = None, clock: Callable[[], float] = time.monotonic,
                  heartbeat_period_s: float = 1.0, poll_period_s: float = 0.05,
                  timesync_period_s: float = 5.0, command_timeout_s: float = 1.0,
-                 command_attempts: int = 3, command_backoff: float = 2.0, gcs_system: int = GCS_SYSTEM_ID,
-                 gcs_component: int = GCS_COMPONENT_ID) -> None:
+                 command_attempts: int = 3, command_backoff: float = 2.0, gate: GateLimits | None = None,
+                 gcs_system: int = GCS_SYSTEM_ID, gcs_component: int = GCS_COMPONENT_ID) -> None:
         if not links:
             raise LinkError("FleetLink: no links given")
         names = [ln.name for ln in links]
@@ -106,7 +112,7 @@ class FleetLink:
         self.mirror: TrafficMirror | None = None
         self.protocol = FleetProtocol(
             expected=self.expected if isinstance(self.expected, list) else None, origin=origin,
-            gcs_system=gcs_system, gcs_component=gcs_component,
+            gate=gate, gcs_system=gcs_system, gcs_component=gcs_component,
             session_kwargs={"command_timeout_s": command_timeout_s, "command_attempts": command_attempts,
                             "command_backoff": command_backoff})
         self._link_by_name = {ln.name: ln for ln in self.links}

@@ -16,6 +16,13 @@ decodes the queue, and every reader of the table flushes first. How the queue is
 private: many frames in one NumPy batch, a few one datagram at a time (:meth:`_take_queued`);
 both have the effects of handling each datagram on arrival (``tests/test_link_fastpath.py``).
 Everything else goes through the vehicle's :class:`~.codec.PeerCodec` and the :class:`~.demux.Demux`.
+
+Every route applies one rule to a LOCAL_POSITION_NED before it reaches the table
+(:mod:`gcs_swarm.link.ordering`): the vehicle's clock sees its timestamp first (a reboot), then
+the fleet's :class:`~.ordering.PositionGate` drops a sample older than the vehicle's newest and
+flags one out of reach of its speed limit; neither reaches the table nor the session's
+``local_position``, both are counted per vehicle (:attr:`FleetTelemetry.stale_dropped`,
+:attr:`FleetTelemetry.position_jumps`). The batch runs the gate on its arrays at once.
 (Over 500 lines on purpose: the batch, its one-by-one twin and the general path side by side,
 since their agreement is the point.)
 """
@@ -42,6 +49,7 @@ from .codec import GCS_COMPONENT_ID, GCS_SYSTEM_ID, PeerCodec
 from .demux import Demux, VehicleKey
 from .events import Event, GlobalPosition, GpsGlobalOrigin, Heartbeat, LocalPosition
 from .frames import CommonFrame
+from .ordering import GateLimits, PositionGate
 from .session import VehicleSession
 
 __all__ = ["FleetProtocol", "FleetTelemetry"]
@@ -89,6 +97,11 @@ class FleetTelemetry:
     armed : ndarray of bool, shape (N,)
     time_s : float
         The ground-station time of this snapshot.
+    stale_dropped : ndarray of int64, shape (N,)
+        LOCAL_POSITION_NED samples dropped so far as older than the vehicle's newest (late,
+        reordered or duplicated datagrams; :mod:`gcs_swarm.link.ordering`).
+    position_jumps : ndarray of int64, shape (N,)
+        Samples flagged so far as out of reach of the vehicle's speed limit, not flown on.
     """
 
     pos_ned_m: NDArray[np.float64]
@@ -101,6 +114,8 @@ class FleetTelemetry:
     samples: NDArray[np.int64]
     clock_rate: NDArray[np.float64] | None = None
     stamp_s: NDArray[np.float64] | None = None
+    stale_dropped: NDArray[np.int64] | None = None
+    position_jumps: NDArray[np.int64] | None = None
 
 
 @dataclass(slots=True)
@@ -128,6 +143,9 @@ class FleetProtocol:
         Take the LOCAL_POSITION_NED of fleet vehicles outside the demux (the default); False
         sends every datagram through the peer's parser and the demux, the reference the hot
         path must agree with (tests, benchmarks).
+    gate : GateLimits, optional
+        What a LOCAL_POSITION_NED may move from the last one taken (:mod:`.ordering`; default:
+        the order only, no speed limit).
     gcs_system, gcs_component : int
         Our ids.
     session_kwargs : dict, optional
@@ -136,9 +154,10 @@ class FleetProtocol:
 
     def __init__(self, *, expected: Iterable[int] | None = None,
                  origin: tuple[float, float, float] | None = None, record_frames: bool = False,
-                 hot_path: bool = True, gcs_system: int = GCS_SYSTEM_ID, gcs_component: int = GCS_COMPONENT_ID,
-                 session_kwargs: dict[str, Any] | None = None) -> None:
+                 hot_path: bool = True, gate: GateLimits | None = None, gcs_system: int = GCS_SYSTEM_ID,
+                 gcs_component: int = GCS_COMPONENT_ID, session_kwargs: dict[str, Any] | None = None) -> None:
         self._expected = None if expected is None else set(expected)
+        self.gate_limits = gate or GateLimits()
         self._origin = origin
         self.record_frames = record_frames
         self._hot_path = hot_path
@@ -200,8 +219,10 @@ class FleetProtocol:
         self._armed = np.zeros(n, dtype=bool)
         self._fresh = 0
         self._fresh_first_s = math.inf
+        self._gate = PositionGate(n, self.gate_limits)
         for i, s in enumerate(sessions):
             s.clock.bind(self._clock_tab, i)
+            s.bind_gate(self._gate, i)  # its order and counters so far come along
             if s.heartbeat is not None:
                 self._mode[i] = s.heartbeat.mode
                 self._armed[i] = s.heartbeat.armed
@@ -291,9 +312,11 @@ class FleetProtocol:
             if record:
                 self._rx_log.append((data[:end], now_s))
             pos, vel = (f[1], f[2], f[3]), (f[4], f[5], f[6])
-            for ev in session.take_local_position(f[0], pos, vel, now_s):
+            took, events = session.take_local_position(f[0], pos, vel, now_s)
+            for ev in events:
                 self._on_event(session, ev)  # a reboot, before the position
-            self._note_position(hot.index, f[0], pos, vel, now_s, fresh=not (counted and not taken))
+            if took:  # else late or out of reach: the gate counted it
+                self._note_position(hot.index, f[0], pos, vel, now_s, fresh=not (counted and not taken))
             data = data[end:]
             taken = True
         if data:
@@ -338,6 +361,8 @@ class FleetProtocol:
         One vehicle has at most one frame here (:meth:`receive_data` flushes before a second),
         and the general path's pending samples are applied first (they are older), so the
         newest sample of every vehicle wins as if each datagram had been handled on arrival.
+        As there, each clock sees its timestamp first (a reboot restarts the gate's order),
+        then the gate takes or drops the samples, all at once (:meth:`PositionGate.admit_many`).
         """
         self._apply_pending()
         n = len(rows)
@@ -346,11 +371,6 @@ class FleetProtocol:
         idx = np.fromiter([h.index for h in hots], dtype=np.intp, count=n)
         rx = np.fromiter([r[6] for r in rows], dtype=np.float64, count=n)
         t_ms = a["time_boot_ms"]
-        self._stamp_s[idx] = t_ms * 1e-3
-        self._pos[idx] = a["pos"]
-        self._vel[idx] = a["vel"]
-        self._rx_s[idx] = rx
-        self._samples[idx] += 1
         raw = np.empty(n, dtype=_RAW_LPN)
         flat = raw.view(_RAW_LPN_BLOCKS)
         flat["time_boot_ms"] = t_ms
@@ -358,14 +378,30 @@ class FleetProtocol:
         flat["vel"] = a["vel"]
         flat["rx"] = rx
         raws: list[tuple[Any, ...]] = raw.tolist()  # type: ignore[assignment]  # a structured array: tuples
+        epochs = []
         for hot, row in zip(hots, raws, strict=True):
             session = hot.session
-            if session.store_local_position(row):
+            if session.clock_due(row[0], row[7]):
                 self._on_clock_events(session, session.clock_sample(row[0], row[7]))
+            epochs.append(session.clock.reboots)
+        ok = self._gate.admit_many(idx, t_ms, flat["pos"], np.array(epochs, dtype=np.int64))
+        taken, a_pos, a_vel = idx, a["pos"], a["vel"]
+        if ok.all():
+            for hot, row in zip(hots, raws, strict=True):
+                hot.session.store_local_position(row)
+        else:  # late or out of reach: counted by the gate, neither in the table nor the session
+            for j in np.flatnonzero(ok).tolist():
+                hots[j].session.store_local_position(raws[j])
+            taken, t_ms, rx, a_pos, a_vel = idx[ok], t_ms[ok], rx[ok], a_pos[ok], a_vel[ok]
+        self._stamp_s[taken] = t_ms * 1e-3
+        self._pos[taken] = a_pos
+        self._vel[taken] = a_vel
+        self._rx_s[taken] = rx
+        self._samples[taken] += 1
         for hot, seq, (_, _, _, _, _, end, _) in zip(hots, a["seq"].tolist(), rows, strict=True):
             hot.codec.count_fast(end, hot.session.sysid, hot.session.compid, seq)
-        self._changed.update(idx.tolist())
-        self.demux.heard_many([h.key for h in hots], rx.tolist())
+        self._changed.update(taken.tolist())
+        self.demux.heard_many([h.key for h in hots], [r[6] for r in rows])
         if self.record_frames:
             self._rx_log.extend((r[3] if r[5] == len(r[3]) else r[3][: r[5]], r[6]) for r in rows)
         # behind the position: GLOBAL_POSITION_INT (due with one in four at 20 / 5 Hz) straight
@@ -504,7 +540,8 @@ class FleetProtocol:
     # ------------------------------------------------------------------ the table
     @property
     def fresh_samples(self) -> int:
-        """LOCAL_POSITION_NED samples received since the last :meth:`telemetry`."""
+        """LOCAL_POSITION_NED samples received since the last :meth:`telemetry` (a queued one
+        counts on arrival, before the gate saw it: at worst one wake-up too many)."""
         return self._fresh
 
     @property
@@ -518,6 +555,18 @@ class FleetProtocol:
         self.flush()
         self._apply_pending()
         return self._rx_s.copy()
+
+    @property
+    def stale_dropped(self) -> NDArray[np.int64]:
+        """Per vehicle, LOCAL_POSITION_NED samples dropped as older than its newest. A copy."""
+        self.flush()
+        return self._gate.stale_dropped.copy()
+
+    @property
+    def position_jumps(self) -> NDArray[np.int64]:
+        """Per vehicle, samples flagged as out of reach of its speed limit (not taken). A copy."""
+        self.flush()
+        return self._gate.jumps.copy()
 
     def has_position(self) -> NDArray[np.bool_]:
         """Bool (N,): a LOCAL_POSITION_NED has arrived from the vehicle."""
@@ -555,4 +604,6 @@ class FleetProtocol:
             time_s=now_s,
             samples=self._samples.copy(),
             clock_rate=np.where(np.isfinite(tab[:, 1]) & (tab[:, 1] > 0), tab[:, 1], 1.0),
+            stale_dropped=self._gate.stale_dropped.copy(),
+            position_jumps=self._gate.jumps.copy(),
         )

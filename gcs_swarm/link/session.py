@@ -46,6 +46,7 @@ from .events import (
     VehicleRebooted,
 )
 from .modes import AutopilotKind, ModeCommand, autopilot_kind, decode_mode, encode_mode
+from .ordering import PositionGate
 from .params import ParamOp, ParamProtocol
 
 __all__ = ["VehicleSession", "gcs_heartbeat"]
@@ -95,6 +96,11 @@ class VehicleSession:
         The vehicle's clock, fed from every timestamped message and TIMESYNC reply.
     codec : PeerCodec
         Parser for :meth:`receive_data` and our sequence numbers towards this vehicle.
+    gate : PositionGate
+        Decides which LOCAL_POSITION_NED becomes :attr:`local_position`
+        (:mod:`gcs_swarm.link.ordering`: none older than the newest, none out of reach);
+        a session of its own has its own one-row gate (the order only), a fleet's session a
+        row of the fleet's (:meth:`bind_gate`).
     """
 
     def __init__(self, *, sysid: int, compid: int = 1, name: str | None = None,
@@ -114,6 +120,8 @@ class VehicleSession:
         self.params = ParamProtocol(self.codec, target_system=sysid, target_component=compid,
                                     timeout_s=command_timeout_s, max_attempts=max(5, command_attempts))
         self.clock = VehicleClock()
+        self.gate = PositionGate(1)
+        self.gate_row = 0
         self.autopilot: AutopilotKind | None = None
         self.heartbeat: Heartbeat | None = None
         self._local_position: LocalPosition | None = None
@@ -203,44 +211,74 @@ class VehicleSession:
     def receive_local_position(self, time_boot_ms: int, pos_ned_m: tuple[float, float, float],
                                vel_ned_mps: tuple[float, float, float], now_s: float) -> list[Event]:
         """Apply LOCAL_POSITION_NED fields [ms, m, m/s; local NED] decoded by the caller (the
-        fleet's hot path, :func:`gcs_swarm.wire.local_position`); same effect as the message."""
-        events = self.take_local_position(time_boot_ms, pos_ned_m, vel_ned_mps, now_s)
-        ev = self.local_position
-        assert ev is not None
-        events.append(ev)
+        fleet's hot path, :func:`gcs_swarm.wire.local_position`); same effect as the message:
+        what the clock found (a reboot), then the LocalPosition if the :attr:`gate` took it."""
+        taken, events = self.take_local_position(time_boot_ms, pos_ned_m, vel_ned_mps, now_s)
+        if taken:
+            ev = self.local_position
+            assert ev is not None
+            events.append(ev)
         return events
 
     def take_local_position(self, time_boot_ms: int, pos_ned_m: tuple[float, float, float],
-                            vel_ned_mps: tuple[float, float, float], now_s: float) -> list[Event]:
+                            vel_ned_mps: tuple[float, float, float],
+                            now_s: float) -> tuple[bool, list[Event]]:
         """:meth:`receive_local_position` without its LocalPosition event (the new
-        :attr:`local_position` is it): returns only what the clock found (a reboot), almost
-        always nothing. For the fleet's hot path, which handles the position itself."""
+        :attr:`local_position` is it). For the fleet's hot path, which handles the position itself.
+
+        Returns
+        -------
+        (taken, events)
+            Whether the :attr:`gate` took the sample (else it was older than the newest or out
+            of reach, and counted); what the clock found (a reboot), almost always nothing.
+        """
+        events: list[Event] = []
+        self._stamp(time_boot_ms, now_s, events)  # first: a reboot restarts the gate's order
+        if not self.gate.admit(self.gate_row, time_boot_ms, pos_ned_m[0], pos_ned_m[1], pos_ned_m[2],
+                               self.clock.reboots):
+            return False, events
         self._lpn_raw = (time_boot_ms, *pos_ned_m, *vel_ned_mps, now_s)
         self._local_position = None
-        events: list[Event] = []
-        self._stamp(time_boot_ms, now_s, events)
-        return events
+        return True, events
 
-    def store_local_position(self, row: tuple[Any, ...]) -> bool:
-        """:meth:`take_local_position` without the clock, for a caller that decoded many at once.
+    def clock_due(self, time_boot_ms: int, rx_s: float) -> bool:
+        """Whether the clock fit must see this timestamp [ms] received at ``rx_s`` (then call
+        :meth:`clock_sample`): False for one it would ignore, too soon after its last sample
+        and not a reboot (the rule of :meth:`take_local_position`). For a caller that decoded
+        many samples at once and runs the gate on them together (:meth:`PositionGate.admit_many`)."""
+        clock = self.clock
+        return rx_s >= clock.next_sample_s or time_boot_ms * 1e-3 < clock.reboot_below_s
 
-        ``row`` is the new LOCAL_POSITION_NED as ``(time_boot_ms, x, y, z, vx, vy, vz,
-        rx_time_s)`` [ms, m, m/s; its local NED; s]; it becomes :attr:`local_position`. Returns
-        whether the clock fit must see its timestamp (then call :meth:`clock_sample`): False
-        for one it would ignore, too soon after its last sample and not a reboot (the rule of
-        ``take_local_position``).
-        """
+    def store_local_position(self, row: tuple[Any, ...]) -> None:
+        """Make ``row`` the :attr:`local_position`: a LOCAL_POSITION_NED as ``(time_boot_ms, x, y,
+        z, vx, vy, vz, rx_time_s)`` [ms, m, m/s; its local NED; s] that the caller's clock step
+        (:meth:`clock_due`, :meth:`clock_sample`) and gate (:meth:`PositionGate.admit_many` on
+        :attr:`gate`) have seen and taken."""
         self._lpn_raw = row
         self._local_position = None
-        clock = self.clock
-        return row[7] >= clock.next_sample_s or row[0] * 1e-3 < clock.reboot_below_s
 
     def clock_sample(self, time_boot_ms: int, now_s: float) -> list[Event]:
         """Give the clock fit one timestamp [ms since boot] received at ``now_s``; returns what
-        it found (a reboot), almost always nothing. :meth:`store_local_position` says when."""
+        it found (a reboot), almost always nothing. :meth:`clock_due` says when."""
         if self.clock.add_sample(time_boot_ms * 1e-3, now_s):
             return []
         return self._on_reboot(now_s)
+
+    def bind_gate(self, gate: PositionGate, row: int) -> None:
+        """Keep this vehicle's gate state in row ``row`` of a fleet's ``gate`` from now on
+        (it takes the state so far, counters included)."""
+        gate.copy_row(self.gate, self.gate_row, row)
+        self.gate, self.gate_row = gate, row
+
+    @property
+    def stale_dropped(self) -> int:
+        """LOCAL_POSITION_NED samples dropped as older than the newest (reordered, duplicated)."""
+        return int(self.gate.stale_dropped[self.gate_row])
+
+    @property
+    def position_jumps(self) -> int:
+        """LOCAL_POSITION_NED samples flagged as out of reach of the vehicle's limits (not taken)."""
+        return int(self.gate.jumps[self.gate_row])
 
     @property
     def local_position(self) -> LocalPosition | None:
