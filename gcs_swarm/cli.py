@@ -279,7 +279,8 @@ def _report(runner: Any, args: argparse.Namespace) -> int:
         rate = live.get("setpoint_rate_hz", {})
         print(f"setpoints: {rate.get('median', float('nan')):.1f} Hz per vehicle (median, vehicle time), "
               f"tick {live.get('tick_ms', {}).get('p99', float('nan')):.2f} ms p99, "
-              f"lost events {live.get('lost_events', 0)}")
+              f"lost events {live.get('lost_events', 0)}, positions late {live.get('stale_dropped', 0)}, "
+              f"jumps {live.get('position_jumps', 0)}")
     if args.log:
         log = Path(args.log)
         print(f"log: {log / 'flight.csv'}, {log / 'plan.json'}, {log / 'summary.json'}, {log / 'flight.tlog'}"

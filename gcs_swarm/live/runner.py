@@ -69,7 +69,7 @@ from ..control.feedforward import DRAG_FEEDFORWARD_PER_S
 from ..control.timescale import AUTOPILOT_LOOP_LATENCY_S, LOOP_LATENCY_S
 from ..errors import FlightError
 from ..flightlog import FlightRecorder
-from ..link import AutopilotKind, FleetLink, FleetVehicle, Link
+from ..link import AutopilotKind, FleetLink, FleetVehicle, GateLimits, Link
 from ..mission import Mission, load_mission
 from ..mission.feasibility import omega_max_of
 from .clock import Clock, LoopClock
@@ -420,6 +420,9 @@ class MissionRunner:
         kwargs.setdefault("clock", self.clock.now)
         # five tries (1, 2, 4, 4, 4 s) before a command fails on silence: a lossy link's start-up
         kwargs.setdefault("command_attempts", 5)
+        # a position out of reach of the mission's speed limit is flagged, not flown on
+        # (gcs_swarm.link.ordering: 2 x max_speed_mps + 1 m between two samples)
+        kwargs.setdefault("gate", GateLimits(max_speed_mps=self.mission.limits.max_speed_mps))
         if o.gcs_loss in ("land", "rtl"):
             # our HEARTBEAT is what keeps each vehicle's GCS-loss failsafe from firing: 20 per
             # timeout, so that a link losing 30 % of them trips it once in ~1e10 timeouts (at
@@ -690,8 +693,12 @@ class MissionRunner:
         follow = policy.follow
         live = self.stats.as_dict() | {
             "lost_events": int(policy.health.lost_count.sum()),
+            # link anomalies: positions dropped as older than the newest, flagged as jumps
+            "stale_dropped": sum(v.session.stale_dropped for v in self.vehicles),
+            "position_jumps": sum(v.session.position_jumps for v in self.vehicles),
             "vehicles": [{"uav": i, "name": v.name, "sysid": v.sysid, "autopilot": self._kinds[i].value,
                           "condition": policy.health.condition[i].value,
+                          "stale_dropped": v.session.stale_dropped, "position_jumps": v.session.position_jumps,
                           "max_saturated_s": round(float(follow.worst_saturated_s[i]), 2),
                           "max_reference_lead_mps": round(float(follow.worst_lead_mps[i]), 2)}
                          for i, v in enumerate(self.vehicles)],
@@ -902,7 +909,9 @@ class MissionRunner:
                 stage_index=stage, stages=len(m.stages), stage_progress=progress, group_err_m=gerr,
                 flying=int(flying.sum()), total=n, lost=lost, excluded=n - int(flying.sum()) - lost,
                 max_age_s=max_age, min_sep_m=sep, safety_radius_m=m.safety_radius_m,
-                paused=paused, note=policy.follow.laggards()), key=phase)
+                paused=paused, note=policy.follow.laggards(),
+                stale_dropped=_total(getattr(st, "stale_dropped", None)),
+                position_jumps=_total(getattr(st, "position_jumps", None))), key=phase)
 
     def snapshot(self) -> LiveSnapshot | None:
         """The state at the last tick (None before the setpoint loop ran)."""
@@ -1022,6 +1031,11 @@ def _percentiles(values: Sequence[float]) -> dict[str, float]:
         return {"p50": math.nan, "p99": math.nan, "max": math.nan}
     a = np.asarray(values, dtype=np.float64)
     return {"p50": float(np.percentile(a, 50)), "p99": float(np.percentile(a, 99)), "max": float(a.max())}
+
+
+def _total(counts: NDArray[np.int64] | None) -> int:
+    """A per-vehicle counter of the fleet's snapshot, summed (0 when it has none)."""
+    return 0 if counts is None else int(counts.sum())
 
 
 def _id_ranges(ids: Sequence[int]) -> str:

@@ -3,6 +3,10 @@
     quick_demo mission [squeeze 2/4 |######----| 57%] t=25.3/58.0s err[m] L0.1 g1 0.4 g2 0.3
     link 10/10 ok, 0 lost, age 0.05s  sep 5.2 m (>= 2)
 
+With link anomalies, the link part counts the positions dropped as older than the newest and
+those flagged as out of reach (:mod:`gcs_swarm.link.ordering`): ``link 10/10 ok, age 0.05s,
+37 late, 1 jump``.
+
 On a terminal the line is rewritten in place about once per second; into a file or a pipe a
 new line is written every ``pipe_interval_s`` (10 s) and on every phase change, so a log does
 not fill with progress.
@@ -62,8 +66,11 @@ def format_status(*, mission: str, phase: str, t_s: float, duration_s: float, st
                   stage_index: int, stages: int, stage_progress: float, group_err_m: Sequence[float],
                   flying: int, total: int, lost: int, excluded: int, max_age_s: float,
                   min_sep_m: float, safety_radius_m: float, paused: bool = False,
-                  max_groups: int = 8, note: str = "") -> str:
-    """One status line (no newline); ``note`` (the vehicles that cannot follow) goes last."""
+                  max_groups: int = 8, note: str = "", stale_dropped: int = 0,
+                  position_jumps: int = 0) -> str:
+    """One status line (no newline); ``note`` (the vehicles that cannot follow) goes last.
+    ``stale_dropped`` / ``position_jumps``: the fleet's positions dropped so far as late and
+    flagged as jumps (shown when not 0)."""
     parts = [f"{mission} {phase}{' PAUSED' if paused else ''}"]
     if stage_index >= 0:
         parts.append(f"[{stage} {stage_index + 1}/{stages} |{_Bar()(stage_progress)}| "
@@ -84,6 +91,10 @@ def format_status(*, mission: str, phase: str, t_s: float, duration_s: float, st
         link += f", {excluded} out"
     if math.isfinite(max_age_s):
         link += f", age {max_age_s:.2f}s"
+    if stale_dropped:
+        link += f", {stale_dropped} late"
+    if position_jumps:
+        link += f", {position_jumps} jump{'s' if position_jumps != 1 else ''}"
     parts.append(link)
     if math.isfinite(min_sep_m):
         flag = "" if min_sep_m >= safety_radius_m else " BELOW SAFETY RADIUS"
