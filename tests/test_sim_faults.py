@@ -63,3 +63,31 @@ def test_a_delay_queue_still_drains_after_the_latency_goes_to_zero_then_links_it
     c.delay.poll(0.3)
     assert got == [(b"c", 0.1), (b"a", 0.2), (b"b", 0.25)]
     assert c.bypassed and c.delay.pending == 0
+
+
+def test_latency_jitter_reorders_datagrams_reproducibly_and_delivers_each_in_its_window():
+    """20 Hz datagrams with 0.05 s latency and up to 0.15 s jitter: every one arrives, none
+    before its latency nor after latency + jitter, some overtake others, and the same seed
+    delivers them in the same order."""
+    orders = []
+    for _ in range(2):
+        c, got = _chain(seed=11)
+        c.delay.latency_s, c.delay.jitter_s = 0.05, 0.15
+        assert not c.bypassed
+        sent = {}
+        for k in range(200):
+            t = 0.05 * k
+            sent[bytes([k])] = t
+            c.send(bytes([k]), "gcs", t)
+            c.delay.poll(t)
+        c.delay.poll(100.0)
+        assert len(got) == 200 and c.delay.pending == 0
+        for d, t in got:
+            assert 0.05 <= t - sent[d] < 0.2
+        order = [d[0] for d, _ in got]
+        late = sum(1 for j, k in enumerate(order) if k < max(order[: j + 1]))
+        assert 20 < late < 150, late  # out of order: older than one already delivered
+        orders.append(order)
+        c.delay.jitter_s = c.delay.latency_s = 0.0
+        assert c.bypassed  # drained, nothing left to delay
+    assert orders[0] == orders[1]

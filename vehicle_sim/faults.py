@@ -1,4 +1,4 @@
-"""Fault injection as wrappers around a datagram link: loss, latency, silence.
+"""Fault injection as wrappers around a datagram link: loss, latency (with jitter, reordering), silence.
 
 A :class:`Channel` moves one datagram towards a destination at a sim time. The real link at the
 end of a chain sends on a socket (or hands the datagram to the autopilot); the wrappers in front
@@ -9,7 +9,8 @@ fault methods set both.
 A chain with no fault active costs nothing: its :meth:`FaultChain.send` is then the end link's
 own ``send`` (for a :class:`FunctionChannel`, the function itself), and only the wrappers whose
 fault is active sit in front of it. Setting a fault on a wrapper (``loss.p``,
-``delay.latency_s``, ``silence.silent``, ``silence.windows`` / ``add_window``) rebuilds the chain at once.
+``delay.latency_s``, ``delay.jitter_s``, ``silence.silent``, ``silence.windows`` / ``add_window``)
+rebuilds the chain at once.
 """
 
 from __future__ import annotations
@@ -99,18 +100,27 @@ class LossyChannel(_Wrapper):
 
 
 class DelayChannel(_Wrapper):
-    """Delivers each datagram ``latency_s`` sim seconds late (order kept).
+    """Delivers each datagram ``latency_s`` sim seconds late, plus up to ``jitter_s`` more.
+
+    Without jitter the order is kept. With it, each datagram draws its own extra delay,
+    uniform in [0, ``jitter_s``) from ``rng`` (seeded: the same seed, the same deliveries), so
+    datagrams closer together than the jitter arrive out of order, as over a real network with
+    several paths (issue 11's 0-0.3 s random latency).
 
     ``on_pending`` is called when the queue becomes non-empty, so the owner polls only links
     that hold something.
     """
 
     def __init__(self, inner: Channel, latency_s: float = 0.0,
-                 on_pending: Callable[[DelayChannel], None] | None = None) -> None:
+                 on_pending: Callable[[DelayChannel], None] | None = None, *, jitter_s: float = 0.0,
+                 rng: np.random.Generator | None = None) -> None:
         super().__init__(inner)
         self._latency = 0.0
+        self._jitter = 0.0
         self._queue: list[tuple[float, int, bytes, Hashable]] = []
+        self._rng = rng or np.random.default_rng()
         self.latency_s = latency_s
+        self.jitter_s = jitter_s
         self._count = itertools.count()
         self.on_pending = on_pending
 
@@ -126,9 +136,21 @@ class DelayChannel(_Wrapper):
         self._changed()
 
     @property
+    def jitter_s(self) -> float:
+        """Most extra delay [sim s] a datagram may draw (0: none, the order kept)."""
+        return self._jitter
+
+    @jitter_s.setter
+    def jitter_s(self, value: float) -> None:
+        if not (value >= 0.0 and value < float("inf")):
+            raise ValueError(f"latency jitter must be a finite number >= 0 s, got {value!r}")
+        self._jitter = float(value)
+        self._changed()
+
+    @property
     def active(self) -> bool:
         # a queue still draining after the latency went to 0 must still be delivered by poll()
-        return self._latency > 0.0 or bool(self._queue)
+        return self._latency > 0.0 or self._jitter > 0.0 or bool(self._queue)
 
     @property
     def pending(self) -> int:
@@ -136,11 +158,14 @@ class DelayChannel(_Wrapper):
         return len(self._queue)
 
     def send(self, data: bytes, addr: Hashable, now_s: float) -> None:
-        if self._latency <= 0.0 and not self._queue:
+        if self._latency <= 0.0 and self._jitter <= 0.0 and not self._queue:
             self.inner.send(data, addr, now_s)
             return
         was_empty = not self._queue
-        heapq.heappush(self._queue, (now_s + self._latency, next(self._count), data, addr))
+        due = now_s + self._latency
+        if self._jitter > 0.0:
+            due += self._jitter * self._rng.random()
+        heapq.heappush(self._queue, (due, next(self._count), data, addr))
         if was_empty and self.on_pending is not None:
             self.on_pending(self)
 
@@ -149,7 +174,7 @@ class DelayChannel(_Wrapper):
         while q and q[0][0] <= now_s:
             t, _, data, addr = heapq.heappop(q)
             self.inner.send(data, addr, t)
-            if not q and self._latency <= 0.0:
+            if not q and self._latency <= 0.0 and self._jitter <= 0.0:
                 self._changed()  # drained: the chain may bypass this link again
         self.inner.poll(now_s)
 
@@ -212,7 +237,7 @@ class FaultChain:
     def __init__(self, end: Channel, *, rng: np.random.Generator | None = None,
                  on_pending: Callable[[DelayChannel], None] | None = None) -> None:
         self.end = end
-        self.delay = DelayChannel(end, on_pending=on_pending)
+        self.delay = DelayChannel(end, on_pending=on_pending, rng=rng)
         self.loss = LossyChannel(self.delay, rng=rng)
         self.silence = SilenceChannel(self.loss)
         self.entry: Channel = end

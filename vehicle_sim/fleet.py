@@ -442,13 +442,19 @@ class SimFleet:
             self.uplinks[i].loss.p = p
             self.downlinks[i].loss.p = p
 
-    def set_latency(self, latency_s: float, vehicles: int | Iterable[int] | None = None) -> None:
-        """Delay every datagram (both directions) by ``latency_s`` sim seconds."""
+    def set_latency(self, latency_s: float, vehicles: int | Iterable[int] | None = None, *,
+                    jitter_s: float = 0.0) -> None:
+        """Delay every datagram (both directions) by ``latency_s`` sim seconds, plus a random
+        extra delay in [0, ``jitter_s``) drawn per datagram from the fleet's seeded generator:
+        datagrams closer together than the jitter arrive out of order."""
         if not (math.isfinite(latency_s) and latency_s >= 0):
             raise SimConfigError(f"must be >= 0 s, got {latency_s!r}", field="latency", value=latency_s)
+        if not (math.isfinite(jitter_s) and jitter_s >= 0):
+            raise SimConfigError(f"must be >= 0 s, got {jitter_s!r}", field="jitter", value=jitter_s)
         for i in self._select(vehicles):
-            self.uplinks[i].delay.latency_s = latency_s
-            self.downlinks[i].delay.latency_s = latency_s
+            for chain in (self.uplinks[i], self.downlinks[i]):
+                chain.delay.latency_s = latency_s
+                chain.delay.jitter_s = jitter_s
 
     def silence(self, vehicles: int | Iterable[int] | None = None, *, at_s: float | None = None,
                 duration_s: float = math.inf) -> None:
