@@ -8,6 +8,7 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from gcs_swarm import wire
+from gcs_swarm.link import GateLimits
 from gcs_swarm.link import protocol as protocol_module
 from gcs_swarm.link.codec import PeerCodec
 from gcs_swarm.link.protocol import FleetProtocol
@@ -207,8 +208,9 @@ def test_skipping_samples_the_clock_would_ignore_changes_nothing() -> None:
     assert session.stale_dropped == late and 30 <= late <= 45, late  # one in 50 is 0.2 s late
 
 
-def _fleet_of(n: int, *, hot_path: bool = True) -> tuple[FleetProtocol, list[mav.MAVLink], list[tuple[str, int]]]:
-    proto = FleetProtocol(record_frames=True, hot_path=hot_path)
+def _fleet_of(n: int, *, hot_path: bool = True,
+              gate: GateLimits | None = None) -> tuple[FleetProtocol, list[mav.MAVLink], list[tuple[str, int]]]:
+    proto = FleetProtocol(record_frames=True, hot_path=hot_path, gate=gate)
     encs = [_encoder(sysid=i + 1) for i in range(n)]
     peers = [("127.0.0.1", 14600 + i) for i in range(n)]
     for m, p in zip(encs, peers, strict=True):
@@ -332,3 +334,92 @@ def test_a_snapshot_does_not_change_when_later_samples_arrive() -> None:
     assert proto.telemetry(3.0).vel_ned_mps[0].tolist() == pytest.approx([9.0, 9.0, 9.0])
     np.testing.assert_allclose(first.pos_ned_m[0], [1.0, 2.0, -3.0])
     np.testing.assert_allclose(first.vel_ned_mps[0], [0.1, 0.2, 0.3], rtol=1e-6)
+
+
+FORGED, REBOOTS = 2, 3  # in _unordered_traffic; the last vehicle's estimate jumps for good
+
+
+def _unordered_traffic(encs: list[mav.MAVLink], seed: int) -> list[list[tuple[int, bytes]]]:
+    """Passes of (vehicle, datagram) as a network that reorders delivers them: each vehicle's
+    20 Hz positions (along north at 4 m/s) held back 0-2 passes at random, some twice. Vehicle
+    FORGED sends one forged sample 53 m away at pass 4; the last vehicle's estimate jumps 40 m
+    for good at pass 6 (its datagrams in order); vehicle REBOOTS reboots at pass 5 (its clock
+    and origin start again; in order, never twice)."""
+    rng = np.random.default_rng(seed)
+    due: dict[int, list[tuple[int, bytes]]] = {}
+    reset = len(encs) - 1
+    for k in range(14):
+        for i, m in enumerate(encs):
+            t = 60_000 + 50 * k if not (i == REBOOTS and k >= 5) else 500 + 50 * (k - 5)
+            north = 0.2 * k + (40.0 if i == reset and k >= 6 else 0.0) + (53.0 if i == FORGED and k == 4 else 0.0)
+            d = _lpn(m, t, north, float(i), -10.0, 4.0, 0.0, 0.0)
+            if i % 3 == 1:  # a position behind it, as in _traffic
+                d += _pack(m, m.global_position_int_encode(t, 1 + i, 2, 3, 4, 5, 6, 7, 8))
+            hold = 0 if i in (REBOOTS, reset) else int(rng.integers(0, 3))
+            due.setdefault(k + hold, []).append((i, d))
+            if i != REBOOTS and rng.random() < 0.15:  # delivered twice
+                due.setdefault(k + int(rng.integers(0, 3)), []).append((i, d))
+    passes = []
+    for k in range(max(due) + 1):
+        # in rounds of one datagram per vehicle, each round shuffled: a vehicle's second
+        # datagram of a pass flushes the queue, so the first round is a batch of its own
+        one = [due.get(k, [])[j] for j in rng.permutation(len(due.get(k, [])))]
+        seen: dict[int, int] = {}
+        nth = [seen.__setitem__(i, seen.get(i, -1) + 1) or seen[i] for i, _ in one]
+        passes.append([one[j] for j in np.argsort(nth, kind="stable")])
+    return passes
+
+
+@pytest.mark.parametrize("n", [5, 12])  # fewer than _BATCH_MIN_FRAMES a pass, and a NumPy batch
+def test_out_of_order_samples_have_the_same_effects_in_a_batch_and_one_by_one(n: int) -> None:
+    """Reordered, repeated, forged, jumped and rebooted samples: the pass's batch, one datagram
+    at a time and the demux drop and flag the same samples (the same table, sessions, counters
+    and events), the table never goes back but for the reboot, and the counts are the story's."""
+    limits = GateLimits(max_speed_mps=10.0)
+    ref, ref_encs, peers = _fleet_of(n, gate=limits)
+    bat, bat_encs, _ = _fleet_of(n, gate=limits)
+    gen, gen_encs, _ = _fleet_of(n, hot_path=False, gate=limits)
+    traffic = _unordered_traffic(bat_encs, seed=n)
+    assert traffic == _unordered_traffic(ref_encs, seed=n) == _unordered_traffic(gen_encs, seed=n)
+    events: list[list] = [[], [], []]
+    batches: list[int] = []
+    before = None
+    for k, one in enumerate(traffic):
+        now = 100.0 + 0.05 * k
+        queued = 0
+        for i, d in one:
+            queued += bat.receive_data(LINK, peers[i], d, now)
+            ref.receive_data(LINK, peers[i], d, now)
+            ref.flush()
+            gen.receive_data(LINK, peers[i], d, now)
+        bat.flush()
+        batches.append(queued)
+        for evs, p in zip(events, (ref, bat, gen), strict=True):
+            evs += p.next_events()
+        a, b, c = ref.telemetry(now), bat.telemetry(now), gen.telemetry(now)
+        for f in ("pos_ned_m", "vel_ned_mps", "age_s", "rx_age_s", "samples", "stamp_s", "stale_dropped",
+                  "position_jumps"):
+            np.testing.assert_array_equal(getattr(a, f), getattr(b, f), err_msg=f)
+            np.testing.assert_array_equal(getattr(a, f), getattr(c, f), err_msg=f)
+        if before is not None:
+            back = np.flatnonzero(a.stamp_s < before)
+            assert set(back.tolist()) <= {REBOOTS}, (k, back)  # only the reboot goes back
+        before = a.stamp_s.copy()
+    for i in range(n):
+        sa, sb, sc = ref.session(i), bat.session(i), gen.session(i)
+        assert sa.local_position == sb.local_position == sc.local_position
+        assert sa.local_position.time_boot_ms == round(a.stamp_s[i] * 1000)  # the session agrees
+        assert sa.global_position == sb.global_position == sc.global_position
+        assert [e for s, e in events[0] if s is sa] == [e for s, e in events[1] if s is sb] == \
+               [e for s, e in events[2] if s is sc]
+    st = ref.telemetry(200.0)
+    assert st.stale_dropped.sum() > n  # reordered and repeated ones were dropped
+    jumps = st.position_jumps.tolist()
+    assert jumps[FORGED] == 1 and jumps[-1] == 2 and sum(jumps) == 3, jumps  # the forgery; the reset's first two
+    assert ref.session(FORGED).local_position.pos_ned_m[0] == pytest.approx(0.2 * 13)  # never flew on 53 m
+    assert ref.session(n - 1).local_position.pos_ned_m[0] == pytest.approx(40.0 + 0.2 * 13)  # its new track
+    rebooted = ref.session(REBOOTS)
+    assert rebooted.clock.reboots == 1 and rebooted.local_position.time_boot_ms == 500 + 50 * 8
+    assert st.stale_dropped[REBOOTS] == 0 and st.position_jumps[REBOOTS] == 0  # its new origin is no jump
+    big = [q for q in batches if q >= protocol_module._BATCH_MIN_FRAMES]
+    assert (len(big) > 0) == (n > 8), batches  # both ways of taking a queue were exercised
