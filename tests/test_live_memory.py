@@ -11,6 +11,7 @@ child process, are in ``test_e2e_live.py``.
 from __future__ import annotations
 
 import asyncio
+import json
 
 import numpy as np
 import pytest
@@ -83,6 +84,11 @@ def test_the_fleet_takes_off_forms_up_flies_the_mission_and_lands(trio, tmp_path
         assert st["max_formation_err_m"] <= tol, st
     assert not s["min_pairwise_distance"]["below_safety_radius"]
     assert runner.summary is not None and runner.summary["live"]["lost_events"] == 0
+    # an in-order link from take-off to landing: no position dropped or flagged (summary.json
+    # counts them for the fleet and per vehicle, as the operator sees them)
+    on_disk = json.loads((tmp_path / "summary.json").read_text())["live"]
+    assert (on_disk["stale_dropped"], on_disk["position_jumps"]) == (0, 0)
+    assert [(v["stale_dropped"], v["position_jumps"]) for v in on_disk["vehicles"]] == [(0, 0)] * 3
     # one setpoint per telemetry sample, on the 20 Hz of the vehicles' clocks
     rate = runner.summary["live"]["setpoint_rate_hz"]
     assert rate["min"] > 0.9 * 20 and rate["median"] < 1.1 * 20
@@ -149,6 +155,7 @@ def test_a_vehicle_lost_mid_mission_is_avoided_and_rejoins_when_its_link_returns
     assert sent[2] == 0 and min(sent[:2]) >= 15  # none to the lost one; the others flew on at 20 Hz
     assert runner.summary is not None and runner.summary["live"]["lost_events"] == 1
     assert runner.summary["live"]["vehicles"][2]["condition"] == "flying"  # it finished the mission
+    assert runner.summary["live"]["position_jumps"] == 0  # back where it flew meanwhile: no jump
     s = summarize(tmp_path)
     assert s["flight"]["lost_uavs"] in ([], [2])
     assert not s["min_pairwise_distance"]["below_safety_radius"]
