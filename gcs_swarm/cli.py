@@ -134,6 +134,48 @@ def _add_plot(subparsers: argparse._SubParsersAction) -> None:
     p.set_defaults(func=_run_plot)
 
 
+# -- summarize ---------------------------------------------------------------------------------
+
+
+def _run_summarize(args: argparse.Namespace) -> int:
+    import warnings
+
+    from .flightlog import SUMMARY_JSON, format_summary, summarize, write_summary
+
+    log = Path(args.log_dir)
+    target = log / SUMMARY_JSON
+    if target.exists() and not args.force:
+        raise UsageError(f"{target} exists (the flight's own summary, with its live figures); "
+                         "--force rebuilds it from flight.csv and plan.json alone")
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        summary = summarize(log)
+    notes = [str(w.message) for w in caught]
+    for note in notes:
+        print(f"gcs-swarm summarize: note: {note}", file=sys.stderr)
+    summary["rebuilt"] = {"from": ["flight.csv", "plan.json"], "notes": notes,
+                          "why": "no summary.json was written (the ground station did not finish)"
+                          if not target.exists() else "rebuilt with --force"}
+    path = write_summary(log, summary)
+    print(format_summary(summary))
+    print(path)
+    return 0
+
+
+def _add_summarize(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "summarize", help="rebuild a flight log's summary.json from its flight.csv and plan.json",
+        description="For a flight whose ground station did not finish (killed, crashed, power "
+                    "lost): read DIR/flight.csv (a last line cut short is dropped, with a note) "
+                    "and DIR/plan.json, write DIR/summary.json (per-stage deadline errors, min "
+                    "separation, obstacle clearance, limits; marked 'rebuilt', without the live "
+                    "loop's figures) and print it.")
+    p.add_argument("log_dir", metavar="DIR", help="flight log directory")
+    p.add_argument("--force", action="store_true",
+                   help="replace an existing summary.json (its live figures are lost)")
+    p.set_defaults(func=_run_summarize)
+
+
 # -- fly / demo --------------------------------------------------------------------------------
 
 
@@ -544,6 +586,7 @@ SUBCOMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [
     _add_check,
     _add_simulate,
     _add_plot,
+    _add_summarize,
     _add_fly,
     _add_demo,
     _add_view,

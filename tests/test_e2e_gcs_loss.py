@@ -7,6 +7,7 @@ UDP sockets on loopback) so that the test reads the vehicles' own state after th
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import subprocess
@@ -88,6 +89,10 @@ def test_sigkill_mid_mission_lands_and_disarms_every_vehicle_by_itself(tmp_path,
         # the failsafe's timeout, ArduCopter's pause, the descent at the landing speed, margin
         land_speed = 0.7 if autopilot == "px4" else 0.5
         bound_s = TIMEOUT_S + 1.0 + LAND_PAUSE_S + float(alt.max()) / land_speed + 5.0
+        if autopilot == "px4":
+            # PX4 loses OFFBOARD first (COM_OF_LOSS_T, 1 s) and, with no RC, returns: it climbs
+            # towards RTL_RETURN_ALT (30 m) until the GCS loss lands it, then descends that too
+            bound_s += max(0.0, 30.0 - float(alt.min())) / land_speed
         deadline = time.monotonic() + 1.5 * bound_s / SPEEDUP + 30.0
         while time.monotonic() < deadline and any(sim.vehicle(i).armed for i in range(n)):
             time.sleep(0.2)
@@ -102,3 +107,10 @@ def test_sigkill_mid_mission_lands_and_disarms_every_vehicle_by_itself(tmp_path,
     # the log the ground station left (no summary: it never got to write one)
     assert (tmp_path / "log" / "flight.tlog").stat().st_size > 0
     assert not os.path.exists(tmp_path / "log" / "summary.json")
+    # ... which the operator rebuilds from the flight log it did leave
+    rebuilt = subprocess.run([sys.executable, "-m", "gcs_swarm.cli", "summarize", str(tmp_path / "log")],
+                             capture_output=True, text=True, timeout=60)
+    assert rebuilt.returncode == 0, rebuilt.stderr
+    summary = json.loads((tmp_path / "log" / "summary.json").read_text())
+    assert summary["rebuilt"]["from"] == ["flight.csv", "plan.json"] and summary["flight"]["uavs"] == n
+    assert summary["flight"]["t_end"] > 0 and len(summary["stages"]) == len(mission.stages)

@@ -74,7 +74,9 @@ async def test_seven_real_vehicles_from_a_line_15_m_apart(kind, tmp_path):
 @pytest.mark.parametrize("kind", ["arducopter", "px4"])
 async def test_ten_real_vehicles_fly_the_quick_demo(kind, start, tmp_path):
     binary = _binary(kind)
+    # ten PX4 SIH instances do not fit two cores at speed 1 (they stream at ~5 Hz): half speed
+    speedup = min(SPEEDUP[kind], 0.5) if kind == "px4" and (os.cpu_count() or 1) <= 4 else SPEEDUP[kind]
     runner = await fly_sitl(DEMO, _options(tmp_path / "log"), kind=kind, binary=binary,
-                            speedup=SPEEDUP[kind], start=start)
+                            speedup=speedup, start=start)
     assert runner.phase == "done"
     _assert_flown_within_tolerance(tmp_path / "log", DEMO)

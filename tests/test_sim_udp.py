@@ -152,7 +152,8 @@ async def test_speedup_runs_sim_time_faster_than_the_wall_clock():
         wall = time.monotonic() - w0
         simulated = fleet.sim_time_s - s0
         skipped = fleet.stats.behind_s - b0
-        assert 40 * wall - 0.5 < simulated + skipped <= 40 * wall + 0.3
+        # (the clock is read between its steps: up to a step or two of a busy loop behind)
+        assert 40 * wall - 1.5 < simulated + skipped <= 40 * wall + 0.3
         assert simulated > 5 * wall  # even a loaded 2-core machine runs 2 vehicles far ahead
 
 

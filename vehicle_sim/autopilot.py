@@ -221,13 +221,16 @@ class Autopilot:
         Bad input is counted in :attr:`counters` and otherwise ignored.
         """
         if data[:1] == b"\xfd" and data[7:10] == _SP_MSGID:
-            # the ground station's setpoint stream: a datagram of nothing but setpoints skips
-            # pymavlink and the handler table (same outcome, see _fast_setpoint)
+            # the ground station's setpoint stream: its setpoints skip pymavlink and the handler
+            # table (same outcome, see _fast_setpoint); what follows them in the datagram (the
+            # HEARTBEAT that rides along) goes the general way
             frames, off = scan_fields(data, _SP)
-            if frames and off == len(data):
+            if frames:
                 for f in frames:
                     self._fast_setpoint(f, now_s)
-                return b""
+                if off == len(data):
+                    return b""
+                data = data[off:]
         parser = self._parsers.get(peer)
         if parser is None:
             if len(self._parsers) >= _MAX_PEERS:

@@ -95,13 +95,20 @@ def stage_deadline_ticks(grid: FlightGrid, plan: Mapping[str, Any]) -> list[int 
 
     It is the tick nearest the stage's ``t_deadline`` among the ticks *while that stage was in
     force*: at exactly the deadline the next stage may already have started, and the ``err``
-    logged then is against the next stage's targets.
+    logged then is against the next stage's targets. A log that ends in a stage more than one
+    and a half tick periods before its deadline (a ground station killed mid-flight) did not
+    reach that deadline: None, not the error of its last tick.
     """
     out: list[int | None] = []
+    t = grid.t_s
+    period = float(np.median(np.diff(t))) if t.size > 1 else 0.0
     for s_index, st in enumerate(plan["stages"]):
         candidates = np.flatnonzero(grid.stage == s_index)
         if candidates.size == 0:
             out.append(None)
+            continue
+        if candidates[-1] == t.size - 1 and t[-1] < float(st["t_deadline"]) - 1.5 * period:
+            out.append(None)  # the log ends before this stage's deadline
             continue
         near = np.argmin(np.abs(grid.t_s[candidates] - float(st["t_deadline"])))
         out.append(int(candidates[near]))

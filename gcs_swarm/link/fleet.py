@@ -335,9 +335,9 @@ class FleetLink:
                         await asyncio.sleep(0)
             if self._hb_due:  # no setpoint took them (the stream paused): alone, late by a quarter period
                 late = [name for name, due in self._hb_due.items() if now - due >= self._hb_wait_s]
+                for name in late:  # taken before the loop below yields: no setpoint sends them twice
+                    del self._hb_due[name]
                 for k, name in enumerate(late, 1):
-                    if self._hb_due.pop(name, None) is None:
-                        continue  # a setpoint took it while this loop yielded
                     self._send_heartbeat(self._link_by_name[name])
                     if k % _TIMER_CHUNK == 0:
                         await asyncio.sleep(0)
