@@ -152,8 +152,8 @@ async def test_demo_mission_flies_lands_and_leaves_log_tlog_and_plots(tmp_path):
 
 
 # The paper's 43-vehicle scenarios live are the long tier (GCS_SWARM_LONG=1). On this project's
-# 2-core machine of 2026-12-21 they fail at speed-ups 5, 4 and 3, at this code and at the last
-# session's alike: vehicle-sim costs ~0.23 of its one core per unit of speed-up at 43 vehicles
+# 2-core machine of 2026-12-21 they fail at speed-ups 5 (this code and the last session's), 4
+# and 3: vehicle-sim costs ~0.23 of its one core per unit of speed-up at 43 vehicles
 # (sim_scale.py --closed-loop 43) and the ground station skips ticks (103-331 per flight); the
 # saturated fleet then misses its deadlines by metres. The live loop's formation, turn, reshape
 # and obstacle avoidance are in every quick_demo flight above; both scenarios fly offline in the
