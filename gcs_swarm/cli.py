@@ -144,7 +144,8 @@ def _run_summarize(args: argparse.Namespace) -> int:
 
     log = Path(args.log_dir)
     target = log / SUMMARY_JSON
-    if target.exists() and not args.force:
+    existed = target.exists()
+    if existed and not args.force:
         raise UsageError(f"{target} exists (the flight's own summary, with its live figures); "
                          "--force rebuilds it from flight.csv and plan.json alone")
     with warnings.catch_warnings(record=True) as caught:
@@ -154,8 +155,8 @@ def _run_summarize(args: argparse.Namespace) -> int:
     for note in notes:
         print(f"gcs-swarm summarize: note: {note}", file=sys.stderr)
     summary["rebuilt"] = {"from": ["flight.csv", "plan.json"], "notes": notes,
-                          "why": "no summary.json was written (the ground station did not finish)"
-                          if not target.exists() else "rebuilt with --force"}
+                          "why": "rebuilt with --force" if existed
+                          else "no summary.json was written (the ground station did not finish)"}
     path = write_summary(log, summary)
     print(format_summary(summary))
     print(path)

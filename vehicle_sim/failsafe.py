@@ -91,11 +91,12 @@ def px4_offboard_loss_action(com_obl_rc_act: float, nav_rcl_act: float) -> GcsLo
     value = int(com_obl_rc_act)
     text = "Failsafe activated: offboard lost"
     if value in (0, 1, 2):
-        rc = int(nav_rcl_act)
-        mode = {1: "HOLD", 3: "LAND"}.get(rc, "RTL")  # 2 Return; 0 (disabled), 4, others: Return
-        if rc in (5, 6):
+        # NAV_RCL_ACT takes NAV_DLL_ACT's values (both through fromNavDllOrRclActParam); where
+        # it changes no mode (disabled, warn only) the manual mode cannot run: Return
+        rc = px4_gcs_action(nav_rcl_act)
+        if rc.disarm:
             return GcsLossAction(None, disarm=True, text=text)
-        return GcsLossAction(mode, text=text)
+        return GcsLossAction(rc.mode or "RTL", text=text)
     if value in (6, 7):
         return GcsLossAction(None, disarm=True, text=text)
     return GcsLossAction({3: "RTL", 4: "LAND", 5: "HOLD"}.get(value, "RTL"), text=text)

@@ -110,7 +110,7 @@ def stage_deadline_ticks(grid: FlightGrid, plan: Mapping[str, Any]) -> list[int 
         if candidates[-1] == t.size - 1 and t[-1] < float(st["t_deadline"]) - 1.5 * period:
             out.append(None)  # the log ends before this stage's deadline
             continue
-        near = np.argmin(np.abs(grid.t_s[candidates] - float(st["t_deadline"])))
+        near = np.argmin(np.abs(t[candidates] - float(st["t_deadline"])))
         out.append(int(candidates[near]))
     return out
 
