@@ -206,7 +206,9 @@ def _autopilot_plant(flavour: str, setpoints: str, pos0: Any, vel0: Any, mission
     if setpoints not in ("velaccel", "accel"):
         raise ValueError(f"simulate: setpoints must be 'velaccel' or 'accel', got {setpoints!r}")
     n = len(pos0)
-    fs = FleetState(np.tile(DEFAULT_HOME, (n, 1)), autopilot=flavour)
+    # the autopilot's response with an exact estimator: the ground station flies the truth here,
+    # so PX4 SIH's wandering velocity error (vehicle-sim's default) has no part in it
+    fs = FleetState(np.tile(DEFAULT_HOME, (n, 1)), autopilot=flavour, vel_bias_mps=0.0)
     m = fs.model
     m.ground_down_m[:] = np.inf  # free flight, like the ideal plant
     m.pos_ned_m[:] = pos0

@@ -173,3 +173,18 @@ def test_an_abort_mid_mission_lands_every_vehicle_where_it_is(trio, tmp_path):
     assert "abort" in k and k[-1] == "landed" and "mission_end" not in k
     assert not fleet.armed().any() and np.all(fleet.altitude_m() < 0.2)
     assert summarize(tmp_path)["flight"]["t_end"] < 6.0  # the log ends at the abort, not at 30 s
+
+
+@pytest.mark.parametrize("seed", [1, 4])
+def test_px4s_wandering_velocity_error_is_flown_out_and_every_deadline_is_met(trio, tmp_path, seed):
+    # vehicle-sim's PX4 flavour as PX4 SIH is: its EKF's velocity wanders ~0.2 m/s against its
+    # own position and the autopilot flies that estimate. The ground station measures the
+    # disagreement and sends each vehicle its velocity in the estimator's frame (without that,
+    # seed 4 misses the form-up deadline: 0.37 m against 0.3 m)
+    runner, _ = run(fly(trio, options(tmp_path), autopilot="px4", seed=seed))
+    assert runner.phase == "done"
+    s = summarize(tmp_path)
+    tol = read_plan(tmp_path)["deadline_tolerance_m"]
+    errs = [st["max_formation_err_m"] for st in s["stages"]]
+    assert max(errs) <= tol, errs
+    assert not s["min_pairwise_distance"]["below_safety_radius"]

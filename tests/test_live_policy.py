@@ -6,6 +6,8 @@ loop, no clock but the times passed in.
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 from test_live_memory import TRIO
@@ -141,3 +143,30 @@ def test_a_vehicle_with_stale_telemetry_is_not_flown_and_is_reported_lost_then_b
     cmd = policy.step("mission", 1.3, fleet_state(pos, samples=[32, 32, 2], rx_age_s=[0.0] * 3), frame=True)
     assert cmd.flying.all() and cmd.send[2]
     assert [(e.kind, e.fields["uav"]) for e in cmd.events] == [("vehicle_rejoined", 2)]
+
+
+def test_a_px4_vehicle_is_sent_its_velocity_in_its_own_estimators_frame(trio):
+    # PX4 flies its EKF's velocity, which runs 0.25 m/s (north) behind the derivative of the
+    # position it reports: the ground station regulates that position, so it sends PX4 the
+    # velocity reference minus the bias it measured; an ArduCopter (whose two agree) gets the
+    # reference as it is
+    control = ControlPolicy(trio)
+    policy = LoopPolicy(control, names=["px4", "ac1", "ac2"], flying_modes=["OFFBOARD", "GUIDED", "GUIDED"],
+                        px4=np.array([True, False, False]), offset_ned_m=np.zeros(3), rate_hz=20.0,
+                        stale_s=1.0)
+    pos0, _ = control.ctrl.initial_state()
+    control.start_mission(0.0)
+    true_v = np.array([0.0, 1.0, 0.0])
+    bias = np.array([0.25, 0.0, 0.0])
+    cmd = None
+    for k in range(60):  # 3 s at 20 Hz
+        st = fleet_state(pos0 + true_v * 0.05 * k, samples=[k + 1] * 3, rx_age_s=[0.0] * 3, t_s=0.05 * k)
+        st = dataclasses.replace(st, vel_ned_mps=np.tile(true_v - bias, (3, 1)), stamp_s=np.full(3, 0.05 * k),
+                                 mode=["OFFBOARD", "GUIDED", "GUIDED"])
+        cmd = policy.step("mission", 0.05 * k, st, frame=True)
+    assert cmd is not None and cmd.vel_ned_mps is not None and cmd.send.all()
+    # the controller sees the position's own velocity for the PX4 vehicle only
+    np.testing.assert_allclose(cmd.vel_meas_ned_mps[0], true_v, atol=0.01)
+    np.testing.assert_allclose(cmd.vel_meas_ned_mps[1:], [true_v - bias] * 2)
+    np.testing.assert_allclose(cmd.vel_ned_mps[0], policy.vref.vel_ned_mps[0] - bias, atol=0.01)
+    np.testing.assert_array_equal(cmd.vel_ned_mps[1:], policy.vref.vel_ned_mps[1:])

@@ -246,3 +246,31 @@ def test_vehicle_sims_px4_reports_the_velocity_bias_of_px4_sih():
     b = np.array(biases)
     assert 0.12 < b[..., :2].std() < 0.28  # ~0.2 m/s, wandering
     assert FleetState(np.tile([[-35.36, 149.16, 584.0]], (2, 1))).vel_bias_mps == 0.0  # ArduCopter: none
+
+
+def test_vehicle_sims_px4_flies_its_estimate_so_its_reported_position_wanders_off_the_setpoint():
+    # as PX4 flies its EKF's velocity: the reported velocity follows a velocity setpoint, the
+    # reported position moves at the setpoint minus the estimator's wandering error
+    from vehicle_sim.state import FleetState
+
+    st = FleetState(np.tile([[-35.36, 149.16, 584.0]], (20, 1)), autopilot="px4", seed=5)
+    st.model.pos_ned_m[:, 2] = -20.0
+    st.armed[:] = True
+    v_sp = np.zeros(3)  # hold still (no airframe drag to carry)
+    for i in range(20):
+        st.set_targets(i, vel=v_sp)
+    for _ in range(300):  # 3 s to settle
+        st.step(0.01)
+    rows = []
+    for k in range(301, 3001):
+        st.step(0.01)
+        if k % 100 == 0:  # 1 Hz
+            snap = st.snapshot(k * 0.01)
+            rows.append((np.array(snap.pos_ned_m), np.array(snap.vel_ned_mps), st.model.vel_ned_mps.copy()))
+    pos, vel, truth = (np.array([r[j] for r in rows]) for j in range(3))
+    # the autopilot's loop holds its estimate near the setpoint, not the truth
+    est_off = np.abs(vel[..., :2] - v_sp[:2]).mean()
+    true_off = np.abs(truth[..., :2] - v_sp[:2]).mean()
+    assert est_off < 0.5 * true_off and 0.08 < true_off < 0.25, (est_off, true_off)
+    off = np.diff(pos, axis=0)[..., :2] - v_sp[:2]  # the position's own speed, against it
+    assert 0.1 < off.std() < 0.3, off.std()

@@ -27,6 +27,9 @@ class Bench:
 
     def __init__(self, autopilot: str = "ardupilot", count: int = 1, **kw) -> None:
         kw.setdefault("ekf_delay_s", 2.0)
+        # an ideal estimator: these tests hold the truth to the setpoints; PX4's wandering
+        # velocity error (its flavour's default) has its own tests (test_realistic_flight.py)
+        kw.setdefault("vel_bias_mps", 0.0)
         self.fleet = SimFleet(count, autopilot=autopilot, seed=1, **kw)
         self.eng = self.fleet.engine
         self.gcs = mav.MAVLink(None, srcSystem=255, srcComponent=190)

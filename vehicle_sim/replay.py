@@ -93,7 +93,10 @@ def replay(rec: Recording, autopilot: Literal["ardupilot", "px4"] = "ardupilot",
 
     fleet = SimFleet(1, autopilot=autopilot, seed=1, ekf_delay_s=1.0, boot_s=0.0,
                      physics_rate_hz=physics_rate_hz, limits=limits, boot_text=False,
-                     disturbance=disturbance, controller_params=params)
+                     disturbance=disturbance, controller_params=params,
+                     # the estimator's wandering velocity error is noise, not the response
+                     # being fitted (the recording holds one draw of it): none in a replay
+                     vel_bias_mps=0.0)
     eng = fleet.engine
     gcs = mav.MAVLink(None, srcSystem=255, srcComponent=190)
     sysid = fleet.autopilots[0].sysid

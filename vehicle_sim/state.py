@@ -77,10 +77,15 @@ class FleetState:
     disturbance : Disturbance, optional
         Wind and gusts.
     vel_bias_mps, vel_bias_tau_s : float, optional
-        A slowly wandering error of the *reported* velocity against the position's own
+        A slowly wandering error of the estimated velocity against the position's own
         derivative (Gauss-Markov, std [m/s] and correlation time [s], per vehicle and axis):
-        PX4 SIH's EKF reports one (fitted to its recordings: its position departs from the
-        integral of its velocity by ~0.22 m in 1 s and ~1 m in 5 s). Default: the flavour's
+        PX4 SIH's EKF has one (fitted to its recordings: its position departs from the
+        integral of its velocity by ~0.22 m in 1 s and ~1 m in 5 s). The autopilot's position
+        controller flies the estimate (truth + bias), as PX4 flies its EKF's, and the estimate
+        is what LOCAL_POSITION_NED reports; so a velocity setpoint moves the reported position
+        at the setpoint minus the bias, which is what a ground station sees of real PX4 (whether
+        its EKF's velocity or its position is the one that wanders, the position it reports
+        moves at the setpoint plus a wandering error). Default: the flavour's
         (:data:`vehicle_sim.poscontrol.VELOCITY_BIAS`).
     pos_noise_m, vel_noise_mps : float
         Standard deviation of the noise on *reported* position / velocity (truth is clean).
@@ -123,7 +128,6 @@ class FleetState:
             raise ValueError(f"FleetState: vel_bias needs std >= 0 and tau > 0, got "
                              f"{self.vel_bias_mps!r}, {self.vel_bias_tau_s!r}")
         self._vel_bias = np.zeros((n, 3))
-        self._vel_bias_t = 0.0
         self._rng = np.random.default_rng(seed)
         self.armed = np.zeros(n, dtype=bool)
         self._pos_sp = np.zeros((n, 3))
@@ -248,8 +252,17 @@ class FleetState:
         if self._queued_acc:
             self.apply_queued()
         m = self.model
+        vel_est = m.vel_ned_mps
+        if self.vel_bias_mps > 0:
+            # the estimator's velocity error wanders (exact Ornstein-Uhlenbeck update over the
+            # step), and the autopilot flies its estimate, as PX4 flies its EKF's velocity
+            phi = np.exp(-dt_s / self.vel_bias_tau_s)
+            self._vel_bias *= phi
+            self._vel_bias += self._rng.normal(0.0, self.vel_bias_mps * np.sqrt(1.0 - phi * phi),
+                                               self._vel_bias.shape)
+            vel_est = vel_est + self._vel_bias
         cmd = self.controller.accel_request(
-            m.pos_ned_m, m.vel_ned_mps, m.accel_ned_mps2, self._pos_sp, self._vel_sp,
+            m.pos_ned_m, vel_est, m.accel_ned_mps2, self._pos_sp, self._vel_sp,
             self._acc_sp, self._use_pos, self._use_vel, self._use_acc, dt_s)
         off = ~self.armed
         if off.any():
@@ -325,14 +338,7 @@ class FleetState:
         if self.vel_noise_mps > 0:
             vel = vel + self._rng.normal(0.0, self.vel_noise_mps, vel.shape)
         if self.vel_bias_mps > 0:
-            # exact Ornstein-Uhlenbeck update over the time since the last draw
-            dt = max(0.0, time_s - self._vel_bias_t)
-            self._vel_bias_t = time_s
-            phi = np.exp(-dt / self.vel_bias_tau_s)
-            self._vel_bias *= phi
-            self._vel_bias += self._rng.normal(0.0, self.vel_bias_mps * np.sqrt(1.0 - phi * phi),
-                                               self._vel_bias.shape)
-            vel = vel + self._vel_bias
+            vel = vel + self._vel_bias  # the estimate the autopilot flies (see step)
         self._noise = (time_s, pos, vel)
         return pos, vel
 

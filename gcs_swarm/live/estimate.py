@@ -11,6 +11,10 @@ between the position's derivative (between two samples, from the vehicle's own t
 the reported velocity (their trapezoidal mean), low-passed with time constant ``tau_s`` (:data:`TAU_S`), and
 returns ``reported + bias``: the velocity of the position the controller regulates. A gap
 longer than ``max_gap_s`` (a lost vehicle) restarts a vehicle's estimate at zero.
+
+The autopilot flies its own (biased) velocity, so the velocity the ground station sends it is
+the reference minus :attr:`ConsistentVelocity.bias_mps`
+(:meth:`gcs_swarm.live.policy.LoopPolicy.step`): the position then moves at the reference.
 """
 
 from __future__ import annotations

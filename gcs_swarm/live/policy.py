@@ -412,6 +412,10 @@ class LoopPolicy:
             if self.setpoints == "velaccel":
                 # the reference moves on with what each was last sent, from its measured velocity
                 v_ref, a_send = self.vref.update(fleet_s, a_send, vel, send)
+                if self._vcons_on.any():
+                    # sent in the autopilot's own velocity frame: it flies its estimate, which
+                    # moves the position it reports at the setpoint plus the bias
+                    v_ref = v_ref - np.where(self._vcons_on[:, None], self._vcons.bias_mps, 0.0)
         max_gap = math.nan
         if phase in _GUARDED:
             gap = fleet_s - last[send]
