@@ -94,6 +94,8 @@ class MemoryLink(Link):
         self.engine = engine
         self.index = index
         self.silent = False
+        #: each datagram's delay [s] (either way), drawn per datagram; None: none
+        self.delay_s: Callable[[], float] | None = None
 
     @property
     def peers(self) -> list[Hashable]:
@@ -104,9 +106,17 @@ class MemoryLink(Link):
             self.dropped_tx += 0 if self._closed else 1
             return
         self.bytes_tx += len(data)
+        delay = self.delay_s() if self.delay_s is not None else 0.0
+        if delay > 0:
+            asyncio.get_running_loop().call_later(delay, self._to_vehicle, data)
+        else:
+            self._to_vehicle(data)
+
+    def _to_vehicle(self, data: bytes) -> None:
         reply = self.engine.receive(self.index, data, GCS_PEER)
         if reply:  # after the caller's send returns, as a socket would deliver it
-            asyncio.get_running_loop().call_soon(self.deliver, reply)
+            delay = self.delay_s() if self.delay_s is not None else 0.0
+            asyncio.get_running_loop().call_later(delay, self.deliver, reply)
 
     def deliver(self, data: bytes) -> None:
         """Bytes from the vehicle to the ground station."""
@@ -119,14 +129,31 @@ class MemoryFleet:
     simulated time by a task of the running loop.
 
     Parameters are ``SimFleet``'s (``homes``, ``autopilot``, ``seed``...); ``physics_rate_hz``
-    defaults to 50 Hz (the paper missions' UDP tests fly 50 Hz too)."""
+    defaults to 50 Hz (the paper missions' UDP tests fly 50 Hz too). ``link_latency_s`` (one
+    figure, or one per vehicle) and ``link_jitter_s`` delay every datagram, both ways, by the
+    vehicle's latency plus a uniform draw in
+    [0, jitter) of a generator seeded with ``link_seed``: datagrams closer together than the
+    jitter overtake each other, as ``SimFleet.set_latency`` does on UDP."""
 
-    def __init__(self, count: int, **sim_kwargs: Any) -> None:
+    def __init__(self, count: int, *, link_latency_s: float | list[float] = 0.0, link_jitter_s: float = 0.0,
+                 link_seed: int = 0, **sim_kwargs: Any) -> None:
         sim_kwargs.setdefault("physics_rate_hz", 50.0)
         self.sim = SimFleet(count, **sim_kwargs)
         self.engine = self.sim.engine
         self.links = [MemoryLink(self.engine, i) for i in range(count)]
         self._task: asyncio.Task[None] | None = None
+        self._t0 = 0.0
+        lat = np.broadcast_to(np.asarray(link_latency_s, dtype=np.float64), (count,))
+        self._delays: list[Callable[[], float]] | None = None
+        if (lat > 0).any() or link_jitter_s > 0:
+            rng = np.random.default_rng(link_seed)
+
+            def delay(latency_s: float) -> Callable[[], float]:
+                return lambda: latency_s + link_jitter_s * float(rng.random())
+
+            self._delays = [delay(float(x)) for x in lat]
+            for link, d in zip(self.links, self._delays, strict=True):
+                link.delay_s = d
 
     async def __aenter__(self) -> MemoryFleet:
         self._task = asyncio.create_task(self._run(), name="memory fleet physics")
@@ -139,12 +166,15 @@ class MemoryFleet:
                 await self._task
 
     def _emit(self, i: int, data: bytes, t: float) -> None:
-        self.links[i].deliver(data)
+        if self._delays is None:
+            self.links[i].deliver(data)
+        else:  # sent at sim time t (a catch-up after a stalled loop sends from the past)
+            asyncio.get_running_loop().call_at(self._t0 + t + self._delays[i](), self.links[i].deliver, data)
 
     async def _run(self) -> None:
         loop = asyncio.get_running_loop()
         eng = self.engine
-        t0 = loop.time() - eng.t_s
+        t0 = self._t0 = loop.time() - eng.t_s
         eng.service(self._emit)
         while True:
             await asyncio.sleep(eng.dt_s)

@@ -1,6 +1,10 @@
 """The start-up's telemetry check judges the rate a vehicle *sends*, not the rate a lossy link
-delivers: the fraction delivered comes from the senders' MAVLink sequence numbers."""
+delivers: the fraction delivered comes from the senders' MAVLink sequence numbers. It also
+measures the link's round trip, which the time-scaling cap must allow for."""
 
+import math
+
+import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from gcs_swarm.link.codec import PeerCodec
@@ -34,3 +38,27 @@ def test_a_clean_link_and_a_silent_one_count_as_fully_delivered():
         codec.feed(f)
     assert delivered_fraction(codec.stats, 0, 0) == 1.0
     assert delivered_fraction(codec.stats, codec.stats.messages, codec.stats.lost) == 1.0
+
+
+def test_the_slowest_vehicles_median_round_trip_in_vehicle_time_sets_the_fleets():
+    from gcs_swarm.live.startup import link_round_trip_s
+
+    # vehicle 1 has one slow reply among fast ones (its median counts), vehicle 2 is slow
+    trips = [[0.010, 0.012, 0.300, 0.011], [0.20, 0.21, 0.19], []]
+    assert link_round_trip_s(trips, [1.0, 1.0, 1.0]) == pytest.approx(0.20)
+    # a simulator at speed-up 5: 40 ms of ground-station time is 0.2 s of its own
+    assert link_round_trip_s([[0.04, 0.04]], 5.0) == pytest.approx(0.2)
+    assert math.isnan(link_round_trip_s([[], []], 1.0))  # nobody answered TIMESYNC
+
+
+def test_a_round_trip_beyond_what_the_allowance_holds_is_added_to_the_loop_delay():
+    from gcs_swarm.control.timescale import (
+        LINK_ROUND_TRIP_ALLOWED_S,
+        LOOP_LATENCY_S,
+        loop_latency_for,
+    )
+
+    assert loop_latency_for(LOOP_LATENCY_S, 0.05) == LOOP_LATENCY_S
+    assert loop_latency_for(LOOP_LATENCY_S, math.nan) == LOOP_LATENCY_S
+    # each second beyond what the allowance holds costs two (measured: one for one is not enough)
+    assert loop_latency_for(0.3, LINK_ROUND_TRIP_ALLOWED_S + 0.25) == pytest.approx(0.8)

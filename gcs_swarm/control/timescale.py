@@ -60,8 +60,18 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-__all__ = ["AUTOPILOT_LOOP_LATENCY_S", "LOOP_LATENCY_S", "PrescribedTimeScaling", "UnitResponse", "choose_a0", "default_omega_max",
-           "unit_response"]
+__all__ = [
+    "AUTOPILOT_LOOP_LATENCY_S",
+    "LINK_ROUND_TRIP_ALLOWED_S",
+    "LOOP_LATENCY_S",
+    "ROUND_TRIP_WEIGHT",
+    "PrescribedTimeScaling",
+    "UnitResponse",
+    "choose_a0",
+    "default_omega_max",
+    "loop_latency_for",
+    "unit_response",
+]
 
 FloatArray = NDArray[np.float64]
 
@@ -88,6 +98,28 @@ LOOP_LATENCY_S = 0.15
 #: quick_demo's reshape ends 0.14 m off at 0.8 rad/s, 0.11 m at 1.0). 0.3 s gives 1.0 rad/s
 #: (benchmarks/README.md has the runs).
 AUTOPILOT_LOOP_LATENCY_S: dict[str, float] = {"ardupilot": LOOP_LATENCY_S, "px4": 0.3}
+
+#: The link round trip [s, vehicle time] that :data:`LOOP_LATENCY_S` already holds: telemetry
+#: up to ~50 ms old and a setpoint ~50 ms on its way.
+LINK_ROUND_TRIP_ALLOWED_S = 0.1
+
+#: Each second of round trip beyond :data:`LINK_ROUND_TRIP_ALLOWED_S` costs this many seconds
+#: of loop delay in the cap. Measured in vehicle-sim in memory (quick_demo, ArduCopter, the
+#: same delay both ways, the ground station's age compensation on): 50 ms each way flies
+#: within 0.02 m at the default cap; 100 ms each way misses by 3.6-26 m at it and flies within
+#: 0.07 / 0.14 m allowed 0.1 / 0.2 s more; 200 ms each way still misses by 4-20 m allowed
+#: 0.3 s more (0.45 s), and the mission cannot be flown at all below 0.7 rad/s. So one for one
+#: is not enough: two for one, and a 0.4 s round trip refuses quick_demo before take-off.
+ROUND_TRIP_WEIGHT = 2.0
+
+
+def loop_latency_for(autopilot_latency_s: float, round_trip_s: float) -> float:
+    """The loop delay [s] to plan the cap for: the autopilot's allowance
+    (:data:`AUTOPILOT_LOOP_LATENCY_S`) plus :data:`ROUND_TRIP_WEIGHT` times the part of the
+    measured link round trip ``round_trip_s`` [s, vehicle time; NaN: not measured] beyond
+    :data:`LINK_ROUND_TRIP_ALLOWED_S`, which the allowance holds already."""
+    extra = round_trip_s - LINK_ROUND_TRIP_ALLOWED_S if math.isfinite(round_trip_s) else 0.0
+    return float(autopilot_latency_s) + ROUND_TRIP_WEIGHT * max(0.0, extra)
 
 
 def default_omega_max(accel_lag_s: float, dt_s: float, latency_s: float = LOOP_LATENCY_S) -> float:

@@ -451,6 +451,15 @@ class FleetLink:
             v.session.timesync(self.now())
             self._flush(v.session)
 
+    def sync_clocks(self) -> None:
+        """Send every vehicle a TIMESYNC request now (beside the timer's, every
+        ``timesync_period_s``): its reply feeds the vehicle's clock and
+        ``session.round_trips_s``."""
+        self._require_vehicles()
+        for v in self.vehicles:
+            v.session.timesync(self.now())
+            self._flush(v.session)
+
     def _require_vehicles(self) -> None:
         if not self.vehicles:
             raise DiscoveryError("no vehicles: call `await fleet.discover()` first")

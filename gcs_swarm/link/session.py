@@ -21,6 +21,7 @@ its state across modules.
 from __future__ import annotations
 
 import math
+from collections import deque
 from collections.abc import Sequence
 from typing import Any
 
@@ -55,6 +56,7 @@ m2 = mavlink2
 _ARMED = m2.MAV_MODE_FLAG_SAFETY_ARMED
 _FORCE_ARM_MAGIC = 21196.0  # ArduPilot and PX4: param2 = 21196 skips the pre-arm checks
 _TIMESYNC_PENDING_MAX = 16
+_ROUND_TRIPS_KEPT = 32
 
 
 def _global_position(f: Sequence[int], now_s: float) -> GlobalPosition:
@@ -137,6 +139,8 @@ class VehicleSession:
         self.ignored_messages = 0  # from other systems/components, or other GCSs' ACKs
         self._outbox: list[bytes] = []
         self._timesync_sent: dict[int, float] = {}
+        #: the latest TIMESYNC round trips [s, ground-station time], oldest first
+        self.round_trips_s: deque[float] = deque(maxlen=_ROUND_TRIPS_KEPT)
         self._origin_retry_s = math.inf
         self._origin_period_s = 2.0
         self._want_origin = False
@@ -367,6 +371,7 @@ class VehicleSession:
         events: list[Event] = []
         if not self.clock.add_sample(vehicle_s, 0.5 * (sent_s + now_s)):
             events.extend(self._on_reboot(now_s))
+        self.round_trips_s.append(now_s - sent_s)
         events.append(Timesync(vehicle_s, now_s - sent_s, now_s))
         return events
 

@@ -66,8 +66,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..control.feedforward import DRAG_FEEDFORWARD_PER_S
-from ..control.timescale import AUTOPILOT_LOOP_LATENCY_S, LOOP_LATENCY_S
-from ..errors import FlightError
+from ..control.timescale import AUTOPILOT_LOOP_LATENCY_S, LOOP_LATENCY_S, loop_latency_for
+from ..errors import FlightError, InfeasibleStageError
 from ..flightlog import FlightRecorder
 from ..link import AutopilotKind, FleetLink, FleetVehicle, GateLimits, Link
 from ..mission import Mission, load_mission
@@ -79,7 +79,7 @@ from .health import HealthTracker
 from .landing import LandingReport, bring_down
 from .phases import Phase, PhaseMachine
 from .policy import ControlPolicy, LiveEvent, LoopCommand, LoopPolicy
-from .startup import delivered_fraction, request_telemetry, take_off
+from .startup import delivered_fraction, link_round_trip_s, request_telemetry, take_off
 from .status import StatusPrinter, format_status, group_errors, min_separation
 from .timing import FleetTime
 
@@ -271,6 +271,8 @@ class LoopStats:
     # with its speed-up (its clock falls behind the estimate, then catches up in open-loop
     # bursts) shows as tenths of a second and more here.
     telemetry_lag_s: list[float] = field(default_factory=list)
+    # the fleet's TIMESYNC round trip at start-up [s, vehicle time] (the slowest vehicle's median)
+    link_round_trip_s: float = math.nan
 
     def as_dict(self) -> dict[str, Any]:
         tick = np.asarray(self.tick_ms) if self.tick_ms else np.full(1, np.nan)
@@ -288,6 +290,7 @@ class LoopStats:
             "rx_to_send_ms": {"p50": float(np.percentile(lat, 50)), "p99": float(np.percentile(lat, 99))},
             "max_setpoint_gap_fleet_s": self.max_gap_fleet_s,
             "telemetry_lag_s": _percentiles(self.telemetry_lag_s),
+            "link_round_trip_s": self.link_round_trip_s if math.isfinite(self.link_round_trip_s) else None,
         }
 
 
@@ -325,6 +328,8 @@ class MissionRunner:
         self.mission = mission if isinstance(mission, Mission) else load_mission(Path(mission))
         self.clock: Clock = clock if clock is not None else LoopClock()
         self._connect = connect
+        #: the fleet's link round trip [s, vehicle time], measured in the telemetry check
+        self._round_trip_s = math.nan
         self._fleet_kwargs = dict(fleet_kwargs or {})
         self.on_tick = on_tick
         self._phases = PhaseMachine("connecting")
@@ -520,16 +525,30 @@ class MissionRunner:
         allows for its loop delay (:data:`gcs_swarm.control.timescale.AUTOPILOT_LOOP_LATENCY_S`;
         PX4 answers later than ArduCopter). A stage that cannot meet its deadline with the lower
         cap refuses the flight here, before take-off (InfeasibleStageError names it)."""
-        latency = max(AUTOPILOT_LOOP_LATENCY_S.get(k.value, LOOP_LATENCY_S) for k in self._kinds)
+        autopilot_s = max(AUTOPILOT_LOOP_LATENCY_S.get(k.value, LOOP_LATENCY_S) for k in self._kinds)
+        rtt = self._round_trip_s
+        latency = loop_latency_for(autopilot_s, rtt)
         mission = self.mission
         if latency <= mission.loop_latency_s or mission.spec.control.omega_max_rad_s is not None:
             return
         before = omega_max_of(mission)
+        slow_link = latency > autopilot_s
+        reason = "autopilot loop delay" + (" and link round trip" if slow_link else "")
+        if slow_link:
+            self.printer.message(f"gcs-swarm: the link's round trip is {rtt:.2f} s (vehicle time): the mission "
+                                 f"is re-planned for {latency:.2f} s of loop delay (slower convergence)")
         # the closed-loop check takes a second or two, before take-off (no setpoint stream yet):
         # in a thread, so that the links' timers at least get the GIL between its NumPy calls
-        self.mission = await asyncio.to_thread(mission.with_loop_latency, latency)
+        try:
+            self.mission = await asyncio.to_thread(mission.with_loop_latency, latency)
+        except InfeasibleStageError as exc:
+            if not slow_link:
+                raise
+            raise FlightError(f"the link's round trip ({rtt:.2f} s, vehicle time) needs the mission re-planned "
+                              f"for {latency:.2f} s of loop delay, and then it cannot be flown: {exc}") from exc
         self.control.set_mission(self.mission)
-        self._emit("replanned", reason="autopilot loop delay", loop_latency_s=latency,
+        self._emit("replanned", reason=reason, loop_latency_s=round(latency, 3),
+                   round_trip_s=round(rtt, 3) if math.isfinite(rtt) else None,
                    omega_max_rad_s=round(omega_max_of(self.mission), 3), was_rad_s=round(before, 3))
 
     def _describe_links(self) -> str:
@@ -543,7 +562,8 @@ class MissionRunner:
         (at least half) the requested rate, and none may fall silent for as long as would mark
         it lost.
 
-        The rate is judged by the samples that arrived, not by the largest gap seen: a gap
+        The rate is judged by the samples that arrived (flown on or not: a reordering link
+        makes the ordering gate drop many as overtaken), not by the largest gap seen: a gap
         can be the ground station's own scheduling (the samples wait in the socket buffer and
         all arrive), while a missing interval request shows as too few samples. It is the rate
         the vehicle *sends*: the samples that arrived over the fraction of its frames that
@@ -558,12 +578,26 @@ class MissionRunner:
         stats0 = [(v.session.codec.stats.messages, v.session.codec.stats.lost) for v in self.vehicles]
         t0 = self._fleet_now()
         worst = np.zeros(len(self.vehicles))
+        next_sync = t0
         while self._fleet_now() - t0 < window_s:
+            if self._fleet_now() >= next_sync:  # round trips for the cap (_plan_for_autopilots)
+                fleet.sync_clocks()
+                next_sync += window_s / 8
             await self._sleep_fleet(1.0 / rate)
             st = fleet.state()
             age = st.rx_age_s * (st.clock_rate if st.clock_rate is not None else 1.0)
             worst = np.fmax(worst, np.where(np.isfinite(age), age, np.inf))
-        got = (fleet.state().samples - first.samples) / (self._fleet_now() - t0)
+        last = fleet.state()
+        self._round_trip_s = self.stats.link_round_trip_s = link_round_trip_s(
+            [v.session.round_trips_s for v in self.vehicles], last.clock_rate if last.clock_rate is not None else 1.0)
+        # every sample that arrived is one the vehicle sent, also those the ordering gate did
+        # not fly on (overtaken by a newer one over a reordering link, or out of reach)
+        arrived = last.samples - first.samples
+        for name in ("stale_dropped", "position_jumps"):
+            a, b = getattr(first, name), getattr(last, name)
+            if a is not None and b is not None:
+                arrived = arrived + (b - a)
+        got = arrived / (self._fleet_now() - t0)
         delivered = np.array([delivered_fraction(v.session.codec.stats, m0, l0)
                               for v, (m0, l0) in zip(self.vehicles, stats0, strict=True)])
         sent = got / np.maximum(delivered, 0.05)

@@ -21,14 +21,18 @@ Modes and arming are confirmed by HEARTBEAT already (:meth:`FleetVehicle.set_mod
 from __future__ import annotations
 
 import asyncio
-from collections.abc import Callable
+import math
+from collections.abc import Callable, Sequence
+
+import numpy as np
+from numpy.typing import ArrayLike
 
 from ..errors import CommandError
 from ..link import FleetLink, FleetVehicle
 from ..link.codec import CodecStats, mavlink2
 from ..link.commands import PendingCommand
 
-__all__ = ["delivered_fraction", "request_telemetry", "stream_arrived", "take_off"]
+__all__ = ["delivered_fraction", "link_round_trip_s", "request_telemetry", "stream_arrived", "take_off"]
 
 _LPN = mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED
 _GPI = mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT
@@ -41,6 +45,16 @@ def delivered_fraction(stats: CodecStats, messages_before: int, lost_before: int
     got = stats.messages - messages_before
     lost = stats.lost - lost_before
     return got / (got + lost) if got + lost > 0 else 1.0
+
+
+def link_round_trip_s(round_trips_s: Sequence[Sequence[float]], clock_rate: ArrayLike) -> float:
+    """The fleet's link round trip [s, vehicle time] for the cap: per vehicle the median of
+    its latest (up to 8) TIMESYNC round trips [s, ground-station time], times its clock's rate
+    (a simulator at speed-up K lives K times faster than the ground station waits), and the
+    largest of those (the cap is the fleet's). NaN when no vehicle answered."""
+    rate = np.broadcast_to(np.asarray(clock_rate, dtype=np.float64), (len(round_trips_s),))
+    per = [float(np.median(list(r)[-8:])) * rate[i] for i, r in enumerate(round_trips_s) if len(r)]
+    return max(per) if per else math.nan
 
 
 def stream_arrived(v: FleetVehicle, msg_id: int, since_s: float) -> bool | None:
