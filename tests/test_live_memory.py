@@ -231,3 +231,51 @@ def test_a_link_too_slow_for_the_mission_refuses_it_before_take_off_naming_the_r
             await asyncio.sleep(0.1)
 
     run(flight())
+
+
+# ---- a ground station too busy to fly: the autopilots land the swarm ---------------------------
+
+def busy_host(stall_s: float, every_s: float):
+    """A script that blocks the event loop for ``stall_s`` every ``every_s`` (simulated time): the
+    ground station's host busy with something else, the vehicles flying on meanwhile."""
+    async def script(runner: MissionRunner, fleet: MemoryFleet) -> None:
+        loop = asyncio.get_running_loop()
+        await until(runner, "the form-up", lambda: runner.phase in ("formup", "mission"))
+        while True:
+            await asyncio.sleep(every_s)
+            loop.clock.advance(stall_s)  # nothing runs meanwhile: not the loop, not the links
+    return script
+
+
+def test_a_ground_station_that_runs_a_fifth_of_its_frames_lands_the_swarm_and_says_why(trio, tmp_path):
+    from gcs_swarm.errors import FlightError
+
+    seen: dict[str, object] = {}
+    busy = busy_host(0.8, 0.2)
+
+    async def script(runner: MissionRunner, fleet: MemoryFleet) -> None:
+        seen["runner"], seen["fleet"] = runner, fleet
+        await busy(runner, fleet)
+
+    async def flight() -> None:
+        with pytest.raises(FlightError, match=r"cannot keep up with its control loop: its vehicles got \d+\.\d setpoints per second"):
+            await fly(trio, options(tmp_path), script=script)
+
+    run(flight())
+    runner = seen["runner"]
+    assert isinstance(runner, MissionRunner) and runner.phase == "failed"
+    ev = [e.fields for e in runner.events if e.kind == "overloaded"]
+    assert len(ev) == 1 and ev[0]["setpoint_rate_fraction"] < 0.25, ev
+    # brought down by the autopilots' own LAND mode, every one confirmed in it
+    assert runner.landing is not None and runner.landing.ok and len(runner.landing.confirmed) == 3
+    fleet = seen["fleet"]
+    assert isinstance(fleet, MemoryFleet)
+    assert {ap.mode.name for ap in fleet.sim.autopilots} == {"LAND"}
+
+
+def test_a_busy_host_that_still_runs_most_frames_flies_the_mission(trio, tmp_path):
+    # a 0.1 s stall every half second: 80 % of the frames run, nothing to stop for
+    runner, fleet = run(fly(trio, options(tmp_path), script=busy_host(0.1, 0.4)))
+    assert runner.phase == "done"
+    assert "overloaded" not in [e.kind for e in runner.events]
+    assert not fleet.armed().any()

@@ -170,3 +170,39 @@ def test_a_px4_vehicle_is_sent_its_velocity_in_its_own_estimators_frame(trio):
     np.testing.assert_allclose(cmd.vel_meas_ned_mps[1:], [true_v - bias] * 2)
     np.testing.assert_allclose(cmd.vel_ned_mps[0], policy.vref.vel_ned_mps[0] - bias, atol=0.01)
     np.testing.assert_array_equal(cmd.vel_ned_mps[1:], policy.vref.vel_ned_mps[1:])
+
+
+# ---------------------------------------------------------------- the overload watch
+def test_the_overload_watch_judges_setpoints_per_vehicle_second_over_a_full_window():
+    from gcs_swarm.live.overload import OverloadWatch
+
+    w = OverloadWatch(20.0, window_s=3.0, min_rate_fraction=0.25)
+    # a healthy loop at speed-up 2: 20 setpoints per vehicle second, fleet time twice the wall's
+    for k in range(200):
+        assert w.update(0.025 * k, 0.05 * k, k) is None
+    assert w.rate_fraction == pytest.approx(1.0)
+    # a lockstep simulator that stalls and jumps: the fleet clock jumps 1 s, the setpoints kept up
+    assert w.update(5.0, 11.0, 200) is None
+    # starved: 3 setpoints per vehicle second from here on
+    verdict = None
+    t, f, n = 5.0, 11.0, 200.0
+    while verdict is None and t < 20.0:
+        t, f, n = t + 0.1, f + 0.2, n + 0.6
+        verdict = w.update(t, f, n)
+    assert verdict is not None and "setpoints per second of their own time" in verdict, verdict
+    assert w.rate_fraction < 0.25
+    # a new phase starts a new window: no verdict before a full one
+    w.reset()
+    assert w.update(30.0, 60.0, 500) is None and w.update(31.0, 62.0, 501) is None
+
+
+def test_the_overload_watch_stops_a_flight_on_telemetry_a_second_old():
+    from gcs_swarm.live.overload import OverloadWatch
+
+    w = OverloadWatch(20.0)
+    verdict = None
+    for k in range(200):  # 20 setpoints per vehicle second, the telemetry 1.0 s old
+        verdict = verdict or w.update(0.05 * k, 0.05 * k, k, 1.0)
+    assert verdict is not None and "telemetry 1.0 s old" in verdict
+    w2 = OverloadWatch(20.0)
+    assert all(w2.update(0.05 * k, 0.05 * k, k, 0.2) is None for k in range(200))

@@ -77,6 +77,7 @@ from .failsafe import GcsLossFailsafe, check_gcs_loss
 from .formup import launch_assignment, settled
 from .health import HealthTracker
 from .landing import LandingReport, bring_down
+from .overload import OverloadWatch
 from .phases import Phase, PhaseMachine
 from .policy import ControlPolicy, LiveEvent, LoopCommand, LoopPolicy
 from .startup import delivered_fraction, link_round_trip_s, request_telemetry, take_off
@@ -346,6 +347,8 @@ class MissionRunner:
         #: the live step around it (built once the fleet is known, in _prepare)
         self.policy: LoopPolicy | None = None
         self._abort: str | None = None
+        self._overload = OverloadWatch(self.options.rate_hz)
+        self._sent_mask: NDArray[np.bool_] | None = None  # who could get setpoints at the last step
         self._abort_event = asyncio.Event()
         self._loop_task: asyncio.Task[None] | None = None
         self._froze_gc = False  # gc.freeze() while the setpoint loop runs (see _start_loop)
@@ -833,6 +836,7 @@ class MissionRunner:
         policy = self._live_policy()
         assert fleet is not None
         wall = self.clock.now
+        self._overload.reset()
         t_frame = self._fleet_now()
         wall0 = wall()
         fleet0 = t_frame
@@ -860,6 +864,19 @@ class MissionRunner:
                 steps = 1 + (math.floor(late / period) if late > period else 0)
                 self.stats.skipped_ticks += steps - 1
                 t_frame += steps * period
+                if self.phase in ("formup", "mission") and self._sent_mask is not None:
+                    flying = self._sent_mask
+                    got = float(np.median(self.stats.setpoints[flying])) if flying.any() else math.nan
+                    lags = self.stats.telemetry_lag_s
+                    lag = lags[-1] if lags else math.nan
+                    overload = self._overload.update(wall(), t, got, lag) if math.isfinite(got) else None
+                    if overload is not None:
+                        w = self._overload
+                        self._emit("overloaded", setpoint_rate_fraction=round(w.rate_fraction, 3),
+                                   telemetry_lag_s=round(w.lag_s, 3) if math.isfinite(w.lag_s) else None)
+                        # no command can fly the swarm from here: the autopilots' own modes
+                        # land (or hold) it (_emergency)
+                        raise FlightError(overload)
                 self.stats.fleet_s = t - fleet0
                 self.stats.wall_s = wall() - wall0
                 if self.on_tick is not None:
@@ -876,6 +893,7 @@ class MissionRunner:
         st = fleet.state()  # raises LinkError if the receiver died: never fly blind
         phase = self.phase
         cmd = policy.step(phase, fleet_s, st, frame=frame)
+        self._sent_mask = cmd.mask
         send = cmd.send
         if send.any():
             if cmd.vel_ned_mps is not None:
