@@ -268,6 +268,12 @@ def _add_flight_options(p: argparse.ArgumentParser) -> None:
                         "0: off)")
     p.add_argument("--no-plots", action="store_true", help="do not draw the plots at the end")
     p.add_argument("--quiet", action="store_true", help="no live status line")
+    p.add_argument("--signing", choices=["require", "prefer", "off"], default="off",
+                   help="MAVLink 2 signing: require (only frames signed with each vehicle's key count; a "
+                        "vehicle that does not sign is refused at start-up), prefer (sign everything, "
+                        "check vehicles that have a key, take the others unsigned), off (default)")
+    p.add_argument("--keys", metavar="FILE", default=None,
+                   help="signing key file (default $GCS_SWARM_KEYS or ~/.config/gcs-swarm/signing-keys.json)")
     _add_web_option(p)
     try:
         from .mqtt import add_mqtt_arguments
@@ -307,7 +313,7 @@ def _make_fly_options(args: argparse.Namespace, **extra: Any) -> Any:
         "discover_timeout_s": args.discovery_timeout,
         "time_scaling": not args.no_time_scaling, "plots": not args.no_plots, "status": not args.quiet,
         "setpoints": args.setpoints, "gcs_loss": args.gcs_loss, "gcs_loss_timeout_s": args.gcs_loss_timeout,
-        "land_timeout_s": args.land_timeout}
+        "land_timeout_s": args.land_timeout, "signing": args.signing, "keys_file": args.keys}
     if args.px4_drag is not None:
         kwargs["px4_drag_per_s"] = args.px4_drag
     return FlyOptions(**(kwargs | extra))
@@ -323,7 +329,9 @@ def _report(runner: Any, args: argparse.Namespace) -> int:
         print(f"setpoints: {rate.get('median', float('nan')):.1f} Hz per vehicle (median, vehicle time), "
               f"tick {live.get('tick_ms', {}).get('p99', float('nan')):.2f} ms p99, "
               f"lost events {live.get('lost_events', 0)}, positions late {live.get('stale_dropped', 0)}, "
-              f"jumps {live.get('position_jumps', 0)}")
+              f"jumps {live.get('position_jumps', 0)}"
+              + (f", signing {live['signing']}: {live.get('signature_failures', 0)} frame(s) refused"
+                 if live.get("signing", "off") != "off" else ""))
     if args.log:
         log = Path(args.log)
         print(f"log: {log / 'flight.csv'}, {log / 'plan.json'}, {log / 'summary.json'}, {log / 'flight.tlog'}"

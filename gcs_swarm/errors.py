@@ -16,12 +16,14 @@ __all__ = [
     "FlightLogError",
     "GcsSwarmError",
     "InfeasibleStageError",
+    "KeyFileError",
     "LinkError",
     "MissionError",
     "ModeError",
     "MqttBridgeError",
     "MqttConfigError",
     "ParamError",
+    "SigningError",
 ]
 
 
@@ -193,3 +195,19 @@ class FlightError(GcsSwarmError, RuntimeError):
     """The live flight could not go on: the fleet does not fit the mission, telemetry does not
     arrive, the form-up does not converge, or the fleet simulator of ``gcs-swarm demo`` failed.
     The message names the vehicles (uav index and name) and the figures concerned."""
+
+
+class KeyFileError(GcsSwarmError, ValueError):
+    """A signing key file is missing, unsafe (readable by others) or malformed. The message
+    names the file and the field, never a key."""
+
+    def __init__(self, path: object, message: str, *, field: str | None = None) -> None:
+        where = str(path) + (f": {field}" if field else "")
+        super().__init__(f"{where}: {message}")
+        self.path = str(path)
+        self.field = field
+
+
+class SigningError(GcsSwarmError, PermissionError):
+    """MAVLink signing refused a vehicle: it does not sign, signs with another key, or a key
+    could not be provisioned. The message names the vehicle."""

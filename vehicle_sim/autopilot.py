@@ -26,6 +26,7 @@ import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from gcs_swarm.wire import FrameEncoder, layout, scan_fields
+from gcs_swarm.wire.signing import sign_stream
 from gcs_swarm.wire.hot import SET_POSITION_TARGET_LOCAL_NED as _SP
 
 from .codec import BadInputCounters, PeerParser
@@ -38,6 +39,7 @@ from .failsafe import (
 )
 from .modes import Behaviour, Flavour, ModeSpec
 from .params import ParamStore, default_params
+from .signing import VehicleSigning
 from .state import FleetState, Snapshot
 from .streams import (
     ARDUPILOT_DEFAULT_RATES_HZ,
@@ -67,6 +69,7 @@ _SP_GROUPS = _POS_BITS | _VEL_BITS | _ACC_BITS | _FORCE
 _ACC_ONLY = _POS_BITS | _VEL_BITS  # bits as set by an acceleration-only setpoint (0x0C3F & _SP_GROUPS)
 _FRAME_LOCAL_NED = mav.MAV_FRAME_LOCAL_NED
 _SP_MSGID = _SP.msgid.to_bytes(3, "little")
+_SP_LAYOUTS = {_SP.msgid: _SP}
 _SENSORS = 0x0021_802F  # gyro, accel, mag, baro, GPS, motors, AHRS
 _FORCE_ARM, _FORCE_DISARM = 2989, 21196
 
@@ -128,11 +131,14 @@ class Autopilot:
         Unix time [s] at sim time 0 (SYSTEM_TIME.time_unix_usec).
     phase_s : float
         Offset of this vehicle's stream schedule [s].
+    signing_key : bytes, optional
+        Start with MAVLink 2 signing on, with this 32-byte key (as if provisioned with
+        SETUP_SIGNING before boot; see :mod:`vehicle_sim.signing`).
     """
 
     def __init__(self, index: int, sysid: int, flavour: Flavour, state: FleetState, *, uid: int,
                  config: AutopilotConfig | None = None, unix_at_boot_s: float = 0.0,
-                 phase_s: float = 0.0) -> None:
+                 phase_s: float = 0.0, signing_key: bytes | None = None) -> None:
         if not 1 <= sysid <= 255:
             raise ValueError(f"Autopilot: sysid must be 1..255, got {sysid}")
         self.index = index
@@ -146,6 +152,11 @@ class Autopilot:
         self.px4 = flavour.mav_autopilot == mav.MAV_AUTOPILOT_PX4
         self.counters = BadInputCounters()
         self.internal_errors = 0
+        self.signing = VehicleSigning(self.counters)
+        if signing_key is not None:
+            self.signing.setup(signing_key, 0)
+        # frames are signed when they leave (receive / step), in the order they leave: a reply
+        # framed before the COMMAND_ACK that goes first must not carry the older timestamp
         self.encoder = FrameEncoder(sysid, self.compid)
         self._mav = self.encoder.mav
         self._parsers: dict[Hashable, PeerParser] = {}
@@ -195,6 +206,7 @@ class Autopilot:
             "PING": self._on_ping,
             "AUTOPILOT_VERSION_REQUEST": self._on_version_request,
             "HEARTBEAT": self._on_heartbeat,
+            "SETUP_SIGNING": self._on_setup_signing,
         }
 
     # ---- public state ------------------------------------------------------------------
@@ -217,10 +229,27 @@ class Autopilot:
     def receive(self, data: bytes, now_s: float, peer: Hashable = None) -> bytes:
         """Handle one datagram from ``peer`` arriving at sim time ``now_s``.
 
-        Returns the bytes to send back to ``peer`` (acks, parameter values, ...; may be empty).
-        Bad input is counted in :attr:`counters` and otherwise ignored.
+        Returns the bytes to send back to ``peer`` (acks, parameter values, ...; may be empty;
+        signed while signing is on). Bad input is counted in :attr:`counters` and otherwise ignored.
         """
-        if data[:1] == b"\xfd" and data[7:10] == _SP_MSGID:
+        out = self._receive(data, now_s, peer)
+        if out and self.signing.active:
+            return sign_stream(out, self.signing.signer)
+        return out
+
+    def _receive(self, data: bytes, now_s: float, peer: Hashable) -> bytes:
+        signed = self.signing.active
+        if signed:
+            # only what the key verifies is taken: the setpoints as unsigned twins for the
+            # fast path below, the rest frame by frame through the parser's admit
+            twins, off = self.signing.strip(data, _SP_LAYOUTS)
+            if off:
+                for f in scan_fields(twins, _SP)[0]:
+                    self._fast_setpoint(f, now_s)
+                if off == len(data):
+                    return b""
+                data = data[off:]
+        elif data[:1] == b"\xfd" and data[7:10] == _SP_MSGID:
             # the ground station's setpoint stream: its setpoints skip pymavlink and the handler
             # table (same outcome, see _fast_setpoint); what follows them in the datagram (the
             # HEARTBEAT that rides along) goes the general way
@@ -235,7 +264,7 @@ class Autopilot:
         if parser is None:
             if len(self._parsers) >= _MAX_PEERS:
                 self._parsers.pop(next(iter(self._parsers)))
-            parser = self._parsers[peer] = PeerParser(self.counters)
+            parser = self._parsers[peer] = PeerParser(self.counters, self.signing.admit)
         out = bytearray()
         for msg in parser.feed(data):
             handler = self._handlers.get(msg.get_type())
@@ -264,7 +293,14 @@ class Autopilot:
     # ---- periodic work ---------------------------------------------------------------------
 
     def step(self, now_s: float) -> bytes:
-        """Do what is due at sim time ``now_s``; return the bytes to send to every peer."""
+        """Do what is due at sim time ``now_s``; return the bytes to send to every peer (signed
+        while signing is on)."""
+        out = self._step(now_s)
+        if out and self.signing.active:
+            return sign_stream(out, self.signing.signer)
+        return out
+
+    def _step(self, now_s: float) -> bytes:
         out = bytearray()
         if self._boot_lines:
             out += self._boot_lines.pop(0)
@@ -815,6 +851,11 @@ class Autopilot:
         for mid in group:
             self.schedule.set_rate(mid, rate, now_s)
         self._wake(now_s)
+        return b""
+
+    def _on_setup_signing(self, m: Any, now_s: float) -> bytes:
+        # GCS_Signing.cpp handle_setup_signing: store, in force at once, no reply
+        self.signing.setup(bytes(m.secret_key), int(m.initial_timestamp))
         return b""
 
     def _on_timesync(self, m: Any, now_s: float) -> bytes:

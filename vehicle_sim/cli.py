@@ -19,6 +19,9 @@ import signal
 import sys
 from collections.abc import Callable, Sequence
 
+from gcs_swarm.errors import KeyFileError
+from gcs_swarm.wire.keyfile import load_keys
+
 from .dynamics import Disturbance, VehicleLimits
 from .errors import SimConfigError
 from .fleet import SimFleet
@@ -101,6 +104,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--silent", type=_silent, action="append", default=[], metavar="IDX@T[:D]",
                    help="vehicle IDX (or 'all') goes silent at sim time T for D s (repeatable)")
     p.add_argument("--seed", type=int, default=None, help="seed of noise, loss and phases")
+    p.add_argument("--signing-key", default=None, metavar="FILE",
+                   help="start every vehicle with MAVLink 2 signing on, keyed from this gcs-swarm "
+                        "key file (by system id; mode 0600; see gcs-swarm keys generate)")
     p.add_argument("--status-interval", type=float, default=5.0, metavar="S",
                    help="status line on stderr every S wall seconds (0: never)")
     return p
@@ -114,6 +120,12 @@ def _fleet_from_args(a: argparse.Namespace) -> SimFleet:
     except ValueError:
         raise SimConfigError(f"expected AN,AE,AD, got {a.wind!r}", field="--wind", value=a.wind) from None
     homes = load_homes(a.homes_file, a.count) if a.homes_file else None
+    keys = None
+    if a.signing_key is not None:
+        try:
+            keys = load_keys(a.signing_key)
+        except KeyFileError as e:
+            raise SimConfigError(str(e), field="--signing-key") from None
     bias: tuple[float | None, float | None] = (None, None)
     if a.vel_bias is not None:
         try:
@@ -141,7 +153,7 @@ def _fleet_from_args(a: argparse.Namespace) -> SimFleet:
         vel_noise_mps=a.vel_noise, ekf_delay_s=a.ekf_delay, boot_s=a.boot_time,
         vel_bias_mps=bias[0], vel_bias_tau_s=bias[1],
         boot_text=a.boot_text, gcs=a.gcs, seed=a.seed,
-        status_interval_s=a.status_interval or None)
+        status_interval_s=a.status_interval or None, signing_keys=keys)
     for idx, p in a.loss:
         fleet.set_loss(p, idx)
     for idx, s in a.latency:

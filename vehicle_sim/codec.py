@@ -10,6 +10,7 @@ what the vehicle sends is :class:`gcs_swarm.wire.FrameEncoder`.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, fields
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
@@ -39,6 +40,10 @@ class BadInputCounters:
         Frames with a message id the dialect does not know.
     other_sysid : int
         Messages addressed to another system.
+    unsigned : int
+        Unsigned frames refused while signing is on (vehicle_sim.signing).
+    bad_signature : int
+        Signed frames refused: wrong key, replayed or too old a timestamp.
     """
 
     packets: int = 0
@@ -48,6 +53,8 @@ class BadInputCounters:
     malformed: int = 0
     unknown_id: int = 0
     other_sysid: int = 0
+    unsigned: int = 0
+    bad_signature: int = 0
 
     def add(self, other: BadInputCounters) -> None:
         """Add ``other`` into this one (fleet totals)."""
@@ -77,17 +84,25 @@ class PeerParser:
     ----------
     counters : BadInputCounters
         Where to count what was ignored (shared by all peers of a vehicle).
+    admit : callable (frame, msgid) -> bool, optional
+        The vehicle's signing rule (:meth:`vehicle_sim.signing.VehicleSigning.admit`): a message
+        it refuses is not returned (it counts it).
     """
 
-    def __init__(self, counters: BadInputCounters) -> None:
+    def __init__(self, counters: BadInputCounters,
+                 admit: Callable[[bytes, int], bool] | None = None) -> None:
         self._mav = _parser()
         self.counters = counters
+        self.admit = admit
 
     def feed(self, datagram: bytes) -> list[mav.MAVLink_message]:
         """Parse one datagram; return its valid messages, count the rest."""
         c = self.counters
         out: list[mav.MAVLink_message] = []
+        admit = self.admit
         fast, off = scan(datagram, SETPOINT)
+        if admit is not None:
+            fast = [m for m in fast if admit(m.get_msgbuf(), m.get_msgId())]
         out += fast
         c.packets += len(fast)
         rest = datagram[off:] if off else datagram
@@ -105,6 +120,8 @@ class PeerParser:
                     c.malformed += 1
             elif isinstance(m, mav.MAVLink_unknown):
                 c.unknown_id += 1
+            elif admit is not None and not admit(m.get_msgbuf(), m.get_msgId()):
+                pass  # refused by signing (counted there)
             else:
                 c.packets += 1
                 out.append(m)

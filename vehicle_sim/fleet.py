@@ -30,6 +30,8 @@ from typing import Any, NamedTuple, TextIO
 import numpy as np
 from numpy.typing import ArrayLike
 
+from gcs_swarm.wire.keyfile import KeyRing
+
 from .autopilot import Autopilot, AutopilotConfig
 from .clock import SimClock
 from .codec import BadInputCounters
@@ -138,6 +140,9 @@ class SimFleet:
         Seed of noise, loss and the stream phases.
     status_interval_s : float, optional
         Print a status line to ``status_stream`` this often [wall s].
+    signing_keys : KeyRing, optional
+        Start every vehicle with MAVLink 2 signing on, with its key from this key ring (by
+        system id; a vehicle without one starts unsigned): :mod:`vehicle_sim.signing`.
     """
 
     def __init__(self, count: int = 1, *, autopilot: str = "ardupilot", host: str = "127.0.0.1",
@@ -150,7 +155,8 @@ class SimFleet:
                  loss: float = 0.0, latency_s: float = 0.0, seed: int | None = None,
                  status_interval_s: float | None = None, status_stream: TextIO | None = None,
                  controller_params: ArduCopterParams | PX4Params | None = None,
-                 vel_bias_mps: float | None = None, vel_bias_tau_s: float | None = None) -> None:
+                 vel_bias_mps: float | None = None, vel_bias_tau_s: float | None = None,
+                 signing_keys: KeyRing | None = None) -> None:
         if not isinstance(count, int) or count < 1:
             raise SimConfigError(f"must be a positive integer, got {count!r}", field="count", value=count)
         if not 1 <= sysid_base <= 255:
@@ -194,7 +200,9 @@ class SimFleet:
         self.autopilots = [
             Autopilot(i, (sysid_base - 1 + i) % 255 + 1, self.flavour, self.state,
                       uid=(salt << 32) | (i + 1), config=cfg,
-                      unix_at_boot_s=self.clock.unix_at_boot_s, phase_s=float(phases[i]))
+                      unix_at_boot_s=self.clock.unix_at_boot_s, phase_s=float(phases[i]),
+                      signing_key=None if signing_keys is None
+                      else signing_keys.key_for((sysid_base - 1 + i) % 255 + 1))
             for i in range(count)
         ]
         self._socks: list[socket.socket] = []

@@ -5,15 +5,25 @@ partially received frames belong to the peer that sent them, so two peers must n
 parser (Skybrush does the same). Bad bytes never raise: pymavlink's ``robust_parsing`` turns
 garbage, bad CRCs and truncated frames into BAD_DATA, which is counted and dropped, and
 messages with ids outside the dialect are counted as unknown.
+
+With a :class:`~.signing.LinkSigning` (``signing``), every message :meth:`PeerCodec.feed`
+returns has passed its rule (signed frames checked, unsigned ones refused where a key is
+required; refusals counted there, not here), and a :attr:`PeerCodec.signer` signs what
+:meth:`PeerCodec.pack` frames.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from ..wire import GCS_COMPONENT_ID, GCS_SYSTEM_ID, TELEMETRY, FrameEncoder, scan
+from ..wire.signing import FrameSigner
+
+if TYPE_CHECKING:
+    from .signing import LinkSigning
 
 __all__ = ["GCS_COMPONENT_ID", "GCS_SYSTEM_ID", "CodecStats", "PeerCodec", "make_codec", "mavlink2"]
 
@@ -74,14 +84,25 @@ class PeerCodec:
         The ids we send as.
     """
 
-    __slots__ = ("_encoder", "codec", "fast", "stats")
+    __slots__ = ("_encoder", "codec", "fast", "signing", "stats", "where")
 
     def __init__(self, gcs_system: int = GCS_SYSTEM_ID, gcs_component: int = GCS_COMPONENT_ID, *,
-                 fast: bool = True) -> None:
+                 fast: bool = True, signing: LinkSigning | None = None) -> None:
         self.codec = make_codec(gcs_system, gcs_component)
         self._encoder = FrameEncoder(gcs_system, gcs_component)
         self.stats = CodecStats()
         self.fast = fast  # decode hot telemetry with :mod:`gcs_swarm.wire` (same results, ~4x cheaper)
+        self.signing = signing  # the incoming rule; None or mode off: every valid frame
+        self.where = ""  # how refusals name this peer ("udp://127.0.0.1:14541 from ('127.0.0.1', 14541)")
+
+    @property
+    def signer(self) -> FrameSigner | None:
+        """Signs what :meth:`pack` frames (None: unsigned)."""
+        return self._encoder.signer
+
+    @signer.setter
+    def signer(self, signer: FrameSigner | None) -> None:
+        self._encoder.signer = signer
 
     def feed(self, data: bytes) -> list[mavlink2.MAVLink_message]:
         """Parse ``data`` (any split of the stream); return the valid messages it completes."""
@@ -89,10 +110,20 @@ class PeerCodec:
         stats.bytes_received += len(data)
         codec = self.codec
         msgs: list = []
+        signing = self.signing
+        if signing is not None and signing.mode == "off":
+            signing = None
+        verified: list = []
         if self.fast and codec.buf_len() == 0:
             # Nothing half-received is pending, so whole frames at the start of ``data`` can be
             # decoded directly; the rest (if any) continues through pymavlink.
-            msgs, off = scan(bytes(data), TELEMETRY)
+            data = bytes(data)
+            if signing is not None:  # signed hot telemetry: checked, then decoded as unsigned
+                twins, off = signing.strip(data, TELEMETRY, where=self.where)
+                if off:
+                    verified = scan(twins, TELEMETRY)[0]
+                    data = data[off:]
+            msgs, off = scan(data, TELEMETRY)
             data = data[off:]
         if data:
             try:
@@ -103,10 +134,13 @@ class PeerCodec:
                 self.codec = make_codec(codec.srcSystem, codec.srcComponent)  # forget its buffer
             if more:
                 msgs += more
-        if not msgs:
+        if not msgs and not verified:
             return []
         out = []
         count = stats.count_message
+        for msg in verified:
+            count(msg.get_srcSystem(), msg.get_srcComponent(), msg.get_seq())
+            out.append(msg)
         for msg in msgs:
             msg_id = msg.get_msgId()
             if msg_id == mavlink2.MAVLINK_MSG_ID_BAD_DATA:
@@ -114,6 +148,9 @@ class PeerCodec:
                 continue
             if msg_id == mavlink2.MAVLINK_MSG_ID_UNKNOWN:
                 stats.unknown_ids += 1
+                continue
+            if signing is not None and not signing.admit(msg.get_msgbuf(), msg.get_srcSystem(), msg_id,
+                                                         where=self.where):
                 continue
             count(msg.get_srcSystem(), msg.get_srcComponent(), msg.get_seq())
             out.append(msg)

@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 from .codec import GCS_COMPONENT_ID, GCS_SYSTEM_ID, PeerCodec, mavlink2
 from .events import AutopilotVersion, DuplicateSystem, Event, UnknownSystem
 from .session import VehicleSession
+from .signing import LinkSigning
 
 __all__ = ["Demux", "LinkStats", "VehicleKey"]
 
@@ -52,12 +53,17 @@ class Demux:
         address has been silent this long; before that a second address is a duplicate.
     session_kwargs : dict
         Extra arguments for new :class:`VehicleSession` s (timeouts, attempts).
+    signing : LinkSigning, optional
+        MAVLink 2 signing: every peer parser applies its rule, every session's frames are
+        signed with its vehicle's key.
     """
 
     def __init__(self, *, accept: Callable[[str, int, int], bool] | None = None,
                  gcs_system: int = GCS_SYSTEM_ID, gcs_component: int = GCS_COMPONENT_ID,
-                 peer_timeout_s: float = 3.0, session_kwargs: dict | None = None) -> None:
+                 peer_timeout_s: float = 3.0, session_kwargs: dict | None = None,
+                 signing: LinkSigning | None = None) -> None:
         self.accept = accept or (lambda link, sysid, compid: True)
+        self.signing = signing
         self.gcs_system = gcs_system
         self.gcs_component = gcs_component
         self.peer_timeout_s = peer_timeout_s
@@ -76,7 +82,9 @@ class Demux:
         key = (link, peer)
         codec = self._codecs.get(key)
         if codec is None:
-            codec = self._codecs[key] = PeerCodec(self.gcs_system, self.gcs_component)
+            codec = self._codecs[key] = PeerCodec(self.gcs_system, self.gcs_component,
+                                                  signing=self.signing)
+            codec.where = f"{link} (from {peer!r})" if peer is not None else link
             self._stats(link).peers += 1
         return codec
 
@@ -95,6 +103,8 @@ class Demux:
         key = (link, session.sysid, session.compid)
         self.sessions[key] = session
         self._key_of[id(session)] = key
+        if self.signing is not None:
+            session.codec.signer = self.signing.signer(session.sysid, link)
         if peer is not None:
             self.peer_of[key] = peer
 
@@ -186,6 +196,8 @@ class Demux:
             return None
         session = VehicleSession(sysid=sysid, compid=compid, name=f"{link}/{sysid}",
                                  gcs_system=self.gcs_system, **self.session_kwargs)
+        if self.signing is not None:
+            session.codec.signer = self.signing.signer(sysid, link)
         self.sessions[key] = session
         self._key_of[id(session)] = key
         self.peer_of[key] = peer

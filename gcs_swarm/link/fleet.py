@@ -31,8 +31,10 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from ..errors import ControllerError, DiscoveryError, LinkError
+from ..errors import ControllerError, DiscoveryError, LinkError, SigningError
 from ..wire import FRAME_LEN, AccelSetpointBatch
+from ..wire.hot import SET_POSITION_TARGET_LOCAL_NED
+from ..wire.signing import FrameSigner, all_keys, sign_rows, sign_unsigned
 from .codec import GCS_COMPONENT_ID, GCS_SYSTEM_ID, PeerCodec, mavlink2
 from .commands import PendingCommand
 from .demux import Demux, VehicleKey
@@ -44,6 +46,7 @@ from .ordering import GateLimits
 from .params import ParamFinished, ParamOp
 from .protocol import FleetProtocol, FleetTelemetry
 from .session import VehicleSession, gcs_heartbeat
+from .signing import LinkSigning, SigningMode
 from .tlog import TlogWriter, TrafficMirror
 from .transports import Link, UdpInLink, open_link
 from .vehicle import FleetVehicle
@@ -86,6 +89,11 @@ class FleetLink:
         fly loop passes the mission's ``max_speed_mps``); default: the order only. Samples
         dropped or flagged are counted per vehicle (:attr:`FleetTelemetry.stale_dropped`,
         :attr:`FleetTelemetry.position_jumps`).
+    signing : LinkSigning, optional
+        MAVLink 2 signing (:mod:`.signing`): everything we send to a vehicle with a key is
+        signed with it (commands, setpoints, HEARTBEAT), and its frames are checked; refusals
+        are counted per system id (:meth:`signature_failures`). With mode ``require``,
+        :meth:`discover` refuses a vehicle that does not sign, naming it.
     """
 
     def __init__(self, links: Sequence[Link], *, expected: int | Iterable[int] | None = None,
@@ -94,7 +102,8 @@ class FleetLink:
                  heartbeat_period_s: float = 1.0, poll_period_s: float = 0.05,
                  timesync_period_s: float = 5.0, command_timeout_s: float = 1.0,
                  command_attempts: int = 3, command_backoff: float = 2.0, gate: GateLimits | None = None,
-                 gcs_system: int = GCS_SYSTEM_ID, gcs_component: int = GCS_COMPONENT_ID) -> None:
+                 gcs_system: int = GCS_SYSTEM_ID, gcs_component: int = GCS_COMPONENT_ID,
+                 signing: LinkSigning | None = None) -> None:
         if not links:
             raise LinkError("FleetLink: no links given")
         names = [ln.name for ln in links]
@@ -112,11 +121,15 @@ class FleetLink:
         self.mirror: TrafficMirror | None = None
         self.protocol = FleetProtocol(
             expected=self.expected if isinstance(self.expected, list) else None, origin=origin,
-            gate=gate, gcs_system=gcs_system, gcs_component=gcs_component,
+            gate=gate, gcs_system=gcs_system, gcs_component=gcs_component, signing=signing,
             session_kwargs={"command_timeout_s": command_timeout_s, "command_attempts": command_attempts,
                             "command_backoff": command_backoff})
         self._link_by_name = {ln.name: ln for ln in self.links}
         self._link_codecs = {ln.name: PeerCodec(gcs_system, gcs_component) for ln in self.links}
+        self.signing = signing
+        if signing is not None:
+            for ln in self.links:
+                signing.link_id(ln.name)  # link ids in link order
         self._gcs = (gcs_system, gcs_component)
         self.vehicles: list[FleetVehicle] = []
         self._by_session: dict[int, FleetVehicle] = {}
@@ -357,10 +370,46 @@ class FleetLink:
             await asyncio.sleep(self.poll_period_s)
 
     def _send_heartbeat(self, link: Link) -> None:
-        frame = gcs_heartbeat(self._link_codecs[link.name])
-        link.send(frame)
+        frames = self._heartbeats(link)
+        link.send(b"".join(frames))
         if self.tlog is not None:
-            self.tlog.write(frame, time.time())
+            wall = time.time()
+            for frame in frames:
+                self.tlog.write(frame, wall)
+
+    def _heartbeats(self, link: Link, sysid: int | None = None) -> list[bytes]:
+        """Our HEARTBEAT for ``link``: unsigned without signing; else one signed with each key
+        of the vehicles on it (``sysid``: that vehicle's), the fleet key before any is known."""
+        codec = self._link_codecs[link.name]
+        signing = self.signing
+        if signing is None or signing.mode is SigningMode.OFF:
+            codec.signer = None
+            return [gcs_heartbeat(codec)]
+        if sysid is not None:
+            keys = all_keys([signing.key_for(sysid)])
+        else:
+            keys = all_keys(signing.key_for(k[1]) for k in self.demux.sessions if k[0] == link.name)
+            if not keys and not any(k[0] == link.name for k in self.demux.sessions):
+                fleet = signing.keys.fleet
+                keys = [fleet.key] if fleet is not None else []
+        if not keys:
+            codec.signer = None
+            return [gcs_heartbeat(codec)]
+        out = []
+        link_id = signing.link_id(link.name)
+        for key in keys:
+            codec.signer = FrameSigner(lambda k=key: k, link_id, signing.clock)  # type: ignore[misc]
+            out.append(gcs_heartbeat(codec))
+        codec.signer = None
+        return out
+
+    def signature_failures(self) -> NDArray[np.int64]:
+        """Per fleet vehicle, its frames refused by signing so far (forged, replayed, unsigned
+        where its key requires a signature). Zeros without signing."""
+        signing = self.signing
+        if signing is None:
+            return np.zeros(len(self.vehicles), dtype=np.int64)
+        return np.array([signing.rejected_total(v.sysid) for v in self.vehicles], dtype=np.int64)
 
     def _finish(self, session: VehicleSession, ev: CommandFinished | ParamFinished) -> None:
         fut = self._waiters.pop((id(session), ev.token), None)
@@ -390,6 +439,15 @@ class FleetLink:
         DiscoveryError
             Listing missing system ids, duplicates (naming both), and link errors.
         """
+        signing = self.signing
+        required = signing is not None and signing.mode is SigningMode.REQUIRE
+        if required and isinstance(self.expected, list):
+            assert signing is not None
+            nokey = sorted({s for s in self.expected if signing.key_for(s) is None})
+            if nokey:
+                where = signing.keys.path or "the key file"
+                raise SigningError(f"--signing require: {where} has no key for system id(s) {nokey}; "
+                                   "generate and provision one (gcs-swarm keys generate / provision)")
         deadline = self.now() + timeout_s
         complete_at: float | None = None
         while not self.demux.duplicates:
@@ -405,6 +463,14 @@ class FleetLink:
             with contextlib.suppress(TimeoutError):
                 await asyncio.wait_for(self._found.wait(), min(left, 0.1))
         keys = list(self.demux.sessions)
+        if required and not discovery_complete(keys, self.expected):
+            assert signing is not None
+            found = {k[1] for k in keys}
+            refused = [signing.refusal(s) for s in sorted(signing.rejected)
+                       if s not in found and s != self._gcs[0] and signing.rejected_total(s)]
+            if refused:
+                raise SigningError("--signing require: vehicle(s) refused, they do not sign with their "
+                                   "key: " + "; ".join(refused) + " (provision them: gcs-swarm keys provision)")
         errors = {ln.name: getattr(ln, "inner", ln).last_error for ln in self.links
                   if getattr(ln, "inner", ln).last_error}
         check_discovery(keys, self.expected, self.demux.duplicates, timeout_s=timeout_s,
@@ -557,12 +623,18 @@ class FleetLink:
         vehicles = self.vehicles
         chosen = [vehicles[i] for i in rows.tolist()]
         seqs = [v.session.codec.take_seq() for v in chosen]
+        signing = self.signing
+        keys = [] if signing is None else [signing.key_for(v.sysid) for v in chosen]
+        all_signed = bool(keys) and all(k is not None for k in keys)
         buf = self._batch.encode_buffer(local[rows], tms, seqs, rows=rows,
-                                        vel_ned_mps=None if vel_local is None else vel_local[rows])
+                                        vel_ned_mps=None if vel_local is None else vel_local[rows],
+                                        signed=all_signed)
         peer_of = self.demux.peer_of
         shared = self._shared_port
         clock = self.now
         frames = [buf[j * FRAME_LEN : (j + 1) * FRAME_LEN] for j in range(len(chosen))]
+        if signing is not None and any(k is not None for k in keys):
+            frames = self._sign_setpoints(signing, chosen, frames, keys, all_signed)
         sent = []
         hb_due = self._hb_due
         riders: list[bytes] = []
@@ -570,7 +642,7 @@ class FleetLink:
             if hb_due and not shared[v.index] and v.link.name in hb_due:
                 # the link's HEARTBEAT rides in this datagram (see _hb_due)
                 del hb_due[v.link.name]
-                hb = gcs_heartbeat(self._link_codecs[v.link.name])
+                hb = b"".join(self._heartbeats(v.link, v.sysid))
                 riders.append(hb)
                 f = f + hb
             # a shared (udpin) port sends to the vehicle's peer, any other link to its own remote
@@ -582,6 +654,19 @@ class FleetLink:
             self.tlog.write_many(frames, self._wall_times(np.asarray(sent)))
             if riders:
                 self.tlog.write_many(riders, [time.time()] * len(riders))
+
+    @staticmethod
+    def _sign_setpoints(signing: LinkSigning, chosen: list[FleetVehicle], frames: list[bytes],
+                        keys: list[bytes | None], flagged: bool) -> list[bytes]:
+        """The batch's frames signed with each vehicle's key: all at once when every vehicle
+        has one (the batch set the flag and its CRC), else one by one (a vehicle without a key
+        under ``prefer`` gets its frame unsigned)."""
+        link_ids = [signing.link_id(v.link.name) for v in chosen]
+        if flagged:
+            return sign_rows(frames, keys, link_ids, signing.clock)  # type: ignore[arg-type]
+        extra = SET_POSITION_TARGET_LOCAL_NED.crc_extra
+        return [f if k is None else sign_unsigned(f, extra, k, lid, signing.clock.take())
+                for f, k, lid in zip(frames, keys, link_ids, strict=True)]
 
     def check_alive(self) -> None:
         """Raise :class:`LinkError` if receiving or the timers failed (the fleet would fly blind)."""

@@ -51,6 +51,7 @@ from .events import Event, GlobalPosition, GpsGlobalOrigin, Heartbeat, LocalPosi
 from .frames import CommonFrame
 from .ordering import GateLimits, PositionGate
 from .session import VehicleSession
+from .signing import LinkSigning
 
 __all__ = ["FleetProtocol", "FleetTelemetry"]
 
@@ -150,19 +151,25 @@ class FleetProtocol:
         Our ids.
     session_kwargs : dict, optional
         Extra arguments for new :class:`VehicleSession` s (timeouts, attempts).
+    signing : LinkSigning, optional
+        MAVLink 2 signing (:mod:`.signing`): a vehicle with a key has its signed frames checked
+        before any decoder sees them; the hot path reads their verified unsigned twins
+        (:meth:`LinkSigning.strip`), everything else goes the general way, which checks too.
     """
 
     def __init__(self, *, expected: Iterable[int] | None = None,
                  origin: tuple[float, float, float] | None = None, record_frames: bool = False,
                  hot_path: bool = True, gate: GateLimits | None = None, gcs_system: int = GCS_SYSTEM_ID,
-                 gcs_component: int = GCS_COMPONENT_ID, session_kwargs: dict[str, Any] | None = None) -> None:
+                 gcs_component: int = GCS_COMPONENT_ID, session_kwargs: dict[str, Any] | None = None,
+                 signing: LinkSigning | None = None) -> None:
         self._expected = None if expected is None else set(expected)
         self.gate_limits = gate or GateLimits()
         self._origin = origin
         self.record_frames = record_frames
         self._hot_path = hot_path
+        self.signing = signing
         self.demux = Demux(accept=self._accept, gcs_system=gcs_system, gcs_component=gcs_component,
-                           session_kwargs=session_kwargs)
+                           session_kwargs=session_kwargs, signing=signing)
         #: Link-level events so far (unknown systems, duplicates), for the flight log.
         self.link_events: list[Event] = []
         self._events: list[tuple[VehicleSession | None, Event]] = []
@@ -244,15 +251,34 @@ class FleetProtocol:
         if hot is not None:
             if hot.index in self._queued:
                 self.flush()  # its previous datagram first: each vehicle's order holds
+            rest = b""
+            signing = self.signing
+            signed = signing is not None and signing.keyed(hot.session.sysid)
+            if signed:
+                if not hot.codec.idle:
+                    self._general(link, peer, data, now_s)
+                    return False
+                # only what its key verifies reaches the hot decoders, as unsigned twins; the
+                # rest (unsigned, forged, other messages) goes the general way, which checks too
+                assert signing is not None
+                raw = data
+                data, off = signing.strip(raw, TELEMETRY, (hot.session.sysid, hot.session.compid))
+                rest = raw[off:]
+                if not data:
+                    if rest:
+                        self._general(link, peer, rest, now_s)
+                    return False
             if hot.codec.idle:  # else a partial frame is pending in the parser: keep the order
                 session = hot.session
                 got = local_position_frame(data, session.sysid, session.compid)
-                if got is not None:
+                if got is not None and not rest:
                     self._queue.append((hot, link, peer, data, got[0], got[1], now_s))
                     self._queued.add(hot.index)
                     self._fresh_sample(now_s)
                     return True
             data = self._take_hot(hot, data, now_s)
+            if signed:
+                data = rest  # twins the hot decoders left (none: all are its telemetry) are dropped
             if not data:
                 return False
         self._general(link, peer, data, now_s)

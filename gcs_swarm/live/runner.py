@@ -70,6 +70,7 @@ from ..control.timescale import AUTOPILOT_LOOP_LATENCY_S, LOOP_LATENCY_S
 from ..errors import FlightError
 from ..flightlog import FlightRecorder
 from ..link import AutopilotKind, FleetLink, FleetVehicle, GateLimits, Link
+from ..link.signing import LinkSigning, default_key_path, load_keys
 from ..mission import Mission, load_mission
 from ..mission.feasibility import omega_max_of
 from .clock import Clock, LoopClock
@@ -181,6 +182,14 @@ class FlyOptions:
     gcs_loss_timeout_s : float
         After how long without our HEARTBEAT [s, vehicle time]: 2-120 s on ArduCopter, whole
         seconds 5-300 on PX4 (default 5).
+    signing : {"off", "prefer", "require"}
+        MAVLink 2 signing (:mod:`gcs_swarm.link.signing`): ``require``, only frames signed with
+        each vehicle's key count, and a vehicle that does not sign is refused at discovery,
+        by name; ``prefer``, everything sent is signed, vehicles with a key must sign, those
+        without one are taken unsigned; ``off`` (default), none.
+    keys_file : str or Path, optional
+        The key file (:mod:`gcs_swarm.wire.keyfile`; default
+        :func:`~gcs_swarm.wire.keyfile.default_key_path`), read when signing is on.
     """
 
     rate_hz: float = 20.0
@@ -203,6 +212,8 @@ class FlyOptions:
     px4_drag_per_s: float = DRAG_FEEDFORWARD_PER_S["px4"]
     gcs_loss: Literal["land", "rtl", "off", "keep"] = "land"
     gcs_loss_timeout_s: float = 5.0
+    signing: Literal["off", "prefer", "require"] = "off"
+    keys_file: str | os.PathLike[str] | None = None
 
     def __post_init__(self) -> None:
         for name in ("rate_hz", "stale_s", "discover_timeout_s", "ready_timeout_s", "arm_timeout_s",
@@ -219,6 +230,8 @@ class FlyOptions:
             raise ValueError(f"FlyOptions.setpoints must be 'velaccel' or 'accel', got {self.setpoints!r}")
         if self.on_exit not in ("land", "hold"):
             raise ValueError(f"FlyOptions.on_exit must be 'land' or 'hold', got {self.on_exit!r}")
+        if self.signing not in ("off", "prefer", "require"):
+            raise ValueError(f"FlyOptions.signing must be 'off', 'prefer' or 'require', got {self.signing!r}")
         try:
             check_gcs_loss(self.gcs_loss, self.gcs_loss_timeout_s)
         except ValueError as exc:
@@ -431,6 +444,9 @@ class MissionRunner:
         if log is not None:
             log.mkdir(parents=True, exist_ok=True)
             kwargs.setdefault("tlog", str(log / "flight.tlog"))
+        if o.signing != "off" and "signing" not in kwargs:
+            keys = load_keys(o.keys_file if o.keys_file is not None else default_key_path())
+            kwargs["signing"] = LinkSigning(keys, o.signing)
         expected: Any = list(o.sysids) if o.sysids is not None else self.mission.layout.size
         try:
             async with FleetLink.connect(self._connect, expected=expected, forward=o.forward,
@@ -710,9 +726,14 @@ class MissionRunner:
             # link anomalies: positions dropped as older than the newest, flagged as jumps
             "stale_dropped": sum(v.session.stale_dropped for v in self.vehicles),
             "position_jumps": sum(v.session.position_jumps for v in self.vehicles),
+            # frames with a fleet vehicle's system id refused by MAVLink signing (forged,
+            # replayed, unsigned where its key requires a signature)
+            "signing": self.options.signing,
+            "signature_failures": self._signature_failures(),
             "vehicles": [{"uav": i, "name": v.name, "sysid": v.sysid, "autopilot": self._kinds[i].value,
                           "condition": policy.health.condition[i].value,
                           "stale_dropped": v.session.stale_dropped, "position_jumps": v.session.position_jumps,
+                          "signature_failures": self._signature_failures(i),
                           "max_saturated_s": round(float(follow.worst_saturated_s[i]), 2),
                           "max_reference_lead_mps": round(float(follow.worst_lead_mps[i]), 2)}
                          for i, v in enumerate(self.vehicles)],
@@ -925,7 +946,16 @@ class MissionRunner:
                 max_age_s=max_age, min_sep_m=sep, safety_radius_m=m.safety_radius_m,
                 paused=paused, note=policy.follow.laggards(),
                 stale_dropped=_total(getattr(st, "stale_dropped", None)),
-                position_jumps=_total(getattr(st, "position_jumps", None))), key=phase)
+                position_jumps=_total(getattr(st, "position_jumps", None)),
+                signature_failures=self._signature_failures()), key=phase)
+
+    def _signature_failures(self, index: int | None = None) -> int:
+        """Frames with the fleet's system ids refused by signing so far (``index``: one vehicle's)."""
+        fleet = self.fleet
+        if fleet is None or fleet.signing is None or not self.vehicles:
+            return 0
+        counts = fleet.signature_failures()
+        return int(counts.sum() if index is None else counts[index])
 
     def snapshot(self) -> LiveSnapshot | None:
         """The state at the last tick (None before the setpoint loop ran)."""

@@ -67,10 +67,11 @@ def format_status(*, mission: str, phase: str, t_s: float, duration_s: float, st
                   flying: int, total: int, lost: int, excluded: int, max_age_s: float,
                   min_sep_m: float, safety_radius_m: float, paused: bool = False,
                   max_groups: int = 8, note: str = "", stale_dropped: int = 0,
-                  position_jumps: int = 0) -> str:
+                  position_jumps: int = 0, signature_failures: int = 0) -> str:
     """One status line (no newline); ``note`` (the vehicles that cannot follow) goes last.
     ``stale_dropped`` / ``position_jumps``: the fleet's positions dropped so far as late and
-    flagged as jumps (shown when not 0)."""
+    flagged as jumps; ``signature_failures``: frames with a fleet vehicle's system id refused by
+    MAVLink signing (forged, replayed, unsigned); each shown when not 0."""
     parts = [f"{mission} {phase}{' PAUSED' if paused else ''}"]
     if stage_index >= 0:
         parts.append(f"[{stage} {stage_index + 1}/{stages} |{_Bar()(stage_progress)}| "
@@ -95,6 +96,8 @@ def format_status(*, mission: str, phase: str, t_s: float, duration_s: float, st
         link += f", {stale_dropped} late"
     if position_jumps:
         link += f", {position_jumps} jump{'s' if position_jumps != 1 else ''}"
+    if signature_failures:
+        link += f", {signature_failures} bad sig"
     parts.append(link)
     if math.isfinite(min_sep_m):
         flag = "" if min_sep_m >= safety_radius_m else " BELOW SAFETY RADIUS"

@@ -3,8 +3,9 @@
 A :class:`MessageLayout` holds what pymavlink's generated class says about one message (its
 id, CRC_EXTRA, wire-order ``struct`` and field names), so that a frame is built or read with one
 ``struct`` call and one CRC instead of pymavlink's object, per-field loop and pure-Python CRC.
-Only whole, unsigned MAVLink 2 frames are handled; anything else (MAVLink 1, signed frames,
-partial frames, garbage, other messages) is left to pymavlink by the caller.
+Only whole, unsigned MAVLink 2 frames are decoded; anything else (MAVLink 1, signed frames,
+partial frames, garbage, other messages) is left to pymavlink by the caller (signed frames
+checked by :mod:`.signing` become unsigned twins these decoders read).
 
 Frame layout: ``0xFD, len, incompat, compat, seq, sysid, compid, msgid (3 bytes LE)``, payload
 (trailing zero bytes trimmed, at least one byte kept), CRC-16/MCRF4XX of bytes 1.. of the frame
@@ -15,11 +16,14 @@ from __future__ import annotations
 
 import struct
 from collections.abc import Iterable, Mapping, Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from .crc import crc16
+
+if TYPE_CHECKING:
+    from .signing import FrameSigner
 
 __all__ = [
     "GCS_COMPONENT_ID",
@@ -260,17 +264,22 @@ class FrameEncoder:
     ``*_encode``); messages without arrays also through their :class:`MessageLayout`
     (:meth:`pack`, the same bytes for a fraction of the cost). Both share one sequence.
 
+    With a :attr:`signer` (:class:`~.signing.FrameSigner`) every frame leaves MAVLink 2 signed
+    (while the signer has a key).
+
     Parameters
     ----------
     sysid, compid : int
         Source system and component id.
+    signer : FrameSigner, optional
     """
 
-    def __init__(self, sysid: int, compid: int = 1) -> None:
+    def __init__(self, sysid: int, compid: int = 1, *, signer: FrameSigner | None = None) -> None:
         self._frames = _Frames()
         self.mav = mavlink2.MAVLink(self._frames, srcSystem=sysid, srcComponent=compid)
         self.sysid = sysid
         self.compid = compid
+        self.signer = signer
 
     @property
     def seq(self) -> int:
@@ -280,6 +289,8 @@ class FrameEncoder:
     def encode(self, msg: mavlink2.MAVLink_message) -> bytes:
         """Frame a pymavlink message (any type) with the next sequence number."""
         self.mav.send(msg)
+        if self.signer is not None:
+            return self.signer.sign(self._frames.frame, msg.crc_extra)
         return self._frames.frame
 
     def pack(self, message: str | type | MessageLayout, values: Sequence[Any]) -> bytes:
@@ -288,6 +299,8 @@ class FrameEncoder:
         mav = self.mav
         seq = mav.seq
         mav.seq = (seq + 1) & 0xFF
+        if self.signer is not None:
+            return self.signer.sign(lay.pack(values, seq, self.sysid, self.compid), lay.crc_extra)
         return lay.pack(values, seq, self.sysid, self.compid)
 
     def take_seq(self, count: int = 1) -> int:

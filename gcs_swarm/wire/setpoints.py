@@ -123,7 +123,7 @@ class AccelSetpointBatch:
 
     def encode_buffer(self, accel_ned_mps2: ArrayLike, time_boot_ms: ArrayLike,
                       seq: ArrayLike, rows: ArrayLike | None = None,
-                      vel_ned_mps: ArrayLike | None = None) -> bytes:
+                      vel_ned_mps: ArrayLike | None = None, signed: bool = False) -> bytes:
         """Encode all ``N`` setpoints into one buffer of ``N * 65`` bytes (row ``i`` at ``65 * i``).
 
         Parameters
@@ -140,6 +140,10 @@ class AccelSetpointBatch:
         vel_ned_mps : array_like, shape (N, 3) or (M, 3), optional
             Velocity per vehicle [m/s; local NED]: the frames then use ``TYPE_MASK_VEL_ACCEL``
             (velocity + acceleration); without it, ``TYPE_MASK_ACCEL_ONLY``.
+        signed : bool
+            Set MAVLink 2's signed flag (``incompat_flags`` 0x01, which the CRC covers): the
+            frames then wait for their 13-byte signature blocks
+            (:func:`gcs_swarm.wire.signing.sign_rows`).
         """
         if rows is None:
             n = self.size
@@ -167,6 +171,7 @@ class AccelSetpointBatch:
             frames["type_mask"] = TYPE_MASK_VEL_ACCEL
         frames["time_boot_ms"] = np.asarray(time_boot_ms, dtype=np.int64) & 0xFFFFFFFF
         frames["seq"] = np.asarray(seq, dtype=np.int64) & 0xFF
+        frames["incompat"] = 1 if signed else 0
         frames["crc"] = crc_rows(raw[:, 1 : FRAME_LEN - 2], _SP.crc_extra)  # bytes 1..62 of each
         return raw.tobytes()
 
