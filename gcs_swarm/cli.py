@@ -591,6 +591,12 @@ def _add_check(subparsers: argparse._SubParsersAction) -> None:
 # -- the parser --------------------------------------------------------------------------------
 
 #: The subcommands, in the order ``--help`` lists them. Add one by writing ``_add_NAME``.
+def _add_keys(subparsers: argparse._SubParsersAction) -> None:
+    from .keys_cli import add_keys
+
+    add_keys(subparsers, _sysid_list)
+
+
 SUBCOMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [
     _add_check,
     _add_simulate,
@@ -599,6 +605,7 @@ SUBCOMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [
     _add_fly,
     _add_demo,
     _add_view,
+    _add_keys,
 ]
 
 

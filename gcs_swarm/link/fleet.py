@@ -311,6 +311,10 @@ class FleetLink:
     def _peer_for(self, key: VehicleKey, link: Link) -> object:
         return self.demux.peer_of.get(key) if self._behind_shared_port(link) else None
 
+    def send_queued(self, session: VehicleSession) -> None:
+        """Send what ``session`` queued now (SETUP_SIGNING, a command queued by hand)."""
+        self._flush(session)
+
     def _flush(self, session: VehicleSession) -> None:
         """Send what ``session`` queued (a command, a TIMESYNC) to its vehicle."""
         if not session.has_data_to_send:

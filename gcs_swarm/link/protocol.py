@@ -240,6 +240,19 @@ class FleetProtocol:
                 self._note_position(i, lpn.time_boot_ms, lpn.pos_ned_m, lpn.vel_ned_mps, lpn.rx_time_s)
         self._changed.clear()
 
+    @property
+    def hot_path(self) -> bool:
+        """Whether fleet vehicles' telemetry may take the hot path (see :meth:`set_hot_path`)."""
+        return self._hot_path
+
+    def set_hot_path(self, enabled: bool) -> None:
+        """Take the hot path or not from now on (off: every datagram goes the general way, where
+        each frame's signature, or its absence, is seen: provisioning confirms with it)."""
+        self.flush()
+        self._hot_path = enabled
+        if not enabled:
+            self._hot.clear()
+
     # ------------------------------------------------------------------ bytes in
     def receive_data(self, link: str, peer: Peer, data: bytes, now_s: float) -> bool:
         """Take one datagram that arrived on ``link`` from ``peer`` at ``now_s``.

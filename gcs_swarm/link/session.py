@@ -552,6 +552,26 @@ class VehicleSession:
             self._origin_retry_s = now_s + self._origin_period_s
         return out
 
+    def setup_signing(self, secret_key: bytes, initial_timestamp: int,
+                      signers: Sequence[Any] | None = None) -> None:
+        """Queue SETUP_SIGNING: the vehicle signs with ``secret_key`` from now on (32 zero bytes
+        with timestamp 0: signing off). ArduPilot does not answer it; see it took the key in
+        HEARTBEATs that verify (:mod:`gcs_swarm.link.provision`). ``signers``: one copy signed
+        by each (None in it: one unsigned), instead of the codec's own signer; a vehicle whose
+        key is about to change takes the copy signed with the key it has."""
+        msg = self.codec.codec.setup_signing_encode(self.sysid, self.compid, list(secret_key),
+                                                     int(initial_timestamp))
+        if signers is None:
+            self._outbox.append(self.codec.pack(msg))
+            return
+        own = self.codec.signer
+        try:
+            for signer in signers:
+                self.codec.signer = signer
+                self._outbox.append(self.codec.pack(msg))
+        finally:
+            self.codec.signer = own
+
     def timesync(self, now_s: float) -> None:
         """Queue a TIMESYNC request; its reply feeds :attr:`clock`."""
         ts1 = int(now_s * 1e9)

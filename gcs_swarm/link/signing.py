@@ -92,6 +92,8 @@ class LinkSigning:
         self.rejected: dict[int, RejectCounts] = {}
         #: Frames accepted with a good signature, per system id.
         self.verified: dict[int, int] = {}
+        #: Unsigned frames accepted (``prefer``, a system id without a key), per system id.
+        self.unsigned_taken: dict[int, int] = {}
         #: Where each system id's last refused frame came from (a link and peer).
         self.rejected_where: dict[int, str] = {}
         self._link_ids: dict[str, int] = {}
@@ -139,6 +141,8 @@ class LinkSigning:
             if self.mode is SigningMode.REQUIRE and msgid not in UNSIGNED_ACCEPTED:
                 self.reject(sysid, "no_key", where)
                 return False
+            if not is_signed(frame):
+                self.unsigned_taken[sysid] = self.unsigned_taken.get(sysid, 0) + 1
             return True  # prefer: a vehicle without a key is taken as it comes
         if not is_signed(frame):
             if msgid in UNSIGNED_ACCEPTED:

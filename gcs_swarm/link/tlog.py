@@ -3,6 +3,11 @@
 A .tlog is what Mission Planner and MAVProxy write: every MAVLink frame prefixed by its
 arrival time as an 8-byte big-endian count of microseconds since the UNIX epoch. pymavlink
 reads it back with ``mavutil.mavlink_connection(path)`` (and ``mavlogdump.py``).
+
+SETUP_SIGNING frames carry a signing key in clear: a tlog never holds one (they are left out
+and counted in :attr:`TlogWriter.redacted`). Signed frames the ground station verified are
+logged as their unsigned twins (:mod:`gcs_swarm.wire.signing`), which pymavlink reads without
+the key.
 """
 
 from __future__ import annotations
@@ -22,6 +27,11 @@ from .endpoints import parse_endpoint
 __all__ = ["TlogWriter", "TrafficMirror"]
 
 _STAMP = struct.Struct(">Q")
+_SETUP_SIGNING = 256  # MAVLINK_MSG_ID_SETUP_SIGNING: its payload is a key
+
+
+def _is_setup_signing(frame: bytes) -> bool:
+    return len(frame) > 9 and frame[0] == 0xFD and frame[7] == 0 and frame[8] == 1 and frame[9] == 0
 
 
 class TlogWriter:
@@ -40,9 +50,14 @@ class TlogWriter:
         except OSError as exc:
             raise LinkError(f"tlog {self.path}: cannot open for writing: {exc}") from exc
         self.frames = 0
+        self.redacted = 0  # SETUP_SIGNING frames left out
 
     def write(self, frame: bytes, unix_time_s: float) -> None:
-        """Log one complete frame that was received or sent at ``unix_time_s`` [s since epoch]."""
+        """Log one complete frame that was received or sent at ``unix_time_s`` [s since epoch]
+        (a SETUP_SIGNING frame is left out: its payload is a key)."""
+        if _is_setup_signing(frame):
+            self.redacted += 1
+            return
         self._file.write(_STAMP.pack(int(unix_time_s * 1e6)) + bytes(frame))
         self.frames += 1
 
@@ -52,7 +67,8 @@ class TlogWriter:
         if not frames:
             return
         size = len(frames[0])
-        if any(len(f) != size for f in frames):
+        if any(len(f) != size for f in frames) \
+                or _any_setup_signing(b"".join(frames), size):
             for f, t in zip(frames, np.asarray(unix_times_s, dtype=np.float64).tolist(), strict=True):
                 self.write(f, t)
             return
@@ -72,11 +88,19 @@ class TlogWriter:
         self.close()
 
 
+def _any_setup_signing(joined: bytes, size: int) -> bool:
+    a = np.frombuffer(joined, dtype=np.uint8).reshape(-1, size)
+    if size < 10:
+        return False
+    return bool(((a[:, 0] == 0xFD) & (a[:, 7] == 0) & (a[:, 8] == 1) & (a[:, 9] == 0)).any())
+
+
 class TrafficMirror:
     """Copy every vehicle frame to another GCS over UDP (``--forward HOST:PORT``).
 
     One-way: the other station sees the fleet but what it sends back is ignored, so only
-    this ground station commands the vehicles.
+    this ground station commands the vehicles. It mirrors what the vehicles send (never our
+    SETUP_SIGNING).
     """
 
     def __init__(self, target: str) -> None:
