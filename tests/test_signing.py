@@ -173,7 +173,7 @@ def test_strip_verified_agrees_with_verify_frame_frame_by_frame() -> None:
     general = _check()
     expected = []
     for p in parts[:3]:
-        status, twin = verify_frame(p, TELEMETRY[p[7]].crc_extra, general)
+        _, twin = verify_frame(p, TELEMETRY[p[7]].crc_extra, general)
         if twin is not None:
             expected.append(twin)
     assert twins == b"".join(expected)

@@ -26,8 +26,8 @@ import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from gcs_swarm.wire import FrameEncoder, layout, scan_fields
-from gcs_swarm.wire.signing import sign_stream
 from gcs_swarm.wire.hot import SET_POSITION_TARGET_LOCAL_NED as _SP
+from gcs_swarm.wire.signing import sign_stream
 
 from .codec import BadInputCounters, PeerParser
 from .failsafe import (
