@@ -317,3 +317,20 @@ async def test_telemetry_slower_than_requested_is_refused_before_take_off(tmp_pa
     with pytest.raises(FlightError, match=r"requested at 50 Hz but arrives slower on 10 vehicle\(s\)"):
         await fly_demo(DEMO, options(tmp_path, DEMO_SPEEDUP, rate_hz=50), speedup=DEMO_SPEEDUP,
                        sim_args="--physics-rate 20", seed=16)
+
+
+async def test_the_demo_flies_signed_with_require(tmp_path):
+    """MAVLink 2 signing on the whole flight: vehicle-sim started provisioned from the ground
+    station's key file, ``--signing require``; the mission flies as unsigned, nothing refused."""
+    from gcs_swarm.wire.keyfile import KeyEntry, KeyRing, load_keys, save_keys
+
+    keys = save_keys(KeyRing(KeyEntry.new(), {4: KeyEntry.new()}), tmp_path / "keys.json")
+    runner, log = await fly(DEMO, tmp_path / "log", DEMO_SPEEDUP,
+                            {"signing": "require", "keys_file": keys}, seed=12)
+    assert_flown_well(log, runner)
+    live = runner.summary["live"]
+    assert live["signing"] == "require" and live["signature_failures"] == 0
+    assert [v["signature_failures"] for v in live["vehicles"]] == [0] * 10
+    data = (log / "flight.tlog").read_bytes()  # no key in clear in the tlog
+    ring = load_keys(keys)
+    assert ring.fleet.key not in data and ring.vehicles[4].key not in data

@@ -26,6 +26,7 @@ import numpy as np
 import pymap3d
 
 from ..errors import FlightError
+from ..link.signing import default_key_path
 from ..mission import Mission, load_mission
 from .runner import FlyOptions, MissionRunner
 
@@ -190,8 +191,14 @@ async def fly_demo(mission: Mission | str | os.PathLike[str], options: FlyOption
 
     Returns the finished :class:`MissionRunner` (its ``summary``, ``stats``, ``events``).
     ``runner_hook(runner)`` is called once the runner exists (to wire a bridge to it).
+    With ``options.signing`` on, the simulated fleet starts provisioned from the same key file
+    (``vehicle-sim --signing-key``).
     """
     m = mission if isinstance(mission, Mission) else load_mission(Path(mission))
+    if options.signing != "off":
+        keys = options.keys_file if options.keys_file is not None else default_key_path()
+        extra = shlex.split(sim_args) if isinstance(sim_args, str) else list(sim_args)
+        sim_args = [*extra, "--signing-key", str(keys)]
     if options.gcs_loss in ("land", "rtl") and speedup > 1:
         # the GCS-loss timeout in wall seconds: at speed-up K a stall of the ground station of
         # 1/K of it (a busy host) would otherwise land the fleet (ArduCopter takes at most 120 s)
