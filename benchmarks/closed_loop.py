@@ -19,6 +19,11 @@ Goal: 1,000 UAVs at 20 Hz sustained on one core with p99 latency under 10 ms.
     .venv/bin/python benchmarks/closed_loop.py --only 43  # one configuration
     .venv/bin/python benchmarks/closed_loop.py --mqtt     # 43 @ 20 Hz without / with the MQTT bridge
     .venv/bin/python benchmarks/closed_loop.py --web      # 1000 @ 20 Hz without / with the web view
+    .venv/bin/python benchmarks/closed_loop.py --signing  # as the first, MAVLink 2 signing on both sides
+
+``--signing`` flies with every frame signed both ways: the simulator started provisioned from
+a fresh key file (``vehicle-sim --signing-key``), the ground station with ``--signing require``
+(every received frame checked, every sent one signed); ``closed_loop_signing.json``.
 
 ``--mqtt`` flies 43 UAVs at 20 Hz three times: without the bridge, then with
 :class:`gcs_swarm.live.mqtt_link.MqttLink` bound to the runner, publishing to a real Mosquitto
@@ -51,6 +56,7 @@ import numpy as np
 
 from gcs_swarm.live import FlyOptions, MissionRunner, SimProcess, launch_homes, write_homes_file
 from gcs_swarm.mission import build_mission
+from gcs_swarm.wire.keyfile import KeyEntry, KeyRing, save_keys
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIGS = {43: (6, 6, 50.0), 1000: (37, 26, 20.0)}
@@ -68,7 +74,7 @@ def mission(groups: int, followers: int, rate_hz: float, seconds: float):
 
 
 async def run_one(n: int, seconds: float, *, rate_hz: float | None = None, link: Any = None,
-                  substeps: int = 8) -> dict:
+                  substeps: int = 8, signing: bool = False) -> dict:
     g, f, rate = CONFIGS[n]
     rate = rate_hz or rate
     m = mission(g, f, rate, seconds)
@@ -92,11 +98,14 @@ async def run_one(n: int, seconds: float, *, rate_hz: float | None = None, link:
 
     with tempfile.TemporaryDirectory() as d:
         homes = write_homes_file(Path(d) / "homes.json", launch_homes(m))
+        keys = save_keys(KeyRing(KeyEntry.new()), Path(d) / "keys.json") if signing else None
         t0 = time.perf_counter()
-        async with SimProcess(n, homes, speedup=1.0, seed=1, ready_timeout_s=120) as sim:
+        async with SimProcess(n, homes, speedup=1.0, seed=1, ready_timeout_s=120,
+                              extra_args=["--signing-key", str(keys)] if keys else ()) as sim:
             opts = FlyOptions(rate_hz=rate, log_dir=Path(d) / "log", on_exit="hold", plots=False,
                               status=False, stale_s=1.0, discover_timeout_s=60, ready_timeout_s=120,
-                              formup_timeout_s=180, substeps=substeps)
+                              formup_timeout_s=180, substeps=substeps,
+                              signing="require" if signing else "off", keys_file=keys)
             # more command attempts: a loaded machine loses take-off ACKs of 1,000 vehicles
             runner = MissionRunner(m, sim.endpoints, opts, on_tick=on_tick if link is None else None,
                                    fleet_kwargs={"command_attempts": 6})
@@ -133,7 +142,8 @@ async def run_one(n: int, seconds: float, *, rate_hz: float | None = None, link:
         "steps_per_s": (mark["steps1"] - mark["steps0"]) / fleet_s,
         "keepalives_per_s": (mark["keep1"] - mark["keep0"]) / fleet_s,
         "min_separation_m": summ.get("min_pairwise_distance", {}).get("distance_m"),
-        "simulator": sim_stats, "total_wall_s": total_wall,
+        "simulator": sim_stats, "total_wall_s": total_wall, "signing": "require" if signing else "off",
+        "signature_failures": (summ.get("live") or {}).get("signature_failures"),
         "goal": "1000 UAVs at 20 Hz on one core (cpu share < 1), p99 latency < 10 ms" if n == 1000 else None,
         **({"web_hook_ms": _pcts(hook_ms), "web_frames_made": link.frames_made}
            if link is not None and hasattr(link, "frames_made") else {}),
@@ -267,6 +277,8 @@ def _print(r: dict) -> None:
                   f"p99 {h.get('p99', float('nan')):.3f} ms max {h.get('max', float('nan')):.2f} ms; published "
                   f"{b.get('published')}, dropped {b.get('dropped_telemetry')}, subscriber got "
                   f"{r.get('subscriber_received')}", flush=True)
+    if r.get("signing") == "require":
+        print(f"      signing require: {r.get('signature_failures')} frame(s) refused", flush=True)
     print(f"      {r['simulator']}", flush=True)
 
 
@@ -277,6 +289,7 @@ def main() -> None:
     ap.add_argument("--substeps", type=int, default=8, help="controller steps per control period (FlyOptions)")
     ap.add_argument("--mqtt", action="store_true", help="43 UAVs at 20 Hz without / with the MQTT bridge")
     ap.add_argument("--web", action="store_true", help="1000 UAVs at 20 Hz without / with the web view")
+    ap.add_argument("--signing", action="store_true", help="MAVLink 2 signing on (require) on both sides")
     a = ap.parse_args()
     if a.web:
         results = asyncio.run(run_web(a.seconds))  # prints each run as it ends
@@ -298,10 +311,10 @@ def main() -> None:
         return
     results = []
     for n in [a.only] if a.only else sorted(CONFIGS):
-        r = asyncio.run(run_one(n, a.seconds, substeps=a.substeps))
+        r = asyncio.run(run_one(n, a.seconds, substeps=a.substeps, signing=a.signing))
         results.append(r)
         _print(r)
-    out = ROOT / "benchmarks" / "results" / "closed_loop.json"
+    out = ROOT / "benchmarks" / "results" / ("closed_loop_signing.json" if a.signing else "closed_loop.json")
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps({"benchmark": "closed_loop", "python": platform.python_version(),
                                "machine": platform.machine(), "results": results}, indent=2) + "\n")

@@ -80,3 +80,59 @@ async def test_ten_real_vehicles_fly_the_quick_demo(kind, start, tmp_path):
                             speedup=speedup, start=start)
     assert runner.phase == "done"
     _assert_flown_within_tolerance(tmp_path / "log", DEMO)
+
+
+def _free_udp_port() -> int:
+    import socket
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+@pytest.mark.slow
+async def test_arducopter_takes_our_signing_key_and_both_sides_agree_on_signatures():
+    """MAVLink 2 signing against the real ArduPilot (GCS_Signing.cpp): SETUP_SIGNING over serial0
+    (ArduPilot's channel 0, the link it trusts: it accepts unsigned frames there), confirmed by
+    ArduCopter's HEARTBEATs verifying with our key; then over serial1 (a channel that takes only
+    signed frames) ArduCopter obeys our signed command and ignores an unsigned one, and every
+    frame it sends verifies here. Finally the key is revoked (all-zero key) over serial0."""
+    import asyncio
+
+    from pymavlink.dialects.v20 import ardupilotmega as m2
+
+    from gcs_swarm.link import FleetLink
+    from gcs_swarm.link.provision import provision
+    from gcs_swarm.link.signing import LinkSigning
+    from gcs_swarm.wire.keyfile import KeyEntry, KeyRing
+    from vehicle_sim.sitl import SitlFleet, line_homes
+
+    binary = _binary("arducopter")
+    trusted, signed_only = _free_udp_port(), _free_udp_port()
+    ring = KeyRing(KeyEntry.new())
+    with SitlFleet("arducopter", binary, line_homes(1), port=trusted, speedup=1.0,
+                   extra_args=["--serial1", f"udpclient:127.0.0.1:{signed_only}"]) as sitl:
+        async with FleetLink.connect([f"udpin://127.0.0.1:{trusted}"], expected=[1],
+                                     signing=LinkSigning(KeyRing(), "prefer")) as fleet:
+            vehicles = await fleet.discover(timeout_s=90, settle_s=0.0)
+            (result,) = await provision(fleet, vehicles, ring, current_keys=KeyRing(), timeout_s=30)
+            assert result.confirmed, (result.line, sitl.log_tail(0))
+        try:
+            async with FleetLink.connect([f"udpin://127.0.0.1:{signed_only}"], expected=[1],
+                                         signing=LinkSigning(ring, "require")) as fleet:
+                (v,) = await fleet.discover(timeout_s=30, settle_s=0.0)
+                await v.set_mode("ALT_HOLD")  # signed COMMAND_LONG: acknowledged and taken
+                assert v.heartbeat.mode == "ALT_HOLD"
+                codec = m2.MAVLink(None, srcSystem=255, srcComponent=190)
+                unsigned = codec.command_long_encode(1, 1, m2.MAV_CMD_DO_SET_MODE, 0, 1, 0, 0, 0, 0, 0, 0)
+                for _ in range(5):
+                    v.link.send(unsigned.pack(codec), fleet.demux.peer_of[v.key])
+                    await asyncio.sleep(0.5)
+                assert v.heartbeat.mode == "ALT_HOLD", "ArduCopter obeyed an unsigned command"
+                assert fleet.signing.verified[1] > 5 and fleet.signing.rejected_total(1) == 0
+        finally:
+            async with FleetLink.connect([f"udpin://127.0.0.1:{trusted}"], expected=[1],
+                                         signing=LinkSigning(KeyRing(), "prefer")) as fleet:
+                vehicles = await fleet.discover(timeout_s=30, settle_s=0.0)
+                (result,) = await provision(fleet, vehicles, KeyRing(), current_keys=ring, timeout_s=30)
+                assert result.confirmed, result.line

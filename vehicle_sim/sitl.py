@@ -29,6 +29,7 @@ import signal
 import subprocess
 import tempfile
 import time
+from collections.abc import Sequence
 from pathlib import Path
 from types import TracebackType
 from typing import Literal
@@ -66,12 +67,15 @@ class SitlFleet:
         The ground station's UDP port every instance pushes to (PX4: 14550).
     speedup : float
         Simulation speed factor (ArduCopter ``--speedup``, PX4 ``PX4_SIM_SPEED_FACTOR``).
+    extra_args : sequence of str
+        More arguments for every ArduCopter instance (``--serial1 udpclient:HOST:PORT``).
     workdir : path, optional
         Where the instances' working directories go (default: a temporary directory).
     """
 
     def __init__(self, kind: Literal["arducopter", "px4"], binary: str | os.PathLike[str],
                  homes: ArrayLike, *, port: int = 14650, speedup: float = 1.0,
+                 extra_args: Sequence[str] = (),
                  defaults: str | os.PathLike[str] | None = None,
                  workdir: str | os.PathLike[str] | None = None) -> None:
         if kind not in ("arducopter", "px4"):
@@ -86,6 +90,7 @@ class SitlFleet:
             raise ValueError(f"SitlFleet: PX4 instances send to port {PX4_GCS_PORT}, got port={port}")
         self.port = int(port)
         self.speedup = float(speedup)
+        self.extra_args = list(extra_args)
         if kind == "arducopter":
             parm = Path(defaults) if defaults else self._find_parm()
             if not parm.is_file():
@@ -127,7 +132,7 @@ class SitlFleet:
             args = [str(self.binary), "--model", "quad", "--speedup", f"{self.speedup:g}",
                     "--defaults", str(self.defaults), "-I", str(i), "--sysid", str(i + 1),
                     "--serial0", f"udpclient:127.0.0.1:{self.port}",
-                    "--home", f"{lat:.7f},{lon:.7f},{alt:.2f},0"]
+                    "--home", f"{lat:.7f},{lon:.7f},{alt:.2f},0", *self.extra_args]
         else:
             cwd = self.binary.parents[1]  # build/px4_sitl_default; px4 -i i uses rootfs/i
             env.update(PX4_SYS_AUTOSTART="10040", PX4_SIM_MODEL="sihsim_quadx",

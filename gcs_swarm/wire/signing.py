@@ -273,19 +273,22 @@ class SignatureCheck:
             return SignatureStatus.NO_KEY
         if frame_signature(key, frame[:-6]) != bytes(frame[-6:]):
             return SignatureStatus.BAD_SIGNATURE
-        link_id = frame[-13]
-        ts = int.from_bytes(frame[-12:-6], "little")
-        stream = (frame[5], frame[6], link_id)
+        return self.accept(frame[5], frame[6], frame[-13], int.from_bytes(frame[-12:-6], "little"))
+
+    def accept(self, sysid: int, compid: int, link_id: int, timestamp: int) -> SignatureStatus:
+        """The replay rules for a frame whose signature verified: OK (the stream and our clock
+        move to ``timestamp``), REPLAY, OLD_TIMESTAMP or TOO_MANY_STREAMS."""
+        stream = (sysid, compid, link_id)
         last = self.streams.get(stream)
         if last is None:
             if len(self.streams) >= self.max_streams:
                 return SignatureStatus.TOO_MANY_STREAMS
-            if ts + NEW_STREAM_WINDOW < self.clock.timestamp:
+            if timestamp + NEW_STREAM_WINDOW < self.clock.timestamp:
                 return SignatureStatus.OLD_TIMESTAMP
-        elif ts <= last:
+        elif timestamp <= last:
             return SignatureStatus.REPLAY
-        self.streams[stream] = ts
-        self.clock.observe(ts)
+        self.streams[stream] = timestamp
+        self.clock.observe(timestamp)
         return SignatureStatus.OK
 
 
@@ -339,22 +342,39 @@ def strip_verified(data: bytes, known: Mapping[int, MessageLayout], check: Signa
     """
     out: list[bytes] = []
     off = 0
-    while True:
-        end = signed_frame_end(data, off)
-        if end < 0:
+    n = len(data)
+    key_for, accept, sha = check.key_for, check.accept, hashlib.sha256
+    view = memoryview(data)
+    while off + 12 + SIGNATURE_LEN <= n and data[off] == STX_V2 and data[off + 2] == IFLAG_SIGNED:
+        plen = data[off + 1]
+        end = off + 12 + plen + SIGNATURE_LEN
+        if end > n:
             break
         lay = known.get(data[off + 7] | (data[off + 8] << 8) | (data[off + 9] << 16))
-        if lay is None or (source is not None and (data[off + 5], data[off + 6]) != source):
+        sysid = data[off + 5]
+        if lay is None or (source is not None and (sysid, data[off + 6]) != source):
             break
-        status, twin = verify_frame(data[off:end], lay.crc_extra, check)
-        if status is SignatureStatus.MALFORMED or status is SignatureStatus.NO_KEY:
-            break  # a bad CRC (the general path counts it), or no key: the general path's policy
-        if twin is None:
-            on_reject(data[off + 5], status)
-        else:
-            out.append(twin)
+        key = key_for(sysid)
+        if key is None:
+            break  # no key: the general path's policy
+        extra = bytes((lay.crc_extra,))
+        crc_end = end - SIGNATURE_LEN
+        h = sha(key)
+        h.update(view[off : end - 6])
+        if h.digest()[:6] != data[end - 6 : end]:
+            if crc16(data[off + 1 : crc_end - 2] + extra) != data[crc_end - 2] | (data[crc_end - 1] << 8):
+                break  # not a bad signature but a bad frame: the general path counts it
+            on_reject(sysid, SignatureStatus.BAD_SIGNATURE)
+            off = end
+            continue
+        status = accept(sysid, data[off + 6], data[crc_end], int.from_bytes(data[crc_end + 1 : end - 6], "little"))
+        if status is SignatureStatus.OK:
+            plain = bytes((plen, 0)) + data[off + 3 : crc_end - 2]
+            out.append(b"\xfd" + plain + crc16(plain + extra).to_bytes(2, "little"))
             if on_accept is not None:
-                on_accept(data[off + 5])
+                on_accept(sysid)
+        else:
+            on_reject(sysid, status)
         off = end
     return b"".join(out), off
 
