@@ -318,3 +318,37 @@ def test_the_hot_path_takes_only_verified_positions_as_the_general_path_does() -
     assert pos[0][0] == pytest.approx(1.1, abs=1e-6) and t_ms == 1100  # never 53 m
     assert mode == ["STABILIZE"]  # the forged HEARTBEAT's mode 5 (LOITER) never taken
     assert rejected["unsigned"] == 2 and rejected["bad_signature"] == 1 and rejected["replay"] >= 1
+
+
+# ---------------------------------------------------------------- what the operator sees
+
+
+def test_the_status_line_shows_refused_frames() -> None:
+    from gcs_swarm.live.status import format_status
+
+    kw = dict(mission="m", phase="mission", t_s=1.0, duration_s=2.0, stage="s", stage_index=0, stages=1,
+              stage_progress=0.5, group_err_m=[0.1], flying=3, total=3, lost=0, excluded=0,
+              max_age_s=0.05, min_sep_m=5.0, safety_radius_m=2.0)
+    assert "bad sig" not in format_status(**kw)
+    assert "link 3/3 ok, age 0.05s, 40 bad sig" in format_status(**kw, signature_failures=40)
+
+
+def test_the_keys_command_and_vehicle_sim_refuse_a_readable_key_file(tmp_path, capsys) -> None:
+    from gcs_swarm.cli import main as gcs_main
+    from vehicle_sim.cli import main as sim_main
+
+    path = tmp_path / "keys.json"
+    assert gcs_main(["keys", "generate", "--keys", str(path)]) == 0
+    assert stat.S_IMODE(path.stat().st_mode) == 0o600
+    assert gcs_main(["keys", "generate", "--keys", str(path), "--sysid", "3"]) == 0
+    out = capsys.readouterr().out
+    ring = load_keys(path)
+    assert ring.fleet.fingerprint in out and ring.fleet.key.hex() not in out
+    assert gcs_main(["keys", "generate", "--keys", str(path)]) == 1  # would replace the fleet key
+    assert "rotate" in capsys.readouterr().err
+    os.chmod(path, 0o644)
+    assert gcs_main(["keys", "list", "--keys", str(path)]) == 1
+    assert "mode 0644" in capsys.readouterr().err
+    assert sim_main(["--count", "1", "--signing-key", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert "--signing-key" in err and "chmod 600" in err and ring.fleet.key.hex() not in err
