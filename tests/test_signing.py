@@ -7,6 +7,7 @@ from __future__ import annotations
 import json
 import os
 import stat
+import time
 
 import numpy as np
 import pytest
@@ -352,3 +353,91 @@ def test_the_keys_command_and_vehicle_sim_refuse_a_readable_key_file(tmp_path, c
     assert sim_main(["--count", "1", "--signing-key", str(path)]) == 2
     err = capsys.readouterr().err
     assert "--signing-key" in err and "chmod 600" in err and ring.fleet.key.hex() not in err
+
+
+# ---------------------------------------------------------------- vehicle-sim as ArduPilot
+
+
+def _sim_gcs(key: bytes | None) -> mav.MAVLink:
+    g = mav.MAVLink(None, srcSystem=255, srcComponent=190)
+    if key is not None:
+        g.signing.secret_key, g.signing.sign_outgoing = key, True
+        # vehicle-sim's signing clock is the wall clock's: a new stream must not be over a minute behind
+        g.signing.timestamp = signing_timestamp(time.time()) + 10**5
+    return g
+
+
+def _frame(g: mav.MAVLink, msg: mav.MAVLink_message) -> bytes:
+    data = msg.pack(g)
+    g.seq = (g.seq + 1) % 256
+    return data
+
+
+def test_vehicle_sim_takes_setup_signing_and_then_refuses_unsigned_input() -> None:
+    from vehicle_sim import SimFleet
+
+    fleet = SimFleet(1, seed=1, ekf_delay_s=0.0)
+    eng, ap = fleet.engine, fleet.autopilots[0]
+    eng.advance(2.0, lambda i, data, t: None)  # booted, EKF ready
+    plain, signed, forger = _sim_gcs(None), _sim_gcs(KEY), _sim_gcs(OTHER_KEY)
+
+    def mode_cmd(g: mav.MAVLink, mode: int) -> bytes:
+        return _frame(g, g.command_long_encode(1, 1, mav.MAV_CMD_DO_SET_MODE, 0, 1, mode, 0, 0, 0, 0, 0))
+
+    assert eng.receive(0, _frame(plain, plain.setup_signing_encode(1, 1, list(KEY), 5)), ("gcs", 1)) == b""
+    assert ap.signing.key == KEY  # in force at once, no reply (ArduPilot sends none)
+    reply = eng.receive(0, mode_cmd(plain, 2), ("gcs", 1))  # unsigned ALT_HOLD: refused, no ACK
+    assert reply == b"" and ap.mode.name != "ALT_HOLD" and ap.counters.unsigned == 1
+    assert eng.receive(0, mode_cmd(forger, 2), ("gcs", 1)) == b"" and ap.counters.bad_signature == 1
+    reply = eng.receive(0, mode_cmd(signed, 2), ("gcs", 1))  # signed with the key: taken
+    assert ap.mode.name == "ALT_HOLD"
+    rx = _pymav(255, KEY, ts=0)
+    rx.signing.sign_outgoing = False
+    acks = [m for m in rx.parse_buffer(reply) or [] if m.get_type() == "COMMAND_ACK"]
+    assert len(acks) == 1 and rx.signing.goodsig_count >= 1 and rx.signing.badsig_count == 0  # signed back
+    radio = _frame(plain, plain.radio_status_encode(200, 180, 90, 10, 5, 0, 0))
+    before = ap.counters.packets
+    eng.receive(0, radio, ("gcs", 1))
+    assert ap.counters.packets == before + 1 and ap.counters.unsigned == 1  # RADIO_STATUS unsigned: taken
+    replay = mode_cmd(signed, 0)
+    eng.receive(0, replay, ("gcs", 1))
+    assert ap.mode.name == "STABILIZE"
+    eng.receive(0, mode_cmd(signed, 2), ("gcs", 1))
+    eng.receive(0, replay, ("gcs", 1))  # the STABILIZE command captured and sent again
+    assert ap.mode.name == "ALT_HOLD" and ap.counters.bad_signature == 2
+    # an all-zero key with timestamp 0 turns signing off (signed with the current key)
+    eng.receive(0, _frame(signed, signed.setup_signing_encode(1, 1, [0] * 32, 0)), ("gcs", 1))
+    assert ap.signing.key is None
+    eng.receive(0, mode_cmd(plain, 0), ("gcs", 1))
+    assert ap.mode.name == "STABILIZE"
+
+
+def test_vehicle_sim_signed_setpoints_the_fast_way_are_the_general_way() -> None:
+    """The setpoint fast path with signing on (verified twins into scan_fields) against the
+    general one (the parser, frame by frame): the same setpoint queued, the same counters."""
+    from vehicle_sim import SimFleet
+
+    results = []
+    for fast in (True, False):
+        fleet = SimFleet(1, seed=1, ekf_delay_s=0.0, signing_keys=KeyRing(KeyEntry(KEY)))
+        eng, ap = fleet.engine, fleet.autopilots[0]
+        eng.advance(2.0, lambda i, data, t: None)  # booted, EKF ready
+        g, forger, plain = _sim_gcs(KEY), _sim_gcs(OTHER_KEY), _sim_gcs(None)
+        eng.receive(0, _frame(g, g.command_long_encode(1, 1, mav.MAV_CMD_DO_SET_MODE, 0, 1, 4, 0, 0, 0, 0, 0)),
+                    ("gcs", 1))
+        assert ap.mode.name == "GUIDED"
+
+        def sp(enc: mav.MAVLink, ax: float) -> bytes:
+            return _frame(enc, enc.set_position_target_local_ned_encode(
+                10, 1, 1, 1, 0x0C3F, 0, 0, 0, 0, 0, 0, ax, 0.0, 0.0, 0, 0))
+
+        datagram = sp(forger, 9.0) + sp(g, 1.5) + sp(plain, 9.0)
+        if not fast:  # no fast path: every frame through pymavlink and the vehicle's rule
+            ap.signing.strip = lambda data, known: (b"", 0)  # type: ignore[method-assign]
+        eng.receive(0, datagram, ("gcs", 1))
+        fleet.state.apply_queued()
+        results.append((fleet.state.acc_sp[0].tolist(),
+                        ap.counters.unsigned, ap.counters.bad_signature, ap._sp_last_s))
+    assert results[0] == results[1]
+    assert results[0][0] == [1.5, 0.0, 0.0]  # the signed setpoint, never the forged 9 m/s^2
+    assert results[0][1] == 1 and results[0][2] == 1

@@ -34,7 +34,7 @@ from numpy.typing import ArrayLike, NDArray
 from ..errors import ControllerError, DiscoveryError, LinkError, SigningError
 from ..wire import FRAME_LEN, AccelSetpointBatch
 from ..wire.hot import SET_POSITION_TARGET_LOCAL_NED
-from ..wire.signing import FrameSigner, all_keys, sign_rows, sign_unsigned
+from ..wire.signing import all_keys, fixed_signer, sign_rows, sign_unsigned
 from .codec import GCS_COMPONENT_ID, GCS_SYSTEM_ID, PeerCodec, mavlink2
 from .commands import PendingCommand
 from .demux import Demux, VehicleKey
@@ -402,7 +402,7 @@ class FleetLink:
         out = []
         link_id = signing.link_id(link.name)
         for key in keys:
-            codec.signer = FrameSigner(lambda k=key: k, link_id, signing.clock)  # type: ignore[misc]
+            codec.signer = fixed_signer(key, link_id, signing.clock)
             out.append(gcs_heartbeat(codec))
         codec.signer = None
         return out

@@ -18,7 +18,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 from ..wire.keyfile import KeyRing
-from ..wire.signing import KEY_LEN, FrameSigner, SigningClock, all_keys
+from ..wire.signing import KEY_LEN, FrameSigner, all_keys, fixed_signer
 from .fleet import FleetLink
 from .signing import SigningMode
 from .vehicle import FleetVehicle
@@ -42,12 +42,6 @@ class ProvisionResult:
         if self.confirmed:
             return f"{self.name}: {what}: confirmed (after {self.attempts} attempt(s))"
         return f"{self.name}: NOT confirmed ({what} was sent {self.attempts} time(s); no HEARTBEAT confirms it)"
-
-
-def _fixed(key: bytes, link_id: int, clock: SigningClock) -> FrameSigner:
-    def key_for() -> bytes:
-        return key
-    return FrameSigner(key_for, link_id, clock)
 
 
 async def provision(fleet: FleetLink, vehicles: Sequence[FleetVehicle], new_keys: KeyRing, *,
@@ -91,7 +85,7 @@ async def _provision(fleet: FleetLink, vehicles: Sequence[FleetVehicle], new_key
         old = old_keys.key_for(v.sysid)
         link_id = signing.link_id(v.link.name)
         # a vehicle without a key takes any frame; one with a key only what it verifies
-        signers: list[FrameSigner | None] = [_fixed(k, link_id, clock) for k in all_keys([old, new])]
+        signers: list[FrameSigner | None] = [fixed_signer(k, link_id, clock) for k in all_keys([old, new])]
         key = new if new is not None else bytes(KEY_LEN)
         v.session.setup_signing(key, clock.timestamp if new is not None else 0, signers or [None])
         fleet.send_queued(v.session)

@@ -48,6 +48,7 @@ __all__ = [
     "SignatureStatus",
     "SigningClock",
     "all_keys",
+    "fixed_signer",
     "frame_signature",
     "is_signed",
     "key_fingerprint",
@@ -175,6 +176,14 @@ class FrameSigner:
         if key is None:
             return frame
         return sign_unsigned(frame, crc_extra, key, self.link_id, self.clock.take())
+
+
+def fixed_signer(key: bytes, link_id: int, clock: SigningClock) -> FrameSigner:
+    """A :class:`FrameSigner` with one key (a HEARTBEAT for one key of a link, SETUP_SIGNING
+    signed with a vehicle's old key)."""
+    def key_for() -> bytes:
+        return key
+    return FrameSigner(key_for, link_id, clock)
 
 
 def sign_stream(data: bytes, signer: FrameSigner) -> bytes:
