@@ -14,8 +14,9 @@ Sign (what the ground station sends):
 Verify (what it receives), per LOCAL_POSITION_NED frame of a fleet vehicle:
 
 * the fleet protocol's datagram path (:meth:`FleetProtocol.receive_data` + ``flush``, one
-  datagram per vehicle, ``--vehicles`` vehicles), unsigned vs ``--signing require`` (the hot
-  path's :meth:`LinkSigning.strip`, then the unsigned decoders);
+  datagram per vehicle, ``--vehicles`` vehicles, 20 Hz), unsigned vs ``--signing require`` (the
+  hot path's :meth:`LinkSigning.strip`, then the unsigned decoders), and the same with
+  ``hot_path=False`` (every datagram through pymavlink, the demux and the session);
 * the general path (:class:`gcs_swarm.link.codec.PeerCodec` ``feed`` with ``fast=False``:
   pymavlink, then :meth:`LinkSigning.admit`), unsigned vs signed.
 
@@ -127,11 +128,12 @@ def _vehicle_frames(n: int, rounds: int, key: bytes | None) -> list[list[bytes]]
 def bench_receive(n: int, rounds: int, repeat: int) -> dict:
     out = {}
     ring = KeyRing(KeyEntry(KEY))
-    for label, key in (("unsigned", None), ("signed", KEY)):
+    for label, key, hot in (("unsigned", None, True), ("signed", KEY, True),
+                            ("general_unsigned", None, False), ("general_signed", KEY, False)):
         best = float("inf")
         for _ in range(repeat):
             frames = _vehicle_frames(n, rounds, key)
-            proto = FleetProtocol(signing=LinkSigning(ring, "require") if key else None)
+            proto = FleetProtocol(signing=LinkSigning(ring, "require") if key else None, hot_path=hot)
             peers = [("127.0.0.1", 20000 + i) for i in range(n)]
             for i in range(n):  # discovery: a HEARTBEAT each
                 proto.receive_data(LINK, peers[i], frames[0][i], 1.0)
@@ -175,7 +177,10 @@ def main() -> None:
     print(f"verify, LOCAL_POSITION_NED through the fleet protocol ({a.vehicles} vehicles): unsigned "
           f"{recv['fleet_protocol_unsigned_us_per_frame']:.2f} us/frame, signed (require) "
           f"{recv['fleet_protocol_signed_us_per_frame']:.2f} us/frame")
-    print(f"verify, general path (pymavlink + rule): unsigned {recv['general_unsigned_us_per_frame']:.2f} us/frame, "
+    print(f"verify, the fleet protocol without its hot path: unsigned "
+          f"{recv['fleet_protocol_general_unsigned_us_per_frame']:.2f} us/frame, signed "
+          f"{recv['fleet_protocol_general_signed_us_per_frame']:.2f} us/frame")
+    print(f"verify, PeerCodec general path (pymavlink + rule): unsigned {recv['general_unsigned_us_per_frame']:.2f} us/frame, "
           f"signed {recv['general_signed_us_per_frame']:.2f} us/frame")
     out = ROOT / "benchmarks" / "results" / "signing.json"
     out.parent.mkdir(parents=True, exist_ok=True)

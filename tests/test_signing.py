@@ -177,7 +177,7 @@ def test_strip_verified_agrees_with_verify_frame_frame_by_frame() -> None:
         _, twin = verify_frame(p, TELEMETRY[p[7]].crc_extra, general)
         if twin is not None:
             expected.append(twin)
-    assert twins == b"".join(expected)
+    assert twins == expected
 
 
 def test_sign_stream_signs_frames_in_the_order_they_leave_and_passes_text() -> None:

@@ -83,7 +83,8 @@ class VehicleSigning:
         """The fast path (:func:`~gcs_swarm.wire.signing.strip_verified`): the verified frames
         of ``known`` messages at the start of ``data`` as unsigned twins, and where the rest
         (for :meth:`admit`, frame by frame) starts."""
-        return strip_verified(data, known, self.check, self.reject)
+        twins, off = strip_verified(data, known, self.check, self.reject)
+        return b"".join(twins), off
 
     def admit(self, frame: bytes, msgid: int) -> bool:
         """Whether a decoded frame (the whole frame, with its signature) is taken."""

@@ -275,7 +275,8 @@ class FleetProtocol:
                 # rest (unsigned, forged, other messages) goes the general way, which checks too
                 assert signing is not None
                 raw = data
-                data, off = signing.strip(raw, TELEMETRY, (hot.session.sysid, hot.session.compid))
+                data, off = signing.strip(raw, TELEMETRY, (hot.session.sysid, hot.session.compid),
+                                          where=hot.codec.where)
                 rest = raw[off:]
                 if not data:
                     if rest:

@@ -84,8 +84,11 @@ class LinkSigning:
 
     def __init__(self, keys: KeyRing, mode: SigningMode | str = SigningMode.PREFER, *,
                  wall: Callable[[], float] = time.time) -> None:
-        self.mode = SigningMode(mode)
-        self.keys = keys
+        self._mode = SigningMode(mode)
+        self._keys = keys
+        self._by_sysid: dict[int, bytes | None] = {}
+        self._fleet_key: bytes | None = None
+        self._index_keys()
         self.clock = SigningClock(wall)
         self.check = SignatureCheck(self.key_for, self.clock)
         #: Refused frames per claimed system id.
@@ -99,11 +102,35 @@ class LinkSigning:
         self._link_ids: dict[str, int] = {}
 
     # ---------------------------------------------------------------- keys
+    @property
+    def mode(self) -> SigningMode:
+        return self._mode
+
+    @mode.setter
+    def mode(self, mode: SigningMode | str) -> None:
+        self._mode = SigningMode(mode)
+        self._index_keys()
+
+    @property
+    def keys(self) -> KeyRing:
+        """The key ring; setting it (a rotation) takes effect at the next frame."""
+        return self._keys
+
+    @keys.setter
+    def keys(self, keys: KeyRing) -> None:
+        self._keys = keys
+        self._index_keys()
+
+    def _index_keys(self) -> None:
+        # the keys by system id as one dict lookup: every frame in and out asks
+        off = self._mode is SigningMode.OFF
+        self._by_sysid = {} if off else {s: (None if e is None else e.key) for s, e in self._keys.vehicles.items()}
+        fleet = self._keys.fleet
+        self._fleet_key = None if off or fleet is None else fleet.key
+
     def key_for(self, sysid: int) -> bytes | None:
         """The key of ``sysid`` (None with mode off, or without one)."""
-        if self.mode is SigningMode.OFF:
-            return None
-        return self.keys.key_for(sysid)
+        return self._by_sysid.get(sysid, self._fleet_key)
 
     def keyed(self, sysid: int) -> bool:
         """Whether frames of ``sysid`` must be signed with its key."""
@@ -134,9 +161,9 @@ class LinkSigning:
     def admit(self, frame: bytes, sysid: int, msgid: int, *, where: str = "") -> bool:
         """The general path's rule for one decoded frame (pymavlink's ``get_msgbuf()``, the
         whole frame with its signature): accepted, or refused and counted."""
-        if self.mode is SigningMode.OFF:
+        if self._mode is SigningMode.OFF:
             return True
-        key = self.keys.key_for(sysid)
+        key = self.key_for(sysid)
         if key is None:
             if self.mode is SigningMode.REQUIRE and msgid not in UNSIGNED_ACCEPTED:
                 self.reject(sysid, "no_key", where)
@@ -162,8 +189,15 @@ class LinkSigning:
         the verified frames of ``known`` messages at the start of ``data`` as unsigned twins,
         and where the rest (for the general path) starts. Refusals are counted as there."""
         twins, off = strip_verified(data, known, self.check, lambda s, st: self.reject(s, st, where),
-                                    source=source, on_accept=self._verified)
-        return twins, off
+                                    source=source)
+        if not twins:
+            return b"", off
+        if source is not None:
+            self.verified[source[0]] = self.verified.get(source[0], 0) + len(twins)
+        else:
+            for t in twins:
+                self._verified(t[5])
+        return twins[0] if len(twins) == 1 else b"".join(twins), off
 
     def _verified(self, sysid: int) -> None:
         self.verified[sysid] = self.verified.get(sysid, 0) + 1

@@ -330,19 +330,17 @@ def verify_frame(frame: bytes, crc_extra: int, check: SignatureCheck) -> tuple[S
 
 def strip_verified(data: bytes, known: Mapping[int, MessageLayout], check: SignatureCheck,
                    on_reject: Callable[[int, SignatureStatus], None], *,
-                   source: tuple[int, int] | None = None,
-                   on_accept: Callable[[int], None] | None = None) -> tuple[bytes, int]:
+                   source: tuple[int, int] | None = None) -> tuple[list[bytes], int]:
     """The fast receive path with signing on: the whole signed frames of ``known`` messages at
     the start of ``data``, checked, as their unsigned twins.
 
-    Frames that fail the check are dropped and reported to ``on_reject(sysid, status)`` (those
-    that pass to ``on_accept(sysid)``); the
+    Frames that fail the check are dropped and reported to ``on_reject(sysid, status)``; the
     walk stops at the first byte that is not a whole signed frame of a known message (from
     ``source`` = (sysid, compid), when given).
 
     Returns
     -------
-    twins : bytes
+    twins : list of bytes
         The verified frames as unsigned MAVLink 2 frames (flag cleared, CRC again): input for
         the unsigned fast decoders, and nothing else (an unsigned frame in ``data`` is never
         among them).
@@ -380,12 +378,10 @@ def strip_verified(data: bytes, known: Mapping[int, MessageLayout], check: Signa
         if status is SignatureStatus.OK:
             plain = bytes((plen, 0)) + data[off + 3 : crc_end - 2]
             out.append(b"\xfd" + plain + crc16(plain + extra).to_bytes(2, "little"))
-            if on_accept is not None:
-                on_accept(sysid)
         else:
             on_reject(sysid, status)
         off = end
-    return b"".join(out), off
+    return out, off
 
 
 def key_fingerprint(key: bytes) -> str:
