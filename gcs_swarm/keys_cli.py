@@ -138,8 +138,14 @@ def _run_revoke(args: argparse.Namespace) -> int:
 
 def add_keys(subparsers: argparse._SubParsersAction, sysid_list: Any) -> None:
     """Register ``gcs-swarm keys`` (``sysid_list``: the CLI's parser of ``1-10,12``)."""
-    p = subparsers.add_parser("keys", help="MAVLink 2 signing keys: generate, list, provision, rotate, revoke",
-                              description=__doc__.split("\n\n")[1] if __doc__ else None)
+    p = subparsers.add_parser(
+        "keys", help="MAVLink 2 signing keys: generate, list, provision, rotate, revoke",
+        description="The keys live in one file only its owner can read (default $GCS_SWARM_KEYS or "
+                    "~/.config/gcs-swarm/signing-keys.json): one fleet key that signs every vehicle, and "
+                    "per-vehicle keys (by system id) that override it. Keys are never printed; list names "
+                    "them by fingerprint. provision, rotate and revoke send SETUP_SIGNING to the vehicles "
+                    "and confirm it by their signed HEARTBEATs: run them over a link you trust, the key "
+                    "crosses it in clear. Exit status 1 names the vehicles not confirmed.")
     sub = p.add_subparsers(dest="keys_command", metavar="ACTION", required=True)
 
     def common(q: argparse.ArgumentParser) -> None:

@@ -272,3 +272,27 @@ async def test_provision_rotate_revoke_and_the_tlog_holds_no_key(tmp_path):
     parser = m2.MAVLink(None)
     parser.robust_parsing = True
     assert not [x for x in parser.parse_buffer(data) or [] if x.get_type() == "SETUP_SIGNING"]
+
+
+def test_the_keys_command_provisions_rotates_and_revokes_a_simulated_fleet(tmp_path, capsys):
+    """``gcs-swarm keys`` as an operator runs it, against vehicle-sim over loopback UDP."""
+    from gcs_swarm.cli import main as gcs_main
+    from gcs_swarm.wire.keyfile import load_keys
+
+    path = str(tmp_path / "keys.json")
+    with sim_fleet.SimFleetThread(count=2, speedup=SPEEDUP, seed=12, base_port=0) as sim:
+        connect = ",".join(endpoints(sim))
+        talk = ["--connect", connect, "--sysids", "1-2", "--keys", path]
+        assert gcs_main(["keys", "generate", "--keys", path]) == 0
+        assert gcs_main(["keys", "provision", *talk]) == 0
+        out = capsys.readouterr().out
+        ring = load_keys(path)
+        assert out.count("confirmed") == 2 and ring.fleet.key.hex() not in out
+        assert [ap.signing.key for ap in sim.autopilots] == [ring.fleet.key] * 2
+        assert gcs_main(["keys", "rotate", *talk]) == 0
+        rotated = load_keys(path)
+        assert rotated.fleet.key != ring.fleet.key
+        assert [ap.signing.key for ap in sim.autopilots] == [rotated.fleet.key] * 2
+        assert gcs_main(["keys", "revoke", *talk, "--sysid", "2"]) == 0
+        assert [ap.signing.key for ap in sim.autopilots] == [rotated.fleet.key, None]
+        assert load_keys(path).key_for(2) is None and load_keys(path).key_for(1) == rotated.fleet.key
