@@ -197,22 +197,36 @@ def sign_stream(data: bytes, signer: FrameSigner) -> bytes:
     off, n = 0, len(data)
     start = 0
     crc_map = mavlink2.mavlink_map
+    frames: list[tuple[int, int, int]] = []  # (off, end, crc_extra) of the frames to sign
     while off + 12 <= n:
         if data[off] != STX_V2:
             off += 1
             continue
         end = off + 12 + data[off + 1]
-        msgid = data[off + 7] | (data[off + 8] << 8) | (data[off + 9] << 16)
-        cls = crc_map.get(msgid)
-        if data[off + 2] == IFLAG_SIGNED and end + SIGNATURE_LEN <= n:
+        flags = data[off + 2]
+        if flags == IFLAG_SIGNED and end + SIGNATURE_LEN <= n:
             off = end + SIGNATURE_LEN  # signed already: as it is
             continue
-        if end > n or data[off + 2] or cls is None:
+        cls = crc_map.get(data[off + 7] | (data[off + 8] << 8) | (data[off + 9] << 16))
+        if end > n or flags or cls is None:
             off += 1
             continue
+        frames.append((off, end, cls.crc_extra))
+        off = end
+    if not frames:
+        return data
+    ts = signer.clock.take(len(frames))  # consecutive timestamps, in the order they leave
+    link = bytes((signer.link_id,))
+    sha = hashlib.sha256
+    for j, (off, end, extra) in enumerate(frames):
         out.append(data[start:off])
-        out.append(sign_unsigned(data[off:end], cls.crc_extra, key, signer.link_id, signer.clock.take()))
-        off = start = end
+        body = bytes((data[off + 1], IFLAG_SIGNED)) + data[off + 3 : end - 2]
+        part = b"\xfd" + body + crc16(body + bytes((extra,))).to_bytes(2, "little") + link \
+            + (ts + j).to_bytes(6, "little")
+        h = sha(key)
+        h.update(part)
+        out.append(part + h.digest()[:6])
+        start = end
     out.append(data[start:])
     return b"".join(out)
 
