@@ -61,13 +61,43 @@ def _verdict(summary: Any) -> int:
 # -- simulate ----------------------------------------------------------------------------------
 
 
-def _positive_float(text: str) -> float:
+def _positive_up_to(hi: float, unit: str, lo: float = 0.0) -> Callable[[str], float]:
+    """An argparse type: a number within (0, hi] (or [lo, hi] for ``lo`` > 0). NaN, inf and
+    absurd values would hang a flight or end in a traceback far from the flag that caused them."""
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+        if not (value >= lo if lo > 0 else value > 0) or not value <= hi:
+            what = f"a number within [{lo:g}, {hi:g}]" if lo > 0 else f"a positive number up to {hi:g}"
+            raise argparse.ArgumentTypeError(f"must be {what}{unit}, got {text!r}")
+        return value
+    return parse
+
+
+_positive_float = _positive_up_to(1e6, " s")  # durations: up to 11.6 days
+_rate = _positive_up_to(1000.0, " Hz")  # a control rate
+_speedup = _positive_up_to(100.0, "", lo=0.01)  # a simulator's speed-up (the link's clock fit caps at 100)
+
+
+def _seed(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 0, got {text!r}")
+    return value
+
+
+def _drag(text: str) -> float:
     try:
         value = float(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not value > 0 or value == float("inf"):
-        raise argparse.ArgumentTypeError(f"must be a positive number, got {text!r}")
+    if not 0 <= value <= 100:
+        raise argparse.ArgumentTypeError(f"must be a number within [0, 100] 1/s, got {text!r}")
     return value
 
 
@@ -100,7 +130,7 @@ def _add_simulate(subparsers: argparse._SubParsersAction) -> None:
         epilog=EXIT_CODES_HELP)
     p.add_argument("mission", metavar="MISSION", help="mission YAML file (missions/*.yaml)")
     p.add_argument("--log", metavar="DIR", required=True, help="flight log directory (created if missing)")
-    p.add_argument("--rate", metavar="HZ", type=_positive_float, default=None,
+    p.add_argument("--rate", metavar="HZ", type=_rate, default=None,
                    help="control rate [Hz] (default: the mission's control_rate_hz)")
     p.add_argument("--no-time-scaling", action="store_true",
                    help="fly the same stages with the nominal gains only (no prescribed-time scaling)")
@@ -210,13 +240,13 @@ def _start(text: str) -> str:
     try:
         if kind == "grid" and not arg:
             return text
-        if kind == "line" and (not arg or float(arg) > 0):
+        if kind == "line" and (not arg or 0 < float(arg) <= 1e4):
             return text
         if kind == "scatter" and (not arg or int(arg) >= 0):
             return text
     except ValueError:
         pass
-    raise argparse.ArgumentTypeError(f"expected grid, line[:SPACING_M > 0] or scatter[:SEED], got {text!r}")
+    raise argparse.ArgumentTypeError(f"expected grid, line[:SPACING_M within (0, 10000]] or scatter[:SEED >= 0], got {text!r}")
 
 
 def _gcs_loss_timeout(text: str) -> float:
@@ -234,7 +264,7 @@ def _add_flight_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("mission", metavar="MISSION", help="mission YAML file (missions/*.yaml)")
     p.add_argument("--log", metavar="DIR", default=None,
                    help="flight log directory: flight.csv, plan.json, summary.json, flight.tlog, plots")
-    p.add_argument("--rate", metavar="HZ", type=_positive_float, default=20.0,
+    p.add_argument("--rate", metavar="HZ", type=_rate, default=20.0,
                    help="control rate [Hz, vehicle time] (default 20)")
     p.add_argument("--substeps", metavar="K", type=_substeps, default=8,
                    help="controller steps per control period at most: a setpoint leaves at most "
@@ -263,7 +293,7 @@ def _add_flight_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--setpoints", choices=["velaccel", "accel"], default="velaccel",
                    help="velocity + acceleration feed-forward (default; what real ArduCopter and PX4 "
                         "fly as commanded) or acceleration only (type_mask 0x0C3F)")
-    p.add_argument("--px4-drag", metavar="PER_S", type=float, default=None,
+    p.add_argument("--px4-drag", metavar="PER_S", type=_drag, default=None,
                    help="drag feed-forward for PX4 vehicles [1/s] (default 0.78, PX4 SIH's airframe; "
                         "0: off)")
     p.add_argument("--no-plots", action="store_true", help="do not draw the plots at the end")
@@ -324,6 +354,10 @@ def _report(runner: Any, args: argparse.Namespace) -> int:
               f"tick {live.get('tick_ms', {}).get('p99', float('nan')):.2f} ms p99, "
               f"lost events {live.get('lost_events', 0)}, positions late {live.get('stale_dropped', 0)}, "
               f"jumps {live.get('position_jumps', 0)}")
+        anomalies = live.get("link_anomalies") or {}
+        refused = {k: v for k, v in anomalies.items() if v and k not in ("stale_dropped", "position_jumps")}
+        if refused:
+            print("link refused: " + ", ".join(f"{k.replace('_', ' ')} {v}" for k, v in refused.items()))
     if args.log:
         log = Path(args.log)
         print(f"log: {log / 'flight.csv'}, {log / 'plan.json'}, {log / 'summary.json'}, {log / 'flight.tlog'}"
@@ -513,12 +547,12 @@ def _add_demo(subparsers: argparse._SubParsersAction) -> None:
                     "land, stop the fleet, and leave the log (default logs/MISSION_NAME) and the plots.",
         epilog=EXIT_CODES_HELP)
     _add_flight_options(p)
-    p.add_argument("--speedup", metavar="K", type=_positive_float, default=1.0,
+    p.add_argument("--speedup", metavar="K", type=_speedup, default=1.0,
                    help="run the simulator K times faster than real time (default 1)")
     p.add_argument("--autopilot", choices=["ardupilot", "px4"], default="ardupilot")
     p.add_argument("--sim-args", metavar="ARGS", default="",
                    help='more vehicle-sim options, quoted (e.g. "--loss 0.1 --silent 5@60")')
-    p.add_argument("--seed", type=int, default=None, help="the simulator's seed")
+    p.add_argument("--seed", type=_seed, default=None, help="the simulator's seed")
     p.add_argument("--start", metavar="HOW", type=_start, default="grid",
                    help="where the vehicles stand before take-off: grid (the mission's launch grid, "
                         "default), line[:SPACING_M] (due east, default 15 m apart) or scatter[:SEED]; "

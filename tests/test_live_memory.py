@@ -89,6 +89,11 @@ def test_the_fleet_takes_off_forms_up_flies_the_mission_and_lands(trio, tmp_path
     on_disk = json.loads((tmp_path / "summary.json").read_text())["live"]
     assert (on_disk["stale_dropped"], on_disk["position_jumps"]) == (0, 0)
     assert [(v["stale_dropped"], v["position_jumps"]) for v in on_disk["vehicles"]] == [(0, 0)] * 3
+    # and nothing else refused: no bad frame, duplicate, intruder or stray peer's parser
+    anomalies = on_disk["link_anomalies"]
+    assert {k: anomalies[k] for k in ("bad_frames", "duplicate_messages", "intruder_messages",
+                                      "strays_evicted")} == dict.fromkeys(
+        ("bad_frames", "duplicate_messages", "intruder_messages", "strays_evicted"), 0), anomalies
     # one setpoint per telemetry sample, on the 20 Hz of the vehicles' clocks
     rate = runner.summary["live"]["setpoint_rate_hz"]
     assert rate["min"] > 0.9 * 20 and rate["median"] < 1.1 * 20

@@ -28,6 +28,38 @@ from .poscontrol import AIRFRAMES
 __all__ = ["build_parser", "main"]
 
 
+def _real(lo: float, hi: float, *, lo_open: bool = False) -> Callable[[str], float]:
+    """An argparse type: a finite number within [lo, hi] (``lo_open``: (lo, hi]). No value a
+    user can type gets past it to become a traceback, a hang or NaN in the physics."""
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+        if not (math.isfinite(value) and (value > lo if lo_open else value >= lo) and value <= hi):
+            raise argparse.ArgumentTypeError(
+                f"must be a number within {'(' if lo_open else '['}{lo:g}, {hi:g}], got {text!r}")
+        return value
+    return parse
+
+
+def _integer(lo: int, hi: int | None = None) -> Callable[[str], int]:
+    """An argparse type: an integer within [lo, hi] (no upper bound with ``hi`` None)."""
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+        if value < lo or (hi is not None and value > hi):
+            raise argparse.ArgumentTypeError(f"must be an integer within {lo}..{'' if hi is None else hi}, "
+                                             f"got {text!r}")
+        return value
+    return parse
+
+
+_SECONDS = _real(0.0, 1e6)  # a duration [s]: 0 .. 11.6 days
+_STD = _real(0.0, 1e3)  # a noise's standard deviation
+
 
 def _addr(text: str) -> tuple[str, int]:
     host, sep, port = text.rpartition(":")
@@ -36,14 +68,17 @@ def _addr(text: str) -> tuple[str, int]:
     return host or "127.0.0.1", int(port)
 
 
-def _per_vehicle(kind: str) -> Callable[[str], tuple[int | None, float]]:
-    """``VALUE`` (fleet-wide) or ``IDX=VALUE`` (one vehicle)."""
+def _per_vehicle(kind: str, lo: float, hi: float) -> Callable[[str], tuple[int | None, float]]:
+    """``VALUE`` (fleet-wide) or ``IDX=VALUE`` (one vehicle), VALUE within [lo, hi]."""
     def parse(text: str) -> tuple[int | None, float]:
         idx, sep, val = text.rpartition("=")
         try:
-            return (int(idx) if sep else None), float(val)
+            out = (int(idx) if sep else None), float(val)
         except ValueError:
             raise argparse.ArgumentTypeError(f"expected {kind} or IDX={kind}, got {text!r}") from None
+        if not (math.isfinite(out[1]) and lo <= out[1] <= hi) or (out[0] is not None and out[0] < 0):
+            raise argparse.ArgumentTypeError(f"expected {kind} within [{lo:g}, {hi:g}] and IDX >= 0, got {text!r}")
+        return out
     return parse
 
 
@@ -52,56 +87,59 @@ def _silent(text: str) -> tuple[int | None, float, float]:
     try:
         idx, _, rest = text.partition("@")
         start, _, dur = rest.partition(":")
-        return (None if idx == "all" else int(idx)), float(start), (float(dur) if dur else math.inf)
+        out = (None if idx == "all" else int(idx)), float(start), (float(dur) if dur else math.inf)
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected IDX@T or IDX@T:DURATION, got {text!r}") from None
+    if (out[0] is not None and out[0] < 0) or not (math.isfinite(out[1]) and out[1] >= 0) or not out[2] > 0:
+        raise argparse.ArgumentTypeError(f"expected IDX >= 0, T >= 0 s and DURATION > 0 s, got {text!r}")
+    return out
 
 
 def build_parser() -> argparse.ArgumentParser:
     """The ``vehicle-sim`` argument parser."""
     p = argparse.ArgumentParser(prog="vehicle-sim", description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    p.add_argument("--count", type=int, default=1, help="number of vehicles")
+    p.add_argument("--count", type=_integer(1, 65535), default=1, help="number of vehicles")
     p.add_argument("--autopilot", choices=["ardupilot", "px4"], default="ardupilot")
     p.add_argument("--host", default="127.0.0.1", help="address the vehicle sockets bind")
-    p.add_argument("--base-port", type=int, default=14560,
+    p.add_argument("--base-port", type=_integer(0, 65535), default=14560,
                    help="vehicle i binds BASE_PORT+i (0: free ports)")
-    p.add_argument("--sysid-base", type=int, default=1, help="system id of vehicle 0 (wraps after 255)")
+    p.add_argument("--sysid-base", type=_integer(1, 255), default=1, help="system id of vehicle 0 (wraps after 255)")
     p.add_argument("--gcs", type=_addr, default=None, metavar="HOST:PORT",
                    help="also push every vehicle's stream to this address")
     p.add_argument("--home", default=",".join(str(v) for v in DEFAULT_HOME), metavar="LAT,LON,ALT",
                    help="origin of the grid of homes [deg, deg, m AMSL]")
-    p.add_argument("--spacing", type=float, default=5.0, metavar="M", help="grid spacing of the homes")
+    p.add_argument("--spacing", type=_real(0.0, 1e5), default=5.0, metavar="M", help="grid spacing of the homes")
     p.add_argument("--homes-file", default=None, metavar="FILE",
                    help="one home per vehicle: JSON list or CSV lines lat,lon,alt")
-    p.add_argument("--speedup", type=float, default=1.0, help="sim seconds per wall second")
-    p.add_argument("--physics-rate", type=float, default=100.0, help="physics rate [Hz]")
-    p.add_argument("--ekf-delay", type=float, default=3.0, metavar="S",
+    p.add_argument("--speedup", type=_real(0.01, 1000.0), default=1.0, help="sim seconds per wall second")
+    p.add_argument("--physics-rate", type=_real(1.0, 10000.0), default=100.0, help="physics rate [Hz]")
+    p.add_argument("--ekf-delay", type=_SECONDS, default=3.0, metavar="S",
                    help="sim seconds until the EKF has a position (arming allowed)")
-    p.add_argument("--boot-time", type=float, default=1.0, metavar="S",
+    p.add_argument("--boot-time", type=_SECONDS, default=1.0, metavar="S",
                    help="sim seconds until 'ArduPilot Ready'")
     p.add_argument("--boot-text", action="store_true", help="send plain boot text before MAVLink")
-    p.add_argument("--max-accel", type=float, default=None,
+    p.add_argument("--max-accel", type=_real(0.0, 1e3, lo_open=True), default=None,
                    help="airframe acceleration limit [m/s^2] (default: the flavour's fitted airframe)")
-    p.add_argument("--max-speed", type=float, default=None, help="airframe speed limit [m/s]")
-    p.add_argument("--accel-lag", type=float, default=None, help="airframe acceleration lag [s]")
-    p.add_argument("--drag", type=float, default=None, help="airframe linear drag [1/s]")
+    p.add_argument("--max-speed", type=_real(0.0, 1e3, lo_open=True), default=None, help="airframe speed limit [m/s]")
+    p.add_argument("--accel-lag", type=_real(0.0, 100.0), default=None, help="airframe acceleration lag [s]")
+    p.add_argument("--drag", type=_real(0.0, 100.0), default=None, help="airframe linear drag [1/s]")
     p.add_argument("--wind", default="0,0,0", metavar="AN,AE,AD",
                    help="constant wind acceleration [m/s^2; NED]")
-    p.add_argument("--gust", type=float, default=0.0, help="gust acceleration std [m/s^2]")
-    p.add_argument("--pos-noise", type=float, default=0.0, help="reported position noise std [m]")
-    p.add_argument("--vel-noise", type=float, default=0.0, help="reported velocity noise std [m/s]")
+    p.add_argument("--gust", type=_STD, default=0.0, help="gust acceleration std [m/s^2]")
+    p.add_argument("--pos-noise", type=_STD, default=0.0, help="reported position noise std [m]")
+    p.add_argument("--vel-noise", type=_STD, default=0.0, help="reported velocity noise std [m/s]")
     p.add_argument("--vel-bias", default=None, metavar="STD[:TAU]",
                    help="reported velocity's wandering bias against the position [m/s, s] "
                         "(default: the flavour's, PX4 0.2:5, ArduPilot 0)")
-    p.add_argument("--loss", type=_per_vehicle("P"), action="append", default=[], metavar="[IDX=]P",
+    p.add_argument("--loss", type=_per_vehicle("P", 0.0, 1.0), action="append", default=[], metavar="[IDX=]P",
                    help="packet loss probability, fleet-wide or for vehicle IDX (repeatable)")
-    p.add_argument("--latency", type=_per_vehicle("S"), action="append", default=[], metavar="[IDX=]S",
+    p.add_argument("--latency", type=_per_vehicle("S", 0.0, 3600.0), action="append", default=[], metavar="[IDX=]S",
                    help="added latency [sim s], fleet-wide or for vehicle IDX (repeatable)")
     p.add_argument("--silent", type=_silent, action="append", default=[], metavar="IDX@T[:D]",
                    help="vehicle IDX (or 'all') goes silent at sim time T for D s (repeatable)")
-    p.add_argument("--seed", type=int, default=None, help="seed of noise, loss and phases")
-    p.add_argument("--status-interval", type=float, default=5.0, metavar="S",
+    p.add_argument("--seed", type=_integer(0), default=None, help="seed of noise, loss and phases")
+    p.add_argument("--status-interval", type=_real(0.0, 86400.0), default=5.0, metavar="S",
                    help="status line on stderr every S wall seconds (0: never)")
     return p
 
@@ -109,20 +147,20 @@ def build_parser() -> argparse.ArgumentParser:
 def _fleet_from_args(a: argparse.Namespace) -> SimFleet:
     try:
         wind = tuple(float(v) for v in a.wind.split(","))
-        if len(wind) != 3:
+        if len(wind) != 3 or not all(math.isfinite(v) and abs(v) <= 1e3 for v in wind):
             raise ValueError
     except ValueError:
-        raise SimConfigError(f"expected AN,AE,AD, got {a.wind!r}", field="--wind", value=a.wind) from None
+        raise SimConfigError(f"expected AN,AE,AD (finite, within +-1000 m/s^2), got {a.wind!r}", field="--wind", value=a.wind) from None
     homes = load_homes(a.homes_file, a.count) if a.homes_file else None
     bias: tuple[float | None, float | None] = (None, None)
     if a.vel_bias is not None:
         try:
             std_s, _, tau_s = a.vel_bias.partition(":")
             bias = (float(std_s), float(tau_s) if tau_s else 5.0)
-            if not (bias[0] >= 0 and bias[1] > 0):
+            if not (0 <= bias[0] <= 1e3 and 0 < bias[1] <= 1e6):
                 raise ValueError
         except ValueError:
-            raise SimConfigError(f"expected STD[:TAU] with STD >= 0 and TAU > 0, got {a.vel_bias!r}",
+            raise SimConfigError(f"expected STD[:TAU] with STD within [0, 1000] m/s and TAU within (0, 1e6] s, got {a.vel_bias!r}",
                                  field="--vel-bias", value=a.vel_bias) from None
     try:
         base = AIRFRAMES[a.autopilot]
@@ -142,12 +180,18 @@ def _fleet_from_args(a: argparse.Namespace) -> SimFleet:
         vel_bias_mps=bias[0], vel_bias_tau_s=bias[1],
         boot_text=a.boot_text, gcs=a.gcs, seed=a.seed,
         status_interval_s=a.status_interval or None)
-    for idx, p in a.loss:
-        fleet.set_loss(p, idx)
-    for idx, s in a.latency:
-        fleet.set_latency(s, idx)
-    for idx, start, dur in a.silent:
-        fleet.silence(idx, at_s=start, duration_s=dur)
+    try:
+        for idx, p in a.loss:
+            flag = "--loss"
+            fleet.set_loss(p, idx)
+        for idx, s in a.latency:
+            flag = "--latency"
+            fleet.set_latency(s, idx)
+        for idx, start, dur in a.silent:
+            flag = "--silent"
+            fleet.silence(idx, at_s=start, duration_s=dur)
+    except SimConfigError as e:  # a vehicle index beyond the fleet: name the option
+        raise SimConfigError(str(e), field=flag, value=e.value) from None
     return fleet
 
 

@@ -5,7 +5,8 @@
 :class:`LossyLink` to add loss and latency); :func:`parse_endpoints` reads ``udp://...`` strings;
 :class:`GateLimits` says what a vehicle's position may move between two samples (the
 :class:`PositionGate` every LOCAL_POSITION_NED passes: none older than the newest, none out of reach);
-:class:`TrafficMirror` / :class:`TlogWriter` keep the traffic. Under it, the sans-IO
+:class:`TrafficMirror` / :class:`TlogWriter` keep the traffic; :class:`LinkAnomalies` counts what
+was refused (bad frames, duplicates, intruders, late samples, evicted stray peers). Under it, the sans-IO
 :class:`VehicleSession` (bytes in -> the events below, commands -> bytes, ``now_s`` passed in).
 
 The pieces behind them (codec, demux, clocks, frames, mode tables) are imported from their
@@ -13,6 +14,7 @@ modules: ``gcs_swarm.link.modes``, ...; MAVLink framing and the setpoint encoder
 :mod:`gcs_swarm.wire`.
 """
 
+from .anomalies import LinkAnomalies
 from .endpoints import Endpoint, parse_endpoint, parse_endpoints
 from .events import (
     AutopilotVersion,
@@ -56,6 +58,7 @@ __all__ = [
     "Heartbeat",
     "HomePosition",
     "Link",
+    "LinkAnomalies",
     "LocalPosition",
     "LossyLink",
     "PositionGate",

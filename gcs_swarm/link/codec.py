@@ -60,6 +60,14 @@ class CodecStats:
                 self.lost += gap
         self._last_seq[key] = seq
 
+    def add(self, other: CodecStats) -> None:
+        """Add ``other``'s counters to these (a parser freed: its counts stay in the totals)."""
+        self.bytes_received += other.bytes_received
+        self.messages += other.messages
+        self.bad_data += other.bad_data
+        self.unknown_ids += other.unknown_ids
+        self.lost += other.lost
+
 
 class PeerCodec:
     """Parser (and our sequence numbers) for one remote peer.

@@ -344,6 +344,7 @@ class FleetLink:
             do_sync = now >= next_sync
             if do_sync:
                 next_sync = now + self.timesync_period_s
+                self.demux.expire(now)  # stray peers' parsers silent too long: freed
             for k, session in enumerate(list(self.demux.sessions.values()), 1):
                 if k % _TIMER_CHUNK == 0:
                     await asyncio.sleep(0)

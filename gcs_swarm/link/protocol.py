@@ -45,6 +45,7 @@ from ..wire import (
     local_position_frame,
     scan,
 )
+from .anomalies import LinkAnomalies, link_anomalies
 from .codec import GCS_COMPONENT_ID, GCS_SYSTEM_ID, PeerCodec
 from .demux import Demux, VehicleKey
 from .events import Event, GlobalPosition, GpsGlobalOrigin, Heartbeat, LocalPosition
@@ -268,7 +269,7 @@ class FleetProtocol:
     def _general(self, link: str, peer: Peer, data: bytes, now_s: float) -> None:
         """Bytes through the peer's parser and the demux (every datagram off the hot path)."""
         demux = self.demux
-        msgs = demux.messages(link, peer, data)
+        msgs = demux.messages(link, peer, data, now_s)
         if self.record_frames:
             self._rx_log.extend((bytes(m.get_msgbuf()), now_s) for m in msgs)
         before = len(demux.sessions)
@@ -567,6 +568,13 @@ class FleetProtocol:
         """Per vehicle, samples flagged as out of reach of its speed limit (not taken). A copy."""
         self.flush()
         return self._gate.jumps.copy()
+
+    def link_anomalies(self) -> LinkAnomalies:
+        """What was refused or suspicious so far, over every link and vehicle (O(peers): for
+        the status line and the summary, not for every packet)."""
+        self.flush()
+        return link_anomalies(self.demux, stale_dropped=int(self._gate.stale_dropped.sum()),
+                              position_jumps=int(self._gate.jumps.sum()))
 
     def has_position(self) -> NDArray[np.bool_]:
         """Bool (N,): a LOCAL_POSITION_NED has arrived from the vehicle."""

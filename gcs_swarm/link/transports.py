@@ -18,6 +18,7 @@ import os
 import random
 import select
 import socket
+from collections import OrderedDict
 from collections.abc import AsyncIterator, Callable, Hashable
 from typing import Any, ClassVar
 
@@ -284,14 +285,21 @@ class UdpInLink(_UdpBase):
     """A listening UDP port many vehicles push to (``--serial0 udpclient:HOST:PORT``).
 
     Peers are learned from what arrives; ``send(data)`` without a peer goes to all of them.
+    They are the ``max_peers`` heard from most recently (anyone can send from any source
+    port: without a bound, 20,000 spoofed sources would each get every broadcast HEARTBEAT);
+    ``peers_forgotten`` counts those dropped from the list.
     """
 
     _recv_batch = _RECV_BATCH_SHARED
 
-    def __init__(self, host: str, port: int, *, name: str | None = None) -> None:
+    def __init__(self, host: str, port: int, *, name: str | None = None, max_peers: int = 1024) -> None:
         super().__init__(name or f"udpin://{host}:{port}")
+        if max_peers < 1:
+            raise LinkError(f"{self.name}: max_peers must be >= 1, got {max_peers!r}")
         self.bind = (host, port)
-        self._peers: dict[Peer, None] = {}
+        self.max_peers = max_peers
+        self.peers_forgotten = 0
+        self._peers: OrderedDict[Peer, None] = OrderedDict()
 
     async def open(self) -> None:
         if self._sock is not None:
@@ -299,8 +307,14 @@ class UdpInLink(_UdpBase):
         self._open_socket(self.bind, "cannot listen")
 
     def _on_datagram(self, data: bytes, addr: tuple[str, int]) -> None:
-        if addr not in self._peers:
-            self._peers[addr] = None
+        peers = self._peers
+        if addr in peers:
+            peers.move_to_end(addr)
+        else:
+            peers[addr] = None
+            if len(peers) > self.max_peers:
+                peers.popitem(last=False)  # the one silent longest
+                self.peers_forgotten += 1
         self._received(data, addr)
 
     def send(self, data: bytes, peer: Peer | None = None) -> None:

@@ -175,7 +175,8 @@ class MqttLink:
             self.bridge.publish_swarm_state(SwarmState(
                 stage=snap.stage, progress=snap.stage_progress, group_err_m=snap.group_err_m,
                 min_separation_m=snap.min_separation_m, t_s=snap.t_s, stage_name=snap.stage_name or None,
-                stage_count=snap.stage_count, paused=snap.paused, vehicles=int(snap.flying.sum())))
+                stage_count=snap.stage_count, paused=snap.paused, vehicles=int(snap.flying.sum()),
+                link=snap.link_anomalies.as_dict() if snap.link_anomalies is not None else None))
 
     def _command(self, runner: MissionRunner, cmd: SwarmCommand) -> None:
         if self._commands is None:  # not entered: still an answer

@@ -69,7 +69,7 @@ from ..control.feedforward import DRAG_FEEDFORWARD_PER_S
 from ..control.timescale import AUTOPILOT_LOOP_LATENCY_S, LOOP_LATENCY_S
 from ..errors import FlightError
 from ..flightlog import FlightRecorder
-from ..link import AutopilotKind, FleetLink, FleetVehicle, GateLimits, Link
+from ..link import AutopilotKind, FleetLink, FleetVehicle, GateLimits, Link, LinkAnomalies
 from ..mission import Mission, load_mission
 from ..mission.feasibility import omega_max_of
 from .clock import Clock, LoopClock
@@ -249,6 +249,7 @@ class LiveSnapshot:
     max_age_s: float
     fleet_state: Any  # the FleetTelemetry of the tick (common frame), for telemetry publishers
     target_ned_m: FloatArray | None = None  # mission frame (N, 3): each one's slot now (the web view)
+    link_anomalies: LinkAnomalies | None = None  # the link's counters (status line, MQTT), when due
 
 
 @dataclass
@@ -555,7 +556,9 @@ class MissionRunner:
         window_s = 2.0
         limit = max(5.0 / rate, self.options.stale_s)
         first = fleet.state()
-        stats0 = [(v.session.codec.stats.messages, v.session.codec.stats.lost) for v in self.vehicles]
+        # the counters of the parser that receives each vehicle (the session's codec only sends)
+        rx = [fleet.demux.rx_stats(v.key) for v in self.vehicles]
+        stats0 = [(s.messages, s.lost) for s in rx]
         t0 = self._fleet_now()
         worst = np.zeros(len(self.vehicles))
         while self._fleet_now() - t0 < window_s:
@@ -564,7 +567,7 @@ class MissionRunner:
             age = st.rx_age_s * (st.clock_rate if st.clock_rate is not None else 1.0)
             worst = np.fmax(worst, np.where(np.isfinite(age), age, np.inf))
         got = (fleet.state().samples - first.samples) / (self._fleet_now() - t0)
-        delivered = np.array([delivered_fraction(v.session.codec.stats, m0, l0)
+        delivered = np.array([delivered_fraction(fleet.demux.rx_stats(v.key), m0, l0)
                               for v, (m0, l0) in zip(self.vehicles, stats0, strict=True)])
         sent = got / np.maximum(delivered, 0.05)
         slow = np.flatnonzero(sent < 0.5 * rate)
@@ -710,6 +713,9 @@ class MissionRunner:
             # link anomalies: positions dropped as older than the newest, flagged as jumps
             "stale_dropped": sum(v.session.stale_dropped for v in self.vehicles),
             "position_jumps": sum(v.session.position_jumps for v in self.vehicles),
+            # and everything else the link refused (bad frames, duplicates, intruders, strays)
+            "link_anomalies": (self.fleet.protocol.link_anomalies().as_dict()
+                               if self.fleet is not None else None),
             "vehicles": [{"uav": i, "name": v.name, "sysid": v.sysid, "autopilot": self._kinds[i].value,
                           "condition": policy.health.condition[i].value,
                           "stale_dropped": v.session.stale_dropped, "position_jumps": v.session.position_jumps,
@@ -900,9 +906,12 @@ class MissionRunner:
             progress = (t_m - s.t_start_s) / s.duration_s if s.duration_s > 0 else 1.0
             name = s.name
         status_due = self.printer.due(phase)
+        anomalies = None
         if status_due or self.on_tick is not None:
             gerr = group_errors(out.err_m, m.layout.group, flying) if (out is not None and stage >= 0) else []
             sep = min_separation(pos, flying)
+            if self.fleet is not None:
+                anomalies = self.fleet.protocol.link_anomalies()
         else:
             gerr, sep = [], math.nan
         fin = age[np.isfinite(age) & flying]
@@ -914,7 +923,8 @@ class MissionRunner:
             stage_count=len(m.stages), paused=paused, pos_ned_m=pos, vel_ned_mps=vel,
             flying=flying, conditions=counts, group_err_m=gerr, min_separation_m=sep,
             max_age_s=max_age, fleet_state=st,
-            target_ned_m=out.target_ned_m if out is not None and stage >= 0 else None)
+            target_ned_m=out.target_ned_m if out is not None and stage >= 0 else None,
+            link_anomalies=anomalies)
         if status_due:
             n = len(flying)
             lost = counts.get("lost", 0)
@@ -925,7 +935,7 @@ class MissionRunner:
                 max_age_s=max_age, min_sep_m=sep, safety_radius_m=m.safety_radius_m,
                 paused=paused, note=policy.follow.laggards(),
                 stale_dropped=_total(getattr(st, "stale_dropped", None)),
-                position_jumps=_total(getattr(st, "position_jumps", None))), key=phase)
+                position_jumps=_total(getattr(st, "position_jumps", None)), anomalies=anomalies), key=phase)
 
     def snapshot(self) -> LiveSnapshot | None:
         """The state at the last tick (None before the setpoint loop ran)."""

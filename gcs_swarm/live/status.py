@@ -3,9 +3,11 @@
     quick_demo mission [squeeze 2/4 |######----| 57%] t=25.3/58.0s err[m] L0.1 g1 0.4 g2 0.3
     link 10/10 ok, 0 lost, age 0.05s  sep 5.2 m (>= 2)
 
-With link anomalies, the link part counts the positions dropped as older than the newest and
-those flagged as out of reach (:mod:`gcs_swarm.link.ordering`): ``link 10/10 ok, age 0.05s,
-37 late, 1 jump``.
+With link anomalies, the link part counts them (:class:`~gcs_swarm.link.LinkAnomalies`): the
+positions dropped as older than the newest and those flagged as out of reach
+(:mod:`gcs_swarm.link.ordering`), bad frames, messages of a duplicate system id, intruders'
+HEARTBEATs and the parsers of stray peers evicted: ``link 10/10 ok, age 0.05s, 37 late,
+1 jump, 3 bad, 12 intruder``.
 
 On a terminal the line is rewritten in place about once per second; into a file or a pipe a
 new line is written every ``pipe_interval_s`` (10 s) and on every phase change, so a log does
@@ -24,6 +26,8 @@ from typing import Any, TextIO
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.spatial import cKDTree
+
+from ..link.anomalies import LinkAnomalies
 
 __all__ = ["StatusPrinter", "format_status", "group_errors", "min_separation"]
 
@@ -67,10 +71,11 @@ def format_status(*, mission: str, phase: str, t_s: float, duration_s: float, st
                   flying: int, total: int, lost: int, excluded: int, max_age_s: float,
                   min_sep_m: float, safety_radius_m: float, paused: bool = False,
                   max_groups: int = 8, note: str = "", stale_dropped: int = 0,
-                  position_jumps: int = 0) -> str:
+                  position_jumps: int = 0, anomalies: LinkAnomalies | None = None) -> str:
     """One status line (no newline); ``note`` (the vehicles that cannot follow) goes last.
-    ``stale_dropped`` / ``position_jumps``: the fleet's positions dropped so far as late and
-    flagged as jumps (shown when not 0)."""
+    ``anomalies``: the link's counters, the non-zero ones shown (without it,
+    ``stale_dropped`` / ``position_jumps``: the positions dropped so far as late and flagged
+    as jumps)."""
     parts = [f"{mission} {phase}{' PAUSED' if paused else ''}"]
     if stage_index >= 0:
         parts.append(f"[{stage} {stage_index + 1}/{stages} |{_Bar()(stage_progress)}| "
@@ -91,10 +96,11 @@ def format_status(*, mission: str, phase: str, t_s: float, duration_s: float, st
         link += f", {excluded} out"
     if math.isfinite(max_age_s):
         link += f", age {max_age_s:.2f}s"
-    if stale_dropped:
-        link += f", {stale_dropped} late"
-    if position_jumps:
-        link += f", {position_jumps} jump{'s' if position_jumps != 1 else ''}"
+    if anomalies is None:
+        anomalies = LinkAnomalies(stale_dropped=stale_dropped, position_jumps=position_jumps)
+    brief = anomalies.brief()
+    if brief:
+        link += ", " + brief
     parts.append(link)
     if math.isfinite(min_sep_m):
         flag = "" if min_sep_m >= safety_radius_m else " BELOW SAFETY RADIUS"

@@ -24,6 +24,10 @@ position arrived.
      "progress": 0.4, "paused": false, "vehicles": 21,
      "group_err_m": [0.3, 1.2, 0.8], "min_separation_m": 4.1}
 
+and, once the ground station has counted them, ``"link"``: the link's anomalies so far
+(``{"bad_frames": 3, "duplicate_messages": 0, "intruder_messages": 12, "stale_dropped": 37, ...}``,
+the fields of :class:`gcs_swarm.link.LinkAnomalies`).
+
 ``t_s`` is mission time [s], ``stage`` the 0-based stage index, ``progress`` the fraction
 [0, 1] of the current stage's prescribed time elapsed, ``group_err_m[k]`` group k's formation
 error [m] (index 0 = the leader's tracking error), ``min_separation_m`` the smallest distance
@@ -314,6 +318,8 @@ class SwarmState:
         True while a ``pause`` command holds the swarm.
     vehicles : int, optional
         Number of vehicles flying.
+    link : mapping of str to int, optional
+        The link's anomaly counters (``LinkAnomalies.as_dict()``); published as ``"link"``.
     """
 
     stage: int
@@ -325,6 +331,7 @@ class SwarmState:
     stage_count: int | None = None
     paused: bool = False
     vehicles: int | None = None
+    link: Mapping[str, int] | None = None
 
 
 def swarm_payload(state: SwarmState, *, time_s: float) -> bytes:
@@ -332,9 +339,11 @@ def swarm_payload(state: SwarmState, *, time_s: float) -> bytes:
     err = np.asarray(state.group_err_m, dtype=np.float64)
     if err.ndim != 1:
         raise ValueError(f"SwarmState.group_err_m: expected shape (G + 1,), got {err.shape}")
-    body = {"v": SCHEMA_VERSION, "time": round(time_s, 3), "t_s": _num(float(state.t_s), 3),
+    body: dict[str, Any] = {"v": SCHEMA_VERSION, "time": round(time_s, 3), "t_s": _num(float(state.t_s), 3),
             "stage": int(state.stage), "stage_count": state.stage_count, "stage_name": state.stage_name,
             "progress": _num(float(state.progress), 4), "paused": bool(state.paused),
             "vehicles": state.vehicles, "group_err_m": [_num(e, 3) for e in err.tolist()],
             "min_separation_m": _num(float(state.min_separation_m), 3)}
+    if state.link is not None:
+        body["link"] = {str(k): int(v) for k, v in state.link.items()}
     return dumps(body, where="SwarmState")
