@@ -10,9 +10,10 @@ bounded LRU that also expires (:mod:`gcs_swarm.link.demux`), and every refused f
 from __future__ import annotations
 
 import asyncio
+import gc
 import json
+import os
 import socket
-import tracemalloc
 
 import numpy as np
 import pytest
@@ -50,6 +51,12 @@ def _lpn(m: mav.MAVLink, t_ms: int, x: float) -> bytes:
     return _pack(m, m.local_position_ned_encode(t_ms, x, 0.0, -10.0, 0.0, 0.0, 0.0))
 
 
+def _rss_mb() -> float:
+    """This process's resident memory [MB] (Linux)."""
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 1e6
+
+
 def _one_vehicle(max_stray_peers: int = 1024, stray_idle_s: float = 30.0) -> tuple[FleetProtocol, mav.MAVLink]:
     proto = FleetProtocol()
     proto.demux.max_stray_peers, proto.demux.stray_idle_s = max_stray_peers, stray_idle_s
@@ -62,41 +69,41 @@ def _one_vehicle(max_stray_peers: int = 1024, stray_idle_s: float = 30.0) -> tup
 
 def test_twenty_thousand_stray_peers_keep_the_parsers_bounded_and_the_vehicle_flying():
     """The issue's measurement (20,000 source addresses), each stray sending what a stray
-    sends: garbage, half a frame (which a parser must keep), another GCS's HEARTBEAT, an
+    sends: garbage, half a frame (dropped at its datagram's end), another GCS's HEARTBEAT, an
     intruder's HEARTBEAT, the fleet vehicle's own system id. The known vehicle streams through it."""
     proto, m = _one_vehicle()
     intruder, other_gcs, twin = _encoder(200), _encoder(250, 190), _encoder(1)
-    half = _heartbeat(_encoder(201))[:9]  # a frame cut short: kept in the parser's buffer
+    half = _heartbeat(_encoder(201))[:9]  # a frame cut short: a parser must not keep it
     n = 20_000
     sent = {"garbage": 0, "half": 0, "gcs": 0, "intruder": 0, "twin": 0}
-    tracemalloc.start()
-    try:
-        base = tracemalloc.get_traced_memory()[0]
-        t = 1.0
-        for k in range(n):
-            t += 1e-3
-            stray = (f"10.0.{k // 250}.{k % 250}", 40000 + k % 20000)
-            kind = ("garbage", "half", "gcs", "intruder", "twin")[k % 5]
-            sent[kind] += 1
-            data = {"garbage": b"\x00junk" * 3, "half": half,
-                    "gcs": _heartbeat(other_gcs, mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID),
-                    "intruder": _heartbeat(intruder), "twin": _heartbeat(twin)}[kind]
-            proto.receive_data(LINK, stray, data, t)
-            if k % 100 == 0:  # the fleet's vehicle at 100 Hz of the strays' pace
-                proto.receive_data(LINK, VEHICLE_PEER, _lpn(m, 1000 + k, k * 1e-3), t)
-                proto.flush()
-        grown_mb = (tracemalloc.get_traced_memory()[0] - base) / 1e6
-    finally:
-        tracemalloc.stop()
+    gc.collect()
+    base = _rss_mb()
+    t = 1.0
+    for k in range(n):
+        t += 1e-3
+        stray = (f"10.0.{k // 250}.{k % 250}", 40000 + k % 20000)
+        kind = ("garbage", "half", "gcs", "intruder", "twin")[k % 5]
+        sent[kind] += 1
+        data = {"garbage": b"\x00junk" * 3, "half": half,
+                "gcs": _heartbeat(other_gcs, mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID),
+                "intruder": _heartbeat(intruder), "twin": _heartbeat(twin)}[kind]
+        proto.receive_data(LINK, stray, data, t)
+        if k % 100 == 0:  # the fleet's vehicle at 100 Hz of the strays' pace
+            proto.receive_data(LINK, VEHICLE_PEER, _lpn(m, 1000 + k, k * 1e-3), t)
+            proto.flush()
+    gc.collect()
+    grown_mb = _rss_mb() - base
     demux = proto.demux
     assert demux.stray_peers == demux.max_stray_peers == 1024
-    assert grown_mb < 10.0, f"{grown_mb:.1f} MB for {n} stray peers"  # was +55 MB
+    # the process's resident memory: +151 MB before the bound (the issue saw +55 MB with
+    # lighter strays), +6 MB with it (1,024 parsers); the margin is for the allocator
+    assert grown_mb < 30.0, f"+{grown_mb:.1f} MB for {n} stray peers"
     a = proto.link_anomalies()
     assert a.strays_evicted == n - demux.max_stray_peers
     # every refused frame counted once, by kind, over live and evicted parsers alike
     assert (a.intruder_messages, a.duplicate_messages, a.foreign_messages) == (
         sent["intruder"], sent["twin"], sent["gcs"])
-    assert a.bad_frames >= sent["garbage"]
+    assert a.bad_frames >= sent["garbage"] + sent["half"]  # a cut frame is bad: its datagram ended
     # the operator is told of the intruder once and of the twin a bounded number of times
     events = [ev for _, ev in proto.next_events()]
     assert sum(isinstance(ev, UnknownSystem) for ev in events) == 1

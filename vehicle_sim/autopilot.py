@@ -231,6 +231,12 @@ class Autopilot:
                 if off == len(data):
                     return b""
                 data = data[off:]
+        return self.receive_general(data, now_s, peer)
+
+    def receive_general(self, data: bytes, now_s: float, peer: Hashable = None) -> bytes:
+        """:meth:`receive`'s general twin: every frame through the peer's parser and the handler
+        table, the ground station's setpoints too (the reference its fast path must agree with,
+        ``tests/test_fuzz_receive.py``)."""
         parser = self._parsers.get(peer)
         if parser is None:
             if len(self._parsers) >= _MAX_PEERS:
@@ -658,9 +664,10 @@ class Autopilot:
         elif frame in (mav.MAV_FRAME_BODY_NED, mav.MAV_FRAME_BODY_OFFSET_NED):
             c, s = math.cos(yaw), math.sin(yaw)
             rot = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-            pos = here + rot @ pos_n
-            vel = rot @ vel
-            acc = rot @ acc
+            with np.errstate(invalid="ignore"):  # a NaN component (unused) stays NaN, quietly
+                pos = here + rot @ pos_n
+                vel = rot @ vel
+                acc = rot @ acc
         elif frame in (mav.MAV_FRAME_GLOBAL_INT, mav.MAV_FRAME_GLOBAL):
             pos = st.lla_to_ned(i, pos_n[0], pos_n[1], pos_n[2])
         elif frame in (mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, mav.MAV_FRAME_GLOBAL_RELATIVE_ALT):

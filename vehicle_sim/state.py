@@ -10,6 +10,7 @@ and advances the dynamics.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -280,7 +281,8 @@ class FleetState:
     def lla_to_ned(self, i: int, lat_deg: float, lon_deg: float, alt_m: float) -> np.ndarray:
         """lat [deg], lon [deg], alt [m AMSL] -> local NED [m] of vehicle ``i`` (inverse of ned_to_lla)."""
         h = self.home_lla[i]
-        dlon = (lon_deg - h[1] + 180.0) % 360.0 - 180.0
+        # a non-finite longitude (a command's NaN) stays NaN, quietly: NaN components are unused
+        dlon = (lon_deg - h[1] + 180.0) % 360.0 - 180.0 if math.isfinite(lon_deg) else math.nan
         return np.array([np.radians(lat_deg - h[0]) * self._m_per_rad_lat[i],
                          np.radians(dlon) * self._m_per_rad_lon[i], h[2] - alt_m])
 

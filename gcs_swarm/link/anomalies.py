@@ -25,6 +25,8 @@ class LinkAnomalies:
         Chunks dropped as not MAVLink: garbage, bad CRC, truncated or malformed frames.
     unknown_ids : int
         Well-framed messages with an id outside the dialect (their CRC cannot be checked).
+    invalid_messages : int
+        A vehicle's messages with impossible values (a GPS_GLOBAL_ORIGIN off the globe): ignored.
     duplicate_messages : int
         Messages of a second vehicle answering to a taken system id (dropped).
     intruder_messages : int
@@ -43,6 +45,7 @@ class LinkAnomalies:
 
     bad_frames: int = 0
     unknown_ids: int = 0
+    invalid_messages: int = 0
     duplicate_messages: int = 0
     intruder_messages: int = 0
     foreign_messages: int = 0
@@ -61,7 +64,8 @@ class LinkAnomalies:
         ``37 late, 1 jump, 3 bad, 2 dup, 5 intruder, 20000 evicted``."""
         parts = []
         for n, one, many in ((self.stale_dropped, "late", "late"), (self.position_jumps, "jump", "jumps"),
-                             (self.bad_frames, "bad", "bad"), (self.duplicate_messages, "dup", "dup"),
+                             (self.bad_frames + self.invalid_messages, "bad", "bad"),
+                             (self.duplicate_messages, "dup", "dup"),
                              (self.intruder_messages, "intruder", "intruder"),
                              (self.strays_evicted, "evicted", "evicted")):
             if n:
@@ -83,7 +87,8 @@ def link_anomalies(demux: Demux, *, stale_dropped: int = 0, position_jumps: int 
         intruder += st.unknown_system_messages
         foreign += st.non_vehicle_messages
         evicted += st.strays_evicted
-    return LinkAnomalies(bad_frames=bad, unknown_ids=unknown, duplicate_messages=dup,
+    invalid = sum(s.invalid_messages for s in demux.sessions.values())
+    return LinkAnomalies(bad_frames=bad, unknown_ids=unknown, invalid_messages=invalid, duplicate_messages=dup,
                          intruder_messages=intruder, foreign_messages=foreign,
                          stale_dropped=int(stale_dropped), position_jumps=int(position_jumps),
                          strays_evicted=evicted, stray_peers=demux.stray_peers)

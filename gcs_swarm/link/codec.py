@@ -134,6 +134,15 @@ class PeerCodec:
         stats.bytes_received += nbytes
         stats.count_message(sysid, compid, seq)
 
+    def end_datagram(self) -> None:
+        """A datagram ended: a frame still incomplete in the parser never gets its rest (on
+        UDP a frame never spans two datagrams), so it is dropped and counted as bad data,
+        and the next datagram starts afresh instead of being swallowed as its payload."""
+        codec = self.codec
+        if codec.buf_len():
+            self.stats.bad_data += 1
+            self.codec = make_codec(codec.srcSystem, codec.srcComponent)
+
     @property
     def idle(self) -> bool:
         """True when no partial frame waits in the parser (the next byte starts a frame)."""

@@ -113,6 +113,7 @@ class FleetLink:
         self.protocol = FleetProtocol(
             expected=self.expected if isinstance(self.expected, list) else None, origin=origin,
             gate=gate, gcs_system=gcs_system, gcs_component=gcs_component,
+            stream_links=[ln.name for ln in links if not ln.datagrams],
             session_kwargs={"command_timeout_s": command_timeout_s, "command_attempts": command_attempts,
                             "command_backoff": command_backoff})
         self._link_by_name = {ln.name: ln for ln in self.links}

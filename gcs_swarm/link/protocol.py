@@ -151,13 +151,19 @@ class FleetProtocol:
         Our ids.
     session_kwargs : dict, optional
         Extra arguments for new :class:`VehicleSession` s (timeouts, attempts).
+    stream_links : iterable of str
+        The links whose bytes are a stream (TCP, serial): a frame may continue in the next
+        chunk. On every other link each :meth:`receive_data` is a datagram that ends every
+        frame: one cut short is dropped and counted, and cannot swallow the next datagram.
     """
 
     def __init__(self, *, expected: Iterable[int] | None = None,
                  origin: tuple[float, float, float] | None = None, record_frames: bool = False,
                  hot_path: bool = True, gate: GateLimits | None = None, gcs_system: int = GCS_SYSTEM_ID,
-                 gcs_component: int = GCS_COMPONENT_ID, session_kwargs: dict[str, Any] | None = None) -> None:
+                 gcs_component: int = GCS_COMPONENT_ID, session_kwargs: dict[str, Any] | None = None,
+                 stream_links: Iterable[str] = ()) -> None:
         self._expected = None if expected is None else set(expected)
+        self._stream_links = frozenset(stream_links)
         self.gate_limits = gate or GateLimits()
         self._origin = origin
         self.record_frames = record_frames
@@ -175,6 +181,7 @@ class FleetProtocol:
         self._sessions: list[VehicleSession] = []
         self._index: dict[int, int] = {}  # id(session) -> fleet index
         self._hot: dict[tuple[str, Peer], _Hot] = {}
+        self._hot_at: dict[int, tuple[str, Peer]] = {}  # fleet index -> its one hot (link, peer)
         self._queue: list[tuple[_Hot, str, Peer, bytes, bytes, int, float]] = []
         self._queued: set[int] = set()
         self.set_vehicles([])
@@ -204,6 +211,7 @@ class FleetProtocol:
         self._sessions = sessions
         self._index = {id(s): i for i, s in enumerate(sessions)}
         self._hot.clear()
+        self._hot_at.clear()
         self.frame = CommonFrame(n)
         if self._origin is not None:
             self.frame.set_common_origin(*self._origin)
@@ -270,6 +278,8 @@ class FleetProtocol:
         """Bytes through the peer's parser and the demux (every datagram off the hot path)."""
         demux = self.demux
         msgs = demux.messages(link, peer, data, now_s)
+        if link not in self._stream_links:
+            demux.codec_for(link, peer).end_datagram()  # a datagram ends every frame
         if self.record_frames:
             self._rx_log.extend((bytes(m.get_msgbuf()), now_s) for m in msgs)
         before = len(demux.sessions)
@@ -284,8 +294,15 @@ class FleetProtocol:
             self._note_outgoing(touched)  # once per datagram, not per event
             i = self._index.get(id(touched))
             if i is not None and self._hot_path and demux.peer_of.get(self._keys[i]) == peer:
-                # this peer is a fleet vehicle's: its LOCAL_POSITION_NED may take the hot path
-                self._hot[(link, peer)] = _Hot(i, self._keys[i], touched, demux.codec_for(link, peer))
+                # this peer is a fleet vehicle's: its LOCAL_POSITION_NED may take the hot path,
+                # and only from here (a vehicle that moved must not stay hot at its old address,
+                # where anyone could then feed it positions past the demux's duplicate check)
+                where = (link, peer)
+                old = self._hot_at.get(i)
+                if old is not None and old != where:
+                    self._hot.pop(old, None)
+                self._hot_at[i] = where
+                self._hot[where] = _Hot(i, self._keys[i], touched, demux.codec_for(link, peer))
         if len(demux.sessions) != before or demux.duplicates:
             self._found = True
 

@@ -135,6 +135,7 @@ class VehicleSession:
         self.version: AutopilotVersion | None = None
         self.last_statustext: StatusText | None = None
         self.ignored_messages = 0  # from other systems/components, or other GCSs' ACKs
+        self.invalid_messages = 0  # well framed, impossible values (an origin off the globe): ignored
         self._outbox: list[bytes] = []
         self._timesync_sent: dict[int, float] = {}
         self._origin_retry_s = math.inf
@@ -323,7 +324,13 @@ class VehicleSession:
         return events
 
     def _on_origin(self, msg: MAVLink_message, now_s: float) -> list[Event]:
-        ev = GpsGlobalOrigin(msg.latitude * 1e-7, msg.longitude * 1e-7, msg.altitude * 1e-3, now_s)
+        lat, lon = msg.latitude * 1e-7, msg.longitude * 1e-7
+        if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 360.0):
+            # a corrupted or forged frame whose CRC happens to check: the common frame cannot
+            # be built on it (and must not take the flight down), so it is counted and ignored
+            self.invalid_messages += 1
+            return []
+        ev = GpsGlobalOrigin(lat, lon, msg.altitude * 1e-3, now_s)
         self.origin = ev
         self._origin_retry_s = math.inf
         return [ev]

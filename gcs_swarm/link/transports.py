@@ -44,6 +44,10 @@ class Link:
         Frames that could not be sent / were dropped because nobody read them.
     """
 
+    #: Whether what arrives comes in datagrams that each end every frame (UDP), or as a byte
+    #: stream whose frames may continue in the next chunk (TCP, serial).
+    datagrams = True
+
     def __init__(self, name: str) -> None:
         self.name = name
         self.last_error = ""
@@ -334,6 +338,8 @@ class UdpInLink(_UdpBase):
 class _StreamLink(Link):
     """A byte stream with one peer (TCP, serial): ``peer`` is the endpoint itself."""
 
+    datagrams = False
+
     @property
     def peers(self) -> list[Peer]:
         return [self.name]
@@ -534,6 +540,7 @@ class LossyLink(Link):
             raise ValueError(f"LossyLink: latency_s must be >= 0, got {latency_s}")
         super().__init__(inner.name)
         self.inner = inner
+        self.datagrams = inner.datagrams
         self.loss = loss
         self.latency_s = latency_s
         self.lost_tx = 0
