@@ -70,6 +70,14 @@ class CodecStats:
                 self.lost += gap
         self._last_seq[key] = seq
 
+    def add(self, other: CodecStats) -> None:
+        """Add ``other``'s counters to these (a parser freed: its counts stay in the totals)."""
+        self.bytes_received += other.bytes_received
+        self.messages += other.messages
+        self.bad_data += other.bad_data
+        self.unknown_ids += other.unknown_ids
+        self.lost += other.lost
+
 
 class PeerCodec:
     """Parser (and our sequence numbers) for one remote peer.
@@ -162,6 +170,15 @@ class PeerCodec:
         stats = self.stats
         stats.bytes_received += nbytes
         stats.count_message(sysid, compid, seq)
+
+    def end_datagram(self) -> None:
+        """A datagram ended: a frame still incomplete in the parser never gets its rest (on
+        UDP a frame never spans two datagrams), so it is dropped and counted as bad data,
+        and the next datagram starts afresh instead of being swallowed as its payload."""
+        codec = self.codec
+        if codec.buf_len():
+            self.stats.bad_data += 1
+            self.codec = make_codec(codec.srcSystem, codec.srcComponent)
 
     @property
     def idle(self) -> bool:

@@ -122,6 +122,7 @@ class FleetLink:
         self.protocol = FleetProtocol(
             expected=self.expected if isinstance(self.expected, list) else None, origin=origin,
             gate=gate, gcs_system=gcs_system, gcs_component=gcs_component, signing=signing,
+            stream_links=[ln.name for ln in links if not ln.datagrams],
             session_kwargs={"command_timeout_s": command_timeout_s, "command_attempts": command_attempts,
                             "command_backoff": command_backoff})
         self._link_by_name = {ln.name: ln for ln in self.links}
@@ -361,6 +362,7 @@ class FleetLink:
             do_sync = now >= next_sync
             if do_sync:
                 next_sync = now + self.timesync_period_s
+                self.demux.expire(now)  # stray peers' parsers silent too long: freed
             for k, session in enumerate(list(self.demux.sessions.values()), 1):
                 if k % _TIMER_CHUNK == 0:
                     await asyncio.sleep(0)

@@ -45,6 +45,7 @@ from ..wire import (
     local_position_frame,
     scan,
 )
+from .anomalies import LinkAnomalies, link_anomalies
 from .codec import GCS_COMPONENT_ID, GCS_SYSTEM_ID, PeerCodec
 from .demux import Demux, VehicleKey
 from .events import Event, GlobalPosition, GpsGlobalOrigin, Heartbeat, LocalPosition
@@ -155,14 +156,19 @@ class FleetProtocol:
         MAVLink 2 signing (:mod:`.signing`): a vehicle with a key has its signed frames checked
         before any decoder sees them; the hot path reads their verified unsigned twins
         (:meth:`LinkSigning.strip`), everything else goes the general way, which checks too.
+    stream_links : iterable of str
+        The links whose bytes are a stream (TCP, serial): a frame may continue in the next
+        chunk. On every other link each :meth:`receive_data` is a datagram that ends every
+        frame: one cut short is dropped and counted, and cannot swallow the next datagram.
     """
 
     def __init__(self, *, expected: Iterable[int] | None = None,
                  origin: tuple[float, float, float] | None = None, record_frames: bool = False,
                  hot_path: bool = True, gate: GateLimits | None = None, gcs_system: int = GCS_SYSTEM_ID,
                  gcs_component: int = GCS_COMPONENT_ID, session_kwargs: dict[str, Any] | None = None,
-                 signing: LinkSigning | None = None) -> None:
+                 signing: LinkSigning | None = None, stream_links: Iterable[str] = ()) -> None:
         self._expected = None if expected is None else set(expected)
+        self._stream_links = frozenset(stream_links)
         self.gate_limits = gate or GateLimits()
         self._origin = origin
         self.record_frames = record_frames
@@ -181,6 +187,7 @@ class FleetProtocol:
         self._sessions: list[VehicleSession] = []
         self._index: dict[int, int] = {}  # id(session) -> fleet index
         self._hot: dict[tuple[str, Peer], _Hot] = {}
+        self._hot_at: dict[int, tuple[str, Peer]] = {}  # fleet index -> its one hot (link, peer)
         self._queue: list[tuple[_Hot, str, Peer, bytes, bytes, int, float]] = []
         self._queued: set[int] = set()
         self.set_vehicles([])
@@ -210,6 +217,7 @@ class FleetProtocol:
         self._sessions = sessions
         self._index = {id(s): i for i, s in enumerate(sessions)}
         self._hot.clear()
+        self._hot_at.clear()
         self.frame = CommonFrame(n)
         if self._origin is not None:
             self.frame.set_common_origin(*self._origin)
@@ -308,7 +316,9 @@ class FleetProtocol:
     def _general(self, link: str, peer: Peer, data: bytes, now_s: float) -> None:
         """Bytes through the peer's parser and the demux (every datagram off the hot path)."""
         demux = self.demux
-        msgs = demux.messages(link, peer, data)
+        msgs = demux.messages(link, peer, data, now_s)
+        if link not in self._stream_links:
+            demux.codec_for(link, peer).end_datagram()  # a datagram ends every frame
         if self.record_frames:
             self._rx_log.extend((bytes(m.get_msgbuf()), now_s) for m in msgs)
         before = len(demux.sessions)
@@ -323,8 +333,15 @@ class FleetProtocol:
             self._note_outgoing(touched)  # once per datagram, not per event
             i = self._index.get(id(touched))
             if i is not None and self._hot_path and demux.peer_of.get(self._keys[i]) == peer:
-                # this peer is a fleet vehicle's: its LOCAL_POSITION_NED may take the hot path
-                self._hot[(link, peer)] = _Hot(i, self._keys[i], touched, demux.codec_for(link, peer))
+                # this peer is a fleet vehicle's: its LOCAL_POSITION_NED may take the hot path,
+                # and only from here (a vehicle that moved must not stay hot at its old address,
+                # where anyone could then feed it positions past the demux's duplicate check)
+                where = (link, peer)
+                old = self._hot_at.get(i)
+                if old is not None and old != where:
+                    self._hot.pop(old, None)
+                self._hot_at[i] = where
+                self._hot[where] = _Hot(i, self._keys[i], touched, demux.codec_for(link, peer))
         if len(demux.sessions) != before or demux.duplicates:
             self._found = True
 
@@ -607,6 +624,13 @@ class FleetProtocol:
         """Per vehicle, samples flagged as out of reach of its speed limit (not taken). A copy."""
         self.flush()
         return self._gate.jumps.copy()
+
+    def link_anomalies(self) -> LinkAnomalies:
+        """What was refused or suspicious so far, over every link and vehicle (O(peers): for
+        the status line and the summary, not for every packet)."""
+        self.flush()
+        return link_anomalies(self.demux, stale_dropped=int(self._gate.stale_dropped.sum()),
+                              position_jumps=int(self._gate.jumps.sum()))
 
     def has_position(self) -> NDArray[np.bool_]:
         """Bool (N,): a LOCAL_POSITION_NED has arrived from the vehicle."""

@@ -69,7 +69,7 @@ from ..control.feedforward import DRAG_FEEDFORWARD_PER_S
 from ..control.timescale import AUTOPILOT_LOOP_LATENCY_S, LOOP_LATENCY_S, loop_latency_for
 from ..errors import FlightError, InfeasibleStageError
 from ..flightlog import FlightRecorder
-from ..link import AutopilotKind, FleetLink, FleetVehicle, GateLimits, Link
+from ..link import AutopilotKind, FleetLink, FleetVehicle, GateLimits, Link, LinkAnomalies
 from ..link.signing import LinkSigning, default_key_path, load_keys
 from ..mission import Mission, load_mission
 from ..mission.feasibility import omega_max_of
@@ -263,6 +263,7 @@ class LiveSnapshot:
     max_age_s: float
     fleet_state: Any  # the FleetTelemetry of the tick (common frame), for telemetry publishers
     target_ned_m: FloatArray | None = None  # mission frame (N, 3): each one's slot now (the web view)
+    link_anomalies: LinkAnomalies | None = None  # the link's counters (status line, MQTT), when due
 
 
 @dataclass
@@ -594,7 +595,9 @@ class MissionRunner:
         window_s = 2.0
         limit = max(5.0 / rate, self.options.stale_s)
         first = fleet.state()
-        stats0 = [(v.session.codec.stats.messages, v.session.codec.stats.lost) for v in self.vehicles]
+        # the counters of the parser that receives each vehicle (the session's codec only sends)
+        rx = [fleet.demux.rx_stats(v.key) for v in self.vehicles]
+        stats0 = [(s.messages, s.lost) for s in rx]
         t0 = self._fleet_now()
         worst = np.zeros(len(self.vehicles))
         next_sync = t0
@@ -617,7 +620,7 @@ class MissionRunner:
             if a is not None and b is not None:
                 arrived = arrived + (b - a)
         got = arrived / (self._fleet_now() - t0)
-        delivered = np.array([delivered_fraction(v.session.codec.stats, m0, l0)
+        delivered = np.array([delivered_fraction(fleet.demux.rx_stats(v.key), m0, l0)
                               for v, (m0, l0) in zip(self.vehicles, stats0, strict=True)])
         sent = got / np.maximum(delivered, 0.05)
         slow = np.flatnonzero(sent < 0.5 * rate)
@@ -767,6 +770,9 @@ class MissionRunner:
             # replayed, unsigned where its key requires a signature)
             "signing": self.options.signing,
             "signature_failures": self._signature_failures(),
+            # and everything else the link refused (bad frames, duplicates, intruders, strays)
+            "link_anomalies": (self.fleet.protocol.link_anomalies().as_dict()
+                               if self.fleet is not None else None),
             "vehicles": [{"uav": i, "name": v.name, "sysid": v.sysid, "autopilot": self._kinds[i].value,
                           "condition": policy.health.condition[i].value,
                           "stale_dropped": v.session.stale_dropped, "position_jumps": v.session.position_jumps,
@@ -973,9 +979,12 @@ class MissionRunner:
             progress = (t_m - s.t_start_s) / s.duration_s if s.duration_s > 0 else 1.0
             name = s.name
         status_due = self.printer.due(phase)
+        anomalies = None
         if status_due or self.on_tick is not None:
             gerr = group_errors(out.err_m, m.layout.group, flying) if (out is not None and stage >= 0) else []
             sep = min_separation(pos, flying)
+            if self.fleet is not None:
+                anomalies = self.fleet.protocol.link_anomalies()
         else:
             gerr, sep = [], math.nan
         fin = age[np.isfinite(age) & flying]
@@ -987,7 +996,8 @@ class MissionRunner:
             stage_count=len(m.stages), paused=paused, pos_ned_m=pos, vel_ned_mps=vel,
             flying=flying, conditions=counts, group_err_m=gerr, min_separation_m=sep,
             max_age_s=max_age, fleet_state=st,
-            target_ned_m=out.target_ned_m if out is not None and stage >= 0 else None)
+            target_ned_m=out.target_ned_m if out is not None and stage >= 0 else None,
+            link_anomalies=anomalies)
         if status_due:
             n = len(flying)
             lost = counts.get("lost", 0)
@@ -998,7 +1008,7 @@ class MissionRunner:
                 max_age_s=max_age, min_sep_m=sep, safety_radius_m=m.safety_radius_m,
                 paused=paused, note=policy.follow.laggards(),
                 stale_dropped=_total(getattr(st, "stale_dropped", None)),
-                position_jumps=_total(getattr(st, "position_jumps", None)),
+                position_jumps=_total(getattr(st, "position_jumps", None)), anomalies=anomalies,
                 signature_failures=self._signature_failures()), key=phase)
 
     def _signature_failures(self, index: int | None = None) -> int:
