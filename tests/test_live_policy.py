@@ -196,13 +196,10 @@ def test_the_overload_watch_judges_setpoints_per_vehicle_second_over_a_full_wind
     assert w.update(30.0, 60.0, 500) is None and w.update(31.0, 62.0, 501) is None
 
 
-def test_the_overload_watch_stops_a_flight_on_telemetry_a_second_old():
+def test_the_overload_watch_reports_old_telemetry_but_does_not_stop_for_it():
+    # a lockstep PX4 SIH that stalls looks 0.5 s old for seconds of a healthy flight
     from gcs_swarm.live.overload import OverloadWatch
 
     w = OverloadWatch(20.0)
-    verdict = None
-    for k in range(200):  # 20 setpoints per vehicle second, the telemetry 1.0 s old
-        verdict = verdict or w.update(0.05 * k, 0.05 * k, k, 1.0)
-    assert verdict is not None and "telemetry 1.0 s old" in verdict
-    w2 = OverloadWatch(20.0)
-    assert all(w2.update(0.05 * k, 0.05 * k, k, 0.2) is None for k in range(200))
+    assert all(w.update(0.05 * k, 0.05 * k, k, 1.0) is None for k in range(200))
+    assert w.lag_s == 1.0

@@ -16,12 +16,14 @@ control rate, and says the loop is overloaded below ``min_rate_fraction`` of it.
 ground station that computes too slowly, one that skips frames, one that waits on a socket.
 (Counting skipped frames instead stopped a healthy PX4 flight: a lockstep PX4 SIH that stalls
 and catches up moves the fleet clock in jumps that look like skipped frames; there the vehicles
-still got 13 setpoints per vehicle second.) It is overloaded too when the median telemetry lag
-(the samples' age on the vehicles' clocks beyond their time in our receive path: the link's
-delay, or simulators that fall behind their speed-up) exceeds ``max_lag_s`` over the window:
-measured on ten ArduCopter SITL at speed-up 4 that ran at 1.7 on two cores, the ground station
-kept its 20 Hz but flew on telemetry 1.0 s old (p50; 2.7 s p99) and two vehicles passed 0.53 m
-apart. The thresholds are far from a healthy loop on a loaded machine and far below what
+still got 13 setpoints per vehicle second.) The telemetry's age is only reported
+(:attr:`OverloadWatch.lag_s`), not judged: a lockstep PX4 SIH that stalls makes it look 0.5 s
+old for seconds of a healthy flight (seven_real, 18.9 setpoints per vehicle second; a version
+that stopped at a median of 0.5 s over the window stopped that flight). Ten ArduCopter SITL at
+speed-up 4 that ran at 1.7 on two cores kept the ground station at 20 Hz on telemetry 1.0 s old
+(p50) and flew two vehicles 0.53 m apart: a simulator that cannot keep its speed-up is not
+caught here (a real autopilot runs at its own rate; the start-up's round trip check catches a
+slow link). The threshold is far from a healthy loop on a loaded machine and far below what
 flying needs.
 """
 
@@ -47,12 +49,10 @@ class OverloadWatch:
     """
 
     def __init__(self, rate_hz: float, *, window_s: float = 3.0, min_rate_fraction: float = 0.25,
-                 min_fleet_s: float = 0.5, max_lag_s: float = 0.5) -> None:
-        if not (rate_hz > 0 and window_s > 0 and 0 < min_rate_fraction <= 1 and min_fleet_s > 0 and max_lag_s > 0):
+                 min_fleet_s: float = 0.5) -> None:
+        if not (rate_hz > 0 and window_s > 0 and 0 < min_rate_fraction <= 1 and min_fleet_s > 0):
             raise ValueError(f"OverloadWatch: rate_hz {rate_hz!r}, window_s {window_s!r}, min_rate_fraction "
-                             f"{min_rate_fraction!r}, min_fleet_s {min_fleet_s!r}, max_lag_s {max_lag_s!r} "
-                             "out of range")
-        self.max_lag_s = float(max_lag_s)
+                             f"{min_rate_fraction!r}, min_fleet_s {min_fleet_s!r} out of range")
         self.rate_hz = float(rate_hz)
         self.window_s = float(window_s)
         self.min_rate_fraction = float(min_rate_fraction)
@@ -60,7 +60,7 @@ class OverloadWatch:
         self._rows: deque[tuple[float, float, float, float]] = deque()  # (wall, fleet, setpoints, lag)
         #: setpoints per vehicle second over the last window, as a fraction of the rate
         self.rate_fraction = 1.0
-        #: the median telemetry lag over the last window [s]
+        #: the median telemetry lag over the last window [s] (reported, not judged)
         self.lag_s = math.nan
 
     def reset(self) -> None:
@@ -88,7 +88,4 @@ class OverloadWatch:
             return (f"the ground station cannot keep up with its control loop: its vehicles got "
                     f"{self.rate_fraction * self.rate_hz:.1f} setpoints per second of their own time over the last "
                     f"{self.window_s:g} s of ours, against {self.rate_hz:g} Hz (another process on its cores?)")
-        if math.isfinite(self.lag_s) and self.lag_s > self.max_lag_s:
-            return (f"the ground station flies on telemetry {self.lag_s:.1f} s old (median over the last "
-                    f"{self.window_s:g} s; the link is that slow, or the vehicles' clocks fall behind)")
         return None
