@@ -311,7 +311,12 @@ def _check_ground_station(bursts: Traffic) -> FleetProtocol:
     want = _state(ref, t)
     assert _state(one, t) == want
     assert _state(batch, t) == want
-    assert events[1] == events[0] and events[2] == events[0]
+    # each vehicle's events in its order; the link's (unknown systems, duplicates) may come in
+    # another order within one pass (the batch takes the queued datagrams after the others:
+    # found at 1,000 examples), so those are compared as a multiset
+    for got in events[1:]:
+        assert {k: v for k, v in got.items() if k is not None} == {k: v for k, v in events[0].items() if k is not None}
+        assert Counter(got[None]) == Counter(events[0][None])
     # the counters add up, per peer: what a fresh parser finds in each of its datagrams
     expect: dict[Any, Counter[str]] = defaultdict(Counter)
     genuine: dict[int, set[Any]] = defaultdict(set)  # what each vehicle sent from its own peer

@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from gcs_swarm.link import FleetLink, LinkAnomalies, UdpInLink
+from gcs_swarm.link import FleetLink, LinkAnomalies, LossyLink, TcpLink, UdpInLink, UdpLink
 from gcs_swarm.link.demux import MAX_DUPLICATE_REPORTS
 from gcs_swarm.link.events import DuplicateSystem, UnknownSystem
 from gcs_swarm.link.protocol import FleetProtocol
@@ -220,3 +220,26 @@ async def test_a_shared_port_bombarded_from_many_source_ports_stays_bounded():
             assert np.isfinite(fleet.demux._last_heard[(link.name, 1, 1)])
     finally:
         vehicle.close()
+
+
+def test_a_datagram_ends_every_frame_but_a_byte_stream_does_not():
+    """On UDP a frame cut short is dropped and counted (its rest never comes); on TCP and
+    serial links it continues in the next chunk. FleetLink tells the protocol which is which."""
+    tcp = "tcp://127.0.0.1:5760"
+    proto = FleetProtocol(stream_links=[tcp])
+    m = _encoder(1)
+    hb = _heartbeat(m)
+    for link in (LINK, tcp):
+        proto.receive_data(link, VEHICLE_PEER, hb[:7], 0.0)
+        proto.receive_data(link, VEHICLE_PEER, hb[7:], 0.1)
+    stats = {link: proto.demux.codecs()[(link, VEHICLE_PEER)].stats for link in (LINK, tcp)}
+    assert (stats[LINK].messages, stats[LINK].bad_data) == (0, 2)  # the cut frame, then its tail
+    assert (stats[tcp].messages, stats[tcp].bad_data) == (1, 0)
+    assert (LINK, 1, 1) not in proto.demux.sessions and (tcp, 1, 1) in proto.demux.sessions
+    # which links are streams: what FleetLink passes to its protocol
+    udp, stream = UdpLink("127.0.0.1", 14555), TcpLink("127.0.0.1", 5760)
+    assert (udp.datagrams, stream.datagrams, LossyLink(stream).datagrams) == (True, False, False)
+    fleet = FleetLink([udp, LossyLink(stream)])
+    fleet.protocol.receive_data(stream.name, stream.name, hb[:7], 0.0)
+    fleet.protocol.receive_data(stream.name, stream.name, hb[7:], 0.1)
+    assert (stream.name, 1, 1) in fleet.demux.sessions
