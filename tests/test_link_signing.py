@@ -296,3 +296,27 @@ def test_the_keys_command_provisions_rotates_and_revokes_a_simulated_fleet(tmp_p
         assert gcs_main(["keys", "revoke", *talk, "--sysid", "2"]) == 0
         assert [ap.signing.key for ap in sim.autopilots] == [rotated.fleet.key, None]
         assert load_keys(path).key_for(2) is None and load_keys(path).key_for(1) == rotated.fleet.key
+
+
+async def test_fly_with_require_refuses_a_fleet_that_does_not_sign_naming_it(tmp_path):
+    """``gcs-swarm fly --signing require`` against vehicles that were never provisioned: the
+    flight never starts, and the error names each vehicle and why."""
+    from pathlib import Path
+
+    from gcs_swarm.live import FlyOptions, MissionRunner
+    from gcs_swarm.mission import load_mission
+    from gcs_swarm.wire.keyfile import save_keys
+
+    m = load_mission(Path(__file__).resolve().parents[1] / "missions" / "quick_demo.yaml")
+    keys = save_keys(KeyRing(KeyEntry.new()), tmp_path / "keys.json")
+    async with SimFleet(count=m.layout.size, speedup=SPEEDUP, seed=13) as sim:
+        opts = FlyOptions(signing="require", keys_file=keys, discover_timeout_s=3.0, status=False,
+                          plots=False, log_dir=tmp_path / "log")
+        runner = MissionRunner(m, endpoints(sim), opts)
+        with pytest.raises(SigningError) as err:
+            await runner.run()
+        assert not any(ap.armed for ap in sim.autopilots)
+    text = str(err.value)
+    for sysid in range(1, m.layout.size + 1):
+        assert f"system id {sysid} on udp://127.0.0.1:" in text
+    assert "unsigned" in text and "gcs-swarm keys provision" in text
