@@ -22,7 +22,9 @@ async def _sim_sleep(fleet: SimFleet, sim_s: float) -> None:
 @pytest.mark.slow
 @pytest.mark.parametrize("autopilot", ["ardupilot", "px4"])
 async def test_arm_takeoff_and_accelerate_over_udp(mav_client, autopilot):
-    async with SimFleet(3, autopilot=autopilot, speedup=10, ekf_delay_s=2.0) as fleet:
+    # an ideal estimator: the truth is held to the setpoints below (PX4's default flies SIH's
+    # wandering velocity error, which moves the truth off them by ~0.2 m)
+    async with SimFleet(3, autopilot=autopilot, speedup=10, ekf_delay_s=2.0, vel_bias_mps=0.0) as fleet:
         host, port, sysid = fleet.endpoints[2]
         gcs = mav_client((host, port))
         gcs.send(gcs.mav.heartbeat_encode(6, 8, 0, 0, 0))
@@ -56,15 +58,17 @@ async def test_arm_takeoff_and_accelerate_over_udp(mav_client, autopilot):
         while fleet.sim_time_s - t0 < 3.0:
             accel(1.0)
             await _sim_sleep(fleet, 0.1)
+        t1 = fleet.sim_time_s
         for _ in range(5):
             accel(0.0)
             await _sim_sleep(fleet, 0.1)
         dt = fleet.sim_time_s - t0 - 0.5
         dv = fleet.truth()["vel_ned_mps"][2, 0] - v0
         if autopilot == "px4":
-            # PX4 closes no loop on acceleration only: the airframe's drag k damps it
+            # PX4 closes no loop on acceleration only: the airframe's drag k damps it, while the
+            # command is 1 m/s^2 and after it, at zero
             k = fleet.state.limits.drag_per_s
-            expect = (1.0 - np.exp(-k * dt)) / k
+            expect = (1.0 - np.exp(-k * (t1 - t0))) / k * np.exp(-k * (fleet.sim_time_s - t1))
         else:
             # ArduCopter integrates the jerk-limited acceleration: a.t less the ramp and the lag
             expect = 1.0 * (dt - fleet.state.limits.accel_lag_s - 1.0 / (2 * fleet.state.controller.params.PSC_JERK_XY))
