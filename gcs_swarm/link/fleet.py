@@ -519,9 +519,8 @@ class FleetLink:
         self.setpoint_sent_s = np.full(n, np.nan)
         self._batch = AccelSetpointBatch([k[1] for k in keys], [k[2] for k in keys],
                                          gcs_system=self._gcs[0], gcs_component=self._gcs[1])
-        for v in self.vehicles:
-            v.session.timesync(self.now())
-            self._flush(v.session)
+        if self.vehicles:
+            self.sync_clocks()
 
     def sync_clocks(self) -> None:
         """Send every vehicle a TIMESYNC request now (beside the timer's, every

@@ -343,8 +343,6 @@ class MissionRunner:
         self.mission = mission if isinstance(mission, Mission) else load_mission(Path(mission))
         self.clock: Clock = clock if clock is not None else LoopClock()
         self._connect = connect
-        #: the fleet's link round trip [s, vehicle time], measured in the telemetry check
-        self._round_trip_s = math.nan
         self._fleet_kwargs = dict(fleet_kwargs or {})
         self.on_tick = on_tick
         self._phases = PhaseMachine("connecting")
@@ -546,7 +544,7 @@ class MissionRunner:
         PX4 answers later than ArduCopter). A stage that cannot meet its deadline with the lower
         cap refuses the flight here, before take-off (InfeasibleStageError names it)."""
         autopilot_s = max(AUTOPILOT_LOOP_LATENCY_S.get(k.value, LOOP_LATENCY_S) for k in self._kinds)
-        rtt = self._round_trip_s
+        rtt = self.stats.link_round_trip_s  # measured in the telemetry check
         latency = loop_latency_for(autopilot_s, rtt)
         mission = self.mission
         if latency <= mission.loop_latency_s or mission.spec.control.omega_max_rad_s is not None:
@@ -610,7 +608,7 @@ class MissionRunner:
             age = st.rx_age_s * (st.clock_rate if st.clock_rate is not None else 1.0)
             worst = np.fmax(worst, np.where(np.isfinite(age), age, np.inf))
         last = fleet.state()
-        self._round_trip_s = self.stats.link_round_trip_s = link_round_trip_s(
+        self.stats.link_round_trip_s = link_round_trip_s(
             [v.session.round_trips_s for v in self.vehicles], last.clock_rate if last.clock_rate is not None else 1.0)
         # every sample that arrived is one the vehicle sent, also those the ordering gate did
         # not fly on (overtaken by a newer one over a reordering link, or out of reach)
