@@ -91,3 +91,19 @@ def mav_client():
     yield make
     for c in made:
         c.close()
+
+
+def pytest_terminal_summary(terminalreporter, exitstatus, config):
+    """How fast the host was when the live flights started, and the speed-ups they flew at
+    (tests/hostspeed.py): a slow host shows here, not as a mystery in the deadlines."""
+    import hostspeed
+
+    got = hostspeed.measurements
+    if not got:
+        return
+    speeds = sorted(s for _, s, _ in got)
+    slowed = [(n, s, g) for n, s, g in got if g < n]
+    terminalreporter.write_line(
+        f"host speed against the reference machine at {len(got)} live flight(s): min {speeds[0]:.2f}, "
+        f"median {speeds[len(speeds) // 2]:.2f}; {len(slowed)} flown below their nominal speed-up"
+        + (": " + ", ".join(f"{n:g}->{g:g}" for n, _, g in slowed[:12]) if slowed else ""))

@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hostspeed import affordable_speedup
 
 from gcs_swarm.live import launch_homes
 from gcs_swarm.mission import load_mission
@@ -63,12 +64,16 @@ class Lines:
 def test_sigkill_mid_mission_lands_and_disarms_every_vehicle_by_itself(tmp_path, autopilot, land_mode):
     mission = load_mission(DEMO)
     n = mission.layout.size
-    with SimFleetThread(count=n, autopilot=autopilot, homes=launch_homes(mission), speedup=SPEEDUP,
-                        ekf_delay_s=2.0, seed=11) as sim:
+    speedup = affordable_speedup(SPEEDUP)
+    # an exact estimator: PX4's default flies SIH's wandering velocity error (0.2 m/s), which
+    # moves its descent at 0.7 m/s by as much and its landing time by seconds (61 s against
+    # the 58 s bound below); the failsafe's logic is under test here, not the estimate
+    with SimFleetThread(count=n, autopilot=autopilot, homes=launch_homes(mission), speedup=speedup,
+                        ekf_delay_s=2.0, seed=11, vel_bias_mps=0.0) as sim:
         connect = ",".join(f"udp://{e.host}:{e.port}" for e in sim.endpoints)
         fly = subprocess.Popen(
             [sys.executable, "-m", "gcs_swarm.cli", "fly", str(DEMO), "--connect", connect, "--log", str(tmp_path / "log"),
-             "--no-plots", "--stale", str(0.3 * SPEEDUP), "--gcs-loss", "land", "--gcs-loss-timeout", f"{TIMEOUT_S:g}"],
+             "--no-plots", "--stale", str(0.3 * speedup), "--gcs-loss", "land", "--gcs-loss-timeout", f"{TIMEOUT_S:g}"],
             stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
         try:
             err = Lines(fly.stderr)
@@ -93,7 +98,7 @@ def test_sigkill_mid_mission_lands_and_disarms_every_vehicle_by_itself(tmp_path,
             # PX4 loses OFFBOARD first (COM_OF_LOSS_T, 1 s) and, with no RC, returns: it climbs
             # towards RTL_RETURN_ALT (30 m) until the GCS loss lands it, then descends that too
             bound_s += max(0.0, 30.0 - float(alt.min())) / land_speed
-        deadline = time.monotonic() + 1.5 * bound_s / SPEEDUP + 30.0
+        deadline = time.monotonic() + 1.5 * bound_s / speedup + 30.0
         while time.monotonic() < deadline and any(sim.vehicle(i).armed for i in range(n)):
             time.sleep(0.2)
         took_s = sim.sim_time_s - killed_s

@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hostspeed import affordable_speedup
 
 from gcs_swarm.live import launch_homes
 from gcs_swarm.mission import load_mission
@@ -44,15 +45,16 @@ def _fly(tmp_path: Path, fault, *extra: str, spec: dict = QUAD, when: str = "mis
     path.write_text(json.dumps(spec))
     mission = load_mission(path)
     n = mission.layout.size
-    with SimFleetThread(count=n, homes=launch_homes(mission), speedup=SPEEDUP, ekf_delay_s=2.0, seed=5) as sim:
+    speedup = affordable_speedup(SPEEDUP)
+    with SimFleetThread(count=n, homes=launch_homes(mission), speedup=speedup, ekf_delay_s=2.0, seed=5) as sim:
         if start is not None:
             start(sim)
         connect = ",".join(f"udp://{e.host}:{e.port}" for e in sim.endpoints)
         proc = subprocess.Popen(
             [sys.executable, "-m", "gcs_swarm.cli", "fly", str(path), "--connect", connect, "--log",
-             str(tmp_path / "log"), "--no-plots", "--stale", str(0.3 * SPEEDUP),
+             str(tmp_path / "log"), "--no-plots", "--stale", str(0.3 * speedup),
              # the GCS-loss timeout as 5 s of wall time: a busy host must not land the fleet
-             "--gcs-loss-timeout", f"{5 * SPEEDUP:g}", *extra],
+             "--gcs-loss-timeout", f"{5 * speedup:g}", *extra],
             stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         err: list[str] = []
         ended = threading.Event()

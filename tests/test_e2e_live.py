@@ -12,7 +12,9 @@ quick demo missed its deadlines by 3-120 m with or without packet loss; at 5x it
 physics (the offline reference steps at the 20 Hz control rate). A failed deadline reports
 the simulator's lag and the loop's skipped ticks, so starvation is told apart from a bug; a
 flight that missed a deadline while the machine visibly starved it is flown once more, with a
-warning (:func:`fly`).
+warning (:func:`fly`), at half the speed-up. Each flight's speed-up is what the host can afford
+when it starts (:func:`hostspeed.affordable_speedup`): the nominal one on a host as fast as the
+reference machine, proportionally less on a slower one.
 """
 
 from __future__ import annotations
@@ -28,6 +30,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hostspeed import affordable_speedup
 from pymavlink import mavutil
 
 from gcs_swarm.errors import DiscoveryError, FlightError
@@ -110,17 +113,20 @@ def _starved(runner: MissionRunner) -> str:
 
 
 async def fly(mission: Path, log: Path, speedup: float, opts: dict | None = None, **kw) -> tuple[MissionRunner, Path]:
-    """``fly_demo`` into ``log``; flown once more (into ``log``-again, with a warning) only if
-    the first flight missed a deadline *and* the machine visibly starved it, since a starved
-    simulator's physics is not what was commanded. The second flight is checked as it is."""
+    """``fly_demo`` into ``log`` at the speed-up the host affords; flown once more (into
+    ``log``-again, at half that speed-up, with a warning) only if the first flight missed a
+    deadline *and* the machine visibly starved it, since a starved simulator's physics is not
+    what was commanded. The second flight is checked as it is."""
+    speedup = affordable_speedup(speedup)
     runner = await fly_demo(mission, options(log, speedup, **(opts or {})), speedup=speedup, **kw)
     why = _starved(runner)
     if not why or not _missed_deadlines(log):
         return runner, log
+    slower = max(1.0, round(speedup / 2, 1))
     warnings.warn(f"{log.name}: a deadline was missed while the machine starved the flight ({why}); "
-                  "flying it again", stacklevel=2)
+                  f"flying it again at speed-up {slower:g} instead of {speedup:g}", stacklevel=2)
     again = log.with_name(log.name + "-again")
-    return await fly_demo(mission, options(again, speedup, **(opts or {})), speedup=speedup, **kw), again
+    return await fly_demo(mission, options(again, slower, **(opts or {})), speedup=slower, **kw), again
 
 
 async def test_demo_mission_flies_lands_and_leaves_log_tlog_and_plots(tmp_path):
@@ -217,7 +223,8 @@ async def test_a_vehicle_silent_mid_mission_is_avoided_and_the_rest_finish(tmp_p
     # uav 5 (a follower) goes silent for good ~25 s into the mission (sim time; boot, take-off
     # and form-up take ~25 s of it): it gets no setpoints, brakes by its own GUID_TIMEOUT, and
     # the others treat its last known position as an obstacle.
-    runner = await fly_demo(DEMO, options(tmp_path, DEMO_SPEEDUP, on_exit="hold"), speedup=DEMO_SPEEDUP,
+    speedup = affordable_speedup(DEMO_SPEEDUP)
+    runner = await fly_demo(DEMO, options(tmp_path, speedup, on_exit="hold"), speedup=speedup,
                             sim_args="--silent 5@50", seed=14)
     s = summarize(tmp_path)
     assert s["flight"]["lost_uavs"] == [5]
@@ -242,8 +249,9 @@ async def test_shared_udpin_port_link_model(tmp_path):
         port = probe.getsockname()[1]
     mission = load_mission(DEMO)
     homes = write_homes_file(tmp_path / "homes.json", launch_homes(mission))
-    async with SimProcess(10, homes, speedup=DEMO_SPEEDUP, gcs=f"127.0.0.1:{port}", seed=15) as sim:
-        runner = MissionRunner(mission, [f"udpin://127.0.0.1:{port}"], options(tmp_path / "log", DEMO_SPEEDUP))
+    speedup = affordable_speedup(DEMO_SPEEDUP)
+    async with SimProcess(10, homes, speedup=speedup, gcs=f"127.0.0.1:{port}", seed=15) as sim:
+        runner = MissionRunner(mission, [f"udpin://127.0.0.1:{port}"], options(tmp_path / "log", speedup))
         runner.sim = sim  # type: ignore[attr-defined]
         await runner.run()
     assert_flown_well(tmp_path / "log", runner)
@@ -302,8 +310,8 @@ async def test_an_abort_during_form_up_lands_the_fleet_without_starting_the_miss
             runner.abort("land")
         watchers.append(asyncio.ensure_future(abort_in_formup()))
 
-    runner = await fly_demo(DEMO, options(tmp_path, DEMO_SPEEDUP), speedup=DEMO_SPEEDUP,
-                            runner_hook=hook, seed=15)
+    speedup = affordable_speedup(DEMO_SPEEDUP)
+    runner = await fly_demo(DEMO, options(tmp_path, speedup), speedup=speedup, runner_hook=hook, seed=15)
     assert watchers[0].done() and watchers[0].exception() is None
     kinds = [e.kind for e in runner.events]
     assert "abort" in kinds and kinds[-1] == "landed", kinds

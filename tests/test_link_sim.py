@@ -14,6 +14,7 @@ import socket
 import numpy as np
 import pymap3d
 import pytest
+from hostspeed import affordable_speedup
 from pymavlink.dialects.v20 import ardupilotmega as m2
 
 from gcs_swarm.errors import DiscoveryError
@@ -53,10 +54,13 @@ async def streaming(fleet: FleetLink, accel: np.ndarray, period_s: float = 0.01)
 async def test_discover_arm_takeoff_and_fly_accel_setpoints(flavour):
     # vel_bias_mps=0: the telemetry is compared with the truth below (PX4's default reports a
     # wandering bias, as PX4 SIH does)
-    async with SimFleet(count=5, autopilot=flavour, speedup=SPEEDUP, ekf_delay_s=2.0, seed=3,
+    speedup = affordable_speedup(SPEEDUP)
+    async with SimFleet(count=5, autopilot=flavour, speedup=speedup, ekf_delay_s=2.0, seed=3,
                         vel_bias_mps=0.0) as sim, \
             FleetLink.connect(endpoints(sim), expected=[1, 2, 3, 4, 5]) as fleet:
         vehicles = await fleet.discover(timeout_s=10, settle_s=0.3)
+        loop = asyncio.get_running_loop()
+        wall0, sim0 = loop.time(), sim.sim_time_s
         assert [v.sysid for v in vehicles] == [1, 2, 3, 4, 5]
         assert {v.session.autopilot.value for v in vehicles} == {flavour}
         await fleet.request_telemetry(rate_hz=20)
@@ -101,9 +105,13 @@ async def test_discover_arm_takeoff_and_fly_accel_setpoints(flavour):
         assert state.vel_ned_mps[2, 1] < -lo and abs(state.vel_ned_mps[2, 0]) < 0.2
         truth = sim.truth()["vel_ned_mps"]
         assert np.allclose(state.vel_ned_mps, truth, atol=0.6)  # telemetry lags truth by < 1 sample
-        # the ground station tracks the simulator's clock rate (K sim seconds per wall second)
+        # the ground station tracks the simulator's clock rate (K sim seconds per wall second):
+        # the rate it ran at since discovery (a host that starves the simulator slows it down,
+        # as a lockstep SITL slows down), never above the speed-up asked for
+        achieved = (sim.sim_time_s - sim0) / (loop.time() - wall0)
         rates = [v.session.clock.rate for v in vehicles]
-        assert all(0.7 * SPEEDUP < r < 1.05 * SPEEDUP for r in rates), rates
+        assert all(0.9 * achieved < r < 1.05 * speedup for r in rates), (rates, achieved, speedup)
+        assert achieved > 0.5 * speedup, (achieved, speedup)  # the host kept the simulator close to it
 
 
 async def test_arm_is_retried_until_the_ekf_has_a_position():

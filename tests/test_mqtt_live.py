@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 import pymap3d
 import pytest
+from hostspeed import affordable_speedup
 from mosquitto import OPERATOR_ACL, Mosquitto, Subscriber, require_mosquitto
 
 from gcs_swarm.flightlog import read_flight, read_plan, summarize
@@ -25,10 +26,11 @@ from gcs_swarm.live import DEMO_HOME, FlyOptions, fly_demo
 from gcs_swarm.live.mqtt_link import MqttLink
 from gcs_swarm.mqtt import MqttConfig
 
-pytestmark = [pytest.mark.timeout(120), pytest.mark.slow]  # live missions over MQTT: not in the quick tier
+pytestmark = [pytest.mark.timeout(240), pytest.mark.slow]  # live missions over MQTT: not in the quick tier
 ROOT = Path(__file__).resolve().parents[1]
 DEMO = ROOT / "missions" / "quick_demo.yaml"
 SPEEDUP = 5.0  # as tests/test_e2e_live.py: at 10x the simulator starves on the shared 2 cores
+# (each flight asks hostspeed.affordable_speedup for what the host affords, at most this)
 N = 10
 
 
@@ -48,8 +50,8 @@ def _config(url: str, **kw) -> MqttConfig:
     return MqttConfig.from_url(url, **kw)
 
 
-def _options(log: Path, **kw) -> FlyOptions:
-    return FlyOptions(log_dir=log, stale_s=0.3 * SPEEDUP, plots=False, status=False, **kw)
+def _options(log: Path, speedup: float, **kw) -> FlyOptions:
+    return FlyOptions(log_dir=log, stale_s=0.3 * speedup, plots=False, status=False, **kw)
 
 
 class Operator:
@@ -77,7 +79,7 @@ class Operator:
         got = [a for a in (m.json() for m in self.sub.on(self.t.cmd_ack)) if a["id"] == cid]
         return got[-1] if got else None
 
-    async def mission_time(self, t_s: float, timeout_s: float = 30.0) -> None:
+    async def mission_time(self, t_s: float, timeout_s: float = 60.0) -> None:
         def past() -> bool:
             sw = self.swarm()
             return bool(sw) and sw[-1]["t_s"] is not None and sw[-1]["t_s"] >= t_s
@@ -102,9 +104,11 @@ class Operator:
         await self.sub.wait_for(slow, timeout_s, f"every vehicle slower than {speed_mps} m/s")
 
 
-async def _fly(link: MqttLink, log: Path, seed: int, **kw) -> asyncio.Task:
-    return asyncio.create_task(fly_demo(DEMO, _options(log, **kw), speedup=SPEEDUP, seed=seed,
-                                        runner_hook=link.bind))
+async def _fly(link: MqttLink, log: Path, seed: int, **kw) -> tuple[asyncio.Task, float]:
+    """The demo flight as a task, and the speed-up it flies at (wall seconds = sim seconds / it)."""
+    speedup = affordable_speedup(SPEEDUP)
+    return asyncio.create_task(fly_demo(DEMO, _options(log, speedup, **kw), speedup=speedup, seed=seed,
+                                        runner_hook=link.bind)), speedup
 
 
 def _assert_flown_well(log: Path) -> dict:
@@ -129,7 +133,7 @@ async def test_operator_watches_the_flight_pauses_and_resumes_it_and_bad_command
             with Subscriber(broker.port, cfg.topics.status) as late:  # a console that joins later
                 st = (await late.wait_for(lambda: late.on(cfg.topics.status), what="status"))[0]
                 assert st.retain and st.json()["state"] == "online" and st.json()["swarm"] == "quick_demo"
-            flight = await _fly(link, log, seed=21, on_exit="hold")  # landing: the next test
+            flight, speedup = await _fly(link, log, seed=21, on_exit="hold")  # landing: the next test
             # A command before the mission runs gets an answer, not silence.
             early = await op.command("pause", timeout_s=20)
             assert early["ok"] is False and "no mission is running" in early["error"]
@@ -141,7 +145,7 @@ async def test_operator_watches_the_flight_pauses_and_resumes_it_and_bad_command
             await op.settled(0.2)
             held = np.array([[m["x"], m["y"], m["z"]] for m in op.latest()])
             n_swarm = len(op.swarm())
-            await asyncio.sleep(0.6)  # 3 s of sim time
+            await asyncio.sleep(3.0 / speedup)  # 3 s of sim time
             now = np.array([[m["x"], m["y"], m["z"]] for m in op.latest()])
             assert np.abs(now - held).max() < 0.3, np.abs(now - held).max()
             assert all(np.hypot(np.hypot(m["vx"], m["vy"]), m["vz"]) < 0.2 for m in op.latest())
@@ -174,7 +178,7 @@ async def test_operator_watches_the_flight_pauses_and_resumes_it_and_bad_command
             assert not op.swarm()[-1]["paused"] and not op.events("mission_loaded")
             assert not op.events("vehicle_lost") and not flight.done()
 
-            runner = await asyncio.wait_for(flight, 60)
+            runner = await asyncio.wait_for(flight, 120)
             await sub.wait_for(lambda: op.events("mission_end"), what="mission_end")
         assert not link.problems, list(link.problems)
         await sub.wait_for(lambda: sub.on(cfg.topics.status)[-1].json()["state"] == "offline", what="offline")
@@ -236,7 +240,7 @@ async def test_next_stage_and_abort_land_the_swarm_and_a_viewer_cannot_command_i
             op, viewer = Operator(osub, cfg), Operator(vsub, cfg)
             async with MqttLink(cfg) as link:
                 await link.bridge.wait_connected(5)
-                flight = await _fly(link, tmp_path / "log", seed=22)
+                flight, _ = await _fly(link, tmp_path / "log", seed=22)
                 await op.mission_time(5.0)
                 # The viewer sees everything but its commands never reach the ground station.
                 for body in (b'{"id": "v1", "command": "pause"}', b'{"id": "v2", "command": "abort"}'):
@@ -262,7 +266,7 @@ async def test_next_stage_and_abort_land_the_swarm_and_a_viewer_cannot_command_i
                 ack = await op.command("abort")
                 assert ack["ok"] is True and ack["result"]["action"] == "land"
                 n_before = [len(op.telemetry(i)) for i in range(N)]
-                runner = await asyncio.wait_for(flight, 60)
+                runner = await asyncio.wait_for(flight, 120)
                 await osub.wait_for(lambda: op.events("landed"), what="landed")
                 # events go out before telemetry (never queued behind it), so "landed" can
                 # arrive before the final telemetry that shows it: wait for that telemetry
@@ -285,10 +289,10 @@ async def test_broker_killed_and_restarted_mid_flight_leaves_the_flight_unaffect
     async with MqttLink(cfg) as link:
         await link.bridge.wait_connected(5)
         with Subscriber(broker.port, cfg.topics.prefix + "#") as sub:
-            flight = await _fly(link, log, seed=23, on_exit="hold")  # no landing: saves ~4 s
+            flight, speedup = await _fly(link, log, seed=23, on_exit="hold")  # no landing: saves ~4 s
             await Operator(sub, cfg).mission_time(15.0)
         broker.kill()
-        await asyncio.sleep(1.2)  # ~6 s of mission time without a broker: "squeeze" starts meanwhile
+        await asyncio.sleep(6.0 / speedup)  # ~6 s of mission time without a broker: "squeeze" starts meanwhile
         assert not link.bridge.connected and not flight.done()
         broker.start()
         with Subscriber(broker.port, cfg.topics.prefix + "#") as sub:
@@ -300,7 +304,7 @@ async def test_broker_killed_and_restarted_mid_flight_leaves_the_flight_unaffect
             await sub.wait_for(lambda: op.telemetry(N - 1), what="telemetry after the restart")
             ack = await op.command("load_mission", path="missing.yaml")  # commands are answered again
             assert ack["ok"] is False and "missing.yaml: cannot read the mission file" in ack["error"]
-            runner = await asyncio.wait_for(flight, 60)
+            runner = await asyncio.wait_for(flight, 120)
             await sub.wait_for(lambda: op.events("mission_end"), what="mission_end")
         with Subscriber(broker.port, cfg.topics.status) as late:
             st = (await late.wait_for(lambda: late.on(cfg.topics.status), what="retained status"))[0]

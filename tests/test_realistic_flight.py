@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hostspeed import affordable_speedup
 
 from gcs_swarm.control.feedforward import VelocityReference, lead_limit_mps
 from gcs_swarm.control.timescale import AUTOPILOT_LOOP_LATENCY_S, LOOP_LATENCY_S, default_omega_max
@@ -193,7 +194,8 @@ def _fly_opts(log: Path) -> FlyOptions:
 async def test_a_fleet_started_anywhere_is_assigned_formed_up_and_flies_within_tolerance(autopilot, start, tmp_path):
     # PX4 with an ideal estimator here: with SIH's wandering velocity bias seven_real flies
     # 0.2-0.33 m in vehicle-sim and 0.39-0.48 m on real PX4 (benchmarks/README.md)
-    runner = await fly_demo(SEVEN, _fly_opts(tmp_path / "log"), autopilot=autopilot, speedup=6.0,
+    speedup = affordable_speedup(6.0)  # what the host affords (tests/hostspeed.py)
+    runner = await fly_demo(SEVEN, _fly_opts(tmp_path / "log"), autopilot=autopilot, speedup=speedup,
                             start=start, seed=3, sim_args="--vel-bias 0" if autopilot == "px4" else ())
     assert runner.phase == "done"
     kinds = [e.kind for e in runner.events]
