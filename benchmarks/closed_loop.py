@@ -144,6 +144,7 @@ async def run_one(n: int, seconds: float, *, rate_hz: float | None = None, link:
         "min_separation_m": summ.get("min_pairwise_distance", {}).get("distance_m"),
         "simulator": sim_stats, "total_wall_s": total_wall, "signing": "require" if signing else "off",
         "signature_failures": (summ.get("live") or {}).get("signature_failures"),
+        "signature_failures_by_reason": _refusals_by_reason(runner),
         "goal": "1000 UAVs at 20 Hz on one core (cpu share < 1), p99 latency < 10 ms" if n == 1000 else None,
         **({"web_hook_ms": _pcts(hook_ms), "web_frames_made": link.frames_made}
            if link is not None and hasattr(link, "frames_made") else {}),
@@ -151,6 +152,18 @@ async def run_one(n: int, seconds: float, *, rate_hz: float | None = None, link:
                                "max": float(np.max(hook_ms))},
             "bridge": link.bridge.stats.as_dict()} if link is not None and hook_ms and hasattr(link, "bridge") else {}),
     }
+
+
+def _refusals_by_reason(runner: MissionRunner) -> dict[str, int] | None:
+    """Frames signing refused over the whole flight, summed over system ids, by reason."""
+    signing = runner.fleet.signing if runner.fleet is not None else None
+    if signing is None:
+        return None
+    total: dict[str, int] = {}
+    for counts in signing.rejected.values():
+        for k, v in counts.as_dict().items():
+            total[k] = total.get(k, 0) + v
+    return total
 
 
 def _pcts(ms: list[float]) -> dict[str, float]:
@@ -278,7 +291,8 @@ def _print(r: dict) -> None:
                   f"{b.get('published')}, dropped {b.get('dropped_telemetry')}, subscriber got "
                   f"{r.get('subscriber_received')}", flush=True)
     if r.get("signing") == "require":
-        print(f"      signing require: {r.get('signature_failures')} frame(s) refused", flush=True)
+        print(f"      signing require: {r.get('signature_failures')} frame(s) refused "
+              f"{r.get('signature_failures_by_reason')}", flush=True)
     print(f"      {r['simulator']}", flush=True)
 
 

@@ -321,6 +321,42 @@ def test_the_hot_path_takes_only_verified_positions_as_the_general_path_does() -
     assert rejected["unsigned"] == 2 and rejected["bad_signature"] == 1 and rejected["replay"] >= 1
 
 
+def test_vehicles_sharing_a_system_id_on_two_links_are_two_streams_and_a_replay_stays_refused() -> None:
+    """A fleet of more than 255 vehicles repeats system ids, one vehicle per link (1,000 in
+    benchmarks/closed_loop.py: 35,459 of their frames were refused as replays when the replay
+    streams were (sysid, compid, link_id) for the whole ground station). Streams are per link,
+    as the C library's are per channel; on one link a frame replayed from another peer is
+    still a replay."""
+    base = signing_timestamp(NOW_UNIX)
+    # vehicle A's clock runs ahead of vehicle B's: interleaved, B's frames look older than A's
+    a, b = _pymav(3, KEY, ts=base + 50_000), _pymav(3, KEY, ts=base)
+    links = ("udp://127.0.0.1:14541", "udp://127.0.0.1:14542")
+    peers = (("127.0.0.1", 14541), ("127.0.0.1", 14542))
+    results = {}
+    for hot in (True, False):
+        proto, signing = _protocol(hot)
+        for m, link, peer in zip((a, b), links, peers, strict=True):
+            proto.receive_data(link, peer, _send(m, m.heartbeat_encode(2, 3, 0, 0, 4)), 1.0)
+            proto.receive_data(link, peer, _send(m, m.gps_global_origin_encode(-353632610, 1491652300, 584000, 0)), 1.0)
+        proto.set_vehicles(sorted(proto.demux.sessions))
+        last = b""
+        for k in range(10):
+            for i, (m, link, peer) in enumerate(zip((a, b), links, peers, strict=True)):
+                last = _send(m, m.local_position_ned_encode(100 * k, 0.1 * k + 10 * i, 0.0, -5.0, 1.0, 0.0, 0.0))
+                proto.receive_data(link, peer, last, 2.0 + 0.05 * k)
+                proto.flush()
+        assert signing.rejected_total(3) == 0, signing.rejected[3].as_dict()
+        # B's last frame captured and sent again on B's link, from another port: a replay
+        proto.receive_data(links[1], ("127.0.0.1", 40000), last, 3.0)
+        proto.flush()
+        st = proto.telemetry(3.0)
+        results[hot] = (st.pos_ned_m[:, 0].tolist(), signing.rejected[3].as_dict())
+    assert results[True] == results[False]
+    xs, rejected = results[True]
+    assert xs == pytest.approx([0.9, 10.9], abs=1e-6)  # both vehicles' newest positions
+    assert rejected["replay"] == 1 and sum(rejected.values()) == 1
+
+
 # ---------------------------------------------------------------- what the operator sees
 
 

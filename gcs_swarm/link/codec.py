@@ -92,7 +92,7 @@ class PeerCodec:
         The ids we send as.
     """
 
-    __slots__ = ("_encoder", "codec", "fast", "signing", "stats", "where")
+    __slots__ = ("_encoder", "channel", "codec", "fast", "signing", "stats", "where")
 
     def __init__(self, gcs_system: int = GCS_SYSTEM_ID, gcs_component: int = GCS_COMPONENT_ID, *,
                  fast: bool = True, signing: LinkSigning | None = None) -> None:
@@ -102,6 +102,9 @@ class PeerCodec:
         self.fast = fast  # decode hot telemetry with :mod:`gcs_swarm.wire` (same results, ~4x cheaper)
         self.signing = signing  # the incoming rule; None or mode off: every valid frame
         self.where = ""  # how refusals name this peer ("udp://127.0.0.1:14541 from ('127.0.0.1', 14541)")
+        # The link it is heard on: signing's replay streams are per link (as the C library's
+        # are per channel), so vehicles on two links may share a system id; None: one channel
+        self.channel: str | None = None
 
     @property
     def signer(self) -> FrameSigner | None:
@@ -127,7 +130,7 @@ class PeerCodec:
             # decoded directly; the rest (if any) continues through pymavlink.
             data = bytes(data)
             if signing is not None:  # signed hot telemetry: checked, then decoded as unsigned
-                twins, off = signing.strip(data, TELEMETRY, where=self.where)
+                twins, off = signing.strip(data, TELEMETRY, where=self.where, channel=self.channel)
                 if off:
                     verified = scan(twins, TELEMETRY)[0]
                     data = data[off:]
@@ -158,7 +161,7 @@ class PeerCodec:
                 stats.unknown_ids += 1
                 continue
             if signing is not None and not signing.admit(msg.get_msgbuf(), msg.get_srcSystem(), msg_id,
-                                                         where=self.where):
+                                                         where=self.where, channel=self.channel):
                 continue
             count(msg.get_srcSystem(), msg.get_srcComponent(), msg.get_seq())
             out.append(msg)

@@ -143,6 +143,7 @@ class Demux:
         else:
             codec = PeerCodec(self.gcs_system, self.gcs_component, signing=self.signing)
             codec.where = f"{link} (from {peer!r})" if peer is not None else link
+            codec.channel = link
             self._stats(link).peers += 1
             if key in self._bound:
                 self._codecs[key] = codec

@@ -284,7 +284,7 @@ class FleetProtocol:
                 assert signing is not None
                 raw = data
                 data, off = signing.strip(raw, TELEMETRY, (hot.session.sysid, hot.session.compid),
-                                          where=hot.codec.where)
+                                          where=hot.codec.where, channel=hot.codec.channel)
                 rest = raw[off:]
                 if not data:
                     if rest:

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import enum
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Hashable, Mapping
 from dataclasses import dataclass
 
 from ..wire.framing import MessageLayout
@@ -158,9 +158,11 @@ class LinkSigning:
         name = status if isinstance(status, str) else _FIELD.get(status, "other")
         setattr(c, name, getattr(c, name) + 1)
 
-    def admit(self, frame: bytes, sysid: int, msgid: int, *, where: str = "") -> bool:
+    def admit(self, frame: bytes, sysid: int, msgid: int, *, where: str = "", channel: Hashable = None) -> bool:
         """The general path's rule for one decoded frame (pymavlink's ``get_msgbuf()``, the
-        whole frame with its signature): accepted, or refused and counted."""
+        whole frame with its signature): accepted, or refused and counted. ``channel``: the
+        link it came on (replay protection per link and stream, see
+        :meth:`~gcs_swarm.wire.signing.SignatureCheck.check`)."""
         if self._mode is SigningMode.OFF:
             return True
         key = self.key_for(sysid)
@@ -176,7 +178,7 @@ class LinkSigning:
                 return True
             self.reject(sysid, "unsigned", where)
             return False
-        status = self.check.check(frame)
+        status = self.check.check(frame, channel)
         if status is SignatureStatus.OK:
             self._verified(sysid)
             return True
@@ -184,12 +186,13 @@ class LinkSigning:
         return False
 
     def strip(self, data: bytes, known: Mapping[int, MessageLayout],
-              source: tuple[int, int] | None = None, *, where: str = "") -> tuple[bytes, int]:
+              source: tuple[int, int] | None = None, *, where: str = "",
+              channel: Hashable = None) -> tuple[bytes, int]:
         """The fast path's twin of :meth:`admit` (:func:`~gcs_swarm.wire.signing.strip_verified`):
         the verified frames of ``known`` messages at the start of ``data`` as unsigned twins,
         and where the rest (for the general path) starts. Refusals are counted as there."""
         twins, off = strip_verified(data, known, self.check, lambda s, st: self.reject(s, st, where),
-                                    source=source)
+                                    source=source, channel=channel)
         if not twins:
             return b"", off
         if source is not None:

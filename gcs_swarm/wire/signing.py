@@ -29,7 +29,7 @@ import enum
 import hashlib
 import struct
 import time
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Callable, Hashable, Iterable, Mapping, Sequence
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
@@ -281,12 +281,14 @@ class SignatureCheck:
         self.key_for = key_for
         self.clock = clock
         self.max_streams = max_streams
-        #: The last timestamp accepted per (sysid, compid, link_id) stream.
-        self.streams: dict[tuple[int, int, int], int] = {}
+        #: The last timestamp accepted per (channel, sysid, compid, link_id) stream.
+        self.streams: dict[tuple[Hashable, int, int, int], int] = {}
 
-    def check(self, frame: bytes | memoryview) -> SignatureStatus:
+    def check(self, frame: bytes | memoryview, channel: Hashable = None) -> SignatureStatus:
         """Check one whole signed frame (STX through the signature); on OK the stream and our
-        clock move to its timestamp."""
+        clock move to its timestamp. ``channel`` is where it was received (the C library's
+        channel; the ground station's link): two vehicles on two links may share a system
+        id, and each is its own stream."""
         n = len(frame)
         if n < 12 + SIGNATURE_LEN or frame[0] != STX_V2 or not frame[2] & IFLAG_SIGNED \
                 or n != 12 + frame[1] + SIGNATURE_LEN:
@@ -296,12 +298,14 @@ class SignatureCheck:
             return SignatureStatus.NO_KEY
         if frame_signature(key, frame[:-6]) != bytes(frame[-6:]):
             return SignatureStatus.BAD_SIGNATURE
-        return self.accept(frame[5], frame[6], frame[-13], int.from_bytes(frame[-12:-6], "little"))
+        return self.accept(frame[5], frame[6], frame[-13], int.from_bytes(frame[-12:-6], "little"), channel)
 
-    def accept(self, sysid: int, compid: int, link_id: int, timestamp: int) -> SignatureStatus:
+    def accept(self, sysid: int, compid: int, link_id: int, timestamp: int,
+               channel: Hashable = None) -> SignatureStatus:
         """The replay rules for a frame whose signature verified: OK (the stream and our clock
-        move to ``timestamp``), REPLAY, OLD_TIMESTAMP or TOO_MANY_STREAMS."""
-        stream = (sysid, compid, link_id)
+        move to ``timestamp``), REPLAY, OLD_TIMESTAMP or TOO_MANY_STREAMS. A stream is
+        (``channel``, sysid, compid, link_id): see :meth:`check`."""
+        stream = (channel, sysid, compid, link_id)
         last = self.streams.get(stream)
         if last is None:
             if len(self.streams) >= self.max_streams:
@@ -324,7 +328,8 @@ def signed_frame_end(data: bytes, off: int = 0) -> int:
     return end if end <= len(data) else -1
 
 
-def verify_frame(frame: bytes, crc_extra: int, check: SignatureCheck) -> tuple[SignatureStatus, bytes | None]:
+def verify_frame(frame: bytes, crc_extra: int, check: SignatureCheck,
+                 channel: Hashable = None) -> tuple[SignatureStatus, bytes | None]:
     """The general path for one whole frame flagged as signed: CRC (with the flag) and
     signature checked; returns the status and, on OK, the unsigned twin (flag cleared, CRC
     again), the frame as an unsigned decoder reads it."""
@@ -335,7 +340,7 @@ def verify_frame(frame: bytes, crc_extra: int, check: SignatureCheck) -> tuple[S
     body = frame[1 : crc_end - 2]
     if crc16(body + bytes((crc_extra,))) != int.from_bytes(frame[crc_end - 2 : crc_end], "little"):
         return SignatureStatus.MALFORMED, None
-    status = check.check(frame)
+    status = check.check(frame, channel)
     if status is not SignatureStatus.OK:
         return status, None
     plain = bytes((body[0], 0)) + body[2:]
@@ -344,13 +349,15 @@ def verify_frame(frame: bytes, crc_extra: int, check: SignatureCheck) -> tuple[S
 
 def strip_verified(data: bytes, known: Mapping[int, MessageLayout], check: SignatureCheck,
                    on_reject: Callable[[int, SignatureStatus], None], *,
-                   source: tuple[int, int] | None = None) -> tuple[list[bytes], int]:
+                   source: tuple[int, int] | None = None,
+                   channel: Hashable = None) -> tuple[list[bytes], int]:
     """The fast receive path with signing on: the whole signed frames of ``known`` messages at
     the start of ``data``, checked, as their unsigned twins.
 
     Frames that fail the check are dropped and reported to ``on_reject(sysid, status)``; the
     walk stops at the first byte that is not a whole signed frame of a known message (from
-    ``source`` = (sysid, compid), when given).
+    ``source`` = (sysid, compid), when given). ``channel``: where ``data`` was received
+    (:meth:`SignatureCheck.check`).
 
     Returns
     -------
@@ -388,7 +395,8 @@ def strip_verified(data: bytes, known: Mapping[int, MessageLayout], check: Signa
             on_reject(sysid, SignatureStatus.BAD_SIGNATURE)
             off = end
             continue
-        status = accept(sysid, data[off + 6], data[crc_end], int.from_bytes(data[crc_end + 1 : end - 6], "little"))
+        status = accept(sysid, data[off + 6], data[crc_end], int.from_bytes(data[crc_end + 1 : end - 6], "little"),
+                        channel)
         if status is SignatureStatus.OK:
             plain = bytes((plen, 0)) + data[off + 3 : crc_end - 2]
             out.append(b"\xfd" + plain + crc16(plain + extra).to_bytes(2, "little"))
