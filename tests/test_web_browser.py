@@ -190,7 +190,9 @@ async def test_replay_shows_the_deadline_errors_of_the_summary_and_plays(browser
         for (raw, shown, name), st in zip(rows, summary["stages"], strict=True):
             assert name == st["name"]
             assert float(raw) == st["max_err_m"] and shown == f"{st['max_err_m']:.4f}"
-        assert await page.js("document.getElementById('top').dataset.markers") == "10"
+        # the deadline table comes with the replay's metadata, the markers with its first frame
+        # (a later request: it failed once in CI when read at once, '0' for '10')
+        await page.wait("a marker per vehicle", lambda v: v == "10", "document.getElementById('top').dataset.markers")
         # jump to each deadline: the page's group errors there are the summary's
         for k, st in enumerate(summary["stages"]):
             await page.js(f"document.querySelector('#deadlines tbody tr[data-stage=\"{k}\"]').click()")
