@@ -350,6 +350,8 @@ def test_vehicles_sharing_a_system_id_on_two_links_are_two_streams_and_a_replay_
         proto.receive_data(links[1], ("127.0.0.1", 40000), last, 3.0)
         proto.flush()
         st = proto.telemetry(3.0)
+        # counted against the vehicle of that link only, not against every vehicle with the id
+        assert [signing.rejected_on_link(link, 3) for link in links] == [0, 1]
         results[hot] = (st.pos_ned_m[:, 0].tolist(), signing.rejected[3].as_dict())
     assert results[True] == results[False]
     xs, rejected = results[True]

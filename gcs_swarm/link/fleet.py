@@ -415,7 +415,7 @@ class FleetLink:
         signing = self.signing
         if signing is None:
             return np.zeros(len(self.vehicles), dtype=np.int64)
-        return np.array([signing.rejected_total(v.sysid) for v in self.vehicles], dtype=np.int64)
+        return np.array([signing.rejected_on_link(v.key[0], v.sysid) for v in self.vehicles], dtype=np.int64)
 
     def _finish(self, session: VehicleSession, ev: CommandFinished | ParamFinished) -> None:
         fut = self._waiters.pop((id(session), ev.token), None)

@@ -93,6 +93,9 @@ class LinkSigning:
         self.check = SignatureCheck(self.key_for, self.clock)
         #: Refused frames per claimed system id.
         self.rejected: dict[int, RejectCounts] = {}
+        #: Refused frames per (link, claimed system id): a fleet of more than 255 vehicles, one
+        #: per link, repeats system ids, and a vehicle's count is its own link's.
+        self.rejected_on: dict[tuple[Hashable, int], int] = {}
         #: Frames accepted with a good signature, per system id.
         self.verified: dict[int, int] = {}
         #: Unsigned frames accepted (``prefer``, a system id without a key), per system id.
@@ -148,10 +151,12 @@ class LinkSigning:
         return FrameSigner(lambda: self.key_for(sysid), self.link_id(link), self.clock)
 
     # ---------------------------------------------------------------- incoming
-    def reject(self, sysid: int, status: SignatureStatus | str, where: str = "") -> None:
-        """Count one refused frame of ``sysid`` (that came from ``where``)."""
+    def reject(self, sysid: int, status: SignatureStatus | str, where: str = "", channel: Hashable = None) -> None:
+        """Count one refused frame of ``sysid`` (that came from ``where``, on link ``channel``)."""
         if where:
             self.rejected_where[sysid] = where
+        on = (channel, sysid)
+        self.rejected_on[on] = self.rejected_on.get(on, 0) + 1
         c = self.rejected.get(sysid)
         if c is None:
             c = self.rejected[sysid] = RejectCounts()
@@ -168,7 +173,7 @@ class LinkSigning:
         key = self.key_for(sysid)
         if key is None:
             if self.mode is SigningMode.REQUIRE and msgid not in UNSIGNED_ACCEPTED:
-                self.reject(sysid, "no_key", where)
+                self.reject(sysid, "no_key", where, channel)
                 return False
             if not is_signed(frame):
                 self.unsigned_taken[sysid] = self.unsigned_taken.get(sysid, 0) + 1
@@ -176,13 +181,13 @@ class LinkSigning:
         if not is_signed(frame):
             if msgid in UNSIGNED_ACCEPTED:
                 return True
-            self.reject(sysid, "unsigned", where)
+            self.reject(sysid, "unsigned", where, channel)
             return False
         status = self.check.check(frame, channel)
         if status is SignatureStatus.OK:
             self._verified(sysid)
             return True
-        self.reject(sysid, status, where)
+        self.reject(sysid, status, where, channel)
         return False
 
     def strip(self, data: bytes, known: Mapping[int, MessageLayout],
@@ -191,7 +196,7 @@ class LinkSigning:
         """The fast path's twin of :meth:`admit` (:func:`~gcs_swarm.wire.signing.strip_verified`):
         the verified frames of ``known`` messages at the start of ``data`` as unsigned twins,
         and where the rest (for the general path) starts. Refusals are counted as there."""
-        twins, off = strip_verified(data, known, self.check, lambda s, st: self.reject(s, st, where),
+        twins, off = strip_verified(data, known, self.check, lambda s, st: self.reject(s, st, where, channel),
                                     source=source, channel=channel)
         if not twins:
             return b"", off
@@ -204,6 +209,11 @@ class LinkSigning:
 
     def _verified(self, sysid: int) -> None:
         self.verified[sysid] = self.verified.get(sysid, 0) + 1
+
+    def rejected_on_link(self, link: Hashable, sysid: int) -> int:
+        """Frames of ``sysid`` refused so far on ``link`` (the vehicle there, when system ids
+        repeat across links)."""
+        return self.rejected_on.get((link, sysid), 0)
 
     def rejected_total(self, sysid: int) -> int:
         """Frames of ``sysid`` refused so far."""
