@@ -96,7 +96,12 @@ async def test_arducopter_takes_our_signing_key_and_both_sides_agree_on_signatur
     (ArduPilot's channel 0, the link it trusts: it accepts unsigned frames there), confirmed by
     ArduCopter's HEARTBEATs verifying with our key; then over serial1 (a channel that takes only
     signed frames) ArduCopter obeys our signed command and ignores an unsigned one, and every
-    frame it sends verifies here. Finally the key is revoked (all-zero key) over serial0."""
+    frame it sends verifies here; the same unsigned command over serial0 is obeyed (so it was
+    a command ArduCopter would take). Finally the key is revoked (all-zero key) over serial0.
+
+    The mode is tested once the vehicle has booted (its position stream runs): a mode set
+    while it boots is reset to STABILIZE at "ArduPilot Ready", which the first run of this
+    test, 6 s after boot, took for an unsigned command obeyed."""
     import asyncio
 
     from pymavlink.dialects.v20 import ardupilotmega as m2
@@ -121,6 +126,8 @@ async def test_arducopter_takes_our_signing_key_and_both_sides_agree_on_signatur
             async with FleetLink.connect([f"udpin://127.0.0.1:{signed_only}"], expected=[1],
                                          signing=LinkSigning(ring, "require")) as fleet:
                 (v,) = await fleet.discover(timeout_s=30, settle_s=0.0)
+                await fleet.request_telemetry(rate_hz=5)  # signed SET_MESSAGE_INTERVAL
+                await fleet.wait_ready(timeout_s=120)  # booted: its EKF streams a position
                 await v.set_mode("ALT_HOLD")  # signed COMMAND_LONG: acknowledged and taken
                 assert v.heartbeat.mode == "ALT_HOLD"
                 codec = m2.MAVLink(None, srcSystem=255, srcComponent=190)
@@ -128,8 +135,15 @@ async def test_arducopter_takes_our_signing_key_and_both_sides_agree_on_signatur
                 for _ in range(5):
                     v.link.send(unsigned.pack(codec), fleet.demux.peer_of[v.key])
                     await asyncio.sleep(0.5)
-                assert v.heartbeat.mode == "ALT_HOLD", "ArduCopter obeyed an unsigned command"
+                assert v.heartbeat.mode == "ALT_HOLD", "ArduCopter obeyed an unsigned command on serial1"
                 assert fleet.signing.verified[1] > 5 and fleet.signing.rejected_total(1) == 0
+            async with FleetLink.connect([f"udpin://127.0.0.1:{trusted}"], expected=[1],
+                                         signing=LinkSigning(KeyRing(), "prefer")) as fleet:
+                (v,) = await fleet.discover(timeout_s=30, settle_s=0.0)
+                for _ in range(5):  # channel 0 takes unsigned frames: STABILIZE (custom mode 0)
+                    v.link.send(unsigned.pack(codec), fleet.demux.peer_of[v.key])
+                    await asyncio.sleep(0.5)
+                assert v.heartbeat.mode == "STABILIZE", v.heartbeat.mode
         finally:
             async with FleetLink.connect([f"udpin://127.0.0.1:{trusted}"], expected=[1],
                                          signing=LinkSigning(KeyRing(), "prefer")) as fleet:
