@@ -320,7 +320,8 @@ class UsageError(GcsSwarmError, ValueError):
 _FLAGS = {"rate_hz": "--rate", "stale_s": "--stale", "substeps": "--substeps", "on_exit": "--on-exit",
           "formup_timeout_s": "--formup-timeout", "discover_timeout_s": "--discovery-timeout",
           "px4_drag_per_s": "--px4-drag", "land_timeout_s": "--land-timeout", "setpoints": "--setpoints",
-          "gcs_loss_timeout_s": "--gcs-loss-timeout", "gcs_loss": "--gcs-loss"}
+          "gcs_loss_timeout_s": "--gcs-loss-timeout", "gcs_loss": "--gcs-loss", "resume_from": "--resume",
+          "log_dir": "--log", "sysids": "--sysids", "then": "--then"}
 
 
 def _fly_options(args: argparse.Namespace, **extra: Any) -> Any:
@@ -496,7 +497,14 @@ def _run_fly(args: argparse.Namespace) -> int:
     mission = _load(args.mission)
     connect = [e for item in args.connect for e in item.split(",") if e.strip()]
     check_fleet_arguments(mission.name, mission.layout.size, connect, args.sysids)
-    runner = MissionRunner(mission, connect, _fly_options(args, sysids=args.sysids))
+    if args.then is not None and args.resume is None:
+        raise UsageError("--then says what follows a takeover: give it with --resume DIR")
+    extra: dict[str, Any] = {"sysids": args.sysids}
+    if args.resume is not None:
+        extra |= {"resume_from": args.resume, "then": args.then or "continue"}
+    runner = MissionRunner(mission, connect, _fly_options(args, **extra))
+    if runner.log_dir is not None and args.log is None:
+        args.log = str(runner.log_dir)  # a takeover's own log (DIR/resume-K), for the report
 
     async def go() -> None:
         async with _consoles(args, mission.name, web_default=None) as bind:
@@ -526,6 +534,13 @@ def _add_fly(subparsers: argparse._SubParsersAction) -> None:
                         "tcp://HOST:PORT, serial:///dev/ttyUSB0:57600; comma-separated or repeated")
     p.add_argument("--sysids", metavar="IDS", type=_sysid_list, default=None,
                    help="explicit mapping: uav i is the vehicle with the i-th system id (e.g. 1-43)")
+    p.add_argument("--resume", metavar="DIR", default=None,
+                   help="take over the airborne fleet of the flight logged in DIR, whose ground station "
+                        "died (the vehicles are recognised by hardware id; nothing takes off); its own "
+                        "log goes to DIR/resume-K unless --log says where")
+    p.add_argument("--then", choices=["continue", "home"], default=None,
+                   help="with --resume: continue the mission from the log's last tick (default; every "
+                        "vehicle must be flying), or bring the fleet home to the launch grid and land")
     p.set_defaults(func=_run_fly)
 
 

@@ -21,6 +21,9 @@ on the exit status:
 A stage passes when its error at the deadline (the summary's ``max_err_m``, the largest over the
 uavs alive then) is within the mission's deadline tolerance (``deadline_tolerance_m``; plan.json
 has it too). Lost uavs are not counted against a deadline; the line says how many there were.
+A flight that took over another's fleet (``fly --resume``: ``live.resumed_from`` in its summary)
+is judged on the deadlines after its log starts; those before were the first flight's (the line
+says how many, and where that log is).
 """
 
 from __future__ import annotations
@@ -75,8 +78,15 @@ def flight_verdict(summary: Mapping[str, Any], *, deadline_tolerance_m: float | 
     stages = list(summary.get("stages") or [])
     worst: tuple[float, str, Any] | None = None
     unflown = []
+    before: list[str] = []  # a takeover's: deadlines the crashed flight flew (its own log)
+    resumed: Mapping[str, Any] = (summary.get("live") or {}).get("resumed_from") or {}
+    t_start = _num((summary.get("flight") or {}).get("t_start"))
     for st in stages:
         err = _num(st.get("max_err_m"))
+        deadline = _num(st.get("t_deadline"))
+        if err is None and resumed and t_start is not None and deadline is not None and deadline <= t_start:
+            before.append(str(st.get("name")))
+            continue
         if err is None:
             unflown.append(str(st.get("name")))
             continue
@@ -105,8 +115,11 @@ def flight_verdict(summary: Mapping[str, Any], *, deadline_tolerance_m: float | 
     parts = []
     if worst is not None and tol is not None:
         met = sum(1 for st in stages if _num(st.get("max_err_m")) is not None and st["max_err_m"] <= tol)
-        parts.append(f"{met}/{len(stages)} deadlines met within {tol:.3f} m (worst: stage '{worst[1]}', "
-                     f"uav {worst[2]}, {worst[0]:.3f} m)")
+        parts.append(f"{met}/{len(stages) - len(before)} deadlines met within {tol:.3f} m (worst: stage "
+                     f"'{worst[1]}', uav {worst[2]}, {worst[0]:.3f} m)")
+    if before:
+        parts.append(f"{len(before)} before the takeover at t = {t_start:.1f} s (in {resumed.get('log')}): "
+                     + ", ".join(f"'{n}'" for n in before))
     if pair:
         parts.append(f"min separation {pair['distance_m']:.2f} m (safety radius {pair['safety_radius_m']:g} m)")
     if cl:

@@ -183,6 +183,32 @@ def test_the_verdict_is_a_pure_function_of_summary_json(tmp_path):
     assert "not flown to the deadline: 'squeeze'" in flight_verdict(summary).line
 
 
+def test_a_takeovers_verdict_counts_the_deadlines_after_its_log_starts():
+    summary = {
+        "deadline_tolerance_m": 0.3, "flight": {"lost_uavs": [], "t_start": 22.5},
+        "stages": [{"name": "form", "t_deadline": 20.0, "max_err_m": None},
+                   {"name": "squeeze", "t_deadline": 32.0, "max_err_m": 0.2, "worst_uav": 5}],
+        "live": {"resumed_from": {"log": "logs/demo", "then": "continue", "t_mission_s": 22.5, "stage": "squeeze"}},
+    }
+    v = flight_verdict(summary)
+    assert v.ok, v.line
+    assert "1/1 deadlines met" in v.line and "1 before the takeover at t = 22.5 s (in logs/demo): 'form'" in v.line
+    summary["live"]["resumed_from"] = None  # the same log from a flight that was not a takeover
+    assert "not flown to the deadline: 'form'" in flight_verdict(summary).line
+
+
+def test_fly_resume_options_that_do_not_fit_are_usage_errors(capsys, tmp_path):
+    demo = str(MISSIONS / "quick_demo.yaml")
+    connect = ["--connect", "udp://127.0.0.1:14540-14549", "--quiet"]
+    assert main(["fly", demo, *connect, "--then", "home"]) == 2
+    assert "--then says what follows a takeover: give it with --resume DIR" in capsys.readouterr().err
+    assert main(["fly", demo, *connect, "--resume", str(tmp_path), "--log", str(tmp_path)]) == 2
+    assert "--log is --resume" in capsys.readouterr().err
+    assert main(["fly", demo, *connect, "--resume", str(tmp_path)]) == 1  # no record there
+    err = capsys.readouterr().err
+    assert "takeover.json: no takeover record" in err and "Traceback" not in err
+
+
 def test_fly_and_demo_document_the_exit_status(capsys):
     for cmd in ("simulate", "fly", "demo"):
         with pytest.raises(SystemExit):

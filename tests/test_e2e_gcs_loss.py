@@ -1,6 +1,9 @@
 """A ground station killed in flight (SIGKILL: no land command, no goodbye) leaves no vehicle in
 the air: the GCS-loss failsafe `gcs-swarm fly` set before take-off lands every one by itself.
 
+And the operator can do better than wait for it: a second `gcs-swarm fly --resume LOG`, started
+before the failsafe's timeout, takes the airborne fleet over and finishes the mission.
+
 `gcs-swarm fly` is a real subprocess; vehicle-sim runs in this process (SimFleetThread, real
 UDP sockets on loopback) so that the test reads the vehicles' own state after the kill.
 """
@@ -12,12 +15,12 @@ import os
 import signal
 import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
+from childproc import Lines
 from hostspeed import affordable_speedup
 
 from gcs_swarm.live import launch_homes
@@ -30,34 +33,6 @@ ROOT = Path(__file__).resolve().parents[1]
 DEMO = ROOT / "missions" / "quick_demo.yaml"
 SPEEDUP = 5.0
 TIMEOUT_S = 5.0  # --gcs-loss-timeout [s, vehicle time]
-
-
-class Lines:
-    """The child's stderr, read in a thread: wait for a line, keep them all."""
-
-    def __init__(self, stream) -> None:
-        self.lines: list[str] = []
-        self._new = threading.Condition()
-        self._thread = threading.Thread(target=self._read, args=(stream,), daemon=True)
-        self._thread.start()
-
-    def _read(self, stream) -> None:
-        for line in stream:
-            with self._new:
-                self.lines.append(line.rstrip())
-                self._new.notify_all()
-
-    def wait_for(self, text: str, timeout_s: float) -> str:
-        deadline = time.monotonic() + timeout_s
-        with self._new:
-            while True:
-                hit = next((ln for ln in self.lines if text in ln), None)
-                if hit is not None:
-                    return hit
-                left = deadline - time.monotonic()
-                if left <= 0:
-                    raise AssertionError(f"no {text!r} within {timeout_s:g} s: " + " | ".join(self.lines[-15:]))
-                self._new.wait(left)
 
 
 @pytest.mark.parametrize(("autopilot", "land_mode"), [("ardupilot", "LAND"), ("px4", "LAND")])
@@ -87,7 +62,7 @@ def test_sigkill_mid_mission_lands_and_disarms_every_vehicle_by_itself(tmp_path,
         assert fly.returncode == -signal.SIGKILL
         assert np.all(alt > 0.8 * mission.altitude_m), alt  # they were flying
         expect = {"FS_GCS_ENABLE": 5, "FS_GCS_TIMEOUT": TIMEOUT_S} if autopilot == "ardupilot" else \
-            {"NAV_DLL_ACT": 3, "COM_DL_LOSS_T": TIMEOUT_S}
+            {"NAV_DLL_ACT": 3, "COM_DL_LOSS_T": TIMEOUT_S, "COM_OBL_RC_ACT": 5}
         for ap in sim.autopilots:
             assert {k: ap.params[k] for k in expect} == expect
 
@@ -95,9 +70,9 @@ def test_sigkill_mid_mission_lands_and_disarms_every_vehicle_by_itself(tmp_path,
         land_speed = 0.7 if autopilot == "px4" else 0.5
         bound_s = TIMEOUT_S + 1.0 + LAND_PAUSE_S + float(alt.max()) / land_speed + 5.0
         if autopilot == "px4":
-            # PX4 loses OFFBOARD first (COM_OF_LOSS_T, 1 s) and, with no RC, returns: it climbs
-            # towards RTL_RETURN_ALT (30 m) until the GCS loss lands it, then descends that too
-            bound_s += max(0.0, 30.0 - float(alt.min())) / land_speed
+            # PX4 loses OFFBOARD first (COM_OF_LOSS_T, 1 s) and holds (COM_OBL_RC_ACT 5, set
+            # with the failsafe) until the GCS loss lands it
+            bound_s += 1.0
         deadline = time.monotonic() + 1.5 * bound_s / speedup + 30.0
         while time.monotonic() < deadline and any(sim.vehicle(i).armed for i in range(n)):
             time.sleep(0.2)
@@ -119,3 +94,47 @@ def test_sigkill_mid_mission_lands_and_disarms_every_vehicle_by_itself(tmp_path,
     summary = json.loads((tmp_path / "log" / "summary.json").read_text())
     assert summary["rebuilt"]["from"] == ["flight.csv", "plan.json"] and summary["flight"]["uavs"] == n
     assert summary["flight"]["t_end"] > 0 and len(summary["stages"]) == len(mission.stages)
+
+
+def test_a_ground_station_killed_mid_mission_is_replaced_and_the_second_one_finishes_the_mission(tmp_path):
+    """The operator's recovery: `gcs-swarm fly` dies (SIGKILL) in the mission; the vehicles, told
+    to land after 30 s without a ground station, brake and hover; `gcs-swarm fly --resume LOG`
+    started 5 s later takes them over, flies them back onto where the log ended, finishes the
+    mission and lands them, restoring the failsafe values they had before the first flight."""
+    mission = load_mission(DEMO)
+    n = mission.layout.size
+    speedup = affordable_speedup(SPEEDUP)
+    log = tmp_path / "log"
+    with SimFleetThread(count=n, autopilot="ardupilot", homes=launch_homes(mission), speedup=speedup,
+                        ekf_delay_s=2.0, seed=12) as sim:
+        connect = ",".join(f"udp://{e.host}:{e.port}" for e in sim.endpoints)
+        common = ["--connect", connect, "--no-plots", "--stale", str(0.3 * speedup), "--gcs-loss", "land",
+                  "--gcs-loss-timeout", "30"]
+        first = subprocess.Popen([sys.executable, "-m", "gcs_swarm.cli", "fly", str(DEMO), "--log", str(log), *common],
+                                 stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        try:
+            Lines(first.stderr).wait_for("stage_start stage=1", 300)
+            time.sleep(3.0 / speedup)  # into the stage
+        finally:
+            first.send_signal(signal.SIGKILL)
+            first.wait(timeout=10)
+        time.sleep(5.0 / speedup)  # the operator starts another ground station
+        second = subprocess.run([sys.executable, "-m", "gcs_swarm.cli", "fly", str(DEMO), "--resume", str(log),
+                                 *common], stdin=subprocess.DEVNULL, capture_output=True, text=True,
+                                timeout=60 + 400 / speedup)
+        status = [sim.vehicle(i) for i in range(n)]
+        truth = sim.truth()
+        params = [dict(FS_GCS_ENABLE=ap.params["FS_GCS_ENABLE"]) for ap in sim.autopilots]
+    assert second.returncode == 0, second.stdout + second.stderr[-3000:]
+    assert "taken_over vehicles=10" in second.stderr and "armed vehicles=" not in second.stderr  # no take-off
+    resumed = log / "resume-1"
+    summary = json.loads((resumed / "summary.json").read_text())
+    assert summary["live"]["resumed_from"]["stage"] == mission.stages[1].name
+    tol = mission.deadline_tolerance_m
+    met = [st for st in summary["stages"] if st.get("max_formation_err_m") is not None]
+    assert [st["name"] for st in met] == [st.name for st in mission.stages[1:]]  # every deadline after the kill
+    assert all(st["max_formation_err_m"] <= tol for st in met), met
+    assert not summary["min_pairwise_distance"]["below_safety_radius"], summary["min_pairwise_distance"]
+    assert not any(s.armed for s in status) and np.all(-truth["pos_ned_m"][:, 2] < 0.2)
+    assert params == [{"FS_GCS_ENABLE": 0}] * n  # what they had before the first flight
+    assert (log / "flight.csv").stat().st_size > 0 and not (log / "summary.json").exists()  # the first log, as left

@@ -16,8 +16,9 @@ def test_the_parameters_per_autopilot_and_action():
     ap, px4 = AutopilotKind.ARDUPILOT, AutopilotKind.PX4
     assert gcs_loss_params(ap, "land", 5) == {"FS_GCS_TIMEOUT": 5.0, "FS_GCS_ENABLE": 5}
     assert gcs_loss_params(ap, "rtl", 2.5) == {"FS_GCS_TIMEOUT": 2.5, "FS_GCS_ENABLE": 1}
-    assert gcs_loss_params(px4, "land", 5) == {"COM_DL_LOSS_T": 5.0, "NAV_DLL_ACT": 3}
-    assert gcs_loss_params(px4, "rtl", 30) == {"COM_DL_LOSS_T": 30.0, "NAV_DLL_ACT": 2}
+    # PX4 holds when the setpoints stop (COM_OBL_RC_ACT 5), instead of returning (see the next test)
+    assert gcs_loss_params(px4, "land", 5) == {"COM_DL_LOSS_T": 5.0, "NAV_DLL_ACT": 3, "COM_OBL_RC_ACT": 5}
+    assert gcs_loss_params(px4, "rtl", 30) == {"COM_DL_LOSS_T": 30.0, "NAV_DLL_ACT": 2, "COM_OBL_RC_ACT": 5}
     assert gcs_loss_params(px4, "off", 5) == {"NAV_DLL_ACT": 0}
     assert gcs_loss_params(ap, "keep", 5) == {}
     with pytest.raises(FlightError, match="px4's COM_DL_LOSS_T takes whole seconds 5-300 s"):

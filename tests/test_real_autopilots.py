@@ -82,6 +82,60 @@ async def test_ten_real_vehicles_fly_the_quick_demo(kind, start, tmp_path):
     _assert_flown_within_tolerance(tmp_path / "log", DEMO)
 
 
+@pytest.mark.slow
+@pytest.mark.parametrize("kind", ["arducopter", "px4"])
+def test_a_ground_station_killed_mid_mission_is_replaced_and_the_real_fleet_finishes_the_mission(kind, tmp_path):
+    """`gcs-swarm fly` (a real process) flies seven_real on 7 real instances in a line and is
+    SIGKILLed in the second stage: ArduCopter brakes and hovers after GUID_TIMEOUT, PX4 holds
+    after COM_OF_LOSS_T (COM_OBL_RC_ACT 5, set with the failsafe). `gcs-swarm fly --resume LOG`,
+    started 5 s (vehicle time) later, recognises each by its AUTOPILOT_VERSION, takes it back into
+    GUIDED / OFFBOARD, flies the swarm back onto where the log ended and finishes the mission:
+    every deadline after the takeover within 5 % of the spacing, no pair under the radius."""
+    import json
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from childproc import Lines
+
+    from gcs_swarm.live.demo import DEMO_HOME, start_homes
+    from vehicle_sim.sitl import PX4_GCS_PORT, SitlFleet
+
+    binary = _binary(kind)
+    m = load_mission(SEVEN)
+    speed = SPEEDUP[kind]
+    port = PX4_GCS_PORT if kind == "px4" else 14650
+    log = tmp_path / "log"
+    common = ["--connect", f"udpin://127.0.0.1:{port}", "--no-plots", "--gcs-loss-timeout", "30",
+              "--formup-timeout", "240", "--discovery-timeout", "90"]
+    cli = [sys.executable, "-m", "gcs_swarm.cli", "fly", str(SEVEN)]
+    with SitlFleet(kind, binary, start_homes(m, "line:15", DEMO_HOME), port=port, speedup=speed) as sitl:
+        first = subprocess.Popen([*cli, "--log", str(log), *common], stdin=subprocess.DEVNULL,
+                                 stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        try:
+            Lines(first.stderr).wait_for("stage_start stage=1", 900)
+            time.sleep(3.0 / speed)
+        finally:
+            first.send_signal(signal.SIGKILL)
+            first.wait(timeout=10)
+        time.sleep(5.0 / speed)
+        second = subprocess.run([*cli, "--resume", str(log), *common], stdin=subprocess.DEVNULL,
+                                capture_output=True, text=True, timeout=1200)
+        tail = sitl.log_tail(0)
+    assert second.returncode == 0, (second.stdout + second.stderr[-4000:], tail)
+    assert "taken_over vehicles=7" in second.stderr
+    resumed = log / "resume-1"
+    summary = json.loads((resumed / "summary.json").read_text())
+    assert summary["live"]["resumed_from"]["stage"] == m.stages[1].name
+    tol = 0.05 * m.spacing_m
+    errs = {st["name"]: st.get("max_formation_err_m") for st in summary["stages"]}
+    assert errs[m.stages[0].name] is None and all(errs[s.name] <= tol for s in m.stages[1:]), (errs, tol)
+    assert summary["min_pairwise_distance"]["distance_m"] >= m.safety_radius_m, summary["min_pairwise_distance"]
+    print(f"{kind}: takeover {next(ln for ln in second.stderr.splitlines() if 'taken_over' in ln)}; "
+          f"deadlines {errs}; min separation {summary['min_pairwise_distance']['distance_m']:.2f} m")
+
+
 def _free_udp_port() -> int:
     import socket
 

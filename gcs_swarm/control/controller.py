@@ -93,6 +93,25 @@ class SwarmController:
 
     # ------------------------------------------------------------------------------------------
     @property
+    def assignment(self) -> NDArray[np.int64] | None:
+        """The slot assignment flown (uav ``i`` takes the stages' slot ``perm[i]``), once made at
+        the first stage (None before: it may still be made afresh from the positions)."""
+        return self._perm.copy() if self._assigned else None
+
+    def adopt_assignment(self, perm: ArrayLike) -> None:
+        """Fly the slot assignment ``perm`` (a permutation of the uavs; another ground station's,
+        taken over mid-mission) instead of making one at the first stage."""
+        p = np.asarray(perm, dtype=np.int64)
+        if p.shape != (self._n,) or sorted(p.tolist()) != list(range(self._n)):
+            raise ControllerError(f"adopt_assignment: perm must be a permutation of 0..{self._n - 1}, "
+                                  f"got {p.tolist()[:20]}")
+        self._perm = p.copy()
+        self._assigned = True
+        if self._stage >= 0:
+            self._enter_stage(self._stage, self._last_pos, None)
+
+    # ------------------------------------------------------------------------------------------
+    @property
     def size(self) -> int:
         """Number of UAVs ``N``."""
         return self._n

@@ -14,6 +14,14 @@ PX4           ``NAV_DLL_ACT`` (default 0)        3 / 2 / 0               ``COM_D
                                                                          whole, 5-300, default 10
 ============  =================================  ======================  ========================
 
+PX4 is also given ``COM_OBL_RC_ACT = 5`` (Hold) with ``land`` / ``rtl``: its setpoints stop
+first, and after ``COM_OF_LOSS_T`` (1 s) a PX4 without RC takes ``NAV_RCL_ACT``, Return, by
+default. A swarm returning at once flies straight lines to homes in another order than its
+formation's, and they cross (a trio came 0.69 m apart in vehicle-sim, radius 2 m); holding,
+each waits where it is for the link-loss action, as ArduCopter brakes and hovers after
+``GUID_TIMEOUT``. A second ground station can then take the fleet over where it stopped
+(:mod:`gcs_swarm.live.takeover`).
+
 Both ship with it off. :class:`GcsLossFailsafe` reads each vehicle's values, writes the ones
 asked for (the timeout first, so the action never runs with the old one), reads them back and
 refuses the flight naming every vehicle that did not take them; it restores what it read once
@@ -49,6 +57,8 @@ GCS_LOSS_ACTIONS: tuple[str, ...] = ("land", "rtl", "off", "keep")
 
 _ACTION = {AutopilotKind.ARDUPILOT: ("FS_GCS_ENABLE", {"land": 5, "rtl": 1, "off": 0}),
            AutopilotKind.PX4: ("NAV_DLL_ACT", {"land": 3, "rtl": 2, "off": 0})}
+#: PX4's offboard-loss action while the GCS-loss failsafe is set: 5, Hold
+_PX4_OFFBOARD_LOSS = ("COM_OBL_RC_ACT", 5.0)
 _ROUNDS = 3  # reads / writes that time out are tried this many times (each with the link's resends)
 _TIMEOUT = {AutopilotKind.ARDUPILOT: ("FS_GCS_TIMEOUT", 2.0, 120.0, False),
             AutopilotKind.PX4: ("COM_DL_LOSS_T", 5.0, 300.0, True)}  # (name, min, max, whole seconds)
@@ -83,7 +93,10 @@ def gcs_loss_params(kind: AutopilotKind, action: str, timeout_s: float) -> dict[
     if not lo <= timeout_s <= hi or (whole and timeout_s != int(timeout_s)):
         raise FlightError(f"GCS-loss timeout {timeout_s:g} s: {kind.value}'s {t_name} takes "
                           f"{'whole seconds ' if whole else ''}{lo:g}-{hi:g} s")
-    return {t_name: float(timeout_s), name: values[action]}
+    out = {t_name: float(timeout_s), name: values[action]}
+    if kind is AutopilotKind.PX4:  # hold when the setpoints stop, not Return (see the module docstring)
+        out[_PX4_OFFBOARD_LOSS[0]] = _PX4_OFFBOARD_LOSS[1]
+    return out
 
 
 async def _patient(op: Callable[..., Awaitable[float]], *args: Any, rounds: int = _ROUNDS) -> float:

@@ -5,6 +5,8 @@
     connecting -> preparing -> takeoff -> formup -> mission -> landing -> done
                       |           |          |      (mission: another one loaded)
                       +-----------+----------+--> landing  (an operator's abort)
+                      |                      ^
+                      +--> takeover ---------+  (an airborne fleet taken over: fly --resume)
     any phase but done -> failed
 
 :class:`PhaseMachine` holds the current phase and refuses a transition the table does not
@@ -20,13 +22,14 @@ from ..errors import FlightError
 
 __all__ = ["TRANSITIONS", "Phase", "PhaseError", "PhaseMachine"]
 
-Phase = Literal["connecting", "preparing", "takeoff", "formup", "mission", "landing", "done", "failed"]
+Phase = Literal["connecting", "preparing", "takeoff", "takeover", "formup", "mission", "landing", "done", "failed"]
 
 #: phase -> the phases it may go to
 TRANSITIONS: Mapping[Phase, frozenset[Phase]] = {
     "connecting": frozenset({"preparing", "failed"}),
-    "preparing": frozenset({"takeoff", "landing", "failed"}),
+    "preparing": frozenset({"takeoff", "takeover", "landing", "failed"}),
     "takeoff": frozenset({"formup", "landing", "failed"}),
+    "takeover": frozenset({"formup", "landing", "failed"}),
     "formup": frozenset({"mission", "landing", "failed"}),
     "mission": frozenset({"mission", "landing", "failed"}),  # mission -> mission: the next one loaded
     "landing": frozenset({"done", "failed"}),

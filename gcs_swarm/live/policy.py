@@ -56,7 +56,10 @@ FORMUP_SPEED_MPS = 3.0
 KEEPALIVE_PERIODS = 1.5
 # The phases in which the controller's collision guard runs around the go-to law (the take-off
 # climb is left to each autopilot's own path, as it was before the policy existed).
-_GUARDED = ("formup", "mission")
+_GUARDED = ("takeover", "formup", "mission")
+# phases whose vehicles are judged on following their commands (not the takeover's hold: a
+# vehicle is still in its failsafe's mode until it is switched back)
+_FOLLOWED = ("formup", "mission")
 
 
 @dataclass(frozen=True, slots=True)
@@ -133,6 +136,20 @@ class ControlPolicy:
         """The mission clock reads 0 at fleet time ``fleet_s`` [s]."""
         self.stage = -1
         self.clock.start(fleet_s, 0.0)
+
+    def resume_mission(self, fleet_s: float, t_mission_s: float) -> float:
+        """Run the mission from mission time ``t_mission_s`` [s] (a fleet taken over after a
+        ground-station crash, standing still where the log ended): the clock starts there paused
+        and is resumed at once, ramped up from rest as after a pause (:meth:`resume`). Returns
+        the ramp [s, fleet time]."""
+        if not (math.isfinite(t_mission_s) and t_mission_s >= 0.0):
+            raise FlightError(f"resume_mission: mission time must be a number >= 0, got {t_mission_s!r}")
+        self.stage = -1
+        self.clock.start(fleet_s, t_mission_s)
+        self.clock.pause(fleet_s)
+        self.resume(fleet_s)
+        route = self.mission.route
+        return min(max(route.speed_mps / route.accel_mps2 if route.accel_mps2 > 0 else 0.0, 0.0), 30.0)
 
     def pause(self, fleet_s: float) -> bool:
         """Stop the mission clock; the fleet holds where the next step finds it. False if it
@@ -423,7 +440,7 @@ class LoopPolicy:
                 max_gap = float(np.nanmax(gap))
         last[send] = fleet_s
         self._sp_samples[send] = st.samples[send]
-        if frame and phase in _GUARDED:
+        if frame and phase in _FOLLOWED:
             sat = out.saturated if (out is not None and phase == "mission") else None
             lead = self.vref.lead_mps if self.setpoints == "velaccel" else None
             t_ev = ctl.clock.now(fleet_s) if ctl.clock.started else math.nan

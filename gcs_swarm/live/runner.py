@@ -26,6 +26,12 @@ The sequence (:meth:`MissionRunner.run`):
    :meth:`MissionRunner._setpoint_loop`), so each vehicle gets one setpoint per sample.
 7. **land** (or hold) every vehicle; the log is summarised and plotted.
 
+A flight that takes over another's airborne fleet (``FlyOptions.resume_from``, ``fly --resume``:
+:mod:`gcs_swarm.live.takeover`) replaces 3-5: the frames and the uav order come from the crashed
+flight's ``takeover.json`` (vehicles matched by hardware id), nothing takes off (every vehicle must
+be armed and airborne), a hold streams while each is switched back to GUIDED / OFFBOARD (phase
+``takeover``), the form-up flies onto the log's last tick and the mission clock starts there.
+
 The phases change only along the table :data:`gcs_swarm.live.phases.TRANSITIONS`. What each step
 commands is decided by the pure loop policy (:mod:`gcs_swarm.live.policy`: the controller and the
 go-to law in :class:`ControlPolicy`, shared with the offline flight; extrapolation, health, who
@@ -43,10 +49,11 @@ Operator commands (the MQTT bridge calls them): :meth:`pause`, :meth:`resume`, :
 :meth:`next_stage`, :meth:`load_mission`; :meth:`snapshot` is the per-tick state.
 
 Over 500 lines because it holds the fly options (:class:`FlyOptions`, with their checks), the
-snapshot and stats it publishes, and the asyncio sequence of every phase (take-off, form-up,
-mission, landing, emergency); what a step decides is in :mod:`gcs_swarm.live.policy`, the
+snapshot and stats it publishes, and the asyncio sequence of every phase (take-off or takeover,
+form-up, mission, landing, emergency); what a step decides is in :mod:`gcs_swarm.live.policy`, the
 phases' table in :mod:`gcs_swarm.live.phases`, landing and start-up retries in
-:mod:`~gcs_swarm.live.landing` / :mod:`~gcs_swarm.live.startup`.
+:mod:`~gcs_swarm.live.landing` / :mod:`~gcs_swarm.live.startup`, the takeover record, the log's
+last tick and the vehicle matching in :mod:`~gcs_swarm.live.takeover`.
 """
 
 from __future__ import annotations
@@ -83,6 +90,21 @@ from .phases import Phase, PhaseMachine
 from .policy import ControlPolicy, LiveEvent, LoopCommand, LoopPolicy
 from .startup import delivered_fraction, link_round_trip_s, request_telemetry, take_off
 from .status import StatusPrinter, format_status, group_errors, min_separation
+from .takeover import (
+    TAKEOVER_JSON,
+    Found,
+    LastState,
+    TakeoverError,
+    TakeoverRecord,
+    TakeoverVehicle,
+    flying_mask,
+    last_state,
+    match_vehicles,
+    mission_digest,
+    next_resume_dir,
+    read_takeover,
+    write_takeover,
+)
 from .timing import FleetTime
 
 if TYPE_CHECKING:
@@ -95,6 +117,7 @@ FloatArray = NDArray[np.float64]
 _FLYING_MODE = {AutopilotKind.ARDUPILOT: "GUIDED", AutopilotKind.PX4: "OFFBOARD"}
 _HOLD_MODE = {AutopilotKind.ARDUPILOT: "BRAKE", AutopilotKind.PX4: "HOLD"}
 _PX4_STREAM_S = 1.5  # PX4 enters OFFBOARD only after > 1 s of setpoints at > 2 Hz
+_AIRBORNE_M = 1.0  # a vehicle taken over is flying when armed and this high above its ground [m]
 # Two controller steps are at least this far apart in wall time (bounds the CPU of a loop at
 # speed-up, where the fleet-time spacing is short in wall time).
 _MIN_STEP_WALL_S = 0.002
@@ -191,6 +214,15 @@ class FlyOptions:
     keys_file : str or Path, optional
         The key file (:mod:`gcs_swarm.wire.keyfile`; default
         :func:`~gcs_swarm.wire.keyfile.default_key_path`), read when signing is on.
+    resume_from : str or Path, optional
+        Take over the airborne fleet of the flight logged there, whose ground station died
+        (:mod:`gcs_swarm.live.takeover`): its vehicles are recognised by hardware id, nothing
+        takes off, and ``then`` says what follows. ``log_dir`` defaults to ``resume_from/resume-K``
+        and may not be ``resume_from`` itself (its log is kept as it is).
+    then : {"continue", "home"}
+        With ``resume_from``: ``continue`` the mission from the log's last tick (every vehicle
+        must be armed and airborne), or bring the fleet ``home`` (form up on the launch grid at
+        the mission altitude, inside the collision guard, and land).
     """
 
     rate_hz: float = 20.0
@@ -215,6 +247,8 @@ class FlyOptions:
     gcs_loss_timeout_s: float = 5.0
     signing: Literal["off", "prefer", "require"] = "off"
     keys_file: str | os.PathLike[str] | None = None
+    resume_from: str | os.PathLike[str] | None = None
+    then: Literal["continue", "home"] = "continue"
 
     def __post_init__(self) -> None:
         for name in ("rate_hz", "stale_s", "discover_timeout_s", "ready_timeout_s", "arm_timeout_s",
@@ -231,6 +265,16 @@ class FlyOptions:
             raise ValueError(f"FlyOptions.setpoints must be 'velaccel' or 'accel', got {self.setpoints!r}")
         if self.on_exit not in ("land", "hold"):
             raise ValueError(f"FlyOptions.on_exit must be 'land' or 'hold', got {self.on_exit!r}")
+        if self.then not in ("continue", "home"):
+            raise ValueError(f"FlyOptions.then must be 'continue' or 'home', got {self.then!r}")
+        if self.resume_from is not None:
+            if self.sysids is not None:
+                raise ValueError("FlyOptions.sysids cannot be given with FlyOptions.resume_from: the takeover "
+                                 "record says which vehicle is which uav")
+            if self.log_dir is not None and Path(self.log_dir).resolve() == Path(self.resume_from).resolve():
+                raise ValueError(f"FlyOptions.log_dir is FlyOptions.resume_from ({self.resume_from}): the resumed "
+                                 "flight would overwrite the log it resumes from; give another directory, or none "
+                                 f"({Path(self.resume_from) / 'resume-K'})")
         if self.signing not in ("off", "prefer", "require"):
             raise ValueError(f"FlyOptions.signing must be 'off', 'prefer' or 'require', got {self.signing!r}")
         try:
@@ -373,6 +417,36 @@ class MissionRunner:
         self.landing: LandingReport | None = None
         self.failsafe = GcsLossFailsafe(self.options.gcs_loss, self.options.gcs_loss_timeout_s,
                                         message=self.printer.message)
+        #: the record of the flight taken over (``FlyOptions.resume_from``) and its log's last tick
+        self.takeover: TakeoverRecord | None = None
+        self.resume_state: LastState | None = None
+        self._grounded: NDArray[np.bool_] | None = None  # taken over: who is not flying (--then home)
+        if self.options.resume_from is not None:
+            self._load_takeover(Path(self.options.resume_from))
+
+    def _load_takeover(self, log: Path) -> None:
+        """Read the record of the flight to take over and check it is this mission's (before any
+        link is opened: a wrong file or mission fails at once)."""
+        rec = read_takeover(log)
+        m = self.mission
+        if rec.mission_name != m.name or rec.mission_sha256 != mission_digest(m):
+            raise TakeoverError(
+                f"{log / TAKEOVER_JSON}: the flight flew mission {rec.mission_name!r} (sha256 "
+                f"{rec.mission_sha256[:12]}...), not {m.path} ({m.name!r}, sha256 {mission_digest(m)[:12]}...): "
+                "give the mission file that was flown")
+        if len(rec.vehicles) != m.layout.size:
+            raise TakeoverError(f"{log / TAKEOVER_JSON}: {len(rec.vehicles)} vehicles, mission {m.name} has "
+                                f"{m.layout.size} uavs")
+        self.takeover = rec
+        if self.options.then == "continue":
+            state = last_state(log / rec.flight_log, m.layout.size)
+            if state.t_mission_s >= m.duration_s - 1e-6:
+                raise TakeoverError(f"{log / rec.flight_log / 'flight.csv'}: the log ends at t = "
+                                    f"{state.t_mission_s:.1f} s, the end of the mission: nothing to continue "
+                                    "(--then home lands the fleet)")
+            self.resume_state = state
+        if self.log_dir is None:
+            self.log_dir = next_resume_dir(log)
 
     @property
     def phase(self) -> Phase:
@@ -455,6 +529,13 @@ class MissionRunner:
             keys = load_keys(o.keys_file if o.keys_file is not None else default_key_path())
             kwargs["signing"] = LinkSigning(keys, o.signing)
         expected: Any = list(o.sysids) if o.sysids is not None else self.mission.layout.size
+        rec = self.takeover
+        if rec is not None:
+            # the frames of the flight taken over: its positions mean the same here
+            kwargs.setdefault("origin", rec.common_origin)
+            ids = [v.sysid for v in rec.vehicles]
+            if len(set(ids)) == len(ids):
+                expected = ids
         try:
             async with FleetLink.connect(self._connect, expected=expected, forward=o.forward,
                                          **kwargs) as fleet:
@@ -463,13 +544,23 @@ class MissionRunner:
                     await self._prepare()
                     # the vehicles' own failsafe for a dead ground station, before they fly
                     await self.failsafe.apply(self.vehicles, self._kinds)
+                    if rec is not None:  # a landing restores what the vehicles had before the first flight
+                        self._adopt_failsafe(rec)
+                    self._write_takeover()
+                    resume_at = None
                     # an operator's abort takes effect in every phase, not only in the mission
-                    if self._abort is None:
-                        await self._take_off()
+                    if rec is None:
+                        if self._abort is None:
+                            await self._take_off()
+                    elif self._abort is None:
+                        await self._take_over()
+                        if self.resume_state is not None:
+                            resume_at = self.resume_state.t_mission_s
                     if self._abort is None:
                         await self._form_up()
-                    while self._abort is None:
-                        await self._fly_mission()
+                    while self._abort is None and (rec is None or o.then == "continue"):
+                        await self._fly_mission(resume_at)
+                        resume_at = None
                         if self._next_mission is None:
                             break
                         self._start_next_mission()
@@ -513,8 +604,13 @@ class MissionRunner:
         # (minimum sum of squares: paths that do not cross). The mission frame's origin is the
         # leader's start point on the ground.
         st = fleet.state()
-        order, origin_ne = launch_assignment(st.pos_ned_m[:, :2], self.mission.launch_ned_m[:, :2],
-                                             keep_order=o.sysids is not None)
+        rec = self.takeover
+        if rec is not None:  # which vehicle each uav of the flight taken over was
+            order = np.asarray(await self._match_takeover(rec), dtype=np.int64)
+            origin_ne = np.zeros(2)
+        else:
+            order, origin_ne = launch_assignment(st.pos_ned_m[:, :2], self.mission.launch_ned_m[:, :2],
+                                                 keep_order=o.sysids is not None)
         reordered = not np.array_equal(order, np.arange(n))
         if reordered:
             self.vehicles = vehicles = fleet.reorder(order.tolist())
@@ -522,13 +618,25 @@ class MissionRunner:
         # every kind is ArduPilot or PX4 from here on (checked just above)
         self._kinds: list[AutopilotKind] = [k for v in vehicles if (k := v.session.autopilot) is not None]
         self._flying_modes = [_FLYING_MODE[k] for k in self._kinds]
+        if rec is not None and rec.loop_latency_s > self.mission.loop_latency_s:
+            # the stage clocks the flight was flown on (re-planned for its autopilots and link)
+            self.mission = await asyncio.to_thread(self.mission.with_loop_latency, rec.loop_latency_s)
+            self.control.set_mission(self.mission)
         await self._plan_for_autopilots()
-        offset_m = np.array([origin_ne[0], origin_ne[1], st.pos_ned_m[0, 2]])
-        self._ground_m = st.pos_ned_m - offset_m
-        travel = np.linalg.norm(self._ground_m[:, :2] - self.mission.launch_ned_m[:, :2], axis=1)
-        self._emit("assigned", vehicles=n, reordered=reordered,
-                   max_to_launch_m=round(float(travel.max()), 2),
-                   order=[v.name for v in vehicles][:50])
+        if rec is not None:
+            offset_m = np.array(rec.offset_ned_m)
+            ground_z = np.array([v.ground_z_m for v in rec.vehicles])
+            self._ground_m = np.column_stack([st.pos_ned_m[:, :2] - offset_m[:2], ground_z])
+            self._check_airborne(st.pos_ned_m - offset_m)
+            self._emit("assigned", vehicles=n, reordered=reordered, by="takeover record",
+                       order=[v.name for v in vehicles][:50])
+        else:
+            offset_m = np.array([origin_ne[0], origin_ne[1], st.pos_ned_m[0, 2]])
+            self._ground_m = st.pos_ned_m - offset_m
+            travel = np.linalg.norm(self._ground_m[:, :2] - self.mission.launch_ned_m[:, :2], axis=1)
+            self._emit("assigned", vehicles=n, reordered=reordered,
+                       max_to_launch_m=round(float(travel.max()), 2),
+                       order=[v.name for v in vehicles][:50])
         self.stats.setpoints = np.zeros(n, dtype=np.int64)
         self.policy = LoopPolicy(self.control, names=[v.name for v in vehicles], flying_modes=self._flying_modes,
                                  px4=np.array([k is AutopilotKind.PX4 for k in self._kinds]),
@@ -568,6 +676,106 @@ class MissionRunner:
         self._emit("replanned", reason=reason, loop_latency_s=round(latency, 3),
                    round_trip_s=round(rtt, 3) if math.isfinite(rtt) else None,
                    omega_max_rad_s=round(omega_max_of(self.mission), 3), was_rad_s=round(before, 3))
+
+    # ---------------------------------------------------------------- taking a fleet over
+    async def _match_takeover(self, rec: TakeoverRecord) -> list[int]:
+        """``order[i]``: the discovered vehicle that is uav ``i`` of the flight taken over
+        (:func:`gcs_swarm.live.takeover.match_vehicles`; same autopilot required)."""
+        # the hardware ids: AUTOPILOT_VERSION was asked for with the telemetry
+        deadline = self._fleet_now() + 5.0
+        while any(v.session.version is None for v in self.vehicles) and self._fleet_now() < deadline:
+            await self._sleep_fleet(0.2)
+        found = [Found(name=v.name, sysid=v.sysid, compid=v.key[2], link=v.key[0],
+                       hardware_id=v.session.version.hardware_id if v.session.version is not None else "",
+                       origin=(o.lat_deg, o.lon_deg, o.alt_m) if (o := v.session.origin) is not None else None)
+                  for v in self.vehicles]
+        order, notes = match_vehicles(rec, found)
+        for note in notes:
+            self.printer.message(f"gcs-swarm: {note}")
+        kinds = [self.vehicles[k].session.autopilot for k in order]
+        bad = [f"uav {i} ({self.vehicles[k].name}) is {kind.value if kind else 'unknown'}, the flight flew "
+               f"{rec.vehicles[i].autopilot}" for i, (k, kind) in enumerate(zip(order, kinds, strict=True))
+               if kind is None or kind.value != rec.vehicles[i].autopilot]
+        if bad:
+            raise TakeoverError("cannot take the fleet over: " + "; ".join(bad[:10]))
+        return order
+
+    def _check_airborne(self, pos_ned_m: FloatArray) -> None:
+        """Who of a fleet taken over is flying (``pos_ned_m`` [m; mission NED]; see
+        :func:`~gcs_swarm.live.takeover.flying_mask`)."""
+        armed = np.array([bool(v.heartbeat is not None and v.heartbeat.armed) for v in self.vehicles])
+        flying, note = flying_mask(self._ground_m[:, 2], pos_ned_m[:, 2], armed, [v.name for v in self.vehicles],
+                                   then=self.options.then, airborne_m=_AIRBORNE_M)
+        self._grounded = ~flying
+        if note:
+            self.printer.message(f"gcs-swarm: {note}")
+
+    def _adopt_failsafe(self, rec: TakeoverRecord) -> None:
+        """The values a landing restores are those the vehicles had before the first flight set
+        its failsafe (they now hold that flight's, which :meth:`GcsLossFailsafe.apply` just read)."""
+        for v, rv in zip(self.vehicles, rec.vehicles, strict=True):
+            if rv.failsafe_before:
+                self.failsafe.saved[v.name] = dict(rv.failsafe_before)
+
+    def _write_takeover(self) -> None:
+        """Write (or update) the log's takeover record (:mod:`gcs_swarm.live.takeover`)."""
+        fleet, policy = self.fleet, self.policy
+        if self.log_dir is None or fleet is None or policy is None or fleet.frame.origin is None:
+            return
+        rec_dir = self._recorder.log_dir if self._recorder is not None else self.log_dir
+        perm = self.ctrl.assignment
+        vehicles = tuple(TakeoverVehicle(
+            uav=i, sysid=v.sysid, compid=v.key[2], link=v.key[0], autopilot=self._kinds[i].value,
+            hardware_id=v.session.version.hardware_id if v.session.version is not None else "",
+            origin=(o.lat_deg, o.lon_deg, o.alt_m) if (o := v.session.origin) is not None else None,
+            failsafe_before=dict(self.failsafe.saved.get(v.name, {})), ground_z_m=float(self._ground_m[i, 2]))
+            for i, v in enumerate(self.vehicles))
+        lat, lon, alt = fleet.frame.origin
+        record = TakeoverRecord(
+            mission_name=self.mission.name, mission_sha256=mission_digest(self.mission),
+            loop_latency_s=float(self.mission.loop_latency_s), common_origin=(float(lat), float(lon), float(alt)),
+            offset_ned_m=(float(policy.offset_ned_m[0]), float(policy.offset_ned_m[1]), float(policy.offset_ned_m[2])),
+            vehicles=vehicles, perm=tuple(int(p) for p in perm) if perm is not None else None,
+            flight_log=os.path.relpath(rec_dir, self.log_dir), signing=self.options.signing)
+        try:
+            write_takeover(self.log_dir, record)
+        except OSError as exc:  # the flight goes on; only a takeover would miss it
+            self.printer.message(f"gcs-swarm: could not write {self.log_dir / TAKEOVER_JSON}: {exc}")
+
+    async def _take_over(self) -> None:
+        """Take the flying vehicles back from their own failsafes: a hold where each is, inside
+        the collision guard, then GUIDED / OFFBOARD (confirmed in HEARTBEAT); the form-up target
+        is the log's last tick (``continue``) or the launch grid at altitude (``home``)."""
+        fleet = self.fleet
+        assert fleet is not None and self._grounded is not None
+        self._phases.go("takeover")
+        control, policy = self.control, self._live_policy()
+        up = ~self._grounded
+        here = fleet.state().pos_ned_m - policy.offset_ned_m
+        here = np.where(np.isfinite(here), here, self._ground_m)
+        # what their own failsafes made of them, for the operator (before anything is sent)
+        found = sorted({v.heartbeat.mode for v in self.vehicles if v.heartbeat is not None and up[v.index]})
+        control.hold_ned_m = here.copy()
+        policy.stream_mask = up.copy()
+        self._start_loop()
+        px4 = np.array([k is AutopilotKind.PX4 for k in self._kinds])
+        # PX4 enters OFFBOARD only after a second of setpoints; ArduPilot takes them once in GUIDED
+        await self._sleep_fleet(_PX4_STREAM_S if (px4 & up).any() else 2.0 / self.options.rate_hz)
+        self._check_loop()
+        todo = [v for v in self.vehicles if up[v.index]]
+        await self._guarded(asyncio.gather(*(v.set_mode(self._flying_modes[v.index]) for v in todo)))
+        n = len(self.vehicles)
+        if self.resume_state is not None:
+            target = self.resume_state.pos_ned_m.copy()
+        else:
+            target = np.column_stack([self.mission.launch_ned_m[:, :2], np.full(n, -self.mission.altitude_m)])
+        control.target_ned_m = np.where(up[:, None], target, here)
+        control.hold_ned_m = None
+        policy.stream_mask = None  # from now on the health tracker decides
+        state = self.resume_state
+        self._emit("taken_over", vehicles=len(todo), not_flying=int((~up).sum()), modes_found="/".join(found),
+                   then=self.options.then, t_mission_s=round(state.t_mission_s, 3) if state is not None else None,
+                   stage=state.stage_name if state is not None else None)
 
     def _describe_links(self) -> str:
         c = self._connect
@@ -707,13 +915,21 @@ class MissionRunner:
         target = self.control.target_ned_m
         assert target is not None  # set by _take_off
         deadline = self._fleet_now() + o.formup_timeout_s
+        tol_m = o.formup_tol_m
+        if self.resume_state is not None:
+            # a takeover continues mid-stage, where the formation's error is already small: its
+            # deadline is near, so each vehicle starts within half its tolerance of where the
+            # log ended (a leader 0.5 m off its route missed the next deadline by 0.15 m)
+            tol_m = min(tol_m, 0.5 * self.mission.deadline_tolerance_m)
         while self._abort is None:
             self._check_loop()
             snap = self._snapshot
             if snap is not None and snap.phase == "formup":
-                ok = settled(snap.pos_ned_m, snap.vel_ned_mps, target, tol_m=o.formup_tol_m,
-                             speed_tol_mps=0.3)
-                if ok.all() and snap.flying.all():
+                ok = settled(snap.pos_ned_m, snap.vel_ned_mps, target, tol_m=tol_m, speed_tol_mps=0.3)
+                # a fleet taken over to be brought home leaves those not flying where they are
+                left = self._grounded if self._grounded is not None else np.zeros(len(ok), dtype=bool)
+                ok |= left
+                if ok.all() and (snap.flying | left).all():
                     break
                 if self._fleet_now() > deadline:
                     d = np.linalg.norm(snap.pos_ned_m - target, axis=1)
@@ -721,18 +937,27 @@ class MissionRunner:
                     names = ", ".join(f"uav {i} ({self.vehicles[i].name}) {d[i]:.1f} m, "
                                       f"{self.health.condition[i].value}" for i in bad[:10])
                     raise FlightError(f"form-up: {bad.size} vehicle(s) not at their start point within "
-                                      f"{o.formup_tol_m:g} m after {o.formup_timeout_s:g} s: {names}")
+                                      f"{tol_m:g} m after {o.formup_timeout_s:g} s: {names}")
             await self._sleep_fleet(0.1)
         if self._abort is None:
             self._emit("formed_up", altitude_m=self.mission.altitude_m)
 
     # ---------------------------------------------------------------- the mission
-    async def _fly_mission(self) -> None:
+    async def _fly_mission(self, resume_at_s: float | None = None) -> None:
+        """Fly the mission from its start, or from mission time ``resume_at_s`` [s] (a fleet
+        taken over: the clock ramps up from rest, :meth:`ControlPolicy.resume_mission`)."""
         self._next_mission = None
+        rec = self.takeover
+        if resume_at_s is not None and rec is not None and rec.perm is not None:
+            self.ctrl.adopt_assignment(rec.perm)  # the slots the flight taken over flew
         self._open_recorder()
-        self.control.start_mission(self._fleet_now())
+        if resume_at_s is None:
+            self.control.start_mission(self._fleet_now())
+        else:
+            self.control.resume_mission(self._fleet_now(), resume_at_s)
         self._phases.go("mission")
-        self._emit("mission_start", mission=self.mission.name, duration_s=self.mission.duration_s)
+        self._emit("mission_start", mission=self.mission.name, duration_s=self.mission.duration_s,
+                   **({"resumed_at_s": round(resume_at_s, 3)} if resume_at_s is not None else {}))
         while True:
             self._check_loop()
             if self._abort is not None or self._next_mission is not None:
@@ -779,6 +1004,10 @@ class MissionRunner:
                           "max_reference_lead_mps": round(float(follow.worst_lead_mps[i]), 2)}
                          for i, v in enumerate(self.vehicles)],
             "landing": self.landing.as_dict() if self.landing is not None else None,
+            "resumed_from": ({"log": str(self.options.resume_from), "then": self.options.then,
+                              "t_mission_s": self.resume_state.t_mission_s if self.resume_state else None,
+                              "stage": self.resume_state.stage_name if self.resume_state else None}
+                             if self.takeover is not None else None),
             "cannot_follow": [{"t": e.t_s, "uav": e.fields.get("uav"), "vehicle": e.fields.get("vehicle"),
                                "detail": e.fields.get("detail")} for e in self.events if e.kind == "cannot_follow"],
         }
@@ -945,6 +1174,7 @@ class MissionRunner:
             if not self._plan_written:  # slots are assigned on the first step of a live start
                 self._recorder.set_plan(self.ctrl.plan())
                 self._plan_written = True
+                self._write_takeover()  # with them: what a ground station taking over needs
         self._update_snapshot(phase, cmd, st)
 
     def _count(self, cmd: LoopCommand, st: Any, step_s: float, fleet: FleetLink) -> None:
