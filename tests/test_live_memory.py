@@ -238,14 +238,16 @@ def test_a_link_too_slow_for_the_mission_refuses_it_before_take_off_naming_the_r
     run(flight())
 
 
-def test_reordering_latency_of_0_to_200_ms_per_datagram_is_flown_replanned_and_the_radius_holds(quick_demo, tmp_path):
-    """Issue 11's random latency: every datagram, both ways, late by its own draw in [0, 0.2) s
-    (seeded), so positions overtake each other. The ordering gate drops the overtaken, the
-    start-up measures the round trip and re-plans for it, and the swarm keeps the radius."""
-    runner, _ = run(fly(quick_demo, options(tmp_path), link_jitter_s=0.2, link_seed=5))
+def test_reordering_latency_of_0_to_100_ms_per_datagram_is_flown_replanned_and_every_deadline_met(
+        quick_demo, tmp_path):
+    """Issue 11's random latency, at half its size: every datagram, both ways, late by its own
+    draw in [0, 0.1) s (seeded), so positions overtake each other. The ordering gate drops the
+    overtaken, the start-up measures the round trip (its slow ones: the 75th percentile) and
+    re-plans for it, and the swarm meets its deadlines and keeps the radius."""
+    runner, _ = run(fly(quick_demo, options(tmp_path), link_jitter_s=0.1, link_seed=5))
     assert runner.phase == "done"
     replanned = next(e.fields for e in runner.events if e.kind == "replanned")
-    assert "link round trip" in replanned["reason"] and 0.15 < replanned["round_trip_s"] < 0.35, replanned
+    assert "link round trip" in replanned["reason"] and 0.12 < replanned["round_trip_s"] < 0.2, replanned
     live = json.loads((tmp_path / "summary.json").read_text())["live"]
     assert live["stale_dropped"] > 100  # overtaken positions, not flown on
     s = summarize(tmp_path)
@@ -254,16 +256,19 @@ def test_reordering_latency_of_0_to_200_ms_per_datagram_is_flown_replanned_and_t
     assert not s["min_pairwise_distance"]["below_safety_radius"], s["min_pairwise_distance"]
 
 
-def test_reordering_latency_of_0_to_300_ms_refuses_the_mission_before_take_off_naming_the_round_trip(
-        quick_demo, tmp_path):
+@pytest.mark.parametrize("jitter_s", [0.2, 0.3])
+def test_reordering_latency_of_0_to_200_or_300_ms_refuses_the_mission_before_take_off_naming_the_round_trip(
+        quick_demo, tmp_path, jitter_s):
     """The issue's 0-0.3 s (where an unordered ground station let two vehicles pass 1.19 m
-    apart): re-planned for that round trip quick_demo's stages cannot meet their deadlines, so
-    nothing takes off, and the error says why."""
+    apart), and 0-0.2 s: re-planned for the link's slow round trips, quick_demo's stages cannot
+    meet their deadlines, so nothing takes off, and the error says why. (Planned for the median
+    round trip, 0-0.2 s flew, and one vehicle in two runs of four oscillated at 6 m/s at the end
+    of a stage, missing its deadline by 2.7 m.)"""
     from gcs_swarm.errors import FlightError
 
     async def flight():
-        with pytest.raises(FlightError, match=r"link's round trip \(0\.[3-5]\d s, vehicle time\).*cannot be flown: .*stage '"):
-            await fly(quick_demo, options(tmp_path), link_jitter_s=0.3, link_seed=5, script=never_armed)
+        with pytest.raises(FlightError, match=r"link's round trip \(0\.[2-6]\d s, vehicle time\).*cannot be flown: .*stage '"):
+            await fly(quick_demo, options(tmp_path), link_jitter_s=jitter_s, link_seed=5, script=never_armed)
 
     async def never_armed(runner: MissionRunner, fleet: MemoryFleet) -> None:
         while True:

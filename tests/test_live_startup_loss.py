@@ -40,12 +40,16 @@ def test_a_clean_link_and_a_silent_one_count_as_fully_delivered():
     assert delivered_fraction(codec.stats, codec.stats.messages, codec.stats.lost) == 1.0
 
 
-def test_the_slowest_vehicles_median_round_trip_in_vehicle_time_sets_the_fleets():
+def test_the_slowest_vehicles_slow_round_trips_in_vehicle_time_set_the_fleets():
     from gcs_swarm.live.startup import link_round_trip_s
 
-    # vehicle 1 has one slow reply among fast ones (its median counts), vehicle 2 is slow
+    # vehicle 1 has one slow reply among fast ones (it does not count), vehicle 2 is slow
     trips = [[0.010, 0.012, 0.300, 0.011], [0.20, 0.21, 0.19], []]
     assert link_round_trip_s(trips, [1.0, 1.0, 1.0]) == pytest.approx(0.20)
+    # a jittery link is planned for its slow round trips: of 8, the third slowest
+    jittery = [[0.05, 0.30, 0.10, 0.25, 0.15, 0.35, 0.20, 0.02]]
+    assert link_round_trip_s(jittery, 1.0) == pytest.approx(0.25)
+    assert link_round_trip_s([[0.1, 0.1, 0.9, 0.1, 0.1, 0.1, 0.1, 0.95]], 1.0) == pytest.approx(0.1)  # two late replies
     # a simulator at speed-up 5: 40 ms of ground-station time is 0.2 s of its own
     assert link_round_trip_s([[0.04, 0.04]], 5.0) == pytest.approx(0.2)
     assert math.isnan(link_round_trip_s([[], []], 1.0))  # nobody answered TIMESYNC

@@ -48,12 +48,22 @@ def delivered_fraction(stats: CodecStats, messages_before: int, lost_before: int
 
 
 def link_round_trip_s(round_trips_s: Sequence[Sequence[float]], clock_rate: ArrayLike) -> float:
-    """The fleet's link round trip [s, vehicle time] for the cap: per vehicle the median of
-    its latest (up to 8) TIMESYNC round trips [s, ground-station time], times its clock's rate
-    (a simulator at speed-up K lives K times faster than the ground station waits), and the
-    largest of those (the cap is the fleet's). NaN when no vehicle answered."""
+    """The fleet's link round trip [s, vehicle time] for the cap: per vehicle the 75th
+    percentile of its latest (up to 8) TIMESYNC round trips [s, ground-station time] (of 8, the
+    third slowest), times its clock's rate (a simulator at speed-up K lives K times faster than
+    the ground station waits), and the largest of those (the cap is the fleet's). NaN when no
+    vehicle answered.
+
+    Not the median: over a link whose datagrams each take their own delay (issue 11's 0-0.2 s
+    per datagram, both ways) the loop acts on its slow ones too. Planned for the median
+    (0.24 s) quick_demo flew, but one vehicle oscillated at 6 m/s at the end of a stage and
+    missed its deadline by 2.7 m in two runs of four; planned for the 75th percentile (0.28 s)
+    the mission is refused before take-off, naming the round trip. The two slowest of 8 do not
+    count: one late reply (the ground station busy for a moment) does not decide. A fixed
+    latency gives the same figure either way."""
     rate = np.broadcast_to(np.asarray(clock_rate, dtype=np.float64), (len(round_trips_s),))
-    per = [float(np.median(list(r)[-8:])) * rate[i] for i, r in enumerate(round_trips_s) if len(r)]
+    per = [float(np.quantile(list(r)[-8:], 0.75, method="lower")) * rate[i]
+           for i, r in enumerate(round_trips_s) if len(r)]
     return max(per) if per else math.nan
 
 
