@@ -15,27 +15,13 @@ import json
 
 import numpy as np
 import pytest
-from memfleet import MemoryFleet, SimulatedTimeLoop, fly, until
+from memfleet import TRIO, MemoryFleet, SimulatedTimeLoop, fly, until
 
 from gcs_swarm.flightlog import read_plan, summarize
 from gcs_swarm.live import FlyOptions, MissionRunner
 from gcs_swarm.mission import build_mission
 
 pytestmark = pytest.mark.timeout(120)
-
-#: three multirotors (a leader and two co-leaders): form up, then squeeze and restore
-TRIO = {
-    "name": "trio", "altitude_m": 15, "duration_s": 30,
-    "fleet": {"groups": 2, "followers_per_group": 0, "spacing_m": 6, "safety_radius_m": 2,
-              "limits": {"max_accel_mps2": 3.5, "max_speed_mps": 8, "accel_lag_s": 0.15}},
-    "route": {"heading_deg": 0, "speed_mps": 2, "accel_mps2": 0.5},
-    "stages": [{"name": "form", "kind": "form", "t_start_s": 0, "duration_s": 14},
-               {"name": "squeeze", "kind": "reshape", "t_start_s": 14, "duration_s": 8,
-                "stretch": [1.3, 0.75], "group_scale": 1.0},
-               {"name": "restore", "kind": "restore", "t_start_s": 22, "duration_s": 8}],
-    "control": {"rate_hz": 20, "nominal_omega_rad_s": 0.08},
-}
-
 
 @pytest.fixture(scope="module")
 def trio():
