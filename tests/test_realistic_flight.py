@@ -149,9 +149,9 @@ def test_a_mission_is_replanned_for_px4s_later_answer():
     m = load_mission(SEVEN)
     px4 = m.with_loop_latency(AUTOPILOT_LOOP_LATENCY_S["px4"])
     assert omega_max_of(m) == pytest.approx(0.5 / (0.15 + 0.05 + LOOP_LATENCY_S))
-    assert omega_max_of(px4) == pytest.approx(1.0)
-    assert px4.control_plan().gains.omega_max_rad_s == pytest.approx(1.0)
-    assert all(st.scaling is not None and st.scaling.omega_max_rad_s == pytest.approx(1.0) for st in px4.stages)
+    assert omega_max_of(px4) == pytest.approx(1.25)  # 0.5 / (0.15 + 0.05 + 0.2)
+    assert px4.control_plan().gains.omega_max_rad_s == pytest.approx(1.25)
+    assert all(st.scaling is not None and st.scaling.omega_max_rad_s == pytest.approx(1.25) for st in px4.stages)
     assert px4.feasibility is not None and not px4.feasibility.refusals
     assert m.with_loop_latency(LOOP_LATENCY_S) is m
     with pytest.raises(ValueError, match="latency_s"):

@@ -95,9 +95,13 @@ LOOP_LATENCY_S = 0.15
 #: ~0.1-0.15 s later than its model at those frequencies. Offline on that model, a cap of
 #: 1.0 rad/s (0.3 s) rides out 0.15 s of extra latency and 0.8 rad/s (0.43 s) 0.2 s; a lower cap
 #: costs precision (a velocity-estimate bias ``b`` leaves ``2 b / omega`` of position error, and
-#: quick_demo's reshape ends 0.14 m off at 0.8 rad/s, 0.11 m at 1.0). 0.3 s gives 1.0 rad/s
-#: (benchmarks/README.md has the runs).
-AUTOPILOT_LOOP_LATENCY_S: dict[str, float] = {"ardupilot": LOOP_LATENCY_S, "px4": 0.3}
+#: quick_demo's reshape ends 0.14 m off at 0.8 rad/s, 0.11 m at 1.0). 0.3 s (1.0 rad/s) was
+#: chosen on those runs, on a host at load 6-9. On a quiet machine (2026-12-24) it left ten real
+#: PX4 0.32 / 0.35 m off quick_demo's restore deadline (tolerance 0.3 m) in both runs; 0.2 s
+#: (1.25 rad/s) flew the same start within 0.23 m and seven_real within 0.18 m, and offline it
+#: still rides out 0.15 s of extra latency (quick_demo: 0.03 m, no saturated uav-tick; at 0.3 s
+#: 0.11 m). Both break at 0.2 s extra. benchmarks/README.md has the runs.
+AUTOPILOT_LOOP_LATENCY_S: dict[str, float] = {"ardupilot": LOOP_LATENCY_S, "px4": 0.2}
 
 #: The link round trip [s, vehicle time] that :data:`LOOP_LATENCY_S` already holds: telemetry
 #: up to ~50 ms old and a setpoint ~50 ms on its way.
