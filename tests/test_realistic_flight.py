@@ -202,7 +202,7 @@ async def test_a_fleet_started_anywhere_is_assigned_formed_up_and_flies_within_t
     assert "assigned" in kinds and kinds.index("assigned") < kinds.index("formed_up")
     replanned = [e.fields for e in runner.events if e.kind == "replanned"]
     if autopilot == "px4":  # re-planned for PX4's later answer before take-off
-        assert replanned and replanned[0]["omega_max_rad_s"] == pytest.approx(1.0)
+        assert replanned and replanned[0]["omega_max_rad_s"] == pytest.approx(1.25)  # 0.5 / (0.15 + 0.05 + 0.2)
         assert kinds.index("replanned") < kinds.index("armed")
     else:
         assert not replanned
