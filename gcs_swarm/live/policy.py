@@ -148,8 +148,14 @@ class ControlPolicy:
         self.clock.start(fleet_s, t_mission_s)
         self.clock.pause(fleet_s)
         self.resume(fleet_s)
+        return self._resume_ramp_s()
+
+    def _resume_ramp_s(self) -> float:
+        """The time [s, fleet time] the route takes to accelerate from rest to cruise speed (at
+        most 30 s): how long a resume ramps the mission clock up."""
         route = self.mission.route
-        return min(max(route.speed_mps / route.accel_mps2 if route.accel_mps2 > 0 else 0.0, 0.0), 30.0)
+        ramp = route.speed_mps / route.accel_mps2 if route.accel_mps2 > 0 else 0.0
+        return min(max(ramp, 0.0), 30.0)
 
     def pause(self, fleet_s: float) -> bool:
         """Stop the mission clock; the fleet holds where the next step finds it. False if it
@@ -168,9 +174,7 @@ class ControlPolicy:
         speed. False if it was not paused."""
         if not self.clock.paused:
             return False
-        route = self.mission.route
-        ramp = route.speed_mps / route.accel_mps2 if route.accel_mps2 > 0 else 0.0
-        ramp = min(max(ramp, 0.0), 30.0)
+        ramp = self._resume_ramp_s()
         self.clock.resume(fleet_s, ramp_s=ramp)
         self.hold_ned_m = None
         self._event(fleet_s, "resumed", ramp_s=round(ramp, 2))

@@ -677,6 +677,12 @@ class MissionRunner:
                    round_trip_s=round(rtt, 3) if math.isfinite(rtt) else None,
                    omega_max_rad_s=round(omega_max_of(self.mission), 3), was_rad_s=round(before, 3))
 
+    def _launch_at_altitude(self) -> FloatArray:
+        """The mission's launch grid at its altitude [m; mission NED] (N, 3): where a fleet forms up
+        before the mission, or is brought home to."""
+        m = self.mission
+        return np.column_stack([m.launch_ned_m[:, :2], np.full(m.layout.size, -m.altitude_m)])
+
     # ---------------------------------------------------------------- taking a fleet over
     async def _match_takeover(self, rec: TakeoverRecord) -> list[int]:
         """``order[i]``: the discovered vehicle that is uav ``i`` of the flight taken over
@@ -764,11 +770,7 @@ class MissionRunner:
         self._check_loop()
         todo = [v for v in self.vehicles if up[v.index]]
         await self._guarded(asyncio.gather(*(v.set_mode(self._flying_modes[v.index]) for v in todo)))
-        n = len(self.vehicles)
-        if self.resume_state is not None:
-            target = self.resume_state.pos_ned_m.copy()
-        else:
-            target = np.column_stack([self.mission.launch_ned_m[:, :2], np.full(n, -self.mission.altitude_m)])
+        target = self.resume_state.pos_ned_m.copy() if self.resume_state is not None else self._launch_at_altitude()
         control.target_ned_m = np.where(up[:, None], target, here)
         control.hold_ned_m = None
         policy.stream_mask = None  # from now on the health tracker decides
@@ -858,7 +860,7 @@ class MissionRunner:
         # form up on the mission's launch grid at altitude: the start its first stage was checked
         # for (a fleet that took off elsewhere is brought there inside the collision guard)
         control, policy = self.control, self._live_policy()
-        control.target_ned_m = np.column_stack([self.mission.launch_ned_m[:, :2], np.full(n, -alt)])
+        control.target_ned_m = self._launch_at_altitude()
         offset_m = policy.offset_ned_m
         px4 = np.array([k is AutopilotKind.PX4 for k in self._kinds])
         ardu = ~px4
