@@ -145,6 +145,20 @@ def test_writes_of_one_parameter_queue_behind_each_other():
     assert fin_b.token == b.token and fin_b.ok
 
 
+def test_a_withdrawn_write_is_not_resent_and_the_next_write_of_its_name_goes_out():
+    s, v = session()
+    s.receive_data(v.value("FS_GCS_ENABLE", 0.0, INT8), 0.0)
+    a = s.set_param("FS_GCS_ENABLE", 5, 0.0)
+    b = s.set_param("FS_GCS_ENABLE", 0, 0.0)
+    s.data_to_send()
+    assert s.withdraw(a) and a.result == "CANCELLED" and not s.withdraw(a)
+    events = s.poll(0.05)
+    assert [m.param_value for m in v.decode(s.data_to_send())] == [0.0] and not events  # b, no event for a
+    (_, fin) = s.receive_data(v.value("FS_GCS_ENABLE", 0.0, INT8), 0.1)
+    assert fin.token == b.token and fin.ok
+    assert s.poll(30.0) == [] and s.data_to_send() == []  # a is never sent again
+
+
 def test_a_write_needs_the_type_and_a_valid_name():
     s, _ = session()
     with pytest.raises(ValueError, match="read it first"):

@@ -16,9 +16,11 @@ import json
 import numpy as np
 import pytest
 from memfleet import TRIO, MemoryFleet, SimulatedTimeLoop, fly, until
+from pymavlink import mavutil
 
+from gcs_swarm.errors import CommandError
 from gcs_swarm.flightlog import read_plan, summarize
-from gcs_swarm.live import FlyOptions, MissionRunner
+from gcs_swarm.live import FlyOptions, MissionRunner, launch_homes
 from gcs_swarm.mission import build_mission
 
 pytestmark = pytest.mark.timeout(120)
@@ -310,3 +312,71 @@ def test_a_busy_host_that_still_runs_most_frames_flies_the_mission(trio, tmp_pat
     assert runner.phase == "done"
     assert "overloaded" not in [e.kind for e in runner.events]
     assert not fleet.armed().any()
+
+
+@pytest.mark.parametrize("how", ["refused", "never answered"])
+def test_one_vehicle_that_will_not_take_guided_lands_the_fleet_and_nobody_arms_or_climbs_after(
+        trio, tmp_path, how):
+    # Vehicle 2 will not go to GUIDED (refused, as a real ArduCopter without a position refuses
+    # it; or its DO_SET_MODE never arrives, as on a link losing everything it is sent). The
+    # others are meanwhile being switched, armed and launched: the start-up's failure lands them,
+    # and nothing the start-up had begun (a retried ARM, a take-off, a GUIDED) may reach them after.
+    async def flight() -> tuple[MemoryFleet, str, list[str]]:
+        loop = asyncio.get_running_loop()
+        async with MemoryFleet(3, seed=1, homes=launch_homes(trio), physics_rate_hz=50.0) as fleet:
+            ap = fleet.sim.autopilots[2]
+            original = ap._set_mode
+
+            def set_mode(custom_mode: int, now_s: float):
+                spec = ap.flavour.mode_from_custom(custom_mode)
+                if spec is not None and spec.name == "GUIDED":
+                    if how == "refused":
+                        return 4, None  # MAV_RESULT_FAILED
+                    raise _Dropped
+                return original(custom_mode, now_s)
+
+            ap._set_mode = set_mode
+            # vehicle 1 refuses to arm (no position estimate yet) until the ground station has
+            # given up: its start-up is still retrying then
+            slow = fleet.sim.autopilots[1]
+            arm = slow._arm
+
+            def late_arm(now_s: float, *, force: bool = False):
+                if runner.phase != "failed":
+                    return 4, "Arm: Need Position Estimate"
+                return arm(now_s, force=force)
+
+            slow._arm = late_arm
+            receive = fleet.engine.receive
+            parsers = [mavutil.mavlink.MAVLink(None) for _ in range(3)]
+            after: list[str] = []  # the commands each vehicle got once the start-up had failed
+
+            def receive_dropping(i, data, peer=None):
+                if runner.phase == "failed":
+                    for m in parsers[i].parse_buffer(data) or []:
+                        if m.get_type() == "COMMAND_LONG":
+                            after.append(f"{i}:{mavutil.mavlink.enums['MAV_CMD'][m.command].name}")
+                try:
+                    return receive(i, data, peer)
+                except _Dropped:  # the command never arrived: no ACK
+                    return b""
+
+            fleet.engine.receive = receive_dropping
+            runner = MissionRunner(trio, fleet.links, options(tmp_path), clock=loop.clock)
+            with pytest.raises(CommandError, match=r"MAV_CMD_DO_SET_MODE") as exc:
+                await runner.run()
+            await asyncio.sleep(0)
+            left = [t for t in asyncio.all_tasks() if t is not asyncio.current_task() and t is not fleet._task]
+            assert not left, f"the start-up left tasks running: {left}"
+            await asyncio.sleep(60.0)  # a minute later (simulated): what did the start-up leave?
+            return fleet, str(exc.value), after
+
+    fleet, err, after = run(flight())
+    assert "/3" in err, err
+    assert not [c for c in after if c.split(":")[1] in ("MAV_CMD_COMPONENT_ARM_DISARM", "MAV_CMD_NAV_TAKEOFF")], after
+    assert not fleet.armed().any(), fleet.armed()
+    assert np.all(fleet.altitude_m() < 0.2), fleet.altitude_m()
+
+
+class _Dropped(Exception):
+    """A command the test's vehicle never receives."""

@@ -277,6 +277,30 @@ def test_same_command_id_queues_behind_the_one_in_flight():
     assert pendings[0].done and not pendings[1].done
 
 
+def test_a_withdrawn_command_is_never_resent_and_the_one_queued_behind_it_goes_out():
+    # a start-up that failed on another vehicle cancels this one's ARM: its retries must stop
+    # (an ARM arriving after the landing would arm a landed vehicle)
+    v = vehicle()
+    s = VehicleSession(sysid=1, command_timeout_s=0.5, command_attempts=5)
+    s.receive_data(hb(v), 0.0)
+    arm = s.arm(0.0)
+    _sent(s)
+    first, second = s.request_telemetry(10.0, 0.0)[:2]  # SET_MESSAGE_INTERVAL: one queued behind another
+    _sent(s)
+    assert s.withdraw(arm) and arm.result == "CANCELLED"
+    assert s.withdraw(second) and not s.withdraw(second)  # a queued one, once
+    assert s.withdraw(first)  # in flight: the queue behind it moves on
+    sent = [m for t in (0.6, 1.6, 3.6, 8.0) for m in (s.poll(t), _sent(s))[1]]
+    commands = [m.command for m in sent]
+    assert m2.MAV_CMD_COMPONENT_ARM_DISARM not in commands
+    intervals = [m.param1 for m in sent if m.command == m2.MAV_CMD_SET_MESSAGE_INTERVAL]
+    assert m2.MAVLINK_MSG_ID_LOCAL_POSITION_NED not in intervals and m2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT not in intervals
+    assert m2.MAVLINK_MSG_ID_SYSTEM_TIME in intervals  # the third, next in the queue, was sent
+    # an ACK of the withdrawn command's earlier send finishes nothing
+    events = s.receive_data(_ack(v, m2.MAV_CMD_COMPONENT_ARM_DISARM, m2.MAV_RESULT_ACCEPTED), 8.1)
+    assert not [e for e in events if isinstance(e, CommandFinished)]
+
+
 def test_px4_takeoff_altitude_is_amsl_and_ardupilot_relative():
     px4, ap = vehicle(1), vehicle(2)
     s_px4, s_ap = VehicleSession(sysid=1), VehicleSession(sysid=2)

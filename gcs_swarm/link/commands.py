@@ -185,6 +185,25 @@ class CommandTracker:
         self._active[command] = nxt
         return nxt
 
+    def cancel(self, pending: PendingCommand, reason: str = "CANCELLED") -> bool:
+        """Withdraw ``pending`` (its waiter gave up): it is not sent again, and the next command
+        queued behind it is due at once. False if it had already finished."""
+        if pending.done:
+            return False
+        pending.result = reason
+        if self._active.get(pending.command) is pending:
+            nxt = self._advance(pending.command)
+            if nxt is not None:
+                nxt.deadline_s = -math.inf
+            return True
+        queue = self._queued.get(pending.command)
+        if queue is not None and pending in queue:
+            queue.remove(pending)
+            if not queue:
+                del self._queued[pending.command]
+            return True
+        return False
+
     def cancel_all(self, reason: str) -> list[PendingCommand]:
         """Finish every command with ``result = reason`` (link lost, vehicle rebooted)."""
         out = list(self._active.values())

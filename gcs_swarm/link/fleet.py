@@ -48,6 +48,7 @@ from .protocol import FleetProtocol, FleetTelemetry
 from .session import VehicleSession, gcs_heartbeat
 from .signing import LinkSigning, SigningMode
 from .tlog import TlogWriter, TrafficMirror
+from .together import all_or_cancel
 from .transports import Link, UdpInLink, open_link
 from .vehicle import FleetVehicle
 
@@ -431,6 +432,12 @@ class FleetLink:
         self._flush(session)
         return fut
 
+    def withdraw_command(self, vehicle: FleetVehicle, pending: PendingCommand | ParamOp) -> None:
+        """Forget a command registered by :meth:`register_command` whose waiter gave up: the
+        session stops resending it (see :meth:`VehicleSession.withdraw`)."""
+        self._waiters.pop((id(vehicle.session), pending.token), None)
+        vehicle.session.withdraw(pending)
+
     # ------------------------------------------------------------------ discovery
     async def discover(self, timeout_s: float = 30.0, *, settle_s: float = 1.5) -> list[FleetVehicle]:
         """Wait for the expected vehicles' heartbeats; fix the fleet's order and size.
@@ -582,8 +589,9 @@ class FleetLink:
             await missing[0].wait_change(min(left, 0.5))
 
     async def for_each(self, action: Callable[[FleetVehicle], Awaitable[object]]) -> None:
-        """Run an async action on every vehicle concurrently (``fleet.for_each(lambda v: v.arm())``)."""
-        await asyncio.gather(*(action(v) for v in self.vehicles))
+        """Run an async action on every vehicle concurrently (``fleet.for_each(lambda v: v.arm())``);
+        the first failure cancels the others' (:func:`~.together.all_or_cancel`)."""
+        await all_or_cancel(*(action(v) for v in self.vehicles))
 
     def send_accel_setpoints(self, accel_ned_mps2: ArrayLike, mask: ArrayLike | None = None, *,
                              vel_ned_mps: ArrayLike | None = None) -> None:

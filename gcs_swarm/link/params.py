@@ -241,6 +241,28 @@ class ParamProtocol:
                 del self._queued[op.name]
         return ParamFinished(op.token, op.op, op.name, result, value, op.value, op.attempts, now_s)
 
+    def cancel(self, op: ParamOp) -> bool:
+        """Withdraw ``op`` (its waiter gave up): not sent again; the next one queued for its
+        name goes out at the next :meth:`poll`. False if it had already finished."""
+        if op.done:
+            return False
+        op.result = "CANCELLED"
+        if self._active.get(op.name) is op:
+            del self._active[op.name]
+            queue = self._queued.get(op.name)
+            if queue:
+                self._active[op.name] = queue.popleft()
+                if not queue:
+                    del self._queued[op.name]
+            return True
+        queue = self._queued.get(op.name)
+        if queue is not None and op in queue:
+            queue.remove(op)
+            if not queue:
+                del self._queued[op.name]
+            return True
+        return False
+
     # ------------------------------------------------------------------ time passes
     def poll(self, now_s: float) -> tuple[list[bytes], list[ParamFinished]]:
         """Frames to (re)send now, and the operations that gave up (``"TIMEOUT"``)."""

@@ -427,6 +427,12 @@ class VehicleSession:
             self._flush_commands(now_s, events)
         return events
 
+    def withdraw(self, op: PendingCommand | ParamOp) -> bool:
+        """Stop retrying a command or parameter operation whose waiter gave up (a cancelled
+        task: the fleet's start-up failed elsewhere). It raises no event; the next one queued
+        behind it goes out at the next :meth:`poll`. False if it had already finished."""
+        return self.params.cancel(op) if isinstance(op, ParamOp) else self.commands.cancel(op)
+
     def _flush_commands(self, now_s: float, events: list[Event]) -> None:
         send, failed = self.commands.due(now_s)
         for pending in send:

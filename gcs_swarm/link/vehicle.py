@@ -10,7 +10,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 from collections.abc import Callable
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from ..errors import CommandError, ParamError
 from .commands import PendingCommand
@@ -25,6 +25,7 @@ if TYPE_CHECKING:
 
 __all__ = ["FleetVehicle"]
 
+_MODE_POLL_S = 0.1  # how often set_mode looks at HEARTBEAT while its command is in flight [s]
 _RETRYABLE_ARM = {"MAV_RESULT_FAILED", "MAV_RESULT_TEMPORARILY_REJECTED", "MAV_RESULT_DENIED", "TIMEOUT"}
 
 
@@ -69,13 +70,20 @@ class FleetVehicle:
     async def command(self, make: Callable[[float], PendingCommand], *, check: bool = True) -> CommandFinished:
         """Run one tracked command to its end; raise :class:`CommandError` unless accepted."""
         pending = make(self.fleet.now())
-        fin = await self.fleet.register_command(self, pending)
+        fin = await self._await(pending)
         if check and not fin.ok:
             raise self.session.command_error(fin)
         return fin
 
-    async def set_mode(self, mode: str, *, timeout_s: float = 15.0, confirm_s: float = 2.0) -> None:
+    async def set_mode(self, mode: str, *, timeout_s: float = 30.0, confirm_s: float = 2.0) -> None:
         """Switch mode and wait until HEARTBEAT shows it.
+
+        HEARTBEAT is the proof, not the ACK: a HEARTBEAT received after a send that shows the
+        mode ends the wait at once (the command's own retries are withdrawn), and a command
+        whose every ACK was lost is sent again while the time lasts. ``timeout_s`` [s, ground
+        station time] is two lifetimes of a command on the runner's lossy-link settings (five
+        tries, 1 + 2 + 4 + 4 + 4 s): on a link losing 30 % each way, one lifetime's five sends
+        are all lost once in 400 tries, and a ten-vehicle start-up would fail once in 40.
 
         The command is resent while the heartbeat disagrees: an ArduPilot booting resets the
         mode to STABILIZE when it reports "ArduPilot Ready", after having acknowledged ours.
@@ -84,9 +92,26 @@ class FleetVehicle:
         deadline = fleet.now() + timeout_s
         spec = self.session.mode_spec(mode)
         last = "no ACK"
+
+        def shows_mode(since_s: float) -> bool:
+            hb = self.session.heartbeat
+            return hb is not None and hb.custom_mode == spec.custom_mode and hb.rx_time_s >= since_s
+
         while fleet.now() < deadline:
             sent_s = fleet.now()
-            fin = await self.command(lambda now: self.session.set_mode(mode, now)[0], check=False)
+            attempt = asyncio.ensure_future(
+                self.command(lambda now: self.session.set_mode(mode, now)[0], check=False))
+            try:
+                while not attempt.done():
+                    if shows_mode(sent_s):
+                        return  # (the finally withdraws the command's further tries)
+                    await asyncio.wait({attempt}, timeout=_MODE_POLL_S)
+            finally:
+                if not attempt.done():
+                    attempt.cancel()
+                    with contextlib.suppress(asyncio.CancelledError):
+                        await attempt
+            fin = attempt.result()
             last = fin.result
             if fin.ok or fin.result == "TIMEOUT":
                 # Wait for HEARTBEATs sent after the ACK; two that disagree mean the mode
@@ -107,7 +132,7 @@ class FleetVehicle:
                 # the latest HEARTBEAT, if it came after our first send, is the mode now: on a
                 # lossy link every ACK may be lost and the retries use up the whole timeout, so
                 # the window after the "ACK" can be empty
-                if hb is not None and hb.custom_mode == spec.custom_mode and hb.rx_time_s >= sent_s:
+                if shows_mode(sent_s):
                     return
                 last = f"{fin.result}, heartbeat still shows {hb.mode if hb else '?'}"
             else:
@@ -200,7 +225,17 @@ class FleetVehicle:
                              detail=f"after {fin.attempts} attempt(s)")
         return fin.value
 
+    async def _await(self, op: PendingCommand | ParamOp) -> Any:
+        """The end of ``op``; if the awaiting task is cancelled, ``op`` is withdrawn (not
+        resent: an ARM retried after the start-up failed would arm a landed vehicle)."""
+        fut = self.fleet.register_command(self, op)
+        try:
+            return await fut
+        except asyncio.CancelledError:
+            self.fleet.withdraw_command(self, op)
+            raise
+
     async def _param(self, op: ParamOp) -> ParamFinished:
-        fin = await self.fleet.register_command(self, op)
+        fin = await self._await(op)
         assert isinstance(fin, ParamFinished)
         return fin

@@ -78,6 +78,7 @@ from ..errors import FlightError, InfeasibleStageError
 from ..flightlog import FlightRecorder
 from ..link import AutopilotKind, FleetLink, FleetVehicle, GateLimits, Link, LinkAnomalies
 from ..link.signing import LinkSigning, default_key_path, load_keys
+from ..link.together import all_or_cancel
 from ..mission import Mission, load_mission
 from ..mission.feasibility import omega_max_of
 from .clock import Clock, LoopClock
@@ -769,7 +770,7 @@ class MissionRunner:
         await self._sleep_fleet(_PX4_STREAM_S if (px4 & up).any() else 2.0 / self.options.rate_hz)
         self._check_loop()
         todo = [v for v in self.vehicles if up[v.index]]
-        await self._guarded(asyncio.gather(*(v.set_mode(self._flying_modes[v.index]) for v in todo)))
+        await self._guarded(all_or_cancel(*(v.set_mode(self._flying_modes[v.index]) for v in todo)))
         target = self.resume_state.pos_ned_m.copy() if self.resume_state is not None else self._launch_at_altitude()
         control.target_ned_m = np.where(up[:, None], target, here)
         control.hold_ned_m = None
@@ -890,7 +891,8 @@ class MissionRunner:
             await v.set_mode("OFFBOARD")
             await v.arm(mode="OFFBOARD", timeout_s=o.arm_timeout_s)
 
-        await self._guarded(asyncio.gather(*(ardupilot(v) for v in ap), *(px4_vehicle(v) for v in p4)))
+        # one failure cancels the rest (nothing of a failed start-up reaches a vehicle that lands)
+        await self._guarded(all_or_cancel(*(ardupilot(v) for v in ap), *(px4_vehicle(v) for v in p4)))
         self._emit("armed", vehicles=n)
         if px4.any():  # the PX4 stream climbs them now
             control.hold_ned_m = None

@@ -31,6 +31,7 @@ from ..errors import CommandError
 from ..link import FleetLink, FleetVehicle
 from ..link.codec import CodecStats, mavlink2
 from ..link.commands import PendingCommand
+from ..link.together import all_or_cancel
 
 __all__ = ["delivered_fraction", "link_round_trip_s", "request_telemetry", "stream_arrived", "take_off"]
 
@@ -127,7 +128,7 @@ async def request_telemetry(fleet: FleetLink, rate_hz: float, *, tries: int = 4,
                            f"{name} at {rates.get(msg_id, rate_hz):g} Hz: no ACK and no stream after {tries} more tries"
                            if result == "TIMEOUT" else f"{name} refused")
 
-    await asyncio.gather(*(settle(v, msg_id, fin.result) for v, msg_id, fin in failed))
+    await all_or_cancel(*(settle(v, msg_id, fin.result) for v, msg_id, fin in failed))
 
 
 async def take_off(v: FleetVehicle, alt_m: float, *, mode: str, climbing: Callable[[], bool],
