@@ -241,24 +241,6 @@ async def test_a_vehicle_silent_mid_mission_is_avoided_and_the_rest_finish(tmp_p
     assert s["stages"][-1]["max_err_m"] <= tol + 1.0  # the rest still reach the last formation
 
 
-async def test_shared_udpin_port_link_model(tmp_path):
-    import socket
-
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:  # a free port for udpin
-        probe.bind(("127.0.0.1", 0))
-        port = probe.getsockname()[1]
-    mission = load_mission(DEMO)
-    homes = write_homes_file(tmp_path / "homes.json", launch_homes(mission))
-    speedup = affordable_speedup(DEMO_SPEEDUP)
-    async with SimProcess(10, homes, speedup=speedup, gcs=f"127.0.0.1:{port}", seed=15) as sim:
-        runner = MissionRunner(mission, [f"udpin://127.0.0.1:{port}"], options(tmp_path / "log", speedup))
-        runner.sim = sim  # type: ignore[attr-defined]
-        await runner.run()
-    assert_flown_well(tmp_path / "log", runner)
-    assert [v.sysid for v in runner.vehicles] == list(range(1, 11))  # sorted by system id
-    assert {v.key[0] for v in runner.vehicles} == {f"udpin://127.0.0.1:{port}"}
-
-
 def test_duplicated_system_id_on_a_shared_port_is_refused_by_the_cli(tmp_path):
     import socket
 
@@ -327,15 +309,33 @@ async def test_telemetry_slower_than_requested_is_refused_before_take_off(tmp_pa
                        sim_args="--physics-rate 20", seed=16)
 
 
-async def test_the_demo_flies_signed_with_require(tmp_path):
-    """MAVLink 2 signing on the whole flight: vehicle-sim started provisioned from the ground
-    station's key file, ``--signing require``; the mission flies as unsigned, nothing refused."""
+async def test_the_demo_flies_signed_with_require_over_one_shared_udpin_port(tmp_path):
+    """How a real ArduCopter fleet is wired (``--serial0 udpclient:HOST:PORT``): every vehicle
+    pushes to one UDP port of the ground station, which tells them apart by system id. And
+    MAVLink 2 signing on the whole flight: vehicle-sim started provisioned from the ground
+    station's key file (vehicle 4 with a key of its own), ``--signing require``; the mission
+    flies as unsigned, nothing refused, no key in the tlog."""
+    import socket
+
     from gcs_swarm.wire.keyfile import KeyEntry, KeyRing, load_keys, save_keys
 
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:  # a free port for udpin
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
     keys = save_keys(KeyRing(KeyEntry.new(), {4: KeyEntry.new()}), tmp_path / "keys.json")
-    runner, log = await fly(DEMO, tmp_path / "log", DEMO_SPEEDUP,
-                            {"signing": "require", "keys_file": keys}, seed=12)
+    mission = load_mission(DEMO)
+    homes = write_homes_file(tmp_path / "homes.json", launch_homes(mission))
+    speedup = affordable_speedup(DEMO_SPEEDUP)
+    log = tmp_path / "log"
+    async with SimProcess(10, homes, speedup=speedup, gcs=f"127.0.0.1:{port}", seed=15,
+                          extra_args=["--signing-key", str(keys)]) as sim:
+        runner = MissionRunner(mission, [f"udpin://127.0.0.1:{port}"],
+                               options(log, speedup, signing="require", keys_file=keys))
+        runner.sim = sim  # type: ignore[attr-defined]
+        await runner.run()
     assert_flown_well(log, runner)
+    assert [v.sysid for v in runner.vehicles] == list(range(1, 11))  # sorted by system id
+    assert {v.key[0] for v in runner.vehicles} == {f"udpin://127.0.0.1:{port}"}
     live = runner.summary["live"]
     assert live["signing"] == "require" and live["signature_failures"] == 0
     assert [v["signature_failures"] for v in live["vehicles"]] == [0] * 10

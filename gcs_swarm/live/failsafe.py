@@ -48,6 +48,7 @@ from typing import Any, Literal
 
 from ..errors import FlightError, ParamError
 from ..link import AutopilotKind, FleetVehicle
+from ..link.together import all_or_cancel
 
 __all__ = ["GCS_LOSS_ACTIONS", "GcsLossAction", "GcsLossFailsafe", "check_gcs_loss", "gcs_loss_params"]
 
@@ -147,14 +148,19 @@ class GcsLossFailsafe:
 
         async def one(v: FleetVehicle) -> None:
             params = wanted[v.name]
-            old = {name: await _patient(v.read_param, name) for name in params}
-            self.saved[v.name] = old
+            # reads of different parameters go out together (one round trip on a lossy link,
+            # not one per parameter); the writes one at a time, in the order of gcs_loss_params
+            # (the timeout before the action: a vehicle taken over in flight never has the new
+            # action with the old, maybe shorter, timeout)
+            values = await all_or_cancel(*(_patient(v.read_param, name) for name in params))
+            self.saved[v.name] = dict(zip(params, values, strict=True))
             for name, value in params.items():
                 await _patient(v.set_param, name, value)
-            for name, value in params.items():  # read back: what the vehicle holds now
-                got = await _patient(v.read_param, name)
-                if got != value:
-                    raise ParamError(v.name, name, value, "NOT_KEPT", got)
+            # read back: what the vehicle holds now
+            got = await all_or_cancel(*(_patient(v.read_param, name) for name in params))
+            for (name, value), have in zip(params.items(), got, strict=True):
+                if have != value:
+                    raise ParamError(v.name, name, value, "NOT_KEPT", have)
 
         results = await asyncio.gather(*(one(v) for v in vehicles), return_exceptions=True)
         bad = [(v, r) for v, r in zip(vehicles, results, strict=True) if isinstance(r, BaseException)]
