@@ -61,6 +61,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pymap3d
 
 from ..errors import FlightError, FlightLogError
 from ..flightlog import FLIGHT_CSV, flight_grid, read_flight, read_plan
@@ -287,10 +288,9 @@ class Found:
 
 
 def _origin_distance_m(a: tuple[float, float, float], b: tuple[float, float, float]) -> float:
-    lat = math.radians(0.5 * (a[0] + b[0]))
-    dn = math.radians(a[0] - b[0]) * 6378137.0
-    de = math.radians(a[1] - b[1]) * 6378137.0 * math.cos(lat)
-    return math.sqrt(dn * dn + de * de + (a[2] - b[2]) ** 2)
+    """How far EKF origin ``b`` (lat, lon [deg], alt [m]; WGS-84) is from ``a`` [m]."""
+    n, e, d = pymap3d.geodetic2ned(b[0], b[1], b[2], a[0], a[1], a[2])
+    return math.sqrt(n * n + e * e + d * d)
 
 
 def match_vehicles(record: TakeoverRecord, found: Sequence[Found]) -> tuple[list[int], list[str]]:
