@@ -224,8 +224,10 @@ async def test_a_vehicle_silent_mid_mission_is_avoided_and_the_rest_finish(tmp_p
     # and form-up take ~25 s of it): it gets no setpoints, brakes by its own GUID_TIMEOUT, and
     # the others treat its last known position as an obstacle.
     speedup = affordable_speedup(DEMO_SPEEDUP)
-    runner = await fly_demo(DEMO, options(tmp_path, speedup, on_exit="hold"), speedup=speedup,
-                            sim_args="--silent 5@50", seed=14)
+    # (the silent one cannot confirm its hold: the ground station names it after 20 s of
+    # vehicle time, not the default 180 s, which at speed-up 2.5 on a slow host is 72 s of wall)
+    runner = await fly_demo(DEMO, options(tmp_path, speedup, on_exit="hold", land_timeout_s=20.0),
+                            speedup=speedup, sim_args="--silent 5@50", seed=14)
     s = summarize(tmp_path)
     assert s["flight"]["lost_uavs"] == [5]
     assert any(e.kind == "vehicle_lost" and e.fields["uav"] == 5 for e in runner.events)

@@ -185,8 +185,14 @@ class GcsLossFailsafe:
         down = [v for v in todo if v not in armed]
 
         async def one(v: FleetVehicle) -> None:
-            for name, value in reversed(list(self.saved[v.name].items())):  # the action first
-                await _patient(v.set_param, name, value)
+            # all at once (a disarmed vehicle acts on none of them, so their order does not
+            # matter); each is tried to its end, and the first failure is reported
+            saved = self.saved[v.name]
+            results = await asyncio.gather(*(_patient(v.set_param, name, value) for name, value in saved.items()),
+                                           return_exceptions=True)
+            for r in results:
+                if isinstance(r, BaseException):
+                    raise r
             del self.saved[v.name]
 
         results = await asyncio.gather(*(one(v) for v in down), return_exceptions=True)
