@@ -233,13 +233,17 @@ class ParamProtocol:
 
     def _finish(self, op: ParamOp, result: str, value: float | None, now_s: float) -> ParamFinished:
         op.result = result
-        del self._active[op.name]
-        queue = self._queued.get(op.name)
-        if queue:
-            self._active[op.name] = queue.popleft()
-            if not queue:
-                del self._queued[op.name]
+        self._advance(op.name)
         return ParamFinished(op.token, op.op, op.name, result, value, op.value, op.attempts, now_s)
+
+    def _advance(self, name: str) -> None:
+        """The active operation on ``name`` is over: the next one queued for it becomes active."""
+        del self._active[name]
+        queue = self._queued.get(name)
+        if queue:
+            self._active[name] = queue.popleft()
+            if not queue:
+                del self._queued[name]
 
     def cancel(self, op: ParamOp) -> bool:
         """Withdraw ``op`` (its waiter gave up): not sent again; the next one queued for its
@@ -248,12 +252,7 @@ class ParamProtocol:
             return False
         op.result = "CANCELLED"
         if self._active.get(op.name) is op:
-            del self._active[op.name]
-            queue = self._queued.get(op.name)
-            if queue:
-                self._active[op.name] = queue.popleft()
-                if not queue:
-                    del self._queued[op.name]
+            self._advance(op.name)
             return True
         queue = self._queued.get(op.name)
         if queue is not None and op in queue:
