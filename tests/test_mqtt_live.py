@@ -13,7 +13,9 @@ import asyncio
 import json
 import math
 import uuid
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pymap3d
@@ -55,12 +57,29 @@ def _options(log: Path, speedup: float, **kw) -> FlyOptions:
 
 
 class Operator:
-    """What an operator's console sees and does, over its own MQTT connection."""
+    """What an operator's console sees and does, over its own MQTT connection.
 
-    def __init__(self, sub: Subscriber, cfg: MqttConfig) -> None:
+    Its waits are written for a flight at :data:`SPEEDUP` on the reference machine; on a slower
+    host the flight flies at a lower speed-up (``hostspeed``), so every wait is stretched by
+    ``slack`` = SPEEDUP / the speed-up flown (:meth:`flies_at`): the same wait in vehicle time,
+    and as much more wall time for the host's slower ground station. (A 5 s wait at speed-up 1.1
+    on a host at 0.17 of the reference failed in a CI rehearsal.)
+    """
+
+    def __init__(self, sub: Subscriber, cfg: MqttConfig, *, speedup: float = SPEEDUP) -> None:
         self.sub = sub
         self.t = cfg.topics
         self._n = 0
+        self.slack = 1.0
+        self.flies_at(speedup)
+
+    def flies_at(self, speedup: float) -> None:
+        """The speed-up the flight this console watches flies at."""
+        self.slack = SPEEDUP / speedup
+
+    async def wait(self, check: Callable[[], Any], timeout_s: float = 5.0, what: str = "") -> Any:
+        """:meth:`Subscriber.wait_for`, ``timeout_s`` stretched by the slack."""
+        return await self.sub.wait_for(check, timeout_s * self.slack, what)
 
     def events(self, kind: str | None = None) -> list[dict]:
         evs = [m.json() for m in self.sub.on(self.t.event)]
@@ -83,7 +102,7 @@ class Operator:
         def past() -> bool:
             sw = self.swarm()
             return bool(sw) and sw[-1]["t_s"] is not None and sw[-1]["t_s"] >= t_s
-        await self.sub.wait_for(past, timeout_s, f"mission time {t_s} s")
+        await self.wait(past, timeout_s, f"mission time {t_s} s")
 
     async def command(self, command: str | bytes, timeout_s: float = 5.0, *, cid: str | None = None,
                       **fields) -> dict:
@@ -96,12 +115,12 @@ class Operator:
             cid = f"op-{self._n}"
             payload = json.dumps({"id": cid, "command": command, **fields}).encode()
         self.sub.publish(self.t.cmd, payload)
-        return await self.sub.wait_for(lambda: self.ack(cid), timeout_s, f"the answer to {payload!r}")
+        return await self.wait(lambda: self.ack(cid), timeout_s, f"the answer to {payload!r}")
 
     async def settled(self, speed_mps: float = 0.2, timeout_s: float = 5.0) -> None:
         def slow() -> bool:
             return all(np.hypot(np.hypot(m["vx"], m["vy"]), m["vz"]) < speed_mps for m in self.latest())
-        await self.sub.wait_for(slow, timeout_s, f"every vehicle slower than {speed_mps} m/s")
+        await self.wait(slow, timeout_s, f"every vehicle slower than {speed_mps} m/s")
 
 
 async def _fly(link: MqttLink, log: Path, seed: int, **kw) -> tuple[asyncio.Task, float]:
@@ -134,6 +153,7 @@ async def test_operator_watches_the_flight_pauses_and_resumes_it_and_bad_command
                 st = (await late.wait_for(lambda: late.on(cfg.topics.status), what="status"))[0]
                 assert st.retain and st.json()["state"] == "online" and st.json()["swarm"] == "quick_demo"
             flight, speedup = await _fly(link, log, seed=21, on_exit="hold")  # landing: the next test
+            op.flies_at(speedup)
             # A command before the mission runs gets an answer, not silence.
             early = await op.command("pause", timeout_s=20)
             assert early["ok"] is False and "no mission is running" in early["error"]
@@ -178,10 +198,10 @@ async def test_operator_watches_the_flight_pauses_and_resumes_it_and_bad_command
             assert not op.swarm()[-1]["paused"] and not op.events("mission_loaded")
             assert not op.events("vehicle_lost") and not flight.done()
 
-            runner = await asyncio.wait_for(flight, 120)
-            await sub.wait_for(lambda: op.events("mission_end"), what="mission_end")
+            runner = await asyncio.wait_for(flight, 120 * op.slack)
+            await op.wait(lambda: op.events("mission_end"), what="mission_end")
         assert not link.problems, list(link.problems)
-        await sub.wait_for(lambda: sub.on(cfg.topics.status)[-1].json()["state"] == "offline", what="offline")
+        await op.wait(lambda: sub.on(cfg.topics.status)[-1].json()["state"] == "offline", what="offline")
 
     # The mission still finished, and flew well, the pause included.
     assert [e.kind for e in runner.events if e.kind in ("paused", "resumed", "mission_end")] == [
@@ -240,7 +260,8 @@ async def test_next_stage_and_abort_land_the_swarm_and_a_viewer_cannot_command_i
             op, viewer = Operator(osub, cfg), Operator(vsub, cfg)
             async with MqttLink(cfg) as link:
                 await link.bridge.wait_connected(5)
-                flight, _ = await _fly(link, tmp_path / "log", seed=22)
+                flight, speedup = await _fly(link, tmp_path / "log", seed=22)
+                op.flies_at(speedup)
                 await op.mission_time(5.0)
                 # The viewer sees everything but its commands never reach the ground station.
                 for body in (b'{"id": "v1", "command": "pause"}', b'{"id": "v2", "command": "abort"}'):
@@ -255,7 +276,7 @@ async def test_next_stage_and_abort_land_the_swarm_and_a_viewer_cannot_command_i
                 t0 = op.swarm()[-1]["t_s"]
                 ack = await op.command("next_stage")
                 assert ack["ok"] is True and ack["result"]["stage"] == 1, ack
-                await osub.wait_for(lambda: op.events("stage_start")[-1]["stage"] == 1, what="stage 1")
+                await op.wait(lambda: op.events("stage_start")[-1]["stage"] == 1, what="stage 1")
                 assert op.events("next_stage")[-1]["name"] == "squeeze"
                 assert op.events("stage_end")[-1]["stage"] == 0  # "form" was cut short
                 await op.mission_time(20.0, timeout_s=2.0)  # the swarm state shows the jump at once
@@ -266,13 +287,13 @@ async def test_next_stage_and_abort_land_the_swarm_and_a_viewer_cannot_command_i
                 ack = await op.command("abort")
                 assert ack["ok"] is True and ack["result"]["action"] == "land"
                 n_before = [len(op.telemetry(i)) for i in range(N)]
-                runner = await asyncio.wait_for(flight, 120)
-                await osub.wait_for(lambda: op.events("landed"), what="landed")
+                runner = await asyncio.wait_for(flight, 120 * op.slack)
+                await op.wait(lambda: op.events("landed"), what="landed")
                 # events go out before telemetry (never queued behind it), so "landed" can
                 # arrive before the final telemetry that shows it: wait for that telemetry
                 def landed_in_telemetry() -> bool:
                     return all(m["armed"] is False and m["z"] > -0.5 for m in op.latest())
-                await osub.wait_for(landed_in_telemetry, what="telemetry of every vehicle disarmed on the ground")
+                await op.wait(landed_in_telemetry, what="telemetry of every vehicle disarmed on the ground")
                 assert not link.problems, list(link.problems)
         kinds = [e.kind for e in runner.events]
         assert "abort" in kinds and "landed" in kinds and "mission_end" not in kinds
@@ -290,22 +311,22 @@ async def test_broker_killed_and_restarted_mid_flight_leaves_the_flight_unaffect
         await link.bridge.wait_connected(5)
         with Subscriber(broker.port, cfg.topics.prefix + "#") as sub:
             flight, speedup = await _fly(link, log, seed=23, on_exit="hold")  # no landing: saves ~4 s
-            await Operator(sub, cfg).mission_time(15.0)
+            await Operator(sub, cfg, speedup=speedup).mission_time(15.0)
         broker.kill()
         await asyncio.sleep(6.0 / speedup)  # ~6 s of mission time without a broker: "squeeze" starts meanwhile
         assert not link.bridge.connected and not flight.done()
         broker.start()
         with Subscriber(broker.port, cfg.topics.prefix + "#") as sub:
-            op = Operator(sub, cfg)
-            await sub.wait_for(lambda: sub.on(cfg.topics.status), what="status after the restart")
+            op = Operator(sub, cfg, speedup=speedup)
+            await op.wait(lambda: sub.on(cfg.topics.status), what="status after the restart")
             assert sub.on(cfg.topics.status)[-1].json()["state"] == "online"
             # the event of the outage is delivered once the broker is back
-            await sub.wait_for(lambda: any(e["stage"] == 1 for e in op.events("stage_start")), what="stage 1")
-            await sub.wait_for(lambda: op.telemetry(N - 1), what="telemetry after the restart")
+            await op.wait(lambda: any(e["stage"] == 1 for e in op.events("stage_start")), what="stage 1")
+            await op.wait(lambda: op.telemetry(N - 1), what="telemetry after the restart")
             ack = await op.command("load_mission", path="missing.yaml")  # commands are answered again
             assert ack["ok"] is False and "missing.yaml: cannot read the mission file" in ack["error"]
-            runner = await asyncio.wait_for(flight, 120)
-            await sub.wait_for(lambda: op.events("mission_end"), what="mission_end")
+            runner = await asyncio.wait_for(flight, 120 * op.slack)
+            await op.wait(lambda: op.events("mission_end"), what="mission_end")
         with Subscriber(broker.port, cfg.topics.status) as late:
             st = (await late.wait_for(lambda: late.on(cfg.topics.status), what="retained status"))[0]
             assert st.retain and st.json()["state"] == "online"
