@@ -70,7 +70,6 @@ class Operator:
         self.sub = sub
         self.t = cfg.topics
         self._n = 0
-        self.slack = 1.0
         self.flies_at(speedup)
 
     def flies_at(self, speedup: float) -> None:
