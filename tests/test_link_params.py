@@ -132,6 +132,90 @@ def test_a_stale_echo_then_the_right_one_is_ok():
     assert fin.ok and fin.attempts == 2
 
 
+def _read_resent_twice(s: VehicleSession, v: Vehicle) -> None:
+    """A read of FS_GCS_ENABLE (0) on a slow link: sent at 0.0, 1.0 and 2.5 s; the first answer
+    arrives at 2.6 s and finishes it, the other two are still on their way."""
+    s.read_param("FS_GCS_ENABLE", 0.0)
+    assert len(v.decode(s.data_to_send())) == 1
+    for t in (1.0, 2.5):
+        s.poll(t)
+        assert [m.get_type() for m in v.decode(s.data_to_send())] == ["PARAM_REQUEST_READ"]
+    (_, fin) = s.receive_data(v.value("FS_GCS_ENABLE", 0.0, INT8), 2.6)
+    assert fin.ok and fin.attempts == 3
+
+
+def test_the_late_answers_of_a_resent_read_do_not_refuse_the_write_after_it():
+    s, v = session()
+    _read_resent_twice(s, v)
+    op = s.set_param("FS_GCS_ENABLE", 5, 2.6)
+    assert [m.param_value for m in v.decode(s.data_to_send())] == [5.0]
+    for t in (2.7, 2.8):  # the read's answers: the old value, nothing finished, nothing resent
+        assert [type(e) for e in s.receive_data(v.value("FS_GCS_ENABLE", 0.0, INT8), t)] == [ParamValue]
+        assert s.data_to_send() == []
+    (_, fin) = s.receive_data(v.value("FS_GCS_ENABLE", 5.0, INT8), 2.9)
+    assert fin.token == op.token and fin.ok and fin.attempts == 1
+
+
+def test_a_refusal_after_the_late_answers_of_a_resent_read_is_still_a_refusal():
+    s, v = session()
+    _read_resent_twice(s, v)
+    s.set_param("FS_GCS_ENABLE", 5, 2.6)
+    s.data_to_send()
+    for t in (2.7, 2.8):
+        s.receive_data(v.value("FS_GCS_ENABLE", 0.0, INT8), t)
+    # the write's own answer, the old value: resent once, then refused
+    assert [type(e) for e in s.receive_data(v.value("FS_GCS_ENABLE", 0.0, INT8), 2.9)] == [ParamValue]
+    assert [m.param_value for m in v.decode(s.data_to_send())] == [5.0]
+    (_, fin) = s.receive_data(v.value("FS_GCS_ENABLE", 0.0, INT8), 3.0)
+    assert fin.result == "REJECTED" and fin.value == 0.0 and fin.attempts == 2
+
+
+def test_a_read_takes_the_late_answer_of_an_earlier_read_at_once():
+    s, v = session()
+    _read_resent_twice(s, v)
+    op = s.read_param("FS_GCS_ENABLE", 2.6)
+    s.data_to_send()
+    (_, fin) = s.receive_data(v.value("FS_GCS_ENABLE", 0.0, INT8), 2.7)  # no write between: the same value
+    assert fin.token == op.token and fin.ok and fin.value == 0.0
+
+
+def _written_after_the_read(s: VehicleSession, v: Vehicle) -> None:
+    """:func:`_read_resent_twice`, then FS_GCS_ENABLE = 5 written and confirmed at 2.7 s."""
+    _read_resent_twice(s, v)
+    s.set_param("FS_GCS_ENABLE", 5, 2.6)
+    s.data_to_send()
+    (_, fin) = s.receive_data(v.value("FS_GCS_ENABLE", 5.0, INT8), 2.7)
+    assert fin.ok
+
+
+def test_a_read_back_takes_no_old_value_from_before_the_write_and_the_written_one_at_once():
+    s, v = session()
+    _written_after_the_read(s, v)
+    op = s.read_param("FS_GCS_ENABLE", 2.7)
+    s.data_to_send()
+    # an answer to the first read, sent before the write: the old value, not the read-back's
+    assert [type(e) for e in s.receive_data(v.value("FS_GCS_ENABLE", 0.0, INT8), 2.8)] == [ParamValue]
+    (_, fin) = s.receive_data(v.value("FS_GCS_ENABLE", 5.0, INT8), 2.9)
+    assert fin.token == op.token and fin.ok and fin.value == 5.0
+
+
+def test_a_request_lost_before_the_write_is_waited_for_until_late_s_after_it():
+    # the first read's request of 2.5 s was lost; the read-back's answer shows another value
+    # (someone else wrote 3): it may be the answer to that request, so it is held...
+    s, v = session()
+    _written_after_the_read(s, v)
+    s.read_param("FS_GCS_ENABLE", 2.7)
+    s.data_to_send()
+    assert [type(e) for e in s.receive_data(v.value("FS_GCS_ENABLE", 3.0, INT8), 2.8)] == [ParamValue]
+    # ... but not once late_s (4 s) has passed since that request went out
+    s, v = session()
+    _written_after_the_read(s, v)
+    op = s.read_param("FS_GCS_ENABLE", 2.7)
+    s.data_to_send()
+    (_, fin) = s.receive_data(v.value("FS_GCS_ENABLE", 3.0, INT8), 2.5 + s.params.late_s + 0.1)
+    assert fin.token == op.token and fin.ok and fin.value == 3.0
+
+
 def test_writes_of_one_parameter_queue_behind_each_other():
     s, v = session()
     s.receive_data(v.value("FS_GCS_ENABLE", 0.0, INT8), 0.0)

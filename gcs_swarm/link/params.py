@@ -14,6 +14,18 @@ only by an echo of the value asked for; an echo of another value is resent once 
 PARAM_VALUE that was already on its way) and, seen twice, is a refusal (``"REJECTED"``).
 Silence is retried with a growing timeout, then ``"TIMEOUT"``.
 
+PARAM_VALUE names no request, so an answer to an earlier frame of the same name (a read resent
+on a slow link is answered once per send) can arrive while the next operation waits, with the
+value from before a write. Each frame sent is remembered per name for ``late_s`` (default: the
+longest wait for one answer; an answer later than that is taken for what waits now, as without
+this), and each PARAM_VALUE is taken as the answer to the oldest one remembered. A write is not
+judged by answers to frames sent before its first, and a read takes none to a frame sent before
+the last write of its name began (an earlier read's answer is as good as its own), unless it
+shows the value written: that confirms a write whenever it comes, and a read after a write. A
+lost frame is thus waited for only while an answer differs from what was written. (On a host
+too slow for 1,000 vehicles a read resent twice left two answers with the old value on their
+way, and the write after it was judged REJECTED; a read-back could take the old value alike.)
+
 Values travel in PARAM_VALUE's float ``param_value``: ArduPilot casts integers to float
 (MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST), PX4 copies the integer's bytes into it
 (PARAM_ENCODE_BYTEWISE); :attr:`ParamProtocol.bytewise` says which (the session sets it from
@@ -123,6 +135,8 @@ class ParamOp:
     param_type: int | None = None
     attempts: int = 0
     deadline_s: float = -math.inf
+    since_s: float = math.inf  # answers to frames sent before it are not this op's (set at its first send)
+    written: float | None = None  # a value that finishes it from any answer: the value (last) written
     mismatches: int = 0
     result: str | None = None
 
@@ -143,6 +157,9 @@ class ParamProtocol:
     timeout_s, max_attempts, backoff, max_backoff : float, int, float, float
         First wait for PARAM_VALUE [s], sends before ``"TIMEOUT"``, growth of the wait per
         retry and its cap (as a multiple of ``timeout_s``).
+    late_s : float, optional
+        How long a frame sent may still be answered [s] (see the module docstring); default
+        ``timeout_s * max_backoff``.
 
     Attributes
     ----------
@@ -154,7 +171,7 @@ class ParamProtocol:
 
     def __init__(self, codec: PeerCodec, *, target_system: int, target_component: int = 1,
                  timeout_s: float = 1.0, max_attempts: int = 5, backoff: float = 1.5,
-                 max_backoff: float = 4.0) -> None:
+                 max_backoff: float = 4.0, late_s: float | None = None) -> None:
         if not timeout_s > 0:
             raise ValueError(f"ParamProtocol: timeout_s must be > 0, got {timeout_s}")
         if max_attempts < 1:
@@ -166,11 +183,16 @@ class ParamProtocol:
         self.max_attempts = max_attempts
         self.backoff = max(1.0, backoff)
         self.max_backoff = max(1.0, max_backoff)
+        self.late_s = timeout_s * self.max_backoff if late_s is None else late_s
+        if not self.late_s >= 0:
+            raise ValueError(f"ParamProtocol: late_s must be >= 0, got {late_s}")
         self.bytewise = False
         self.values: dict[str, ParamValue] = {}
         self._tokens = itertools.count(-1, -1)
         self._active: dict[str, ParamOp] = {}
         self._queued: dict[str, deque[ParamOp]] = {}
+        self._sent: dict[str, deque[float]] = {}  # per name: when each frame not yet answered went out
+        self._written: dict[str, tuple[float, float]] = {}  # per name: the last write's first send, value
 
     @property
     def busy(self) -> bool:
@@ -202,7 +224,7 @@ class ParamProtocol:
         self._active[op.name] = op
         op.attempts = 1
         op.deadline_s = now_s + self.timeout_s
-        return op, [self._encode(op)]
+        return op, [self._send(op, now_s)]
 
     # ------------------------------------------------------------------ bytes in
     def receive(self, msg: Any, now_s: float) -> list[ParamValue | ParamFinished]:
@@ -214,21 +236,22 @@ class ParamProtocol:
                         ptype, int(msg.param_index), int(msg.param_count), now_s)
         self.values[name] = pv
         events: list[ParamValue | ParamFinished] = [pv]
+        answers = self._answered(name, now_s)
         op = self._active.get(name)
         if op is None or op.attempts == 0:
             return events
-        if op.op == "read":
+        if op.written is not None and _same(pv.value, op.written):
+            events.append(self._finish(op, "OK", pv.value, now_s))
+        elif answers < op.since_s:
+            pass  # an answer to a frame from before op (or the last write): op's is still to come
+        elif op.op == "read":
             events.append(self._finish(op, "OK", pv.value, now_s))
         else:
-            assert op.value is not None
-            if _same(pv.value, op.value):
-                events.append(self._finish(op, "OK", pv.value, now_s))
+            op.mismatches += 1
+            if op.mismatches >= _REJECT_AFTER or op.attempts >= self.max_attempts:
+                events.append(self._finish(op, "REJECTED", pv.value, now_s))
             else:
-                op.mismatches += 1
-                if op.mismatches >= _REJECT_AFTER or op.attempts >= self.max_attempts:
-                    events.append(self._finish(op, "REJECTED", pv.value, now_s))
-                else:
-                    op.deadline_s = -math.inf  # resend at the next poll
+                op.deadline_s = -math.inf  # resend at the next poll
         return events
 
     def _finish(self, op: ParamOp, result: str, value: float | None, now_s: float) -> ParamFinished:
@@ -279,9 +302,36 @@ class ParamProtocol:
                     continue
                 op.attempts += 1
                 op.deadline_s = now_s + self.timeout_s * min(self.backoff ** (op.attempts - 1), self.max_backoff)
-                frames.append(self._encode(op))
+                frames.append(self._send(op, now_s))
                 break
         return frames, failed
+
+    def _send(self, op: ParamOp, now_s: float) -> bytes:
+        """``op``'s frame, remembered as sent at ``now_s``; at its first, what it may take."""
+        if op.attempts == 1:
+            if op.op == "set":
+                assert op.value is not None
+                op.since_s, op.written = self._written[op.name] = (now_s, op.value)
+            else:
+                op.since_s, op.written = self._written.get(op.name, (-math.inf, None))
+        sent = self._sent.setdefault(op.name, deque())
+        self._expire(sent, now_s)
+        sent.append(now_s)
+        return self._encode(op)
+
+    def _answered(self, name: str, now_s: float) -> float:
+        """When the frame a PARAM_VALUE of ``name`` at ``now_s`` answers went out: the oldest one
+        sent within ``late_s`` and not yet answered; ``inf`` when none is (a value nobody asked
+        for, or one whose request was forgotten: taken as an answer to what waits now)."""
+        sent = self._sent.get(name)
+        if not sent:
+            return math.inf
+        self._expire(sent, now_s)
+        return sent.popleft() if sent else math.inf
+
+    def _expire(self, sent: deque[float], now_s: float) -> None:
+        while sent and sent[0] < now_s - self.late_s:
+            sent.popleft()
 
     def _encode(self, op: ParamOp) -> bytes:
         c = self.codec.codec
