@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import time
 
-__all__ = ["REFERENCE_S", "affordable_speedup", "host_speed", "measurements"]
+__all__ = ["REFERENCE_S", "STARVED_LAG_S", "affordable_speedup", "host_speed", "measurements", "starved"]
 
 #: Wall time [s] of :func:`_work` on the reference machine (2 idle cores, medians of 20 runs:
 #: 0.0129-0.0130 s, single runs 0.0126-0.0138 s).
@@ -29,6 +29,8 @@ REFERENCE_S = 0.0129
 #: Host speeds down to this are flown at the nominal speed-up (the tests' margin, and the
 #: reference machine's own spread); below it the speed-up is scaled by ``speed / SLACK``.
 SLACK = 0.8
+#: Telemetry lag [s, vehicle time] past which the simulator did not keep up with its speed-up.
+STARVED_LAG_S = 0.25
 
 #: Every (nominal speed-up, host speed, speed-up given) of this test run, for the summary.
 measurements: list[tuple[float, float, float]] = []
@@ -67,3 +69,14 @@ def affordable_speedup(nominal: float, *, floor: float = 1.0) -> float:
         given = max(min(floor, nominal), int(nominal * speed / SLACK * 10) / 10)
     measurements.append((nominal, speed, given))
     return given
+
+
+def starved(live: dict) -> str:
+    """Why the machine starved a flight, from its ``summary.json`` ``"live"`` section ('' if it
+    did not): the simulator fell behind its clock (it then steps physics open-loop to catch up)
+    or the setpoint loop skipped ticks. A flight that missed a deadline so is flown once more, at
+    half the speed-up, by the tests that fly whole missions (``test_e2e_live.fly``)."""
+    lag = live["telemetry_lag_s"]["max"]
+    why = [f"simulator {lag:.2f} s behind" if lag > STARVED_LAG_S else "",
+           f"{live['skipped_ticks']} ticks skipped" if live["skipped_ticks"] else ""]
+    return ", ".join(w for w in why if w)

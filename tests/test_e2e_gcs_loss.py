@@ -16,13 +16,15 @@ import signal
 import subprocess
 import sys
 import time
+import warnings
 from pathlib import Path
 
 import numpy as np
 import pytest
 from childproc import Lines
-from hostspeed import affordable_speedup
+from hostspeed import affordable_speedup, starved
 
+from gcs_swarm.flightlog import read_plan
 from gcs_swarm.live import launch_homes
 from gcs_swarm.mission import load_mission
 from vehicle_sim.failsafe import LAND_PAUSE_S
@@ -96,16 +98,11 @@ def test_sigkill_mid_mission_lands_and_disarms_every_vehicle_by_itself(tmp_path,
     assert summary["flight"]["t_end"] > 0 and len(summary["stages"]) == len(mission.stages)
 
 
-def test_a_ground_station_killed_mid_mission_is_replaced_and_the_second_one_finishes_the_mission(tmp_path):
-    """The operator's recovery: `gcs-swarm fly` dies (SIGKILL) in the mission; the vehicles, told
-    to land after 30 s without a ground station, brake and hover; `gcs-swarm fly --resume LOG`
-    started 5 s later takes them over, flies them back onto where the log ended, finishes the
-    mission and lands them, restoring the failsafe values they had before the first flight."""
-    mission = load_mission(DEMO)
-    n = mission.layout.size
-    speedup = affordable_speedup(SPEEDUP)
-    log = tmp_path / "log"
-    with SimFleetThread(count=n, autopilot="ardupilot", homes=launch_homes(mission), speedup=speedup,
+def _kill_and_resume(log: Path, speedup: float, n: int) -> tuple[subprocess.CompletedProcess, list, dict, list[dict]]:
+    """The first `gcs-swarm fly` into ``log``, SIGKILLed in stage 1, then `gcs-swarm fly --resume
+    LOG` to its end. Returns the second one, then the vehicles, the truth and their failsafe
+    parameters after it."""
+    with SimFleetThread(count=n, autopilot="ardupilot", homes=launch_homes(load_mission(DEMO)), speedup=speedup,
                         ekf_delay_s=2.0, seed=12) as sim:
         connect = ",".join(f"udp://{e.host}:{e.port}" for e in sim.endpoints)
         common = ["--connect", connect, "--no-plots", "--stale", str(0.3 * speedup), "--gcs-loss", "land",
@@ -122,9 +119,46 @@ def test_a_ground_station_killed_mid_mission_is_replaced_and_the_second_one_fini
         second = subprocess.run([sys.executable, "-m", "gcs_swarm.cli", "fly", str(DEMO), "--resume", str(log),
                                  *common], stdin=subprocess.DEVNULL, capture_output=True, text=True,
                                 timeout=60 + 400 / speedup)
-        status = [sim.vehicle(i) for i in range(n)]
-        truth = sim.truth()
-        params = [dict(FS_GCS_ENABLE=ap.params["FS_GCS_ENABLE"]) for ap in sim.autopilots]
+        return (second, [sim.vehicle(i) for i in range(n)], sim.truth(),
+                [dict(FS_GCS_ENABLE=ap.params["FS_GCS_ENABLE"]) for ap in sim.autopilots])
+
+
+def _starved_and_missed(log: Path) -> str:
+    """Why the resumed flight in ``log`` is flown again ('' if it is not): it missed a deadline
+    while the machine visibly starved it (:func:`hostspeed.starved`; a starved simulator's
+    physics is not what was commanded, as ``test_e2e_live.fly`` says)."""
+    path = log / "resume-1" / "summary.json"
+    if not path.exists():
+        return ""
+    summary = json.loads(path.read_text())
+    tol = read_plan(log / "resume-1")["deadline_tolerance_m"]
+    # off its slot (the verdict, the exit code) or out of shape (this test's own check)
+    missed = [st["name"] for st in summary["stages"]
+              if max(st.get("max_err_m") or 0.0, st.get("max_formation_err_m") or 0.0) > tol]
+    why = starved(summary["live"])
+    return f"{', '.join(missed)} missed while {why}" if missed and why else ""
+
+
+def test_a_ground_station_killed_mid_mission_is_replaced_and_the_second_one_finishes_the_mission(tmp_path):
+    """The operator's recovery: `gcs-swarm fly` dies (SIGKILL) in the mission; the vehicles, told
+    to land after 30 s without a ground station, brake and hover; `gcs-swarm fly --resume LOG`
+    started 5 s later takes them over, flies them back onto where the log ended, finishes the
+    mission and lands them, restoring the failsafe values they had before the first flight.
+    Flown once more (into ``log-again``, at half the speed-up, with a warning) only if the
+    resumed flight missed a deadline while the machine starved it; the second try is checked
+    as it is."""
+    mission = load_mission(DEMO)
+    n = mission.layout.size
+    speedup = affordable_speedup(SPEEDUP)
+    log = tmp_path / "log"
+    second, status, truth, params = _kill_and_resume(log, speedup, n)
+    why = _starved_and_missed(log)
+    if why:
+        slower = max(1.0, round(speedup / 2, 1))
+        warnings.warn(f"the resumed flight: {why}; flying it all again at speed-up {slower:g} instead of "
+                      f"{speedup:g}", stacklevel=1)
+        log = tmp_path / "log-again"
+        second, status, truth, params = _kill_and_resume(log, slower, n)
     assert second.returncode == 0, second.stdout + second.stderr[-3000:]
     assert "taken_over vehicles=10" in second.stderr and "armed vehicles=" not in second.stderr  # no take-off
     resumed = log / "resume-1"

@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hostspeed import affordable_speedup
+from hostspeed import affordable_speedup, starved
 from pymavlink import mavutil
 
 from gcs_swarm.errors import DiscoveryError, FlightError
@@ -52,7 +52,6 @@ DEMO = ROOT / "missions" / "quick_demo.yaml"
 DEMO_SPEEDUP = 5.0  # 10 vehicles: ~0.25 core for the simulator, ~0.2 for the ground station
 PAPER_SPEEDUP = 3.0  # 43 vehicles, with PAPER_SIM_ARGS: ~0.7 of the simulator's one core (see below)
 PAPER_SIM_ARGS = "--physics-rate 50"
-STARVED_LAG_S = 0.25  # telemetry lag [s, vehicle time] past which the simulator did not keep up
 
 
 def options(log: Path, speedup: float, **kw) -> FlyOptions:
@@ -101,15 +100,8 @@ def _missed_deadlines(log: Path) -> list[str]:
 
 
 def _starved(runner: MissionRunner) -> str:
-    """Why the machine starved this flight ('' if it did not): the simulator fell behind its
-    clock (it then steps physics open-loop to catch up) or the setpoint loop skipped ticks."""
-    if runner.summary is None:
-        return ""
-    live = runner.summary["live"]
-    lag = live["telemetry_lag_s"]["max"]
-    why = [f"simulator {lag:.2f} s behind" if lag > STARVED_LAG_S else "",
-           f"{live['skipped_ticks']} ticks skipped" if live["skipped_ticks"] else ""]
-    return ", ".join(w for w in why if w)
+    """Why the machine starved this flight ('' if it did not): :func:`hostspeed.starved`."""
+    return starved(runner.summary["live"]) if runner.summary is not None else ""
 
 
 async def fly(mission: Path, log: Path, speedup: float, opts: dict | None = None, **kw) -> tuple[MissionRunner, Path]:
