@@ -216,22 +216,36 @@ async def test_a_vehicle_silent_mid_mission_is_avoided_and_the_rest_finish(tmp_p
     # and form-up take ~25 s of it): it gets no setpoints, brakes by its own GUID_TIMEOUT, and
     # the others treat its last known position as an obstacle.
     speedup = affordable_speedup(DEMO_SPEEDUP)
-    # (the silent one cannot confirm its hold: the ground station names it after 20 s of
-    # vehicle time, not the default 180 s, which at speed-up 2.5 on a slow host is 72 s of wall)
-    runner = await fly_demo(DEMO, options(tmp_path, speedup, on_exit="hold", land_timeout_s=20.0),
-                            speedup=speedup, sim_args="--silent 5@50", seed=14)
-    s = summarize(tmp_path)
+
+    async def flown(log: Path, speedup: float) -> MissionRunner:
+        # (the silent one cannot confirm its hold: the ground station names it after 20 s of
+        # vehicle time, not the default 180 s, which at speed-up 2.5 on a slow host is 72 s of wall)
+        return await fly_demo(DEMO, options(log, speedup, on_exit="hold", land_timeout_s=20.0),
+                              speedup=speedup, sim_args="--silent 5@50", seed=14)
+
+    log = tmp_path
+    runner = await flown(log, speedup)
+    why = _starved(runner)
+    if why and not 5 <= runner.summary["live"]["keepalives"] < 100:
+        # a starved simulator's telemetry is late for every vehicle, so all get keepalives (571
+        # with it 3.2 s behind in a CI rehearsal): flown once more at half the speed-up, as fly() does
+        slower = max(1.0, round(speedup / 2, 1))
+        warnings.warn(f"{runner.summary['live']['keepalives']} keepalives while the machine starved the "
+                      f"flight ({why}); flying it again at speed-up {slower:g} instead of {speedup:g}", stacklevel=1)
+        log = tmp_path / "again"
+        runner = await flown(log, slower)
+    s = summarize(log)
     assert s["flight"]["lost_uavs"] == [5]
     assert any(e.kind == "vehicle_lost" and e.fields["uav"] == 5 for e in runner.events)
     # until it was marked lost (1 s), its setpoints went on from its extrapolated state every
     # 1.5 periods (keepalives): ~13 at 20 Hz; afterwards none (it is left to its failsafe)
     assert 5 <= runner.summary["live"]["keepalives"] < 100
     assert not s["min_pairwise_distance"]["below_safety_radius"]
-    rows = read_flight(tmp_path)
+    rows = read_flight(log)
     assert rows["t"].max() >= 57.9  # the mission ran to its end
     last = rows[rows["t"] == rows["t"].max()]
     assert last["alive"].sum() == 9
-    tol = read_plan(tmp_path)["deadline_tolerance_m"]
+    tol = read_plan(log)["deadline_tolerance_m"]
     assert s["stages"][-1]["max_err_m"] <= tol + 1.0  # the rest still reach the last formation
 
 
