@@ -2,7 +2,7 @@
 
 :func:`simulate` flies a mission in-process, with no MAVLink in between: at every control tick
 the controller (:class:`gcs_swarm.control.SwarmController`, through the loop policy the live
-ground station flies: :class:`gcs_swarm.live.policy.ControlPolicy`) reads the state of
+ground station flies: :class:`gcs_swarm.flight.policy.ControlPolicy`) reads the state of
 :class:`gcs_swarm.dynamics.PointMassModel` (the same model the simulated autopilots use), its
 acceleration command is recorded with :class:`gcs_swarm.flightlog.FlightRecorder` and then
 applied for one control period. The loop is fixed-step at the ground station's control rate::
@@ -96,7 +96,7 @@ def simulate(
     ValueError
         ``rate_hz`` is not a positive number.
     """
-    from .live.policy import ControlPolicy
+    from .flight import ControlPolicy
     from .mission import load_mission
 
     if isinstance(mission, str | os.PathLike):

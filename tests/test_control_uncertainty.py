@@ -12,7 +12,7 @@ from gcs_swarm.control import SwarmController
 from gcs_swarm.control.repulsion import pair_repulsion, position_uncertainty_m
 from gcs_swarm.dynamics import PointMassModel
 from gcs_swarm.errors import ControllerError
-from gcs_swarm.live.formup import goto_accel
+from gcs_swarm.flight import goto_accel
 from gcs_swarm.mission import load_mission
 
 MISSIONS = Path(__file__).resolve().parents[1] / "missions"

@@ -14,9 +14,9 @@ from test_live_memory import TRIO
 
 from gcs_swarm.control import SwarmController
 from gcs_swarm.errors import FlightError
+from gcs_swarm.flight import ControlPolicy, FlightKernel
 from gcs_swarm.link import FleetTelemetry
 from gcs_swarm.live.phases import TRANSITIONS, PhaseError, PhaseMachine
-from gcs_swarm.live.policy import ControlPolicy, LoopPolicy
 from gcs_swarm.mission import build_mission
 
 
@@ -106,10 +106,10 @@ def fleet_state(pos, *, samples, rx_age_s, mode="GUIDED", t_s=0.0) -> FleetTelem
                       samples=np.asarray(samples, dtype=np.int64))
 
 
-def live_policy(mission) -> LoopPolicy:
+def live_policy(mission) -> FlightKernel:
     control = ControlPolicy(mission)
     n = mission.layout.size
-    return LoopPolicy(control, names=[f"sys{i + 1}" for i in range(n)], flying_modes=["GUIDED"] * n,
+    return FlightKernel(control, names=[f"sys{i + 1}" for i in range(n)], flying_modes=["GUIDED"] * n,
                       px4=np.zeros(n, dtype=bool), offset_ned_m=np.zeros(3), rate_hz=20.0, stale_s=1.0)
 
 
@@ -151,7 +151,7 @@ def test_a_px4_vehicle_is_sent_its_velocity_in_its_own_estimators_frame(trio):
     # velocity reference minus the bias it measured; an ArduCopter (whose two agree) gets the
     # reference as it is
     control = ControlPolicy(trio)
-    policy = LoopPolicy(control, names=["px4", "ac1", "ac2"], flying_modes=["OFFBOARD", "GUIDED", "GUIDED"],
+    policy = FlightKernel(control, names=["px4", "ac1", "ac2"], flying_modes=["OFFBOARD", "GUIDED", "GUIDED"],
                         px4=np.array([True, False, False]), offset_ned_m=np.zeros(3), rate_hz=20.0,
                         stale_s=1.0)
     pos0, _ = control.ctrl.initial_state()

@@ -11,20 +11,22 @@ import pytest
 
 from gcs_swarm.control import SwarmController
 from gcs_swarm.errors import ControllerError
-from gcs_swarm.live import (
+from gcs_swarm.flight import (
     FleetTime,
-    FlyOptions,
     HealthTracker,
-    LoopStats,
     MissionClock,
-    StatusPrinter,
     VehicleCondition,
-    format_status,
     goto_accel,
+    settled,
+)
+from gcs_swarm.live import (
+    FlyOptions,
+    LoopStats,
+    StatusPrinter,
+    format_status,
     group_errors,
     launch_homes,
     min_separation,
-    settled,
 )
 from gcs_swarm.mission import load_mission
 from vehicle_sim.dynamics import PointMassModel, VehicleLimits
@@ -265,7 +267,6 @@ def test_controller_follows_a_route_reference_whose_clock_runs_slow():
 def _form_up_crossing(guarded: bool) -> tuple[float, bool, float]:
     """10 vehicles at altitude fly to start points mirrored through a common centre: every
     straight path crosses the others there. Returns (closest pair [m], all settled, time [s])."""
-    from gcs_swarm.live.formup import goto_accel, settled
 
     m = load_mission(MISSIONS / "quick_demo.yaml")
     ctrl = SwarmController(m)

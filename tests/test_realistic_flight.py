@@ -17,11 +17,10 @@ from hostspeed import affordable_speedup
 
 from gcs_swarm.control.feedforward import VelocityReference, lead_limit_mps
 from gcs_swarm.control.timescale import AUTOPILOT_LOOP_LATENCY_S, LOOP_LATENCY_S, default_omega_max
+from gcs_swarm.flight import FollowMonitor, launch_assignment
 from gcs_swarm.flightlog import summarize
 from gcs_swarm.live import FlyOptions
 from gcs_swarm.live.demo import fly_demo, start_homes
-from gcs_swarm.live.following import FollowMonitor
-from gcs_swarm.live.formup import launch_assignment
 from gcs_swarm.mission import load_mission
 from gcs_swarm.mission.feasibility import omega_max_of
 from gcs_swarm.offline import simulate
@@ -220,7 +219,7 @@ async def test_a_fleet_started_anywhere_is_assigned_formed_up_and_flies_within_t
 def test_a_biased_velocity_is_made_consistent_with_the_position():
     """PX4 SIH reports a velocity ~0.2 m/s off the derivative of its own position; the
     controller gets the velocity of the position it regulates."""
-    from gcs_swarm.live.estimate import ConsistentVelocity
+    from gcs_swarm.flight import ConsistentVelocity
 
     est = ConsistentVelocity(2, tau_s=1.0)
     true_v = np.array([[2.0, 0.0, 0.0], [0.0, 1.0, 0.0]])

@@ -16,7 +16,7 @@ The sequence (:meth:`MissionRunner.run`):
 4. **take-off** per autopilot: ArduPilot GUIDED, arm, MAV_CMD_NAV_TAKEOFF; PX4 a setpoint stream
    first, then OFFBOARD and arm (the stream climbs). Every command waits for its COMMAND_ACK
    and is retried on loss; modes are confirmed in HEARTBEAT.
-5. **form-up** (:func:`gcs_swarm.live.formup.goto_accel`): every vehicle to its start point at the
+5. **form-up** (:func:`gcs_swarm.flight.goto.goto_accel`): every vehicle to its start point at the
    mission altitude, inside the mission's collision avoidance (:meth:`SwarmController.guard`:
    the pair and obstacle repulsion of the controller, served first), then the **mission
    clock** starts.
@@ -33,14 +33,14 @@ be armed and airborne), a hold streams while each is switched back to GUIDED / O
 ``takeover``), the form-up flies onto the log's last tick and the mission clock starts there.
 
 The phases change only along the table :data:`gcs_swarm.live.phases.TRANSITIONS`. What each step
-commands is decided by the pure loop policy (:mod:`gcs_swarm.live.policy`: the controller and the
-go-to law in :class:`ControlPolicy`, shared with the offline flight; extrapolation, health, who
-is sent what in :class:`LoopPolicy`); the runner schedules the steps, moves the bytes and
+commands is decided by the flight kernel (:mod:`gcs_swarm.flight`: the controller and the
+go-to law in :class:`ControlPolicy`; extrapolation, health, who is sent what in
+:class:`FlightKernel`, which the in-memory flight of ``simulate`` and ``check`` steps too); the runner schedules the steps, moves the bytes and
 reports (flight log, stats, status line). Its own clock is injected (:mod:`.clock`).
 
 Time: the loop's control period (health, flight log row, status) is ``1 / rate_hz`` seconds of
-*fleet time* (the vehicles' clocks, :mod:`gcs_swarm.live.timing`), so a simulator at speed-up K is flown K times faster in wall time
-by the same code. Faults (:mod:`gcs_swarm.live.health`): a vehicle with stale telemetry, or one
+*fleet time* (the vehicles' clocks, :mod:`gcs_swarm.flight.timing`), so a simulator at speed-up K is flown K times faster in wall time
+by the same code. Faults (:mod:`gcs_swarm.flight.health`): a vehicle with stale telemetry, or one
 a pilot or failsafe took out of GUIDED/OFFBOARD, gets no more setpoints and is an obstacle for
 the rest; a controller error stops every setpoint (nothing stale is re-sent) and lands the fleet;
 so do Ctrl-C and any other error.
@@ -50,7 +50,7 @@ Operator commands (the MQTT bridge calls them): :meth:`pause`, :meth:`resume`, :
 
 Over 500 lines because it holds the fly options (:class:`FlyOptions`, with their checks), the
 snapshot and stats it publishes, and the asyncio sequence of every phase (take-off or takeover,
-form-up, mission, landing, emergency); what a step decides is in :mod:`gcs_swarm.live.policy`, the
+form-up, mission, landing, emergency); what a step decides is in :mod:`gcs_swarm.flight`, the
 phases' table in :mod:`gcs_swarm.live.phases`, landing and start-up retries in
 :mod:`~gcs_swarm.live.landing` / :mod:`~gcs_swarm.live.startup`, the takeover record, the log's
 last tick and the vehicle matching in :mod:`~gcs_swarm.live.takeover`.
@@ -75,6 +75,8 @@ from numpy.typing import NDArray
 from ..control.feedforward import DRAG_FEEDFORWARD_PER_S
 from ..control.timescale import AUTOPILOT_LOOP_LATENCY_S, LOOP_LATENCY_S, loop_latency_for
 from ..errors import FlightError, InfeasibleStageError
+from ..flight import ControlPolicy, FleetTime, FlightKernel, HealthTracker, LiveEvent, LoopCommand
+from ..flight.goto import launch_assignment, settled
 from ..flightlog import FlightRecorder
 from ..link import AutopilotKind, FleetLink, FleetVehicle, GateLimits, Link, LinkAnomalies
 from ..link.signing import LinkSigning, default_key_path, load_keys
@@ -83,12 +85,9 @@ from ..mission import Mission, load_mission
 from ..mission.feasibility import omega_max_of
 from .clock import Clock, LoopClock
 from .failsafe import GcsLossFailsafe, check_gcs_loss
-from .formup import launch_assignment, settled
-from .health import HealthTracker
 from .landing import LandingReport, bring_down
 from .overload import OverloadWatch
 from .phases import Phase, PhaseMachine
-from .policy import ControlPolicy, LiveEvent, LoopCommand, LoopPolicy
 from .startup import delivered_fraction, link_round_trip_s, request_telemetry, take_off
 from .status import StatusPrinter, format_status, group_errors, min_separation
 from .takeover import (
@@ -106,7 +105,6 @@ from .takeover import (
     read_takeover,
     write_takeover,
 )
-from .timing import FleetTime
 
 if TYPE_CHECKING:
     from ..control import SwarmController
@@ -375,7 +373,7 @@ class MissionRunner:
         loop's wall-time figures and spacing read it; a test flying in simulated time injects
         the clock its event loop runs on.
 
-    The flight's decisions (who is flown, what each is sent) are :class:`LoopPolicy`'s; the
+    The flight's decisions (who is flown, what each is sent) are :class:`FlightKernel`'s; the
     runner schedules its steps, moves the bytes and reports. Its phases change only along
     :data:`gcs_swarm.live.phases.TRANSITIONS`.
     """
@@ -402,7 +400,7 @@ class MissionRunner:
         #: what the controller does (shared with the offline flight)
         self.control = ControlPolicy(self.mission, time_scaling=self.options.time_scaling)
         #: the live step around it (built once the fleet is known, in _prepare)
-        self.policy: LoopPolicy | None = None
+        self.policy: FlightKernel | None = None
         self._abort: str | None = None
         self._overload = OverloadWatch(self.options.rate_hz)
         self._sent_mask: NDArray[np.bool_] | None = None  # who could get setpoints at the last step
@@ -465,7 +463,7 @@ class MissionRunner:
         """Who is flown (raises FlightError before the fleet is prepared)."""
         return self._live_policy().health
 
-    def _live_policy(self) -> LoopPolicy:
+    def _live_policy(self) -> FlightKernel:
         if self.policy is None:
             raise FlightError(f"no fleet prepared yet (phase {self.phase})")
         return self.policy
@@ -639,7 +637,7 @@ class MissionRunner:
                        max_to_launch_m=round(float(travel.max()), 2),
                        order=[v.name for v in vehicles][:50])
         self.stats.setpoints = np.zeros(n, dtype=np.int64)
-        self.policy = LoopPolicy(self.control, names=[v.name for v in vehicles], flying_modes=self._flying_modes,
+        self.policy = FlightKernel(self.control, names=[v.name for v in vehicles], flying_modes=self._flying_modes,
                                  px4=np.array([k is AutopilotKind.PX4 for k in self._kinds]),
                                  offset_ned_m=offset_m, rate_hz=o.rate_hz, stale_s=o.stale_s,
                                  setpoints=o.setpoints, px4_drag_per_s=o.px4_drag_per_s)
@@ -1083,7 +1081,7 @@ class MissionRunner:
         time (and :data:`_MIN_STEP_WALL_S` of wall time) apart, which bounds the CPU when
         samples trickle in at random phases (real fleets) at the cost of up to that much
         latency; a vehicle whose telemetry pauses still gets a setpoint every
-        :data:`~gcs_swarm.live.policy.KEEPALIVE_PERIODS` control periods (from the extrapolated
+        :data:`~gcs_swarm.flight.kernel.KEEPALIVE_PERIODS` control periods (from the extrapolated
         state) until it is marked lost. The *control frame* work (health, flight log row,
         status, the ``on_tick`` hook) runs once per control period on the fleet-time grid.
         """

@@ -39,7 +39,7 @@ Choices, and why:
 * Positions at the last logged tick rather than the controller's slots at that time: they are
   where the formation actually was (within its error then), and flying back onto them makes the
   resumed flight start from a state the original flight had.
-* The mission clock resumes with the pause ramp (:meth:`gcs_swarm.live.policy.ControlPolicy.resume`):
+* The mission clock resumes with the pause ramp (:meth:`gcs_swarm.flight.policy.ControlPolicy.resume`):
   the swarm stood still after the crash, and a clock that jumped to cruise speed would saturate
   every vehicle at once. The mission ends half a ramp later than it would have.
 * The failsafe's "previous" values are the record's, not what the vehicles hold now (that is the

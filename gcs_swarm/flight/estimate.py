@@ -14,7 +14,7 @@ longer than ``max_gap_s`` (a lost vehicle) restarts a vehicle's estimate at zero
 
 The autopilot flies its own (biased) velocity, so the velocity the ground station sends it is
 the reference minus :attr:`ConsistentVelocity.bias_mps`
-(:meth:`gcs_swarm.live.policy.LoopPolicy.step`): the position then moves at the reference.
+(:meth:`gcs_swarm.flight.kernel.FlightKernel.step`): the position then moves at the reference.
 """
 
 from __future__ import annotations
