@@ -57,10 +57,22 @@ def saturate_norm(vectors: ArrayLike, limit: ArrayLike) -> FloatArray:
     """
     v = np.asarray(vectors, dtype=np.float64)
     lim = np.asarray(limit, dtype=np.float64)
+    if lim.ndim == 0:
+        # the common case (one limit for every row), kept cheap: the loops call it every tick
+        if lim < 0:
+            raise ValueError(f"saturate_norm: limit must be >= 0, got {float(lim)}")
+        n2 = np.einsum("...i,...i->...", v, v)
+        over = n2 > lim * lim
+        if not over.any():
+            return v.copy()
+        norm = np.sqrt(n2)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            scale = np.where(over, lim / np.where(norm > 0, norm, 1.0), 1.0)
+        return v * scale[..., None]
     if np.any(lim < 0):
         raise ValueError(f"saturate_norm: limit must be >= 0, got {lim.min()}")
     norm = np.linalg.norm(v, axis=-1, keepdims=True)
-    lim_b = lim[..., None] if lim.ndim else lim
+    lim_b = lim[..., None]
     with np.errstate(divide="ignore", invalid="ignore"):
         scale = np.where(norm > lim_b, lim_b / np.where(norm > 0, norm, 1.0), 1.0)
     return v * scale
@@ -214,7 +226,9 @@ class PointMassModel:
                 f"PointMassModel.step: accel_cmd_ned_mps2 must have shape {self.pos_ned_m.shape}, got {cmd.shape}"
             )
         lim = self.limits
-        cmd = saturate_norm(np.nan_to_num(cmd, nan=0.0, posinf=0.0, neginf=0.0), lim.max_accel_mps2)
+        if not np.isfinite(cmd).all():
+            cmd = np.nan_to_num(cmd, nan=0.0, posinf=0.0, neginf=0.0)
+        cmd = saturate_norm(cmd, lim.max_accel_mps2)
         if lim.accel_lag_s > 0:
             alpha = 1.0 - np.exp(-dt_s / lim.accel_lag_s)
             self.accel_ned_mps2 += (cmd - self.accel_ned_mps2) * alpha

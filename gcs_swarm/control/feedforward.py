@@ -108,19 +108,24 @@ class VelocityReference:
         acc_all = np.asarray(accel_ned_mps2, dtype=np.float64)
         if not sel.any():
             return self.vel_ned_mps, acc_all
-        a = acc_all[sel]
-        v_meas = np.asarray(vel_meas_ned_mps, dtype=np.float64)[sel]
-        dt = t_s - self._t[sel]
-        cont = (dt >= 0) & (dt <= self.max_gap_s) & np.isfinite(v_meas).all(axis=1)
-        v = np.where(cont[:, None], self.vel_ned_mps[sel] + self._acc[sel] * np.where(cont, dt, 0.0)[:, None],
-                     np.nan_to_num(v_meas))
-        lead = v - np.nan_to_num(v_meas)
-        self.lead_mps[sel] = np.linalg.norm(lead, axis=1)
-        v = np.nan_to_num(v_meas) + saturate_norm(lead, self.max_lead_mps)
+        every = bool(sel.all())
+        rows_ = slice(None) if every else sel  # every row (the common case): no fancy indexing
+        a = acc_all[rows_]
+        v_meas = np.asarray(vel_meas_ned_mps, dtype=np.float64)[rows_]
+        finite = np.isfinite(v_meas).all(axis=1)
+        v_m = v_meas if finite.all() else np.nan_to_num(v_meas)
+        dt = t_s - self._t[rows_]
+        cont = (dt >= 0) & (dt <= self.max_gap_s) & finite
+        v = np.where(cont[:, None], self.vel_ned_mps[rows_] + self._acc[rows_] * np.where(cont, dt, 0.0)[:, None],
+                     v_m)
+        lead = v - v_m
+        self.lead_mps[rows_] = np.sqrt(np.einsum("ij,ij->i", lead, lead))
+        v = v_m + saturate_norm(lead, self.max_lead_mps)
         v = saturate_norm(v, self.max_speed_mps)
-        self.vel_ned_mps[sel] = v
-        self._acc[sel] = a
-        self._t[sel] = t_s
+        self.vel_ned_mps[rows_] = v
+        self._acc[rows_] = a
+        self._t[rows_] = t_s
         ff = acc_all.copy()
-        ff[sel] = a + self.drag_per_s[sel, None] * v
+        drag = self.drag_per_s[rows_]
+        ff[rows_] = a + drag[:, None] * v if drag.any() else a
         return self.vel_ned_mps, ff

@@ -79,8 +79,8 @@ class FollowMonitor:
         behind = lead >= self.lead_frac * self.lead_limit_mps
         self._sat_since = np.where(sat, np.where(np.isnan(self._sat_since), t_s, self._sat_since), np.nan)
         self._lead_since = np.where(behind, np.where(np.isnan(self._lead_since), t_s, self._lead_since), np.nan)
-        sat_for = np.nan_to_num(t_s - self._sat_since, nan=0.0)
-        lead_for = np.nan_to_num(t_s - self._lead_since, nan=0.0)
+        sat_for = np.where(sat, t_s - self._sat_since, 0.0)
+        lead_for = np.where(behind, t_s - self._lead_since, 0.0)
         self.worst_saturated_s = np.maximum(self.worst_saturated_s, sat_for)
         self.worst_lead_mps = np.maximum(self.worst_lead_mps, lead)
         bad = (sat_for >= self.hold_s) | (lead_for >= self.hold_s)

@@ -179,7 +179,8 @@ class FlightKernel:
         # the vehicle's own clock also holds the link latency, but a simulator that fell behind
         # and slowed its clock makes it too large until the clock fit catches up.)
         age = st.rx_age_s * st.clock_rate if st.clock_rate is not None else st.rx_age_s
-        fresh_age = np.clip(np.fmin(np.nan_to_num(st.age_s, nan=0.0), age + 2.0 / rate_hz), 0.0, stale_s)
+        age_v = st.age_s if not np.isnan(st.age_s).any() else np.nan_to_num(st.age_s, nan=0.0)
+        fresh_age = np.clip(np.fmin(age_v, age + 2.0 / rate_hz), 0.0, stale_s)
         # the velocity of the position the controller regulates (estimators' velocities can be
         # biased against their own positions: gcs_swarm.flight.estimate)
         vel = st.vel_ned_mps
