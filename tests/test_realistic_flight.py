@@ -18,6 +18,7 @@ from hostspeed import affordable_speedup
 from gcs_swarm.control.feedforward import VelocityReference, lead_limit_mps
 from gcs_swarm.control.timescale import AUTOPILOT_LOOP_LATENCY_S, LOOP_LATENCY_S, default_omega_max
 from gcs_swarm.flight import FollowMonitor, launch_assignment
+from gcs_swarm.flight.fly import LinkDelay
 from gcs_swarm.flightlog import summarize
 from gcs_swarm.live import FlyOptions
 from gcs_swarm.live.demo import fly_demo, start_homes
@@ -129,13 +130,14 @@ def test_a_vehicle_saturated_for_seconds_or_behind_its_reference_is_named_with_t
 
 # ---- offline flights through the autopilot models ---------------------------------------------
 
-@pytest.mark.parametrize("plant", ["ardupilot", "px4"])
+@pytest.mark.parametrize("plant", ["arducopter", "px4"])
 def test_seven_real_flies_its_deadlines_on_the_autopilot_models_with_100_ms_of_latency(plant, tmp_path):
     """What broke on the real autopilots: with telemetry 0.1 s old the prescribed-time gains,
     capped for the airframe lag alone, drove the loop unstable in the last seconds of each
     stage (metres of error). Velocity + acceleration setpoints and a cap that allows for the
     loop's delay fly every deadline within 5 % of the spacing."""
-    s = simulate(SEVEN, tmp_path / plant, plant=plant, setpoints="velaccel", latency_s=0.1)
+    s = simulate(SEVEN, tmp_path / plant, plant=plant, setpoints="velaccel",
+                 link=LinkDelay(telemetry_s=0.1))
     tol = 0.05 * load_mission(SEVEN).spacing_m
     assert max(st["max_formation_err_m"] for st in s["stages"]) < tol
     assert s["min_pairwise_distance"]["distance_m"] >= 2.5
@@ -163,9 +165,9 @@ def test_px4_with_its_allowance_rides_out_the_delay_that_made_it_oscillate(tmp_p
     the last seconds of every stage oscillated, saturated (measured: 938 uav-ticks); re-planned
     for PX4's loop delay it does not."""
     m = load_mission(SEVEN)
-    before = simulate(m, tmp_path / "default", plant="px4", latency_s=0.15)
+    before = simulate(m, tmp_path / "default", plant="px4", link=LinkDelay(telemetry_s=0.15))
     after = simulate(m.with_loop_latency(AUTOPILOT_LOOP_LATENCY_S["px4"]), tmp_path / "px4", plant="px4",
-                     latency_s=0.15)
+                     link=LinkDelay(telemetry_s=0.15))
     assert before["limits"]["saturated_uav_ticks"] > 500
     assert after["limits"]["saturated_uav_ticks"] < 100
     assert max(st["max_formation_err_m"] for st in after["stages"]) < 0.5 * 0.05 * m.spacing_m

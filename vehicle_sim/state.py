@@ -246,6 +246,34 @@ class FleetState:
             self.controller.restart(i)
         self._kind[i] = kind
 
+    def set_targets_many(self, rows: ArrayLike, *, vel: ArrayLike | None = None,
+                         acc: ArrayLike | None = None) -> None:
+        """:meth:`set_targets` for the vehicles ``rows`` (bool (N,) or indices) at once, with
+        ``vel`` / ``acc`` of shape (len(rows), 3) (None: unused): the in-memory flight's
+        setpoints to a whole fleet in one vectorised write, as they would arrive one by one."""
+        if self._queued_acc:
+            self.apply_queued()
+        idx = np.asarray(rows)
+        idx = np.flatnonzero(idx) if idx.dtype == bool else idx.astype(np.intp)
+        if idx.size == 0:
+            return
+        for arr, use, val in ((self._pos_sp, self._use_pos, None), (self._vel_sp, self._use_vel, vel),
+                              (self._acc_sp, self._use_acc, acc)):
+            if val is None:
+                use[idx] = False
+                arr[idx] = 0.0
+            else:
+                v = np.asarray(val, dtype=np.float64).reshape(idx.size, 3)
+                ok = np.isfinite(v)
+                use[idx] = ok
+                arr[idx] = np.where(ok, v, 0.0)
+        kind = np.where(self._use_vel[idx].any(axis=1), VEL,
+                        np.where(self._use_acc[idx].any(axis=1), ACC, HOLD)).astype(np.int8)
+        changed = idx[self._kind[idx] != kind]
+        if changed.size:
+            self.controller.restart(changed)
+        self._kind[idx] = kind
+
     # ---- physics ----------------------------------------------------------------------
 
     def step(self, dt_s: float) -> None:
@@ -325,6 +353,12 @@ class FleetState:
         if p is not None and p.time_s == time_s and i in p.pos_ned_m:
             return p
         return self.snapshot(time_s)
+
+    def reported(self, time_s: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """What every vehicle reports now: position [m; own local NED] and velocity [m/s; NED]
+        with the sensor noise and the estimator's velocity error (truth: ``model``); the
+        arrays behind :meth:`snapshot`, for the in-memory flight. Read-only."""
+        return self._noisy(time_s)
 
     def _noisy(self, time_s: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         # Drawn once per sim time for the whole fleet, however many rows are built from it,

@@ -1,0 +1,175 @@
+"""The in-memory flight: the flight kernel flying a plant at the control rate, with no MAVLink.
+
+:class:`InMemoryFlight` is what ``gcs-swarm simulate`` and the closed-loop prediction of
+``gcs-swarm check`` fly. At every control tick it hands the kernel
+(:class:`~gcs_swarm.flight.kernel.FlightKernel`, the same object the live runner steps) a
+telemetry table built from what the plant reports, sends the kernel's setpoints to the plant,
+lets an observer see the tick, and flies the plant for one control period::
+
+    for k in range(ticks):                       # t = k / rate_hz, 0 <= t <= mission.duration_s
+        st = telemetry(plant.reported(t - telemetry_delay))
+        cmd = kernel.step("mission", t, st, frame=True)
+        plant.command(cmd), after the setpoint delay    # the last setpoints until then
+        observer(InMemoryTick(t, k, cmd, plant))
+        plant.advance(1 / rate_hz)
+
+so a command is held for a whole period, as on a real link (zero-order hold), and a fixed step
+is what the prescribed-time gains need (an adaptive solver would shrink its step without end as
+the gains grow toward a deadline). The telemetry's age and the setpoints' delay are the link
+(:class:`LinkDelay`), rounded to the plant's physics step. The mission frame is the common
+frame of the flight (offset zero), every vehicle is flown from the first tick (its mode is its
+flying mode, armed, its telemetry fresh), and the mission clock reads ``t``.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ..control.feedforward import DRAG_FEEDFORWARD_PER_S
+from ..link.protocol import FleetTelemetry
+from .kernel import FlightKernel, LoopCommand
+from .plants import Plant, kernel_autopilot
+from .policy import ControlPolicy
+
+if TYPE_CHECKING:
+    from ..mission import Mission
+
+__all__ = ["InMemoryFlight", "InMemoryTick", "LinkDelay"]
+
+FloatArray = NDArray[np.float64]
+
+_FLYING_MODE = {"ardupilot": "GUIDED", "px4": "OFFBOARD"}
+
+
+@dataclass(frozen=True, slots=True)
+class LinkDelay:
+    """The link of an in-memory flight [s, vehicle time]: how old a sample is when the ground
+    station uses it, and how long a setpoint takes to reach the vehicle (0: at once)."""
+
+    telemetry_s: float = 0.0
+    setpoint_s: float = 0.0
+
+    def __post_init__(self) -> None:
+        for name in ("telemetry_s", "setpoint_s"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and 0.0 <= v <= 2.0):
+                raise ValueError(f"LinkDelay.{name} must be within 0..2 s, got {v!r}")
+
+
+@dataclass(frozen=True, slots=True)
+class InMemoryTick:
+    """One control tick of an in-memory flight, as the observer sees it (after the setpoints
+    were sent, before the plant flew the period): mission time ``t_s`` [s], the kernel's
+    command (``cmd.output`` is the controller's) and the plant (its ``truth()``)."""
+
+    t_s: float
+    index: int
+    cmd: LoopCommand
+    plant: Plant
+
+
+class InMemoryFlight:
+    """Fly ``mission`` on ``plant`` through the flight kernel (see the module docstring).
+
+    Parameters
+    ----------
+    mission : Mission
+    plant : Plant
+        Hovering at the mission's start positions (:func:`~gcs_swarm.flight.plants.make_plant`).
+    time_scaling : bool
+        The controller's prescribed-time scaling.
+    setpoints : {"velaccel", "accel"}
+        What each setpoint carries (as ``fly --setpoints``).
+    link : LinkDelay
+    rate_hz : float, optional
+        Control rate [Hz]; default the mission's.
+    px4_drag_per_s : float
+        The drag feed-forward a PX4 plant gets (as ``fly --px4-drag``).
+    """
+
+    def __init__(self, mission: Mission, plant: Plant, *, time_scaling: bool = True,
+                 setpoints: str = "velaccel", link: LinkDelay | None = None,
+                 rate_hz: float | None = None, px4_drag_per_s: float = DRAG_FEEDFORWARD_PER_S["px4"]) -> None:
+        rate = float(mission.control_rate_hz if rate_hz is None else rate_hz)
+        if not (math.isfinite(rate) and rate > 0):
+            raise ValueError(f"InMemoryFlight: rate_hz must be a positive number, got {rate_hz!r}")
+        if setpoints not in ("velaccel", "accel"):
+            raise ValueError(f"InMemoryFlight: setpoints must be 'velaccel' or 'accel', got {setpoints!r}")
+        n = mission.layout.size
+        if plant.count != n:
+            raise ValueError(f"InMemoryFlight: the plant has {plant.count} vehicles, mission {mission.name} {n}")
+        self.mission = mission
+        self.plant = plant
+        self.rate_hz = rate
+        self.link = link or LinkDelay()
+        kind = kernel_autopilot(plant.name)
+        self.control = ControlPolicy(mission, time_scaling=time_scaling)
+        self.kernel = FlightKernel(
+            self.control, names=[f"uav{i}" for i in range(n)], flying_modes=[_FLYING_MODE[kind]] * n,
+            px4=np.full(n, kind == "px4"), offset_ned_m=np.zeros(3), rate_hz=rate,
+            stale_s=max(1.0, 2.0 / rate), setpoints=setpoints,  # type: ignore[arg-type]
+            px4_drag_per_s=px4_drag_per_s)
+        self._modes = [_FLYING_MODE[kind]] * n
+        self._armed = np.ones(n, dtype=bool)
+        #: wall seconds spent in the kernel's steps so far (benchmarks)
+        self.kernel_s = 0.0
+
+    @property
+    def ticks(self) -> int:
+        """Control ticks of the whole mission: every ``t = k / rate_hz <= duration_s``."""
+        # the small slack keeps the last tick when duration * rate is an integer computed with
+        # rounding error
+        return math.floor(self.mission.duration_s * self.rate_hz + 1e-9) + 1
+
+    def run(self, observer: Callable[[InMemoryTick], None] | None = None, *, ticks: int | None = None) -> None:
+        """Fly ``ticks`` control ticks (default the whole mission), calling ``observer`` at each."""
+        dt = 1.0 / self.rate_hz
+        n = self.mission.layout.size
+        plant = self.plant
+        kernel = self.kernel
+        lag = max(0, round(self.link.telemetry_s * self.rate_hz))
+        age = np.full(n, lag * dt)
+        zero = np.zeros(n)
+        up = self.link.setpoint_s
+        history: deque[tuple[FloatArray, FloatArray]] = deque(maxlen=lag + 1)
+        # setpoints on their way: (fleet time they reach the vehicles, send, accel, vel)
+        pending: deque[tuple[float, NDArray[np.bool_], FloatArray, FloatArray | None]] = deque()
+        self.control.start_mission(0.0)
+        total = self.ticks if ticks is None else int(ticks)
+        flown = 0.0  # the plant's time
+        for k in range(total):
+            t = k * dt
+            p, v = plant.reported(t)
+            history.append((p.copy(), v.copy()) if lag else (p, v))
+            p_seen, v_seen = history[0]
+            st = FleetTelemetry(pos_ned_m=p_seen, vel_ned_mps=v_seen, age_s=age, rx_age_s=zero,
+                                mode=self._modes, armed=self._armed, time_s=t,
+                                samples=np.full(n, k + 1, dtype=np.int64), stamp_s=np.full(n, t - lag * dt))
+            c0 = time.perf_counter()
+            cmd = kernel.step("mission", t, st, frame=True)
+            self.kernel_s += time.perf_counter() - c0
+            vel = cmd.vel_ned_mps
+            if up > 0:
+                pending.append((t + up, cmd.send.copy(), cmd.accel_ned_mps2.copy(),
+                                None if vel is None else vel.copy()))
+            else:
+                plant.command(cmd.send, cmd.accel_ned_mps2, vel)
+            if observer is not None:
+                observer(InMemoryTick(t, k, cmd, plant))
+            end = t + dt
+            while pending and pending[0][0] < end - 1e-9:
+                at, send, acc, vref = pending.popleft()
+                if at > flown + 1e-9:
+                    plant.advance(at - flown)
+                    flown = at
+                plant.command(send, acc, vref)
+            plant.advance(end - flown)
+            flown = end
