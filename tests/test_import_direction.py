@@ -1,8 +1,9 @@
 """The ground station's imports run one way (issue 10): read from the source with ``ast``.
 
-``live -> control, mission, link``; ``mission -> control``; ``control`` imports neither; only
-the offline flight and the demo (which run the simulator) import ``vehicle_sim``; no cycle
-among the modules' top-level imports.
+``live -> flight, control, mission, link``; ``flight -> control, mission, link``;
+``mission -> control``; ``control`` imports neither; only the plants of the in-memory flight, the
+offline flight and the demo (which run the simulator) import ``vehicle_sim``; no cycle among the
+modules' top-level imports.
 """
 
 from __future__ import annotations
@@ -13,7 +14,7 @@ from pathlib import Path
 PKG = Path(__file__).resolve().parents[1] / "gcs_swarm"
 
 #: may import vehicle_sim: they run the simulator
-SIMULATOR_USERS = {"gcs_swarm.offline", "gcs_swarm.live.demo"}
+SIMULATOR_USERS = {"gcs_swarm.offline", "gcs_swarm.live.demo", "gcs_swarm.flight.plants"}
 
 
 def _module_name(path: Path) -> str:
@@ -83,6 +84,24 @@ def test_mission_imports_control_but_not_the_io_layers():
         for imp in _imports(path, top_level_only=False):
             for other in ("live", "link", "mqtt", "flightlog", "offline", "cli"):
                 assert not _within(imp, f"gcs_swarm.{other}"), f"{name} imports {imp}"
+
+
+def test_the_flight_kernel_imports_neither_the_live_loop_nor_the_io_layers():
+    """The kernel every flight steps (live, simulate, check) is pure: it may read a mission and
+    the telemetry table's type, never the runner, the sockets' pump, MQTT or the web view."""
+    for name, path in _modules().items():
+        if not _within(name, "gcs_swarm.flight"):
+            continue
+        for imp in _imports(path, top_level_only=False):
+            for other in ("live", "mqtt", "web", "flightlog", "offline", "cli", "link.fleet", "link.transports"):
+                assert not _within(imp, f"gcs_swarm.{other}"), f"{name} imports {imp}"
+
+
+def test_mission_does_not_import_the_flight():
+    for name, path in _modules().items():
+        if _within(name, "gcs_swarm.mission"):
+            for imp in _imports(path, top_level_only=False):
+                assert not _within(imp, "gcs_swarm.flight"), f"{name} imports {imp}"
 
 
 def test_only_the_offline_flight_and_the_demo_import_the_simulator():

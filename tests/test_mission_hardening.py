@@ -131,13 +131,19 @@ def test_a_stage_too_fast_names_the_value_and_the_limit():
         build_mission(data, path="fast.yaml")
 
 
-def test_a_path_into_an_obstacle_names_it_and_says_inside():
+def test_a_path_into_an_obstacle_is_bent_around_it_not_refused():
+    """A mast on the route: the planner opens the formation around it (tests/test_detours.py);
+    the refusal is kept for what cannot be flown (an obstacle reached too soon, a gate too
+    narrow), naming the obstacle."""
     data = _demo()
     data["obstacles"]["items"] = [{"type": "cylinder", "center_ne_m": [60, 0], "radius_m": 3, "height_m": 40}]
+    m = build_mission(data, path="mast.yaml")
+    assert [d.obstacles for d in m.detours.detours] == [(0,)]
+    assert m.feasibility is not None and min(min(p.clearance_m) for p in m.feasibility.stages) >= 3.0
+    data["obstacles"]["items"] = [{"type": "cylinder", "center_ne_m": [20, 12], "radius_m": 4, "height_m": 40}]
     with pytest.raises(InfeasibleStageError) as info:
-        build_mission(data, path="wall.yaml")
-    assert "m inside obstacle 0 (cylinder at [60, 0])" in str(info.value)
-    assert "-" not in str(info.value).split("inside")[0].split("comes")[-1]  # no "-3.13 m from"
+        build_mission(data, path="near.yaml")
+    assert "obstacle 0" in str(info.value) and info.value.field == "obstacles.items[0]"
 
 
 def test_a_near_miss_is_a_warning_and_the_mission_still_flies():

@@ -86,12 +86,13 @@ def test_infeasible_stage_is_refused_with_the_numbers():
     assert "stage 'form': needs" in msg and "m/s^2" in msg and "max_accel_mps2 3.5" in msg
 
 
-def test_stage_through_an_obstacle_is_refused():
+def test_a_stage_through_an_obstacle_is_detoured_and_the_mission_says_so():
     data = _demo()
     data["obstacles"]["items"].append({"type": "sphere", "center_ned_m": [40, 0, -20], "radius_m": 3})
-    with pytest.raises(InfeasibleStageError,
-                       match=r"uav \d+ comes \d+\.\d\d m inside obstacle 0 \(sphere at \[40, 0, -20\]\)"):
-        build_mission(data, path="missions/wall.yaml")
+    m = build_mission(data, path="missions/wall.yaml")
+    assert [d.obstacles for d in m.detours.detours] == [(0,)]  # the sphere: plan.json puts spheres first
+    notes = m.feasibility.notes if m.feasibility is not None else []
+    assert any(n.startswith("detour around obstacle 0: opens") for n in notes), notes
 
 
 def test_obstacles_round_trip_through_json():

@@ -235,7 +235,7 @@ class SwarmController:
         m = self.control_plan
         lay = m.layout
         stages = []
-        for s in m.stages:
+        for k, s in enumerate(m.stages):
             stages.append({
                 "name": s.name,
                 "kind": s.kind,
@@ -249,7 +249,7 @@ class SwarmController:
                 "a0": None if s.scaling is None else s.scaling.a0,
                 "needed_accel_mps2": s.needed_accel_mps2,
                 "needed_speed_mps": s.needed_speed_mps,
-                "targets": s.slots_virtual_ned_m[self._perm].round(4).tolist(),
+                "targets": self.deadline_targets(k).round(4).tolist(),
             })
         return {
             "mission": m.name,
@@ -263,9 +263,24 @@ class SwarmController:
             "deadline_tolerance_m": m.deadline_tolerance_m,
             "time_scaling": self.time_scaling,
             "obstacles": m.obstacles.to_json(),
+            "detours": m.detours.to_json(),
             "layout": {"role": [lay.role_name(i) for i in range(lay.size)], "group": lay.group.tolist()},
             "stages": stages,
         }
+
+    def deadline_targets(self, index: int) -> FloatArray:
+        """(N, 3) where each uav should be relative to the swarm leader at stage ``index``'s
+        deadline [m; NED], under the current slot assignment: its slot, carried by a detour
+        open at that time (the real space's image of the virtual formation)."""
+        m = self.control_plan
+        st = m.stages[index]
+        slots = st.slots_virtual_ned_m[self._perm]
+        t = st.t_deadline_s
+        if m.detours.active(t) is None:
+            return slots.copy()
+        lead = np.array(m.route.state(t)[0])
+        real, _ = m.detours.to_real(t, self._perm, lead + slots)
+        return real - real[0]
 
     # ------------------------------------------------------------------------------------------
     def _enter_stage(self, k: int, pos: FloatArray, alive: NDArray[np.bool_] | None) -> None:
@@ -370,18 +385,28 @@ class SwarmController:
                                       f"time_rate_dot {time_rate_dot!r}")
             ref_a = time_rate**2 * ref_a + time_rate_dot * ref_v
             ref_v = time_rate * ref_v
+        # the formation flies in the virtual space of an open detour (:mod:`.detour`): its laws
+        # see the virtual swarm, whose image the real one is (the identity without a detour)
+        det = m.detours.active(t) if m.detours.detours else None
         if live is None:
             self._last_pos = pos
-            x = pos - self._slots
-            v = vel
             p_all = pos
             v_all = vel
         else:
             self._last_pos = np.where(live[:, None], pos, self._last_pos)
             p_all = self._last_pos
             v_all = np.where(live[:, None], vel, 0.0)
-            x = p_all - self._slots
-            v = v_all.copy()
+        if det is not None:
+            slots = self._perm
+            p_virt, v_virt = m.detours.to_virtual(t, slots, p_all, v_all, time_rate=time_rate,
+                                                  time_rate_dot=time_rate_dot)
+        else:
+            p_virt, v_virt = p_all, v_all
+        x = p_virt - self._slots
+        if live is None:
+            v = v_virt
+        else:
+            v = v_virt.copy()
             dead = ~live
             if dead[0]:  # a lost leader is replaced by its reference
                 x[0] = ref_p
@@ -398,13 +423,18 @@ class SwarmController:
         u_form = formation_accel(x, v, self.graph, ks * self._k0, bs * self._b0, cs,
                                  None if live is None else ~live)
         u_form += u_lead
+        target = x[0] + self._slots
+        target[0] = ref_p
+        if det is not None:
+            # back to the real space: the map's own motion fed forward (Eq. 46 for a moving map)
+            u_form = m.detours.accel_to_real(t, slots, p_virt, v_virt, u_form, time_rate=time_rate,
+                                             time_rate_dot=time_rate_dot)
+            target, _ = m.detours.to_real(t, slots, target)
         # 3. safety, 4. limits (safety first), then no command carries a vehicle past the speed
         # limit (:mod:`.speed`; on the limited command, so that its fade is what the vehicle does)
         unc = None if pos_uncertainty_m is None else self._uncertainty(pos_uncertainty_m)
         acc, sat = self._safety_then_limit(p_all, v_all, live, u_form, uncertainty_m=unc)
         acc = govern_speed(v_all, acc, self._vmax, band_mps=self._vband, max_accel_mps2=self._amax)
-        target = x[0] + self._slots
-        target[0] = ref_p
         d = p_all - target
         err = np.sqrt(np.einsum("ij,ij->i", d, d))
         if live is not None:

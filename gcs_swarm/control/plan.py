@@ -8,7 +8,7 @@ and the route is any object with the :class:`LeaderRoute` method.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Protocol
 
 import numpy as np
@@ -16,6 +16,7 @@ from numpy.typing import NDArray
 
 from ..dynamics import VehicleLimits
 from ..swarm import SwarmLayout
+from .detour import DetourSet
 from .obstacles import ObstacleSet
 from .timescale import PrescribedTimeScaling
 
@@ -120,6 +121,8 @@ class ControlPlan:
         The launch grid [m; the common NED frame].
     perm : ndarray of int, shape (N,)
         The planned assignment: uav ``i`` takes the slot of virtual uav ``perm[i]``.
+    detours : DetourSet
+        The obstacle passages the planner timed (:mod:`.detour`; none by default).
     """
 
     name: str
@@ -138,6 +141,7 @@ class ControlPlan:
     stages: tuple[StagePlan, ...]
     launch_ned_m: FloatArray
     perm: NDArray[np.int64]
+    detours: DetourSet = field(default_factory=DetourSet)
 
 
 class PlanSource(Protocol):

@@ -82,7 +82,8 @@ from .formation import (
     standard_pattern,
     turn_angle_from_chord,
 )
-from .mission import Mission, Stage, build_mission, load_mission
+from .load import build_mission, load_mission, validate_spec
+from .mission import Mission, Stage, resolve_mission
 from .obstacles import ObstacleSet
 from .route import Route, RouteSegment
 
@@ -97,6 +98,8 @@ __all__ = [
     "build_mission",
     "launch_grid",
     "load_mission",
+    "resolve_mission",
     "standard_pattern",
     "turn_angle_from_chord",
+    "validate_spec",
 ]

@@ -1,34 +1,27 @@
-"""The validated mission: the file parsed, resolved into geometry and checked, frozen.
+"""The mission: a validated file resolved into geometry, frozen (:func:`resolve_mission`).
 
-:func:`load_mission` / :func:`build_mission` give a :class:`Mission`; its
-:meth:`Mission.control_plan` is what the controller flies. Nothing here changes a mission once
-built: the feasibility check's clocks and figures come in through :meth:`Mission.checked`,
-which returns a new one.
-
-Over 500 lines because resolving a validated file into geometry (layout, stages, route,
-obstacles) and the errors that name its fields are one job over one schema.
+:func:`gcs_swarm.mission.load_mission` / :func:`~gcs_swarm.mission.build_mission`
+(:mod:`.load`) give a checked :class:`Mission`; its :meth:`Mission.control_plan` is what the
+controller flies. Nothing here changes a mission once built: the feasibility check's clocks,
+figures and detours come in through :meth:`Mission.checked`, which returns a new one.
 """
 
 from __future__ import annotations
 
-import difflib
 import math
-import typing
 from dataclasses import dataclass, field, replace
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
-from pydantic import BaseModel, ValidationError
 from scipy.spatial import cKDTree
 
+from ..control.detour import DetourSet
 from ..control.plan import ControlGains, ControlPlan, StagePlan
 from ..control.timescale import LOOP_LATENCY_S, default_omega_max
 from ..dynamics import VehicleLimits
 from ..errors import MissionError
 from ..swarm import Role, SwarmLayout
-from .feasibility import Feasibility, check_feasibility
 from .formation import (
     FanBijection,
     launch_grid,
@@ -38,11 +31,11 @@ from .formation import (
     turn_angle_from_chord,
 )
 from .obstacles import ObstacleSet
+from .prediction import Feasibility
 from .route import Route, RouteSegment
-from .schema import CylinderSpec, MissionSpec, ObstaclesSpec, SphereSpec, StageSpec
-from .yamlload import MAX_FILE_BYTES, read_mission_yaml, short_repr
+from .schema import MissionSpec, StageSpec
 
-__all__ = ["Mission", "Stage", "build_mission", "load_mission", "validate_spec"]
+__all__ = ["Mission", "Stage", "resolve_mission"]
 
 FloatArray = NDArray[np.float64]
 
@@ -131,6 +124,8 @@ class Mission:
     #: the control period (:func:`gcs_swarm.control.timescale.default_omega_max`); the live
     #: ground station raises it for an autopilot that answers later (:meth:`with_loop_latency`)
     loop_latency_s: float = LOOP_LATENCY_S
+    #: the obstacle passages the planner timed (:mod:`gcs_swarm.mission.detours`), with the clocks
+    detours: DetourSet = field(default_factory=DetourSet)
 
     @property
     def deadline_tolerance_m(self) -> float:
@@ -151,7 +146,7 @@ class Mission:
                     predicted_min_clearance_m=min(p.clearance_m, default=math.inf))
             for st, p, sc in zip(self.stages, result.stages, result.scalings, strict=True))
         return replace(self, stages=stages, warnings=tuple(w.message for w in result.warnings),
-                       feasibility=result)
+                       feasibility=result, detours=result.detours)
 
     def with_loop_latency(self, latency_s: float, *, start_ned_m: Any = None) -> Mission:
         """This mission re-planned for a loop that answers ``latency_s`` [s] late (beyond the
@@ -170,8 +165,12 @@ class Mission:
             raise ValueError(f"with_loop_latency: latency_s must be a number >= 0, got {latency_s!r}")
         if self.spec.control.omega_max_rad_s is not None or latency_s == self.loop_latency_s:
             return self
+        # the check runs on missions (it imports this module): imported when a re-plan asks for it
+        from .feasibility import check_feasibility
+
         m = replace(self, loop_latency_s=float(latency_s), stages=tuple(
-            replace(st, scaling=None) for st in self.stages), feasibility=None, warnings=())
+            replace(st, scaling=None) for st in self.stages), feasibility=None, warnings=(),
+            detours=DetourSet())
         return m.checked(check_feasibility(m, start_ned_m=start_ned_m))
 
     def control_plan(self, scalings: Any = None) -> ControlPlan:
@@ -201,151 +200,18 @@ class Mission:
             obstacles=self.obstacles, obstacle_band_m=self.obstacle_band_m,
             control_rate_hz=self.control_rate_hz, duration_s=self.duration_s,
             deadline_tolerance_m=self.deadline_tolerance_m, route=self.route, stages=stages,
-            launch_ned_m=self.launch_ned_m, perm=self.perm)
+            launch_ned_m=self.launch_ned_m, perm=self.perm, detours=self.detours)
 
 
-def _field(loc: tuple[Any, ...]) -> str:
-    out = ""
-    for part in loc:
-        if isinstance(part, int):
-            out += f"[{part}]"
-        else:
-            out += ("." if out else "") + str(part)
-    return out
-
-
-def _model_at(loc: tuple[Any, ...]) -> type[BaseModel] | None:
-    """The schema model that holds the field at ``loc`` (for "did you mean")."""
-    model: type[BaseModel] = MissionSpec
-    for part in loc:
-        if isinstance(part, int):
-            continue
-        if part in ("sphere", "cylinder") and model is ObstaclesSpec:
-            model = SphereSpec if part == "sphere" else CylinderSpec
-            continue
-        info = model.model_fields.get(str(part))
-        if info is None:
-            return model
-        found = [t for t in _types_in(info.annotation) if isinstance(t, type) and issubclass(t, BaseModel)]
-        if not found:
-            return model
-        model = found[0]
-    return model
-
-
-def _types_in(annotation: Any) -> list[Any]:
-    args = typing.get_args(annotation)
-    if not args:
-        return [annotation]
-    return [t for a in args for t in _types_in(a)]
-
-
-def _describe(err: Any) -> tuple[str, str, Any]:
-    """(field path, message, value) of one pydantic error, the message with "did you mean"."""
-    loc = tuple(err["loc"])
-    shown = tuple(p for p in loc if not (isinstance(p, str) and p in ("sphere", "cylinder")))
-    fld = _field(shown)
-    value = err.get("input") if err["type"] != "missing" else None
-    if err["type"] == "extra_forbidden":
-        model = _model_at(loc[:-1])
-        known = sorted(model.model_fields) if model is not None else []
-        close = difflib.get_close_matches(str(loc[-1]), known, n=1, cutoff=0.6)
-        hint = f"; did you mean `{close[0]}`?" if close else (f"; known fields: {', '.join(known)}" if known else "")
-        return fld, f"unknown field{hint} (got {short_repr(value)})", value
-    if err["type"] == "missing":
-        return fld, "required field missing", None
-    if isinstance(value, dict) and err["type"] == "value_error":  # a check across a section's fields
-        return fld, str(err["msg"]).removeprefix("Value error, "), value
-    hint = ""
-    if err["type"] in ("float_type", "int_type") and isinstance(value, str):
-        if value.lower() in _YAML11_BOOLS:
-            hint = " (a YAML 1.1 boolean word is a string here, not a number)"
-        elif ":" in value:
-            hint = " (sexagesimal numbers like 1:30 are strings here)"
-        else:
-            hint = " (quoted: a string, not a number)"
-    return fld, f"{err['msg']}; got {short_repr(value)}{hint}", value
-
-
-_YAML11_BOOLS = {"y", "n", "yes", "no", "on", "off", "true", "false"}
-
-
-def load_mission(path: str | Path, *, check: bool = True) -> Mission:
-    """Read, validate and feasibility-check a mission YAML file.
-
-    The YAML is read by :func:`gcs_swarm.mission.yamlload.read_mission_yaml` (core-schema
-    scalars, unique keys, bounded size, depth and alias expansion).
-
-    ``check=False``: see :func:`build_mission`.
+def resolve_mission(spec: MissionSpec, path: str = "<memory>") -> Mission:
+    """The geometry of a validated mission (layout, slots of every stage, bijections, route,
+    obstacles, launch grid): an unchecked :class:`Mission`, with no stage clocks yet.
 
     Raises
     ------
     MissionError
-        The file is missing, not YAML, or a field is bad (the error names file, field, value;
-        every bad field is listed).
-    InfeasibleStageError
-        A stage cannot reach its formation by its deadline within the vehicle limits.
+        A field that cannot be resolved (naming it: slots too close, a start inside an obstacle...).
     """
-    p = str(path)
-    try:
-        size = Path(p).stat().st_size
-        if size > MAX_FILE_BYTES:
-            raise MissionError(f"the mission file is {size:,} bytes, more than the {MAX_FILE_BYTES:,} a "
-                               "mission may have", path=p)
-        text = Path(p).read_text(encoding="utf-8")
-    except OSError as exc:
-        raise MissionError(f"cannot read the mission file ({exc.strerror or exc})", path=p) from exc
-    except UnicodeDecodeError as exc:
-        raise MissionError(f"the mission file is not UTF-8 text (byte {exc.start})", path=p) from exc
-    except ValueError as exc:  # a path Python cannot even open (an embedded NUL byte)
-        if isinstance(exc, MissionError):
-            raise
-        raise MissionError(f"not a usable file path ({exc})", path=repr(p)) from exc
-    data = read_mission_yaml(text, path=p)
-    return build_mission(data, path=p, check=check)
-
-
-def validate_spec(data: Any, *, path: str = "<memory>") -> MissionSpec:
-    """Validate plain data against the schema, listing *every* bad field in one error.
-
-    The error's ``field`` and ``value`` are the first problem's (unknown fields first: a typo
-    usually also makes a required field "missing"); ``errors`` holds all of them as
-    ``(field, message, value)``.
-    """
-    if not isinstance(data, dict):
-        raise MissionError(f"the mission must be a mapping of fields, got {type(data).__name__}", path=path,
-                           value=data)
-    try:
-        return MissionSpec.model_validate(data)
-    except ValidationError as exc:
-        errs = [_describe(e) for e in exc.errors()]
-        errs.sort(key=lambda e: not e[1].startswith("unknown field"))
-        fld, msg, value = errs[0]
-        if len(errs) > 1:
-            msg += f"\n  ({len(errs)} problems; all of them:)\n" + "\n".join(f"  - {f}: {m}" for f, m, _ in errs)
-        error = MissionError(msg, path=path, field=fld, value=value)
-        error.errors = errs
-        raise error from None
-
-
-def build_mission(data: Any, *, path: str = "<memory>", start_ned_m: Any = None,
-                  check: bool = True) -> Mission:
-    """Validate a mission given as plain data (the parsed YAML) and check its feasibility.
-
-    ``start_ned_m`` (N, 3) [m; NED]: where the fleet starts, if not on the planned launch grid
-    (see :func:`gcs_swarm.mission.feasibility.check_feasibility`). ``check=False`` stops after
-    the geometry (``gcs-swarm check`` then runs
-    :func:`~gcs_swarm.mission.feasibility.predict_feasibility` itself to show a refused
-    mission's figures); such a mission has no stage clocks and must not be flown.
-    """
-    spec = validate_spec(data, path=path)
-    mission = _resolve(spec, path)
-    if not check:
-        return mission
-    return mission.checked(check_feasibility(mission, start_ned_m=start_ned_m))
-
-
-def _resolve(spec: MissionSpec, path: str) -> Mission:
     fl = spec.fleet
     layout = SwarmLayout.hierarchical(fl.groups, fl.followers_per_group)
     limits = VehicleLimits(fl.limits.max_accel_mps2, fl.limits.max_speed_mps, fl.limits.accel_lag_s)
@@ -444,7 +310,9 @@ def _resolve(spec: MissionSpec, path: str) -> Mission:
                                      dtype=np.float64),
         safety_distance_m=ob.safety_distance_m,
     )
-    band = ob.sensing_band_m if ob.sensing_band_m is not None else fl.spacing_m
+    # the obstacle repulsion's reach beyond the safety distance: room to brake a uav that strays
+    # toward it (the detours keep the planned paths out of it, so it acts only on deviations)
+    band = ob.sensing_band_m if ob.sensing_band_m is not None else max(2.0, 0.5 * fl.spacing_m)
 
     # --- launch and assignment -------------------------------------------------------------------
     pitch = fl.launch_spacing_m if fl.launch_spacing_m is not None else fl.spacing_m

@@ -105,7 +105,10 @@ class CylinderSpec(_Strict):
 
 class ObstaclesSpec(_Strict):
     safety_distance_m: NonNeg = Field(2.0, title="smallest clearance allowed to any obstacle surface [m]")
-    sensing_band_m: Pos | None = Field(None, title="repulsion acts within safety + band [m]; default spacing_m")
+    sensing_band_m: Pos | None = Field(
+        None, title="repulsion acts within safety + band [m]; default max(2, spacing_m / 2)")
+    detour_margin_m: NonNeg = Field(
+        1.0, title="room a detour leaves beyond safety + band for tracking error and wind [m]")
     items: list[Annotated[SphereSpec | CylinderSpec, Field(discriminator="type")]] = Field(default_factory=list)
 
 
