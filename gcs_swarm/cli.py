@@ -81,6 +81,21 @@ _rate = _positive_up_to(1000.0, " Hz")  # a control rate
 _speedup = _positive_up_to(100.0, "", lo=0.01)  # a simulator's speed-up (the link's clock fit caps at 100)
 
 
+def _plant(text: str) -> str:
+    """An argparse type: the autopilot a flight is predicted or simulated on (``ardupilot``, the
+    HEARTBEAT's word, is taken for ``arducopter``)."""
+    from .flight.plants import PLANTS
+
+    word = text.strip().lower()
+    word = "arducopter" if word == "ardupilot" else word
+    if word not in PLANTS:
+        raise argparse.ArgumentTypeError(f"must be one of {', '.join(PLANTS)}, got {text!r}")
+    return word
+
+
+_latency = _positive_up_to(2.0, " s", lo=0.0)
+
+
 def _seed(text: str) -> int:
     try:
         value = int(text)
@@ -102,30 +117,46 @@ def _drag(text: str) -> float:
 
 
 def _run_simulate(args: argparse.Namespace) -> int:
+    from .flight.fly import LinkDelay
     from .flightlog import format_summary
     from .offline import simulate
 
     stats: dict[str, Any] = {}
     t0 = time.perf_counter()
-    summary = simulate(_load(args.mission), args.log, rate_hz=args.rate,
+    mission = _load(args.mission)
+    plant = args.autopilot
+    if plant != "ideal":  # flown as fly flies this autopilot: re-planned for its loop delay
+        from .flight.predict import planned_for
+
+        mission = planned_for(mission, plant)
+    summary = simulate(mission, args.log, rate_hz=args.rate,
                        time_scaling=not args.no_time_scaling, progress=not args.quiet, stats=stats,
-                       plant=args.plant, setpoints=args.setpoints)
+                       plant=plant, setpoints=args.setpoints, link=LinkDelay(telemetry_s=args.latency))
     wall = time.perf_counter() - t0
     print(format_summary(summary))
-    print(f"flew {stats['mission_s']:.1f} s of mission at {stats['rate_hz']:g} Hz in {wall:.2f} s "
-          f"({stats['mission_s'] / wall:.0f}x real time)"
-          + ("" if not args.no_time_scaling else "; time scaling off"))
+    print(f"flew {stats['mission_s']:.1f} s of mission at {stats['rate_hz']:g} Hz on {_plant_words(plant)} "
+          f"in {wall:.2f} s ({stats['mission_s'] / wall:.0f}x real time)"
+          + ("" if not args.no_time_scaling else "; time scaling off")
+          + (f"; telemetry {args.latency:g} s old" if args.latency else ""))
     log = Path(args.log)
     print(f"log: {log / 'flight.csv'}, {log / 'plan.json'}, {log / 'summary.json'}")
     return _verdict(summary)
 
 
+def _plant_words(plant: str) -> str:
+    return {"arducopter": "ArduCopter's model (vehicle-sim's AC_PosControl and airframe, fitted to ArduCopter SITL)",
+            "px4": "PX4's model (vehicle-sim's PositionControl and airframe, fitted to PX4 SIH)",
+            "ideal": "the ideal airframe (the paper's double integrator with the mission's limits and lag)"}[plant]
+
+
 def _add_simulate(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
         "simulate",
-        help="fly a mission offline on the simulator's dynamics model and write its flight log",
-        description="Fly MISSION in-process: the swarm controller at the control rate on "
-                    "vehicle_sim's point-mass model (no MAVLink). Writes DIR/flight.csv, "
+        help="fly a mission offline through the flight kernel on an autopilot's model and write its flight log",
+        description="Fly MISSION in-process, with no MAVLink: the ground station's flight kernel (the same "
+                    "per-tick decision `fly` makes) at the control rate, its setpoints flown by an "
+                    "autopilot's model (vehicle-sim's ArduCopter or PX4 position controller and airframe, "
+                    "fitted to the real ones) or by the ideal airframe. Writes DIR/flight.csv, "
                     "DIR/plan.json and DIR/summary.json, and prints the summary and the verdict.",
         epilog=EXIT_CODES_HELP)
     p.add_argument("mission", metavar="MISSION", help="mission YAML file (missions/*.yaml)")
@@ -134,11 +165,15 @@ def _add_simulate(subparsers: argparse._SubParsersAction) -> None:
                    help="control rate [Hz] (default: the mission's control_rate_hz)")
     p.add_argument("--no-time-scaling", action="store_true",
                    help="fly the same stages with the nominal gains only (no prescribed-time scaling)")
-    p.add_argument("--plant", choices=["ideal", "ardupilot", "px4"], default="ideal",
-                   help="what flies the commands: the point-mass model (default) or that autopilot's "
-                        "position controller and airframe, as fitted to the real one")
+    p.add_argument("--autopilot", "--plant", dest="autopilot", metavar="NAME", type=_plant, default="arducopter",
+                   help="what flies the setpoints: arducopter (default, what vehicle-sim and fly fly by default), "
+                        "px4, or ideal (the paper's double integrator); an autopilot's mission is re-planned "
+                        "for its loop delay as fly re-plans it")
     p.add_argument("--setpoints", choices=["velaccel", "accel"], default="velaccel",
-                   help="with an autopilot plant: velocity + acceleration (default) or acceleration only")
+                   help="velocity + acceleration (default, as fly sends) or acceleration only")
+    p.add_argument("--latency", metavar="S", type=_latency, default=0.0,
+                   help="telemetry age [s of vehicle time, within 0..2]: the kernel sees each sample that old "
+                        "(default 0)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_run_simulate)
 
@@ -589,25 +624,38 @@ def _add_demo(subparsers: argparse._SubParsersAction) -> None:
 def _run_check(args: argparse.Namespace) -> int:
     import json
 
+    from .errors import InfeasibleStageError
+    from .flight.predict import predict_flight
     from .mission import load_mission
     from .mission.feasibility import predict_feasibility
     from .mission.report import check_report, format_check
 
     t0 = time.perf_counter()
     mission = load_mission(Path(args.mission), check=False)
-    result = predict_feasibility(mission, closed_loop=True if args.closed_loop else None)
-    report = check_report(mission, result)
-    report["check_s"] = time.perf_counter() - t0
+    linear = predict_feasibility(mission)
+    checked = mission.checked(linear)
+    if args.linear or not linear.ok:
+        # refused by the loader's own check (or asked for): its figures are the answer
+        flown, result = checked, linear
+    else:
+        try:
+            flown, result = predict_flight(checked, args.autopilot)
+        except InfeasibleStageError as exc:  # the re-plan for the autopilot's loop delay refused it
+            print(f"gcs-swarm: {exc}", file=sys.stderr)
+            return 1
+    report = check_report(flown, result)
+    report["check_s"] = round(time.perf_counter() - t0, 2)
     if args.homes_file:
         from .live.demo import launch_homes, write_homes_file
 
         report["homes_file"] = str(write_homes_file(args.homes_file, launch_homes(mission)))
     if args.json:
-        print(json.dumps(report, indent=2, default=str))
+        print(json.dumps(report, indent=2))
     else:
         print(format_check(report))
-        print(f"checked in {report['check_s']:.2f} s"
-              + (" (closed-loop prediction: the safety terms act)" if result.closed_loop else ""))
+        print(f"checked in {report['check_s']:.2f} s on " + (
+            "the loader's linear prediction (the laws on the ideal airframe)" if result.autopilot == "linear"
+            else _plant_words(result.autopilot) + ", in closed loop through the flight kernel"))
         if args.homes_file:
             print(f"launch grid: {report['homes_file']} (vehicle-sim --count {mission.layout.size} "
                   f"--homes-file {report['homes_file']})")
@@ -617,23 +665,29 @@ def _run_check(args: argparse.Namespace) -> int:
 def _add_check(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
         "check", help="dry-run a mission: per stage the formation, the predicted peaks, clearances and verdict",
-        description="Load MISSION and predict every stage without flying it (the feasibility check "
-                    "the other commands run): per stage the formation's extent (length along its "
-                    "heading x width), the leader's position and heading at the deadline, the "
-                    "predicted peak acceleration and speed against what the stage may use, the "
-                    "predicted miss at the deadline, the minimum separation and the minimum "
-                    "clearance to each obstacle, and the stage's verdict; then the near misses "
-                    "(within 20 % of a margin) and the reasons for any refusal.",
+        description="Load MISSION and predict every stage without flying it: the mission is flown in "
+                    "memory through the ground station's flight kernel on the autopilot's model (as `fly` "
+                    "would fly it on that autopilot, re-planned for its loop delay), and per stage the "
+                    "formation's extent (length along its heading x width), the leader's position and "
+                    "heading at the deadline, the peak acceleration and speed against what the stage may "
+                    "use, the miss at the deadline, the minimum separation and the minimum clearance to "
+                    "each obstacle, and the stage's verdict are printed; then the detours the planner "
+                    "timed around obstacles, the near misses (within 20 % of a margin) and the reasons "
+                    "for any refusal.",
         epilog="exit status: 0 the mission is admitted (warnings allowed); 1 it is refused or the "
                "file is bad; 2 bad usage")
     p.add_argument("mission", metavar="MISSION", help="mission YAML file (missions/*.yaml)")
+    p.add_argument("--autopilot", metavar="NAME", type=_plant, default="arducopter",
+                   help="the autopilot to predict on: arducopter (default, what vehicle-sim and fly fly by "
+                        "default), px4 or ideal (the paper's double integrator)")
+    p.add_argument("--linear", action="store_true",
+                   help="only the loader's linear prediction (the laws on the ideal airframe; fast, no safety "
+                        "term, no saturation)")
+    p.add_argument("--closed-loop", action="store_true", help=argparse.SUPPRESS)  # the default now
     p.add_argument("--json", action="store_true", help="print the report as JSON (for tools)")
     p.add_argument("--homes-file", metavar="FILE", default=None,
                    help="also write the mission's launch grid (one [lat, lon, alt] per uav, the leader at "
                         "vehicle-sim's default home) for vehicle-sim --homes-file, as demo does")
-    p.add_argument("--closed-loop", action="store_true",
-                   help="predict every stage by flying the controller with its safety terms (slower), "
-                        "not only where they act")
     p.set_defaults(func=_run_check)
 
 

@@ -15,7 +15,7 @@ import yaml
 
 from gcs_swarm.cli import main
 from gcs_swarm.control import saturate_with_priority
-from gcs_swarm.errors import FlightError, InfeasibleStageError
+from gcs_swarm.errors import FlightError
 from gcs_swarm.live.fleetcheck import check_fleet_arguments
 from gcs_swarm.mission import build_mission, load_mission
 from gcs_swarm.mission.feasibility import predict_feasibility
@@ -27,40 +27,40 @@ MISSIONS = ROOT / "missions"
 
 
 def _mast_in_reach() -> dict:
-    """quick_demo with its mast moved to 26 m east of the route: the squeezed formation's slots
-    lie within the mast's repulsion reach (safety 3 m + band 6 m), but the planned (linear) paths
-    keep 3.8 m clear of it, so a check without the safety terms admits the stage."""
+    """quick_demo with its mast moved to 26 m east of the route: the squeezed formation's paths
+    pass within the mast's keep-out (its repulsion's reach and the detour margin), where the
+    laws' own paths would be pushed off their slots."""
     data = yaml.safe_load((MISSIONS / "quick_demo.yaml").read_text())
     data["obstacles"]["items"] = [{"type": "cylinder", "center_ne_m": [75, 26], "radius_m": 6, "height_m": 40}]
+    return data
+
+
+def _mast_too_soon() -> dict:
+    """quick_demo with a mast 20 m up the route and 12 m east: the swarm reaches it 3.3 s after
+    the start, too soon to open a detour around it (a refusal)."""
+    data = yaml.safe_load((MISSIONS / "quick_demo.yaml").read_text())
+    data["obstacles"]["items"] = [{"type": "cylinder", "center_ne_m": [20, 12], "radius_m": 4, "height_m": 40}]
     return data
 
 
 # -- the check agrees with the flight ---------------------------------------------------------
 
 
-def test_slots_within_an_obstacles_reach_are_refused_with_the_predicted_miss(tmp_path):
-    data = _mast_in_reach()
-    with pytest.raises(InfeasibleStageError) as info:
-        build_mission(data, path="mast.yaml")
-    msg = str(info.value)
-    assert info.value.field == "stages[1]" and info.value.value == "squeeze"
-    assert "stage 'squeeze': predicted miss" in msg and "> 0.300 = deadline_tolerance_frac 0.05 x spacing_m 6" in msg
-    assert "the repulsion of obstacle 0 (cylinder at [75, 26]) holds uavs off their slots" in msg
+def test_slots_within_an_obstacles_reach_are_detoured_and_the_check_agrees_with_the_flight(tmp_path):
+    """The check's closed loop is the flight: its deadline errors and clearances on ArduCopter's
+    model are what ``simulate`` flies on it, and the detour keeps the mast out of reach."""
+    from gcs_swarm.flight.predict import predict_flight
 
-    # and the flight agrees: flown anyway (the linear-only prediction admits it), it misses the
-    # deadline by what the check predicted, and its verdict fails naming the stage
-    m = build_mission(data, path="mast.yaml", check=False)
-    linear = predict_feasibility(m, closed_loop=False)
-    assert linear.ok  # what the check used to say
-    closed = predict_feasibility(m)
-    assert not closed.ok and closed.closed_loop
-    summary = simulate(m.checked(linear), tmp_path)
-    flown = summary["stages"][1]["max_err_m"]
-    assert flown == pytest.approx(closed.stages[1].residual_m, abs=1e-3)  # the log keeps 4 decimals
-    assert flown > 10 * m.deadline_tolerance_m
-    v = flight_verdict(summary)
-    assert not v.ok and v.exit_code == EXIT_VERDICT_FAILED
-    assert v.line.startswith("verdict: FAIL - stage 'squeeze' missed its deadline: uav ")
+    m = build_mission(_mast_in_reach(), path="mast.yaml")
+    assert len(m.detours) == 1
+    flown, result = predict_flight(m, "arducopter")
+    assert result.ok and result.closed_loop and result.autopilot == "arducopter"
+    summary = simulate(flown, tmp_path, plant="arducopter")
+    for p, st in zip(result.stages, summary["stages"], strict=True):
+        assert st["max_err_m"] == pytest.approx(p.residual_m, abs=0.02), st["name"]
+    assert summary["min_obstacle_clearance"]["clearance_m"] == pytest.approx(
+        min(min(p.clearance_m) for p in result.stages), abs=0.05)
+    assert flight_verdict(summary).ok
 
 
 def test_feasibility_takes_the_start_positions_as_an_argument():
@@ -107,17 +107,20 @@ def test_the_check_changes_nothing_and_the_mission_is_frozen():
 
 
 def test_check_prints_the_design_table_for_paper_obstacle_and_its_time():
+    """The table's shape, on the loader's (fast) linear prediction of the 43-UAV mission; the
+    closed loop on an autopilot's model is the default (tests below, and benchmarks time it)."""
     exe = Path(sys.executable).with_name("gcs-swarm")
-    proc = subprocess.run([str(exe), "check", str(MISSIONS / "paper_obstacle.yaml")], capture_output=True,
-                          text=True, timeout=60, check=False)
+    proc = subprocess.run([str(exe), "check", str(MISSIONS / "paper_obstacle.yaml"), "--linear"],
+                          capture_output=True, text=True, timeout=120, check=False)
     assert proc.returncode == 0, proc.stderr
     out = proc.stdout
     for head in ("extent L x W", "leader N, E at deadline", "accel", "speed", "miss", "min sep", "clear 0",
                  "clear 1", "verdict"):
         assert head in out
-    assert "obstacle 0 (cylinder at [1350, -70])" in out
+    assert "obstacle 0 (cylinder at [1350, -70], radius 40), kept 50.0 m from its axis by detours" in out
     for name in ("compose", "squeeze", "column", "reconstruct"):
         assert any(line.strip().startswith(name) and line.rstrip().endswith("ok") for line in out.splitlines())
+    assert "on the loader's linear prediction" in out
     assert "check: ADMITTED" in out
     # the time it took is reported (not bounded here: speed is measured in benchmarks, where
     # controller_step.py times this mission's load and check; a timed bound failed a CI host
@@ -134,11 +137,21 @@ def test_check_json_for_tools_and_a_refused_mission_exits_1(tmp_path, capsys):
     assert st["name"] == "squeeze" and len(st["min_clearance_m"]) == 1 and st["status"] in ("ok", "warning")
     assert {"extent_m", "leader_ned_m", "route_heading_deg", "peak_accel_mps2", "peak_speed_mps",
             "min_separation_m", "predicted_miss_m"} <= set(st)
-    bad = tmp_path / "mast.yaml"
-    bad.write_text(yaml.safe_dump(_mast_in_reach()))
+    assert report["predicted_on"] == "arducopter" and report["stages"][0]["prediction"] == "closed-loop"
+    assert report["obstacles"][0]["center_ne_m"] == [75.0, 30.0] and report["obstacles"][0]["radius_m"] == 4.0
+    # numbers rounded to what they mean: no float noise in the JSON
+    assert report["limits"]["accel_allowed_mps2"] == 2.8
+    detoured = tmp_path / "mast.yaml"
+    detoured.write_text(yaml.safe_dump(_mast_in_reach()))
+    assert main(["check", str(detoured), "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert len(report["detours"]) == 1 and report["detours"][0]["obstacles"] == [0]
+    assert any(n.startswith("detour around obstacle 0") for n in report["notes"])
+    bad = tmp_path / "near.yaml"
+    bad.write_text(yaml.safe_dump(_mast_too_soon()))
     assert main(["check", str(bad)]) == 1
     out = capsys.readouterr().out
-    assert "check: REFUSED" in out and "refused: stages[1]: stage 'squeeze': predicted miss" in out
+    assert "check: REFUSED" in out and "refused: obstacles.items[0]: the swarm reaches obstacle 0" in out
 
 
 # -- a verdict on every flight -----------------------------------------------------------------
