@@ -109,3 +109,33 @@ def test_launch_grid_start_paths_do_not_cross():
     path = (1 - s) * start[None] + s * slots[None]
     d = np.linalg.norm(path[:, :, None] - path[:, None, :], axis=3) + np.eye(layout.size) * 1e9
     assert d.min() > 4.0
+
+
+def test_two_groups_abreast_reshape_and_fly_instead_of_a_singular_matrix(tmp_path):
+    """Issue 20: the default 2-group pattern puts both co-leaders on one line through the leader,
+    which determines no linear map ('Singular matrix'). The line across them is kept fixed and
+    each quadrant mapped linearly: the reshape flies; slots that cross that line are refused
+    naming the group and the fix."""
+    from pathlib import Path
+
+    import yaml
+
+    from gcs_swarm.errors import MissionError
+    from gcs_swarm.mission import build_mission
+    from gcs_swarm.offline import simulate
+    from gcs_swarm.verdict import flight_verdict
+
+    data = yaml.safe_load((Path(__file__).resolve().parents[1] / "missions" / "quick_demo.yaml").read_text())
+    data["fleet"]["groups"] = 2
+    m = build_mission(data, path="two.yaml")
+    v = flight_verdict(simulate(m, tmp_path, plant="ideal"))
+    assert v.ok, v.line
+    b = FanBijection(np.array([[0.0, 7.5], [0.0, -7.5]]), np.array([[2.0, 9.0], [-1.0, -5.0]]))
+    pts = np.random.default_rng(0).uniform(-20, 20, (200, 2))
+    assert np.allclose(b.to_virtual_points(b.to_real_points(pts)), pts)  # a bijection, 4 quadrants
+    data["stages"][1].pop("stretch")
+    data["stages"][1]["coleader_slots_m"] = [[5, -8], [5, 8]]  # group 1 is on the right
+    with pytest.raises(MissionError) as info:
+        build_mission(data, path="two.yaml")
+    assert info.value.field == "stages[1].coleader_slots_m"
+    assert "group 1's standard slot" in str(info.value) and "swap the two slots, or use stretch" in str(info.value)

@@ -126,7 +126,9 @@ class FanBijection:
 
     With ``G >= 3`` co-leaders surrounding the leader the fan of triangles covers the plane; with
     ``G`` of 1 or 2, or co-leaders on one side only, one global linear map is used (exact for
-    two non-collinear co-leaders, a similarity for one).
+    two non-collinear co-leaders, a similarity for one). Two co-leaders on one line through the
+    leader (two groups abreast, the default pattern) determine no linear map: the line across
+    theirs is then kept fixed and each quadrant mapped linearly.
     """
 
     def __init__(self, virtual: ArrayLike, real: ArrayLike) -> None:
@@ -144,6 +146,32 @@ class FanBijection:
         if g >= 2 and gaps_v.min() < 1e-6:
             raise ValueError("FanBijection: two co-leader slots lie on the same ray from the leader")
         fan = g >= 3 and gaps_v.max() < np.pi - 1e-9
+        if g == 2 and abs(v[0, 0] * v[1, 1] - v[0, 1] * v[1, 0]) < 1e-9 * np.linalg.norm(v[0]) * np.linalg.norm(v[1]):
+            # two co-leaders on a line through the leader (the default 2-group pattern, abreast):
+            # no linear map is determined by them. The line across theirs, through the leader, is
+            # kept fixed: two more rays, mapped to themselves, make a fan of four quadrants
+            # (continuous across the fixed line, linear in each quadrant).
+            u = v[0] / np.linalg.norm(v[0])
+            perp = np.array([-u[1], u[0]]) * 0.5 * (np.linalg.norm(v[0]) + np.linalg.norm(v[1]))
+            # each real co-leader must lie on its own side of the fixed line, as its virtual one does
+            s_real = [float(np.dot(wk, u)) for wk in w]
+            s_virt = [float(np.dot(vk, u)) for vk in v]
+            bad = [k for k, (a, b) in enumerate(zip(s_real, s_virt, strict=True)) if a * b <= 0]
+            if bad:
+                k = bad[0]
+                raise ValueError(
+                    f"with two groups abreast, each co-leader keeps its side of the line through the leader "
+                    f"between them: group {k + 1}'s standard slot is [{v[k, 0]:.3g}, {v[k, 1]:.3g}] "
+                    f"(forward, right), its real slot [{w[k, 0]:.3g}, {w[k, 1]:.3g}] is on the other side; "
+                    "swap the two slots, or use stretch")
+            self.anchors = 2
+            v = np.vstack((v, perp, -perp))
+            w = np.vstack((w, perp, -perp))
+            g = 4
+            ang_v = np.mod(np.arctan2(v[:, 1], v[:, 0]), 2 * np.pi)
+            order = np.argsort(ang_v)
+            self.order = order
+            fan = True
         if fan:
             raw = np.arctan2(w[order, 1], w[order, 0])
             ang_w = np.mod(raw - raw[0], 2 * np.pi)
@@ -172,6 +200,11 @@ class FanBijection:
                 m, *_ = np.linalg.lstsq(v, w, rcond=None)
                 m = m.T
             self.to_real = m[None, :, :]
+        det = np.linalg.det(self.to_real)
+        if np.any(det <= 1e-12):
+            raise ValueError("the real co-leader slots fold the plane (a map of zero or negative area): keep "
+                             "the co-leaders in the standard configuration's order around the leader, "
+                             "none on the same line through it as another")
         self.to_virtual = np.linalg.inv(self.to_real)  # T_k of Eq. 43 (real -> virtual)
 
     @property
