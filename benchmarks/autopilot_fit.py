@@ -26,7 +26,7 @@ CASES = [
     # name, flavour, scheme, compared until [s of profile time], disturbance of the recording
     ("arducopter_accel_response", "ardupilot", "accel", None, None),
     ("arducopter_velaccel_response", "ardupilot", "velaccel", None, None),
-    ("px4_accel_response", "px4", "accel", PROFILE_END_S + 1.0, Disturbance((0.0, 0.1, 0.0))),
+    ("px4_accel_response", "px4", "accel", PROFILE_END_S + 1.0, Disturbance(wind_accel_ned_mps2=(0.0, 0.1, 0.0))),
     ("px4_velaccel_response", "px4", "velaccel", PROFILE_END_S + 1.0, None),
 ]
 

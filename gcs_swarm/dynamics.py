@@ -10,11 +10,16 @@ controller must survive:
   achieved acceleration (attitude and motor dynamics: a real airframe does not jump);
 * a **speed limit** ``max_speed_mps`` on the norm of the velocity (the autopilot's
   WPNAV/MPC speed limit);
-* optional **linear drag** ``drag_per_s``: the airframe decelerates by ``drag_per_s * v``
-  beyond what it was asked (PX4 SIH's airframe has it, and with acceleration-only setpoints no
-  PX4 loop compensates it; ArduCopter's velocity loop would).
+* optional **air drag** on the velocity through the air ``v_air = v - w`` (``w`` the wind):
+  linear ``drag_per_s * v_air`` and quadratic ``quadratic_drag_per_m * |v_air| v_air`` beyond
+  what the vehicle was asked (PX4 SIH's airframe has a linear one, and with acceleration-only
+  setpoints no PX4 loop compensates it; ArduCopter SITL's frame model has both, which its
+  velocity loop carries).
 
-Optional disturbances: a constant wind acceleration plus white gusts (see :class:`Disturbance`).
+Optional disturbances (:class:`Disturbance`): a wind, steady plus turbulence as ArduPilot's SITL
+makes it (``SIM_WIND_SPD`` / ``SIM_WIND_DIR`` / ``SIM_WIND_TURB``: a turbulence speed low-passed
+at 0.04 s, in a random direction every step), which acts through the air drag; and, for tests, a
+constant disturbance acceleration plus white gusts.
 
 The model is vectorised over ``N`` vehicles: every state is an ``(N, 3)`` array in a local
 NED frame [m, m/s, m/s^2]. It does no I/O and has no clock of its own; the caller passes
@@ -92,23 +97,35 @@ class VehicleLimits:
     accel_lag_s : float
         Time constant of the first-order lag from commanded to achieved acceleration [s].
     drag_per_s : float
-        Linear drag [1/s]: ``a = a_achieved - drag_per_s * v`` (0: none).
+        Linear air drag [1/s]: ``a = a_achieved - drag_per_s * v_air`` (0: none).
+    quadratic_drag_per_m : float
+        Quadratic air drag [1/m]: ``- quadratic_drag_per_m * |v_air| v_air`` (0: none).
     """
 
     max_accel_mps2: float = 5.0
     max_speed_mps: float = 20.0
     accel_lag_s: float = 0.15
     drag_per_s: float = 0.0
+    quadratic_drag_per_m: float = 0.0
 
     def __post_init__(self) -> None:
         for name in ("max_accel_mps2", "max_speed_mps"):
             value = getattr(self, name)
             if not (np.isfinite(value) and value > 0):
                 raise ValueError(f"VehicleLimits.{name} must be a positive number, got {value!r}")
-        for name in ("accel_lag_s", "drag_per_s"):
+        for name in ("accel_lag_s", "drag_per_s", "quadratic_drag_per_m"):
             value = getattr(self, name)
             if not (np.isfinite(value) and value >= 0):
                 raise ValueError(f"VehicleLimits.{name} must be >= 0, got {value!r}")
+
+
+#: ArduPilot SITL's turbulence: ``SIM_WIND_TURB`` scaled by 10 through an IIR of coefficient
+#: 0.98 at its physics rate, a standard deviation of ~SIM_WIND_TURB
+#: (``libraries/SITL/SIM_Aircraft.cpp``, ``update_wind``). Its time constant fitted to ArduCopter
+#: SITL hovering in SIM_WIND_SPD 5, SIM_WIND_TURB 2 (vz's high-frequency std 0.045 m/s recorded,
+#: 0.052 m/s here at 0.01 s; 0.084 m/s at the 0.04 s that a 1.2 kHz rate would give).
+TURBULENCE_TAU_S = 0.01
+_TURB_DIRECTIONS = 8
 
 
 @dataclass(frozen=True, slots=True)
@@ -117,18 +134,51 @@ class Disturbance:
 
     Attributes
     ----------
+    wind_speed_mps : float
+        Steady wind speed [m/s] (ArduPilot SITL's ``SIM_WIND_SPD``).
+    wind_from_deg : float
+        Where the wind blows *from* [deg clockwise from north] (``SIM_WIND_DIR``: 0 is a north
+        wind, the air moving south).
+    turbulence_mps : float
+        Turbulence intensity [m/s] (``SIM_WIND_TURB``): a horizontal speed of about that standard
+        deviation, low-passed with :data:`TURBULENCE_TAU_S`, in a new random direction at every
+        step of SITL's 1.2 kHz physics (so it acts through the mean of the drag over directions,
+        whatever the step here), and a vertical one likewise; drawn per vehicle.
     wind_accel_ned_mps2 : tuple of 3 floats
-        A constant disturbance acceleration [m/s^2; NED] (the steady drag of a wind that the
-        inner loops have not yet rejected).
+        A constant disturbance acceleration [m/s^2; NED] (tests and fits: a bias no wind explains).
     gust_std_mps2 : float
         Standard deviation of white gust acceleration per axis [m/s^2], drawn each step.
     seed : int or None
-        Seed of the gust generator (reproducible runs).
+        Seed of the turbulence and gust generator (reproducible runs).
+
+    The wind acts through the airframe's air drag (:class:`VehicleLimits`): an airframe without
+    drag does not feel it.
     """
 
+    wind_speed_mps: float = 0.0
+    wind_from_deg: float = 0.0
+    turbulence_mps: float = 0.0
     wind_accel_ned_mps2: tuple[float, float, float] = (0.0, 0.0, 0.0)
     gust_std_mps2: float = 0.0
     seed: int | None = None
+
+    def __post_init__(self) -> None:
+        for name in ("wind_speed_mps", "turbulence_mps", "gust_std_mps2"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and 0.0 <= v <= 100.0):
+                raise ValueError(f"Disturbance.{name} must be within 0..100, got {v!r}")
+        if not np.isfinite(self.wind_from_deg):
+            raise ValueError(f"Disturbance.wind_from_deg must be finite, got {self.wind_from_deg!r}")
+
+    @property
+    def steady_wind_ned_mps(self) -> FloatArray:
+        """The air's steady velocity [m/s; NED] (it blows towards ``wind_from_deg + 180``)."""
+        a = np.radians(self.wind_from_deg)
+        return -self.wind_speed_mps * np.array([np.cos(a), np.sin(a), 0.0])
+
+    @property
+    def windy(self) -> bool:
+        return self.wind_speed_mps > 0 or self.turbulence_mps > 0
 
 
 @dataclass(slots=True)
@@ -153,6 +203,7 @@ class PointMassModel:
     ground_down_m: FloatArray
     disturbance: Disturbance = field(default_factory=Disturbance)
     _rng: np.random.Generator = field(init=False, repr=False)
+    _turb: FloatArray = field(init=False, repr=False)  # (N, 2): horizontal, vertical turbulence speed
 
     def __post_init__(self) -> None:
         n = self.pos_ned_m.shape[0]
@@ -163,6 +214,56 @@ class PointMassModel:
         if self.ground_down_m.shape != (n,):
             raise ValueError(f"PointMassModel.ground_down_m must have shape ({n},), got {self.ground_down_m.shape}")
         self._rng = np.random.default_rng(self.disturbance.seed)
+        self._turb = np.zeros((n, 2))
+
+    def wind_ned_mps(self, dt_s: float) -> FloatArray | None:
+        """(N, 3) the air's mean velocity at each vehicle over a step of ``dt_s`` [m/s; NED] (the
+        steady wind plus the vertical turbulence, moved on by one step), or None in calm air.
+        The horizontal turbulence has no mean (its direction is new every 0.8 ms): it acts
+        through the drag's mean over directions (:meth:`_drag`)."""
+        dist = self.disturbance
+        if not dist.windy:
+            return None
+        w = np.broadcast_to(dist.steady_wind_ned_mps, self.pos_ned_m.shape).copy()
+        if dist.turbulence_mps > 0:
+            tau = TURBULENCE_TAU_S
+            if dt_s < 2.0 * tau:  # the low-passed speed, moved on by one step
+                phi = float(np.exp(-dt_s / tau))
+                self._turb *= phi
+                self._turb += self._rng.normal(0.0, dist.turbulence_mps * np.sqrt(1.0 - phi * phi), self._turb.shape)
+            else:
+                # a step longer than the filter: its mean over the step (std sigma sqrt(2 tau / dt)),
+                # so that the airframe feels the same turbulence at any physics rate
+                self._turb[:] = self._rng.normal(0.0, dist.turbulence_mps * np.sqrt(2.0 * tau / dt_s),
+                                                 self._turb.shape)
+            w[:, 2] += self._turb[:, 1]
+        return w
+
+    def _drag(self, dt_s: float) -> FloatArray:
+        """(N, 3) the air drag's acceleration [m/s^2; NED] over a step: linear and quadratic in
+        the velocity through the air. SITL turns its horizontal turbulence speed (``_turb[:, 0]``,
+        low-passed at 0.04 s) to a new random direction at every 1.2 kHz physics step, so over any
+        step of ours the drag is its mean over directions: eight directions, evenly spaced."""
+        lim = self.limits
+        wind = self.wind_ned_mps(dt_s)
+        v_air = self.vel_ned_mps if wind is None else self.vel_ned_mps - wind
+        drag = lim.drag_per_s * v_air  # linear: the turbulence's directions average out
+        if lim.quadratic_drag_per_m > 0:
+            turb = self._turb[:, 0] if self.disturbance.turbulence_mps > 0 else None
+            if turb is None:
+                speed = np.sqrt(np.einsum("ij,ij->i", v_air, v_air))
+                drag = drag + (lim.quadratic_drag_per_m * speed)[:, None] * v_air
+            else:
+                quad = np.zeros_like(v_air)
+                for k in range(_TURB_DIRECTIONS):
+                    a = 2.0 * np.pi * k / _TURB_DIRECTIONS
+                    va = v_air.copy()
+                    va[:, 0] -= np.cos(a) * turb
+                    va[:, 1] -= np.sin(a) * turb
+                    speed = np.sqrt(np.einsum("ij,ij->i", va, va))
+                    quad += speed[:, None] * va
+                drag = drag + (lim.quadratic_drag_per_m / _TURB_DIRECTIONS) * quad
+        return drag
 
     @classmethod
     def at_rest(
@@ -235,8 +336,8 @@ class PointMassModel:
         else:
             self.accel_ned_mps2[:] = cmd
         acc = self.accel_ned_mps2
-        if lim.drag_per_s > 0:
-            acc = acc - lim.drag_per_s * self.vel_ned_mps
+        if lim.drag_per_s > 0 or lim.quadratic_drag_per_m > 0:
+            acc = acc - self._drag(dt_s)
         dist = self.disturbance
         if dist.gust_std_mps2 > 0 or any(dist.wind_accel_ned_mps2):
             acc = acc + np.asarray(dist.wind_accel_ned_mps2)

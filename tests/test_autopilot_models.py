@@ -65,7 +65,7 @@ def test_px4_answers_acceleration_setpoints_as_recorded():
     east with no command at all (0.3 m/s in the first 2 s): the replay adds that steady 0.1 m/s^2
     lateral disturbance (fitted; without it vy's RMS is 0.26 m/s)."""
     rec = load_recording(DATA / "px4_accel_response.csv")
-    sim = replay(rec, "px4", scheme="accel", disturbance=Disturbance((0.0, 0.1, 0.0)))
+    sim = replay(rec, "px4", scheme="accel", disturbance=Disturbance(wind_accel_ned_mps2=(0.0, 0.1, 0.0)))
     _check(compare(rec, sim, until_s=PROFILE_END_S + 1.0), 0.25, 1.0)
 
 

@@ -63,6 +63,7 @@ SIM_OPTIONS = {
     "--count": (), "--base-port": ("0",), "--sysid-base": (), "--spacing": ("0",), "--speedup": (),
     "--physics-rate": (), "--ekf-delay": ("0",), "--boot-time": ("0",), "--max-accel": (), "--max-speed": (),
     "--accel-lag": ("0",), "--drag": ("0",), "--gust": ("0",), "--pos-noise": ("0",), "--vel-noise": ("0",),
+    "--turbulence": ("0",),
     "--seed": ("0",), "--status-interval": ("0",), "--loss": ("0",), "--latency": ("0",),
 }
 
@@ -81,7 +82,8 @@ def test_vehicle_sim_refuses_every_nonsense_number_naming_the_option(flag, value
 
 @pytest.mark.parametrize("argv", [["--silent", "0@nan"], ["--silent", "0@-1"], ["--silent", "-1@5"],
                                   ["--silent", "0@5:0"], ["--loss", "3=nan"], ["--latency", "1e308"],
-                                  ["--wind", "nan,0,0"], ["--wind", "1e308,0,0"], ["--vel-bias", "inf"],
+                                  ["--wind-accel", "nan,0,0"], ["--wind-accel", "1e308,0,0"], ["--wind", "nan"],
+                                  ["--wind", "5@x"], ["--wind", "200"], ["--turbulence", "-1"], ["--vel-bias", "inf"],
                                   ["--vel-bias", "0.2:0"], ["--count", "3", "--silent", "7@5"]])
 def test_vehicle_sim_refuses_nonsense_faults_and_disturbances(argv):
     code, err = _run(sim_main, argv)

@@ -51,3 +51,49 @@ def test_bad_shapes_are_named():
         model.step(np.zeros((2, 3)), 0.01)
     with pytest.raises(ValueError, match="dt_s must be > 0"):
         model.step(np.zeros((3, 3)), 0.0)
+
+
+def test_a_wind_carries_an_undriven_airframe_at_its_own_speed_through_the_drag():
+    """The wind acts through the air drag: an airframe asked for nothing drifts downwind until it
+    moves with the air (a north wind, SITL's SIM_WIND_DIR 0, carries it south); without drag it
+    does not feel the wind."""
+    from gcs_swarm.dynamics import Disturbance
+
+    lim = VehicleLimits(max_accel_mps2=6.0, max_speed_mps=20.0, accel_lag_s=0.1, drag_per_s=0.22,
+                        quadratic_drag_per_m=0.0335)
+    m = PointMassModel.at_rest(np.zeros((1, 3)), lim, disturbance=Disturbance(wind_speed_mps=5.0, wind_from_deg=0.0))
+    for _ in range(3000):
+        m.step(np.zeros((1, 3)), 0.01)
+    assert m.vel_ned_mps[0] == pytest.approx([-5.0, 0.0, 0.0], abs=0.05)
+    calm = PointMassModel.at_rest(np.zeros((1, 3)), VehicleLimits(drag_per_s=0.0),
+                                  disturbance=Disturbance(wind_speed_mps=5.0))
+    for _ in range(100):
+        calm.step(np.zeros((1, 3)), 0.01)
+    assert np.all(calm.vel_ned_mps == 0.0)
+
+
+def test_turbulence_is_seeded_as_strong_as_sitls_and_adds_drag_not_a_random_walk():
+    """SIM_WIND_TURB's turbulence: a speed of ~its value in standard deviation, low-passed at
+    0.04 s, in a direction SITL draws anew at every 1.2 kHz step. Over a step its linear drag
+    averages out, its quadratic drag does not: in a steady wind the airframe is pushed harder
+    (the mean over directions), and the same seed gives the same flight."""
+    from gcs_swarm.dynamics import Disturbance
+
+    lim = VehicleLimits(max_accel_mps2=6.0, max_speed_mps=20.0, accel_lag_s=0.1, drag_per_s=0.22,
+                        quadratic_drag_per_m=0.0335)
+
+    def drift(seed: int, turb: float) -> np.ndarray:
+        m = PointMassModel.at_rest(np.zeros((50, 3)), lim,
+                                   disturbance=Disturbance(wind_speed_mps=5.0, turbulence_mps=turb, seed=seed))
+        m.vel_ned_mps[:] = [-5.0, 0.0, 0.0]  # moving with the air
+        m.step(np.zeros((50, 3)), 0.01)
+        return m.vel_ned_mps.copy()
+
+    assert np.array_equal(drift(7, 2.0), drift(7, 2.0))
+    m = PointMassModel.at_rest(np.zeros((400, 3)), lim, disturbance=Disturbance(turbulence_mps=2.0, seed=3))
+    for _ in range(50):
+        m.step(np.zeros((400, 3)), 0.01)
+    assert np.sqrt(np.mean(m._turb[:, 0] ** 2)) == pytest.approx(2.0, rel=0.15)
+    # moving with the air, calm air pushes nothing; turbulence pushes back on it on average
+    assert np.abs(drift(1, 0.0)[:, :2] + [5.0, 0.0]).max() < 1e-9
+    assert np.abs(drift(1, 2.0)[:, 0] + 5.0).mean() < 0.01

@@ -98,6 +98,21 @@ def _silent(text: str) -> tuple[int | None, float, float]:
     return out
 
 
+def parse_wind(text: str) -> tuple[float, float]:
+    """``SPEED[@FROM_DEG]`` -> (speed [m/s], direction it blows from [deg]); SimConfigError
+    naming ``--wind`` otherwise."""
+    speed_s, _, dir_s = str(text).partition("@")
+    try:
+        speed = float(speed_s)
+        from_deg = float(dir_s) if dir_s else 0.0
+        if not (math.isfinite(speed) and 0.0 <= speed <= 100.0 and math.isfinite(from_deg)):
+            raise ValueError
+    except ValueError:
+        raise SimConfigError(f"expected SPEED[@FROM_DEG] with SPEED within 0..100 m/s (e.g. 5@270, a west "
+                             f"wind), got {text!r}", field="--wind", value=text) from None
+    return speed, from_deg % 360.0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The ``vehicle-sim`` argument parser."""
     p = argparse.ArgumentParser(prog="vehicle-sim", description=__doc__.split("\n\n")[0],
@@ -126,10 +141,15 @@ def build_parser() -> argparse.ArgumentParser:
                    help="airframe acceleration limit [m/s^2] (default: the flavour's fitted airframe)")
     p.add_argument("--max-speed", type=_real(0.0, 1e3, lo_open=True), default=None, help="airframe speed limit [m/s]")
     p.add_argument("--accel-lag", type=_real(0.0, 100.0), default=None, help="airframe acceleration lag [s]")
-    p.add_argument("--drag", type=_real(0.0, 100.0), default=None, help="airframe linear drag [1/s]")
-    p.add_argument("--wind", default="0,0,0", metavar="AN,AE,AD",
-                   help="constant wind acceleration [m/s^2; NED]")
-    p.add_argument("--gust", type=_STD, default=0.0, help="gust acceleration std [m/s^2]")
+    p.add_argument("--drag", type=_real(0.0, 100.0), default=None, help="airframe linear air drag [1/s]")
+    p.add_argument("--wind", default="0", metavar="SPEED[@FROM_DEG]",
+                   help="steady wind [m/s] blowing from FROM_DEG (clockwise from north, default 0), "
+                        "as ArduPilot SITL's SIM_WIND_SPD / SIM_WIND_DIR; it acts through the airframe's air drag")
+    p.add_argument("--turbulence", type=_real(0.0, 100.0), default=0.0, metavar="MPS",
+                   help="turbulence intensity [m/s], as SITL's SIM_WIND_TURB")
+    p.add_argument("--wind-accel", default="0,0,0", metavar="AN,AE,AD",
+                   help="a constant disturbance acceleration [m/s^2; NED] (tests: a bias no wind explains)")
+    p.add_argument("--gust", type=_STD, default=0.0, help="white gust acceleration std [m/s^2]")
     p.add_argument("--pos-noise", type=_STD, default=0.0, help="reported position noise std [m]")
     p.add_argument("--vel-noise", type=_STD, default=0.0, help="reported velocity noise std [m/s]")
     p.add_argument("--vel-bias", default=None, metavar="STD[:TAU]",
@@ -152,11 +172,13 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _fleet_from_args(a: argparse.Namespace) -> SimFleet:
     try:
-        wind = tuple(float(v) for v in a.wind.split(","))
-        if len(wind) != 3 or not all(math.isfinite(v) and abs(v) <= 1e3 for v in wind):
+        push = tuple(float(v) for v in a.wind_accel.split(","))
+        if len(push) != 3 or not all(math.isfinite(v) and abs(v) <= 1e3 for v in push):
             raise ValueError
     except ValueError:
-        raise SimConfigError(f"expected AN,AE,AD (finite, within +-1000 m/s^2), got {a.wind!r}", field="--wind", value=a.wind) from None
+        raise SimConfigError(f"expected AN,AE,AD (finite, within +-1000 m/s^2), got {a.wind_accel!r}",
+                             field="--wind-accel", value=a.wind_accel) from None
+    speed, from_deg = parse_wind(a.wind)
     homes = load_homes(a.homes_file, a.count) if a.homes_file else None
     keys = None
     if a.signing_key is not None:
@@ -180,14 +202,16 @@ def _fleet_from_args(a: argparse.Namespace) -> SimFleet:
             base.max_accel_mps2 if a.max_accel is None else a.max_accel,
             base.max_speed_mps if a.max_speed is None else a.max_speed,
             base.accel_lag_s if a.accel_lag is None else a.accel_lag,
-            base.drag_per_s if a.drag is None else a.drag)
+            base.drag_per_s if a.drag is None else a.drag,
+            base.quadratic_drag_per_m)
     except ValueError as e:
         raise SimConfigError(str(e), field="--max-accel/--max-speed/--accel-lag/--drag") from None
     fleet = SimFleet(
         a.count, autopilot=a.autopilot, host=a.host, base_port=a.base_port, sysid_base=a.sysid_base,
         homes=homes, home=parse_home(a.home), spacing_m=a.spacing, speedup=a.speedup,
         physics_rate_hz=a.physics_rate, limits=limits,
-        disturbance=Disturbance(wind, a.gust, a.seed), pos_noise_m=a.pos_noise,
+        disturbance=Disturbance(wind_speed_mps=speed, wind_from_deg=from_deg, turbulence_mps=a.turbulence,
+                                wind_accel_ned_mps2=push, gust_std_mps2=a.gust, seed=a.seed), pos_noise_m=a.pos_noise,
         vel_noise_mps=a.vel_noise, ekf_delay_s=a.ekf_delay, boot_s=a.boot_time,
         vel_bias_mps=bias[0], vel_bias_tau_s=bias[1],
         boot_text=a.boot_text, gcs=a.gcs, seed=a.seed,
