@@ -245,7 +245,8 @@ def test_rtl_climbs_flies_home_and_lands():
 def test_arducopter_integrates_the_jerk_limited_acceleration_and_zero_holds_the_velocity():
     """ArduCopter's GUIDED acceleration-only mode: the desired acceleration slews to the command
     at PSC_JERK_XY (5 m/s^3) and the velocity integrates *that*, so 3 s of ``a`` give
-    ``a (3 - |a| / 2J)``, not ``3 a``; a zero command then holds the velocity reached."""
+    ``a (3 - |a| / 2J)``, not ``3 a`` (less what the airframe's lag and drag still owe: the
+    velocity loop's integrator carries the drag); a zero command then holds the velocity reached."""
     b = Bench()
     b.airborne(10.0)
     b.setpoint(ACCEL_ONLY, acc=(0, 0, 0))
@@ -254,7 +255,11 @@ def test_arducopter_integrates_the_jerk_limited_acceleration_and_zero_holds_the_
     a = np.array([1.0, -0.5, 0.0])
     b.run(3.0, every=lambda: b.setpoint(ACCEL_ONLY, acc=a))
     jerk = b.fleet.state.controller.params.PSC_JERK_XY
-    np.testing.assert_allclose(b.truth()[1] - v0, a * (3.0 - np.linalg.norm(a) / (2 * jerk)), atol=0.05)
+    lag = b.fleet.state.limits.accel_lag_s
+    got = b.truth()[1] - v0
+    want = a * (3.0 - np.linalg.norm(a) / (2 * jerk))
+    assert np.all(np.abs(got - want) <= np.abs(a) * lag + 0.01), (got, want)
+    assert np.linalg.norm(got) > 0.9 * np.linalg.norm(want)
     b.run(0.5, every=lambda: b.setpoint(ACCEL_ONLY, acc=(0, 0, 0)))
     v1 = b.truth()[1]
     b.run(2.0, every=lambda: b.setpoint(ACCEL_ONLY, acc=(0, 0, 0)))
@@ -370,7 +375,7 @@ def test_force_bit_with_acceleration_stops_the_vehicle_ardupilot():
     b.run(4.0, every=lambda: b.setpoint(VEL_ONLY, vel=(5.0, 0, 0)))
     b.setpoint(ACCEL_ONLY | mav.POSITION_TARGET_TYPEMASK_FORCE_SET, acc=(2.0, 0, 0))
     assert b.fleet.vehicle(0).mode == "GUIDED"
-    b.run(5.0)
+    b.run(6.0)
     assert np.linalg.norm(b.truth()[1]) < 0.1
 
 

@@ -121,8 +121,15 @@ class PX4Params:
 def _airframes() -> dict[str, VehicleLimits]:
     return {
         # ArduCopter SITL quad: the lean angle (ANGLE_MAX) limits in the controller, so the
-        # airframe's own limit sits above it; the lag of its attitude loop fitted to the recording
-        "ardupilot": VehicleLimits(max_accel_mps2=6.0, max_speed_mps=20.0, accel_lag_s=0.05),
+        # airframe's own limit sits above it. Its air drag is SITL's frame model's
+        # (libraries/SITL/SIM_Frame.cpp, the default frame: 3 kg, 15.08 m/s at 45 deg of lean,
+        # momentum drag coefficient 0.2 on a 0.385 m^2 disc): ~0.22 1/s of momentum drag and
+        # 0.5 rho areaCd / m = 0.0335 1/m of quadratic drag, which is what the wind acts through;
+        # the lag of its attitude loop fitted to the recordings with that drag (0.18 s: RMS
+        # 0.057 / 0.038 m/s on the acceleration-only one and 0.037 / 0.040 m/s on the velocity +
+        # acceleration one, against 0.17 / 0.09 and 0.25 / 0.11 without the drag at 0.05 s)
+        "ardupilot": VehicleLimits(max_accel_mps2=6.0, max_speed_mps=20.0, accel_lag_s=0.18, drag_per_s=0.22,
+                                   quadratic_drag_per_m=0.0335),
         # PX4 SIH quad: linear drag and attitude lag fitted to the recording (MPC_TILTMAX_AIR 45
         # deg limits in the controller)
         "px4": VehicleLimits(max_accel_mps2=9.0, max_speed_mps=20.0, accel_lag_s=0.16,
