@@ -78,6 +78,9 @@ class SwarmController:
         wl = min(g.leader_omega_rad_s, g.omega_max_rad_s)
         self._kl = wl * wl
         self._bl = 2.0 * g.zeta * wl
+        wz = min(g.vertical_omega_rad_s, g.omega_max_rad_s)
+        self._kz = wz * wz
+        self._bz = 2.0 * g.zeta * wz
         self._amax = plan.limits.max_accel_mps2
         self._vmax = plan.limits.max_speed_mps
         self._vband = speed_band_mps(self._amax, plan.limits.accel_lag_s, 1.0 / plan.control_rate_hz)
@@ -420,8 +423,10 @@ class SwarmController:
             ks, bs, cs = self._scaling.gains(t - m.stages[self._stage].t_start_s)
         else:
             ks, bs, cs = 1.0, 1.0, 0.0
-        u_form = formation_accel(x, v, self.graph, ks * self._k0, bs * self._b0, cs,
-                                 None if live is None else ~live)
+        dead_rows = None if live is None else ~live
+        u_form = formation_accel(x, v, self.graph, ks * self._k0, bs * self._b0, cs, dead_rows)
+        # the altitude is held, not converged in prescribed time (see ControlGains)
+        u_form[:, 2:] = formation_accel(x[:, 2:], v[:, 2:], self.graph, self._kz, self._bz, 0.0, dead_rows)
         u_form += u_lead
         target = x[0] + self._slots
         target[0] = ref_p

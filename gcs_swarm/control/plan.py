@@ -44,6 +44,12 @@ class ControlGains:
         The nominal (paper) law's natural frequency [rad/s] and damping.
     leader_omega_rad_s : float
         The leader's route tracking frequency [rad/s] (capped by ``omega_max_rad_s``).
+    vertical_omega_rad_s : float
+        The frequency that holds the formation's altitude [rad/s], not time-scaled (capped by
+        ``omega_max_rad_s``): every stage is flown at one altitude, so the vertical needs a hold
+        within the autopilot's vertical bandwidth, not a prescribed-time convergence (at the
+        scaled gains, turbulence drove ArduCopter's vertical loop, limited to WPNAV_ACCEL_Z
+        1 m/s^2, into a limit cycle in the last seconds of every stage).
     mutual_weight : float
         Co-leader / follower mutual terms (1 = Eq. 48).
     omega_max_rad_s : float
@@ -58,6 +64,7 @@ class ControlGains:
     mutual_weight: float
     omega_max_rad_s: float
     repulsion_mps2: float
+    vertical_omega_rad_s: float = 0.5
 
 
 @dataclass(frozen=True)

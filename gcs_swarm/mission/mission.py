@@ -183,6 +183,7 @@ class Mission:
         clocks = [s.scaling for s in self.stages] if scalings is None else list(scalings)
         gains = ControlGains(
             nominal_omega_rad_s=c.nominal_omega_rad_s, zeta=c.zeta, leader_omega_rad_s=c.leader_omega_rad_s,
+            vertical_omega_rad_s=c.vertical_omega_rad_s,
             mutual_weight=c.mutual_weight,
             omega_max_rad_s=c.omega_max_rad_s or default_omega_max(self.limits.accel_lag_s, 1.0 / c.rate_hz,
                                                                    self.loop_latency_s),

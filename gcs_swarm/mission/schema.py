@@ -130,6 +130,8 @@ class ControlSpec(_Strict):
     nominal_omega_rad_s: Pos = Field(0.05, title="natural frequency of the nominal law [rad/s]")
     zeta: Pos = Field(1.0, title="damping ratio of the nominal law")
     leader_omega_rad_s: Pos = Field(0.5, title="natural frequency of the leader's route tracking [rad/s]")
+    vertical_omega_rad_s: Pos = Field(
+        0.5, title="natural frequency that holds the formation's altitude [rad/s]; not time-scaled")
     mutual_weight: NonNeg = Field(0.5, title="weight of the co-leader / follower mutual terms (1 = Eq. 48)")
     omega_max_rad_s: Pos | None = Field(None, title="cap on the time-scaled frequency [rad/s]; default 0.5/(lag+dt)")
     repulsion_mps2: Pos | None = Field(None, title="barrier scale [m/s^2]; default max_accel_mps2")
