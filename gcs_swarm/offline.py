@@ -104,7 +104,7 @@ def simulate(
     if plant not in PLANTS:
         raise ValueError(f"simulate: plant must be one of {', '.join(PLANTS)}, got {plant!r}")
     t_wall0 = time.perf_counter()
-    fleet = make_plant(plant, mission.launch_ned_m, mission.limits, disturbance=disturbance,
+    fleet = make_plant(plant, mission.start_ned_m, mission.limits, disturbance=disturbance,
                        estimator_drift=estimator_drift, seed=seed)
     flight = InMemoryFlight(mission, fleet, time_scaling=time_scaling, setpoints=setpoints, link=link,
                             rate_hz=rate_hz)

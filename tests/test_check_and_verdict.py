@@ -36,10 +36,12 @@ def _mast_in_reach() -> dict:
 
 
 def _mast_too_soon() -> dict:
-    """quick_demo with a mast 20 m up the route and 12 m east: the swarm reaches it 3.3 s after
-    the start, too soon to open a detour around it (a refusal)."""
+    """quick_demo with masts 22 m up the route and 24 m west of the start: too soon to open a
+    detour in flight, and the launch grid moved aside with it would stand next to the second
+    (a refusal)."""
     data = yaml.safe_load((MISSIONS / "quick_demo.yaml").read_text())
-    data["obstacles"]["items"] = [{"type": "cylinder", "center_ne_m": [20, 12], "radius_m": 4, "height_m": 40}]
+    data["obstacles"]["items"] = [{"type": "cylinder", "center_ne_m": [22, 0], "radius_m": 2, "height_m": 40},
+                                  {"type": "cylinder", "center_ne_m": [0, -24], "radius_m": 2, "height_m": 40}]
     return data
 
 
@@ -151,7 +153,7 @@ def test_check_json_for_tools_and_a_refused_mission_exits_1(tmp_path, capsys):
     bad.write_text(yaml.safe_dump(_mast_too_soon()))
     assert main(["check", str(bad)]) == 1
     out = capsys.readouterr().out
-    assert "check: REFUSED" in out and "refused: obstacles.items[0]: the swarm reaches obstacle 0" in out
+    assert "check: REFUSED" in out and "refused: obstacles.items[1]: the swarm reaches obstacle 0 too soon" in out
 
 
 # -- a verdict on every flight -----------------------------------------------------------------

@@ -77,14 +77,30 @@ def test_two_masts_either_side_are_passed_through_the_gate_or_around_it(tmp_path
     assert summary["min_pairwise_distance"]["distance_m"] >= m.safety_radius_m
 
 
-def test_an_obstacle_reached_too_soon_after_the_start_is_refused_naming_it():
-    data = _demo({"type": "cylinder", "center_ne_m": [20, 12], "radius_m": 4, "height_m": 40})
+def test_a_mast_reached_too_soon_opens_the_detour_before_the_mission(tmp_path):
+    """A mast 20 m up the route: no time to open the formation in flight. The detour is open from
+    the start instead: the fleet forms up on the launch grid's image (Mission.start_ned_m), so the
+    stages pay nothing for it, and the flight passes."""
+    m = build_mission(_demo({"type": "cylinder", "center_ne_m": [20, 12], "radius_m": 4, "height_m": 40}),
+                      path="near.yaml")
+    (d,) = m.detours.detours
+    assert d.t_start_s == d.t_open_s == 0.0
+    assert not np.allclose(m.start_ned_m, m.launch_ned_m)  # the fleet starts where the map puts it
+    v = flight_verdict(simulate(m, tmp_path, plant="arducopter"))
+    assert v.ok, v.line
+
+
+def test_what_cannot_be_flown_is_refused_naming_the_obstacle_and_the_fix():
+    """Two masts reached too soon, and the launch grid moved aside for the first would stand next
+    to the second: refused, naming it and what to change."""
+    data = _demo({"type": "cylinder", "center_ne_m": [22, 0], "radius_m": 2, "height_m": 40},
+                 {"type": "cylinder", "center_ne_m": [0, -24], "radius_m": 2, "height_m": 40})
     with pytest.raises(InfeasibleStageError) as info:
         build_mission(data, path="near.yaml")
     msg = str(info.value)
-    assert info.value.field == "obstacles.items[0]"
-    assert "reaches obstacle 0" in msg and "too soon to move its paths" in msg
-    assert "move the obstacle or the route's start farther apart" in msg
+    assert info.value.field == "obstacles.items[1]"
+    assert "reaches obstacle 0 too soon after the start" in msg and "obstacle 1 (cylinder at [0, -24]" in msg
+    assert "move the obstacles or the route's start farther apart" in msg
 
 
 def test_a_clearance_refusal_tells_the_body_from_the_margin():

@@ -140,10 +140,11 @@ def test_a_path_into_an_obstacle_is_bent_around_it_not_refused():
     m = build_mission(data, path="mast.yaml")
     assert [d.obstacles for d in m.detours.detours] == [(0,)]
     assert m.feasibility is not None and min(min(p.clearance_m) for p in m.feasibility.stages) >= 3.0
-    data["obstacles"]["items"] = [{"type": "cylinder", "center_ne_m": [20, 12], "radius_m": 4, "height_m": 40}]
+    data["obstacles"]["items"] = [{"type": "cylinder", "center_ne_m": [22, 0], "radius_m": 2, "height_m": 40},
+                                  {"type": "cylinder", "center_ne_m": [0, -24], "radius_m": 2, "height_m": 40}]
     with pytest.raises(InfeasibleStageError) as info:
         build_mission(data, path="near.yaml")
-    assert "obstacle 0" in str(info.value) and info.value.field == "obstacles.items[0]"
+    assert "obstacle 1" in str(info.value) and info.value.field == "obstacles.items[1]"
 
 
 def test_a_near_miss_is_a_warning_and_the_mission_still_flies():

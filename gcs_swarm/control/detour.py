@@ -82,6 +82,10 @@ class Detour:
         The piece each *virtual slot* keeps (uav ``i`` flies slot ``perm[i]``).
     obstacles : tuple of int
         The obstacles it passes (``plan.json`` order), for reports.
+
+    A detour whose ``t_start_s`` equals its ``t_open_s`` is open from its start: one open when
+    the mission starts (the swarm reaches the obstacle too soon to open in time) is flown from
+    the launch grid's image under it (:attr:`gcs_swarm.mission.Mission.start_ned_m`).
     """
 
     t_start_s: float
@@ -110,10 +114,13 @@ class Detour:
 
     def beta(self, t_s: float) -> tuple[float, float, float]:
         """How open the map is at mission time ``t_s``, in [0, 1], and its two time derivatives."""
-        if t_s <= self.t_start_s or t_s >= self.t_end_s:
+        t_open = self.t_open_s
+        if t_s >= self.t_end_s:
             return 0.0, 0.0, 0.0
-        if t_s < self.t_open_s:
-            T = self.t_open_s - self.t_start_s
+        if t_s < t_open:
+            if t_s <= self.t_start_s:
+                return 0.0, 0.0, 0.0
+            T = t_open - self.t_start_s
             b, b1, b2 = ramp((t_s - self.t_start_s) / T)
             return b, b1 / T, b2 / (T * T)
         if t_s <= self.t_close_s:
@@ -127,11 +134,11 @@ class Detour:
                                                      FloatArray, FloatArray]:
         """Per uav flying virtual slot ``slots[i]``: ``(a, a', a'', b, b', b'', m)`` at ``t_s``,
         the derivatives in physical time for a mission clock at rate ``time_rate``."""
+        p = self.piece_of_slot[slots]
         beta, d1, d2 = self.beta(t_s)
         # chain rule for a mission clock that does not run at the vehicles' rate
         d2 = d2 * time_rate * time_rate + d1 * time_rate_dot
         d1 = d1 * time_rate
-        p = self.piece_of_slot[slots]
         s1 = self.scale[p] - 1.0
         sh = self.shift_m[p]
         return (1.0 + s1 * beta, s1 * d1, s1 * d2, sh * beta, sh * d1, sh * d2, self.center_m[p])
@@ -155,7 +162,8 @@ class DetourSet:
     def active(self, t_s: float) -> Detour | None:
         """The detour open (or opening, closing) at mission time ``t_s``, or None."""
         for d in self.detours:
-            if d.t_start_s < t_s < d.t_end_s:
+            # open from its start (no opening: a detour open when the mission starts) or opening
+            if (d.t_start_s < t_s or t_s >= d.t_open_s) and t_s < d.t_end_s:
                 return d
         return None
 

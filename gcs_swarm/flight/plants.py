@@ -27,7 +27,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from ..dynamics import Disturbance, PointMassModel, VehicleLimits
 
-__all__ = ["PLANTS", "AutopilotPlant", "IdealPlant", "Plant", "kernel_autopilot", "make_plant"]
+__all__ = ["PLANTS", "PREDICTION_PHYSICS_HZ", "AutopilotPlant", "IdealPlant", "Plant", "kernel_autopilot", "make_plant"]
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
@@ -163,14 +163,21 @@ class AutopilotPlant:
         self._t += dt_s
 
 
+#: The physics rate of the closed-loop prediction's autopilot models [Hz]: half vehicle-sim's
+#: (its position controllers and airframes step at 100 Hz), twice as fast to fly; quick_demo and
+#: seven_real on ArduCopter's and PX4's models give every deadline error within 1 mm of 100 Hz.
+PREDICTION_PHYSICS_HZ = 50.0
+
+
 def make_plant(name: str, pos_ned_m: ArrayLike, limits: VehicleLimits, *,
                disturbance: Disturbance | None = None, estimator_drift: bool = False,
-               seed: int | None = None) -> Plant:
+               seed: int | None = None, physics_rate_hz: float = 100.0) -> Plant:
     """The plant called ``name`` (one of :data:`PLANTS`) hovering at ``pos_ned_m`` (N, 3) [m];
     ``limits`` is the mission's airframe, which the ideal plant flies (the autopilots fly their
-    own fitted airframes)."""
+    own fitted airframes, at ``physics_rate_hz``)."""
     if name == "ideal":
         return IdealPlant(pos_ned_m, limits, disturbance=disturbance)
     if name in ("arducopter", "px4"):
-        return AutopilotPlant(name, pos_ned_m, disturbance=disturbance, estimator_drift=estimator_drift, seed=seed)
+        return AutopilotPlant(name, pos_ned_m, disturbance=disturbance, estimator_drift=estimator_drift, seed=seed,
+                              physics_rate_hz=physics_rate_hz)
     raise ValueError(f"plant must be one of {', '.join(PLANTS)}, got {name!r}")

@@ -27,7 +27,7 @@ from ..mission.feasibility import omega_max_of
 from ..mission.judgement import near_misses, problems
 from ..mission.prediction import Feasibility, Problem, StagePrediction
 from .fly import InMemoryFlight, InMemoryTick, LinkDelay
-from .plants import PLANTS, kernel_autopilot, make_plant
+from .plants import PLANTS, PREDICTION_PHYSICS_HZ, kernel_autopilot, make_plant
 
 if TYPE_CHECKING:
     from ..mission import Mission
@@ -45,10 +45,7 @@ def planned_for(mission: Mission, autopilot: str) -> Mission:
     """``mission`` re-planned for ``autopilot``'s loop delay, as ``fly`` re-plans it when it
     finds that autopilot (:data:`gcs_swarm.control.timescale.AUTOPILOT_LOOP_LATENCY_S`)."""
     kind = kernel_autopilot(autopilot)
-    latency = AUTOPILOT_LOOP_LATENCY_S.get(kind, LOOP_LATENCY_S)
-    if latency <= mission.loop_latency_s:
-        return mission
-    return mission.with_loop_latency(latency)
+    return mission.with_loop_latency(AUTOPILOT_LOOP_LATENCY_S.get(kind, LOOP_LATENCY_S))
 
 
 class _Figures:
@@ -169,9 +166,9 @@ def predict_flight(mission: Mission, autopilot: str = "arducopter", *, start_ned
             "uav-ticks): the figures are the linear prediction's (the laws on the ideal airframe, no safety "
             "term, no saturation)"), "budget")
         return flown, replace(base, warnings=[*base.warnings, warn])
-    start = flown.launch_ned_m if start_ned_m is None else np.asarray(start_ned_m, dtype=np.float64)
+    start = flown.start_ned_m if start_ned_m is None else np.asarray(start_ned_m, dtype=np.float64)
     plant = make_plant(autopilot, start, flown.limits, disturbance=disturbance, estimator_drift=estimator_drift,
-                       seed=seed)
+                       seed=seed, physics_rate_hz=PREDICTION_PHYSICS_HZ)
     n_ob = flown.obstacles.count
     preds = [StagePrediction(index=p.index, name=p.name, a0=p.a0, change_m=p.change_m, moved_m=p.moved_m,
                              clearance_m=[math.inf] * n_ob, clearance_uav=[0] * n_ob, method="closed-loop")

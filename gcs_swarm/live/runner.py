@@ -608,7 +608,7 @@ class MissionRunner:
             order = np.asarray(await self._match_takeover(rec), dtype=np.int64)
             origin_ne = np.zeros(2)
         else:
-            order, origin_ne = launch_assignment(st.pos_ned_m[:, :2], self.mission.launch_ned_m[:, :2],
+            order, origin_ne = launch_assignment(st.pos_ned_m[:, :2], self.mission.start_ned_m[:, :2],
                                                  keep_order=o.sysids is not None)
         reordered = not np.array_equal(order, np.arange(n))
         if reordered:
@@ -632,7 +632,7 @@ class MissionRunner:
         else:
             offset_m = np.array([origin_ne[0], origin_ne[1], st.pos_ned_m[0, 2]])
             self._ground_m = st.pos_ned_m - offset_m
-            travel = np.linalg.norm(self._ground_m[:, :2] - self.mission.launch_ned_m[:, :2], axis=1)
+            travel = np.linalg.norm(self._ground_m[:, :2] - self.mission.start_ned_m[:, :2], axis=1)
             self._emit("assigned", vehicles=n, reordered=reordered,
                        max_to_launch_m=round(float(travel.max()), 2),
                        order=[v.name for v in vehicles][:50])
@@ -654,7 +654,7 @@ class MissionRunner:
         rtt = self.stats.link_round_trip_s  # measured in the telemetry check
         latency = loop_latency_for(autopilot_s, rtt)
         mission = self.mission
-        if latency <= mission.loop_latency_s or mission.spec.control.omega_max_rad_s is not None:
+        if abs(latency - mission.loop_latency_s) < 1e-9 or mission.spec.control.omega_max_rad_s is not None:
             return
         before = omega_max_of(mission)
         slow_link = latency > autopilot_s
@@ -680,7 +680,7 @@ class MissionRunner:
         """The mission's launch grid at its altitude [m; mission NED] (N, 3): where a fleet forms up
         before the mission, or is brought home to."""
         m = self.mission
-        return np.column_stack([m.launch_ned_m[:, :2], np.full(m.layout.size, -m.altitude_m)])
+        return np.column_stack([m.start_ned_m[:, :2], np.full(m.layout.size, -m.altitude_m)])
 
     # ---------------------------------------------------------------- taking a fleet over
     async def _match_takeover(self, rec: TakeoverRecord) -> list[int]:

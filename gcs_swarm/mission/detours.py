@@ -181,7 +181,7 @@ def plan_detours(mission: Mission, times_s: FloatArray, paths_ned_m: FloatArray)
                 continue
             break
         if det is None:
-            out.problems.extend(problems)
+            out.problems.extend(problems)  # none: the paths were clear after all
         else:
             detours.append(det)
             names = ", ".join(str(k) for k in det.obstacles)
@@ -273,21 +273,16 @@ def _layout(mission: Mission, group: _Passage, times_s: FloatArray, xy: FloatArr
     disp = float(np.abs((scale[piece] - 1.0) * (eta - center[piece]) + shift[piece]).max())
     c = mission.spec.control
     allowance = c.accel_margin * mission.limits.max_accel_mps2
-    timing = None
-    for share in (ACCEL_SHARE, 0.6, 1.0):  # the gentlest opening that is in time
-        ramp = max(MIN_RAMP_S, math.sqrt(RAMP_PEAK_ACCEL * disp / (share * allowance))) if disp > 0 else MIN_RAMP_S
-        timing = _fit_ramps(times_s, need, ramp, mission.duration_s)
-        if timing is not None:
-            break
+    if not (need > 0).any():
+        return None, []  # the paths clear every disc already: nothing to open
+    # the gentlest opening that is in time; if none is, the map opens before the mission does
+    # (the fleet forms up on the launch grid's image, Mission.start_ned_m), which costs the
+    # stages nothing, rather than a faster opening the stages' own accelerations add to
+    ramp = max(MIN_RAMP_S, math.sqrt(RAMP_PEAK_ACCEL * disp / (ACCEL_SHARE * allowance))) if disp > 0 else MIN_RAMP_S
+    timing = _fit_ramps(times_s, need, ramp, mission.duration_s)
     if timing is None:
-        names = ", ".join(str(k) for k in group.obstacles)
-        first = float(times_s[np.flatnonzero(need > 0)[0]]) if (need > 0).any() else group.t_in
-        quick = math.sqrt(RAMP_PEAK_ACCEL * disp / allowance)
-        problems.append(Problem(0, f"obstacles.items[{group.obstacles[0]}]", None, (
-            f"the swarm reaches obstacle{'s' if len(group.obstacles) > 1 else ''} {names} {first:.1f} s after the "
-            f"start, too soon to move its paths {disp:.1f} m aside (that takes {quick:.1f} s at the acceleration "
-            "allowance); move the obstacle or the route's start farther apart"), "clearance"))
-        return None, problems
+        timing = _fit_ramps(times_s, need, ramp, mission.duration_s, open_at_start=True)
+    assert timing is not None  # open from the start always covers a need that exists
     t_start, t_open, t_close, t_end = timing
     det = Detour(t_start_s=t_start, t_open_s=t_open, t_close_s=t_close, t_end_s=t_end,
                  origin_ne_m=origin.copy(), normal_ne=normal.copy(), splits=splits, scale=scale, center_m=center,
@@ -322,16 +317,16 @@ def _needed_opening(group: _Passage, times_s: FloatArray, xy: FloatArray, radii:
     return need
 
 
-def _fit_ramps(times_s: FloatArray, need: FloatArray, ramp_s: float,
-               duration_s: float) -> tuple[float, float, float, float] | None:
+def _fit_ramps(times_s: FloatArray, need: FloatArray, ramp_s: float, duration_s: float, *,
+               open_at_start: bool = False) -> tuple[float, float, float, float] | None:
     """The opening ``(start, open, close, end)`` [s]: smootherstep ramps of ``ramp_s`` that keep
     the map at least as open as ``need`` at every sample, fully open in between; None when the
-    opening would have to start before the mission does."""
+    opening would have to start before the mission does, unless ``open_at_start``: then the map
+    is open from the start (the fleet starts where it is, the virtual swarm where the map's
+    inverse puts it) and only closes."""
     from ..control.detour import ramp as smooth
 
     idx = np.flatnonzero(need > 0)
-    if idx.size == 0:
-        return None
     full = np.flatnonzero(need >= 0.999)
     first, last = (int(full[0]), int(full[-1])) if full.size else (int(idx[0]), int(idx[-1]))
     dt = float(np.median(np.diff(times_s))) if len(times_s) > 1 else 0.25
@@ -339,7 +334,10 @@ def _fit_ramps(times_s: FloatArray, need: FloatArray, ramp_s: float,
     while True:  # open earlier until the ramp covers every earlier need
         t_start = t_open - ramp_s
         if t_start < -1e-9:
-            return None
+            if not open_at_start:
+                return None
+            t_start = t_open = 0.0
+            break
         w = (times_s >= t_start) & (times_s < t_open)
         u = (times_s[w] - t_start) / ramp_s
         if all(smooth(float(x))[0] >= b - 1e-9 for x, b in zip(u, need[w], strict=True)):

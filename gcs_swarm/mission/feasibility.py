@@ -133,6 +133,8 @@ def predict_feasibility(mission: Mission, start_ned_m: ArrayLike | None = None, 
         found = plan_detours(mission, times, paths)
         plan_problems, notes = found.problems, found.notes
         det = found.detours
+        if len(det) and det.active(0.0) is not None:
+            plan_problems = plan_problems + _start_clearance(mission, det, start, perm)
         if len(det):
             # the figures are the real swarm's: the virtual one carried through the detours
             preds, _, _ = _fly(mission, rel0, perm, scalings, g, det, sample_paths=False)
@@ -143,6 +145,28 @@ def predict_feasibility(mission: Mission, start_ned_m: ArrayLike | None = None, 
             notes.append(f"stage '{p.name}': the detour moves its deadline slots up to {p.moved_m:.1f} m")
     return Feasibility(stages=preds, scalings=scalings, refusals=refusals, warnings=warnings, closed_loop=False,
                        start_ned_m=start, detours=det, notes=notes, autopilot="linear")
+
+
+def _start_clearance(mission: Mission, det: DetourSet, start: FloatArray,
+                     perm: NDArray[np.int64]) -> list[Problem]:
+    """A detour open from the start moves the launch grid: its image must keep the launch
+    grid's own clearance (the safety distance and the repulsion band) to every obstacle."""
+    real, _ = det.to_real(0.0, perm, start)
+    ob = mission.obstacles
+    reach = ob.safety_distance_m + mission.obstacle_band_m
+    clear = ob.clearance_m(real)
+    i = int(np.argmin(clear))
+    if clear[i] >= reach:
+        return []
+    k = int(np.argmin(ob.clearances_m(real[i:i + 1])[0]))
+    d = det.active(0.0)
+    names = ", ".join(str(x) for x in d.obstacles) if d is not None else "?"
+    return [Problem(0, f"obstacles.items[{k}]", None, (
+        f"the swarm reaches obstacle{'s' if d is not None and len(d.obstacles) > 1 else ''} {names} too soon "
+        f"after the start to open a detour in flight, and the launch grid, moved aside with the detour "
+        f"open from the start, would put uav {i} {clear[i]:.2f} m from {describe_obstacle(mission, k)}, < "
+        f"{reach:g} = safety_distance_m {ob.safety_distance_m:g} + sensing_band_m {mission.obstacle_band_m:g}; "
+        "move the obstacles or the route's start farther apart"), "clearance")]
 
 
 def _clocks(mission: Mission, rel0: FloatArray, perm: NDArray[np.int64], w_max: float) -> list[PrescribedTimeScaling]:

@@ -128,6 +128,17 @@ class Mission:
     detours: DetourSet = field(default_factory=DetourSet)
 
     @property
+    def start_ned_m(self) -> FloatArray:
+        """(N, 3) where the fleet hovers when the mission clock starts [m; mission NED]: the
+        launch grid, or its image under a detour open from the start (the swarm reaches an
+        obstacle too soon to open it in flight; the form-up flies the fleet there instead)."""
+        det = self.detours.active(0.0)
+        if det is None:
+            return self.launch_ned_m
+        real, _ = self.detours.to_real(0.0, self.perm, self.launch_ned_m)
+        return real
+
+    @property
     def deadline_tolerance_m(self) -> float:
         """Largest error allowed at a deadline [m]: ``deadline_tolerance_frac * spacing_m``."""
         return self.spec.control.deadline_tolerance_frac * self.spacing_m
@@ -201,7 +212,7 @@ class Mission:
             obstacles=self.obstacles, obstacle_band_m=self.obstacle_band_m,
             control_rate_hz=self.control_rate_hz, duration_s=self.duration_s,
             deadline_tolerance_m=self.deadline_tolerance_m, route=self.route, stages=stages,
-            launch_ned_m=self.launch_ned_m, perm=self.perm, detours=self.detours)
+            launch_ned_m=self.start_ned_m, perm=self.perm, detours=self.detours)
 
 
 def resolve_mission(spec: MissionSpec, path: str = "<memory>") -> Mission:
