@@ -69,7 +69,8 @@ class Link:
         self.send(self.tx.command_long_encode(1, 1, cmd, 0, *(list(p) + [0.0] * (7 - len(p)))))
 
 
-def record(kind: str, binary: str, scheme: str, out: Path, speedup: float, verbose: bool = False) -> None:
+def record(kind: str, binary: str, scheme: str, out: Path, speedup: float, verbose: bool = False,
+           params: dict[str, float] | None = None) -> None:
     prof = load_recording(PROFILE)
     times, accs = prof.setpoints()
     vel_ff = np.cumsum(accs, axis=0) * 0.05 - accs * 0.05
@@ -126,7 +127,8 @@ def record(kind: str, binary: str, scheme: str, out: Path, speedup: float, verbo
         for mid, hz in ((32, 50), (30, 50), (33, 5)):
             link.command(mav.MAV_CMD_SET_MESSAGE_INTERVAL, mid, 1e6 / hz)
 
-    with SitlFleet(kind, binary, line_homes(1), port=port, speedup=speedup):  # type: ignore[arg-type]
+    with SitlFleet(kind, binary, line_homes(1), port=port, speedup=speedup,  # type: ignore[arg-type]
+                   params=params):
         wait(lambda: link.addr is not None, 60, "the first datagram")
         wait(lambda: state["pos"] is not None, 240, "LOCAL_POSITION_NED", every=ask_streams)
         zero = np.zeros(3)
@@ -182,8 +184,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--speedup", type=float, default=1.0)
     ap.add_argument("--out", type=Path, required=True)
     ap.add_argument("--verbose", action="store_true", help="print status texts and command acks")
+    ap.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
+                    help="an ArduCopter parameter to boot with (repeatable), e.g. SIM_WIND_SPD=5")
     args = ap.parse_args(argv)
-    record(args.autopilot, args.binary, args.scheme, args.out, args.speedup, args.verbose)
+    params = {}
+    for item in args.param:
+        name, _, value = item.partition("=")
+        params[name.strip()] = float(value)
+    record(args.autopilot, args.binary, args.scheme, args.out, args.speedup, args.verbose, params=params or None)
     return 0
 
 

@@ -69,6 +69,9 @@ class SitlFleet:
         Simulation speed factor (ArduCopter ``--speedup``, PX4 ``PX4_SIM_SPEED_FACTOR``).
     extra_args : sequence of str
         More arguments for every ArduCopter instance (``--serial1 udpclient:HOST:PORT``).
+    params : mapping of str to float, optional
+        ArduCopter parameters every instance boots with, after ``copter.parm`` (a second
+        defaults file): e.g. ``{"SIM_WIND_SPD": 5, "SIM_WIND_DIR": 270, "SIM_WIND_TURB": 2}``.
     workdir : path, optional
         Where the instances' working directories go (default: a temporary directory).
     """
@@ -76,6 +79,7 @@ class SitlFleet:
     def __init__(self, kind: Literal["arducopter", "px4"], binary: str | os.PathLike[str],
                  homes: ArrayLike, *, port: int = 14650, speedup: float = 1.0,
                  extra_args: Sequence[str] = (),
+                 params: dict[str, float] | None = None,
                  defaults: str | os.PathLike[str] | None = None,
                  workdir: str | os.PathLike[str] | None = None) -> None:
         if kind not in ("arducopter", "px4"):
@@ -91,6 +95,12 @@ class SitlFleet:
         self.port = int(port)
         self.speedup = float(speedup)
         self.extra_args = list(extra_args)
+        self.params = dict(params or {})
+        if self.params and kind != "arducopter":
+            raise ValueError("SitlFleet: params= sets ArduCopter parameters (PX4 SIH takes its own through its rcS)")
+        for name, value in self.params.items():
+            if not (name.replace("_", "").isalnum() and name.isupper() and isinstance(value, int | float)):
+                raise ValueError(f"SitlFleet: bad parameter {name!r} = {value!r}")
         if kind == "arducopter":
             parm = Path(defaults) if defaults else self._find_parm()
             if not parm.is_file():
@@ -129,8 +139,13 @@ class SitlFleet:
         if self.kind == "arducopter":
             cwd = self.workdir / str(i)
             cwd.mkdir(parents=True, exist_ok=True)
+            defaults = str(self.defaults)
+            if self.params:
+                extra = cwd / "extra.parm"
+                extra.write_text("".join(f"{k} {v:g}\n" for k, v in self.params.items()))
+                defaults += f",{extra}"
             args = [str(self.binary), "--model", "quad", "--speedup", f"{self.speedup:g}",
-                    "--defaults", str(self.defaults), "-I", str(i), "--sysid", str(i + 1),
+                    "--defaults", defaults, "-I", str(i), "--sysid", str(i + 1),
                     "--serial0", f"udpclient:127.0.0.1:{self.port}",
                     "--home", f"{lat:.7f},{lon:.7f},{alt:.2f},0", *self.extra_args]
         else:

@@ -40,7 +40,7 @@ DEMO_HOME = (-35.363261, 149.165230, 584.0)
 def launch_homes(mission: Mission, home: tuple[float, float, float] = DEMO_HOME) -> np.ndarray:
     """Home of every uav (N, 3) [lat deg, lon deg, alt m AMSL]: its launch position on the ground,
     the leader (uav 0) at ``home``."""
-    ne = mission.launch_ned_m[:, :2] - mission.launch_ned_m[0, :2]
+    ne = mission.start_ned_m[:, :2] - mission.start_ned_m[0, :2]
     lat, lon, alt = pymap3d.ned2geodetic(ne[:, 0], ne[:, 1], np.zeros(len(ne)), *home)
     return np.column_stack([lat, lon, alt])
 
@@ -233,17 +233,19 @@ async def fly_demo(mission: Mission | str | os.PathLike[str], options: FlyOption
 async def fly_sitl(mission: Mission | str | os.PathLike[str], options: FlyOptions, *,
                    kind: str, binary: str | os.PathLike[str], speedup: float = 1.0,
                    start: str = "line", home: tuple[float, float, float] = DEMO_HOME,
-                   port: int | None = None, status_stream: Any = None) -> MissionRunner:
+                   port: int | None = None, status_stream: Any = None,
+                   params: dict[str, float] | None = None) -> MissionRunner:
     """Fly ``mission`` on real SITL instances (``kind`` "arducopter" or "px4", see
     :class:`vehicle_sim.sitl.SitlFleet`) started ``start`` (:func:`start_homes`), all pushing
-    to one UDP port of the ground station (``udpin``). Returns the finished runner."""
+    to one UDP port of the ground station (``udpin``); ``params``: ArduCopter parameters every
+    instance boots with (``{"SIM_WIND_SPD": 5, "SIM_WIND_TURB": 2}``). Returns the finished runner."""
     from vehicle_sim.sitl import PX4_GCS_PORT, SitlFleet
 
     m = mission if isinstance(mission, Mission) else load_mission(Path(mission))
     homes = start_homes(m, start, home)
     if port is None:
         port = PX4_GCS_PORT if kind == "px4" else 14650
-    with SitlFleet(kind, binary, homes, port=port, speedup=speedup) as sitl:  # type: ignore[arg-type]
+    with SitlFleet(kind, binary, homes, port=port, speedup=speedup, params=params) as sitl:  # type: ignore[arg-type]
         fleet_kwargs = {"command_timeout_s": max(0.3, 1.5 / speedup), "command_attempts": 8}
         runner = MissionRunner(m, [f"udpin://127.0.0.1:{port}"], options, status_stream=status_stream,
                                fleet_kwargs=fleet_kwargs)
