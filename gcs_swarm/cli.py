@@ -96,6 +96,36 @@ def _plant(text: str) -> str:
 _latency = _positive_up_to(2.0, " s", lo=0.0)
 
 
+def _wind(text: str) -> tuple[float, float]:
+    """An argparse type: ``SPEED[@FROM_DEG]``, a steady wind [m/s] and where it blows from [deg
+    clockwise from north] (ArduPilot SITL's SIM_WIND_SPD / SIM_WIND_DIR)."""
+    speed_s, _, dir_s = text.partition("@")
+    try:
+        speed, from_deg = float(speed_s), float(dir_s) if dir_s else 0.0
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected SPEED[@FROM_DEG], e.g. 5@270 (a west wind), got {text!r}") from None
+    if not (0.0 <= speed <= 100.0) or not (-1e6 < from_deg < 1e6):
+        raise argparse.ArgumentTypeError(f"SPEED must be within 0..100 m/s and FROM_DEG finite, got {text!r}")
+    return speed, from_deg % 360.0
+
+
+def _add_wind_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--wind", metavar="SPEED[@FROM_DEG]", type=_wind, default=(0.0, 0.0),
+                   help="fly in a steady wind [m/s] from FROM_DEG (clockwise from north; SITL's SIM_WIND_SPD / "
+                        "SIM_WIND_DIR); default calm air")
+    p.add_argument("--turbulence", metavar="MPS", type=_positive_up_to(100.0, " m/s", lo=0.0), default=0.0,
+                   help="turbulence intensity [m/s] (SITL's SIM_WIND_TURB), seeded")
+
+
+def _disturbance(args: argparse.Namespace) -> Any:
+    from .dynamics import Disturbance
+
+    speed, from_deg = args.wind
+    if speed == 0 and args.turbulence == 0:
+        return None
+    return Disturbance(wind_speed_mps=speed, wind_from_deg=from_deg, turbulence_mps=args.turbulence, seed=1)
+
+
 def _seed(text: str) -> int:
     try:
         value = int(text)
@@ -131,7 +161,8 @@ def _run_simulate(args: argparse.Namespace) -> int:
         mission = planned_for(mission, plant)
     summary = simulate(mission, args.log, rate_hz=args.rate,
                        time_scaling=not args.no_time_scaling, progress=not args.quiet, stats=stats,
-                       plant=plant, setpoints=args.setpoints, link=LinkDelay(telemetry_s=args.latency))
+                       plant=plant, setpoints=args.setpoints, link=LinkDelay(telemetry_s=args.latency),
+                       disturbance=_disturbance(args), seed=1)
     wall = time.perf_counter() - t0
     print(format_summary(summary))
     print(f"flew {stats['mission_s']:.1f} s of mission at {stats['rate_hz']:g} Hz on {_plant_words(plant)} "
@@ -174,6 +205,7 @@ def _add_simulate(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--latency", metavar="S", type=_latency, default=0.0,
                    help="telemetry age [s of vehicle time, within 0..2]: the kernel sees each sample that old "
                         "(default 0)")
+    _add_wind_options(p)
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_run_simulate)
 
@@ -639,7 +671,7 @@ def _run_check(args: argparse.Namespace) -> int:
         flown, result = checked, linear
     else:
         try:
-            flown, result = predict_flight(checked, args.autopilot)
+            flown, result = predict_flight(checked, args.autopilot, disturbance=_disturbance(args))
         except InfeasibleStageError as exc:  # the re-plan for the autopilot's loop delay refused it
             print(f"gcs-swarm: {exc}", file=sys.stderr)
             return 1
@@ -653,9 +685,13 @@ def _run_check(args: argparse.Namespace) -> int:
         print(json.dumps(report, indent=2))
     else:
         print(format_check(report))
+        speed, from_deg = args.wind
+        air = (f", in a {speed:g} m/s wind from {from_deg:g} deg" if speed else "") + (
+            f", turbulence {args.turbulence:g} m/s" if args.turbulence else "")
         print(f"checked in {report['check_s']:.2f} s on " + (
             "the loader's linear prediction (the laws on the ideal airframe)" if result.autopilot == "linear"
-            else _plant_words(result.autopilot) + ", in closed loop through the flight kernel"))
+            else _plant_words(result.autopilot) + ", in closed loop through the flight kernel"
+            + (air or ", in calm air")))
         if args.homes_file:
             print(f"launch grid: {report['homes_file']} (vehicle-sim --count {mission.layout.size} "
                   f"--homes-file {report['homes_file']})")
@@ -683,6 +719,7 @@ def _add_check(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--linear", action="store_true",
                    help="only the loader's linear prediction (the laws on the ideal airframe; fast, no safety "
                         "term, no saturation)")
+    _add_wind_options(p)
     p.add_argument("--closed-loop", action="store_true", help=argparse.SUPPRESS)  # the default now
     p.add_argument("--json", action="store_true", help="print the report as JSON (for tools)")
     p.add_argument("--homes-file", metavar="FILE", default=None,
