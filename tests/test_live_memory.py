@@ -193,30 +193,31 @@ def quick_demo():
     return load_mission(Path(__file__).resolve().parent.parent / "missions" / "quick_demo.yaml")
 
 
-def test_a_link_with_a_tenth_of_a_second_each_way_is_measured_and_the_mission_replanned_for_it(
+def test_a_link_with_50_ms_each_way_is_measured_and_the_mission_replanned_for_it(
         quick_demo, tmp_path):
-    # at the default cap this link made quick_demo miss its deadlines by 3.6-26 m (vehicle-sim,
-    # in memory): the time-scaled gains outran the 0.2 s round trip and oscillated, saturated
-    runner, _ = run(fly(quick_demo, options(tmp_path), link_latency_s=0.1))
+    # at the default cap this link made quick_demo miss its deadlines by up to 18 m (vehicle-sim,
+    # in memory) and real ArduCopter SITL miss seven_real's by 4 m: the time-scaled gains outran
+    # the 0.1 s round trip and oscillated, saturated
+    runner, _ = run(fly(quick_demo, options(tmp_path), link_latency_s=0.05))
     assert runner.phase == "done"
     replanned = [e.fields for e in runner.events if e.kind == "replanned"]
     assert len(replanned) == 1 and "link round trip" in replanned[0]["reason"], replanned
-    assert replanned[0]["round_trip_s"] == pytest.approx(0.2, abs=0.03)
+    assert replanned[0]["round_trip_s"] == pytest.approx(0.1, abs=0.03)
     assert replanned[0]["omega_max_rad_s"] < replanned[0]["was_rad_s"]
     s = summarize(tmp_path)
     errs = [st["max_formation_err_m"] for st in s["stages"]]
     assert max(errs) <= read_plan(tmp_path)["deadline_tolerance_m"], errs
     assert not s["min_pairwise_distance"]["below_safety_radius"]
     live = json.loads((tmp_path / "summary.json").read_text())["live"]
-    assert live["link_round_trip_s"] == pytest.approx(0.2, abs=0.03)
+    assert live["link_round_trip_s"] == pytest.approx(0.1, abs=0.03)
 
 
 def test_a_link_too_slow_for_the_mission_refuses_it_before_take_off_naming_the_round_trip(quick_demo, tmp_path):
     from gcs_swarm.errors import FlightError
 
     async def flight():
-        with pytest.raises(FlightError, match=r"link's round trip \(0\.[34]\d s, vehicle time\).*cannot be flown: .*stage '"):
-            await fly(quick_demo, options(tmp_path), link_latency_s=0.2, script=never_armed)
+        with pytest.raises(FlightError, match=r"link's round trip \(0\.[12]\d s, vehicle time\).*cannot be flown: .*stage '"):
+            await fly(quick_demo, options(tmp_path), link_latency_s=0.1, script=never_armed)
 
     async def never_armed(runner: MissionRunner, fleet: MemoryFleet) -> None:
         while True:

@@ -59,10 +59,13 @@ def test_a_round_trip_beyond_what_the_allowance_holds_is_added_to_the_loop_delay
     from gcs_swarm.control.timescale import (
         LINK_ROUND_TRIP_ALLOWED_S,
         LOOP_LATENCY_S,
+        ROUND_TRIP_WEIGHT,
         loop_latency_for,
     )
 
-    assert loop_latency_for(LOOP_LATENCY_S, 0.05) == LOOP_LATENCY_S
+    assert loop_latency_for(LOOP_LATENCY_S, 0.04) == LOOP_LATENCY_S
     assert loop_latency_for(LOOP_LATENCY_S, math.nan) == LOOP_LATENCY_S
-    # each second beyond what the allowance holds costs two (measured: one for one is not enough)
-    assert loop_latency_for(0.3, LINK_ROUND_TRIP_ALLOWED_S + 0.25) == pytest.approx(0.8)
+    # each second beyond what the allowance holds costs 2.5 (measured on real ArduCopter SITL:
+    # two for one beyond 0.1 s left 50 ms each way 1-4 m off every deadline)
+    assert ROUND_TRIP_WEIGHT == 2.5
+    assert loop_latency_for(0.3, LINK_ROUND_TRIP_ALLOWED_S + 0.2) == pytest.approx(0.8)

@@ -77,44 +77,43 @@ FloatArray = NDArray[np.float64]
 
 
 #: The loop delay [s] the default cap allows for beyond the airframe's lag and the control
-#: period: telemetry that is 50-100 ms old when it is used (a real link, a loaded host) and the
-#: autopilot's own answer to a changed setpoint (ArduCopter's jerk-limited shaper: ~0.1 s for the
-#: swings of a time-scaled law). Measured: on ArduCopter's fitted model with 0.1 s of latency,
-#: seven_real missed its deadlines by 2.4-3.9 m with the cap at 0.5 / (lag + dt) = 2.5 rad/s,
-#: and by 0.01 m at 1.5 rad/s (benchmarks/README.md).
+#: period: telemetry that is up to ~50 ms old when it is used (a real link, a loaded host) and
+#: the autopilot's own answer to a changed setpoint; a link measured slower than that is re-planned
+#: for (:func:`loop_latency_for`). Measured on the earlier ArduCopter model (lag 0.05 s): with
+#: 0.1 s of latency, seven_real missed its deadlines by 2.4-3.9 m with the cap at 0.5 / (lag + dt)
+#: = 2.5 rad/s and by 0.01 m at 1.5 rad/s (benchmarks/README.md). On today's model (SITL's frame
+#: drag and a 0.18 s attitude lag, docs/autopilot_models.md) seven_real flies within 0.012 m
+#: with 0.05 s of telemetry latency at this cap (1.43 rad/s); 0.1 s, a 0.2 s round trip, is what
+#: the live ground station re-plans for (0.35 s: 0.03 m), and unplanned it misses by 2-3.5 m.
 LOOP_LATENCY_S = 0.15
 
 
 #: The loop delay [s] to allow for per autopilot (``HEARTBEAT.autopilot`` as "ardupilot" /
-#: "px4"): the live ground station re-plans a mission for the largest of its fleet's
-#: (:meth:`gcs_swarm.mission.Mission.with_loop_latency`). PX4 answers later than ArduCopter.
-#: Measured on PX4 SIH (7 instances, seven_real, cap 1.43 rad/s at 0.15 s): the last ~4 s of
+#: "px4"): the live ground station re-plans a mission for its fleet's largest
+#: (:meth:`gcs_swarm.mission.Mission.with_loop_latency`), and ``check --autopilot`` predicts on it.
+#: PX4 answers later than ArduCopter. Measured on PX4 SIH (7 instances, seven_real, cap 1.43 rad/s at 0.15 s): the last ~4 s of
 #: every stage oscillated at ~5 rad/s, saturated at 3 m/s^2 (938 saturated uav-ticks, deadline
-#: errors 0.21-0.55 m against a 0.4 m tolerance); PX4's fitted model flies the same way offline
-#: with 0.15 s more telemetry latency than the link had, so the real autopilot answers
-#: ~0.1-0.15 s later than its model at those frequencies. Offline on that model, a cap of
-#: 1.0 rad/s (0.3 s) rides out 0.15 s of extra latency and 0.8 rad/s (0.43 s) 0.2 s; a lower cap
-#: costs precision (a velocity-estimate bias ``b`` leaves ``2 b / omega`` of position error, and
-#: quick_demo's reshape ends 0.14 m off at 0.8 rad/s, 0.11 m at 1.0). 0.3 s (1.0 rad/s) was
-#: chosen on those runs, on a host at load 6-9. On a quiet machine (2026-12-24) it left ten real
-#: PX4 0.32 / 0.35 m off quick_demo's restore deadline (tolerance 0.3 m) in both runs; 0.2 s
-#: (1.25 rad/s) flew the same start within 0.23 m and seven_real within 0.18 m, and offline it
-#: still rides out 0.15 s of extra latency (quick_demo: 0.03 m, no saturated uav-tick; at 0.3 s
-#: 0.11 m). Both break at 0.2 s extra. benchmarks/README.md has the runs.
+#: errors 0.21-0.55 m against a 0.4 m tolerance); at 0.3 s (1.0 rad/s) ten real PX4 were 0.32 /
+#: 0.35 m off quick_demo's restore deadline (tolerance 0.3 m: the stage cannot converge in time at
+#: the lower cap); 0.2 s (1.25 rad/s) flew the same start within 0.23 m and seven_real within
+#: 0.18 m, and offline it still rides out 0.15 s of extra latency. benchmarks/README.md has the runs.
 AUTOPILOT_LOOP_LATENCY_S: dict[str, float] = {"ardupilot": LOOP_LATENCY_S, "px4": 0.2}
 
 #: The link round trip [s, vehicle time] that :data:`LOOP_LATENCY_S` already holds: telemetry
-#: up to ~50 ms old and a setpoint ~50 ms on its way.
-LINK_ROUND_TRIP_ALLOWED_S = 0.1
+#: up to ~25 ms old and a setpoint ~25 ms on its way.
+LINK_ROUND_TRIP_ALLOWED_S = 0.05
 
 #: Each second of round trip beyond :data:`LINK_ROUND_TRIP_ALLOWED_S` costs this many seconds
-#: of loop delay in the cap. Measured in vehicle-sim in memory (quick_demo, ArduCopter, the
-#: same delay both ways, the ground station's age compensation on): 50 ms each way flies
-#: within 0.02 m at the default cap; 100 ms each way misses by 3.6-26 m at it and flies within
-#: 0.07 / 0.14 m allowed 0.1 / 0.2 s more; 200 ms each way still misses by 4-20 m allowed
-#: 0.3 s more (0.45 s), and the mission cannot be flown at all below 0.7 rad/s. So one for one
-#: is not enough: two for one, and a 0.4 s round trip refuses quick_demo before take-off.
-ROUND_TRIP_WEIGHT = 2.0
+#: of loop delay in the cap. Measured on real ArduCopter SITL (seven_real, 7 instances at
+#: speed-up 2 behind a relay delaying every datagram 50 ms of vehicle time each way, a 0.116 s
+#: round trip): re-planned by the earlier rule (0.1 s held, two for one: 0.18 s, 1.31 rad/s)
+#: every deadline was missed by 1.2-4.2 m, saturated; vehicle-sim's ArduCopter, fitted with
+#: SITL's drag (docs/autopilot_models.md), predicts the same failure (0.8-2.8 m), where the
+#: earlier model flew it. On that model, quick_demo and seven_real with the same delay both ways
+#: fly within 0.03 m at the default cap for 25 ms each way, need 0.25 s for 50 ms (0.03-0.05 m)
+#: and 0.5 s for 100 ms (seven_real 0.19 m; quick_demo is refused there, and flown at 0.45 s it
+#: missed by 7.4 m). So 2.5 for one beyond 0.05 s: a 0.2 s round trip plans for 0.525 s.
+ROUND_TRIP_WEIGHT = 2.5
 
 
 def loop_latency_for(autopilot_latency_s: float, round_trip_s: float) -> float:
