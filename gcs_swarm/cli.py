@@ -364,6 +364,9 @@ def _add_flight_options(p: argparse.ArgumentParser) -> None:
                    help="drag feed-forward for PX4 vehicles [1/s] (default 0.78, PX4 SIH's airframe; "
                         "0: off)")
     p.add_argument("--no-plots", action="store_true", help="do not draw the plots at the end")
+    p.add_argument("--no-predict", action="store_true",
+                   help="do not predict the mission on the found autopilots' models before take-off (the "
+                        "closed loop gcs-swarm check prints; a mission it refuses is not flown)")
     p.add_argument("--quiet", action="store_true", help="no live status line")
     p.add_argument("--signing", choices=["require", "prefer", "off"], default="off",
                    help="MAVLink 2 signing: require (only frames signed with each vehicle's key count; a "
@@ -411,7 +414,8 @@ def _make_fly_options(args: argparse.Namespace, **extra: Any) -> Any:
         "discover_timeout_s": args.discovery_timeout,
         "time_scaling": not args.no_time_scaling, "plots": not args.no_plots, "status": not args.quiet,
         "setpoints": args.setpoints, "gcs_loss": args.gcs_loss, "gcs_loss_timeout_s": args.gcs_loss_timeout,
-        "land_timeout_s": args.land_timeout, "signing": args.signing, "keys_file": args.keys}
+        "land_timeout_s": args.land_timeout, "signing": args.signing, "keys_file": args.keys,
+        "predict": not args.no_predict}
     if args.px4_drag is not None:
         kwargs["px4_drag_per_s"] = args.px4_drag
     return FlyOptions(**(kwargs | extra))

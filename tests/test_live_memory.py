@@ -32,6 +32,9 @@ def trio():
 
 def options(log, **kw) -> FlyOptions:
     kw.setdefault("plots", False)
+    # the pre-flight prediction has its own story (a mission it refuses is not flown); the
+    # other stories fly missions it admits, and skip the seconds it takes
+    kw.setdefault("predict", False)
     kw.setdefault("status", False)
     return FlyOptions(log_dir=log, **kw)
 
@@ -381,3 +384,48 @@ def test_one_vehicle_that_will_not_take_guided_lands_the_fleet_and_nobody_arms_o
 
 class _Dropped(Exception):
     """A command the test's vehicle never receives."""
+
+
+def test_a_mission_its_prediction_refuses_is_not_flown_and_nothing_arms(tmp_path):
+    """Issue 20: before take-off the ground station flies the mission in memory on the found
+    autopilots' models over the link as measured (what check prints), and refuses, naming why,
+    what would not fly. quick_demo with its cap fixed at the default's 1.43 rad/s (a mission
+    that sets control.omega_max_rad_s is not re-planned for the link) over 70 ms each way: the
+    model misses by metres, so the fleet never arms; flown anyway, it misses by metres."""
+    from pathlib import Path
+
+    import yaml
+
+    from gcs_swarm.errors import FlightError
+    from gcs_swarm.mission import build_mission
+
+    data = yaml.safe_load((Path(__file__).resolve().parent.parent / "missions" / "quick_demo.yaml").read_text())
+    data["control"]["omega_max_rad_s"] = 1.43
+    mission = build_mission(data, path="fixed-cap.yaml")
+
+    async def never_armed(runner: MissionRunner, fleet: MemoryFleet) -> None:
+        while True:
+            assert not fleet.armed().any()
+            await asyncio.sleep(0.1)
+
+    async def flight():
+        with pytest.raises(FlightError, match=r"would not fly on arducopter .*round trip 0\.1\d s.*stage '"):
+            await fly(mission, options(tmp_path / "predicted", predict=True), link_latency_s=0.07, script=never_armed)
+
+    run(flight())
+    # and the prediction was right: flown without it, the mission misses its deadlines
+    _, _ = run(fly(mission, options(tmp_path / "flown", predict=False), link_latency_s=0.07))
+    s = summarize(tmp_path / "flown")
+    assert max(st["max_formation_err_m"] for st in s["stages"]) > read_plan(tmp_path / "flown")["deadline_tolerance_m"]
+
+
+def test_a_mission_its_prediction_admits_flies_and_the_prediction_is_logged(quick_demo, tmp_path):
+    runner, _ = run(fly(quick_demo, options(tmp_path, predict=True)))
+    assert runner.phase == "done"
+    (pred,) = [e.fields for e in runner.events if e.kind == "predicted"]
+    assert pred["autopilot"] == "arducopter" and pred["admitted"] is True
+    kinds = [e.kind for e in runner.events]
+    assert kinds.index("predicted") < kinds.index("armed")
+    s = summarize(tmp_path)
+    flown = max(st["max_err_m"] for st in s["stages"])
+    assert abs(flown - pred["worst_deadline_err_m"]) < 0.2  # the prediction within 0.2 m of the flight

@@ -51,6 +51,9 @@ def trio():
 
 def options(log: Path, **kw) -> FlyOptions:
     kw.setdefault("plots", False)
+    # the pre-flight prediction has its own story (a mission it refuses is not flown); the
+    # other stories fly missions it admits, and skip the seconds it takes
+    kw.setdefault("predict", False)
     kw.setdefault("status", False)
     kw.setdefault("gcs_loss_timeout_s", GCS_LOSS_S)
     return FlyOptions(log_dir=log, **kw)

@@ -222,6 +222,10 @@ class FlyOptions:
         With ``resume_from``: ``continue`` the mission from the log's last tick (every vehicle
         must be armed and airborne), or bring the fleet ``home`` (form up on the launch grid at
         the mission altitude, inside the collision guard, and land).
+    predict : bool
+        Before take-off, predict the mission on the models of the autopilots found (the closed
+        loop of ``gcs-swarm check``, :func:`gcs_swarm.flight.predict.predict_flight`, from where
+        the form-up will put the fleet) and refuse, naming every problem, what would not fly.
     """
 
     rate_hz: float = 20.0
@@ -248,6 +252,7 @@ class FlyOptions:
     keys_file: str | os.PathLike[str] | None = None
     resume_from: str | os.PathLike[str] | None = None
     then: Literal["continue", "home"] = "continue"
+    predict: bool = True
 
     def __post_init__(self) -> None:
         for name in ("rate_hz", "stale_s", "discover_timeout_s", "ready_timeout_s", "arm_timeout_s",
@@ -622,6 +627,8 @@ class MissionRunner:
             self.mission = await asyncio.to_thread(self.mission.with_loop_latency, rec.loop_latency_s)
             self.control.set_mission(self.mission)
         await self._plan_for_autopilots()
+        if rec is None and o.predict:
+            await self._predict()
         if rec is not None:
             offset_m = np.array(rec.offset_ned_m)
             ground_z = np.array([v.ground_z_m for v in rec.vehicles])
@@ -675,6 +682,32 @@ class MissionRunner:
         self._emit("replanned", reason=reason, loop_latency_s=round(latency, 3),
                    round_trip_s=round(rtt, 3) if math.isfinite(rtt) else None,
                    omega_max_rad_s=round(omega_max_of(self.mission), 3), was_rad_s=round(before, 3))
+
+    async def _predict(self) -> None:
+        """Fly the mission in memory on the model of every autopilot the fleet has, from where
+        the form-up puts it, over the link as measured (the closed-loop prediction ``gcs-swarm
+        check`` prints), before anything takes off; refuse, naming every problem, what would
+        not fly."""
+        from ..flight.fly import LinkDelay
+        from ..flight.predict import predict_flight
+
+        # the link as measured (half the round trip each way, in vehicle time)
+        rtt = self.stats.link_round_trip_s
+        half = min(1.0, 0.5 * rtt) if math.isfinite(rtt) else 0.0
+        link = LinkDelay(telemetry_s=half, setpoint_s=half)
+        plants = sorted({"px4" if k is AutopilotKind.PX4 else "arducopter" for k in self._kinds})
+        for plant in plants:
+            _, result = await asyncio.to_thread(predict_flight, self.mission, plant, replan=False, link=link)
+            worst = max(result.stages, key=lambda p: p.residual_m)
+            self._emit("predicted", autopilot=plant, worst_deadline_err_m=round(worst.residual_m, 3),
+                       stage=worst.name, min_separation_m=round(min(p.min_separation_m for p in result.stages), 2),
+                       admitted=result.ok)
+            if not result.ok:
+                lines = "; ".join(r.message for r in result.refusals[:5])
+                more = f" (+{len(result.refusals) - 5} more)" if len(result.refusals) > 5 else ""
+                raise FlightError(f"the mission would not fly on {plant} (its closed-loop prediction over this link, "
+                                  f"round trip {2 * half:.2f} s, as gcs-swarm check --autopilot {plant} predicts it): "
+                                  f"{lines}{more}")
 
     def _launch_at_altitude(self) -> FloatArray:
         """The mission's launch grid at its altitude [m; mission NED] (N, 3): where a fleet forms up
