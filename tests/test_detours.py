@@ -19,7 +19,7 @@ import yaml
 from gcs_swarm.control import SwarmController
 from gcs_swarm.control.detour import Detour, DetourSet, ramp
 from gcs_swarm.control.obstacles import ObstacleSet
-from gcs_swarm.errors import InfeasibleStageError
+from gcs_swarm.errors import FlightError, InfeasibleStageError
 from gcs_swarm.flight.predict import predict_flight
 from gcs_swarm.mission import build_mission
 from gcs_swarm.mission.judgement import clearance_words
@@ -56,12 +56,17 @@ def test_a_mast_on_the_route_is_passed_by_a_detour_the_check_reports(tmp_path):
 
 
 def test_without_the_detour_the_same_flight_is_held_off_its_slots_by_the_mast(tmp_path):
-    """What the detour is for: the same mission flown on the laws' own paths pushes through the
-    mast's repulsion and misses (the detour can fail: this is the flight it prevents)."""
+    """What the detour is for: the same mission flown on the laws' own paths pushes into the
+    mast's repulsion, and either misses or is stopped by its governor (the detour can fail: this
+    is the flight it prevents)."""
     m = build_mission(_demo(MAST_ON_ROUTE), path="mast.yaml")
     bare = dataclasses.replace(m, detours=DetourSet())
-    v = flight_verdict(simulate(bare, tmp_path / "bare", plant="arducopter"))
-    assert not v.ok, v.line
+    try:
+        v = flight_verdict(simulate(bare, tmp_path / "bare", plant="arducopter"))
+    except FlightError as exc:  # the flight's governor stopped it before it flew into the mast
+        assert "stopped by its governor" in str(exc)
+    else:
+        assert not v.ok, v.line
 
 
 def test_two_masts_either_side_are_passed_through_the_gate_or_around_it(tmp_path):

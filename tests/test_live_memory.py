@@ -391,7 +391,8 @@ def test_a_mission_its_prediction_refuses_is_not_flown_and_nothing_arms(tmp_path
     autopilots' models over the link as measured (what check prints), and refuses, naming why,
     what would not fly. quick_demo with its cap fixed at the default's 1.43 rad/s (a mission
     that sets control.omega_max_rad_s is not re-planned for the link) over 70 ms each way: the
-    model misses by metres, so the fleet never arms; flown anyway, it misses by metres."""
+    model misses by metres, so the fleet never arms; flown anyway, it cannot follow and the
+    flight's governor stops it."""
     from pathlib import Path
 
     import yaml
@@ -413,10 +414,17 @@ def test_a_mission_its_prediction_refuses_is_not_flown_and_nothing_arms(tmp_path
             await fly(mission, options(tmp_path / "predicted", predict=True), link_latency_s=0.07, script=never_armed)
 
     run(flight())
-    # and the prediction was right: flown without it, the mission misses its deadlines
-    _, _ = run(fly(mission, options(tmp_path / "flown", predict=False), link_latency_s=0.07))
+
+    # and the prediction was right: flown without it, the formation cannot follow (the loop's
+    # delay is past what its fixed cap allows); the governor slows, holds and finally stops the
+    # flight, the vehicles never closer than the safety radius, rather than fly on into them
+    async def unpredicted():
+        with pytest.raises(FlightError, match=r"stopped by its governor: .*after 3 holds"):
+            await fly(mission, options(tmp_path / "flown", predict=False), link_latency_s=0.07)
+
+    run(unpredicted())
     s = summarize(tmp_path / "flown")
-    assert max(st["max_formation_err_m"] for st in s["stages"]) > read_plan(tmp_path / "flown")["deadline_tolerance_m"]
+    assert not s["min_pairwise_distance"]["below_safety_radius"], s["min_pairwise_distance"]
 
 
 def test_a_mission_its_prediction_admits_flies_and_the_prediction_is_logged(quick_demo, tmp_path):

@@ -320,3 +320,24 @@ def test_guard_leaves_unknown_vehicles_alone_and_treats_lost_ones_as_obstacles()
     assert np.linalg.norm(out[0]) <= m.limits.max_accel_mps2 + 1e-9
     with pytest.raises(ControllerError, match=r"guard: pos_ned_m must have shape \(10, 3\)"):
         ctrl.guard(pos[:3], vel, acc)
+
+
+def test_the_mission_clock_slows_down_smoothly_and_a_pause_keeps_the_slower_rate():
+    """Issue 20: the ground station's answer to vehicles that cannot follow is a slower mission
+    clock: its rate ramps to the new one (continuous mission time, a finite dr/dt), a pause
+    and a ramped resume come back to that rate, and retime(1.0) restores the normal one."""
+    c = MissionClock()
+    c.start(0.0)
+    assert c.now(10.0) == pytest.approx(10.0)
+    c.retime(10.0, 0.5, ramp_s=2.0)
+    assert c.rate(11.0) == pytest.approx((0.75, -0.25))
+    assert c.now(12.0) == pytest.approx(10.0 + 0.5 * (1.0 + 0.5) * 2.0)
+    assert c.now(14.0) == pytest.approx(11.5 + 1.0) and c.rate(14.0) == (0.5, 0.0)
+    c.pause(14.0)
+    assert c.now(20.0) == pytest.approx(12.5) and c.rate(20.0) == (0.0, 0.0) and c.target_rate == 0.0
+    c.resume(20.0, ramp_s=1.0)
+    assert c.rate(20.5) == pytest.approx((0.25, 0.5)) and c.rate(22.0) == (0.5, 0.0)
+    c.retime(22.0, 1.0)
+    assert c.rate(23.0) == (1.0, 0.0)
+    with pytest.raises(ValueError, match="rate within"):
+        c.retime(23.0, 0.0)

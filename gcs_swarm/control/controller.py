@@ -93,6 +93,10 @@ class SwarmController:
         self._slots = np.zeros((self._n, 3))
         self._scaling: PrescribedTimeScaling | None = None
         self._last_pos = plan.launch_ned_m.copy()
+        #: a lower cap on the formation's natural frequency [rad/s] than the plan's, or None: the
+        #: flight's governor de-rates the gains of vehicles that cannot follow them
+        #: (:mod:`gcs_swarm.flight.governor`)
+        self.bandwidth_limit_rad_s: float | None = None
 
     # ------------------------------------------------------------------------------------------
     @property
@@ -423,8 +427,14 @@ class SwarmController:
             ks, bs, cs = self._scaling.gains(t - m.stages[self._stage].t_start_s)
         else:
             ks, bs, cs = 1.0, 1.0, 0.0
+        k_f, b_f = ks * self._k0, bs * self._b0
+        w_lim = self.bandwidth_limit_rad_s
+        if w_lim is not None and k_f > w_lim * w_lim:
+            # de-rated (the vehicles cannot follow the stage's full gains): the clock runs on
+            # linearly past the limit, as it does past the cap (see timescale)
+            k_f, b_f, cs = w_lim * w_lim, b_f * w_lim / math.sqrt(k_f), 0.0
         dead_rows = None if live is None else ~live
-        u_form = formation_accel(x, v, self.graph, ks * self._k0, bs * self._b0, cs, dead_rows)
+        u_form = formation_accel(x, v, self.graph, k_f, b_f, cs, dead_rows)
         # the altitude is held, not converged in prescribed time (see ControlGains)
         u_form[:, 2:] = formation_accel(x[:, 2:], v[:, 2:], self.graph, self._kz, self._bz, 0.0, dead_rows)
         u_form += u_lead

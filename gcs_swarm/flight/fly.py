@@ -37,7 +37,7 @@ from ..control.feedforward import DRAG_FEEDFORWARD_PER_S
 from ..link.protocol import FleetTelemetry
 from .kernel import FlightKernel, LoopCommand
 from .plants import Plant, kernel_autopilot
-from .policy import ControlPolicy
+from .policy import ControlPolicy, LiveEvent
 
 if TYPE_CHECKING:
     from ..mission import Mission
@@ -121,6 +121,8 @@ class InMemoryFlight:
         self._armed = np.ones(n, dtype=bool)
         #: wall seconds spent in the kernel's steps so far (benchmarks)
         self.kernel_s = 0.0
+        #: the kernel's events (stage starts, health, follow and governor decisions)
+        self.events: list[LiveEvent] = []
 
     @property
     def ticks(self) -> int:
@@ -156,6 +158,7 @@ class InMemoryFlight:
             c0 = time.perf_counter()
             cmd = kernel.step("mission", t, st, frame=True)
             self.kernel_s += time.perf_counter() - c0
+            self.events.extend(cmd.events)
             vel = cmd.vel_ned_mps
             if up > 0:
                 pending.append((t + up, cmd.send.copy(), cmd.accel_ned_mps2.copy(),

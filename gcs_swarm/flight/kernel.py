@@ -18,14 +18,17 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.spatial import cKDTree
 
 from ..control.feedforward import DRAG_FEEDFORWARD_PER_S, VelocityReference, lead_limit_mps
+from ..errors import FlightError
 from .estimate import ConsistentVelocity
 from .following import FollowMonitor
+from .governor import BANDWIDTH, FlightGovernor, GovernorAction
 from .health import HealthTracker
 from .policy import GUARDED_PHASES, ControlPolicy, LiveEvent
 
@@ -80,7 +83,11 @@ class LoopCommand:
         The longest fleet time since the last setpoint among those sent now, in form-up and
         mission (NaN otherwise or when none had one).
     events : list of LiveEvent
-        Health, stage and follow events of this step.
+        Health, stage, follow and governor events of this step.
+    min_separation_m, min_clearance_m : float
+        At a control frame: the smallest distance between two vehicles one of which flies, and
+        from a flying vehicle to an obstacle's surface [m] (inf: none), computed once for the
+        governor, the status line and the snapshot (NaN between frames).
     """
 
     send: BoolArray
@@ -96,6 +103,24 @@ class LoopCommand:
     t_mission_s: float
     max_gap_s: float
     events: list[LiveEvent]
+    min_separation_m: float = math.nan
+    min_clearance_m: float = math.nan
+
+
+def separation_and_clearance(pos_ned_m: FloatArray, flying: BoolArray, obstacles: Any) -> tuple[float, float]:
+    """The smallest distance between two vehicles one of which flies (the others are where they
+    were last seen), and from a flying vehicle to an obstacle's surface [m] (inf: none)."""
+    known = np.isfinite(pos_ned_m).all(axis=1)
+    sep = math.inf
+    if known.sum() > 1 and flying.any():
+        pts = pos_ned_m[known]
+        d, _ = cKDTree(pts).query(pos_ned_m[flying & known], k=2)
+        sep = float(d[:, 1].min()) if d.size else math.inf
+    clear = math.inf
+    if obstacles.count and flying.any():
+        c = obstacles.clearance_m(pos_ned_m[flying & known])
+        clear = float(c.min()) if c.size else math.inf
+    return sep, clear
 
 
 class FlightKernel:
@@ -145,6 +170,11 @@ class FlightKernel:
                                       max_lead_mps=lead_limit_mps(lim.max_accel_mps2), drag_per_s=drag)
         self.follow = FollowMonitor(list(names), max_accel_mps2=lim.max_accel_mps2,
                                     lead_limit_mps=lead_limit_mps(lim.max_accel_mps2))
+        m = control.mission
+        #: safe degradation in the mission: slow, hold, stop (:mod:`gcs_swarm.flight.governor`)
+        self.governor = FlightGovernor(safety_radius_m=m.safety_radius_m,
+                                       safety_distance_m=m.obstacles.safety_distance_m)
+        self._governor_paused = False
         # only where the estimator is known to disagree with itself: PX4 (its SIH recordings);
         # ArduCopter's velocity and position agree, and differentiating noise gains nothing
         self._vcons_on = px4.copy()
@@ -229,12 +259,53 @@ class FlightKernel:
                 max_gap = float(np.nanmax(gap))
         last[send] = fleet_s
         self._sp_samples[send] = st.samples[send]
+        sep = clear = math.nan
         if frame and phase in _FOLLOWED:
             sat = out.saturated if (out is not None and phase == "mission") else None
             lead = self.vref.lead_mps if self.setpoints == "velaccel" else None
             t_ev = ctl.clock.now(fleet_s) if ctl.clock.started else math.nan
             events.extend(LiveEvent(t_ev, fev.kind, {"uav": fev.uav, "vehicle": fev.name, "detail": fev.detail})
                           for fev in self.follow.update(fleet_s, flying, sat, lead))
+            sep, clear = separation_and_clearance(pos, flying, ctl.mission.obstacles)
+            if phase == "mission":
+                lags = (st.age_s - age)[flying]
+                lag = float(np.nanmedian(lags)) if lags.size and np.isfinite(lags).any() else math.nan
+                events.extend(self._govern(fleet_s, sep, clear, int(np.count_nonzero(self.follow.not_following & flying)),
+                                           lag))
         return LoopCommand(send=send, fresh=fresh, accel_ned_mps2=a_send, vel_ned_mps=v_ref, pos_ned_m=pos,
                            vel_meas_ned_mps=vel, flying=flying, mask=mask, age_s=age, output=out,
-                           t_mission_s=t_m, max_gap_s=max_gap, events=events)
+                           t_mission_s=t_m, max_gap_s=max_gap, events=events, min_separation_m=sep,
+                           min_clearance_m=clear)
+
+    def _govern(self, fleet_s: float, sep: float, clear: float, not_following: int, lag: float) -> list[LiveEvent]:
+        """Safe degradation (:class:`FlightGovernor`): slow the mission clock, hold, resume or stop."""
+        ctl = self.control
+        if ctl.clock.paused and not self._governor_paused:
+            return []  # the operator's pause: theirs to resume
+        act: GovernorAction | None = self.governor.update(fleet_s, min_separation_m=sep, min_clearance_m=clear,
+                                                          not_following=not_following, telemetry_lag_s=lag)
+        if act is None:
+            return []
+        t_ev = ctl.clock.now(fleet_s)
+        if act.kind == "stop":
+            raise FlightError(f"the flight is stopped by its governor: {act.reason}; the vehicles land in their "
+                              "autopilots' own modes")
+        if act.kind in ("pace", "resume", "hold"):
+            share = BANDWIDTH[self.governor.pace]
+            cap = ctl.ctrl.control_plan.gains.omega_max_rad_s
+            ctl.ctrl.bandwidth_limit_rad_s = None if share >= 1.0 else share * cap
+        if act.kind == "pace":
+            ctl.clock.retime(fleet_s, act.rate, ramp_s=2.0)
+            kind = "slowed" if act.rate < 1.0 else "pace_restored"
+        elif act.kind == "hold":
+            ctl.pause(fleet_s)
+            ctl.take_events()  # the governor's own event says why
+            self._governor_paused = True
+            kind = "held"
+        else:  # resume, at the pace it holds
+            ctl.clock.retime(fleet_s, act.rate)
+            ctl.resume(fleet_s)
+            ctl.take_events()
+            self._governor_paused = False
+            kind = "hold_released"
+        return [LiveEvent(t_ev, kind, {"rate": act.rate, "reason": act.reason})]

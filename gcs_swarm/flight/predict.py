@@ -23,6 +23,7 @@ from scipy.spatial import cKDTree
 
 from ..control.timescale import AUTOPILOT_LOOP_LATENCY_S, LOOP_LATENCY_S
 from ..dynamics import Disturbance
+from ..errors import FlightError
 from ..mission.feasibility import omega_max_of
 from ..mission.judgement import near_misses, problems
 from ..mission.prediction import Feasibility, Problem, StagePrediction
@@ -174,8 +175,18 @@ def predict_flight(mission: Mission, autopilot: str = "arducopter", *, start_ned
                              clearance_m=[math.inf] * n_ob, clearance_uav=[0] * n_ob, method="closed-loop")
              for p in base.stages]
     flight = InMemoryFlight(flown, plant, setpoints=setpoints, link=link)
-    flight.run(_Figures(flown, preds))
-    refusals = [r for r in base.refusals if r.stage < 0] + problems(flown, preds, w_max)
-    return flown, Feasibility(stages=preds, scalings=base.scalings, refusals=refusals,
-                              warnings=near_misses(flown, preds), closed_loop=True, start_ned_m=start,
-                              detours=base.detours, notes=list(base.notes), autopilot=autopilot)
+    figures = _Figures(flown, preds)
+    stopped: list[Problem] = []
+    try:
+        flight.run(figures)
+    except FlightError as exc:  # the governor stopped the flight: it would not fly
+        stage = max((p.index for p in preds if p.speed_mps > 0), default=0)
+        stopped.append(Problem(stage, f"stages[{stage}]", flown.stages[stage].name, (
+            f"stage '{flown.stages[stage].name}': {exc}"), "saturation"))
+    slowed = [e for e in flight.events if e.kind in ("slowed", "held")]
+    refusals = [r for r in base.refusals if r.stage < 0] + stopped + problems(flown, preds, w_max)
+    warnings = near_misses(flown, preds) + [Problem(-1, "stages", None, (
+        f"the flight's governor {e.kind} it at t = {e.t_s:.1f} s: {e.fields['reason']}"), "saturation") for e in slowed]
+    return flown, Feasibility(stages=preds, scalings=base.scalings, refusals=refusals, warnings=warnings,
+                              closed_loop=True, start_ned_m=start, detours=base.detours, notes=list(base.notes),
+                              autopilot=autopilot)

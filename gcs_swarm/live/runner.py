@@ -1245,7 +1245,8 @@ class MissionRunner:
         anomalies = None
         if status_due or self.on_tick is not None:
             gerr = group_errors(out.err_m, m.layout.group, flying) if (out is not None and stage >= 0) else []
-            sep = min_separation(pos, flying)
+            # computed once per frame by the kernel (form-up, mission); other phases here
+            sep = cmd.min_separation_m if math.isfinite(cmd.min_separation_m) else min_separation(pos, flying)
             if self.fleet is not None:
                 anomalies = self.fleet.protocol.link_anomalies()
         else:
