@@ -121,7 +121,8 @@ def simulate(
         nonlocal t_rec
         c0 = clock()
         out = tick.cmd.output
-        assert out is not None  # a running mission
+        if out is None:  # held by the flight's governor: the clock stands, as live (no row)
+            return
         name = stage_names.get(out.stage)
         if name is None:
             name = stage_names[out.stage] = ctrl.stage_name(out.stage) if out.stage >= 0 else ""

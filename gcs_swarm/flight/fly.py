@@ -132,7 +132,8 @@ class InMemoryFlight:
         return math.floor(self.mission.duration_s * self.rate_hz + 1e-9) + 1
 
     def run(self, observer: Callable[[InMemoryTick], None] | None = None, *, ticks: int | None = None) -> None:
-        """Fly ``ticks`` control ticks (default the whole mission), calling ``observer`` at each."""
+        """Fly ``ticks`` control ticks (default the whole mission: until its clock, which the
+        governor may slow or hold, has passed its duration), calling ``observer`` at each."""
         dt = 1.0 / self.rate_hz
         n = self.mission.layout.size
         plant = self.plant
@@ -145,9 +146,14 @@ class InMemoryFlight:
         # setpoints on their way: (fleet time they reach the vehicles, send, accel, vel)
         pending: deque[tuple[float, NDArray[np.bool_], FloatArray, FloatArray | None]] = deque()
         self.control.start_mission(0.0)
-        total = self.ticks if ticks is None else int(ticks)
+        # the whole mission: its clock may run slower than the vehicles' (the governor), so up
+        # to four times its ticks of fleet time, until the mission clock reaches the end
+        total = 4 * self.ticks if ticks is None else int(ticks)
         flown = 0.0  # the plant's time
+        end_s = self.mission.duration_s
         for k in range(total):
+            if ticks is None and k >= self.ticks and self.control.clock.now(k * dt) > end_s + 1e-9:
+                break
             t = k * dt
             p, v = plant.reported(t)
             history.append((p.copy(), v.copy()) if lag else (p, v))
