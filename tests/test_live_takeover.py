@@ -296,3 +296,20 @@ def test_the_resumed_flight_may_not_write_over_the_log_it_resumes(tmp_path):
         FlyOptions(resume_from=tmp_path, log_dir=tmp_path)
     with pytest.raises(ValueError, match=r"sysids cannot be given"):
         FlyOptions(resume_from=tmp_path, sysids=[1, 2, 3])
+
+
+def test_a_takeover_rechecks_what_is_left_of_the_mission_before_it_flies_it(trio, tmp_path):
+    """With prediction on (as ``gcs-swarm fly --resume`` has it), the second ground station flies
+    the rest of the mission in memory from where the log ended, on the found autopilot's model,
+    before it takes the fleet back; the pace it will fly is in the log."""
+    first = tmp_path / "flight"
+    out = run(crash_then_take_over(trio, first, outage_s=6.0, autopilot="ardupilot",
+                                   resume={"resume_from": first, "predict": True}))
+    second: MissionRunner = out["second"]
+    assert second.phase == "done"
+    kinds = [e.kind for e in second.events]
+    assert kinds.index("rechecked") < kinds.index("taken_over")
+    checked = next(e for e in second.events if e.kind == "rechecked").fields
+    assert checked["autopilots"] == "arducopter" and checked["pace"] == 1.0
+    assert CRASH_AT_S - 1.5 <= checked["t_mission_s"] <= CRASH_AT_S + 0.1
+    assert out["min_separation_m"] >= trio.safety_radius_m

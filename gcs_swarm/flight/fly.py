@@ -28,7 +28,7 @@ import time
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -93,11 +93,20 @@ class InMemoryFlight:
         Control rate [Hz]; default the mission's.
     px4_drag_per_s : float
         The drag feed-forward a PX4 plant gets (as ``fly --px4-drag``).
+    resume_at_s : float, optional
+        Start the mission at this mission time, as a takeover does (the clock ramped up from
+        rest, :meth:`~gcs_swarm.flight.policy.ControlPolicy.resume_mission`), the plant at rest
+        where it stands; default the mission's start.
+    pace : float
+        The mission clock's pace once started (1: normal; a takeover re-timed slower).
+    perm : array_like of int, optional
+        The slot assignment to fly (a takeover's); default the controller's own.
     """
 
     def __init__(self, mission: Mission, plant: Plant, *, time_scaling: bool = True,
                  setpoints: str = "velaccel", link: LinkDelay | None = None,
-                 rate_hz: float | None = None, px4_drag_per_s: float = DRAG_FEEDFORWARD_PER_S["px4"]) -> None:
+                 rate_hz: float | None = None, px4_drag_per_s: float = DRAG_FEEDFORWARD_PER_S["px4"],
+                 resume_at_s: float | None = None, pace: float = 1.0, perm: Any = None) -> None:
         rate = float(mission.control_rate_hz if rate_hz is None else rate_hz)
         if not (math.isfinite(rate) and rate > 0):
             raise ValueError(f"InMemoryFlight: rate_hz must be a positive number, got {rate_hz!r}")
@@ -117,6 +126,11 @@ class InMemoryFlight:
             px4=np.full(n, kind == "px4"), offset_ned_m=np.zeros(3), rate_hz=rate,
             stale_s=max(1.0, 2.0 / rate), setpoints=setpoints,  # type: ignore[arg-type]
             px4_drag_per_s=px4_drag_per_s)
+        self.resume_at_s = resume_at_s
+        self.pace = float(pace)
+        if perm is not None:
+            self.control.ctrl.adopt_assignment(perm)
+        self.kernel.governor.base_rate = self.pace
         self._modes = [_FLYING_MODE[kind]] * n
         self._armed = np.ones(n, dtype=bool)
         #: wall seconds spent in the kernel's steps so far (benchmarks)
@@ -145,14 +159,22 @@ class InMemoryFlight:
         history: deque[tuple[FloatArray, FloatArray]] = deque(maxlen=lag + 1)
         # setpoints on their way: (fleet time they reach the vehicles, send, accel, vel)
         pending: deque[tuple[float, NDArray[np.bool_], FloatArray, FloatArray | None]] = deque()
-        self.control.start_mission(0.0)
+        if self.resume_at_s is None:
+            self.control.start_mission(0.0)
+            t_begin = 0.0
+        else:
+            self.control.resume_mission(0.0, self.resume_at_s)
+            t_begin = self.resume_at_s
+        if self.pace < 1.0:
+            self.control.clock.retime(0.0, self.pace)
         # the whole mission: its clock may run slower than the vehicles' (the governor), so up
         # to four times its ticks of fleet time, until the mission clock reaches the end
-        total = 4 * self.ticks if ticks is None else int(ticks)
+        left = max(1, math.floor((self.mission.duration_s - t_begin) * self.rate_hz + 1e-9) + 1)
+        total = math.ceil(4 * left / min(1.0, self.pace)) + round(60.0 * self.rate_hz) if ticks is None else int(ticks)
         flown = 0.0  # the plant's time
         end_s = self.mission.duration_s
         for k in range(total):
-            if ticks is None and k >= self.ticks and self.control.clock.now(k * dt) > end_s + 1e-9:
+            if ticks is None and k >= left and self.control.clock.now(k * dt) > end_s + 1e-9:
                 break
             t = k * dt
             p, v = plant.reported(t)

@@ -79,6 +79,8 @@ class FlightGovernor:
         self.safety_distance_m = float(safety_distance_m)
         self.lag_limit_s = float(lag_limit_s)
         self.pace = 0  # index into PACES
+        #: the pace the mission is flown at when nothing strains it (a takeover's re-timed pace)
+        self.base_rate = 1.0
         self.held_since = math.nan
         self.holds = 0
         self._strain_since = math.nan
@@ -127,8 +129,8 @@ class FlightGovernor:
             if clear_for >= CLEAR_S:
                 self.held_since = math.nan
                 self._clear_since = t_s  # the pace comes back only after another clear spell
-                return GovernorAction("resume", PACES[self.pace], f"clear again for {clear_for:.0f} s after: "
-                                      f"{self.hold_reason}")
+                return GovernorAction("resume", min(PACES[self.pace], self.base_rate), f"clear again for "
+                                      f"{clear_for:.0f} s after: {self.hold_reason}")
             return None
         if danger or (strain and self.pace == len(PACES) - 1 and t_s - self._strain_since >= STRAIN_S):
             if self.holds >= MAX_HOLDS:
@@ -142,9 +144,9 @@ class FlightGovernor:
         if strain and (self.pace == 0 or t_s - self._strain_since >= STRAIN_S) and self.pace < len(PACES) - 1:
             self.pace += 1
             self._strain_since = t_s
-            return GovernorAction("pace", PACES[self.pace], strain)
+            return GovernorAction("pace", min(PACES[self.pace], self.base_rate), strain)
         if not bad and self.pace > 0 and clear_for >= CLEAR_S:
             self.pace = 0
             self._clear_since = t_s
-            return GovernorAction("pace", 1.0, f"every vehicle follows again for {CLEAR_S:g} s")
+            return GovernorAction("pace", self.base_rate, f"every vehicle follows again for {CLEAR_S:g} s")
         return None

@@ -119,7 +119,8 @@ class _Figures:
 def predict_flight(mission: Mission, autopilot: str = "arducopter", *, start_ned_m: ArrayLike | None = None,
                    disturbance: Disturbance | None = None, link: LinkDelay | None = None,
                    setpoints: str = "velaccel", estimator_drift: bool = False, seed: int | None = 1,
-                   replan: bool = True) -> tuple[Mission, Feasibility]:
+                   replan: bool = True, resume_at_s: float | None = None, pace: float = 1.0,
+                   perm: ArrayLike | None = None) -> tuple[Mission, Feasibility]:
     """Fly ``mission`` on ``autopilot``'s model and judge every stage (see the module docstring).
 
     Parameters
@@ -142,6 +143,10 @@ def predict_flight(mission: Mission, autopilot: str = "arducopter", *, start_ned
         Seed of the disturbances and the estimator error.
     replan : bool
         Re-plan the mission for the autopilot's loop delay first, as ``fly`` does (default).
+    resume_at_s, pace, perm
+        What is left of a mission taken over (``fly --resume``): from this mission time, the
+        fleet at rest at ``start_ned_m``, flying the slot assignment ``perm``, the mission clock
+        at ``pace``; the stages whose deadlines passed before it are not judged.
 
     Returns
     -------
@@ -174,7 +179,8 @@ def predict_flight(mission: Mission, autopilot: str = "arducopter", *, start_ned
     preds = [StagePrediction(index=p.index, name=p.name, a0=p.a0, change_m=p.change_m, moved_m=p.moved_m,
                              clearance_m=[math.inf] * n_ob, clearance_uav=[0] * n_ob, method="closed-loop")
              for p in base.stages]
-    flight = InMemoryFlight(flown, plant, setpoints=setpoints, link=link)
+    flight = InMemoryFlight(flown, plant, setpoints=setpoints, link=link, resume_at_s=resume_at_s, pace=pace,
+                            perm=perm)
     figures = _Figures(flown, preds)
     stopped: list[Problem] = []
     try:
@@ -184,8 +190,12 @@ def predict_flight(mission: Mission, autopilot: str = "arducopter", *, start_ned
         stopped.append(Problem(stage, f"stages[{stage}]", flown.stages[stage].name, (
             f"stage '{flown.stages[stage].name}': {exc}"), "saturation"))
     slowed = [e for e in flight.events if e.kind in ("slowed", "held")]
-    refusals = [r for r in base.refusals if r.stage < 0] + stopped + problems(flown, preds, w_max)
-    warnings = near_misses(flown, preds) + [Problem(-1, "stages", None, (
+    # a takeover flies, and is judged on, what is left
+    judged = preds if resume_at_s is None else [
+        p for p in preds if flown.stages[p.index].t_deadline_s > resume_at_s + 1e-9]
+    refusals = ([r for r in base.refusals if r.stage < 0] if resume_at_s is None else []) + stopped + problems(
+        flown, judged, w_max)
+    warnings = near_misses(flown, judged) + [Problem(-1, "stages", None, (
         f"the flight's governor {e.kind} it at t = {e.t_s:.1f} s: {e.fields['reason']}"), "saturation") for e in slowed]
     return flown, Feasibility(stages=preds, scalings=base.scalings, refusals=refusals, warnings=warnings,
                               closed_loop=True, start_ned_m=start, detours=base.detours, notes=list(base.notes),

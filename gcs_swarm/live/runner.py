@@ -425,6 +425,7 @@ class MissionRunner:
         self.takeover: TakeoverRecord | None = None
         self.resume_state: LastState | None = None
         self._grounded: NDArray[np.bool_] | None = None  # taken over: who is not flying (--then home)
+        self._resume_pace = 1.0  # a takeover's re-timed pace (_retime_resume)
         if self.options.resume_from is not None:
             self._load_takeover(Path(self.options.resume_from))
 
@@ -557,6 +558,8 @@ class MissionRunner:
                         if self._abort is None:
                             await self._take_off()
                     elif self._abort is None:
+                        if self.resume_state is not None and o.predict:
+                            await self._retime_resume()  # before the fleet is taken back
                         await self._take_over()
                         if self.resume_state is not None:
                             resume_at = self.resume_state.t_mission_s
@@ -682,6 +685,41 @@ class MissionRunner:
         self._emit("replanned", reason=reason, loop_latency_s=round(latency, 3),
                    round_trip_s=round(rtt, 3) if math.isfinite(rtt) else None,
                    omega_max_rad_s=round(omega_max_of(self.mission), 3), was_rad_s=round(before, 3))
+
+    async def _retime_resume(self) -> None:
+        """A takeover re-checks what is left of the mission before it flies it: in memory, from
+        where the log ended (the form-up flies the fleet there, at rest), on every found
+        autopilot's model over the link as measured, at the mission's pace and, where that
+        misses, at half and a quarter of it; the slowest pace needed is flown (event
+        ``rechecked``), and a mission no pace can finish is refused naming why."""
+        from ..flight.fly import LinkDelay
+        from ..flight.predict import predict_flight
+
+        state, rec = self.resume_state, self.takeover
+        assert state is not None and rec is not None
+        rtt = self.stats.link_round_trip_s
+        half = min(1.0, 0.5 * rtt) if math.isfinite(rtt) else 0.0
+        plants = sorted({"px4" if k is AutopilotKind.PX4 else "arducopter" for k in self._kinds})
+        why = ""
+        for pace in (1.0, 0.5, 0.25):
+            ok = True
+            for plant in plants:
+                _, result = await asyncio.to_thread(
+                    predict_flight, self.mission, plant, replan=False, link=LinkDelay(half, half),
+                    start_ned_m=state.pos_ned_m, resume_at_s=state.t_mission_s, pace=pace, perm=rec.perm)
+                if not result.ok:
+                    ok, why = False, f"{plant}: " + "; ".join(r.message for r in result.refusals[:3])
+                    break
+            if ok:
+                self._resume_pace = pace
+                self._emit("rechecked", t_mission_s=round(state.t_mission_s, 3), pace=pace,
+                           autopilots="/".join(plants))
+                if pace < 1.0:
+                    self.printer.message(f"gcs-swarm: what is left of the mission misses its deadlines at its own "
+                                         f"pace from where the log ended; flown at {pace:g} of it")
+                return
+        raise FlightError(f"what is left of the mission from t = {state.t_mission_s:.1f} s cannot be flown from where "
+                          f"the log ended, even at a quarter of its pace ({why}); --then home lands the fleet")
 
     async def _predict(self) -> None:
         """Fly the mission in memory on the model of every autopilot the fleet has, from where
@@ -990,6 +1028,9 @@ class MissionRunner:
             self.control.start_mission(self._fleet_now())
         else:
             self.control.resume_mission(self._fleet_now(), resume_at_s)
+            if self._resume_pace < 1.0:  # re-timed: what is left is flown slower
+                self.control.clock.retime(self._fleet_now(), self._resume_pace)
+                self._live_policy().governor.base_rate = self._resume_pace
         self._phases.go("mission")
         self._emit("mission_start", mission=self.mission.name, duration_s=self.mission.duration_s,
                    **({"resumed_at_s": round(resume_at_s, 3)} if resume_at_s is not None else {}))
