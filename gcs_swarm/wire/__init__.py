@@ -2,18 +2,21 @@
 
 One place for what both ends do to bytes without pymavlink's message objects: the CRC-16/MCRF4XX
 with CRC_EXTRA (:mod:`.crc`), framing with precomputed layouts (:mod:`.framing`: pack one
-message, check a frame, :func:`scan` a run of known messages), the hot messages' decoders
-(:mod:`.hot`: LOCAL_POSITION_NED, GLOBAL_POSITION_INT, the setpoint stream) and the fleet's
-setpoint encoder (:mod:`.setpoints`). Every byte is pymavlink's (``tests/test_wire.py``); what
+message, check a frame, :func:`scan` a run of known messages), signing (:mod:`.signing`: sign
+what is sent, check what is received), a sender's :class:`FrameEncoder` (:mod:`.encoder`:
+sequence numbers, signed while it has a key), the hot messages' decoders (:mod:`.hot`:
+LOCAL_POSITION_NED, GLOBAL_POSITION_INT, the setpoint stream), the fleet's setpoint encoder
+(:mod:`.setpoints`) and the key file (:mod:`.keyfile`). Imports run up that list: ``crc`` and
+``framing`` are the leaves, nothing imports back. Every byte is pymavlink's (``tests/test_wire.py``); what
 is not a whole, unsigned MAVLink 2 frame of a known message is left to pymavlink, which
 decodes or counts it. A leaf: it imports numpy and pymavlink only.
 """
 
 from .crc import crc16, crc_mcrf4xx
+from .encoder import FrameEncoder
 from .framing import (
     GCS_COMPONENT_ID,
     GCS_SYSTEM_ID,
-    FrameEncoder,
     MessageLayout,
     WireMessage,
     layout,

@@ -5,7 +5,8 @@ id, CRC_EXTRA, wire-order ``struct`` and field names), so that a frame is built 
 ``struct`` call and one CRC instead of pymavlink's object, per-field loop and pure-Python CRC.
 Only whole, unsigned MAVLink 2 frames are decoded; anything else (MAVLink 1, signed frames,
 partial frames, garbage, other messages) is left to pymavlink by the caller (signed frames
-checked by :mod:`.signing` become unsigned twins these decoders read).
+checked by :mod:`.signing` become unsigned twins these decoders read). A leaf of the package:
+signing builds on these layouts, and :mod:`.encoder` on both.
 
 Frame layout: ``0xFD, len, incompat, compat, seq, sysid, compid, msgid (3 bytes LE)``, payload
 (trailing zero bytes trimmed, at least one byte kept), CRC-16/MCRF4XX of bytes 1.. of the frame
@@ -16,21 +17,17 @@ from __future__ import annotations
 
 import struct
 from collections.abc import Iterable, Mapping, Sequence
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from .crc import crc16
-
-if TYPE_CHECKING:
-    from .signing import FrameSigner
 
 __all__ = [
     "GCS_COMPONENT_ID",
     "GCS_SYSTEM_ID",
     "HEADER_LEN",
     "STX_V2",
-    "FrameEncoder",
     "MessageLayout",
     "WireMessage",
     "layout",
@@ -243,70 +240,3 @@ def scan_fields(data: bytes, lay: MessageLayout) -> tuple[list[tuple[tuple[Any, 
         out.append((fields(data, off, end), data[off + 5], data[off + 6], data[off + 4]))
         off = end
     return out, off
-
-
-class _Frames:
-    """The file pymavlink's ``MAVLink.send`` writes a frame into, for :class:`FrameEncoder`."""
-
-    __slots__ = ("frame",)
-
-    def __init__(self) -> None:
-        self.frame = b""
-
-    def write(self, buf: bytes) -> None:
-        self.frame = bytes(buf)
-
-
-class FrameEncoder:
-    """Frames the messages of one system and component on one link, with its sequence numbers.
-
-    Any message goes through pymavlink (:meth:`encode`, messages built with :attr:`mav`'s
-    ``*_encode``); messages without arrays also through their :class:`MessageLayout`
-    (:meth:`pack`, the same bytes for a fraction of the cost). Both share one sequence.
-
-    With a :attr:`signer` (:class:`~.signing.FrameSigner`) every frame leaves MAVLink 2 signed
-    (while the signer has a key).
-
-    Parameters
-    ----------
-    sysid, compid : int
-        Source system and component id.
-    signer : FrameSigner, optional
-    """
-
-    def __init__(self, sysid: int, compid: int = 1, *, signer: FrameSigner | None = None) -> None:
-        self._frames = _Frames()
-        self.mav = mavlink2.MAVLink(self._frames, srcSystem=sysid, srcComponent=compid)
-        self.sysid = sysid
-        self.compid = compid
-        self.signer = signer
-
-    @property
-    def seq(self) -> int:
-        """The sequence number of the next frame."""
-        return int(self.mav.seq)
-
-    def encode(self, msg: mavlink2.MAVLink_message) -> bytes:
-        """Frame a pymavlink message (any type) with the next sequence number."""
-        self.mav.send(msg)
-        if self.signer is not None:
-            return self.signer.sign(self._frames.frame, msg.crc_extra)
-        return self._frames.frame
-
-    def pack(self, message: str | type | MessageLayout, values: Sequence[Any]) -> bytes:
-        """Frame a message without arrays from ``values`` (its fields in definition order)."""
-        lay = message if isinstance(message, MessageLayout) else layout(message)
-        mav = self.mav
-        seq = mav.seq
-        mav.seq = (seq + 1) & 0xFF
-        if self.signer is not None:
-            return self.signer.sign(lay.pack(values, seq, self.sysid, self.compid), lay.crc_extra)
-        return lay.pack(values, seq, self.sysid, self.compid)
-
-    def take_seq(self, count: int = 1) -> int:
-        """Reserve ``count`` sequence numbers for frames framed elsewhere (a batch encoder);
-        returns the first."""
-        mav = self.mav
-        seq = int(mav.seq)
-        mav.seq = (seq + count) % 256
-        return seq

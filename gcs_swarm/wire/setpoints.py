@@ -29,7 +29,8 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from .crc import crc_rows
-from .framing import GCS_COMPONENT_ID, GCS_SYSTEM_ID, FrameEncoder
+from .encoder import FrameEncoder
+from .framing import GCS_COMPONENT_ID, GCS_SYSTEM_ID
 from .hot import SET_POSITION_TARGET_LOCAL_NED
 
 __all__ = [
