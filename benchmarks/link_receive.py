@@ -2,7 +2,8 @@
 
 * ``FleetLink._on_data`` (no event loop: each datagram taken at once) of one LOCAL_POSITION_NED
   datagram from a fleet vehicle's known peer:
-  the fast path (:func:`gcs_swarm.wire.local_position_frame`, no message objects) vs the
+  the fast path (:meth:`gcs_swarm.link.codec.PeerCodec.frames`, the frames decoded by their
+  layouts, its position queued for the batch) vs the
   general path (PeerCodec + Demux + VehicleSession), and a LOCAL_POSITION_NED +
   GLOBAL_POSITION_INT datagram (what a vehicle sends when both are due);
 * real UDP: ``--vehicles`` UdpLinks on 127.0.0.1 in one event loop, a sender socket pushing one

@@ -7,10 +7,9 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from gcs_swarm import wire
 from gcs_swarm.link import GateLimits
 from gcs_swarm.link import protocol as protocol_module
-from gcs_swarm.link.codec import PeerCodec
+from gcs_swarm.link.codec import PeerCodec, message
 from gcs_swarm.link.protocol import FleetProtocol
 
 
@@ -35,24 +34,31 @@ def _lpn(m: mav.MAVLink, t_ms: int, *xyz_v: float) -> bytes:
     (1, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0),        # trailing zeros trimmed by MAVLink 2
     (4294967295, 1e6, -1e-6, 7.0, 0.0, 0.0, 0.0),
 ])
-def test_local_position_matches_pymavlink(fields: tuple) -> None:
-    frame = _lpn(_encoder(), *fields)
-    got = wire.local_position(frame + b"tail")
-    ref = _encoder(255, 190).parse_buffer(frame)[0]
-    assert got is not None
-    sysid, compid, seq, vals, end = got
-    assert (sysid, compid, seq, end) == (ref.get_srcSystem(), ref.get_srcComponent(), ref.get_seq(), len(frame))
-    assert vals == (ref.time_boot_ms, ref.x, ref.y, ref.z, ref.vx, ref.vy, ref.vz)
+def test_frames_decode_as_pymavlink_decodes(fields: tuple) -> None:
+    m = _encoder()
+    frame = _lpn(m, *fields)
+    gpi = _pack(m, m.global_position_int_encode(fields[0], 1, -2, 3, 4, -5, 6, 0, 0))
+    codec = PeerCodec()
+    frames, off = codec.frames(frame + gpi + b"tail", (7, 1))
+    assert frames == [frame, gpi] and off == len(frame) + len(gpi)
+    ref = _encoder(255, 190).parse_buffer(frame + gpi)
+    for f, want in zip(frames, ref, strict=True):
+        got = message(f)
+        assert (got.get_type(), got.get_srcSystem(), got.get_srcComponent(), got.get_seq()) == \
+            (want.get_type(), want.get_srcSystem(), want.get_srcComponent(), want.get_seq())
+        assert [getattr(got, k) for k in want.get_fieldnames()] == [getattr(want, k) for k in want.get_fieldnames()]
+    assert (codec.stats.messages, codec.stats.bytes_received) == (2, len(frame) + len(gpi))  # the tail is not its
 
 
-def test_local_position_refuses_what_it_does_not_handle() -> None:
+def test_frames_leave_to_the_parser_what_they_do_not_handle() -> None:
     m = _encoder()
     frame = _lpn(m, 10, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0)
     bad = bytearray(frame)
     bad[12] ^= 0x40  # a payload bit flipped in transit
-    hb = _pack(m, m.heartbeat_encode(2, 3, 0, 0, 4))
-    for data in (bytes(bad), frame[:-1], hb, b"", b"\xfd", b"ArduPilot Ready\n" + frame):
-        assert wire.local_position(data) is None
+    text = _pack(m, m.statustext_encode(4, b"not hot", 0, 0))
+    for data in (bytes(bad), frame[:-1], text, b"", b"\xfd", b"ArduPilot Ready\n" + frame):
+        assert PeerCodec().frames(data) == ([], 0), data
+    assert PeerCodec().frames(frame, (8, 1)) == ([], 0)  # another vehicle's
     # the general parser then counts the bad CRC and drops it
     codec = PeerCodec()
     assert codec.feed(bytes(bad)) == []

@@ -141,28 +141,23 @@ def test_scan_stops_at_the_first_frame_it_does_not_know() -> None:
     assert wire.scan(lpn, wire.SETPOINT) == ([], 0)  # the simulator's set knows only setpoints
 
 
-def test_local_and_global_position_decoders_agree_with_pymavlink() -> None:
+def test_position_records_and_layouts_agree_with_pymavlink() -> None:
     m = _ref(7, 1)
     for values in CASES["LOCAL_POSITION_NED"]:
         frame = _encode(m, "LOCAL_POSITION_NED", values)
         (w,) = _ref(255, 190).parse_buffer(frame)
-        sysid, compid, seq, got, end = wire.local_position(frame + b"tail")
-        assert (sysid, compid, seq, end) == (7, 1, w.get_seq(), len(frame))
-        assert got == (w.time_boot_ms, w.x, w.y, w.z, w.vx, w.vy, w.vz)
-        rec, end = wire.local_position_frame(frame, 7, 1)
-        assert end == len(frame) and len(rec) == wire.LPN_FRAME.itemsize  # trimmed: padded back
+        rec = wire.lpn_record(frame)
+        assert len(rec) == wire.LPN_FRAME.itemsize  # trimmed: padded back
         a = np.frombuffer(rec, dtype=wire.LPN_FRAME)[0]
         assert int(a["seq"]) == w.get_seq() and int(a["time_boot_ms"]) == w.time_boot_ms
         assert a["pos"].tolist() == [w.x, w.y, w.z] and a["vel"].tolist() == [w.vx, w.vy, w.vz]
-        assert wire.local_position_frame(frame, 8, 1) is None  # another vehicle's
-    lpn = _encode(m, "LOCAL_POSITION_NED", CASES["LOCAL_POSITION_NED"][0])
+    with pytest.raises(ValueError, match="extensions"):
+        wire.lpn_record(frame[:-2] + bytes(wire.LPN_FRAME.itemsize) + frame[-2:])
     for values in CASES["GLOBAL_POSITION_INT"]:
         gpi = _encode(m, "GLOBAL_POSITION_INT", values)
         (w,) = _ref(255, 190).parse_buffer(gpi)
-        got, end = wire.global_position_at(lpn + gpi, len(lpn), 7, 1)
-        assert end == len(lpn) + len(gpi)
+        got = hot.GLOBAL_POSITION_INT.fields(gpi, 0, len(gpi))
         assert got == tuple(getattr(w, k) for k in hot.GLOBAL_POSITION_INT.wire_names)
-        assert wire.global_position_at(lpn + gpi, len(lpn), 7, 2) is None
 
 
 def test_setpoint_batch_frames_are_pymavlinks_with_their_sequence_numbers() -> None:

@@ -15,17 +15,15 @@ required; refusals counted there, not here), and a :attr:`PeerCodec.signer` sign
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-from ..wire import GCS_COMPONENT_ID, GCS_SYSTEM_ID, TELEMETRY, FrameEncoder, scan
+from ..wire import GCS_COMPONENT_ID, GCS_SYSTEM_ID, TELEMETRY, FrameEncoder, WireMessage
+from ..wire.framing import STX_V2
 from ..wire.signing import FrameSigner
+from .signing import LinkSigning, SigningMode
 
-if TYPE_CHECKING:
-    from .signing import LinkSigning
-
-__all__ = ["GCS_COMPONENT_ID", "GCS_SYSTEM_ID", "CodecStats", "PeerCodec", "make_codec", "mavlink2"]
+__all__ = ["GCS_COMPONENT_ID", "GCS_SYSTEM_ID", "CodecStats", "PeerCodec", "make_codec", "mavlink2", "message"]
 
 
 def make_codec(gcs_system: int = GCS_SYSTEM_ID, gcs_component: int = GCS_COMPONENT_ID) -> mavlink2.MAVLink:
@@ -33,6 +31,12 @@ def make_codec(gcs_system: int = GCS_SYSTEM_ID, gcs_component: int = GCS_COMPONE
     codec = mavlink2.MAVLink(None, srcSystem=gcs_system, srcComponent=gcs_component)
     codec.robust_parsing = True
     return codec
+
+
+def message(frame: bytes) -> WireMessage:
+    """A frame of :meth:`PeerCodec.frames` (whole, checked, of a message of
+    :data:`~gcs_swarm.wire.TELEMETRY`) as a message, decoded by its layout."""
+    return TELEMETRY[frame[7] | (frame[8] << 8) | (frame[9] << 16)].message(frame, 0, len(frame))
 
 
 @dataclass(slots=True)
@@ -116,42 +120,99 @@ class PeerCodec:
         self._encoder.signer = signer
 
     def feed(self, data: bytes) -> list[mavlink2.MAVLink_message]:
-        """Parse ``data`` (any split of the stream); return the valid messages it completes."""
+        """Parse ``data`` (any split of the stream); return the valid messages it completes.
+
+        bytes -> frames -> messages: the whole frames of the hot telemetry at its start are
+        taken by :meth:`frames` (the fast path, decoded by their layouts), everything else by
+        pymavlink (:meth:`_parse`, its general twin); the same messages and counters either
+        way (``tests/test_session_bytes.py``, ``tests/test_signing.py``)."""
+        data = bytes(data)
+        out: list = []
+        if self.fast:
+            frames, off = self.frames(data)
+            if frames:
+                out = [message(f) for f in frames]
+            data = data[off:]
+        if data:
+            out += self._parse(data)
+        return out
+
+    def frames(self, data: bytes, source: tuple[int, int] | None = None) -> tuple[list[bytes], int]:
+        """bytes -> frames, the fast way: the whole MAVLink 2 frames of the hot telemetry
+        (:data:`~gcs_swarm.wire.TELEMETRY`) at the start of ``data``, checked and counted.
+
+        The one place where received bytes become frames without pymavlink, signed or not:
+        with signing, a signed frame is checked against its sender's key and replay stream
+        and comes back as its unsigned twin (:meth:`LinkSigning.strip`), an unsigned one
+        passes :meth:`LinkSigning.admit` (refused where a key requires a signature); every
+        frame's CRC is checked; bytes, messages and sequence gaps are counted as
+        :meth:`_parse` counts them. ``source`` = (sysid, compid): stop at a frame of another
+        sender. Nothing is taken while a partial frame waits in the parser (the stream
+        continues there).
+
+        Returns
+        -------
+        frames : list of bytes
+            Whole, CRC-checked, unsigned MAVLink 2 frames, in order (:func:`message` decodes one).
+        offset : int
+            ``data[offset:]`` is for :meth:`feed`'s parser.
+        """
+        if self.codec.buf_len():
+            return [], 0
+        stats = self.stats
+        count = stats.count_message
+        signing = self.signing
+        if signing is not None and signing.mode is SigningMode.OFF:
+            signing = None
+        out: list[bytes] = []
+        off = 0
+        if signing is not None:
+            twins, off = signing.strip(data, TELEMETRY, source, where=self.where, channel=self.channel)
+            if off:
+                stats.bytes_received += off
+                for t in twins:
+                    count(t[5], t[6], t[4])
+                out = twins
+        n = len(data)
+        known = TELEMETRY
+        while off + 12 <= n and data[off] == STX_V2 and not data[off + 2]:
+            lay = known.get(data[off + 7] | (data[off + 8] << 8) | (data[off + 9] << 16))
+            if lay is None:
+                break
+            sysid, compid = data[off + 5], data[off + 6]
+            if source is not None and (sysid != source[0] or compid != source[1]):
+                break
+            end = lay.frame_end(data, off)
+            if end < 0:
+                break  # a bad CRC, a frame cut short: the parser counts it
+            frame = data[off:end] if off or end != n else data
+            stats.bytes_received += end - off
+            off = end
+            if signing is None or signing.admit(frame, sysid, lay.msgid, where=self.where, channel=self.channel):
+                count(sysid, compid, frame[4])
+                out.append(frame)
+        return out, off
+
+    def _parse(self, data: bytes) -> list[mavlink2.MAVLink_message]:
+        """:meth:`frames`' general twin: pymavlink parses ``data`` (any message, MAVLink 1,
+        partial frames continued in the next call); bad data and unknown ids are counted,
+        signatures checked (:meth:`LinkSigning.admit`)."""
         stats = self.stats
         stats.bytes_received += len(data)
         codec = self.codec
-        msgs: list = []
-        signing = self.signing
-        if signing is not None and signing.mode == "off":
-            signing = None
-        verified: list = []
-        if self.fast and codec.buf_len() == 0:
-            # Nothing half-received is pending, so whole frames at the start of ``data`` can be
-            # decoded directly; the rest (if any) continues through pymavlink.
-            data = bytes(data)
-            if signing is not None:  # signed hot telemetry: checked, then decoded as unsigned
-                twins, off = signing.strip(data, TELEMETRY, where=self.where, channel=self.channel)
-                if off:
-                    verified = scan(twins, TELEMETRY)[0]
-                    data = data[off:]
-            msgs, off = scan(data, TELEMETRY)
-            data = data[off:]
-        if data:
-            try:
-                more = codec.parse_buffer(data)
-            except Exception:  # robust_parsing should prevent this; never let a peer crash us
-                more = None
-                stats.bad_data += 1
-                self.codec = make_codec(codec.srcSystem, codec.srcComponent)  # forget its buffer
-            if more:
-                msgs += more
-        if not msgs and not verified:
+        try:
+            msgs = codec.parse_buffer(data)
+        except Exception:  # robust_parsing should prevent this; never let a peer crash us
+            msgs = None
+            stats.bad_data += 1
+            self.codec = make_codec(codec.srcSystem, codec.srcComponent)  # forget its buffer
+        if not msgs:
             return []
+        signing = self.signing
+        if signing is not None and signing.mode is SigningMode.OFF:
+            signing = None
         out = []
         count = stats.count_message
-        for msg in verified:
-            count(msg.get_srcSystem(), msg.get_srcComponent(), msg.get_seq())
-            out.append(msg)
         for msg in msgs:
             msg_id = msg.get_msgId()
             if msg_id == mavlink2.MAVLINK_MSG_ID_BAD_DATA:
@@ -166,13 +227,6 @@ class PeerCodec:
             count(msg.get_srcSystem(), msg.get_srcComponent(), msg.get_seq())
             out.append(msg)
         return out
-
-    def count_fast(self, nbytes: int, sysid: int, compid: int, seq: int) -> None:
-        """Account for one valid frame decoded outside :meth:`feed` (the fleet's hot path):
-        bytes, messages and sequence gaps exactly as :meth:`feed` would."""
-        stats = self.stats
-        stats.bytes_received += nbytes
-        stats.count_message(sysid, compid, seq)
 
     def end_datagram(self) -> None:
         """A datagram ended: a frame still incomplete in the parser never gets its rest (on

@@ -10,21 +10,27 @@
 No socket, no clock, no event loop: every call takes the ground-station time ``now_s`` [s].
 :class:`~gcs_swarm.link.FleetLink` is the asyncio pump around it.
 
-A datagram of a fleet vehicle from its known peer that starts with its LOCAL_POSITION_NED (the
-bulk of a fleet's downlink) is checked on arrival and queued; :meth:`FleetProtocol.flush`
-decodes the queue, and every reader of the table flushes first. How the queue is decoded is
-private: many frames in one NumPy batch, a few one datagram at a time (:meth:`_take_queued`);
-both have the effects of handling each datagram on arrival (``tests/test_link_fastpath.py``).
-Everything else goes through the vehicle's :class:`~.codec.PeerCodec` and the :class:`~.demux.Demux`.
+One intake, signed or not: bytes -> frames -> the telemetry table.
 
-Every route applies one rule to a LOCAL_POSITION_NED before it reaches the table
+* bytes -> frames: the peer's :class:`~.codec.PeerCodec`, for every datagram.
+  :meth:`~.codec.PeerCodec.frames` takes the whole frames of the hot telemetry at its start
+  (CRC checked; a signed one checked against its sender's key and comes back as its unsigned
+  twin), pymavlink the rest; the same messages and counters either way.
+* frames -> the table, one route per message kind. A LOCAL_POSITION_NED that starts a datagram
+  of a fleet vehicle from its known peer (the bulk of a fleet's downlink) is queued;
+  :meth:`FleetProtocol.flush` takes the queue (every reader of the table flushes first) through
+  :meth:`~FleetProtocol._take_positions`: many in one NumPy batch, a few one by one as the
+  session's handler takes a position (its general twin, ``tests/test_link_fastpath.py``: the
+  same effects). Every other frame is
+  a message for its vehicle's session (:meth:`~.session.VehicleSession.receive_message`), routed
+  by the :class:`~.demux.Demux`, or straight when it comes from a fleet vehicle's known peer.
+
+Every LOCAL_POSITION_NED meets one rule before it reaches the table
 (:mod:`gcs_swarm.link.ordering`): the vehicle's clock sees its timestamp first (a reboot), then
 the fleet's :class:`~.ordering.PositionGate` drops a sample older than the vehicle's newest and
 flags one out of reach of its speed limit; neither reaches the table nor the session's
 ``local_position``, both are counted per vehicle (:attr:`FleetTelemetry.stale_dropped`,
 :attr:`FleetTelemetry.position_jumps`). The batch runs the gate on its arrays at once.
-(Over 500 lines on purpose: the batch, its one-by-one twin and the general path side by side,
-since their agreement is the point.)
 """
 
 from __future__ import annotations
@@ -37,16 +43,10 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from ..wire import (
-    LPN_FRAME,
-    TELEMETRY,
-    global_position_at,
-    local_position,
-    local_position_frame,
-    scan,
-)
+from ..wire import LPN_FRAME, lpn_record
+from ..wire.hot import LOCAL_POSITION_NED
 from .anomalies import LinkAnomalies, link_anomalies
-from .codec import GCS_COMPONENT_ID, GCS_SYSTEM_ID, PeerCodec
+from .codec import GCS_COMPONENT_ID, GCS_SYSTEM_ID, PeerCodec, message
 from .demux import Demux, VehicleKey
 from .events import Event, GlobalPosition, GpsGlobalOrigin, Heartbeat, LocalPosition
 from .frames import CommonFrame
@@ -66,9 +66,12 @@ _RAW_LPN_BLOCKS = np.dtype({"names": ["time_boot_ms", "pos", "vel", "rx"],
                             "formats": ["<i8", ("<f8", (3,)), ("<f8", (3,)), "<f8"],
                             "offsets": [0, 8, 32, 56], "itemsize": 64})
 
-# Below this many queued LOCAL_POSITION_NED frames, _take_queued takes them one datagram at a
-# time (a NumPy batch costs ~25 us whatever its size, a frame one by one ~4 us more than batched).
+# Below this many queued LOCAL_POSITION_NED frames, _take_positions takes them one by one (a
+# NumPy batch costs ~25 us whatever its size, a frame one by one ~4 us more than batched).
 _BATCH_MIN_FRAMES = 8
+_LPN_ID = LOCAL_POSITION_NED.msgid
+_LPN_FIELDS = LOCAL_POSITION_NED.fields
+_LPN_LEN = LPN_FRAME.itemsize  # a whole LOCAL_POSITION_NED frame, its payload untrimmed
 
 
 @dataclass(frozen=True)
@@ -130,6 +133,11 @@ class _Hot:
     codec: PeerCodec
 
 
+# A queued datagram: (its vehicle, link, peer, its frames (PeerCodec.frames: a LOCAL_POSITION_NED
+# first), the bytes after them (for the general path), when it arrived [s])
+_Queued = tuple[_Hot, str, Peer, list[bytes], bytes, float]
+
+
 class FleetProtocol:
     """A fleet's MAVLink traffic, sans-IO: sessions, discovery, the telemetry table.
 
@@ -142,9 +150,9 @@ class FleetProtocol:
     record_frames : bool
         Keep every frame received, for :meth:`received_frames` (a tlog, a mirror).
     hot_path : bool
-        Take the LOCAL_POSITION_NED of fleet vehicles outside the demux (the default); False
-        sends every datagram through the peer's parser and the demux, the reference the hot
-        path must agree with (tests, benchmarks).
+        Take the frames of fleet vehicles from their known peers without the demux, their
+        positions queued for the batch (the default); False sends every datagram through the
+        demux, the reference that path must agree with (tests, benchmarks).
     gate : GateLimits, optional
         What a LOCAL_POSITION_NED may move from the last one taken (:mod:`.ordering`; default:
         the order only, no speed limit).
@@ -153,9 +161,8 @@ class FleetProtocol:
     session_kwargs : dict, optional
         Extra arguments for new :class:`VehicleSession` s (timeouts, attempts).
     signing : LinkSigning, optional
-        MAVLink 2 signing (:mod:`.signing`): a vehicle with a key has its signed frames checked
-        before any decoder sees them; the hot path reads their verified unsigned twins
-        (:meth:`LinkSigning.strip`), everything else goes the general way, which checks too.
+        MAVLink 2 signing (:mod:`.signing`): every peer's codec checks what it receives before
+        any decoder sees it (:meth:`~.codec.PeerCodec.frames`).
     stream_links : iterable of str
         The links whose bytes are a stream (TCP, serial): a frame may continue in the next
         chunk. On every other link each :meth:`receive_data` is a datagram that ends every
@@ -188,7 +195,7 @@ class FleetProtocol:
         self._index: dict[int, int] = {}  # id(session) -> fleet index
         self._hot: dict[tuple[str, Peer], _Hot] = {}
         self._hot_at: dict[int, tuple[str, Peer]] = {}  # fleet index -> its one hot (link, peer)
-        self._queue: list[tuple[_Hot, str, Peer, bytes, bytes, int, float]] = []
+        self._queue: list[_Queued] = []
         self._queued: set[int] = set()
         self.set_vehicles([])
 
@@ -269,49 +276,41 @@ class FleetProtocol:
         the caller should run once it has read everything that arrived together).
         """
         hot = self._hot.get((link, peer))
-        if hot is not None:
-            if hot.index in self._queued:
-                self.flush()  # its previous datagram first: each vehicle's order holds
-            rest = b""
-            signing = self.signing
-            signed = signing is not None and signing.keyed(hot.session.sysid)
-            if signed:
-                if not hot.codec.idle:
-                    self._general(link, peer, data, now_s)
-                    return False
-                # only what its key verifies reaches the hot decoders, as unsigned twins; the
-                # rest (unsigned, forged, other messages) goes the general way, which checks too
-                assert signing is not None
-                raw = data
-                data, off = signing.strip(raw, TELEMETRY, (hot.session.sysid, hot.session.compid),
-                                          where=hot.codec.where, channel=hot.codec.channel)
-                rest = raw[off:]
-                if not data:
-                    if rest:
-                        self._general(link, peer, rest, now_s)
-                    return False
-            if hot.codec.idle:  # else a partial frame is pending in the parser: keep the order
-                session = hot.session
-                got = local_position_frame(data, session.sysid, session.compid)
-                if got is not None and not rest:
-                    self._queue.append((hot, link, peer, data, got[0], got[1], now_s))
-                    self._queued.add(hot.index)
-                    self._fresh_sample(now_s)
-                    return True
-            data = self._take_hot(hot, data, now_s)
-            if signed:
-                data = rest  # twins the hot decoders left (none: all are its telemetry) are dropped
-            if not data:
-                return False
-        self._general(link, peer, data, now_s)
+        if hot is None:
+            self._general(link, peer, data, now_s)
+            return False
+        if hot.index in self._queued:
+            self.flush()  # its previous datagram first: each vehicle's order holds
+        session = hot.session
+        frames, off = hot.codec.frames(data, (session.sysid, session.compid))
+        rest = data[off:] if off else data
+        if frames:
+            first = frames[0]
+            if first[7] == _LPN_ID and not first[8] and not first[9] and len(first) <= _LPN_LEN:
+                # its position first, the bulk of a fleet's downlink: decoded with the others
+                # of this event-loop pass (flush), the rest of the datagram after it
+                self._queue.append((hot, link, peer, frames, rest, now_s))
+                self._queued.add(hot.index)
+                self._fresh_sample(now_s)
+                return True
+            self._take_messages(hot, frames, now_s)
+        if rest:
+            self._general(link, peer, rest, now_s)
         return False
 
     def flush(self) -> None:
-        """Decode the queued datagrams (:meth:`receive_data` returned True for them)."""
-        if self._queue:
-            rows, self._queue = self._queue, []
-            self._queued.clear()
-            self._take_queued(rows)
+        """Decode the queued datagrams (:meth:`receive_data` returned True for them): their
+        positions together (:meth:`_take_positions`), then the rest of each, in its order."""
+        if not self._queue:
+            return
+        rows, self._queue = self._queue, []
+        self._queued.clear()
+        self._take_positions(rows)
+        for hot, link, peer, frames, rest, now_s in rows:
+            if len(frames) > 1:
+                self._take_messages(hot, frames[1:], now_s)
+            if rest:
+                self._general(link, peer, rest, now_s)
 
     def _general(self, link: str, peer: Peer, data: bytes, now_s: float) -> None:
         """Bytes through the peer's parser and the demux (every datagram off the hot path)."""
@@ -345,75 +344,53 @@ class FleetProtocol:
         if len(demux.sessions) != before or demux.duplicates:
             self._found = True
 
-    def _take_hot(self, hot: _Hot, data: bytes, now_s: float, *, counted: bool = False) -> bytes:
-        """Take the frames of ``hot``'s vehicle at the start of ``data`` without message objects
-        or routing: its LOCAL_POSITION_NED frames, then the other telemetry of
-        :data:`~gcs_swarm.wire.TELEMETRY` behind them; return the rest for :meth:`_general`.
+    def _take_messages(self, hot: _Hot, frames: list[bytes], now_s: float) -> None:
+        """Frames of ``hot``'s vehicle from its known peer (:meth:`PeerCodec.frames`) into its
+        session, as messages decoded by their layouts: what the general path does with them
+        after the demux routed them here (the peer is the vehicle's, so there is nothing to
+        route), the one route of every message kind but the queued positions'."""
+        session = hot.session
+        if self.record_frames:
+            self._rx_log.extend((f, now_s) for f in frames)
+        on_event = self._on_event
+        for f in frames:
+            for ev in session.receive_message(message(f), now_s):
+                on_event(session, ev)
+        self.demux.heard(hot.key, now_s)
+        self._note_outgoing(session)
 
-        Same effects as the general path: the codec's counters and sequence gaps, the
-        session's clock and ``local_position``, the table. A frame that is not a whole,
-        CRC-checked frame of this vehicle goes the general way (where a bad CRC is counted and
-        dropped). ``counted``: the first frame was counted as fresh when it was queued."""
-        session, codec = hot.session, hot.codec
-        if not codec.idle:
-            return data  # a partial frame is pending in the parser: keep the stream in order
-        sysid, compid = session.sysid, session.compid
-        record = self.record_frames
-        taken = False
-        while data:
-            r = local_position(data)
-            if r is None or r[0] != sysid or r[1] != compid:
-                break
-            _, _, seq, f, end = r
-            codec.count_fast(end, sysid, compid, seq)
-            if record:
-                self._rx_log.append((data[:end], now_s))
-            pos, vel = (f[1], f[2], f[3]), (f[4], f[5], f[6])
-            took, events = session.take_local_position(f[0], pos, vel, now_s)
-            for ev in events:
-                self._on_event(session, ev)  # a reboot, before the position
-            if took:  # else late or out of reach: the gate counted it
-                self._note_position(hot.index, f[0], pos, vel, now_s, fresh=not (counted and not taken))
-            data = data[end:]
-            taken = True
-        if data:
-            msgs, _ = scan(data, TELEMETRY)
-            used = 0
-            for msg in msgs:
-                if msg.get_srcSystem() != sysid or msg.get_srcComponent() != compid:
-                    break
-                buf = msg.get_msgbuf()
-                codec.count_fast(len(buf), sysid, compid, msg.get_seq())
-                if record:
-                    self._rx_log.append((buf, now_s))
-                for ev in session.receive_message(msg, now_s):
-                    self._on_event(session, ev)
-                used += len(buf)
-            if used:
-                data = data[used:]
-                taken = True
-        if taken:
-            self.demux.heard(hot.key, now_s)
-            self._note_outgoing(session)
-        return data
+    def _take_positions(self, rows: list[_Queued]) -> None:
+        """The LOCAL_POSITION_NED at the start of each queued datagram, into the sessions and
+        the table: many in one NumPy batch (:meth:`_take_positions_batch`, the fast path), a
+        few one by one (:meth:`_take_position`, its general twin). Both have the effects of the
+        general path on each datagram as it arrived (``tests/test_link_fastpath.py``)."""
+        if len(rows) >= _BATCH_MIN_FRAMES:
+            self._take_positions_batch(rows)
+            return
+        for hot, _, _, frames, _, now_s in rows:
+            self._take_position(hot, frames[0], now_s)
 
-    def _take_queued(self, rows: list[tuple[_Hot, str, Peer, bytes, bytes, int, float]]) -> None:
-        """The queued datagrams, each as :meth:`receive_data` would have taken it on arrival:
-        a few one at a time (:meth:`_take_hot`, then :meth:`_general` for the rest), many with
-        their LOCAL_POSITION_NED frames in one NumPy batch (:meth:`_take_batch`)."""
-        if len(rows) < _BATCH_MIN_FRAMES:
-            for hot, link, peer, data, _, _, now_s in rows:
-                rest = self._take_hot(hot, data, now_s, counted=True)
-                if rest:
-                    self._general(link, peer, rest, now_s)
-        else:
-            self._take_batch(rows)
+    def _take_position(self, hot: _Hot, frame: bytes, now_s: float) -> None:
+        """One LOCAL_POSITION_NED frame of ``hot``'s vehicle, as its session's handler takes it
+        (:meth:`~.session.VehicleSession.take_local_position`: the clock, then the gate), then
+        into the table; counted as fresh when it was queued."""
+        f = _LPN_FIELDS(frame, 0, len(frame))
+        pos, vel = (f[1], f[2], f[3]), (f[4], f[5], f[6])
+        session = hot.session
+        if self.record_frames:
+            self._rx_log.append((frame, now_s))
+        took, events = session.take_local_position(f[0], pos, vel, now_s)
+        for ev in events:
+            self._on_event(session, ev)  # a reboot, before the position
+        if took:  # else late or out of reach: the gate counted it
+            self._note_position(hot.index, f[0], pos, vel, now_s, fresh=False)
+        self.demux.heard(hot.key, now_s)
+        self._note_outgoing(session)
 
-    def _take_batch(self, rows: list[tuple[_Hot, str, Peer, bytes, bytes, int, float]]) -> None:
-        """:meth:`_take_queued` for many: the frames decoded together, with the effects of
-        :meth:`_take_hot` on each (the table, each session's ``local_position`` and clock, the
-        codec's counters and sequence gaps, the frames kept); then the rest of each datagram
-        (GLOBAL_POSITION_INT, HEARTBEAT, ... coalesced behind it).
+    def _take_positions_batch(self, rows: list[_Queued]) -> None:
+        """:meth:`_take_positions` for many: the frames decoded together, with the effects of
+        :meth:`_take_messages` on each (the table, each session's ``local_position`` and
+        clock, the frames kept).
 
         One vehicle has at most one frame here (:meth:`receive_data` flushes before a second),
         and the general path's pending samples are applied first (they are older), so the
@@ -423,10 +400,11 @@ class FleetProtocol:
         """
         self._apply_pending()
         n = len(rows)
-        a = np.frombuffer(b"".join(r[4] for r in rows), dtype=LPN_FRAME)
+        firsts = [r[3][0] for r in rows]
+        a = np.frombuffer(b"".join(map(lpn_record, firsts)), dtype=LPN_FRAME)
         hots = [r[0] for r in rows]
         idx = np.fromiter([h.index for h in hots], dtype=np.intp, count=n)
-        rx = np.fromiter([r[6] for r in rows], dtype=np.float64, count=n)
+        rx = np.fromiter([r[5] for r in rows], dtype=np.float64, count=n)
         t_ms = a["time_boot_ms"]
         raw = np.empty(n, dtype=_RAW_LPN)
         flat = raw.view(_RAW_LPN_BLOCKS)
@@ -455,33 +433,10 @@ class FleetProtocol:
         self._vel[taken] = a_vel
         self._rx_s[taken] = rx
         self._samples[taken] += 1
-        for hot, seq, (_, _, _, _, _, end, _) in zip(hots, a["seq"].tolist(), rows, strict=True):
-            hot.codec.count_fast(end, hot.session.sysid, hot.session.compid, seq)
         self._changed.update(taken.tolist())
-        self.demux.heard_many([h.key for h in hots], [r[6] for r in rows])
+        self.demux.heard_many([h.key for h in hots], [r[5] for r in rows])
         if self.record_frames:
-            self._rx_log.extend((r[3] if r[5] == len(r[3]) else r[3][: r[5]], r[6]) for r in rows)
-        # behind the position: GLOBAL_POSITION_INT (due with one in four at 20 / 5 Hz) straight
-        # to the session, then whatever follows the general way (each vehicle's order kept)
-        rests = []
-        for hot, link, peer, data, _, end, now_s in rows:
-            if end == len(data):
-                continue
-            session = hot.session
-            got = global_position_at(data, end, session.sysid, session.compid)
-            if got is not None:
-                fields, g_end = got
-                hot.codec.count_fast(g_end - end, session.sysid, session.compid, data[end + 4])
-                if self.record_frames:
-                    self._rx_log.append((data[end:g_end], now_s))
-                self._on_clock_events(session, session.take_global_position(fields, now_s))
-                end = g_end
-            if end < len(data):
-                rests.append((hot, link, peer, data[end:], now_s))
-        for hot, link, peer, rest, now_s in rests:
-            rest = self._take_hot(hot, rest, now_s)
-            if rest:
-                self._general(link, peer, rest, now_s)
+            self._rx_log.extend((f, r[5]) for f, r in zip(firsts, rows, strict=True))
 
     def _on_clock_events(self, session: VehicleSession, events: list[Event]) -> None:
         """What a session's clock found in a timestamp (a reboot, rarely anything)."""

@@ -59,13 +59,6 @@ _TIMESYNC_PENDING_MAX = 16
 _ROUND_TRIPS_KEPT = 32
 
 
-def _global_position(f: Sequence[int], now_s: float) -> GlobalPosition:
-    """GLOBAL_POSITION_INT fields (time_boot_ms, lat, lon, alt, relative_alt, vx, vy, vz) in wire
-    units [ms, degE7, degE7, mm, mm, cm/s] -> the event in SI units."""
-    return GlobalPosition(f[0], f[1] * 1e-7, f[2] * 1e-7, f[3] * 1e-3, f[4] * 1e-3,
-                          (f[5] * 0.01, f[6] * 0.01, f[7] * 0.01), now_s)
-
-
 def gcs_heartbeat(codec: PeerCodec) -> bytes:
     """Our HEARTBEAT (MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID): vehicles need it to accept a GCS."""
     msg = codec.codec.heartbeat_encode(m2.MAV_TYPE_GCS, m2.MAV_AUTOPILOT_INVALID, 0, 0,
@@ -128,10 +121,9 @@ class VehicleSession:
         self.heartbeat: Heartbeat | None = None
         self._local_position: LocalPosition | None = None
         # the newest LOCAL_POSITION_NED as (time_boot_ms, x, y, z, vx, vy, vz, rx_time_s), made
-        # into a LocalPosition only when read (the hot path gets 20+ a second per vehicle)
+        # into a LocalPosition only when read (the fleet's batch stores 20+ a second per vehicle)
         self._lpn_raw: tuple[Any, ...] | None = None
-        self._global_position: GlobalPosition | None = None
-        self._gpi_raw: tuple[tuple[int, ...], float] | None = None  # as _lpn_raw: (fields, rx_time_s)
+        self.global_position: GlobalPosition | None = None
         self.origin: GpsGlobalOrigin | None = None
         self.home: HomePosition | None = None
         self.version: AutopilotVersion | None = None
@@ -210,15 +202,8 @@ class VehicleSession:
         return [hb]
 
     def _on_local_position(self, msg: MAVLink_message, now_s: float) -> list[Event]:
-        return self.receive_local_position(msg.time_boot_ms, (msg.x, msg.y, msg.z),
-                                           (msg.vx, msg.vy, msg.vz), now_s)
-
-    def receive_local_position(self, time_boot_ms: int, pos_ned_m: tuple[float, float, float],
-                               vel_ned_mps: tuple[float, float, float], now_s: float) -> list[Event]:
-        """Apply LOCAL_POSITION_NED fields [ms, m, m/s; local NED] decoded by the caller (the
-        fleet's hot path, :func:`gcs_swarm.wire.local_position`); same effect as the message:
-        what the clock found (a reboot), then the LocalPosition if the :attr:`gate` took it."""
-        taken, events = self.take_local_position(time_boot_ms, pos_ned_m, vel_ned_mps, now_s)
+        taken, events = self.take_local_position(msg.time_boot_ms, (msg.x, msg.y, msg.z),
+                                                 (msg.vx, msg.vy, msg.vz), now_s)
         if taken:
             ev = self.local_position
             assert ev is not None
@@ -228,8 +213,9 @@ class VehicleSession:
     def take_local_position(self, time_boot_ms: int, pos_ned_m: tuple[float, float, float],
                             vel_ned_mps: tuple[float, float, float],
                             now_s: float) -> tuple[bool, list[Event]]:
-        """:meth:`receive_local_position` without its LocalPosition event (the new
-        :attr:`local_position` is it). For the fleet's hot path, which handles the position itself.
+        """A LOCAL_POSITION_NED [ms, m, m/s; local NED]: what the clock finds in its timestamp
+        first (a reboot restarts the gate's order), then the :attr:`gate` takes it as the new
+        :attr:`local_position` or drops it (counted).
 
         Returns
         -------
@@ -295,32 +281,13 @@ class VehicleSession:
         return ev
 
     def _on_global_position(self, msg: MAVLink_message, now_s: float) -> list[Event]:
-        ev = _global_position((msg.time_boot_ms, msg.lat, msg.lon, msg.alt, msg.relative_alt,
-                               msg.vx, msg.vy, msg.vz), now_s)
+        ev = GlobalPosition(msg.time_boot_ms, msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3,
+                            msg.relative_alt * 1e-3, (msg.vx * 0.01, msg.vy * 0.01, msg.vz * 0.01), now_s)
         events: list[Event] = []
         self._stamp(msg.time_boot_ms, now_s, events)
-        self._global_position, self._gpi_raw = ev, None
+        self.global_position = ev
         events.append(ev)
         return events
-
-    def take_global_position(self, fields: tuple[int, ...], now_s: float) -> list[Event]:
-        """GLOBAL_POSITION_INT decoded by the caller (:func:`gcs_swarm.wire.global_position_at`,
-        wire units) without its event: the new :attr:`global_position` is it. Returns what the
-        clock found (a reboot), almost always nothing. For the fleet's hot path."""
-        self._gpi_raw = (fields, now_s)
-        self._global_position = None
-        events: list[Event] = []
-        self._stamp(fields[0], now_s, events)
-        return events
-
-    @property
-    def global_position(self) -> GlobalPosition | None:
-        """The newest GLOBAL_POSITION_INT [WGS-84; SI units], or None."""
-        ev = self._global_position
-        r = self._gpi_raw
-        if ev is None and r is not None:
-            ev = self._global_position = _global_position(r[0], r[1])
-        return ev
 
     def _on_stamped(self, msg: MAVLink_message, now_s: float) -> list[Event]:
         events: list[Event] = []

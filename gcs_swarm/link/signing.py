@@ -192,20 +192,21 @@ class LinkSigning:
 
     def strip(self, data: bytes, known: Mapping[int, MessageLayout],
               source: tuple[int, int] | None = None, *, where: str = "",
-              channel: Hashable = None) -> tuple[bytes, int]:
+              channel: Hashable = None) -> tuple[list[bytes], int]:
         """The fast path's twin of :meth:`admit` (:func:`~gcs_swarm.wire.signing.strip_verified`):
         the verified frames of ``known`` messages at the start of ``data`` as unsigned twins,
         and where the rest (for the general path) starts. Refusals are counted as there."""
+        if self._mode is SigningMode.OFF:
+            return [], 0
         twins, off = strip_verified(data, known, self.check, lambda s, st: self.reject(s, st, where, channel),
                                     source=source, channel=channel)
-        if not twins:
-            return b"", off
-        if source is not None:
-            self.verified[source[0]] = self.verified.get(source[0], 0) + len(twins)
-        else:
-            for t in twins:
-                self._verified(t[5])
-        return twins[0] if len(twins) == 1 else b"".join(twins), off
+        if twins:
+            if source is not None:
+                self.verified[source[0]] = self.verified.get(source[0], 0) + len(twins)
+            else:
+                for t in twins:
+                    self._verified(t[5])
+        return twins, off
 
     def _verified(self, sysid: int) -> None:
         self.verified[sysid] = self.verified.get(sysid, 0) + 1

@@ -28,9 +28,7 @@ from .hot import (
     LPN_FRAME,
     SETPOINT,
     TELEMETRY,
-    global_position_at,
-    local_position,
-    local_position_frame,
+    lpn_record,
 )
 from .setpoints import (
     FRAME_LEN,
@@ -58,11 +56,9 @@ __all__ = [
     "crc16",
     "crc_mcrf4xx",
     "encode_accel_setpoint",
-    "global_position_at",
     "layout",
     "layouts",
-    "local_position",
-    "local_position_frame",
+    "lpn_record",
     "scan",
     "scan_fields",
 ]
