@@ -8,7 +8,7 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from gcs_swarm.link import GateLimits
-from gcs_swarm.link import protocol as protocol_module
+from gcs_swarm.link import intake as intake_module
 from gcs_swarm.link.codec import PeerCodec, message
 from gcs_swarm.link.protocol import FleetProtocol
 
@@ -311,7 +311,7 @@ def test_frames_taken_per_pass_have_the_effects_of_one_by_one(n: int) -> None:
     assert ref.demux.codec_for(LINK, peers[0]).stats.lost == 1
     assert _by_vehicle(ref.received_frames()) == _by_vehicle(bat.received_frames()) == \
            _by_vehicle(gen.received_frames())
-    big = [q for q in batches if q >= protocol_module._BATCH_MIN_FRAMES]
+    big = [q for q in batches if q >= intake_module._BATCH_MIN_FRAMES]
     assert (len(big) > 0) == (n > 8), batches  # both ways of taking a queue were exercised
 
 
@@ -427,5 +427,5 @@ def test_out_of_order_samples_have_the_same_effects_in_a_batch_and_one_by_one(n:
     rebooted = ref.session(REBOOTS)
     assert rebooted.clock.reboots == 1 and rebooted.local_position.time_boot_ms == 500 + 50 * 8
     assert st.stale_dropped[REBOOTS] == 0 and st.position_jumps[REBOOTS] == 0  # its new origin is no jump
-    big = [q for q in batches if q >= protocol_module._BATCH_MIN_FRAMES]
+    big = [q for q in batches if q >= intake_module._BATCH_MIN_FRAMES]
     assert (len(big) > 0) == (n > 8), batches  # both ways of taking a queue were exercised

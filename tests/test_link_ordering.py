@@ -48,7 +48,7 @@ class Vehicle:
     def table(self) -> tuple[int, float]:
         """What the ground station flies on: the sample's time_boot_ms and its north [m]."""
         st = self.proto.telemetry(self.now_s)
-        return round(st.stamp_s[0] * 1000), round(float(self.proto._pos[0, 0]), 3)
+        return round(st.stamp_s[0] * 1000), round(float(self.proto.table.pos[0, 0]), 3)
 
     def counts(self) -> tuple[int, int]:
         st = self.proto.telemetry(self.now_s)

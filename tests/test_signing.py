@@ -312,7 +312,7 @@ def test_the_hot_path_takes_only_verified_positions_as_the_general_path_does() -
             proto.flush()
         st = proto.telemetry(3.0)
         lpn = proto.session(0).local_position
-        assert bool(proto._hot) == hot  # the hot path was taken
+        assert bool(proto.intake._hot) == hot  # the hot path was taken
         results[hot] = (st.pos_ned_m.tolist(), st.mode, lpn.time_boot_ms, signing.rejected[3].as_dict())
     assert results[True] == results[False]
     pos, mode, t_ms, rejected = results[True]
