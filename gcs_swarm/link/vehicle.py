@@ -1,4 +1,4 @@
-"""One vehicle of a :class:`~.fleet.FleetLink`: its commands as awaitables.
+"""One vehicle of a fleet (:class:`~.fleet.FleetLink`): its commands as awaitables.
 
 Each command is tracked by the vehicle's sans-IO :class:`~.session.VehicleSession` (retries,
 ACKs) and resolved by the fleet when it finishes; a refusal raises :class:`CommandError`
@@ -10,29 +10,39 @@ from __future__ import annotations
 import asyncio
 import contextlib
 from collections.abc import Callable
-from typing import TYPE_CHECKING, Any
+from typing import Any, Protocol
 
 from ..errors import CommandError, ParamError
 from .commands import PendingCommand
 from .demux import VehicleKey
 from .events import CommandFinished, Heartbeat
+from .interface import Link
 from .params import ParamFinished, ParamOp
 from .session import VehicleSession
-from .transports import Link
 
-if TYPE_CHECKING:
-    from .fleet import FleetLink
-
-__all__ = ["FleetVehicle"]
+__all__ = ["CommandChannel", "FleetVehicle"]
 
 _MODE_POLL_S = 0.1  # how often set_mode looks at HEARTBEAT while its command is in flight [s]
 _RETRYABLE_ARM = {"MAV_RESULT_FAILED", "MAV_RESULT_TEMPORARILY_REJECTED", "MAV_RESULT_DENIED", "TIMEOUT"}
 
 
+class CommandChannel(Protocol):
+    """What a vehicle's commands need from the fleet around it (:class:`~.fleet.FleetLink` is
+    one): its clock, a sleep, and the commands' futures (sent by the fleet's pump)."""
+
+    def now(self) -> float: ...
+
+    async def sleep(self, seconds: float) -> None: ...
+
+    def register_command(self, vehicle: FleetVehicle, pending: PendingCommand | ParamOp) -> asyncio.Future[Any]: ...
+
+    def withdraw_command(self, vehicle: FleetVehicle, pending: PendingCommand | ParamOp) -> None: ...
+
+
 class FleetVehicle:
     """One discovered vehicle: awaitable commands that raise :class:`CommandError`."""
 
-    def __init__(self, fleet: FleetLink, index: int, key: VehicleKey, link: Link,
+    def __init__(self, fleet: CommandChannel, index: int, key: VehicleKey, link: Link,
                  session: VehicleSession) -> None:
         self.fleet = fleet
         self.index = index
