@@ -1,4 +1,5 @@
-"""Decide whether discovery found the fleet we expected (pure; the fleet waits, this judges).
+"""Decide whether discovery found the fleet we expected, and its order (pure; the fleet
+waits, this judges).
 
 ``expected`` is a count of vehicles, or a list of system ids (an id listed twice is expected
 on two links: past 255 vehicles ids repeat and vehicles are told apart by their link).
@@ -9,10 +10,12 @@ from __future__ import annotations
 from collections import Counter
 from collections.abc import Iterable, Sequence
 
-from ..errors import DiscoveryError
+from ..errors import DiscoveryError, SigningError
 from .events import DuplicateSystem
+from .signing import LinkSigning, SigningMode
 
-__all__ = ["check_discovery", "discovery_complete", "normalise_expected"]
+__all__ = ["check_discovery", "check_keys", "check_signed", "discovery_complete", "fleet_order",
+           "normalise_expected"]
 
 VehicleKey = tuple[str, int, int]
 
@@ -84,6 +87,47 @@ def check_discovery(found: Iterable[VehicleKey], expected: int | Sequence[int] |
         problems += [f"{link}: {err}" for link, err in sorted(link_errors.items())]
     if problems:
         raise DiscoveryError("discovery failed: " + "; ".join(problems))
+
+
+def check_keys(signing: LinkSigning | None, expected: int | Sequence[int] | None) -> None:
+    """Before discovery, under ``--signing require``: raise :class:`SigningError` naming the
+    expected system ids the key file has no key for."""
+    if signing is None or signing.mode is not SigningMode.REQUIRE or not isinstance(expected, list):
+        return
+    nokey = sorted({s for s in expected if signing.key_for(s) is None})
+    if nokey:
+        where = signing.keys.path or "the key file"
+        raise SigningError(f"--signing require: {where} has no key for system id(s) {nokey}; "
+                           "generate and provision one (gcs-swarm keys generate / provision)")
+
+
+def check_signed(signing: LinkSigning | None, found: Sequence[VehicleKey],
+                 expected: int | Sequence[int] | None, *, gcs_system: int) -> None:
+    """After discovery, under ``--signing require``: when vehicles are missing, raise
+    :class:`SigningError` naming those whose frames signing refused (they do not sign with
+    their key), which says more than "missing"."""
+    if signing is None or signing.mode is not SigningMode.REQUIRE or discovery_complete(found, expected):
+        return
+    have = {k[1] for k in found}
+    refused = [signing.refusal(s) for s in sorted(signing.rejected)
+               if s not in have and s != gcs_system and signing.rejected_total(s)]
+    if refused:
+        raise SigningError("--signing require: vehicle(s) refused, they do not sign with their "
+                           "key: " + "; ".join(refused) + " (provision them: gcs-swarm keys provision)")
+
+
+def fleet_order(found: Sequence[VehicleKey], links: Sequence[str],
+                expected: int | Sequence[int] | None) -> list[VehicleKey]:
+    """The discovered vehicles in fleet order: the ``expected`` list's order when it is one
+    (an id listed twice: its vehicles in link order), else (link order, system id)."""
+    order = {name: i for i, name in enumerate(links)}
+    keys = sorted(found, key=lambda k: (order[k[0]], k[1], k[2]))
+    if not isinstance(expected, list):
+        return keys
+    ranked: list[VehicleKey] = []
+    for sysid in expected:
+        ranked.append(next(k for k in keys if k[1] == sysid and k not in ranked))
+    return ranked
 
 
 def _names(keys: Sequence[VehicleKey]) -> str:

@@ -31,14 +31,21 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from ..errors import ControllerError, DiscoveryError, LinkError, SigningError
+from ..errors import ControllerError, DiscoveryError, LinkError
 from ..wire import FRAME_LEN, AccelSetpointBatch
 from ..wire.hot import SET_POSITION_TARGET_LOCAL_NED
 from ..wire.signing import all_keys, fixed_signer, sign_rows, sign_unsigned
 from .codec import GCS_COMPONENT_ID, GCS_SYSTEM_ID, PeerCodec, mavlink2
 from .commands import PendingCommand
 from .demux import Demux, VehicleKey
-from .discovery import check_discovery, discovery_complete, normalise_expected
+from .discovery import (
+    check_discovery,
+    check_keys,
+    check_signed,
+    discovery_complete,
+    fleet_order,
+    normalise_expected,
+)
 from .endpoints import parse_endpoints
 from .events import CommandFinished, Event
 from .frames import CommonFrame
@@ -452,15 +459,7 @@ class FleetLink:
         DiscoveryError
             Listing missing system ids, duplicates (naming both), and link errors.
         """
-        signing = self.signing
-        required = signing is not None and signing.mode is SigningMode.REQUIRE
-        if required and isinstance(self.expected, list):
-            assert signing is not None
-            nokey = sorted({s for s in self.expected if signing.key_for(s) is None})
-            if nokey:
-                where = signing.keys.path or "the key file"
-                raise SigningError(f"--signing require: {where} has no key for system id(s) {nokey}; "
-                                   "generate and provision one (gcs-swarm keys generate / provision)")
+        check_keys(self.signing, self.expected)
         deadline = self.now() + timeout_s
         complete_at: float | None = None
         while not self.demux.duplicates:
@@ -476,26 +475,12 @@ class FleetLink:
             with contextlib.suppress(TimeoutError):
                 await asyncio.wait_for(self._found.wait(), min(left, 0.1))
         keys = list(self.demux.sessions)
-        if required and not discovery_complete(keys, self.expected):
-            assert signing is not None
-            found = {k[1] for k in keys}
-            refused = [signing.refusal(s) for s in sorted(signing.rejected)
-                       if s not in found and s != self._gcs[0] and signing.rejected_total(s)]
-            if refused:
-                raise SigningError("--signing require: vehicle(s) refused, they do not sign with their "
-                                   "key: " + "; ".join(refused) + " (provision them: gcs-swarm keys provision)")
+        check_signed(self.signing, keys, self.expected, gcs_system=self._gcs[0])
         errors = {ln.name: getattr(ln, "inner", ln).last_error for ln in self.links
                   if getattr(ln, "inner", ln).last_error}
         check_discovery(keys, self.expected, self.demux.duplicates, timeout_s=timeout_s,
                         link_errors=errors)
-        order = {ln.name: i for i, ln in enumerate(self.links)}
-        keys.sort(key=lambda k: (order[k[0]], k[1], k[2]))
-        if isinstance(self.expected, list):
-            ranked: list[VehicleKey] = []
-            for sysid in self.expected:
-                k = next(k for k in keys if k[1] == sysid and k not in ranked)
-                ranked.append(k)
-            keys = ranked
+        keys = fleet_order(keys, [ln.name for ln in self.links], self.expected)
         self._set_vehicles(keys)
         return self.vehicles
 
