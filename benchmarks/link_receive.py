@@ -1,6 +1,6 @@
 """Cost of receiving telemetry on the ground station, per datagram (issue 4's hot path).
 
-* ``FleetLink._on_data`` (no event loop: each datagram taken at once) of one LOCAL_POSITION_NED
+* ``FleetPump._on_data`` (a link's receive callback; no event loop: each datagram taken at once) of one LOCAL_POSITION_NED
   datagram from a fleet vehicle's known peer:
   the fast path (:meth:`gcs_swarm.link.codec.PeerCodec.frames`, the frames decoded by their
   layouts, its position queued for the batch) vs the
@@ -30,7 +30,6 @@ from pathlib import Path
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from gcs_swarm.link import FleetLink, UdpLink
-from gcs_swarm.link.protocol import FleetProtocol
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -43,10 +42,10 @@ def _pack(m: mav.MAVLink, msg: mav.MAVLink_message) -> bytes:
 
 def _fleet(link: UdpLink, m: mav.MAVLink, peer: tuple[str, int], *, hot_path: bool) -> FleetLink:
     fleet = FleetLink([link])
-    fleet.protocol = FleetProtocol(hot_path=hot_path)  # before any byte: nothing to carry over
-    fleet._on_data(link, _pack(m, m.heartbeat_encode(2, 3, 0, 0, 4)), peer)
+    fleet.protocol.set_hot_path(hot_path)  # before any byte: nothing to carry over
+    fleet.pump._on_data(link, _pack(m, m.heartbeat_encode(2, 3, 0, 0, 4)), peer)
     fleet._set_vehicles(list(fleet.demux.sessions))
-    fleet._on_data(link, _pack(m, m.gps_global_origin_encode(-353632610, 1491652300, 584000, 0)), peer)
+    fleet.pump._on_data(link, _pack(m, m.gps_global_origin_encode(-353632610, 1491652300, 584000, 0)), peer)
     return fleet
 
 
@@ -60,11 +59,12 @@ def bench_on_data(number: int = 20000, repeat: int = 5) -> dict:
     gpi = _pack(m, m.global_position_int_encode(1000, 1, 2, 3, 4, 5, 6, 7, 8))
 
     def run(datagrams: list[bytes]) -> float:
+        on_data = fleet.pump._on_data  # what each link's receive callback runs
         best = float("inf")
         for _ in range(repeat):
             t0 = time.perf_counter()
             for k in range(number):
-                fleet._on_data(link, datagrams[k & 255], peer)
+                on_data(link, datagrams[k & 255], peer)
             best = min(best, time.perf_counter() - t0)
         return best / number * 1e6
 
@@ -120,7 +120,7 @@ def main(argv: list[str] | None = None) -> int:
     a = ap.parse_args(argv)
     parse = bench_on_data()
     udp = asyncio.run(bench_udp(a.vehicles, a.rounds))
-    print(f"FleetLink._on_data per LOCAL_POSITION_NED datagram: fast path {parse['fast_us']:.2f} us, "
+    print(f"FleetPump._on_data per LOCAL_POSITION_NED datagram: fast path {parse['fast_us']:.2f} us, "
           f"general path {parse['general_us']:.2f} us; with GLOBAL_POSITION_INT behind it: "
           f"{parse['fast_with_global_us']:.2f} / {parse['general_with_global_us']:.2f} us")
     print(f"UDP receive, {udp['vehicles']} sockets in one loop: {udp['cpu_us_per_datagram']:.2f} us CPU "
