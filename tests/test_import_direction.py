@@ -2,7 +2,8 @@
 
 ``live -> control, mission, link``; ``mission -> control``; ``control`` imports neither; only
 the offline flight and the demo (which run the simulator) import ``vehicle_sim``; no cycle
-among the modules' top-level imports.
+among the modules' top-level imports, and no circle between two modules of ``gcs_swarm`` or
+``vehicle_sim`` even through imports made for types only or inside a function (issue 21).
 """
 
 from __future__ import annotations
@@ -11,6 +12,15 @@ import ast
 from pathlib import Path
 
 PKG = Path(__file__).resolve().parents[1] / "gcs_swarm"
+SIM = PKG.parent / "vehicle_sim"
+
+#: Circles still to be removed, each with who removes it; delete the entry when it is gone
+#: (test_no_import_circle_even_for_types fails on one that no longer exists).
+KNOWN_CIRCLES = {
+    # Mission.feasibility() returns a Feasibility, and check_feasibility is typed with the
+    # Mission it checks (under TYPE_CHECKING): the lead's to remove (issue 21)
+    frozenset({"gcs_swarm.mission.feasibility", "gcs_swarm.mission.mission"}),
+}
 
 #: may import vehicle_sim: they run the simulator
 SIMULATOR_USERS = {"gcs_swarm.offline", "gcs_swarm.live.demo"}
@@ -24,8 +34,9 @@ def _module_name(path: Path) -> str:
     return ".".join(parts)
 
 
-def _imports(path: Path, *, top_level_only: bool) -> set[str]:
-    """Absolute names of the modules ``path`` imports (``TYPE_CHECKING`` blocks left out)."""
+def _imports(path: Path, *, top_level_only: bool, types: bool = False) -> set[str]:
+    """Absolute names of the modules ``path`` imports (``TYPE_CHECKING`` blocks left out
+    unless ``types``)."""
     name = _module_name(path)
     package = name if path.name == "__init__.py" else name.rpartition(".")[0]
     tree = ast.parse(path.read_text(encoding="utf-8"))
@@ -34,6 +45,8 @@ def _imports(path: Path, *, top_level_only: bool) -> set[str]:
     def visit(body: list[ast.stmt]) -> None:
         for node in body:
             if isinstance(node, ast.If) and "TYPE_CHECKING" in ast.unparse(node.test):
+                if types:
+                    visit(node.body)
                 continue
             if isinstance(node, ast.Import):
                 out.update(a.name for a in node.names)
@@ -59,8 +72,9 @@ def _imports(path: Path, *, top_level_only: bool) -> set[str]:
     return out
 
 
-def _modules() -> dict[str, Path]:
-    return {_module_name(p): p for p in sorted(PKG.rglob("*.py"))}
+def _modules(*, with_sim: bool = False) -> dict[str, Path]:
+    roots = (PKG, SIM) if with_sim else (PKG,)
+    return {_module_name(p): p for root in roots for p in sorted(root.rglob("*.py"))}
 
 
 def _within(name: str, package: str) -> bool:
@@ -91,30 +105,93 @@ def test_only_the_offline_flight_and_the_demo_import_the_simulator():
     assert users <= SIMULATOR_USERS, sorted(users - SIMULATOR_USERS)
 
 
-def test_no_import_cycle():
-    mods = _modules()
+def _graph(*, top_level_only: bool, types: bool) -> dict[str, set[str]]:
+    """Module -> the modules of ``gcs_swarm`` and ``vehicle_sim`` it imports."""
+    mods = _modules(with_sim=True)
+
     def with_parents(imp: str) -> set[str]:  # importing ``pkg.sub`` runs ``pkg/__init__`` first
         parts = imp.split(".")
-        return {".".join(parts[:k]) for k in range(2, len(parts) + 1)}
+        return {".".join(parts[:k]) for k in range(1, len(parts) + 1)}
 
-    graph = {name: {i for imp in _imports(path, top_level_only=True) for i in with_parents(imp)
-                    if i in mods and not _within(name, i)}  # a module's own packages are already running
-             for name, path in mods.items()}
-    state: dict[str, int] = {}
+    return {name: {i for imp in _imports(path, top_level_only=top_level_only, types=types)
+                   for i in with_parents(imp)
+                   if i in mods and not _within(name, i)}  # a module's own packages are already running
+            for name, path in mods.items()}
+
+
+def _circles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """The import circles of ``graph``: its strongly connected components of two modules or
+    more, each as one circle through them (Tarjan's algorithm)."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
     stack: list[str] = []
+    on_stack: set[str] = set()
+    out: list[list[str]] = []
 
-    def walk(node: str) -> None:
-        state[node] = 1
-        stack.append(node)
-        for nxt in sorted(graph[node]):
-            if state.get(nxt) == 1:
-                cycle = [*stack[stack.index(nxt):], nxt]
-                raise AssertionError("import cycle: " + " -> ".join(cycle))
-            if nxt not in state:
-                walk(nxt)
-        stack.pop()
-        state[node] = 2
+    def connect(v: str) -> None:
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        on_stack.add(v)
+        for w in sorted(graph[v]):
+            if w not in index:
+                connect(w)
+                low[v] = min(low[v], low[w])
+            elif w in on_stack:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            comp = []
+            while True:
+                w = stack.pop()
+                on_stack.discard(w)
+                comp.append(w)
+                if w == v:
+                    break
+            if len(comp) > 1:
+                out.append(_circle_through(graph, sorted(comp)))
 
-    for name in sorted(graph):
-        if name not in state:
-            walk(name)
+    for v in sorted(graph):
+        if v not in index:
+            connect(v)
+    return out
+
+
+def _circle_through(graph: dict[str, set[str]], comp: list[str]) -> list[str]:
+    """One circle from ``comp[0]`` back to it inside the component (a shortest one), for the message."""
+    start, members = comp[0], set(comp)
+    paths = {start: [start]}
+    todo = [start]
+    while todo:
+        v = todo.pop(0)
+        for w in sorted(graph[v] & members):
+            if w == start:
+                return [*paths[v], start]
+            if w not in paths:
+                paths[w] = [*paths[v], w]
+                todo.append(w)
+    return comp
+
+
+def test_no_import_circle_even_for_types():
+    """Two modules that import each other are one module in two files, whatever the import
+    is for: a circle through an import under ``TYPE_CHECKING`` or inside a function counts
+    (issue 21 named three such: link/fleet <-> link/vehicle, wire/framing <-> wire/signing,
+    mission/feasibility <-> mission/mission)."""
+    circles = _circles(_graph(top_level_only=False, types=True))
+    found = {frozenset(c) for c in circles}
+    new = [" -> ".join(c) for c in circles if frozenset(c) not in KNOWN_CIRCLES]
+    assert not new, "import circle(s): " + "; ".join(new)
+    gone = [sorted(k) for k in KNOWN_CIRCLES if k not in found]
+    assert not gone, f"no longer a circle, delete it from KNOWN_CIRCLES: {gone}"
+
+
+def test_the_circle_finder_finds_a_circle_and_names_it():
+    graph = {"a": {"b"}, "b": {"c"}, "c": {"a", "d"}, "d": set(), "e": {"e"}}
+    assert _circles(graph) == [["a", "b", "c", "a"]]
+    assert _circles({"a": {"b"}, "b": set()}) == []
+
+
+def test_no_import_cycle():
+    """No cycle among the modules' top-level imports (what Python runs when it imports them),
+    in ``gcs_swarm`` and ``vehicle_sim``."""
+    circles = _circles(_graph(top_level_only=True, types=False))
+    assert not circles, "import cycle(s): " + "; ".join(" -> ".join(c) for c in circles)
