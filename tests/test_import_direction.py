@@ -99,6 +99,26 @@ def test_mission_imports_control_but_not_the_io_layers():
                 assert not _within(imp, f"gcs_swarm.{other}"), f"{name} imports {imp}"
 
 
+def test_link_imports_wire_but_nothing_that_flies():
+    for name, path in _modules().items():
+        if not _within(name, "gcs_swarm.link"):
+            continue
+        for imp in _imports(path, top_level_only=False, types=True):
+            for other in ("live", "mission", "control", "mqtt", "web", "flightlog", "offline", "cli"):
+                assert not _within(imp, f"gcs_swarm.{other}"), f"{name} imports {imp}"
+
+
+def test_wire_is_a_leaf_both_ends_build_on():
+    """``gcs_swarm.wire`` is what the ground station and the simulator share: it imports
+    nothing of gcs_swarm but its errors (and never vehicle_sim)."""
+    for name, path in _modules().items():
+        if not _within(name, "gcs_swarm.wire"):
+            continue
+        for imp in _imports(path, top_level_only=False, types=True):
+            if _within(imp, "gcs_swarm") or _within(imp, "vehicle_sim"):
+                assert _within(imp, "gcs_swarm.wire") or imp == "gcs_swarm.errors", f"{name} imports {imp}"
+
+
 def test_only_the_offline_flight_and_the_demo_import_the_simulator():
     users = {name for name, path in _modules().items()
              if any(_within(imp, "vehicle_sim") for imp in _imports(path, top_level_only=False))}
