@@ -93,6 +93,24 @@ def mav_client():
         c.close()
 
 
+def pytest_sessionfinish(session):
+    """On a pytest-xdist worker: hand this worker's host-speed measurements to the controller,
+    which prints them (pytest_terminal_summary)."""
+    import hostspeed
+
+    out = getattr(session.config, "workeroutput", None)
+    if out is not None:
+        out["hostspeed"] = [list(m) for m in hostspeed.measurements]
+
+
+@pytest.hookimpl(optionalhook=True)
+def pytest_testnodedown(node, error):
+    """On the controller of a pytest-xdist run: a worker's host-speed measurements."""
+    import hostspeed
+
+    hostspeed.measurements.extend(tuple(m) for m in getattr(node, "workeroutput", {}).get("hostspeed", []))
+
+
 def pytest_terminal_summary(terminalreporter, exitstatus, config):
     """How fast the host was when the live flights started, and the speed-ups they flew at
     (tests/hostspeed.py): a slow host shows here, not as a mystery in the deadlines."""
