@@ -9,9 +9,15 @@
 was refused (bad frames, duplicates, intruders, late samples, evicted stray peers). Under it, the sans-IO
 :class:`VehicleSession` (bytes in -> the events below, commands -> bytes, ``now_s`` passed in).
 
-The pieces behind them (codec, demux, clocks, frames, mode tables) are imported from their
-modules: ``gcs_swarm.link.modes``, ...; MAVLink framing and the setpoint encoder are
-:mod:`gcs_swarm.wire`.
+The pieces behind them are imported from their modules, each one job. Bytes in, one intake,
+signed or not: :mod:`.codec` (bytes -> frames, per peer), :mod:`.demux` (frames -> the
+sessions), :mod:`.intake` (the fleet's datagrams -> sessions, :mod:`.table`, events), with
+:mod:`.protocol` the sans-IO whole; one vehicle: :mod:`.session` (bytes in -> events),
+:mod:`.outbox` (commands -> bytes, retries), :mod:`.clock`, :mod:`.ordering`, :mod:`.params`,
+:mod:`.modes`; the asyncio side: :mod:`.pump`, :mod:`.heartbeats`, :mod:`.setpoint_stream`,
+:mod:`.vehicle` and :mod:`.fleet` (the facade); the links: :mod:`.interface`, :mod:`.udp`,
+:mod:`.stream`, :mod:`.lossy`, :mod:`.transports`. MAVLink framing, signing and the setpoint
+encoder are :mod:`gcs_swarm.wire`.
 """
 
 from .anomalies import LinkAnomalies
