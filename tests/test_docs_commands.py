@@ -7,8 +7,9 @@ Two kinds of line are read, and held to what each promises:
   as it stands (shell comments dropped; ``cmd1 ; cmd2`` and ``&&`` are two lines);
 * inline code that starts with the command is a synopsis in prose: it may use ``[optional]``
   parts (left out), ``a|b`` alternatives (each must parse), ``...`` for what it leaves out,
-  METAVARS for values, and it may leave out required arguments (filled in with a value of
-  their kind); but every subcommand, option and value it does show must be real.
+  METAVARS for values, name an option without its value, and leave out required arguments
+  (filled in with a value of their kind); but every subcommand, option and value it does show
+  must be real.
 
 A mention of the bare program name (no argument) is not a command line.
 """
@@ -68,8 +69,9 @@ def _subparser(parser: argparse.ArgumentParser, argv: list[str]) -> argparse.Arg
     return parser
 
 
-def _sample(action: argparse.Action) -> str:
-    """A value ``action`` takes: its first choice, else the first of a few that its type accepts."""
+def _sample(action: argparse.Action) -> str | None:
+    """A value ``action`` takes: its first choice, else the first of a few that its type
+    accepts (None: none of them, the option's own kind of value)."""
     if action.choices:
         return str(next(iter(action.choices)))
     for value in ("1", "0.5", "127.0.0.1:14550", "udp://127.0.0.1:14540", "missions/quick_demo.yaml"):
@@ -80,7 +82,7 @@ def _sample(action: argparse.Action) -> str:
         except (ValueError, TypeError, argparse.ArgumentTypeError):
             continue
         return value
-    raise AssertionError(f"no sample value for {action.option_strings or action.dest}")
+    return None
 
 
 def _action(parser: argparse.ArgumentParser, name: str) -> argparse.Action | None:
@@ -121,7 +123,11 @@ def _synopsis_forms(tokens: list[str], parser: argparse.ArgumentParser) -> Itera
             if tok == "..." or _METAVAR.match(tok):
                 action = None if option is None else _action(_subparser(parser, out), option)
                 if action is not None and action.nargs != 0:
-                    out.append(_sample(action))
+                    value = _sample(action)
+                    if value is None:
+                        out.pop()  # a real option whose values none of the samples are: it is shown
+                    else:
+                        out.append(value)
                 elif tok != "...":
                     out.append(tok)  # an operand (MISSION, DIR): any string parses
                 continue
@@ -139,6 +145,11 @@ def parse_problem(line: str, *, synopsis: bool) -> str | None:
     for form in _synopsis_forms(argv, PARSERS[prog]()):
         for _ in range(8):  # required arguments it leaves out, filled in one error at a time
             err = _error(prog, form)
+            bare = err and re.search(r"argument (\S+?)(?:/\S+)?: expected (?:one|at least one) argument", err)
+            if bare and bare.group(1) in form:  # an option named without its value: it is real
+                i = len(form) - 1 - form[::-1].index(bare.group(1))
+                form = form[:i] + form[i + 1:]
+                continue
             missing = err and re.search(r"the following arguments are required: (.*)$|"
                                         r"one of the arguments (\S+)", err)
             if not missing:
@@ -147,8 +158,10 @@ def parse_problem(line: str, *, synopsis: bool) -> str | None:
             for name in (missing.group(1) or missing.group(2)).split(", "):
                 action = _action(sub, name.split("/")[0])
                 assert action is not None, f"{sub.prog}: the parser requires {name!r}, which it does not have"
+                value = _sample(action) if action.nargs != 0 else None
+                assert action.nargs == 0 or value is not None, f"{sub.prog}: no sample value for {name!r}"
                 form = form + ([action.option_strings[0]] if action.option_strings else []) + (
-                    [_sample(action)] if action.nargs != 0 else [])
+                    [value] if value is not None else [])
         if err:
             return f"{' '.join(form)!r}: {err}"
     return None
@@ -171,12 +184,14 @@ def test_the_docs_have_command_lines_of_both_programs_and_both_kinds() -> None:
 
 
 @pytest.mark.parametrize(("line", "synopsis", "why"), [
-    ("gcs-swarm simulate missions/seven_real.yaml --log logs/s7 --latency 0.1", False, "unrecognized arguments"),
+    ("gcs-swarm simulate missions/seven_real.yaml --log logs/s7 --no-such-option 0.1", False, "unrecognized arguments"),
     ("gcs-swarm simulate missions/seven_real.yaml", False, "required"),
-    ("gcs-swarm simulate --plant ... --latency", True, "unrecognized arguments"),
+    ("gcs-swarm simulate --setpoints ... --no-such-option", True, "unrecognized arguments"),
     ("gcs-swarm fly|simulat ...", True, "invalid choice"),
     ("vehicle-sim --count N --autopilot apm", True, "invalid choice"),
     ("vehicle-sim --count N", False, "--count"),  # an example to type has values, not METAVARS
+    ("vehicle-sim --count", False, "expected one argument"),
+    ("vehicle-sim --no-such-option", True, "unrecognized arguments"),
 ])
 def test_a_stale_line_is_named_with_what_the_parser_says(line: str, synopsis: bool, why: str) -> None:
     problem = parse_problem(line, synopsis=synopsis)
@@ -186,6 +201,7 @@ def test_a_stale_line_is_named_with_what_the_parser_says(line: str, synopsis: bo
 def test_a_synopsis_and_a_shell_line_are_read_as_they_are_meant(tmp_path: Path) -> None:
     assert parse_problem("gcs-swarm fly MISSION --connect ... --resume LOGDIR [--then continue|home]",
                          synopsis=True) is None
+    assert parse_problem("vehicle-sim --count", synopsis=True) is None  # the option, named in prose
     doc = tmp_path / "doc.md"
     doc.write_text("Run `gcs-swarm plot DIR` or `vehicle-sim`.\n\n```sh\n"
                    "gcs-swarm check m.yaml && vehicle-sim --count 2   # two\nls\n```\n\n```yaml\n"
