@@ -9,9 +9,10 @@ One intake, signed or not: bytes -> frames -> the table.
 * frames -> the table, one route per message kind. A LOCAL_POSITION_NED that starts a datagram
   of a fleet vehicle from its known peer (the bulk of a fleet's downlink) is queued;
   :meth:`FleetIntake.flush` takes the queue (every reader of the table flushes first) through
-  :meth:`~FleetIntake._take_positions`: many in one NumPy batch, a few one by one as the
-  session's handler takes a position (its general twin, ``tests/test_link_fastpath.py``: the
-  same effects). Every other frame is a message for its vehicle's session
+  :meth:`~FleetIntake._take_positions`: many in one NumPy batch (with the GLOBAL_POSITION_INT
+  that rides behind them), a few one by one as the sessions' handlers take them (its general
+  twin, ``tests/test_link_fastpath.py``: the same effects). Every other frame is a message
+  for its vehicle's session
   (:meth:`~.session.VehicleSession.receive_message`), routed by the :class:`~.demux.Demux`, or
   straight when it comes from a fleet vehicle's known peer.
 
@@ -32,7 +33,7 @@ from typing import Any
 import numpy as np
 
 from ..wire import LPN_FRAME, lpn_record
-from ..wire.hot import LOCAL_POSITION_NED
+from ..wire.hot import GLOBAL_POSITION_INT, LOCAL_POSITION_NED
 from .codec import PeerCodec, message
 from .demux import Demux, VehicleKey
 from .events import Event, GlobalPosition, GpsGlobalOrigin, Heartbeat, LocalPosition
@@ -57,6 +58,8 @@ _RAW_LPN_BLOCKS = np.dtype({"names": ["time_boot_ms", "pos", "vel", "rx"],
 _BATCH_MIN_FRAMES = 8
 _LPN_ID = LOCAL_POSITION_NED.msgid
 _LPN_FIELDS = LOCAL_POSITION_NED.fields
+_GPI_ID = GLOBAL_POSITION_INT.msgid
+_GPI_FIELDS = GLOBAL_POSITION_INT.fields
 _LPN_LEN = LPN_FRAME.itemsize  # a whole LOCAL_POSITION_NED frame, its payload untrimmed
 
 
@@ -181,10 +184,10 @@ class FleetIntake:
             return
         rows, self._queue = self._queue, []
         self._queued.clear()
-        self._take_positions(rows)
-        for hot, link, peer, frames, rest, now_s in rows:
-            if len(frames) > 1:
-                self._take_messages(hot, frames[1:], now_s)
+        taken = self._take_positions(rows)
+        for (hot, link, peer, frames, rest, now_s), k in zip(rows, taken, strict=True):
+            if len(frames) > k:
+                self._take_messages(hot, frames[k:], now_s)
             if rest:
                 self._general(link, peer, rest, now_s)
 
@@ -235,16 +238,19 @@ class FleetIntake:
         self.demux.heard(hot.key, now_s)
         self._note_outgoing(session)
 
-    def _take_positions(self, rows: list[_Queued]) -> None:
-        """The LOCAL_POSITION_NED at the start of each queued datagram, into the sessions and
+    def _take_positions(self, rows: list[_Queued]) -> list[int]:
+        """The positions at the start of each queued datagram (its LOCAL_POSITION_NED, and the
+        GLOBAL_POSITION_INT that rides right behind it when both are due), into the sessions and
         the table: many in one NumPy batch (:meth:`_take_positions_batch`, the fast path), a
-        few one by one (:meth:`_take_position`, its general twin). Both have the effects of the
-        general path on each datagram as it arrived (``tests/test_link_fastpath.py``)."""
+        few one by one (:meth:`_take_position`, its general twin: the GLOBAL_POSITION_INT is
+        then taken as every other frame). Both have the effects of the general path on each
+        datagram as it arrived (``tests/test_link_fastpath.py``). Returns how many leading
+        frames of each datagram were taken."""
         if len(rows) >= _BATCH_MIN_FRAMES:
-            self._take_positions_batch(rows)
-            return
+            return self._take_positions_batch(rows)
         for hot, _, _, frames, _, now_s in rows:
             self._take_position(hot, frames[0], now_s)
+        return [1] * len(rows)
 
     def _take_position(self, hot: _Hot, frame: bytes, now_s: float) -> None:
         """One LOCAL_POSITION_NED frame of ``hot``'s vehicle, as its session's handler takes it
@@ -263,10 +269,12 @@ class FleetIntake:
         self.demux.heard(hot.key, now_s)
         self._note_outgoing(session)
 
-    def _take_positions_batch(self, rows: list[_Queued]) -> None:
-        """:meth:`_take_positions` for many: the frames decoded together, with the effects of
-        :meth:`_take_messages` on each (the table, each session's ``local_position`` and
-        clock, the frames kept).
+    def _take_positions_batch(self, rows: list[_Queued]) -> list[int]:
+        """:meth:`_take_positions` for many: the LOCAL_POSITION_NED frames decoded together,
+        with the effects of :meth:`_take_position` on each (the table, each session's
+        ``local_position`` and clock, the frames kept), then each GLOBAL_POSITION_INT right
+        behind one, decoded by its layout straight into the session
+        (:meth:`~.session.VehicleSession.take_global_position`, what its handler does).
 
         One vehicle has at most one frame here (:meth:`receive_data` flushes before a second),
         and the general path's pending samples are applied first (they are older), so the
@@ -308,8 +316,22 @@ class FleetIntake:
         table.write(taken, t_ms, rx, a_pos, a_vel)
         self.changed.update(taken.tolist())
         self.demux.heard_many([h.key for h in hots], [r[5] for r in rows])
-        if self.record_frames:
+        record = self.record_frames
+        if record:
             self.rx_log.extend((f, r[5]) for f, r in zip(firsts, rows, strict=True))
+        # behind the position: GLOBAL_POSITION_INT (due with one in four at 20 / 5 Hz)
+        taken_frames = []
+        for hot, _, _, frames, _, now_s in rows:
+            if len(frames) > 1 and frames[1][7] == _GPI_ID and not frames[1][8] and not frames[1][9]:
+                g = frames[1]
+                if record:
+                    self.rx_log.append((g, now_s))
+                session = hot.session
+                self._on_clock_events(session, session.take_global_position(_GPI_FIELDS(g, 0, len(g)), now_s))
+                taken_frames.append(2)
+            else:
+                taken_frames.append(1)
+        return taken_frames
 
     def _on_clock_events(self, session: VehicleSession, events: list[Event]) -> None:
         """What a session's clock found in a timestamp (a reboot, rarely anything)."""

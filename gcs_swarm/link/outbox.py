@@ -59,8 +59,12 @@ class SessionOutbox:
     autopilot: AutopilotKind | None
     origin: GpsGlobalOrigin | None
     home: HomePosition | None
-    global_position: GlobalPosition | None
     last_statustext: StatusText | None
+
+    @property
+    def global_position(self) -> GlobalPosition | None:
+        """The newest GLOBAL_POSITION_INT (the receiving half keeps it)."""
+        raise NotImplementedError
 
     def __init__(self, sysid: int, compid: int, codec: PeerCodec, *, command_timeout_s: float,
                  command_attempts: int, command_backoff: float) -> None:

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from collections.abc import Sequence
 from typing import Any
 
 from pymavlink.dialects.v20.ardupilotmega import MAVLink_message
@@ -112,7 +113,8 @@ class VehicleSession(SessionOutbox):
         # the newest LOCAL_POSITION_NED as (time_boot_ms, x, y, z, vx, vy, vz, rx_time_s), made
         # into a LocalPosition only when read (the fleet's batch stores 20+ a second per vehicle)
         self._lpn_raw: tuple[Any, ...] | None = None
-        self.global_position: GlobalPosition | None = None
+        self._global_position: GlobalPosition | None = None
+        self._gpi_raw: tuple[Sequence[int], float] | None = None  # as _lpn_raw: (fields, rx_time_s)
         self.origin: GpsGlobalOrigin | None = None
         self.home: HomePosition | None = None
         self.version: AutopilotVersion | None = None
@@ -265,13 +267,35 @@ class VehicleSession(SessionOutbox):
         return ev
 
     def _on_global_position(self, msg: MAVLink_message, now_s: float) -> list[Event]:
-        ev = GlobalPosition(msg.time_boot_ms, msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3,
-                            msg.relative_alt * 1e-3, (msg.vx * 0.01, msg.vy * 0.01, msg.vz * 0.01), now_s)
-        events: list[Event] = []
-        self._stamp(msg.time_boot_ms, now_s, events)
-        self.global_position = ev
+        events = self.take_global_position((msg.time_boot_ms, msg.lat, msg.lon, msg.alt, msg.relative_alt,
+                                            msg.vx, msg.vy, msg.vz), now_s)
+        ev = self.global_position
+        assert ev is not None
         events.append(ev)
         return events
+
+    def take_global_position(self, fields: Sequence[int], now_s: float) -> list[Event]:
+        """GLOBAL_POSITION_INT fields (time_boot_ms, lat, lon, alt, relative_alt, vx, vy, vz) in
+        wire units [ms, degE7, degE7, mm, mm, cm/s], as the message's handler takes them, without
+        its event: the new :attr:`global_position` is it (made when read). For the fleet's batch
+        of positions (:mod:`.intake`). Returns what the clock found (a reboot), almost always
+        nothing."""
+        self._gpi_raw = (fields, now_s)
+        self._global_position = None
+        events: list[Event] = []
+        self._stamp(fields[0], now_s, events)
+        return events
+
+    @property
+    def global_position(self) -> GlobalPosition | None:
+        """The newest GLOBAL_POSITION_INT [WGS-84; SI units], or None."""
+        ev = self._global_position
+        r = self._gpi_raw
+        if ev is None and r is not None:
+            f, rx_s = r
+            ev = self._global_position = GlobalPosition(f[0], f[1] * 1e-7, f[2] * 1e-7, f[3] * 1e-3, f[4] * 1e-3,
+                                                        (f[5] * 0.01, f[6] * 0.01, f[7] * 0.01), rx_s)
+        return ev
 
     def _on_stamped(self, msg: MAVLink_message, now_s: float) -> list[Event]:
         events: list[Event] = []
