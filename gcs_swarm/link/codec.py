@@ -1,4 +1,9 @@
-"""The pymavlink codec behind a small interface: bytes in -> messages, with counters.
+"""Where received bytes become frames and messages, with counters: one peer's codec.
+
+The one place the ground station's intake turns bytes into frames, signed or not
+(:meth:`PeerCodec.frames`: the whole frames of the hot telemetry, CRC and signature checked,
+decoded by their layouts), with pymavlink as its general twin for everything else
+(:meth:`PeerCodec._parse`); :meth:`PeerCodec.feed` is both, in order.
 
 One :class:`PeerCodec` per remote peer (an address on a link): MAVLink sequence numbers and
 partially received frames belong to the peer that sent them, so two peers must never share a
