@@ -90,7 +90,7 @@ LOOP_LATENCY_S = 0.15
 
 #: The loop delay [s] to allow for per autopilot (``HEARTBEAT.autopilot`` as "ardupilot" /
 #: "px4"): the live ground station re-plans a mission for its fleet's largest
-#: (:meth:`gcs_swarm.mission.Mission.with_loop_latency`), and ``check --autopilot`` predicts on it.
+#: (:func:`gcs_swarm.mission.with_loop_latency`), and ``check --autopilot`` predicts on it.
 #: PX4 answers later than ArduCopter. Measured on PX4 SIH (7 instances, seven_real, cap 1.43 rad/s at 0.15 s): the last ~4 s of
 #: every stage oscillated at ~5 rad/s, saturated at 3 m/s^2 (938 saturated uav-ticks, deadline
 #: errors 0.21-0.55 m against a 0.4 m tolerance); at 0.3 s (1.0 rad/s) ten real PX4 were 0.32 /

@@ -24,7 +24,7 @@ from scipy.spatial import cKDTree
 from ..control.timescale import AUTOPILOT_LOOP_LATENCY_S, LOOP_LATENCY_S
 from ..dynamics import Disturbance
 from ..errors import FlightError
-from ..mission.feasibility import omega_max_of
+from ..mission.feasibility import omega_max_of, with_loop_latency
 from ..mission.judgement import near_misses, problems
 from ..mission.prediction import Feasibility, Problem, StagePrediction
 from .fly import InMemoryFlight, InMemoryTick, LinkDelay
@@ -46,7 +46,7 @@ def planned_for(mission: Mission, autopilot: str) -> Mission:
     """``mission`` re-planned for ``autopilot``'s loop delay, as ``fly`` re-plans it when it
     finds that autopilot (:data:`gcs_swarm.control.timescale.AUTOPILOT_LOOP_LATENCY_S`)."""
     kind = kernel_autopilot(autopilot)
-    return mission.with_loop_latency(AUTOPILOT_LOOP_LATENCY_S.get(kind, LOOP_LATENCY_S))
+    return with_loop_latency(mission, AUTOPILOT_LOOP_LATENCY_S.get(kind, LOOP_LATENCY_S))
 
 
 class _Figures:

@@ -23,7 +23,7 @@ from pathlib import Path
 from typing import Any, Protocol
 
 from ..errors import GcsSwarmError
-from ..mission import load_mission
+from ..mission import load_mission, with_loop_latency
 from ..mqtt.commands import SwarmCommand
 from ..mqtt.payloads import EventKind
 from .runner import LiveEvent, LiveSnapshot, MissionRunner
@@ -88,13 +88,13 @@ class StageEnds:
 
 def _load_mission_file(path: str | None, loop_latency_s: float | None = None) -> Any:
     """In the worker process: the Mission (planned for ``loop_latency_s``, the flying fleet's:
-    :meth:`~gcs_swarm.mission.Mission.with_loop_latency`), or the error text (exceptions need
+    :func:`~gcs_swarm.mission.with_loop_latency`), or the error text (exceptions need
     not pickle). ``None`` only warms the worker up."""
     if path is None:
         return None
     try:
         mission = load_mission(Path(path))
-        return mission if loop_latency_s is None else mission.with_loop_latency(loop_latency_s)
+        return mission if loop_latency_s is None else with_loop_latency(mission, loop_latency_s)
     except GcsSwarmError as exc:
         return str(exc)
     except Exception as exc:  # e.g. ValueError "embedded null byte" from open()

@@ -81,7 +81,7 @@ from ..flightlog import FlightRecorder
 from ..link import AutopilotKind, FleetLink, FleetVehicle, GateLimits, Link, LinkAnomalies
 from ..link.signing import LinkSigning, default_key_path, load_keys
 from ..link.together import all_or_cancel
-from ..mission import Mission, load_mission
+from ..mission import Mission, load_mission, with_loop_latency
 from ..mission.feasibility import omega_max_of
 from .clock import Clock, LoopClock
 from .failsafe import GcsLossFailsafe, check_gcs_loss
@@ -627,7 +627,7 @@ class MissionRunner:
         self._flying_modes = [_FLYING_MODE[k] for k in self._kinds]
         if rec is not None and rec.loop_latency_s > self.mission.loop_latency_s:
             # the stage clocks the flight was flown on (re-planned for its autopilots and link)
-            self.mission = await asyncio.to_thread(self.mission.with_loop_latency, rec.loop_latency_s)
+            self.mission = await asyncio.to_thread(with_loop_latency, self.mission, rec.loop_latency_s)
             self.control.set_mission(self.mission)
         await self._plan_for_autopilots()
         if rec is None and o.predict:
@@ -675,7 +675,7 @@ class MissionRunner:
         # the closed-loop check takes a second or two, before take-off (no setpoint stream yet):
         # in a thread, so that the links' timers at least get the GIL between its NumPy calls
         try:
-            self.mission = await asyncio.to_thread(mission.with_loop_latency, latency)
+            self.mission = await asyncio.to_thread(with_loop_latency, mission, latency)
         except InfeasibleStageError as exc:
             if not slow_link:
                 raise

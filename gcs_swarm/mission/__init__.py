@@ -75,6 +75,7 @@ heading, which is the route's heading at the stage's deadline unless the stage s
 stage (Sec. IV-A), not rotated as a rigid body.
 """
 
+from .feasibility import with_loop_latency
 from .formation import (
     FanBijection,
     assign_slots,
@@ -102,4 +103,5 @@ __all__ = [
     "standard_pattern",
     "turn_angle_from_chord",
     "validate_spec",
+    "with_loop_latency",
 ]

@@ -30,6 +30,7 @@ the closed-loop prediction ``gcs-swarm check`` prints (:mod:`gcs_swarm.flight.pr
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -335,3 +336,28 @@ def check_feasibility(mission: Mission, graph: FormationGraph | None = None, *,
         err.errors = [(r.field, r.message, r.value) for r in result.refusals]
         raise err
     return result
+
+
+def with_loop_latency(mission: Mission, latency_s: float, *, start_ned_m: ArrayLike | None = None) -> Mission:
+    """``mission`` re-planned for a loop that answers ``latency_s`` [s] late (beyond the
+    airframe's lag and the control period): the default time-scaling cap is lowered to
+    ``0.5 / (lag + dt + latency_s)`` and every stage's clock is chosen and checked again
+    (``start_ned_m`` (N, 3) [m; NED]: where the fleet starts, if not on the launch grid).
+
+    A mission whose ``control.omega_max_rad_s`` is set keeps its cap and is returned as is.
+
+    Raises
+    ------
+    ValueError
+        ``latency_s`` is not a number >= 0.
+    InfeasibleStageError
+        A stage cannot meet its deadline with the lower cap.
+    """
+    if not (math.isfinite(latency_s) and latency_s >= 0):
+        raise ValueError(f"with_loop_latency: latency_s must be a number >= 0, got {latency_s!r}")
+    if mission.spec.control.omega_max_rad_s is not None or latency_s == mission.loop_latency_s:
+        return mission
+    m = replace(mission, loop_latency_s=float(latency_s), stages=tuple(
+        replace(st, scaling=None) for st in mission.stages), feasibility=None, warnings=(),
+        detours=DetourSet())
+    return m.checked(check_feasibility(m, start_ned_m=start_ned_m))

@@ -122,7 +122,7 @@ class Mission:
     feasibility: Feasibility | None = None
     #: the loop delay [s] the default time-scaling cap allows for beyond the airframe's lag and
     #: the control period (:func:`gcs_swarm.control.timescale.default_omega_max`); the live
-    #: ground station raises it for an autopilot that answers later (:meth:`with_loop_latency`)
+    #: ground station raises it for an autopilot that answers later (:func:`gcs_swarm.mission.feasibility.with_loop_latency`)
     loop_latency_s: float = LOOP_LATENCY_S
     #: the obstacle passages the planner timed (:mod:`gcs_swarm.mission.detours`), with the clocks
     detours: DetourSet = field(default_factory=DetourSet)
@@ -158,31 +158,6 @@ class Mission:
             for st, p, sc in zip(self.stages, result.stages, result.scalings, strict=True))
         return replace(self, stages=stages, warnings=tuple(w.message for w in result.warnings),
                        feasibility=result, detours=result.detours)
-
-    def with_loop_latency(self, latency_s: float, *, start_ned_m: Any = None) -> Mission:
-        """This mission re-planned for a loop that answers ``latency_s`` [s] late (beyond the
-        airframe's lag and the control period): the default time-scaling cap is lowered to
-        ``0.5 / (lag + dt + latency_s)`` and every stage's clock is chosen and checked again
-        (``start_ned_m`` (N, 3) [m; NED]: where the fleet starts, if not on the launch grid).
-
-        A mission whose ``control.omega_max_rad_s`` is set keeps its cap and is returned as is.
-
-        Raises
-        ------
-        InfeasibleStageError
-            A stage cannot meet its deadline with the lower cap.
-        """
-        if not (math.isfinite(latency_s) and latency_s >= 0):
-            raise ValueError(f"with_loop_latency: latency_s must be a number >= 0, got {latency_s!r}")
-        if self.spec.control.omega_max_rad_s is not None or latency_s == self.loop_latency_s:
-            return self
-        # the check runs on missions (it imports this module): imported when a re-plan asks for it
-        from .feasibility import check_feasibility
-
-        m = replace(self, loop_latency_s=float(latency_s), stages=tuple(
-            replace(st, scaling=None) for st in self.stages), feasibility=None, warnings=(),
-            detours=DetourSet())
-        return m.checked(check_feasibility(m, start_ned_m=start_ned_m))
 
     def control_plan(self, scalings: Any = None) -> ControlPlan:
         """The frozen plan the controller flies (:class:`gcs_swarm.control.ControlPlan`).
