@@ -135,8 +135,10 @@ def run(coro):
 def test_a_second_ground_station_takes_the_airborne_fleet_over_and_finishes_the_mission(
         trio, tmp_path, autopilot, outage_s, found_in):
     first, resumed = tmp_path / "flight", tmp_path / "flight" / "resume-1"
+    # the re-check before the takeover has its own story below: in simulated time a thread's
+    # seconds of work let the clock jump ahead (the landing fleet would touch down meanwhile)
     out = run(crash_then_take_over(trio, first, outage_s=outage_s, autopilot=autopilot,
-                                   resume={"resume_from": first}))
+                                   resume={"resume_from": first, "predict": False}))
     second: MissionRunner = out["second"]
     assert second.phase == "done", second.phase
     assert out["modes_at_resume"] == [found_in] * 3
@@ -172,7 +174,7 @@ def test_a_second_ground_station_takes_the_airborne_fleet_over_and_finishes_the_
 def test_a_fleet_taken_over_can_be_brought_home_instead(trio, tmp_path):
     first = tmp_path / "flight"
     out = run(crash_then_take_over(trio, first, outage_s=4.0, autopilot="ardupilot",
-                                   resume={"resume_from": first, "then": "home", "log_dir": tmp_path / "home"}))
+                                   resume={"resume_from": first, "predict": False, "then": "home", "log_dir": tmp_path / "home"}))
     second: MissionRunner = out["second"]
     assert second.phase == "done"
     kinds = [e.kind for e in second.events]
@@ -194,7 +196,7 @@ def test_a_takeover_refuses_a_vehicle_that_is_on_the_ground_naming_it(trio, tmp_
 
     with pytest.raises(FlightError, match=r"cannot continue the mission: 1 of 3 vehicle\(s\) are not flying: uav 2 "
                                           r".*disarmed.*--then home"):
-        run(crash_then_take_over(trio, first, outage_s=4.0, autopilot="ardupilot", resume={"resume_from": first},
+        run(crash_then_take_over(trio, first, outage_s=4.0, autopilot="ardupilot", resume={"resume_from": first, "predict": False},
                                  before_resume=land_one))
 
 
