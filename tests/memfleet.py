@@ -4,7 +4,9 @@ No sockets and no wall clock: every vehicle is a :class:`MemoryLink` whose bytes
 its autopilot (``FleetEngine.receive``) and whose telemetry comes from ``FleetEngine.advance``;
 the event loop runs on a :class:`~gcs_swarm.live.clock.ManualClock` that jumps to the next timer
 whenever nothing is ready (:class:`SimulatedTimeLoop`), so a minute of flight takes about as
-long as the CPU needs to compute it, and the same seed flies the same flight. The runner, the
+long as the CPU needs to compute it, and the same seed flies the same flight. Work the loop
+hands to a thread (``asyncio.to_thread``: the runner's prediction) takes no simulated time: the
+clock stands until it is done. The runner, the
 fleet link and the simulator get that one clock.
 
     with SimulatedTimeLoop() as loop:
@@ -52,8 +54,19 @@ class _JumpingSelector(selectors.DefaultSelector):
     def __init__(self, clock: ManualClock) -> None:
         super().__init__()
         self._clock = clock
+        #: jobs the loop handed to a thread and still waits for (SimulatedTimeLoop.run_in_executor)
+        self.in_threads = 0
 
     def select(self, timeout: float | None = None) -> list[tuple[selectors.SelectorKey, int]]:
+        if self.in_threads and timeout != 0:
+            # a thread computes (the runner's prediction, a re-plan): its work takes no
+            # simulated time, so the clock stands until it is done (its result wakes the
+            # loop through the self-pipe) instead of jumping on and flying the fleet meanwhile
+            ready = super().select(0.05 if timeout is None else min(timeout, 0.05))
+            if not ready or not self.in_threads:
+                return ready
+            self._clock.advance(_PASS_S)
+            return ready
         ready = super().select(0)
         if timeout is None and not ready:
             raise RuntimeError("simulated time: nothing is scheduled and nothing can arrive (deadlock)")
@@ -72,8 +85,20 @@ class SimulatedTimeLoop(asyncio.SelectorEventLoop):
 
     def __init__(self, clock: ManualClock | None = None, *, limit_s: float = 3600.0) -> None:
         self.clock = clock if clock is not None else ManualClock(1000.0)
-        super().__init__(selector=_JumpingSelector(self.clock))
+        self._jumping = _JumpingSelector(self.clock)
+        super().__init__(selector=self._jumping)
         self._limit_s = self.clock.now() + limit_s
+
+    def run_in_executor(self, executor: Any, func: Callable[..., Any], *args: Any) -> asyncio.Future[Any]:
+        """As asyncio's, and the clock stands while the job runs (see :class:`_JumpingSelector`)."""
+        fut = super().run_in_executor(executor, func, *args)
+        self._jumping.in_threads += 1
+
+        def done(_: asyncio.Future[Any]) -> None:
+            self._jumping.in_threads -= 1
+
+        fut.add_done_callback(done)
+        return fut
 
     def time(self) -> float:
         now = self.clock.now()
