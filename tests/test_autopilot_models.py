@@ -26,6 +26,7 @@ def _check(diff: dict[str, tuple[float, float]], rms_max: float, abs_max: float)
         assert peak < abs_max, (axis, diff)
 
 
+@pytest.mark.slow
 def test_arducopter_answers_acceleration_setpoints_as_recorded():
     """Acceleration only (0x0C3F), the whole recording: the profile, then GUID_TIMEOUT (the last
     command goes on for 3 s) and the brake to rest."""
@@ -46,6 +47,7 @@ def test_a_double_integrator_would_fail_the_same_replay():
     assert rms_vx > 2.0
 
 
+@pytest.mark.slow
 def test_arducopter_answers_velocity_and_acceleration_setpoints_as_recorded():
     """Velocity + acceleration (0x0C07), the scheme the ground station flies. The +/-4 m/s^2
     pulse (beyond what the shaper follows: the recording overshoots to 7.4 m/s about 1 s late)

@@ -48,6 +48,7 @@ def _mast_too_soon() -> dict:
 # -- the check agrees with the flight ---------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_slots_within_an_obstacles_reach_are_detoured_and_the_check_agrees_with_the_flight(tmp_path):
     """The check's closed loop is the flight: its deadline errors and clearances on ArduCopter's
     model are what ``simulate`` flies on it, and the detour keeps the mast out of reach."""
@@ -131,6 +132,7 @@ def test_check_prints_the_design_table_for_paper_obstacle_and_its_time():
     assert checked > 0.0, out
 
 
+@pytest.mark.slow
 def test_check_json_for_tools_and_a_refused_mission_exits_1(tmp_path, capsys):
     assert main(["check", str(MISSIONS / "quick_demo.yaml"), "--json"]) == 0
     report = json.loads(capsys.readouterr().out)
@@ -159,6 +161,7 @@ def test_check_json_for_tools_and_a_refused_mission_exits_1(tmp_path, capsys):
 # -- a verdict on every flight -----------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_simulate_ends_with_a_verdict_line_and_exit_status(tmp_path, capsys):
     assert main(["simulate", str(MISSIONS / "quick_demo.yaml"), "--log", str(tmp_path / "ok"), "--quiet"]) == 0
     assert "verdict: PASS - 4/4 deadlines met within 0.300 m (worst: stage '" in capsys.readouterr().out

@@ -16,6 +16,7 @@ ROOT = Path(__file__).resolve().parents[1]
 QUICK_DEMO = ROOT / "missions" / "quick_demo.yaml"
 
 
+@pytest.mark.slow
 def test_simulate_quick_demo_end_to_end(tmp_path, capsys):
     log = tmp_path / "log"
     assert main(["simulate", str(QUICK_DEMO), "--log", str(log), "--quiet"]) == 0
@@ -66,6 +67,7 @@ def test_simulate_rejects_a_bad_rate(tmp_path, capsys, rate):
     assert "--rate" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_the_installed_console_script_runs(tmp_path):
     """The real entry point in a fresh interpreter (what a user types)."""
     exe = Path(sys.executable).with_name("gcs-swarm")

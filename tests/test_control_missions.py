@@ -79,6 +79,7 @@ def flown(request):
     return fly(request.param)
 
 
+@pytest.mark.slow
 def test_every_uav_reaches_its_slot_by_every_deadline(flown):
     tol = flown.mission.deadline_tolerance_m
     assert set(flown.deadline_err) == {s.name for s in flown.mission.stages}
@@ -94,6 +95,7 @@ def test_no_collision_no_obstacle_contact_and_limits_held(flown):
 
 
 @pytest.mark.parametrize("name", ["paper_obstacle.yaml", "paper_turn.yaml"])
+@pytest.mark.slow
 def test_without_time_scaling_the_same_stages_miss_their_deadlines(name):
     f = fly(name, time_scaling=False)
     tol = f.mission.deadline_tolerance_m

@@ -41,6 +41,7 @@ MAST_ON_ROUTE = {"type": "cylinder", "center_ne_m": [60, 0], "radius_m": 3, "hei
 # -- the user's story -----------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_a_mast_on_the_route_is_passed_by_a_detour_the_check_reports(tmp_path):
     m = build_mission(_demo(MAST_ON_ROUTE), path="mast.yaml")
     assert len(m.detours) == 1 and m.detours.detours[0].obstacles == (0,)
@@ -55,6 +56,7 @@ def test_a_mast_on_the_route_is_passed_by_a_detour_the_check_reports(tmp_path):
     assert summary["min_obstacle_clearance"]["clearance_m"] >= sd
 
 
+@pytest.mark.slow
 def test_without_the_detour_the_same_flight_is_held_off_its_slots_by_the_mast(tmp_path):
     """What the detour is for: the same mission flown on the laws' own paths pushes into the
     mast's repulsion, and either misses or is stopped by its governor (the detour can fail: this
@@ -69,6 +71,7 @@ def test_without_the_detour_the_same_flight_is_held_off_its_slots_by_the_mast(tm
         assert not v.ok, v.line
 
 
+@pytest.mark.slow
 def test_two_masts_either_side_are_passed_through_the_gate_or_around_it(tmp_path):
     gate = [{"type": "cylinder", "center_ne_m": [80, -14], "radius_m": 3, "height_m": 40},
             {"type": "cylinder", "center_ne_m": [80, 14], "radius_m": 3, "height_m": 40}]
@@ -82,6 +85,7 @@ def test_two_masts_either_side_are_passed_through_the_gate_or_around_it(tmp_path
     assert summary["min_pairwise_distance"]["distance_m"] >= m.safety_radius_m
 
 
+@pytest.mark.slow
 def test_a_mast_reached_too_soon_opens_the_detour_before_the_mission(tmp_path):
     """A mast 20 m up the route: no time to open the formation in flight. The detour is open from
     the start instead: the fleet forms up on the launch grid's image (Mission.start_ned_m), so the

@@ -5,9 +5,9 @@ Drawn from ``gcs_swarm.mission.sampling.random_mission`` (the issue's population
 Every mission ``gcs-swarm check`` admits (its default: the closed loop on ArduCopter's model)
 flies ``simulate`` with its verdict passed on the ideal, ArduCopter and PX4 plants: no deadline
 missed, no pair closer than the safety radius, no uav closer to a mast than its safety distance.
-Every mission it refuses names the field to change. One example in the quick tier; the slow tier
-draws more (``GCS_SWARM_PROPERTY_EXAMPLES``, default 6); ``benchmarks/random_missions.py`` flies
-50 and prints the figures.
+Every mission it refuses names the field to change. The slow tier draws a few
+(``GCS_SWARM_PROPERTY_EXAMPLES``, default 4: each is a check and three flights, ~20 s of CPU);
+``benchmarks/random_missions.py`` flies 50 and prints the figures.
 """
 
 from __future__ import annotations
@@ -49,14 +49,8 @@ def _admitted_flies_on_every_plant(seed: int, masts: int) -> None:
         assert v.ok, (plant, seed, masts, v.line)
 
 
-@settings(max_examples=1, deadline=None, derandomize=True, suppress_health_check=list(HealthCheck))
-@given(seed=st.integers(0, 10_000), masts=st.integers(1, 2))
-def test_an_admitted_random_mission_with_masts_flies_on_every_autopilot(seed, masts):
-    _admitted_flies_on_every_plant(seed, masts)
-
-
 @pytest.mark.slow
-@settings(max_examples=int(os.environ.get("GCS_SWARM_PROPERTY_EXAMPLES", "6")), deadline=None,
+@settings(max_examples=int(os.environ.get("GCS_SWARM_PROPERTY_EXAMPLES", "4")), deadline=None,
           suppress_health_check=list(HealthCheck))
 @given(seed=st.integers(0, 10_000), masts=st.integers(0, 2))
 def test_every_admitted_random_mission_flies_on_every_autopilot(seed, masts):

@@ -12,6 +12,7 @@ from __future__ import annotations
 import tempfile
 
 import numpy as np
+import pytest
 from hypothesis import HealthCheck, event, example, given, settings
 from hypothesis import strategies as st
 
@@ -89,6 +90,7 @@ SPHERE_ON_THE_ROUTE = _found(1, 0.0, 2.0, [
     {"name": "s1", "kind": "turn", "t_start_s": 19.0, "duration_s": 8.0}])
 
 
+@pytest.mark.slow  # 25 closed-loop predictions and flights: ~25 s
 @settings(max_examples=int(__import__("os").environ.get("PROP_N", "25")), deadline=None,
           suppress_health_check=[HealthCheck.too_slow])
 @given(data=missions())

@@ -348,6 +348,7 @@ def _check_ground_station(bursts: Traffic) -> FleetProtocol:
 
 @FUZZ
 @given(downlink_traffic(dirty=False))
+@pytest.mark.slow
 def test_whole_frames_mutated_or_not_add_up_and_paths_agree(bursts):
     ref = _check_ground_station(bursts)
     # datagrams of whole frames: every frame fed is one message, one bad frame or one unknown id
@@ -372,6 +373,7 @@ def _split_frames(data: bytes) -> list[bytes]:
 
 @FUZZ
 @given(downlink_traffic(dirty=True))
+@pytest.mark.slow
 def test_garbage_cut_frames_and_impostors_change_nothing_they_should_not(bursts):
     _check_ground_station(bursts)
 

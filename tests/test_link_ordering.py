@@ -173,6 +173,7 @@ def test_the_status_line_shows_late_and_jumped_positions() -> None:
 
 # ---------------------------------------------------------------- over loopback UDP
 @pytest.mark.timeout(120)
+@pytest.mark.slow
 async def test_reordered_datagrams_over_udp_never_move_the_table_backwards(tmp_path) -> None:
     """vehicle-sim's downlinks delay each datagram by 10-110 ms (seeded jitter), so 20 Hz
     positions overtake each other on the way. Every snapshot's sample is at least as new as

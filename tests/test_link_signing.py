@@ -227,6 +227,7 @@ async def test_a_replayed_signed_frame_is_refused():
         cap.close()
 
 
+@pytest.mark.slow
 async def test_require_refuses_a_vehicle_that_does_not_sign_or_signs_with_another_key():
     ring = KeyRing(KeyEntry.new())
     other = KeyRing(KeyEntry.new(), {2: KeyEntry.new()})  # vehicle 2 signs with a key we lack
@@ -274,6 +275,7 @@ async def test_provision_rotate_revoke_and_the_tlog_holds_no_key(tmp_path):
     assert not [x for x in parser.parse_buffer(data) or [] if x.get_type() == "SETUP_SIGNING"]
 
 
+@pytest.mark.slow
 def test_the_keys_command_provisions_rotates_and_revokes_a_simulated_fleet(tmp_path, capsys):
     """``gcs-swarm keys`` as an operator runs it, against vehicle-sim over loopback UDP."""
     from gcs_swarm.cli import main as gcs_main
@@ -298,6 +300,7 @@ def test_the_keys_command_provisions_rotates_and_revokes_a_simulated_fleet(tmp_p
         assert load_keys(path).key_for(2) is None and load_keys(path).key_for(1) == rotated.fleet.key
 
 
+@pytest.mark.slow
 async def test_fly_with_require_refuses_a_fleet_that_does_not_sign_naming_it(tmp_path):
     """``gcs-swarm fly --signing require`` against vehicles that were never provisioned: the
     flight never starts, and the error names each vehicle and why."""

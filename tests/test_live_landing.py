@@ -47,6 +47,7 @@ def _connect(sim: SimFleet) -> FleetLink:
 
 
 @pytest.mark.parametrize("action", ["land", pytest.param("rtl", marks=pytest.mark.slow)])  # RTL: climb, return, land
+@pytest.mark.slow
 async def test_through_60_percent_loss_every_vehicle_is_confirmed_down(action):
     async with SimFleet(count=3, speedup=SPEEDUP, ekf_delay_s=1.0, seed=7) as sim, _connect(sim) as fleet:
         vehicles = await _airborne(sim, fleet)
@@ -60,6 +61,7 @@ async def test_through_60_percent_loss_every_vehicle_is_confirmed_down(action):
         assert all(t >= 1 for t in report.tries.values())
 
 
+@pytest.mark.slow
 async def test_hold_is_confirmed_by_the_hold_mode():
     async with SimFleet(count=2, speedup=SPEEDUP, ekf_delay_s=1.0, seed=8) as sim, _connect(sim) as fleet:
         vehicles = await _airborne(sim, fleet)
@@ -69,6 +71,7 @@ async def test_hold_is_confirmed_by_the_hold_mode():
         assert [sim.vehicle(i).mode for i in range(2)] == ["BRAKE", "BRAKE"] and sim.truth()["armed"].all()
 
 
+@pytest.mark.slow
 async def test_a_vehicle_that_never_answers_is_named_with_what_it_last_said():
     async with SimFleet(count=2, speedup=SPEEDUP, ekf_delay_s=1.0, seed=9) as sim, _connect(sim) as fleet:
         vehicles = await _airborne(sim, fleet)

@@ -56,6 +56,7 @@ def in_mission_after(runner: MissionRunner, t_s: float):
 
 
 @pytest.mark.parametrize("flavour", ["ardupilot", "px4"])
+@pytest.mark.slow
 def test_the_fleet_takes_off_forms_up_flies_the_mission_and_lands(trio, tmp_path, flavour):
     # ArduPilot: GUIDED, arm, take-off; PX4: a setpoint stream first, then OFFBOARD and arm
     # (an ideal estimator: PX4 SIH's wandering velocity bias is not what is tested here)
@@ -93,6 +94,7 @@ def test_the_fleet_takes_off_forms_up_flies_the_mission_and_lands(trio, tmp_path
     assert np.all(fleet.altitude_m() < 0.2)
 
 
+@pytest.mark.slow
 def test_pause_holds_the_swarm_where_it_is_and_resume_finishes_the_mission(trio, tmp_path):
     seen: dict[str, object] = {}
 
@@ -125,6 +127,7 @@ def test_pause_holds_the_swarm_where_it_is_and_resume_finishes_the_mission(trio,
         assert st["max_formation_err_m"] <= tol, st
 
 
+@pytest.mark.slow
 def test_a_vehicle_lost_mid_mission_is_avoided_and_rejoins_when_its_link_returns(trio, tmp_path):
     log: dict[str, object] = {}
 
@@ -172,6 +175,7 @@ def test_an_abort_mid_mission_lands_every_vehicle_where_it_is(trio, tmp_path):
 
 
 @pytest.mark.parametrize("seed", [1, 4])
+@pytest.mark.slow
 def test_px4s_wandering_velocity_error_is_flown_out_and_every_deadline_is_met(trio, tmp_path, seed):
     # vehicle-sim's PX4 flavour as PX4 SIH is: its EKF's velocity wanders ~0.2 m/s against its
     # own position and the autopilot flies that estimate. The ground station measures the
@@ -196,6 +200,7 @@ def quick_demo():
     return load_mission(Path(__file__).resolve().parent.parent / "missions" / "quick_demo.yaml")
 
 
+@pytest.mark.slow
 def test_a_link_with_50_ms_each_way_is_measured_and_the_mission_replanned_for_it(
         quick_demo, tmp_path):
     # at the default cap this link made quick_demo miss its deadlines by up to 18 m (vehicle-sim,
@@ -230,6 +235,7 @@ def test_a_link_too_slow_for_the_mission_refuses_it_before_take_off_naming_the_r
     run(flight())
 
 
+@pytest.mark.slow
 def test_reordering_latency_of_0_to_100_ms_per_datagram_is_flown_replanned_and_every_deadline_met(
         quick_demo, tmp_path):
     """Issue 11's random latency, at half its size: every datagram, both ways, late by its own
@@ -310,6 +316,7 @@ def test_a_ground_station_that_runs_a_fifth_of_its_frames_lands_the_swarm_and_sa
     assert {ap.mode.name for ap in fleet.sim.autopilots} == {"LAND"}
 
 
+@pytest.mark.slow
 def test_a_busy_host_that_still_runs_most_frames_flies_the_mission(trio, tmp_path):
     # a 0.1 s stall every half second: 80 % of the frames run, nothing to stop for
     runner, fleet = run(fly(trio, options(tmp_path), script=busy_host(0.1, 0.4)))
@@ -319,6 +326,7 @@ def test_a_busy_host_that_still_runs_most_frames_flies_the_mission(trio, tmp_pat
 
 
 @pytest.mark.parametrize("how", ["refused", "never answered"])
+@pytest.mark.slow
 def test_one_vehicle_that_will_not_take_guided_lands_the_fleet_and_nobody_arms_or_climbs_after(
         trio, tmp_path, how):
     # Vehicle 2 will not go to GUIDED (refused, as a real ArduCopter without a position refuses
@@ -386,6 +394,7 @@ class _Dropped(Exception):
     """A command the test's vehicle never receives."""
 
 
+@pytest.mark.slow
 def test_a_mission_its_prediction_refuses_is_not_flown_and_nothing_arms(tmp_path):
     """Issue 20: before take-off the ground station flies the mission in memory on the found
     autopilots' models over the link as measured (what check prints), and refuses, naming why,
@@ -427,6 +436,7 @@ def test_a_mission_its_prediction_refuses_is_not_flown_and_nothing_arms(tmp_path
     assert not s["min_pairwise_distance"]["below_safety_radius"], s["min_pairwise_distance"]
 
 
+@pytest.mark.slow
 def test_a_mission_its_prediction_admits_flies_and_the_prediction_is_logged(quick_demo, tmp_path):
     runner, _ = run(fly(quick_demo, options(tmp_path, predict=True)))
     assert runner.phase == "done"

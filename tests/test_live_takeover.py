@@ -38,7 +38,7 @@ from gcs_swarm.live.takeover import (
 )
 from gcs_swarm.mission import build_mission
 
-pytestmark = pytest.mark.timeout(180)
+pytestmark = [pytest.mark.timeout(180), pytest.mark.slow]  # in-memory flights: seconds of CPU each
 
 CRASH_AT_S = 16.0  # mission time: in the squeeze
 GCS_LOSS_S = 30.0  # the vehicles land by themselves after this long without a ground station

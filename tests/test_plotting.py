@@ -61,6 +61,7 @@ def synthetic_flight(log_dir, groups: int = 3, followers: int = 3) -> None:
             rec.record(t, pos, vel, out, stages[s_index][0])
 
 
+@pytest.mark.slow
 def test_plot_writes_both_figures_as_real_pngs(tmp_path):
     synthetic_flight(tmp_path)
     paths = plot_flight(tmp_path)

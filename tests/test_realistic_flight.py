@@ -136,6 +136,7 @@ def test_a_vehicle_saturated_for_seconds_or_behind_its_reference_is_named_with_t
 # ---- offline flights through the autopilot models ---------------------------------------------
 
 @pytest.mark.parametrize("plant", ["arducopter", "px4"])
+@pytest.mark.slow
 def test_seven_real_flies_its_deadlines_on_the_autopilot_models_with_100_ms_of_latency(plant, tmp_path):
     """What broke on the real autopilots: with telemetry 0.1 s old the prescribed-time gains,
     capped for the airframe lag alone, drove the loop unstable in the last seconds of each
@@ -180,6 +181,7 @@ def test_px4_with_its_allowance_rides_out_the_delay_that_made_it_oscillate(tmp_p
     assert max(st["max_formation_err_m"] for st in after["stages"]) < 0.5 * 0.05 * m.spacing_m
 
 
+@pytest.mark.slow
 def test_px4_flown_with_acceleration_only_misses_by_metres(tmp_path):
     """The measured reason for the scheme: PX4 closes no loop on an acceleration-only setpoint."""
     m = ROOT / "missions" / "quick_demo.yaml"

@@ -211,6 +211,7 @@ def test_unknown_command_is_acked_unsupported_and_command_int_works():
     assert r[-1].get_type() == "COMMAND_ACK" and r[-1].result == 0 and b.fleet.vehicle(0).mode == "GUIDED"
 
 
+@pytest.mark.slow
 def test_takeoff_needs_arming_then_climbs_to_the_altitude_and_land_disarms():
     b = Bench()
     b.run(2.1)
@@ -303,6 +304,7 @@ def test_px4_acceleration_only_is_damped_and_climbs_velocity_and_acceleration_is
 
 
 @pytest.mark.parametrize("autopilot", ["ardupilot", "px4"])
+@pytest.mark.slow
 def test_velocity_then_position_setpoints_are_tracked(autopilot):
     b = Bench(autopilot)
     b.airborne(10.0)
@@ -320,6 +322,7 @@ def test_velocity_then_position_setpoints_are_tracked(autopilot):
     assert np.linalg.norm(v) < 0.3
 
 
+@pytest.mark.slow
 def test_body_and_offset_frames_are_relative_to_the_vehicle():
     b = Bench()
     b.airborne(10.0)
@@ -334,6 +337,7 @@ def test_body_and_offset_frames_are_relative_to_the_vehicle():
     np.testing.assert_allclose(b.truth()[0], here + np.array([-3.0, 5.0, -2.0]), atol=0.3)
 
 
+@pytest.mark.slow
 def test_global_setpoint_flies_to_a_latlon_in_the_vehicles_own_frame():
     b = Bench(count=2, spacing_m=50.0)
     b.airborne(10.0, i=1)
@@ -459,6 +463,7 @@ def test_ardupilot_streams_only_heartbeat_until_asked_px4_streams_its_default_se
             "BATTERY_STATUS", "SYSTEM_TIME", "LOCAL_POSITION_NED"} <= kinds
 
 
+@pytest.mark.slow
 def test_message_interval_sets_the_rate_in_sim_time():
     b = Bench()
     b.run(2.1)
@@ -591,6 +596,7 @@ def test_bad_input_is_counted_and_ignored_and_the_vehicle_keeps_flying():
     assert b.fleet.stats.total.bad >= 5 and b.fleet.autopilots[0].internal_errors == 0
 
 
+@pytest.mark.slow
 def test_the_setpoint_fast_path_flies_exactly_like_pymavlinks_path():
     """A datagram of nothing but acceleration setpoints skips pymavlink (the ground station's
     stream at 20 Hz x 1,000 vehicles); the same setpoints behind a HEARTBEAT in one datagram go
@@ -656,6 +662,7 @@ def test_gcs_failsafe_defaults_are_the_autopilots_own_off_with_5_and_10_s_timeou
     assert (px["NAV_DLL_ACT"], px["COM_DL_LOSS_T"]) == (0, 10)
 
 
+@pytest.mark.slow
 def test_ardupilot_without_fs_gcs_enable_hovers_armed_when_the_gcs_goes_silent():
     b = Bench()
     _gcs_heartbeat(b)
@@ -665,6 +672,7 @@ def test_ardupilot_without_fs_gcs_enable_hovers_armed_when_the_gcs_goes_silent()
     assert b.truth()[0][2] == pytest.approx(-8.0, abs=0.3)
 
 
+@pytest.mark.slow
 def test_ardupilot_fs_gcs_land_pauses_then_lands_and_disarms_after_fs_gcs_timeout():
     b = Bench()
     assert _set_param(b, "FS_GCS_ENABLE", 5, mav.MAV_PARAM_TYPE_INT8) == 5
@@ -684,6 +692,7 @@ def test_ardupilot_fs_gcs_land_pauses_then_lands_and_disarms_after_fs_gcs_timeou
     assert ap.gcs.losses == 1 and ap.gcs.last_heard_s == pytest.approx(last_hb, abs=1e-6)
 
 
+@pytest.mark.slow
 def test_ardupilot_counts_only_heartbeats_of_sysid_mygcs_and_rtl_is_value_1():
     b = Bench()
     _set_param(b, "FS_GCS_ENABLE", 1, mav.MAV_PARAM_TYPE_INT8)
@@ -693,6 +702,7 @@ def test_ardupilot_counts_only_heartbeats_of_sysid_mygcs_and_rtl_is_value_1():
     assert _mode(b) == "RTL"
 
 
+@pytest.mark.slow
 def test_ardupilot_gcs_regained_clears_the_failsafe_and_keeps_the_mode():
     b = Bench()
     _set_param(b, "FS_GCS_ENABLE", 7, mav.MAV_PARAM_TYPE_INT8)  # brake or land

@@ -167,6 +167,7 @@ def test_scene_of_a_mission_has_groups_obstacles_route_and_deadlines():
     json.dumps(sc)
 
 
+@pytest.mark.slow
 def test_replay_keeps_every_deadline_tick_and_decimates_to_ten_hertz(tmp_path):
     simulate(DEMO, tmp_path, progress=False)
     plan = read_plan(tmp_path)
@@ -263,6 +264,7 @@ async def test_the_token_holder_pauses_the_flight_and_a_viewer_is_refused():
         assert mqtt_ticks and not view.problems
 
 
+@pytest.mark.slow
 async def test_hostile_messages_get_an_error_or_are_dropped_and_change_nothing():
     runner = FakeRunner()
     async with LiveView(WebConfig(port=0)) as view, aiohttp.ClientSession() as http:
@@ -351,6 +353,7 @@ async def test_a_page_that_does_not_read_loses_frames_never_ticks():
         assert view.frames_made == 0  # no page connected: no frame made at all
 
 
+@pytest.mark.slow
 async def test_replay_serves_the_log_with_the_summary(tmp_path):
     simulate(DEMO, tmp_path, progress=False)
     async with ReplayView(tmp_path, WebConfig(port=0)) as view, aiohttp.ClientSession() as http:
@@ -377,6 +380,7 @@ def test_cli_options_and_a_bad_log_directory(tmp_path, capsys):
     assert "plan.json" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_cli_view_serves_a_log_until_stopped(tmp_path):
     import signal
     import subprocess

@@ -176,6 +176,7 @@ async def test_live_page_sees_the_fleet_pauses_it_with_the_token_and_refuses_wit
     assert not view.problems, list(view.problems)
 
 
+@pytest.mark.slow
 async def test_replay_shows_the_deadline_errors_of_the_summary_and_plays(browser, tmp_path):
     simulate(DEMO, tmp_path, progress=False)
     summary = json.loads((tmp_path / "summary.json").read_text())
@@ -208,6 +209,7 @@ async def test_replay_shows_the_deadline_errors_of_the_summary_and_plays(browser
         await page.wait("playback", lambda v: v is not None and int(v) > 20, "document.body.dataset.frame", timeout_s=10)
 
 
+@pytest.mark.slow
 async def test_a_thousand_vehicles_draw_in_a_few_milliseconds(browser):
     from test_web import FakeRunner
 
