@@ -7,10 +7,13 @@ in :mod:`gcs_swarm.flight` (the flight kernel every flight steps, live and in me
 it is made of); here :data:`TRANSITIONS` (the runner's phases) and :func:`format_status`. The runner's own clock is injected (:class:`Clock`).
 """
 
+from ..flight import LiveEvent
 from .clock import Clock, LoopClock, ManualClock
 from .demo import DEMO_HOME, SimProcess, fly_demo, launch_homes, write_homes_file
+from .loop_stats import LiveSnapshot, LoopStats
+from .options import FlyOptions
 from .phases import TRANSITIONS, Phase, PhaseError
-from .runner import FlyOptions, LiveEvent, LiveSnapshot, LoopStats, MissionRunner
+from .runner import MissionRunner
 from .status import StatusPrinter, format_status, group_errors, min_separation
 
 __all__ = [

@@ -28,7 +28,8 @@ import pymap3d
 from ..errors import FlightError
 from ..link.signing import default_key_path
 from ..mission import Mission, load_mission
-from .runner import FlyOptions, MissionRunner
+from .options import FlyOptions
+from .runner import MissionRunner
 
 __all__ = ["DEMO_HOME", "SimProcess", "fly_demo", "fly_sitl", "launch_homes", "start_homes",
            "write_homes_file"]

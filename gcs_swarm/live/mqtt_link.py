@@ -30,8 +30,9 @@ from typing import Any
 import numpy as np
 
 from ..mqtt import MqttBridge, MqttConfig, SwarmCommand, SwarmState, VehicleTelemetry
+from .loop_stats import LiveSnapshot
 from .operator import CommandExecutor, StageEnds, public_events
-from .runner import LiveSnapshot, MissionRunner
+from .runner import MissionRunner
 
 __all__ = ["MqttLink"]
 

@@ -23,10 +23,12 @@ from pathlib import Path
 from typing import Any, Protocol
 
 from ..errors import GcsSwarmError
+from ..flight import LiveEvent
 from ..mission import load_mission, with_loop_latency
 from ..mqtt.commands import SwarmCommand
 from ..mqtt.payloads import EventKind
-from .runner import LiveEvent, LiveSnapshot, MissionRunner
+from .loop_stats import LiveSnapshot
+from .runner import MissionRunner
 
 __all__ = ["CommandExecutor", "StageEnds", "public_events"]
 

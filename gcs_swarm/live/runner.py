@@ -48,12 +48,11 @@ so do Ctrl-C and any other error.
 Operator commands (the MQTT bridge calls them): :meth:`pause`, :meth:`resume`, :meth:`abort`,
 :meth:`next_stage`, :meth:`load_mission`; :meth:`snapshot` is the per-tick state.
 
-Over 500 lines because it holds the fly options (:class:`FlyOptions`, with their checks), the
-snapshot and stats it publishes, and the asyncio sequence of every phase (take-off or takeover,
-form-up, mission, landing, emergency); what a step decides is in :mod:`gcs_swarm.flight`, the
-phases' table in :mod:`gcs_swarm.live.phases`, landing and start-up retries in
-:mod:`~gcs_swarm.live.landing` / :mod:`~gcs_swarm.live.startup`, the takeover record, the log's
-last tick and the vehicle matching in :mod:`~gcs_swarm.live.takeover`.
+The fly options and their checks are :mod:`gcs_swarm.live.options`'s, the snapshot and stats
+the loop publishes :mod:`gcs_swarm.live.loop_stats`'s; what a step decides is in
+:mod:`gcs_swarm.flight`, the phases' table in :mod:`gcs_swarm.live.phases`, landing and start-up
+retries in :mod:`~gcs_swarm.live.landing` / :mod:`~gcs_swarm.live.startup`, the takeover record,
+the log's last tick and the vehicle matching in :mod:`~gcs_swarm.live.takeover`.
 """
 
 from __future__ import annotations
@@ -65,27 +64,27 @@ import math
 import os
 from collections import deque
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 from numpy.typing import NDArray
 
-from ..control.feedforward import DRAG_FEEDFORWARD_PER_S
 from ..control.timescale import AUTOPILOT_LOOP_LATENCY_S, LOOP_LATENCY_S, loop_latency_for
 from ..errors import FlightError, InfeasibleStageError
 from ..flight import ControlPolicy, FleetTime, FlightKernel, HealthTracker, LiveEvent, LoopCommand
 from ..flight.goto import launch_assignment, settled
 from ..flightlog import FlightRecorder
-from ..link import AutopilotKind, FleetLink, FleetVehicle, GateLimits, Link, LinkAnomalies
+from ..link import AutopilotKind, FleetLink, FleetVehicle, GateLimits, Link
 from ..link.signing import LinkSigning, default_key_path, load_keys
 from ..link.together import all_or_cancel
 from ..mission import Mission, load_mission, with_loop_latency
 from ..mission.feasibility import omega_max_of
 from .clock import Clock, LoopClock
-from .failsafe import GcsLossFailsafe, check_gcs_loss
+from .failsafe import GcsLossFailsafe
 from .landing import LandingReport, bring_down
+from .loop_stats import LiveSnapshot, LoopStats
+from .options import FlyOptions
 from .overload import OverloadWatch
 from .phases import Phase, PhaseMachine
 from .startup import delivered_fraction, link_round_trip_s, request_telemetry, take_off
@@ -109,7 +108,7 @@ from .takeover import (
 if TYPE_CHECKING:
     from ..control import SwarmController
 
-__all__ = ["FlyOptions", "LiveEvent", "LiveSnapshot", "LoopStats", "MissionRunner"]
+__all__ = ["MissionRunner"]
 
 FloatArray = NDArray[np.float64]
 
@@ -143,218 +142,6 @@ async def _take_burst(fleet: FleetLink) -> None:
         if m == n:
             return
         n = m
-
-
-@dataclass(frozen=True)
-class FlyOptions:
-    """How to fly (``gcs-swarm fly`` / ``demo`` options).
-
-    Attributes
-    ----------
-    rate_hz : float
-        Control rate [Hz, fleet time]; telemetry is requested at the same rate, and each
-        vehicle gets one setpoint per sample, right after it arrives.
-    substeps : int
-        The controller runs at most this many times per control period (each time for the
-        vehicles whose telemetry arrived since), so a setpoint leaves at most
-        ``1 / (rate_hz * substeps)`` after its sample plus the processing time. 1 gives one
-        step per period (least CPU, latency up to a period).
-    log_dir : str or Path, optional
-        Flight log directory: flight.csv, plan.json, summary.json, flight.tlog, plots.
-    sysids : sequence of int, optional
-        Explicit mapping: uav ``i`` is the vehicle with system id ``sysids[i]``.
-    forward : str, optional
-        ``HOST:PORT`` to mirror the vehicles' traffic to (QGroundControl, MAVProxy).
-    stale_s : float
-        Telemetry older than this [s, fleet time] marks a vehicle lost.
-    discover_timeout_s, ready_timeout_s : float
-        Wall-clock limits of discovery and of waiting for origins and positions [s].
-    arm_timeout_s : float
-        How long arming is retried while the autopilots refuse (no position estimate) [s, wall].
-    formup_tol_m, formup_timeout_s : float
-        The form-up ends when every vehicle is within ``formup_tol_m`` of its start point at
-        altitude (and slower than 0.3 m/s); it fails after ``formup_timeout_s`` [s, fleet time].
-    on_exit : {"land", "hold"}
-        What the vehicles are told at the end, on Ctrl-C and on errors.
-    land_timeout_s : float
-        The landing's deadline [s, fleet time]: land / RTL / hold are retried until each
-        vehicle's HEARTBEAT confirms the mode or the disarm, and landing then waits for the
-        disarm, until then (:mod:`gcs_swarm.live.landing`); the vehicles not confirmed are in
-        :attr:`MissionRunner.landing` (``fly`` exits with status 4 naming them).
-    time_scaling : bool
-        The controller's prescribed-time scaling (see :class:`SwarmController`).
-    plots : bool
-        Draw the plots into ``log_dir`` at the end.
-    status : bool
-        Print the live status line to stderr.
-    setpoints : {"velaccel", "accel"}
-        What each setpoint carries: ``"velaccel"`` (default), the velocity of the controller's
-        reference plus the acceleration as feed-forward (``TYPE_MASK_VEL_ACCEL``: the
-        autopilot's velocity loop holds the vehicle on the reference, see
-        :mod:`gcs_swarm.control.feedforward`); ``"accel"``, the acceleration alone
-        (``TYPE_MASK_ACCEL_ONLY``, the paper's input; real ArduCopter and PX4 do not fly it as a
-        double integrator).
-    px4_drag_per_s : float
-        Drag feed-forward for PX4 vehicles [1/s]: ``drag * v_ref`` is added to the acceleration
-        sent, the airframe drag PX4's slow velocity integrator would otherwise carry (default:
-        PX4 SIH's; 0 turns it off). ArduPilot vehicles get none.
-    gcs_loss : {"land", "rtl", "off", "keep"}
-        What each vehicle does by itself when this ground station falls silent in flight
-        (:mod:`gcs_swarm.live.failsafe`: set before take-off, checked, restored after landing);
-        ``keep`` leaves the vehicles' own setting alone.
-    gcs_loss_timeout_s : float
-        After how long without our HEARTBEAT [s, vehicle time]: 2-120 s on ArduCopter, whole
-        seconds 5-300 on PX4 (default 5).
-    signing : {"off", "prefer", "require"}
-        MAVLink 2 signing (:mod:`gcs_swarm.link.signing`): ``require``, only frames signed with
-        each vehicle's key count, and a vehicle that does not sign is refused at discovery,
-        by name; ``prefer``, everything sent is signed, vehicles with a key must sign, those
-        without one are taken unsigned; ``off`` (default), none.
-    keys_file : str or Path, optional
-        The key file (:mod:`gcs_swarm.wire.keyfile`; default
-        :func:`~gcs_swarm.wire.keyfile.default_key_path`), read when signing is on.
-    resume_from : str or Path, optional
-        Take over the airborne fleet of the flight logged there, whose ground station died
-        (:mod:`gcs_swarm.live.takeover`): its vehicles are recognised by hardware id, nothing
-        takes off, and ``then`` says what follows. ``log_dir`` defaults to ``resume_from/resume-K``
-        and may not be ``resume_from`` itself (its log is kept as it is).
-    then : {"continue", "home"}
-        With ``resume_from``: ``continue`` the mission from the log's last tick (every vehicle
-        must be armed and airborne), or bring the fleet ``home`` (form up on the launch grid at
-        the mission altitude, inside the collision guard, and land).
-    predict : bool
-        Before take-off, predict the mission on the models of the autopilots found (the closed
-        loop of ``gcs-swarm check``, :func:`gcs_swarm.flight.predict.predict_flight`, from where
-        the form-up will put the fleet) and refuse, naming every problem, what would not fly.
-    """
-
-    rate_hz: float = 20.0
-    substeps: int = 8
-    log_dir: str | os.PathLike[str] | None = None
-    sysids: Sequence[int] | None = None
-    forward: str | None = None
-    stale_s: float = 1.0
-    discover_timeout_s: float = 30.0
-    ready_timeout_s: float = 120.0
-    arm_timeout_s: float = 120.0
-    formup_tol_m: float = 0.5
-    formup_timeout_s: float = 120.0
-    on_exit: Literal["land", "hold"] = "land"
-    land_timeout_s: float = 180.0
-    time_scaling: bool = True
-    plots: bool = True
-    status: bool = True
-    setpoints: Literal["velaccel", "accel"] = "velaccel"
-    px4_drag_per_s: float = DRAG_FEEDFORWARD_PER_S["px4"]
-    gcs_loss: Literal["land", "rtl", "off", "keep"] = "land"
-    gcs_loss_timeout_s: float = 5.0
-    signing: Literal["off", "prefer", "require"] = "off"
-    keys_file: str | os.PathLike[str] | None = None
-    resume_from: str | os.PathLike[str] | None = None
-    then: Literal["continue", "home"] = "continue"
-    predict: bool = True
-
-    def __post_init__(self) -> None:
-        for name in ("rate_hz", "stale_s", "discover_timeout_s", "ready_timeout_s", "arm_timeout_s",
-                     "formup_tol_m", "formup_timeout_s", "land_timeout_s"):
-            v = getattr(self, name)
-            if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
-                raise ValueError(f"FlyOptions.{name} must be a positive number, got {v!r}")
-        if not (isinstance(self.substeps, int) and not isinstance(self.substeps, bool) and 1 <= self.substeps <= 100):
-            raise ValueError(f"FlyOptions.substeps must be an integer within 1..100, got {self.substeps!r}")
-        if not (isinstance(self.px4_drag_per_s, int | float) and math.isfinite(self.px4_drag_per_s)
-                and 0 <= self.px4_drag_per_s <= 5):
-            raise ValueError(f"FlyOptions.px4_drag_per_s must be within 0..5 1/s, got {self.px4_drag_per_s!r}")
-        if self.setpoints not in ("velaccel", "accel"):
-            raise ValueError(f"FlyOptions.setpoints must be 'velaccel' or 'accel', got {self.setpoints!r}")
-        if self.on_exit not in ("land", "hold"):
-            raise ValueError(f"FlyOptions.on_exit must be 'land' or 'hold', got {self.on_exit!r}")
-        if self.then not in ("continue", "home"):
-            raise ValueError(f"FlyOptions.then must be 'continue' or 'home', got {self.then!r}")
-        if self.resume_from is not None:
-            if self.sysids is not None:
-                raise ValueError("FlyOptions.sysids cannot be given with FlyOptions.resume_from: the takeover "
-                                 "record says which vehicle is which uav")
-            if self.log_dir is not None and Path(self.log_dir).resolve() == Path(self.resume_from).resolve():
-                raise ValueError(f"FlyOptions.log_dir is FlyOptions.resume_from ({self.resume_from}): the resumed "
-                                 "flight would overwrite the log it resumes from; give another directory, or none "
-                                 f"({Path(self.resume_from) / 'resume-K'})")
-        if self.signing not in ("off", "prefer", "require"):
-            raise ValueError(f"FlyOptions.signing must be 'off', 'prefer' or 'require', got {self.signing!r}")
-        try:
-            check_gcs_loss(self.gcs_loss, self.gcs_loss_timeout_s)
-        except ValueError as exc:
-            raise ValueError(f"FlyOptions.gcs_loss / gcs_loss_timeout_s: {exc}") from None
-        if self.stale_s * self.rate_hz < 2:
-            raise ValueError(f"FlyOptions.stale_s = {self.stale_s:g} s is under two control periods "
-                             f"at {self.rate_hz:g} Hz (FlyOptions.rate_hz): raise one or the other, "
-                             f"e.g. FlyOptions.stale_s {2.0 / self.rate_hz:g}")
-
-
-@dataclass(frozen=True)
-class LiveSnapshot:
-    """The state of the flight at one tick (cheap: arrays are the loop's own, do not modify)."""
-
-    phase: str
-    t_s: float
-    stage: int
-    stage_name: str
-    stage_progress: float
-    stage_count: int
-    paused: bool
-    pos_ned_m: FloatArray  # mission frame (N, 3)
-    vel_ned_mps: FloatArray
-    flying: NDArray[np.bool_]
-    conditions: dict[str, int]
-    group_err_m: list[float]
-    min_separation_m: float
-    max_age_s: float
-    fleet_state: Any  # the FleetTelemetry of the tick (common frame), for telemetry publishers
-    target_ned_m: FloatArray | None = None  # mission frame (N, 3): each one's slot now (the web view)
-    link_anomalies: LinkAnomalies | None = None  # the link's counters (status line, MQTT), when due
-
-
-@dataclass
-class LoopStats:
-    """Figures of the setpoint loop (for ``benchmarks/closed_loop.py`` and the summary)."""
-
-    ticks: int = 0  # control frames (one per period: health, flight log row, status)
-    skipped_ticks: int = 0  # frames not run because the loop was late by a whole period
-    steps: int = 0  # controller steps (up to FlyOptions.substeps per period)
-    keepalives: int = 0  # setpoints sent without a new sample (telemetry late or lost)
-    setpoints: NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
-    fleet_s: float = 0.0  # fleet time the loop ran
-    wall_s: float = 0.0
-    tick_ms: list[float] = field(default_factory=list)  # per step: state snapshot -> last setpoint sent
-    # per step, per vehicle sent a setpoint for a new sample: sample parsed -> setpoint sent
-    rx_to_send_ms: list[NDArray[np.float32]] = field(default_factory=list)
-    max_gap_fleet_s: float = 0.0  # longest fleet time between two setpoints to a flying vehicle
-    # Per tick, the fleet's median of (telemetry age on the vehicle's clock - its receive age)
-    # [s, vehicle time]: the link latency on real vehicles; a simulator that cannot keep up
-    # with its speed-up (its clock falls behind the estimate, then catches up in open-loop
-    # bursts) shows as tenths of a second and more here.
-    telemetry_lag_s: list[float] = field(default_factory=list)
-    # the fleet's TIMESYNC round trip at start-up [s, vehicle time] (the slowest vehicle's median)
-    link_round_trip_s: float = math.nan
-
-    def as_dict(self) -> dict[str, Any]:
-        tick = np.asarray(self.tick_ms) if self.tick_ms else np.full(1, np.nan)
-        lat = np.concatenate(self.rx_to_send_ms) if self.rx_to_send_ms else np.full(1, np.nan)
-        lat = lat[np.isfinite(lat)] if np.isfinite(lat).any() else lat
-        rate = self.setpoints / self.fleet_s if self.fleet_s > 0 else self.setpoints * np.nan
-        return {
-            "ticks": self.ticks, "skipped_ticks": self.skipped_ticks, "steps": self.steps,
-            "keepalives": self.keepalives, "fleet_s": self.fleet_s,
-            "wall_s": self.wall_s,
-            "setpoint_rate_hz": {"min": float(np.min(rate)) if rate.size else math.nan,
-                                 "median": float(np.median(rate)) if rate.size else math.nan},
-            "tick_ms": {"p50": float(np.percentile(tick, 50)), "p99": float(np.percentile(tick, 99)),
-                        "max": float(np.max(tick))},
-            "rx_to_send_ms": {"p50": float(np.percentile(lat, 50)), "p99": float(np.percentile(lat, 99))},
-            "max_setpoint_gap_fleet_s": self.max_gap_fleet_s,
-            "telemetry_lag_s": _percentiles(self.telemetry_lag_s),
-            "link_round_trip_s": self.link_round_trip_s if math.isfinite(self.link_round_trip_s) else None,
-        }
 
 
 class MissionRunner:
@@ -1434,14 +1221,6 @@ class MissionRunner:
             self.printer.message(f"gcs-swarm: land/hold commands did not finish: {err!r}")
         with contextlib.suppress(Exception):  # the disarmed get their values back; the rest keep it
             await asyncio.wait_for(asyncio.shield(self.failsafe.restore(self.vehicles)), 15.0)
-
-
-def _percentiles(values: Sequence[float]) -> dict[str, float]:
-    """``{"p50", "p99", "max"}`` of ``values`` (NaN when empty)."""
-    if not values:
-        return {"p50": math.nan, "p99": math.nan, "max": math.nan}
-    a = np.asarray(values, dtype=np.float64)
-    return {"p50": float(np.percentile(a, 50)), "p99": float(np.percentile(a, 99)), "max": float(a.max())}
 
 
 def _total(counts: NDArray[np.int64] | None) -> int:

@@ -49,9 +49,11 @@ import numpy as np
 from aiohttp import WSMsgType, web
 
 from ..errors import GcsSwarmError
+from ..flight import LiveEvent
 from ..flightlog import SUMMARY_JSON, flight_grid, read_flight, read_plan, summarize_grid
+from ..live.loop_stats import LiveSnapshot
 from ..live.operator import CommandExecutor, StageEnds, public_events
-from ..live.runner import LiveEvent, LiveSnapshot, MissionRunner
+from ..live.runner import MissionRunner
 from ..mqtt.commands import (
     MAX_COMMAND_BYTES,
     CommandBook,
