@@ -289,7 +289,8 @@ def test_fly_documents_the_not_confirmed_exit_status_and_the_gcs_loss_options(ca
 
 
 def test_fly_has_a_discovery_timeout_and_says_it_follows_the_vehicles_clock(capsys):
-    from gcs_swarm.cli import _fly_options, build_parser
+    from gcs_swarm.cli import build_parser
+    from gcs_swarm.cli.flying import _fly_options
 
     args = build_parser().parse_args(["fly", "m.yaml", "--connect", "udp://127.0.0.1:14540",
                                       "--discovery-timeout", "2.5"])

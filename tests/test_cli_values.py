@@ -12,9 +12,9 @@ from pathlib import Path
 
 import pytest
 
-from gcs_swarm.cli import _fly_options
 from gcs_swarm.cli import build_parser as build_gcs_parser
 from gcs_swarm.cli import main as gcs_main
+from gcs_swarm.cli.flying import _fly_options
 from vehicle_sim.cli import _fleet_from_args, build_parser
 from vehicle_sim.cli import main as sim_main
 

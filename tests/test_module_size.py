@@ -12,7 +12,6 @@ LIMIT = 600
 #: test fails on an entry that is within the limit).
 KNOWN_OVERSIZE = {
     "gcs_swarm/live/runner.py",  # the lead's: options, start-up, the setpoint loop, takeover, summary (issue 21)
-    "gcs_swarm/cli.py",  # the lead's: reworking the simulate / check options (issue 21)
 }
 
 

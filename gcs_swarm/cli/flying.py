@@ -1,0 +1,298 @@
+"""The subcommands that fly or show a flight: ``fly``, ``demo`` and ``view``.
+
+Their shared flight options (:func:`_add_flight_options`) and the :class:`~gcs_swarm.live.FlyOptions`
+built from them (:func:`_fly_options`, whose errors name the flags), the asyncio entry that turns
+Ctrl-C and SIGTERM into a wound-down flight (:func:`_run_async`), and the report printed at the
+end (:func:`_report`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import Any
+
+from ..errors import GcsSwarmError
+from ..verdict import EXIT_NOT_CONFIRMED
+from .args import (
+    EXIT_CODES_HELP,
+    UsageError,
+    _drag,
+    _gcs_loss_timeout,
+    _load,
+    _positive_float,
+    _rate,
+    _seed,
+    _speedup,
+    _start,
+    _substeps,
+    _sysid_list,
+    _verdict,
+)
+from .consoles import _add_web_option, _consoles
+
+# -- the flight options (fly, demo) ------------------------------------------------------------
+
+
+def _add_flight_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("mission", metavar="MISSION", help="mission YAML file (missions/*.yaml)")
+    p.add_argument("--log", metavar="DIR", default=None,
+                   help="flight log directory: flight.csv, plan.json, summary.json, flight.tlog, plots")
+    p.add_argument("--rate", metavar="HZ", type=_rate, default=20.0,
+                   help="control rate [Hz, vehicle time] (default 20)")
+    p.add_argument("--substeps", metavar="K", type=_substeps, default=8,
+                   help="controller steps per control period at most: a setpoint leaves at most "
+                        "1/(rate*K) after its telemetry sample (default 8; 1 = one step per period)")
+    p.add_argument("--forward", metavar="HOST:PORT", default=None,
+                   help="mirror the vehicles' traffic to another ground station (QGroundControl, MAVProxy)")
+    p.add_argument("--stale", metavar="S", type=_positive_float, default=1.0,
+                   help="telemetry older than S seconds (vehicle time) marks a vehicle lost (default 1)")
+    p.add_argument("--on-exit", choices=["land", "hold"], default="land",
+                   help="what the vehicles do at the end, on Ctrl-C and on errors (default land)")
+    p.add_argument("--land-timeout", metavar="S", type=_positive_float, default=180.0,
+                   help="seconds (vehicle time) for every vehicle to confirm the end (landed and disarmed, "
+                        "or holding); land / RTL / hold are retried until then (default 180)")
+    p.add_argument("--gcs-loss", choices=["land", "rtl", "off", "keep"], default="land",
+                   help="what each vehicle does by itself if this ground station falls silent in flight "
+                        "(set before take-off, read back, restored after landing: ArduCopter FS_GCS_ENABLE, "
+                        "PX4 NAV_DLL_ACT); keep: leave the vehicles' own setting (default land)")
+    p.add_argument("--gcs-loss-timeout", metavar="S", type=_gcs_loss_timeout, default=5.0,
+                   help="after S seconds (vehicle time) without this ground station's heartbeat "
+                        "(ArduCopter FS_GCS_TIMEOUT 2-120, PX4 COM_DL_LOSS_T whole seconds 5-300; default 5)")
+    p.add_argument("--formup-timeout", metavar="S", type=_positive_float, default=120.0,
+                   help="seconds (vehicle time) for take-off and form-up (default 120)")
+    p.add_argument("--discovery-timeout", metavar="S", type=_positive_float, default=30.0,
+                   help="seconds (wall clock) to wait for every vehicle's heartbeat (default 30)")
+    p.add_argument("--no-time-scaling", action="store_true", help="nominal gains only")
+    p.add_argument("--setpoints", choices=["velaccel", "accel"], default="velaccel",
+                   help="velocity + acceleration feed-forward (default; what real ArduCopter and PX4 "
+                        "fly as commanded) or acceleration only (type_mask 0x0C3F)")
+    p.add_argument("--px4-drag", metavar="PER_S", type=_drag, default=None,
+                   help="drag feed-forward for PX4 vehicles [1/s] (default 0.78, PX4 SIH's airframe; "
+                        "0: off)")
+    p.add_argument("--no-plots", action="store_true", help="do not draw the plots at the end")
+    p.add_argument("--no-predict", action="store_true",
+                   help="do not predict the mission on the found autopilots' models before take-off (the "
+                        "closed loop gcs-swarm check prints; a mission it refuses is not flown)")
+    p.add_argument("--quiet", action="store_true", help="no live status line")
+    p.add_argument("--signing", choices=["require", "prefer", "off"], default="off",
+                   help="MAVLink 2 signing: require (only frames signed with each vehicle's key count; a "
+                        "vehicle that does not sign is refused at start-up), prefer (sign everything, "
+                        "check vehicles that have a key, take the others unsigned), off (default)")
+    p.add_argument("--keys", metavar="FILE", default=None,
+                   help="signing key file (default $GCS_SWARM_KEYS or ~/.config/gcs-swarm/signing-keys.json)")
+    _add_web_option(p)
+    try:
+        from ..mqtt import add_mqtt_arguments
+    except ImportError:  # the MQTT extra is not installed
+        return
+    add_mqtt_arguments(p)
+
+
+
+#: The command-line flag of each FlyOptions field, for errors that name them.
+_FLAGS = {"rate_hz": "--rate", "stale_s": "--stale", "substeps": "--substeps", "on_exit": "--on-exit",
+          "formup_timeout_s": "--formup-timeout", "discover_timeout_s": "--discovery-timeout",
+          "px4_drag_per_s": "--px4-drag", "land_timeout_s": "--land-timeout", "setpoints": "--setpoints",
+          "gcs_loss_timeout_s": "--gcs-loss-timeout", "gcs_loss": "--gcs-loss", "resume_from": "--resume",
+          "log_dir": "--log", "sysids": "--sysids", "then": "--then"}
+
+
+def _fly_options(args: argparse.Namespace, **extra: Any) -> Any:
+    """The FlyOptions of ``args``; :class:`UsageError` naming the flags if they do not fit."""
+    try:
+        return _make_fly_options(args, **extra)
+    except ValueError as exc:
+        text = str(exc)
+        for attr, flag in sorted(_FLAGS.items(), key=lambda kv: -len(kv[0])):
+            text = text.replace(f"FlyOptions.{attr}", flag)
+        raise UsageError(text) from None
+
+
+def _make_fly_options(args: argparse.Namespace, **extra: Any) -> Any:
+    from ..live import FlyOptions
+
+    kwargs: dict[str, Any] = {
+        "rate_hz": args.rate, "substeps": args.substeps, "log_dir": args.log, "forward": args.forward, "stale_s": args.stale,
+        "on_exit": args.on_exit, "formup_timeout_s": args.formup_timeout,
+        "discover_timeout_s": args.discovery_timeout,
+        "time_scaling": not args.no_time_scaling, "plots": not args.no_plots, "status": not args.quiet,
+        "setpoints": args.setpoints, "gcs_loss": args.gcs_loss, "gcs_loss_timeout_s": args.gcs_loss_timeout,
+        "land_timeout_s": args.land_timeout, "signing": args.signing, "keys_file": args.keys,
+        "predict": not args.no_predict}
+    if args.px4_drag is not None:
+        kwargs["px4_drag_per_s"] = args.px4_drag
+    return FlyOptions(**(kwargs | extra))
+
+
+def _report(runner: Any, args: argparse.Namespace) -> int:
+    from ..flightlog import format_summary
+
+    if runner.summary is not None:
+        print(format_summary(runner.summary))
+        live = runner.summary.get("live", {})
+        rate = live.get("setpoint_rate_hz", {})
+        print(f"setpoints: {rate.get('median', float('nan')):.1f} Hz per vehicle (median, vehicle time), "
+              f"tick {live.get('tick_ms', {}).get('p99', float('nan')):.2f} ms p99, "
+              f"lost events {live.get('lost_events', 0)}, positions late {live.get('stale_dropped', 0)}, "
+              f"jumps {live.get('position_jumps', 0)}"
+              + (f", signing {live['signing']}: {live.get('signature_failures', 0)} frame(s) refused"
+                 if live.get("signing", "off") != "off" else ""))
+        anomalies = live.get("link_anomalies") or {}
+        refused = {k: v for k, v in anomalies.items() if v and k not in ("stale_dropped", "position_jumps")}
+        if refused:
+            print("link refused: " + ", ".join(f"{k.replace('_', ' ')} {v}" for k, v in refused.items()))
+    if args.log:
+        log = Path(args.log)
+        print(f"log: {log / 'flight.csv'}, {log / 'plan.json'}, {log / 'summary.json'}, {log / 'flight.tlog'}"
+              + ("" if args.no_plots else f", {log / 'trajectories.png'}, {log / 'errors.png'}"))
+    status = _verdict(runner.summary)
+    landing = getattr(runner, "landing", None)
+    if landing is not None and not landing.ok:
+        print(landing.line)  # the last line: who is still up
+        return EXIT_NOT_CONFIRMED
+    return status
+
+
+def _run_async(coro: Any) -> Any:
+    import asyncio
+    import signal
+
+    # SIGTERM like Ctrl-C: the flight is wound down (land/hold, the demo's fleet stopped)
+    signal.signal(signal.SIGTERM, signal.default_int_handler)
+    try:
+        return asyncio.run(coro)
+    except KeyboardInterrupt:
+        print("gcs-swarm: interrupted; the vehicles were told to land (or hold)", file=sys.stderr)
+        raise SystemExit(130) from None
+
+
+
+# -- view, fly, demo ---------------------------------------------------------------------------
+
+
+def _run_view(args: argparse.Namespace) -> int:
+    try:
+        from ..web import ReplayView, WebConfig, parse_listen
+    except ImportError:
+        raise GcsSwarmError("view needs the web extra: pip install 'gcs-swarm[web]'") from None
+    host, port = parse_listen(args.web or "127.0.0.1:8765")
+    view = ReplayView(args.log_dir, WebConfig(host=host, port=port))
+
+    async def serve() -> None:
+        import asyncio
+
+        async with view:
+            print(f"gcs-swarm: replay of {args.log_dir} at {view.url}  (Ctrl-C to stop)", flush=True)
+            await asyncio.Event().wait()
+
+    try:
+        _run_async(serve())
+    except SystemExit as exc:
+        return 0 if exc.code == 130 else int(exc.code or 0)
+    return 0
+
+
+def _add_view(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "view", help="replay a flight log in the browser (the live view's page, with a timeline)",
+        description="Serve the page of the live view on a recorded flight (DIR/flight.csv, plan.json, "
+                    "summary.json): scrub the timeline, play at 1-50x, jump to each stage deadline "
+                    "with its errors. Prints the URL; Ctrl-C stops.")
+    p.add_argument("log_dir", metavar="DIR", help="flight log directory")
+    p.add_argument("--web", metavar="[HOST:]PORT", default=None, help="where to serve (default 127.0.0.1:8765)")
+    p.set_defaults(func=_run_view)
+
+
+def _run_fly(args: argparse.Namespace) -> int:
+    from ..live import MissionRunner
+    from ..live.fleetcheck import check_fleet_arguments
+
+    mission = _load(args.mission)
+    connect = [e for item in args.connect for e in item.split(",") if e.strip()]
+    check_fleet_arguments(mission.name, mission.layout.size, connect, args.sysids)
+    if args.then is not None and args.resume is None:
+        raise UsageError("--then says what follows a takeover: give it with --resume DIR")
+    extra: dict[str, Any] = {"sysids": args.sysids}
+    if args.resume is not None:
+        extra |= {"resume_from": args.resume, "then": args.then or "continue"}
+    runner = MissionRunner(mission, connect, _fly_options(args, **extra))
+    if runner.log_dir is not None and args.log is None:
+        args.log = str(runner.log_dir)  # a takeover's own log (DIR/resume-K), for the report
+
+    async def go() -> None:
+        async with _consoles(args, mission.name, web_default=None) as bind:
+            bind(runner)
+            await runner.run()
+
+    _run_async(go())
+    return _report(runner, args)
+
+
+def _add_fly(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "fly", help="fly a mission with vehicles that are already running (MAVLink over UDP/TCP/serial)",
+        description="Discover the vehicles, request their telemetry, take off (ArduPilot: GUIDED, arm, "
+                    "takeoff; PX4: setpoints, OFFBOARD, arm), form up at the mission altitude, fly the "
+                    "mission with velocity + acceleration setpoints at the control rate, then land. uav i is the "
+                    "i-th vehicle in discovery order (endpoint order, then system id) unless --sysids "
+                    "gives the mapping. fly follows the vehicles' own clock (their message "
+                    "timestamps): a simulator run faster than real time (vehicle-sim --speedup K) "
+                    "is flown at its pace, so fly has no speed-up option. The endpoint and system-id "
+                    "counts are checked against the mission's uavs before discovery.",
+        epilog=EXIT_CODES_HELP)
+    _add_flight_options(p)
+    p.add_argument("--connect", metavar="ENDPOINTS", required=True, action="append",
+                   help="udp://HOST:PORT or a range udp://127.0.0.1:14540-14582 (one vehicle per port), "
+                        "udpin://HOST:PORT (one shared port, vehicles told apart by system id), "
+                        "tcp://HOST:PORT, serial:///dev/ttyUSB0:57600; comma-separated or repeated")
+    p.add_argument("--sysids", metavar="IDS", type=_sysid_list, default=None,
+                   help="explicit mapping: uav i is the vehicle with the i-th system id (e.g. 1-43)")
+    p.add_argument("--resume", metavar="DIR", default=None,
+                   help="take over the airborne fleet of the flight logged in DIR, whose ground station "
+                        "died (the vehicles are recognised by hardware id; nothing takes off); its own "
+                        "log goes to DIR/resume-K unless --log says where")
+    p.add_argument("--then", choices=["continue", "home"], default=None,
+                   help="with --resume: continue the mission from the log's last tick (default; every "
+                        "vehicle must be flying), or bring the fleet home to the launch grid and land")
+    p.set_defaults(func=_run_fly)
+
+
+def _run_demo(args: argparse.Namespace) -> int:
+    from ..live import fly_demo
+
+    mission = _load(args.mission)
+    if args.log is None:
+        args.log = str(Path("logs") / mission.name)
+    # at speed-up K the ground station's own hiccups age telemetry K times faster
+    options = _fly_options(args, stale_s=max(args.stale, 0.3 * args.speedup))
+
+    async def go() -> Any:
+        async with _consoles(args, mission.name, web_default="127.0.0.1:8765") as bind:
+            return await fly_demo(mission, options, autopilot=args.autopilot, speedup=args.speedup,
+                                  sim_args=args.sim_args, seed=args.seed, start=args.start,
+                                  runner_hook=bind)
+
+    return _report(_run_async(go()), args)
+
+
+def _add_demo(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "demo", help="fly a mission live with a simulated fleet (vehicle-sim as a child process)",
+        description="Start vehicle-sim with one vehicle per uav, each on the ground at its launch "
+                    "position around the home, fly MISSION over MAVLink/UDP as `gcs-swarm fly` does, "
+                    "land, stop the fleet, and leave the log (default logs/MISSION_NAME) and the plots.",
+        epilog=EXIT_CODES_HELP)
+    _add_flight_options(p)
+    p.add_argument("--speedup", metavar="K", type=_speedup, default=1.0,
+                   help="run the simulator K times faster than real time (default 1)")
+    p.add_argument("--autopilot", choices=["ardupilot", "px4"], default="ardupilot")
+    p.add_argument("--sim-args", metavar="ARGS", default="",
+                   help='more vehicle-sim options, quoted (e.g. "--loss 0.1 --silent 5@60")')
+    p.add_argument("--seed", type=_seed, default=None, help="the simulator's seed")
+    p.add_argument("--start", metavar="HOW", type=_start, default="grid",
+                   help="where the vehicles stand before take-off: grid (the mission's launch grid, "
+                        "default), line[:SPACING_M] (due east, default 15 m apart) or scatter[:SEED]; "
+                        "the ground station assigns and forms them up on the launch grid either way")
+    p.set_defaults(func=_run_demo)
