@@ -10,9 +10,7 @@ LIMIT = 600
 
 #: Modules still to be split, each with who splits it; delete the entry when it is done (the
 #: test fails on an entry that is within the limit).
-KNOWN_OVERSIZE = {
-    "gcs_swarm/cli.py",  # the lead's: reworking the simulate / check options (issue 21)
-}
+KNOWN_OVERSIZE: set[str] = set()
 
 
 def _lines(path: Path) -> int:
