@@ -25,6 +25,9 @@ from gcs_swarm.mission import load_mission
 ROOT = Path(__file__).resolve().parents[1]
 SEVEN = ROOT / "missions" / "seven_real.yaml"
 DEMO = ROOT / "missions" / "quick_demo.yaml"
+MAST = ROOT / "missions" / "thirteen_mast.yaml"
+#: SITL's wind for the mast mission (issue 20): 5 m/s from the west, toward the mast, turbulence 2
+MAST_WIND = {"SIM_WIND_SPD": 5.0, "SIM_WIND_DIR": 270.0, "SIM_WIND_TURB": 2.0}
 SPEEDUP = {"arducopter": 4.0, "px4": 1.0}  # PX4 SIH: ~0.13 core per instance at 1x, ~0.5 at 5x; its
 # offboard-loss timeout (1 s) shrinks by the speed factor, and a busy host then trips it
 
@@ -134,6 +137,36 @@ def test_a_ground_station_killed_mid_mission_is_replaced_and_the_real_fleet_fini
     assert summary["min_pairwise_distance"]["distance_m"] >= m.safety_radius_m, summary["min_pairwise_distance"]
     print(f"{kind}: takeover {next(ln for ln in second.stderr.splitlines() if 'taken_over' in ln)}; "
           f"deadlines {errs}; min separation {summary['min_pairwise_distance']['distance_m']:.2f} m")
+
+
+@pytest.mark.slow
+async def test_thirteen_real_arducopters_pass_the_mast_in_wind_as_check_predicted(tmp_path):
+    """Issue 20's mission: 13 ArduCopter SITL in a line 15 m apart fly thirteen_mast (a reshape
+    beside a 4 m mast, then a turn) in a 5 m/s wind from the west with turbulence 2. The detour
+    opens the formation around the mast; every deadline within 5 % of the spacing, no pair under
+    the safety radius, nobody inside the mast's safety distance, and each stage's miss within
+    0.2 m of what `gcs-swarm check --autopilot arducopter --wind 5@270 --turbulence 2` predicted."""
+    from gcs_swarm.dynamics import Disturbance
+    from gcs_swarm.flight.predict import predict_flight
+
+    binary = _binary("arducopter")
+    m = load_mission(MAST)
+    air = Disturbance(wind_speed_mps=MAST_WIND["SIM_WIND_SPD"], wind_from_deg=MAST_WIND["SIM_WIND_DIR"],
+                      turbulence_mps=MAST_WIND["SIM_WIND_TURB"], seed=1)
+    _, predicted = predict_flight(m, "arducopter", disturbance=air)
+    assert predicted.ok, [p.message for p in predicted.refusals]
+    runner = await fly_sitl(MAST, _options(tmp_path / "log"), kind="arducopter", binary=binary,
+                            speedup=2.0, start="line:15", params=MAST_WIND)
+    assert runner.phase == "done"
+    s = _assert_flown_within_tolerance(tmp_path / "log", MAST)
+    clear = s["min_obstacle_clearance"]
+    assert clear is not None and not clear["below_safety_distance"], clear
+    flown = {st["name"]: st["max_formation_err_m"] for st in s["stages"]}
+    expected = {st.name: st.residual_m for st in predicted.stages}
+    print(f"thirteen_mast on 13 ArduCopter SITL in wind: flown {flown}, predicted "
+          f"{ {k: round(v, 3) for k, v in expected.items()} }, min separation "
+          f"{s['min_pairwise_distance']['distance_m']:.2f} m, mast clearance {clear['clearance_m']:.2f} m")
+    assert all(abs(flown[k] - expected[k]) <= 0.2 for k in expected), (flown, expected)
 
 
 def _free_udp_port() -> int:
