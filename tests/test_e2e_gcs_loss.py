@@ -30,7 +30,7 @@ from gcs_swarm.mission import load_mission
 from vehicle_sim.failsafe import LAND_PAUSE_S
 from vehicle_sim.fleet import SimFleetThread
 
-pytestmark = [pytest.mark.slow, pytest.mark.timeout(400)]
+pytestmark = [pytest.mark.slow, pytest.mark.flight, pytest.mark.timeout(400)]
 ROOT = Path(__file__).resolve().parents[1]
 DEMO = ROOT / "missions" / "quick_demo.yaml"
 SPEEDUP = 5.0

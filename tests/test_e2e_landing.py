@@ -25,7 +25,7 @@ from gcs_swarm.mission import load_mission
 from gcs_swarm.verdict import EXIT_NOT_CONFIRMED
 from vehicle_sim.fleet import SimFleetThread
 
-pytestmark = [pytest.mark.slow, pytest.mark.timeout(400)]
+pytestmark = [pytest.mark.slow, pytest.mark.flight, pytest.mark.timeout(400)]
 SPEEDUP = 5.0
 QUAD = {"name": "quad", "altitude_m": 12,
         "fleet": {"groups": 3, "followers_per_group": 0, "spacing_m": 6, "safety_radius_m": 2},

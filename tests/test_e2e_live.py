@@ -20,7 +20,6 @@ reference machine, proportionally less on a slower one.
 from __future__ import annotations
 
 import asyncio
-import gc
 import json
 import os
 import subprocess
@@ -31,7 +30,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 from hostspeed import affordable_speedup, starved
-from pymavlink import mavutil
 
 from gcs_swarm.errors import DiscoveryError, FlightError
 from gcs_swarm.flightlog import read_flight, read_plan, summarize
@@ -46,7 +44,7 @@ from gcs_swarm.live import (
 from gcs_swarm.mission import load_mission
 from gcs_swarm.offline import simulate
 
-pytestmark = [pytest.mark.timeout(400), pytest.mark.slow]  # live missions over UDP: not in the quick tier
+pytestmark = [pytest.mark.timeout(400), pytest.mark.slow, pytest.mark.flight]  # live missions over UDP: not in the quick tier
 ROOT = Path(__file__).resolve().parents[1]
 DEMO = ROOT / "missions" / "quick_demo.yaml"
 DEMO_SPEEDUP = 5.0  # 10 vehicles: ~0.25 core for the simulator, ~0.2 for the ground station
@@ -121,32 +119,8 @@ async def fly(mission: Path, log: Path, speedup: float, opts: dict | None = None
     return await fly_demo(mission, options(again, slower, **(opts or {})), speedup=slower, **kw), again
 
 
-async def test_demo_mission_flies_lands_and_leaves_log_tlog_and_plots(tmp_path):
-    runner, log = await fly(DEMO, tmp_path / "log", DEMO_SPEEDUP, {"plots": True}, seed=11)
-    s = assert_flown_well(log, runner)
-    live = runner.summary["live"]
-    assert s["flight"]["uavs"] == 10 and s["flight"]["lost_uavs"] == []
-    assert live["setpoint_rate_hz"]["min"] > 0.9 * 20.0  # every vehicle got its setpoints...
-    assert live["max_setpoint_gap_fleet_s"] < 1.0  # ...without a gap near GUID_TIMEOUT (3 s)
-    # phase-locked: one setpoint per telemetry sample (not two, not a free-running tick), sent
-    # by sub-steps between the control frames; keepalives only where a sample came late
-    assert live["setpoint_rate_hz"]["median"] < 1.1 * 20.0
-    assert live["keepalives"] < 0.05 * live["setpoint_rate_hz"]["median"] * live["fleet_s"] * 10
-    assert live["ticks"] < live["steps"] <= 8 * live["ticks"] + 1
-    assert gc.get_freeze_count() == 0  # the flight's gc.freeze() was undone when it ended
-    assert [e.kind for e in runner.events if e.kind in ("mission_start", "mission_end", "landed")] == [
-        "mission_start", "mission_end", "landed"]
-    rows = read_flight(log)
-    assert sorted(set(rows["sysid"].tolist())) == list(range(1, 11))
-    for png in ("trajectories.png", "errors.png"):
-        assert (log / png).stat().st_size > 10_000
-    # the .tlog holds both directions, timestamped, and pymavlink reads it
-    conn = mavutil.mavlink_connection(str(log / "flight.tlog"))
-    seen: dict[str, int] = {}
-    while (m := conn.recv_match()) is not None:
-        seen[m.get_type()] = seen.get(m.get_type(), 0) + 1
-    assert seen.get("SET_POSITION_TARGET_LOCAL_NED", 0) > 10 * 20 * 50
-    assert seen.get("LOCAL_POSITION_NED", 0) > 10 * 20 * 50 and seen.get("COMMAND_ACK", 0) >= 30
+# The demo flown, landed, its log, tlog and plots: tests/test_flight_kernel_live.py (one live
+# flight of the quick demo for that and for the kernel's tick-by-tick checks).
 
 
 # The paper's 43-vehicle scenarios live are the long tier (GCS_SWARM_LONG=1). On this project's

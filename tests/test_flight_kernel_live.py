@@ -12,7 +12,8 @@ tick:
    frames in the flight's .tlog carry them (to float32);
 2. the in-memory flight (:class:`~gcs_swarm.flight.fly.InMemoryFlight`, what ``check`` and
    ``simulate`` fly) on vehicle-sim's own ArduCopter model, over the link as measured, flies
-   the live flight: positions and commands tick by tick within stated tolerances.
+   the live flight: positions and commands tick by tick within stated tolerances;
+3. and the flight itself: deadlines, radius, phase-locked setpoints, log, tlog and plots.
 
 The only spy is a wrapper around ``FlightKernel.step`` that copies what goes in and out; the
 flight itself is the real one.
@@ -22,6 +23,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import gc
 from pathlib import Path
 
 import numpy as np
@@ -33,9 +35,10 @@ from gcs_swarm.flight.fly import InMemoryFlight, InMemoryTick, LinkDelay
 from gcs_swarm.flight.kernel import FlightKernel
 from gcs_swarm.flight.plants import make_plant
 from gcs_swarm.flight.policy import ControlPolicy
+from gcs_swarm.flightlog import read_flight
 from gcs_swarm.live import FlyOptions, MissionRunner, fly_demo
 
-pytestmark = [pytest.mark.timeout(400), pytest.mark.slow]  # a live flight over UDP
+pytestmark = [pytest.mark.timeout(400), pytest.mark.slow, pytest.mark.flight]  # a live flight over UDP
 ROOT = Path(__file__).resolve().parents[1]
 DEMO = ROOT / "missions" / "quick_demo.yaml"
 LATENCY_S = 0.04  # vehicle-sim --latency: each way, so that the delay compensation matters
@@ -90,7 +93,7 @@ def live_flight(tmp_path_factory, request):
     mp.setattr(FlightKernel, "step", recording_step)
     mp.setattr(ControlPolicy, "start_mission", recording_start)
     speedup = affordable_speedup(3.0)
-    opts = FlyOptions(log_dir=log, plots=False, status=False, stale_s=max(1.0, 0.3 * speedup))
+    opts = FlyOptions(log_dir=log, plots=True, status=False, stale_s=max(1.0, 0.3 * speedup))
 
     def hook(runner: MissionRunner) -> None:
         tape["runner"] = runner
@@ -190,3 +193,35 @@ def test_the_in_memory_flight_flies_what_the_live_flight_flew(live_flight):
     assert pos_err[at_deadline].max() < 0.12, figures
     assert np.sqrt(np.mean(acc_err ** 2)) < 0.15, figures
     assert np.percentile(acc_err, 99) < 0.6, figures
+
+
+def test_the_demo_flies_lands_and_leaves_log_tlog_and_plots(live_flight):
+    """The quick demo over UDP: every deadline and the radius kept, phase-locked setpoints to
+    every vehicle, and the flight's log, tlog (both directions) and plots on disk."""
+    from test_e2e_live import assert_flown_well
+
+    runner, _tape, log = live_flight
+    s = assert_flown_well(log, runner)
+    live = runner.summary["live"]
+    assert s["flight"]["uavs"] == 10 and s["flight"]["lost_uavs"] == []
+    assert live["setpoint_rate_hz"]["min"] > 0.9 * 20.0  # every vehicle got its setpoints...
+    assert live["max_setpoint_gap_fleet_s"] < 1.0  # ...without a gap near GUID_TIMEOUT (3 s)
+    # phase-locked: one setpoint per telemetry sample (not two, not a free-running tick), sent
+    # by sub-steps between the control frames; keepalives only where a sample came late
+    assert live["setpoint_rate_hz"]["median"] < 1.1 * 20.0
+    assert live["keepalives"] < 0.05 * live["setpoint_rate_hz"]["median"] * live["fleet_s"] * 10
+    assert live["ticks"] < live["steps"] <= 8 * live["ticks"] + 1
+    assert gc.get_freeze_count() == 0  # the flight's gc.freeze() was undone when it ended
+    assert [e.kind for e in runner.events if e.kind in ("mission_start", "mission_end", "landed")] == [
+        "mission_start", "mission_end", "landed"]
+    rows = read_flight(log)
+    assert sorted(set(rows["sysid"].tolist())) == list(range(1, 11))
+    for png in ("trajectories.png", "errors.png"):
+        assert (log / png).stat().st_size > 10_000
+    # the .tlog holds both directions, timestamped, and pymavlink reads it
+    conn = mavutil.mavlink_connection(str(log / "flight.tlog"))
+    seen: dict[str, int] = {}
+    while (m := conn.recv_match()) is not None:
+        seen[m.get_type()] = seen.get(m.get_type(), 0) + 1
+    assert seen.get("SET_POSITION_TARGET_LOCAL_NED", 0) > 10 * 20 * 50
+    assert seen.get("LOCAL_POSITION_NED", 0) > 10 * 20 * 50 and seen.get("COMMAND_ACK", 0) >= 30

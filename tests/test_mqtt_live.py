@@ -28,7 +28,7 @@ from gcs_swarm.live import DEMO_HOME, FlyOptions, fly_demo
 from gcs_swarm.live.mqtt_link import MqttLink
 from gcs_swarm.mqtt import MqttConfig
 
-pytestmark = [pytest.mark.timeout(240), pytest.mark.slow]  # live missions over MQTT: not in the quick tier
+pytestmark = [pytest.mark.timeout(240), pytest.mark.slow, pytest.mark.flight]  # live missions over MQTT: not in the quick tier
 ROOT = Path(__file__).resolve().parents[1]
 DEMO = ROOT / "missions" / "quick_demo.yaml"
 SPEEDUP = 5.0  # as tests/test_e2e_live.py: at 10x the simulator starves on the shared 2 cores

@@ -61,6 +61,7 @@ def _assert_flown_within_tolerance(log: Path, mission_path: Path) -> dict:
 
 
 @pytest.mark.slow
+@pytest.mark.flight
 @pytest.mark.parametrize("kind", ["arducopter", "px4"])
 async def test_seven_real_vehicles_from_a_line_15_m_apart(kind, tmp_path):
     """The issue's start: 7 instances in a line 15 m apart; the ground station assigns them to
@@ -73,6 +74,7 @@ async def test_seven_real_vehicles_from_a_line_15_m_apart(kind, tmp_path):
 
 
 @pytest.mark.slow
+@pytest.mark.flight
 @pytest.mark.parametrize("start", ["grid", "line:15"])
 @pytest.mark.parametrize("kind", ["arducopter", "px4"])
 async def test_ten_real_vehicles_fly_the_quick_demo(kind, start, tmp_path):
@@ -86,6 +88,7 @@ async def test_ten_real_vehicles_fly_the_quick_demo(kind, start, tmp_path):
 
 
 @pytest.mark.slow
+@pytest.mark.flight
 @pytest.mark.parametrize("kind", ["arducopter", "px4"])
 def test_a_ground_station_killed_mid_mission_is_replaced_and_the_real_fleet_finishes_the_mission(kind, tmp_path):
     """`gcs-swarm fly` (a real process) flies seven_real on 7 real instances in a line and is
@@ -140,6 +143,7 @@ def test_a_ground_station_killed_mid_mission_is_replaced_and_the_real_fleet_fini
 
 
 @pytest.mark.slow
+@pytest.mark.flight
 async def test_thirteen_real_arducopters_pass_the_mast_in_wind_as_check_predicted(tmp_path):
     """Issue 20's mission: 13 ArduCopter SITL in a line 15 m apart fly thirteen_mast (a reshape
     beside a 4 m mast, then a turn) in a 5 m/s wind from the west with turbulence 2. The detour
@@ -178,6 +182,7 @@ def _free_udp_port() -> int:
 
 
 @pytest.mark.slow
+@pytest.mark.flight
 async def test_arducopter_takes_our_signing_key_and_both_sides_agree_on_signatures():
     """MAVLink 2 signing against the real ArduPilot (GCS_Signing.cpp): SETUP_SIGNING over serial0
     (ArduPilot's channel 0, the link it trusts: it accepts unsigned frames there), confirmed by

@@ -199,8 +199,10 @@ def _fly_opts(log: Path) -> FlyOptions:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize(("autopilot", "start"), [("ardupilot", "line:15"), ("ardupilot", "scatter:2"),
-                                                   ("px4", "line:15")])
+@pytest.mark.flight
+# ArduCopter from a line is the real-autopilot tier's start (test_real_autopilots.py); here the
+# scatter (the assignment's hard case) and PX4's re-plan
+@pytest.mark.parametrize(("autopilot", "start"), [("ardupilot", "scatter:2"), ("px4", "line:15")])
 async def test_a_fleet_started_anywhere_is_assigned_formed_up_and_flies_within_tolerance(autopilot, start, tmp_path):
     # PX4 with an ideal estimator here: with SIH's wandering velocity bias seven_real flies
     # 0.2-0.33 m in vehicle-sim and 0.39-0.48 m on real PX4 (benchmarks/README.md)

@@ -107,6 +107,7 @@ def _answer(page: Page) -> str:
 
 
 @pytest.mark.slow  # a live flight over UDP with the browser watching it
+@pytest.mark.flight
 async def test_live_page_sees_the_fleet_pauses_it_with_the_token_and_refuses_without(browser, tmp_path):
     opts = FlyOptions(log_dir=tmp_path / "log", stale_s=1.0, plots=False, status=False, on_exit="land")
     page = Page(browser)
