@@ -323,3 +323,30 @@ async def test_fly_with_require_refuses_a_fleet_that_does_not_sign_naming_it(tmp
     for sysid in range(1, m.layout.size + 1):
         assert f"system id {sysid} on udp://127.0.0.1:" in text
     assert "unsigned" in text and "gcs-swarm keys provision" in text
+
+
+@pytest.mark.slow
+async def test_fly_without_signing_against_a_fleet_that_signs_fails_in_discovery_naming_signing(tmp_path):
+    """Issue 25: ``gcs-swarm fly`` (no ``--signing``) against ``vehicle-sim --signing-key ...``
+    waited silently for more than 150 s while the vehicles refused every unsigned frame. Now
+    discovery sees the vehicles' frames arrive signed and stops the flight, within its timeout,
+    saying that they sign and what to pass."""
+    from pathlib import Path
+
+    from gcs_swarm.live import FlyOptions, MissionRunner
+    from gcs_swarm.mission import load_mission
+
+    m = load_mission(Path(__file__).resolve().parents[1] / "missions" / "quick_demo.yaml")
+    ring = KeyRing(KeyEntry.new())
+    async with SimFleet(count=m.layout.size, speedup=SPEEDUP, seed=14, signing_keys=ring) as sim:
+        opts = FlyOptions(discover_timeout_s=5.0, status=False, plots=False, log_dir=tmp_path / "log")
+        t0 = time.monotonic()
+        with pytest.raises(SigningError) as err:
+            await MissionRunner(m, endpoints(sim), opts).run()
+        waited_s = time.monotonic() - t0
+        assert not any(ap.armed for ap in sim.autopilots)
+    text = str(err.value)
+    assert waited_s < 5.0 + 2.0, f"the mismatch took {waited_s:.1f} s to be named (discovery timeout 5 s)"
+    assert f"{m.layout.size} vehicle(s) sign their frames" in text, text
+    assert "signing is off" in text and "--signing require" in text, text
+    assert ring.fleet.key.hex() not in text

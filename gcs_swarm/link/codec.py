@@ -25,7 +25,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from ..wire import GCS_COMPONENT_ID, GCS_SYSTEM_ID, TELEMETRY, FrameEncoder, WireMessage
 from ..wire.framing import STX_V2
-from ..wire.signing import FrameSigner
+from ..wire.signing import FrameSigner, is_signed
 from .signing import LinkSigning, SigningMode
 
 __all__ = ["GCS_COMPONENT_ID", "GCS_SYSTEM_ID", "CodecStats", "PeerCodec", "make_codec", "mavlink2", "message"]
@@ -58,6 +58,9 @@ class CodecStats:
         Well-framed messages whose id is not in the dialect (CRC cannot be checked; dropped).
     lost : int
         Messages missing according to the senders' sequence numbers (per sysid/compid).
+    signed_unchecked : int
+        Valid messages that arrived signed while this parser checks no signature (signing off):
+        the sender signs, so it refuses what we send unsigned (:func:`~.discovery.check_signed`).
     """
 
     bytes_received: int = 0
@@ -65,6 +68,7 @@ class CodecStats:
     bad_data: int = 0
     unknown_ids: int = 0
     lost: int = 0
+    signed_unchecked: int = 0
     _last_seq: dict[tuple[int, int], int] = field(default_factory=dict, repr=False)
 
     def count_message(self, sysid: int, compid: int, seq: int) -> None:
@@ -86,6 +90,7 @@ class CodecStats:
         self.bad_data += other.bad_data
         self.unknown_ids += other.unknown_ids
         self.lost += other.lost
+        self.signed_unchecked += other.signed_unchecked
 
 
 class PeerCodec:
@@ -226,8 +231,11 @@ class PeerCodec:
             if msg_id == mavlink2.MAVLINK_MSG_ID_UNKNOWN:
                 stats.unknown_ids += 1
                 continue
-            if signing is not None and not signing.admit(msg.get_msgbuf(), msg.get_srcSystem(), msg_id,
-                                                         where=self.where, channel=self.channel):
+            if signing is None:
+                if is_signed(msg.get_msgbuf()):
+                    stats.signed_unchecked += 1
+            elif not signing.admit(msg.get_msgbuf(), msg.get_srcSystem(), msg_id,
+                                   where=self.where, channel=self.channel):
                 continue
             count(msg.get_srcSystem(), msg.get_srcComponent(), msg.get_seq())
             out.append(msg)

@@ -14,8 +14,8 @@ from ..errors import DiscoveryError, SigningError
 from .events import DuplicateSystem
 from .signing import LinkSigning, SigningMode
 
-__all__ = ["check_discovery", "check_keys", "check_signed", "discovery_complete", "fleet_order",
-           "normalise_expected"]
+__all__ = ["check_discovery", "check_keys", "check_signed", "check_unsigned", "discovery_complete",
+           "fleet_order", "normalise_expected"]
 
 VehicleKey = tuple[str, int, int]
 
@@ -114,6 +114,25 @@ def check_signed(signing: LinkSigning | None, found: Sequence[VehicleKey],
     if refused:
         raise SigningError("--signing require: vehicle(s) refused, they do not sign with their "
                            "key: " + "; ".join(refused) + " (provision them: gcs-swarm keys provision)")
+
+
+def check_unsigned(signing: LinkSigning | None, signed_frames: dict[VehicleKey, int]) -> None:
+    """After discovery, with signing off: raise :class:`SigningError` naming the vehicles whose
+    frames arrive signed (``signed_frames``: per vehicle, the frames that did). A vehicle that
+    signs has a key and, as ArduPilot and PX4 do, refuses every unsigned command: without this
+    the flight would wait on its first unacknowledged request with no word of signing."""
+    if signing is not None and signing.mode is not SigningMode.OFF:
+        return
+    signers = sorted(k for k, n in signed_frames.items() if n)
+    if signers:
+        names = ", ".join(f"{link}/{sysid} ({signed_frames[(link, sysid, c)]} signed frames)"
+                          for link, sysid, c in signers[:10])
+        more = f" and {len(signers) - 10} more" if len(signers) > 10 else ""
+        raise SigningError(f"{len(signers)} vehicle(s) sign their frames (MAVLink 2 signing), so they refuse "
+                           f"the ground station's unsigned commands, but signing is off: {names}{more}; "
+                           "fly with --signing require and their key file (--keys, default "
+                           "~/.config/gcs-swarm/signing-keys.json), or take the key off the vehicles "
+                           "(gcs-swarm keys revoke)")
 
 
 def fleet_order(found: Sequence[VehicleKey], links: Sequence[str],

@@ -40,6 +40,7 @@ from .discovery import (
     check_discovery,
     check_keys,
     check_signed,
+    check_unsigned,
     discovery_complete,
     fleet_order,
     normalise_expected,
@@ -252,6 +253,7 @@ class FleetLink:
                 await asyncio.wait_for(self.pump.found.wait(), min(left, 0.1))
         keys = list(self.demux.sessions)
         check_signed(self.signing, keys, self.expected, gcs_system=self._gcs[0])
+        check_unsigned(self.signing, {k: self.demux.rx_stats(k).signed_unchecked for k in keys})
         errors = {ln.name: getattr(ln, "inner", ln).last_error for ln in self.links
                   if getattr(ln, "inner", ln).last_error}
         check_discovery(keys, self.expected, self.demux.duplicates, timeout_s=timeout_s,
