@@ -73,7 +73,7 @@ from typing import Any, Literal
 
 import numpy as np
 
-from ..errors import FlightError
+from ..errors import FlightError, GcsSwarmError
 from ..link import FleetLink, GateLimits
 from ..link.signing import LinkSigning, default_key_path, load_keys
 from ..mission import Mission, load_mission
@@ -175,9 +175,10 @@ class MissionRunner(FlightPhases):
                     await self._finish(self._abort or o.on_exit)
                     self._phases.go("done")
                 except BaseException as exc:
-                    if self.phase != "done":
+                    phase = self.phase
+                    if phase != "done":
                         self._phases.go("failed")
-                    await self._emergency(exc)
+                    await self._emergency(exc, phase)
                     raise
                 finally:
                     self._close_recorder()
@@ -266,20 +267,38 @@ class MissionRunner(FlightPhases):
         if not report.ok:
             self.printer.message(f"gcs-swarm: {report.line}")
 
-    async def _emergency(self, exc: BaseException) -> None:
+    async def _emergency(self, exc: BaseException, phase: str = "") -> None:
         """On any failure: no more setpoints, then land (or hold) whatever is armed (each
-        retried until its mode is confirmed, for at most 30 s of fleet time)."""
+        retried until its mode is confirmed, for at most 30 s of fleet time); what happened
+        is said in words (an interrupt, the error's own message), not as an exception's name."""
         await self._stop_loop()
         if self.fleet is None or not self.vehicles:
             return
-        self.printer.message(f"gcs-swarm: {type(exc).__name__}: {exc}; "
-                             f"{'landing' if self.options.on_exit == 'land' else 'holding'} every vehicle")
+        doing = "landing" if self.options.on_exit == "land" else "holding"
+        self.printer.message(f"gcs-swarm: {_what_stopped(exc, phase)}; {doing} every vehicle")
         try:  # 30 s of fleet time; a try in flight may add its own resends (at most 45 s of ours)
             report = await asyncio.wait_for(
                 asyncio.shield(self._bring_down(self.options.on_exit, 30.0, wait_disarmed=False)), 45.0)
             if not report.ok:
                 self.printer.message(f"gcs-swarm: {report.line}")
-        except (asyncio.CancelledError, Exception) as err:
-            self.printer.message(f"gcs-swarm: land/hold commands did not finish: {err!r}")
+        except TimeoutError:
+            self.printer.message(f"gcs-swarm: {doing} was not confirmed within 45 s; check every vehicle")
+        except asyncio.CancelledError:
+            self.printer.message(f"gcs-swarm: {doing} was interrupted before every vehicle confirmed it; "
+                                 "check every vehicle")
+        except Exception as err:
+            self.printer.message(f"gcs-swarm: {doing} failed ({_what_stopped(err, phase)}); check every vehicle")
         with contextlib.suppress(Exception):  # the disarmed get their values back; the rest keep it
             await asyncio.wait_for(asyncio.shield(self.failsafe.restore(self.vehicles)), 15.0)
+
+
+def _what_stopped(exc: BaseException, phase: str) -> str:
+    """Why the flight stopped, for the operator: an interrupt (Ctrl-C, SIGTERM: the task
+    cancelled) in which phase, our own error's message, or an unexpected error with its type
+    (a bug: its name helps the report)."""
+    during = f" during {phase}" if phase else ""
+    if isinstance(exc, (asyncio.CancelledError, KeyboardInterrupt)):
+        return f"interrupted (Ctrl-C or SIGTERM){during}"
+    if isinstance(exc, GcsSwarmError):
+        return f"stopped{during}: {exc}"
+    return f"unexpected error{during}: {type(exc).__name__}: {exc}"

@@ -68,7 +68,7 @@ class RunnerBase:
 
     # the fleet as prepared (Preflight._prepare): its clock, from a few vehicles' clocks; each
     # vehicle's autopilot and flying mode, in uav order; each one's ground [m; mission NED] (N, 3)
-    _fleet_time: FleetTime
+    _fleet_time: FleetTime | None
     _kinds: list[AutopilotKind]
     _flying_modes: list[str]
     _ground_m: FloatArray
@@ -108,6 +108,7 @@ class RunnerBase:
         self._plan_written = False
         self._next_mission: Mission | None = None
         self._refs: list[FleetVehicle] = []
+        self._fleet_time = None  # until the telemetry is known (a landing before it: our clock)
         self.landing: LandingReport | None = None
         self.failsafe = GcsLossFailsafe(self.options.gcs_loss, self.options.gcs_loss_timeout_s,
                                         message=self.printer.message)
@@ -189,10 +190,14 @@ class RunnerBase:
         fleet = self.fleet
         assert fleet is not None
         now = fleet.now()
+        if self._fleet_time is None:  # interrupted before the vehicles' clocks were known
+            return now
         return self._fleet_time([v.session.clock.vehicle_time_s(now) for v in self._refs])
 
     def _clock_rate(self) -> float:
-        rates = [v.session.clock.rate for v in self._refs]
+        rates = [v.session.clock.rate for v in self._refs if self._fleet_time is not None]
+        if not rates:
+            return 1.0
         r = float(np.median(rates))
         return r if math.isfinite(r) and r > 0 else 1.0
 
