@@ -389,7 +389,7 @@ def test_cli_view_serves_a_log_until_stopped(tmp_path):
 
     simulate(DEMO, tmp_path, progress=False)
     proc = subprocess.Popen([sys.executable, "-m", "gcs_swarm.cli", "view", str(tmp_path), "--web", "127.0.0.1:0"],
-                            stdout=subprocess.PIPE, text=True)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         assert proc.stdout is not None
         line = proc.stdout.readline()
@@ -401,6 +401,9 @@ def test_cli_view_serves_a_log_until_stopped(tmp_path):
     finally:
         proc.send_signal(signal.SIGTERM)
         assert proc.wait(20) == 0
+    said = proc.stderr.read() if proc.stderr is not None else ""
+    # a replay commands no vehicle: its interrupt says it stopped, not that vehicles were told to land
+    assert "replay stopped" in said and "land" not in said, said
 
 
 def test_stage_end_carries_the_errors_of_the_stages_last_tick_not_the_next_stages_first():

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -155,18 +156,48 @@ def _report(runner: Any, args: argparse.Namespace) -> int:
     return status
 
 
-def _run_async(coro: Any) -> Any:
+def _run_async(coro: Any, interrupted: Callable[[], str] | None = None) -> Any:
+    """Run ``coro``; Ctrl-C and SIGTERM (what a service manager sends) both cancel it, so that
+    the flight winds down the same way (land or hold as --on-exit says, confirmed, bounded;
+    the demo's fleet stopped) before the process exits 130 with ``interrupted()``'s words."""
     import asyncio
     import signal
 
-    # SIGTERM like Ctrl-C: the flight is wound down (land/hold, the demo's fleet stopped)
-    signal.signal(signal.SIGTERM, signal.default_int_handler)
+    async def main() -> Any:
+        loop = asyncio.get_running_loop()
+        task = asyncio.current_task()
+        assert task is not None
+        terms: list[int] = []
+
+        def on_term() -> None:  # the first one cancels, as asyncio's Ctrl-C does; the rest wait for it
+            terms.append(1)
+            if len(terms) == 1:
+                task.cancel()
+
+        loop.add_signal_handler(signal.SIGTERM, on_term)
+        try:
+            return await coro
+        finally:
+            loop.remove_signal_handler(signal.SIGTERM)
+
     try:
-        return asyncio.run(coro)
-    except KeyboardInterrupt:
-        print("gcs-swarm: interrupted; the vehicles were told to land (or hold)", file=sys.stderr)
+        return asyncio.run(main())
+    except (KeyboardInterrupt, asyncio.CancelledError):
+        text = interrupted() if interrupted is not None else "gcs-swarm: interrupted"
+        print(text, file=sys.stderr)
         raise SystemExit(130) from None
 
+
+def _flight_interrupted(runner: Any) -> Callable[[], str]:
+    """What an interrupt of ``runner``'s flight did, in words (the last line ``fly`` prints)."""
+    def line() -> str:
+        landing = getattr(runner, "landing", None)
+        if landing is not None:
+            return f"gcs-swarm: interrupted; {landing.line}"
+        if not getattr(runner, "vehicles", None):
+            return "gcs-swarm: interrupted before any vehicle was found; nothing was commanded"
+        return "gcs-swarm: interrupted; no vehicle had been commanded to fly"
+    return line
 
 
 # -- view, fly, demo ---------------------------------------------------------------------------
@@ -188,7 +219,7 @@ def _run_view(args: argparse.Namespace) -> int:
             await asyncio.Event().wait()
 
     try:
-        _run_async(serve())
+        _run_async(serve(), lambda: "gcs-swarm: replay stopped")
     except SystemExit as exc:
         return 0 if exc.code == 130 else int(exc.code or 0)
     return 0
@@ -226,7 +257,7 @@ def _run_fly(args: argparse.Namespace) -> int:
             bind(runner)
             await runner.run()
 
-    _run_async(go())
+    _run_async(go(), _flight_interrupted(runner))
     return _report(runner, args)
 
 
@@ -268,13 +299,21 @@ def _run_demo(args: argparse.Namespace) -> int:
     # at speed-up K the ground station's own hiccups age telemetry K times faster
     options = _fly_options(args, stale_s=max(args.stale, 0.3 * args.speedup))
 
+    made: list[Any] = []  # the runner, once the demo's fleet is up
+
     async def go() -> Any:
         async with _consoles(args, mission.name, web_default="127.0.0.1:8765") as bind:
+            def hook(runner: Any) -> None:
+                made.append(runner)
+                bind(runner)
             return await fly_demo(mission, options, autopilot=args.autopilot, speedup=args.speedup,
                                   sim_args=args.sim_args, seed=args.seed, start=args.start,
-                                  runner_hook=bind)
+                                  runner_hook=hook)
 
-    return _report(_run_async(go()), args)
+    def interrupted() -> str:
+        return _flight_interrupted(made[0])() if made else "gcs-swarm: interrupted before the simulated fleet was up"
+
+    return _report(_run_async(go(), interrupted), args)
 
 
 def _add_demo(subparsers: argparse._SubParsersAction) -> None:
