@@ -209,3 +209,28 @@ def test_a_synopsis_and_a_shell_line_are_read_as_they_are_meant(tmp_path: Path) 
     assert list(command_lines(doc)) == [(1, "gcs-swarm plot DIR", True), (1, "vehicle-sim", True),
                                         (4, "gcs-swarm check m.yaml", False),
                                         (4, "vehicle-sim --count 2   # two", False)]
+
+
+def _sim_base_ports() -> set[int]:
+    """Where a documented vehicle-sim fleet starts: the parser's default --base-port and every
+    --base-port a documented vehicle-sim line gives."""
+    default = next(a.default for a in sim_parser()._actions if "--base-port" in a.option_strings)
+    bases = {int(default)}
+    for _, _, line, _ in CASES:
+        tokens = shlex.split(line, comments=True)
+        if tokens[0].endswith("vehicle-sim") and "--base-port" in tokens:
+            bases.add(int(tokens[tokens.index("--base-port") + 1]))
+    return bases
+
+
+def test_every_documented_port_range_starts_where_a_simulated_fleet_binds() -> None:
+    """Issue 25: README and docs/signing.md said udp://127.0.0.1:14561-14570 for vehicle-sim's
+    14560-14569, so the commands as documented found 9 of 10 vehicles."""
+    bases = _sim_base_ports()
+    wrong = []
+    for path in DOCS:
+        for n, text in enumerate(path.read_text(encoding="utf-8").splitlines(), 1):
+            for lo, hi in re.findall(r"udp://127\.0\.0\.1:(\d+)-(\d+)", text):
+                if int(lo) not in bases:
+                    wrong.append(f"{path.relative_to(ROOT)}:{n}: {lo}-{hi} (vehicle-sim binds from {sorted(bases)})")
+    assert not wrong, "\n".join(wrong)
