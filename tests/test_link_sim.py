@@ -187,6 +187,25 @@ async def test_discovery_names_missing_system_ids():
         assert "/1" in str(info.value) and "/2" in str(info.value)
 
 
+async def test_a_port_range_off_by_one_names_the_endpoint_where_nobody_answers():
+    """Issue 25: the docs said udp://127.0.0.1:14561-14570 for a fleet on 14560-14569; `fly`
+    said "found 9 of 10 vehicles" and `keys provision` "missing system ids [1]", neither
+    naming the endpoint where nothing answered."""
+    async with SimFleet(count=3, speedup=SPEEDUP, seed=4) as sim:
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            s.bind(("127.0.0.1", 0))  # a port with no vehicle behind it (the one past the fleet)
+            silent = f"udp://127.0.0.1:{s.getsockname()[1]}"
+        shifted = [*endpoints(sim)[1:], silent]
+        for expected, says in ((3, "found 2 of 3 vehicles"), ([1, 2, 3], "missing system ids [1]")):
+            async with FleetLink.connect(shifted, expected=expected) as fleet:
+                with pytest.raises(DiscoveryError) as err:
+                    await fleet.discover(timeout_s=1.0)
+            text = str(err.value)
+            assert says in text, text
+            assert f"no vehicle answered on 1 endpoint(s): {silent}" in text, text
+            assert "--base-port" in text, text
+
+
 async def test_two_vehicles_with_one_sysid_on_a_shared_port_are_refused():
     listen = UdpInLink("127.0.0.1", 0)
     await listen.open()

@@ -56,14 +56,17 @@ def discovery_complete(found: Iterable[VehicleKey], expected: int | Sequence[int
 
 def check_discovery(found: Iterable[VehicleKey], expected: int | Sequence[int] | None,
                     duplicates: Sequence[DuplicateSystem], *, timeout_s: float,
-                    link_errors: dict[str, str] | None = None) -> None:
+                    link_errors: dict[str, str] | None = None, links: Sequence[str] = ()) -> None:
     """Raise :class:`DiscoveryError` unless discovery found exactly the expected fleet.
 
-    The message lists the missing system ids, every duplicate (naming both vehicles), extra
-    vehicles beyond the list, and errors the links reported (refused TCP connections...).
+    The message lists the missing system ids, the ``links`` (endpoints) where no vehicle
+    answered, every duplicate (naming both vehicles), extra vehicles beyond the list, and
+    errors the links reported (refused TCP connections...).
     """
     keys = sorted(found)
     problems: list[str] = []
+    heard = {link for link, _, _ in keys}
+    silent = [ln for ln in links if ln not in heard]
     for d in duplicates:
         problems.append(f"two vehicles with system id {d.sysid} (component {d.compid}) on "
                         f"{d.link}: {d.first} and {d.second}; give each a unique MAV_SYS_ID / SYSID_THISMAV")
@@ -83,6 +86,11 @@ def check_discovery(found: Iterable[VehicleKey], expected: int | Sequence[int] |
             where = [f"{link}" for link, s, _ in keys if s == sysid]
             problems.append(f"system id {sysid} answered on {len(where)} links ({', '.join(where)}) "
                             f"but is expected {Counter(expected)[sysid]} time(s)")
+    if problems and silent:
+        problems.append(f"no vehicle answered on {len(silent)} endpoint(s): {', '.join(silent[:10])}"
+                        + (f" and {len(silent) - 10} more" if len(silent) > 10 else "")
+                        + " (is a vehicle on each port? vehicle-sim --count N binds --base-port, "
+                          "default 14560, to base + N - 1)")
     if problems and link_errors:
         problems += [f"{link}: {err}" for link, err in sorted(link_errors.items())]
     if problems:

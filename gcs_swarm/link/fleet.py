@@ -257,7 +257,7 @@ class FleetLink:
         errors = {ln.name: getattr(ln, "inner", ln).last_error for ln in self.links
                   if getattr(ln, "inner", ln).last_error}
         check_discovery(keys, self.expected, self.demux.duplicates, timeout_s=timeout_s,
-                        link_errors=errors)
+                        link_errors=errors, links=[ln.name for ln in self.links])
         keys = fleet_order(keys, [ln.name for ln in self.links], self.expected)
         self._set_vehicles(keys)
         return self.vehicles
