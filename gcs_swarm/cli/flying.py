@@ -49,16 +49,18 @@ def _add_flight_options(p: argparse.ArgumentParser) -> None:
                    help="mirror the vehicles' traffic to another ground station (QGroundControl, MAVProxy)")
     p.add_argument("--stale", metavar="S", type=_positive_float, default=1.0,
                    help="telemetry older than S seconds (vehicle time) marks a vehicle lost (default 1)")
-    p.add_argument("--on-exit", choices=["land", "hold"], default="land",
+    # the safety settings default to None: given or not tells a takeover (--resume) whether to
+    # keep the crashed flight's (_make_fly_options)
+    p.add_argument("--on-exit", choices=["land", "hold"], default=None,
                    help="what the vehicles do at the end, on Ctrl-C and on errors (default land)")
-    p.add_argument("--land-timeout", metavar="S", type=_positive_float, default=180.0,
+    p.add_argument("--land-timeout", metavar="S", type=_positive_float, default=None,
                    help="seconds (vehicle time) for every vehicle to confirm the end (landed and disarmed, "
                         "or holding); land / RTL / hold are retried until then (default 180)")
-    p.add_argument("--gcs-loss", choices=["land", "rtl", "off", "keep"], default="land",
+    p.add_argument("--gcs-loss", choices=["land", "rtl", "off", "keep"], default=None,
                    help="what each vehicle does by itself if this ground station falls silent in flight "
                         "(set before take-off, read back, restored after landing: ArduCopter FS_GCS_ENABLE, "
                         "PX4 NAV_DLL_ACT); keep: leave the vehicles' own setting (default land)")
-    p.add_argument("--gcs-loss-timeout", metavar="S", type=_gcs_loss_timeout, default=5.0,
+    p.add_argument("--gcs-loss-timeout", metavar="S", type=_gcs_loss_timeout, default=None,
                    help="after S seconds (vehicle time) without this ground station's heartbeat "
                         "(ArduCopter FS_GCS_TIMEOUT 2-120, PX4 COM_DL_LOSS_T whole seconds 5-300; default 5)")
     p.add_argument("--formup-timeout", metavar="S", type=_positive_float, default=120.0,
@@ -116,12 +118,16 @@ def _make_fly_options(args: argparse.Namespace, **extra: Any) -> Any:
 
     kwargs: dict[str, Any] = {
         "rate_hz": args.rate, "substeps": args.substeps, "log_dir": args.log, "forward": args.forward, "stale_s": args.stale,
-        "on_exit": args.on_exit, "formup_timeout_s": args.formup_timeout,
+        "formup_timeout_s": args.formup_timeout,
         "discover_timeout_s": args.discovery_timeout,
         "time_scaling": not args.no_time_scaling, "plots": not args.no_plots, "status": not args.quiet,
-        "setpoints": args.setpoints, "gcs_loss": args.gcs_loss, "gcs_loss_timeout_s": args.gcs_loss_timeout,
-        "land_timeout_s": args.land_timeout, "signing": args.signing, "keys_file": args.keys,
+        "setpoints": args.setpoints, "signing": args.signing, "keys_file": args.keys,
         "predict": not args.no_predict}
+    # the safety settings given (the rest: FlyOptions' defaults, or on --resume the crashed flight's)
+    given = {name: value for name, value in (("on_exit", args.on_exit), ("land_timeout_s", args.land_timeout),
+                                              ("gcs_loss", args.gcs_loss), ("gcs_loss_timeout_s", args.gcs_loss_timeout))
+             if value is not None}
+    kwargs |= given | {"resume_overrides": frozenset(given)}
     if args.px4_drag is not None:
         kwargs["px4_drag_per_s"] = args.px4_drag
     return FlyOptions(**(kwargs | extra))

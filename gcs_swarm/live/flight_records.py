@@ -15,7 +15,14 @@ import os
 
 from ..flightlog import FlightRecorder
 from .runner_base import RunnerBase
-from .takeover import TAKEOVER_JSON, TakeoverRecord, TakeoverVehicle, mission_digest, write_takeover
+from .takeover import (
+    SAFETY_SETTINGS,
+    TAKEOVER_JSON,
+    TakeoverRecord,
+    TakeoverVehicle,
+    mission_digest,
+    write_takeover,
+)
 
 __all__ = ["FlightRecords"]
 
@@ -94,7 +101,8 @@ class FlightRecords(RunnerBase):
             loop_latency_s=float(self.mission.loop_latency_s), common_origin=(float(lat), float(lon), float(alt)),
             offset_ned_m=(float(policy.offset_ned_m[0]), float(policy.offset_ned_m[1]), float(policy.offset_ned_m[2])),
             vehicles=vehicles, perm=tuple(int(p) for p in perm) if perm is not None else None,
-            flight_log=os.path.relpath(rec_dir, self.log_dir), signing=self.options.signing)
+            flight_log=os.path.relpath(rec_dir, self.log_dir), signing=self.options.signing,
+            safety={name: getattr(self.options, name) for name in SAFETY_SETTINGS})
         try:
             write_takeover(self.log_dir, record)
         except OSError as exc:  # the flight goes on; only a takeover would miss it

@@ -97,6 +97,11 @@ class FlyOptions:
         With ``resume_from``: ``continue`` the mission from the log's last tick (every vehicle
         must be armed and airborne), or bring the fleet ``home`` (form up on the launch grid at
         the mission altitude, inside the collision guard, and land).
+    resume_overrides : frozenset of str
+        With ``resume_from``: the safety settings given on purpose for the takeover (the
+        command line's flags that were given). Every other one of
+        :data:`~gcs_swarm.live.takeover.SAFETY_SETTINGS` (``gcs_loss``, ``gcs_loss_timeout_s``,
+        ``land_timeout_s``, ``on_exit``) is the flight taken over's, from its takeover record.
     predict : bool
         Before take-off, predict the mission on the models of the autopilots found (the closed
         loop of ``gcs-swarm check``, :func:`gcs_swarm.flight.predict.predict_flight`, from where
@@ -127,6 +132,7 @@ class FlyOptions:
     keys_file: str | os.PathLike[str] | None = None
     resume_from: str | os.PathLike[str] | None = None
     then: Literal["continue", "home"] = "continue"
+    resume_overrides: frozenset[str] = frozenset()
     predict: bool = True
 
     def __post_init__(self) -> None:

@@ -18,6 +18,7 @@ sequence from discovery to landing, and the operator's commands.
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import math
 import os
 from collections import deque
@@ -42,6 +43,7 @@ from .overload import OverloadWatch
 from .phases import Phase, PhaseMachine
 from .status import StatusPrinter
 from .takeover import (
+    SAFETY_SETTINGS,
     TAKEOVER_JSON,
     LastState,
     TakeoverError,
@@ -134,6 +136,7 @@ class RunnerBase:
             raise TakeoverError(f"{log / TAKEOVER_JSON}: {len(rec.vehicles)} vehicles, mission {m.name} has "
                                 f"{m.layout.size} uavs")
         self.takeover = rec
+        self._restore_safety(rec)
         if self.options.then == "continue":
             state = last_state(log / rec.flight_log, m.layout.size)
             if state.t_mission_s >= m.duration_s - 1e-6:
@@ -143,6 +146,23 @@ class RunnerBase:
             self.resume_state = state
         if self.log_dir is None:
             self.log_dir = next_resume_dir(log)
+
+    def _restore_safety(self, rec: TakeoverRecord) -> None:
+        """Fly on with the crashed flight's safety settings (its record's), but for those given
+        on purpose (``FlyOptions.resume_overrides``), and say which ones were restored."""
+        o = self.options
+        restored = {k: v for k, v in rec.safety.items() if k not in o.resume_overrides and getattr(o, k) != v}
+        kept = [f"{SAFETY_SETTINGS[k][1]} {_setting(getattr(o, k))}" for k in rec.safety
+                if k in o.resume_overrides and getattr(o, k) != rec.safety[k]]
+        if restored:
+            self.options = o = dataclasses.replace(o, **restored)
+            self.failsafe = GcsLossFailsafe(o.gcs_loss, o.gcs_loss_timeout_s, message=self.printer.message)
+        if rec.safety:
+            said = ", ".join(f"{SAFETY_SETTINGS[k][1]} {_setting(v)}" for k, v in rec.safety.items()
+                             if k not in o.resume_overrides)
+            self.printer.message("gcs-swarm: the takeover flies with the crashed flight's safety settings: "
+                                 + (said or "none (all given here)")
+                                 + (f"; given here instead: {', '.join(kept)}" if kept else ""))
 
     @property
     def phase(self) -> Phase:
@@ -233,3 +253,9 @@ class RunnerBase:
                                   now=self._fleet_now, sleep=self._sleep_fleet, wait_disarmed=wait_disarmed)
         self.landing = report
         return report
+
+
+def _setting(value: Any) -> str:
+    """A safety setting as the operator reads it: ``30 s``, ``land``."""
+    return str(value) if isinstance(value, str) else f"{value:g} s"
+

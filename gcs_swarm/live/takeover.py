@@ -14,7 +14,9 @@ station cannot learn from the vehicles themselves:
   (AUTOPILOT_VERSION ``uid`` / ``uid2``) and its EKF origin;
 * the controller's slot assignment (``perm``);
 * the GCS-loss failsafe parameters each vehicle had *before* the first flight touched them (the
-  values a landing restores).
+  values a landing restores);
+* the flight's safety settings (:data:`SAFETY_SETTINGS`: the GCS-loss action and timeout, the
+  landing timeout, what to do on exit), which the takeover flies with unless told otherwise.
 
 ``gcs-swarm fly MISSION --resume DIR`` (:class:`gcs_swarm.live.MissionRunner` with
 ``FlyOptions.resume_from``) then:
@@ -56,7 +58,7 @@ import math
 import os
 import warnings
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -67,12 +69,22 @@ from ..errors import FlightError, FlightLogError
 from ..flightlog import FLIGHT_CSV, flight_grid, read_flight, read_plan
 from ..mission import Mission
 
-__all__ = ["ORIGIN_MOVED_M", "TAKEOVER_JSON", "Found", "LastState", "TakeoverError", "TakeoverRecord",
+__all__ = ["ORIGIN_MOVED_M", "SAFETY_SETTINGS", "TAKEOVER_JSON", "Found", "LastState", "TakeoverError", "TakeoverRecord",
            "TakeoverVehicle", "flying_mask", "last_state", "match_vehicles", "mission_digest", "next_resume_dir",
            "read_takeover", "write_takeover"]
 
 TAKEOVER_JSON = "takeover.json"
 _FORMAT = "gcs-swarm takeover 1"
+
+#: The FlyOptions a takeover carries over from the flight it takes over (its record's
+#: ``safety``), with the values each may take (a kind of number, or the choices) and how the
+#: operator reads it. A record written before they were kept has none: the takeover's own apply.
+SAFETY_SETTINGS: dict[str, tuple[type | tuple[str, ...], str]] = {
+    "gcs_loss": (("land", "rtl", "off", "keep"), "GCS-loss action (--gcs-loss)"),
+    "gcs_loss_timeout_s": (float, "GCS-loss timeout (--gcs-loss-timeout)"),
+    "land_timeout_s": (float, "landing timeout (--land-timeout)"),
+    "on_exit": (("land", "hold"), "on exit (--on-exit)"),
+}
 #: A vehicle's EKF origin this far [m] from the recorded one means it rebooted or reset its EKF.
 ORIGIN_MOVED_M = 1.0
 
@@ -116,6 +128,7 @@ class TakeoverRecord:
     perm: tuple[int, ...] | None  # the controller's slot assignment (None before the mission)
     flight_log: str  # the flight.csv's directory, relative to the record's (a later mission's)
     signing: str
+    safety: dict[str, Any] = field(default_factory=dict)  # the flight's SAFETY_SETTINGS
 
     def to_json(self) -> dict[str, Any]:
         return {
@@ -131,6 +144,7 @@ class TakeoverRecord:
             "perm": list(self.perm) if self.perm is not None else None,
             "flight_log": self.flight_log,
             "signing": self.signing,
+            "safety": dict(self.safety),
         }
 
 
@@ -224,7 +238,27 @@ def read_takeover(log_dir: str | os.PathLike[str]) -> TakeoverRecord:
         common_origin=_point(_get(frame, "common_origin", list, path, "frame."), path, "frame.common_origin"),
         offset_ned_m=_point(_get(frame, "offset_ned_m", list, path, "frame."), path, "frame.offset_ned_m"),
         vehicles=tuple(vehicles), perm=tuple(int(p) for p in perm) if perm is not None else None,
-        flight_log=_get(data, "flight_log", str, path, ""), signing=_get(data, "signing", str, path, ""))
+        flight_log=_get(data, "flight_log", str, path, ""), signing=_get(data, "signing", str, path, ""),
+        safety=_safety(data.get("safety", {}), path))
+
+
+def _safety(data: Any, path: Path) -> dict[str, Any]:
+    """The record's ``safety`` (:data:`SAFETY_SETTINGS`), checked field by field."""
+    if not isinstance(data, Mapping):
+        raise TakeoverError(f"{path}: field safety = {data!r} is not a mapping")
+    out: dict[str, Any] = {}
+    for name, value in data.items():
+        if name not in SAFETY_SETTINGS:
+            raise TakeoverError(f"{path}: field safety.{name} is not a setting a takeover carries over "
+                                f"({', '.join(SAFETY_SETTINGS)})")
+        kind = SAFETY_SETTINGS[name][0]
+        if isinstance(kind, tuple):
+            if value not in kind:
+                raise TakeoverError(f"{path}: field safety.{name} = {value!r} is not one of {', '.join(kind)}")
+        elif isinstance(value, bool) or not isinstance(value, int | float) or not (math.isfinite(value) and value > 0):
+            raise TakeoverError(f"{path}: field safety.{name} = {value!r} is not a positive number [s]")
+        out[name] = float(value) if kind is float else value
+    return out
 
 
 @dataclass(frozen=True)
