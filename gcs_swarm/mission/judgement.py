@@ -69,6 +69,19 @@ def _deadline_fix(mission: Mission, p: StagePrediction) -> str:
     return f"; lengthen stages[{st.index}].duration_s or make the change smaller{more}"
 
 
+def _clearance_fix(mission: Mission, index: int, k: int) -> str:
+    """What moves a stage's paths out of obstacle ``k``'s safety margin. A restore widens the
+    formation again: one that starts beside the obstacle widens into it, and starting it later
+    (once the formation has passed) is the fix; a detour passing wider works for every kind."""
+    st = mission.stages[index]
+    wider = (f"raise obstacles.detour_margin_m ({mission.spec.obstacles.detour_margin_m:g}) so that the detour "
+             "passes it wider")
+    if st.kind == "restore":
+        return (f"start the restore later (stages[{index}].t_start_s {st.t_start_s:g}), once the formation has "
+                f"passed it, or {wider}")
+    return f"{wider}, or move the route away from it (route.segments)"
+
+
 def _cause(mission: Mission, p: StagePrediction) -> str:
     """Why a closed-loop stage misses: the safety term that holds its worst uav off its slot."""
     if p.method != "closed-loop":
@@ -145,9 +158,7 @@ def problems(mission: Mission, preds: list[StagePrediction], w_max: float) -> li
             if cl < sd:
                 out.append(Problem(st.index, f"obstacles.items[{k}]", None, (
                     f"{where}: predicted path of uav {p.clearance_uav[k]} comes "
-                    f"{clearance_words(cl, mission, k)}; raise obstacles.detour_margin_m "
-                    f"({mission.spec.obstacles.detour_margin_m:g}) so that the detour passes it wider, or move "
-                    "the route away from it"), "clearance"))
+                    f"{clearance_words(cl, mission, k)}; {_clearance_fix(mission, st.index, k)}"), "clearance"))
     return out
 
 

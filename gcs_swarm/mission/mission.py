@@ -275,14 +275,16 @@ def resolve_mission(spec: MissionSpec, path: str = "<memory>") -> Mission:
     if layout.size > 1 and min_sep <= fl.safety_radius_m:
         k, i, j = min_where
         raise err(f"slots of uavs {i} and {j} are {min_sep:.2f} m apart, not more than safety_radius_m "
-                  f"{fl.safety_radius_m}", f"stages[{k}]", spec.stages[k].name)
+                  f"{fl.safety_radius_m}; {_slot_fix(spec, layout, k, i, j)}", f"stages[{k}]", spec.stages[k].name)
     sensing = fl.sensing_radius_m if fl.sensing_radius_m is not None else 0.5 * (fl.safety_radius_m + min(min_sep, 3 * fl.safety_radius_m))
     if sensing <= fl.safety_radius_m:
         raise err(f"must exceed safety_radius_m {fl.safety_radius_m}", "fleet.sensing_radius_m", sensing)
     if layout.size > 1 and sensing > min_sep:
         k, i, j = min_where
         raise err(f"slots of uavs {i} and {j} are {min_sep:.2f} m apart, inside the sensing radius {sensing:.2f} m: "
-                  "the repulsion would distort the formation", f"stages[{k}]", spec.stages[k].name)
+                  f"the repulsion would distort the formation; {_slot_fix(spec, layout, k, i, j)}"
+                  + ("" if fl.sensing_radius_m is None else f", or lower fleet.sensing_radius_m ({sensing:g})"),
+                  f"stages[{k}]", spec.stages[k].name)
 
     # --- obstacles -------------------------------------------------------------------------------
     ob = spec.obstacles
@@ -373,3 +375,30 @@ def _stage(k: int, st: StageSpec, spec: MissionSpec, layout: SwarmLayout, standa
     return Stage(index=k, name=st.name, kind=st.kind, t_start_s=st.t_start_s, duration_s=st.duration_s,
                  heading_rad=heading, group_scale=st.group_scale, slots_virtual_ned_m=slots, bijection=bij,
                  turn_angle_rad=angle, turn_rate_rad_s=rate)
+
+
+def _slot_fix(spec: MissionSpec, layout: SwarmLayout, k: int, i: int, j: int) -> str:
+    """The fields that move the slots of uavs ``i`` and ``j`` apart in stage ``k``: within one
+    group the followers' (spacing, pattern, the stage's group_scale), else the co-leaders' (the
+    groups' spacing, their pattern, the stage's stretch or slots): a 2-group fleet's default
+    co-leader pattern is a line across the route, which a squeeze narrows."""
+    fl, st = spec.fleet, spec.stages[k]
+    leader = Role.LEADER
+    same_group = (layout.role[i] != leader and layout.role[j] != leader
+                  and layout.group[i] == layout.group[j] and fl.followers_per_group > 0)
+    if same_group:
+        fields = ["fleet.spacing_m", "fleet.follower_pattern"]
+        if st.kind != "form" and st.group_scale != 1.0:
+            fields.insert(0, f"stages[{k}].group_scale ({st.group_scale:g})")
+        return "spread the followers of their group: raise " + " or ".join(fields)
+    fields = ["fleet.group_spacing_m", "fleet.coleader_pattern ([[forward, right], ...] per group; default "
+              "the paper's Eq. 49 pattern)"]
+    if st.kind != "form":
+        if st.stretch is not None:
+            fields.insert(0, f"stages[{k}].stretch ({', '.join(f'{x:g}' for x in st.stretch)}: less squeeze)")
+        elif st.coleader_slots_m is not None:
+            fields.insert(0, f"stages[{k}].coleader_slots_m")
+        if st.group_scale != 1.0:
+            fields.insert(0, f"stages[{k}].group_scale ({st.group_scale:g})")
+    return "move the groups apart: change " + " or ".join(fields)
+
