@@ -55,3 +55,23 @@ def test_a_restore_beside_an_obstacle_is_told_to_start_later_and_other_stages_to
     squeeze = _clearance_fix(demo, kinds["reshape"], 0)
     assert "later" not in squeeze and "obstacles.detour_margin_m" in squeeze and "route.segments" in squeeze, squeeze
 
+
+def test_check_json_gives_each_refusal_its_kind_field_and_value_and_no_float_noise(tmp_path, capsys):
+    import json
+    import re
+
+    from gcs_swarm.cli import main
+
+    text = (ROOT / "missions" / "quick_demo.yaml").read_text(encoding="utf-8")
+    mine = tmp_path / "mine.yaml"  # the squeeze made twice as fast: more acceleration than allowed
+    mine.write_text(text.replace("duration_s: 12\n", "duration_s: 6\n"), encoding="utf-8")
+    main(["check", str(mine), "--json", "--linear"])
+    out = capsys.readouterr().out
+    report = json.loads(out)
+    assert not report["admitted"]
+    first = report["refusals"][0]
+    assert (first["kind"], first["stage"], first["field"], first["value"]) == ("accel", 1, "stages[1].duration_s", 6.0), first
+    noise = re.findall(r"\d+\.\d{4,}", out)
+    assert not noise, f"numbers with float noise in check --json: {noise[:5]}"
+    assert all(isinstance(ob["center_ne_m"], list) and isinstance(ob["radius_m"], float)
+               for ob in report["obstacles"]), report["obstacles"]

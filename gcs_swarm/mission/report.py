@@ -18,7 +18,7 @@ from .detours import keepout_radii_m
 from .formation import rotation_2d
 from .judgement import describe_obstacle
 from .mission import Mission
-from .prediction import Feasibility
+from .prediction import Feasibility, Problem
 
 __all__ = ["check_report", "format_check"]
 
@@ -48,6 +48,17 @@ def _obstacles(mission: Mission) -> list[dict[str, Any]]:
         out.append({"index": k, **item, "safety_distance_m": _r(ob.safety_distance_m),
                     "keepout_radius_m": _r(keep[k]), "description": describe_obstacle(mission, k)})
     return out
+
+
+def _problem(p: Problem) -> dict[str, Any]:
+    """A refusal or warning for tools: what kind, which stage, the field to change and its value
+    (a number rounded to mm / ms), the sentence."""
+    value = p.value
+    if isinstance(value, float):
+        value = _finite(value)
+    elif not isinstance(value, str | int | type(None)):
+        value = str(value)
+    return {"kind": p.kind, "stage": p.stage, "field": p.field, "value": value, "message": p.message}
 
 
 def check_report(mission: Mission, result: Feasibility) -> dict[str, Any]:
@@ -99,8 +110,8 @@ def check_report(mission: Mission, result: Feasibility) -> dict[str, Any]:
         "stages": stages,
         "closed_loop": result.closed_loop,
         "admitted": result.ok,
-        "refusals": [{"stage": p.stage, "field": p.field, "message": p.message} for p in result.refusals],
-        "warnings": [{"stage": p.stage, "field": p.field, "message": p.message} for p in result.warnings],
+        "refusals": [_problem(p) for p in result.refusals],
+        "warnings": [_problem(p) for p in result.warnings],
     }
 
 
