@@ -323,3 +323,16 @@ def test_rate_limiter_keeps_the_average_rate_despite_jitter():
     with pytest.raises(ValueError, match="rate_hz must be > 0"):
         RateLimiter(0.0)
     assert math.isclose(RateLimiter(4.0).period_s, 0.25)
+
+
+def test_the_ack_of_an_unknown_command_echoes_the_name_that_was_sent():
+    """Issue 25: the ack of {"command": "hover"} said "command": null, so an operator's tool could
+    not tell which of its commands was refused without keeping every id."""
+    with pytest.raises(CommandRejected) as info:
+        parse_command(b'{"id": "op-99", "command": "hover"}')
+    ack = json.loads(ack_payload(info.value.id, info.value.command, ok=False, time_s=1.0, error=str(info.value)))
+    assert (ack["id"], ack["command"], ack["ok"]) == ("op-99", "hover", False), ack
+    assert 'unknown command "hover"' in ack["error"]
+    with pytest.raises(CommandRejected) as info:
+        parse_command(b'{"id": "op-100", "command": 3}')
+    assert info.value.command is None  # not a name: nothing to echo

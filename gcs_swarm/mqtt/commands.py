@@ -13,7 +13,7 @@ command; ``"v": 1`` may be given and must then be 1. Other fields are refused (a
 ``"acton"`` would otherwise be ignored silently). The answer, always with the request's id::
 
     {"v": 1, "time": ..., "id": "op-17", "command": "pause", "ok": true, "result": {...}}
-    {"v": 1, "time": ..., "id": "op-99", "command": null, "ok": false,
+    {"v": 1, "time": ..., "id": "op-99", "command": "hover", "ok": false,
      "error": "unknown command \\"hover\\" (expected one of: pause, resume, abort, next_stage, load_mission)"}
 
 A malformed or unknown command is answered by the bridge itself and never reaches the ground
@@ -79,7 +79,7 @@ class CommandRejected(GcsSwarmError, ValueError):
     id : str or None
         The request's id, when it could be read.
     command : str or None
-        The command name, when it was a known one.
+        The command name as sent, when it was a string (an unknown one too: the ack echoes it).
     """
 
     def __init__(self, message: str, *, id: str | None = None, command: str | None = None) -> None:
@@ -159,8 +159,10 @@ def parse_command(payload: bytes | bytearray | str, *, received_s: float = math.
         name = CommandName(raw)
     except ValueError:
         shown = json.dumps(raw)[:40]
+        # the ack echoes the name as sent (a string), so that the sender sees which of its commands
         raise CommandRejected(f"unknown command {shown} (expected one of: "
-                              f"{', '.join(c.value for c in CommandName)})", id=cid) from None
+                              f"{', '.join(c.value for c in CommandName)})", id=cid,
+                              command=raw[:MAX_ID_CHARS] if isinstance(raw, str) else None) from None
     allowed = _FIELDS[name]
     extra = sorted(set(obj) - allowed - set(_COMMON))
     if extra:
