@@ -77,3 +77,20 @@ def test_json_homes_and_the_grid(tmp_path):
         load_homes(f, 1)
     g = grid_homes(4, (47.0, 8.0, 400.0), 10.0)
     assert g.shape == (4, 3) and g[1, 1] > g[0, 1] and g[2, 0] > g[0, 0]
+
+
+def test_help_says_each_default_once_and_never_default_none():
+    """Issue 25: ``vehicle-sim --help`` printed "(default: the flavour's fitted airframe)
+    (default: None)": a default its help already says, then argparse's again."""
+    import re
+
+    from vehicle_sim.cli import build_parser
+
+    parser = build_parser()
+    text = " ".join(parser.format_help().split())  # lines joined: a default may wrap
+    assert "default: None" not in text and "default: False" not in text and "default: []" not in text
+    for action in parser._actions:
+        help_text = " ".join(parser._get_formatter()._expand_help(action).split()) if action.help else ""
+        assert len(re.findall(r"\bdefault\b", help_text)) <= 1, f"{action.option_strings}: {help_text}"
+    assert "--autopilot {ardupilot,px4} the autopilot each vehicle behaves as (ArduCopter or PX4) " \
+           "(default: ardupilot)" in text

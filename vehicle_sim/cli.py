@@ -113,12 +113,26 @@ def parse_wind(text: str) -> tuple[float, float]:
     return speed, from_deg % 360.0
 
 
+class _DefaultsOnce(argparse.HelpFormatter):
+    """Each option's default, once: added where its help does not say it already and there is
+    one to say (not None, False or an empty list: "default: None" tells nothing)."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        d = action.default
+        if ("default" in text or d is None or d is False or d == [] or d is argparse.SUPPRESS
+                or action.option_strings == [] or isinstance(action, argparse._HelpAction)):
+            return text
+        return text + " (default: %(default)s)"
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The ``vehicle-sim`` argument parser."""
     p = argparse.ArgumentParser(prog="vehicle-sim", description=__doc__.split("\n\n")[0],
-                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+                                formatter_class=_DefaultsOnce)
     p.add_argument("--count", type=_integer(1, 65535), default=1, help="number of vehicles")
-    p.add_argument("--autopilot", choices=["ardupilot", "px4"], default="ardupilot")
+    p.add_argument("--autopilot", choices=["ardupilot", "px4"], default="ardupilot",
+                   help="the autopilot each vehicle behaves as (ArduCopter or PX4)")
     p.add_argument("--host", default="127.0.0.1", help="address the vehicle sockets bind")
     p.add_argument("--base-port", type=_integer(0, 65535), default=14560,
                    help="vehicle i binds BASE_PORT+i (0: free ports)")
