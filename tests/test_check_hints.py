@@ -75,3 +75,19 @@ def test_check_json_gives_each_refusal_its_kind_field_and_value_and_no_float_noi
     assert not noise, f"numbers with float noise in check --json: {noise[:5]}"
     assert all(isinstance(ob["center_ne_m"], list) and isinstance(ob["radius_m"], float)
                for ob in report["obstacles"]), report["obstacles"]
+
+
+def test_the_documented_default_frequency_cap_is_the_one_a_mission_gets():
+    """Issue 25: omega_max_rad_s's default was documented as 0.5 / (lag + dt), without the loop
+    delay's 0.15 s: quick_demo's cap is 1.43 rad/s, not the 2.5 the text gave."""
+    import gcs_swarm.mission as mission_pkg
+    from gcs_swarm.control.timescale import LOOP_LATENCY_S
+    from gcs_swarm.mission.feasibility import omega_max_of
+    from gcs_swarm.mission.schema import ControlSpec
+
+    demo = load_mission(ROOT / "missions" / "quick_demo.yaml")
+    lag, dt = demo.limits.accel_lag_s, 1.0 / demo.spec.control.rate_hz
+    assert omega_max_of(demo) == pytest.approx(0.5 / (lag + dt + LOOP_LATENCY_S))
+    title = ControlSpec.model_fields["omega_max_rad_s"].title or ""
+    for text in (title, mission_pkg.__doc__ or ""):
+        assert f"{LOOP_LATENCY_S:g} s" in text, text

@@ -63,7 +63,7 @@ Format (all lengths in metres, times in seconds, angles in degrees; see ``missio
       zeta: 1.0
       leader_omega_rad_s: 0.5
       mutual_weight: 0.5           # co-leader / follower mutual terms (1 = Eq. 48)
-      omega_max_rad_s: null        # cap of the scaled frequency; default 0.5 / (lag + 1/rate)
+      omega_max_rad_s: null        # cap of the scaled frequency; default 0.5 / (lag + 1/rate + 0.15 s loop delay)
       repulsion_mps2: null         # barrier scale; default max_accel_mps2
       accel_margin: 0.8            # share of max_accel a stage may plan to use
       speed_margin: 0.9

@@ -133,7 +133,9 @@ class ControlSpec(_Strict):
     vertical_omega_rad_s: Pos = Field(
         0.5, title="natural frequency that holds the formation's altitude [rad/s]; not time-scaled")
     mutual_weight: NonNeg = Field(0.5, title="weight of the co-leader / follower mutual terms (1 = Eq. 48)")
-    omega_max_rad_s: Pos | None = Field(None, title="cap on the time-scaled frequency [rad/s]; default 0.5/(lag+dt)")
+    omega_max_rad_s: Pos | None = Field(
+        None, title="cap on the time-scaled frequency [rad/s]; default 0.5 / (fleet.limits.accel_lag_s + "
+                    "1/rate_hz + the loop delay, 0.15 s unless re-planned for the autopilots and link)")
     repulsion_mps2: Pos | None = Field(None, title="barrier scale [m/s^2]; default max_accel_mps2")
     accel_margin: Annotated[Num, Field(gt=0, le=1)] = Field(0.8, title="share of max_accel a stage may plan to use")
     speed_margin: Annotated[Num, Field(gt=0, le=1)] = Field(0.9, title="share of max_speed a stage may plan to use")
