@@ -234,3 +234,19 @@ def test_every_documented_port_range_starts_where_a_simulated_fleet_binds() -> N
                 if int(lo) not in bases:
                     wrong.append(f"{path.relative_to(ROOT)}:{n}: {lo}-{hi} (vehicle-sim binds from {sorted(bases)})")
     assert not wrong, "\n".join(wrong)
+
+
+def test_every_documented_scripts_demo_line_is_a_demo_that_parses() -> None:
+    """``scripts/demo ARGS`` runs ``gcs-swarm demo missions/quick_demo.yaml ARGS`` (issue 25: the
+    README's first lines now say how to shorten it, ``--speedup``): those arguments parse."""
+    demo = (ROOT / "scripts" / "demo").read_text(encoding="utf-8")
+    assert 'gcs-swarm" demo missions/quick_demo.yaml "$@"' in demo, "scripts/demo no longer passes its arguments on"
+    seen = 0
+    for path in DOCS:
+        for n, text in enumerate(path.read_text(encoding="utf-8").splitlines(), 1):
+            for line in re.findall(r"(?:^|`)(scripts/demo(?: [^`#]*)?)", text.strip()):
+                seen += 1
+                argv = ["demo", "missions/quick_demo.yaml", *shlex.split(line, comments=True)[1:]]
+                problem = _error("gcs-swarm", argv)
+                assert problem is None, f"{path.relative_to(ROOT)}:{n}: {line}\n  {problem}"
+    assert seen >= 2
