@@ -420,3 +420,19 @@ def test_stage_end_carries_the_errors_of_the_stages_last_tick_not_the_next_stage
     assert out == [("stage_end", deadline, {"stage": 0, "name": runner.mission.stages[0].name,
                                              "group_err_m": [0.0, 0.01]})]
     assert ends.update(runner, replace(snap, t_s=deadline + 0.05, stage=1)) == []  # once
+
+
+def test_a_stages_end_reaches_the_page_before_the_next_stages_start():
+    """Issue 25: the live page got ``stage_end`` of one stage after the next ``stage_start``: the
+    events of the tick came first, the stage end it also marked behind them."""
+    from dataclasses import replace
+
+    runner = FakeRunner()
+    view = LiveView(WebConfig(port=0))
+    first = runner.mission.stages[0]
+    deadline = first.t_start_s + first.duration_s
+    view._events(runner, replace(runner.snapshot(), t_s=deadline - 0.05, stage=0))
+    runner.events.append(LiveEvent(deadline, "stage_start", {"stage": 1, "name": runner.mission.stages[1].name}))
+    view._events(runner, replace(runner.snapshot(), t_s=deadline, stage=1))
+    kinds = [json.loads(text)["event"]["kind"] for text in view._history]
+    assert kinds[-2:] == ["stage_end", "stage_start"], kinds

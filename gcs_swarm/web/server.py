@@ -430,9 +430,9 @@ class LiveView(_Server):
         if new:
             self._last_event = new[0]
             new.reverse()
-        out = public_events(new)
-        if snap is not None and snap.phase == "mission":
-            out += self._stage_ends.update(runner, snap)
+        # a stage's end before what the tick that ended it brought (the next stage's start)
+        out = self._stage_ends.update(runner, snap) if snap is not None and snap.phase == "mission" else []
+        out += public_events(new)
         for kind, t_s, fields in out:
             try:
                 body = event_payload(kind, {"t_s": t_s, **fields}, time_s=time.time(), seq=self._seq)
