@@ -75,7 +75,7 @@ async def _talk(args: argparse.Namespace, current: KeyRing, new: KeyRing) -> lis
     signing = LinkSigning(KeyRing(), "prefer")
     async with FleetLink.connect(connect, expected=expected, signing=signing) as fleet:
         vehicles = await fleet.discover(timeout_s=args.discovery_timeout,
-                                        settle_s=1.5 if expected else 0.0)
+                                        settle_s=1.5 if expected else 0.0, keyless_signers=True)
         return await provision(fleet, vehicles, new, current_keys=current, timeout_s=args.timeout)
 
 

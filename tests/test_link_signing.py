@@ -350,3 +350,20 @@ async def test_fly_without_signing_against_a_fleet_that_signs_fails_in_discovery
     assert f"{m.layout.size} vehicle(s) sign their frames" in text, text
     assert "signing is off" in text and "--signing require" in text, text
     assert ring.fleet.key.hex() not in text
+
+
+async def test_prefer_against_a_vehicle_that_signs_with_a_key_we_lack_fails_in_discovery_naming_it():
+    """The other half of issue 25's silent hang: with ``--signing prefer`` a vehicle without a
+    key in our file is taken unsigned, but one that *signs* refuses every unsigned command."""
+    ring = KeyRing(KeyEntry.new())
+    async with SimFleet(count=2, speedup=SPEEDUP, seed=15, signing_keys=ring) as sim:
+        sim.autopilots[0].signing.setup(bytes(32), 0)  # vehicle 1 does not sign: fine under prefer
+        async with FleetLink.connect(endpoints(sim), expected=[1, 2],
+                                     signing=LinkSigning(KeyRing(), "prefer")) as fleet:
+            with pytest.raises(SigningError) as err:
+                await fleet.discover(timeout_s=3, settle_s=0.5)
+    text = str(err.value)
+    assert "--signing prefer: 1 vehicle(s) sign their frames with a key" in text, text
+    import re
+
+    assert re.search(r":\d+/2\b", text) and not re.search(r":\d+/1\b", text), text

@@ -126,9 +126,19 @@ def check_signed(signing: LinkSigning | None, found: Sequence[VehicleKey],
 
 def check_unsigned(signing: LinkSigning | None, signed_frames: dict[VehicleKey, int]) -> None:
     """After discovery, with signing off: raise :class:`SigningError` naming the vehicles whose
-    frames arrive signed (``signed_frames``: per vehicle, the frames that did). A vehicle that
+    frames arrive signed (``signed_frames``: per vehicle, the frames that did); with ``prefer``,
+    those that sign although the key file has no key for them. A vehicle that
     signs has a key and, as ArduPilot and PX4 do, refuses every unsigned command: without this
     the flight would wait on its first unacknowledged request with no word of signing."""
+    if signing is not None and signing.mode is SigningMode.PREFER:
+        keyless = sorted(k for k in signed_frames if signing.signed_unkeyed.get(k[1]))
+        if keyless:
+            where = signing.keys.path or "the key file"
+            names = ", ".join(f"{link}/{sysid}" for link, sysid, _ in keyless[:10])
+            raise SigningError(f"--signing prefer: {len(keyless)} vehicle(s) sign their frames with a key {where} "
+                               f"does not have, so they refuse the ground station's unsigned commands: {names}; "
+                               "add their key to the key file, or provision ours (gcs-swarm keys provision)")
+        return
     if signing is not None and signing.mode is not SigningMode.OFF:
         return
     signers = sorted(k for k, n in signed_frames.items() if n)

@@ -223,18 +223,24 @@ class FleetLink:
         return np.array([signing.rejected_on_link(v.key[0], v.sysid) for v in self.vehicles], dtype=np.int64)
 
     # ------------------------------------------------------------------ discovery
-    async def discover(self, timeout_s: float = 30.0, *, settle_s: float = 1.5) -> list[FleetVehicle]:
+    async def discover(self, timeout_s: float = 30.0, *, settle_s: float = 1.5,
+                       keyless_signers: bool = False) -> list[FleetVehicle]:
         """Wait for the expected vehicles' heartbeats; fix the fleet's order and size.
 
         Once every expected vehicle answered, listen ``settle_s`` longer (a heartbeat period
         and a half) so that a second vehicle with a taken system id shows up as a duplicate.
         Without ``expected``, listen the whole ``timeout_s`` and take whoever answered.
         Order: the ``expected`` list's order when given, else (link order, system id).
+        A vehicle that signs with a key we do not have (signing off, or ``prefer`` without its
+        key) refuses every unsigned command, so it is refused here unless ``keyless_signers``
+        (``gcs-swarm keys``, which signs with the keys the vehicles have).
 
         Raises
         ------
         DiscoveryError
             Listing missing system ids, duplicates (naming both), and link errors.
+        SigningError
+            Naming the vehicles signing refused, or that sign with a key we do not have.
         """
         check_keys(self.signing, self.expected)
         deadline = self.now() + timeout_s
@@ -253,7 +259,8 @@ class FleetLink:
                 await asyncio.wait_for(self.pump.found.wait(), min(left, 0.1))
         keys = list(self.demux.sessions)
         check_signed(self.signing, keys, self.expected, gcs_system=self._gcs[0])
-        check_unsigned(self.signing, {k: self.demux.rx_stats(k).signed_unchecked for k in keys})
+        if not keyless_signers:  # they refuse what we send unsigned (keys provision signs with their keys)
+            check_unsigned(self.signing, {k: self.demux.rx_stats(k).signed_unchecked for k in keys})
         errors = {ln.name: getattr(ln, "inner", ln).last_error for ln in self.links
                   if getattr(ln, "inner", ln).last_error}
         check_discovery(keys, self.expected, self.demux.duplicates, timeout_s=timeout_s,

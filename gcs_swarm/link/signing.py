@@ -100,6 +100,9 @@ class LinkSigning:
         self.verified: dict[int, int] = {}
         #: Unsigned frames accepted (``prefer``, a system id without a key), per system id.
         self.unsigned_taken: dict[int, int] = {}
+        #: Signed frames taken unchecked (``prefer``, a system id without a key), per system id:
+        #: that vehicle has a key we lack, and refuses what we send it unsigned.
+        self.signed_unkeyed: dict[int, int] = {}
         #: Where each system id's last refused frame came from (a link and peer).
         self.rejected_where: dict[int, str] = {}
         self._link_ids: dict[str, int] = {}
@@ -177,6 +180,8 @@ class LinkSigning:
                 return False
             if not is_signed(frame):
                 self.unsigned_taken[sysid] = self.unsigned_taken.get(sysid, 0) + 1
+            else:
+                self.signed_unkeyed[sysid] = self.signed_unkeyed.get(sysid, 0) + 1
             return True  # prefer: a vehicle without a key is taken as it comes
         if not is_signed(frame):
             if msgid in UNSIGNED_ACCEPTED:
