@@ -51,7 +51,11 @@ def _interrupt_when(phase_reached, tmp_path: Path) -> tuple[MissionRunner, Memor
             flight.cancel()
             with contextlib.suppress(asyncio.CancelledError):
                 await flight
-            await asyncio.sleep(40.0)  # the fleet flies on: whatever was commanded is carried out
+            # the fleet flies on: whatever was commanded is carried out (a landing: until disarmed)
+            until = asyncio.get_running_loop().time() + 40.0
+            while fleet.armed().any() and asyncio.get_running_loop().time() < until:
+                await asyncio.sleep(0.5)
+            await asyncio.sleep(1.0)
             return runner, fleet
 
     with SimulatedTimeLoop() as loop:
