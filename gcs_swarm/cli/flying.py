@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -48,16 +49,18 @@ def _add_flight_options(p: argparse.ArgumentParser) -> None:
                    help="mirror the vehicles' traffic to another ground station (QGroundControl, MAVProxy)")
     p.add_argument("--stale", metavar="S", type=_positive_float, default=1.0,
                    help="telemetry older than S seconds (vehicle time) marks a vehicle lost (default 1)")
-    p.add_argument("--on-exit", choices=["land", "hold"], default="land",
+    # the safety settings default to None: given or not tells a takeover (--resume) whether to
+    # keep the crashed flight's (_make_fly_options)
+    p.add_argument("--on-exit", choices=["land", "hold"], default=None,
                    help="what the vehicles do at the end, on Ctrl-C and on errors (default land)")
-    p.add_argument("--land-timeout", metavar="S", type=_positive_float, default=180.0,
+    p.add_argument("--land-timeout", metavar="S", type=_positive_float, default=None,
                    help="seconds (vehicle time) for every vehicle to confirm the end (landed and disarmed, "
                         "or holding); land / RTL / hold are retried until then (default 180)")
-    p.add_argument("--gcs-loss", choices=["land", "rtl", "off", "keep"], default="land",
+    p.add_argument("--gcs-loss", choices=["land", "rtl", "off", "keep"], default=None,
                    help="what each vehicle does by itself if this ground station falls silent in flight "
                         "(set before take-off, read back, restored after landing: ArduCopter FS_GCS_ENABLE, "
                         "PX4 NAV_DLL_ACT); keep: leave the vehicles' own setting (default land)")
-    p.add_argument("--gcs-loss-timeout", metavar="S", type=_gcs_loss_timeout, default=5.0,
+    p.add_argument("--gcs-loss-timeout", metavar="S", type=_gcs_loss_timeout, default=None,
                    help="after S seconds (vehicle time) without this ground station's heartbeat "
                         "(ArduCopter FS_GCS_TIMEOUT 2-120, PX4 COM_DL_LOSS_T whole seconds 5-300; default 5)")
     p.add_argument("--formup-timeout", metavar="S", type=_positive_float, default=120.0,
@@ -115,12 +118,16 @@ def _make_fly_options(args: argparse.Namespace, **extra: Any) -> Any:
 
     kwargs: dict[str, Any] = {
         "rate_hz": args.rate, "substeps": args.substeps, "log_dir": args.log, "forward": args.forward, "stale_s": args.stale,
-        "on_exit": args.on_exit, "formup_timeout_s": args.formup_timeout,
+        "formup_timeout_s": args.formup_timeout,
         "discover_timeout_s": args.discovery_timeout,
         "time_scaling": not args.no_time_scaling, "plots": not args.no_plots, "status": not args.quiet,
-        "setpoints": args.setpoints, "gcs_loss": args.gcs_loss, "gcs_loss_timeout_s": args.gcs_loss_timeout,
-        "land_timeout_s": args.land_timeout, "signing": args.signing, "keys_file": args.keys,
+        "setpoints": args.setpoints, "signing": args.signing, "keys_file": args.keys,
         "predict": not args.no_predict}
+    # the safety settings given (the rest: FlyOptions' defaults, or on --resume the crashed flight's)
+    given = {name: value for name, value in (("on_exit", args.on_exit), ("land_timeout_s", args.land_timeout),
+                                              ("gcs_loss", args.gcs_loss), ("gcs_loss_timeout_s", args.gcs_loss_timeout))
+             if value is not None}
+    kwargs |= given | {"resume_overrides": frozenset(given)}
     if args.px4_drag is not None:
         kwargs["px4_drag_per_s"] = args.px4_drag
     return FlyOptions(**(kwargs | extra))
@@ -155,18 +162,48 @@ def _report(runner: Any, args: argparse.Namespace) -> int:
     return status
 
 
-def _run_async(coro: Any) -> Any:
+def _run_async(coro: Any, interrupted: Callable[[], str] | None = None) -> Any:
+    """Run ``coro``; Ctrl-C and SIGTERM (what a service manager sends) both cancel it, so that
+    the flight winds down the same way (land or hold as --on-exit says, confirmed, bounded;
+    the demo's fleet stopped) before the process exits 130 with ``interrupted()``'s words."""
     import asyncio
     import signal
 
-    # SIGTERM like Ctrl-C: the flight is wound down (land/hold, the demo's fleet stopped)
-    signal.signal(signal.SIGTERM, signal.default_int_handler)
+    async def main() -> Any:
+        loop = asyncio.get_running_loop()
+        task = asyncio.current_task()
+        assert task is not None
+        terms: list[int] = []
+
+        def on_term() -> None:  # the first one cancels, as asyncio's Ctrl-C does; the rest wait for it
+            terms.append(1)
+            if len(terms) == 1:
+                task.cancel()
+
+        loop.add_signal_handler(signal.SIGTERM, on_term)
+        try:
+            return await coro
+        finally:
+            loop.remove_signal_handler(signal.SIGTERM)
+
     try:
-        return asyncio.run(coro)
-    except KeyboardInterrupt:
-        print("gcs-swarm: interrupted; the vehicles were told to land (or hold)", file=sys.stderr)
+        return asyncio.run(main())
+    except (KeyboardInterrupt, asyncio.CancelledError):
+        text = interrupted() if interrupted is not None else "gcs-swarm: interrupted"
+        print(text, file=sys.stderr)
         raise SystemExit(130) from None
 
+
+def _flight_interrupted(runner: Any) -> Callable[[], str]:
+    """What an interrupt of ``runner``'s flight did, in words (the last line ``fly`` prints)."""
+    def line() -> str:
+        landing = getattr(runner, "landing", None)
+        if landing is not None:
+            return f"gcs-swarm: interrupted; {landing.line}"
+        if not getattr(runner, "vehicles", None):
+            return "gcs-swarm: interrupted before any vehicle was found; nothing was commanded"
+        return "gcs-swarm: interrupted; no vehicle had been commanded to fly"
+    return line
 
 
 # -- view, fly, demo ---------------------------------------------------------------------------
@@ -188,7 +225,7 @@ def _run_view(args: argparse.Namespace) -> int:
             await asyncio.Event().wait()
 
     try:
-        _run_async(serve())
+        _run_async(serve(), lambda: "gcs-swarm: replay stopped")
     except SystemExit as exc:
         return 0 if exc.code == 130 else int(exc.code or 0)
     return 0
@@ -226,7 +263,7 @@ def _run_fly(args: argparse.Namespace) -> int:
             bind(runner)
             await runner.run()
 
-    _run_async(go())
+    _run_async(go(), _flight_interrupted(runner))
     return _report(runner, args)
 
 
@@ -268,13 +305,21 @@ def _run_demo(args: argparse.Namespace) -> int:
     # at speed-up K the ground station's own hiccups age telemetry K times faster
     options = _fly_options(args, stale_s=max(args.stale, 0.3 * args.speedup))
 
+    made: list[Any] = []  # the runner, once the demo's fleet is up
+
     async def go() -> Any:
         async with _consoles(args, mission.name, web_default="127.0.0.1:8765") as bind:
+            def hook(runner: Any) -> None:
+                made.append(runner)
+                bind(runner)
             return await fly_demo(mission, options, autopilot=args.autopilot, speedup=args.speedup,
                                   sim_args=args.sim_args, seed=args.seed, start=args.start,
-                                  runner_hook=bind)
+                                  runner_hook=hook)
 
-    return _report(_run_async(go()), args)
+    def interrupted() -> str:
+        return _flight_interrupted(made[0])() if made else "gcs-swarm: interrupted before the simulated fleet was up"
+
+    return _report(_run_async(go(), interrupted), args)
 
 
 def _add_demo(subparsers: argparse._SubParsersAction) -> None:

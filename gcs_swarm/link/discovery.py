@@ -14,8 +14,8 @@ from ..errors import DiscoveryError, SigningError
 from .events import DuplicateSystem
 from .signing import LinkSigning, SigningMode
 
-__all__ = ["check_discovery", "check_keys", "check_signed", "discovery_complete", "fleet_order",
-           "normalise_expected"]
+__all__ = ["check_discovery", "check_keys", "check_signed", "check_unsigned", "discovery_complete",
+           "fleet_order", "normalise_expected"]
 
 VehicleKey = tuple[str, int, int]
 
@@ -56,14 +56,17 @@ def discovery_complete(found: Iterable[VehicleKey], expected: int | Sequence[int
 
 def check_discovery(found: Iterable[VehicleKey], expected: int | Sequence[int] | None,
                     duplicates: Sequence[DuplicateSystem], *, timeout_s: float,
-                    link_errors: dict[str, str] | None = None) -> None:
+                    link_errors: dict[str, str] | None = None, links: Sequence[str] = ()) -> None:
     """Raise :class:`DiscoveryError` unless discovery found exactly the expected fleet.
 
-    The message lists the missing system ids, every duplicate (naming both vehicles), extra
-    vehicles beyond the list, and errors the links reported (refused TCP connections...).
+    The message lists the missing system ids, the ``links`` (endpoints) where no vehicle
+    answered, every duplicate (naming both vehicles), extra vehicles beyond the list, and
+    errors the links reported (refused TCP connections...).
     """
     keys = sorted(found)
     problems: list[str] = []
+    heard = {link for link, _, _ in keys}
+    silent = [ln for ln in links if ln not in heard]
     for d in duplicates:
         problems.append(f"two vehicles with system id {d.sysid} (component {d.compid}) on "
                         f"{d.link}: {d.first} and {d.second}; give each a unique MAV_SYS_ID / SYSID_THISMAV")
@@ -83,6 +86,11 @@ def check_discovery(found: Iterable[VehicleKey], expected: int | Sequence[int] |
             where = [f"{link}" for link, s, _ in keys if s == sysid]
             problems.append(f"system id {sysid} answered on {len(where)} links ({', '.join(where)}) "
                             f"but is expected {Counter(expected)[sysid]} time(s)")
+    if problems and silent:
+        problems.append(f"no vehicle answered on {len(silent)} endpoint(s): {', '.join(silent[:10])}"
+                        + (f" and {len(silent) - 10} more" if len(silent) > 10 else "")
+                        + " (is a vehicle on each port? vehicle-sim --count N binds --base-port, "
+                          "default 14560, to base + N - 1)")
     if problems and link_errors:
         problems += [f"{link}: {err}" for link, err in sorted(link_errors.items())]
     if problems:
@@ -114,6 +122,35 @@ def check_signed(signing: LinkSigning | None, found: Sequence[VehicleKey],
     if refused:
         raise SigningError("--signing require: vehicle(s) refused, they do not sign with their "
                            "key: " + "; ".join(refused) + " (provision them: gcs-swarm keys provision)")
+
+
+def check_unsigned(signing: LinkSigning | None, signed_frames: dict[VehicleKey, int]) -> None:
+    """After discovery, with signing off: raise :class:`SigningError` naming the vehicles whose
+    frames arrive signed (``signed_frames``: per vehicle, the frames that did); with ``prefer``,
+    those that sign although the key file has no key for them. A vehicle that
+    signs has a key and, as ArduPilot and PX4 do, refuses every unsigned command: without this
+    the flight would wait on its first unacknowledged request with no word of signing."""
+    if signing is not None and signing.mode is SigningMode.PREFER:
+        keyless = sorted(k for k in signed_frames if signing.signed_unkeyed.get(k[1]))
+        if keyless:
+            where = signing.keys.path or "the key file"
+            names = ", ".join(f"{link}/{sysid}" for link, sysid, _ in keyless[:10])
+            raise SigningError(f"--signing prefer: {len(keyless)} vehicle(s) sign their frames with a key {where} "
+                               f"does not have, so they refuse the ground station's unsigned commands: {names}; "
+                               "add their key to the key file, or provision ours (gcs-swarm keys provision)")
+        return
+    if signing is not None and signing.mode is not SigningMode.OFF:
+        return
+    signers = sorted(k for k, n in signed_frames.items() if n)
+    if signers:
+        names = ", ".join(f"{link}/{sysid} ({signed_frames[(link, sysid, c)]} signed frames)"
+                          for link, sysid, c in signers[:10])
+        more = f" and {len(signers) - 10} more" if len(signers) > 10 else ""
+        raise SigningError(f"{len(signers)} vehicle(s) sign their frames (MAVLink 2 signing), so they refuse "
+                           f"the ground station's unsigned commands, but signing is off: {names}{more}; "
+                           "fly with --signing require and their key file (--keys, default "
+                           "~/.config/gcs-swarm/signing-keys.json), or take the key off the vehicles "
+                           "(gcs-swarm keys revoke)")
 
 
 def fleet_order(found: Sequence[VehicleKey], links: Sequence[str],
