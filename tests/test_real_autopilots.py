@@ -144,30 +144,35 @@ def test_a_ground_station_killed_mid_mission_is_replaced_and_the_real_fleet_fini
 
 @pytest.mark.slow
 @pytest.mark.flight
-async def test_thirteen_real_arducopters_pass_the_mast_in_wind_as_check_predicted(tmp_path):
-    """Issue 20's mission: 13 ArduCopter SITL in a line 15 m apart fly thirteen_mast (a reshape
-    beside a 4 m mast, then a turn) in a 5 m/s wind from the west with turbulence 2. The detour
-    opens the formation around the mast; every deadline within 5 % of the spacing, no pair under
-    the safety radius, nobody inside the mast's safety distance, and each stage's miss within
-    0.2 m of what `gcs-swarm check --autopilot arducopter --wind 5@270 --turbulence 2` predicted."""
+@pytest.mark.timeout(1200)  # 13 PX4 SIH at half speed: ~8 min from boot to landed
+@pytest.mark.parametrize("kind", ["arducopter", "px4"])
+async def test_thirteen_real_vehicles_pass_the_mast_as_check_predicted(kind, tmp_path):
+    """Issue 20's mission: 13 SITL instances in a line 15 m apart fly thirteen_mast (a reshape
+    beside a 4 m mast, then a turn); ArduCopter in SITL's 5 m/s wind from the west with
+    turbulence 2, PX4 SIH in calm air (SitlFleet sets no PX4 wind). The detour opens the
+    formation around the mast; every deadline within 5 % of the spacing, no pair under the
+    safety radius, nobody inside the mast's safety distance, and each stage's miss within 0.2 m
+    of what `gcs-swarm check --autopilot KIND` (with `--wind 5@270 --turbulence 2` for
+    ArduCopter) predicted."""
     from gcs_swarm.dynamics import Disturbance
     from gcs_swarm.flight.predict import predict_flight
 
-    binary = _binary("arducopter")
+    binary = _binary(kind)
     m = load_mission(MAST)
     air = Disturbance(wind_speed_mps=MAST_WIND["SIM_WIND_SPD"], wind_from_deg=MAST_WIND["SIM_WIND_DIR"],
-                      turbulence_mps=MAST_WIND["SIM_WIND_TURB"], seed=1)
-    _, predicted = predict_flight(m, "arducopter", disturbance=air)
+                      turbulence_mps=MAST_WIND["SIM_WIND_TURB"], seed=1) if kind == "arducopter" else None
+    _, predicted = predict_flight(m, kind, disturbance=air)
     assert predicted.ok, [p.message for p in predicted.refusals]
-    runner = await fly_sitl(MAST, _options(tmp_path / "log"), kind="arducopter", binary=binary,
-                            speedup=2.0, start="line:15", params=MAST_WIND)
+    runner = await fly_sitl(MAST, _options(tmp_path / "log"), kind=kind, binary=binary,
+                            speedup=2.0 if kind == "arducopter" else 0.5, start="line:15",
+                            params=MAST_WIND if kind == "arducopter" else None)
     assert runner.phase == "done"
     s = _assert_flown_within_tolerance(tmp_path / "log", MAST)
     clear = s["min_obstacle_clearance"]
     assert clear is not None and not clear["below_safety_distance"], clear
     flown = {st["name"]: st["max_formation_err_m"] for st in s["stages"]}
     expected = {st.name: st.residual_m for st in predicted.stages}
-    print(f"thirteen_mast on 13 ArduCopter SITL in wind: flown {flown}, predicted "
+    print(f"thirteen_mast on 13 {kind} SITL: flown {flown}, predicted "
           f"{ {k: round(v, 3) for k, v in expected.items()} }, min separation "
           f"{s['min_pairwise_distance']['distance_m']:.2f} m, mast clearance {clear['clearance_m']:.2f} m")
     assert all(abs(flown[k] - expected[k]) <= 0.2 for k in expected), (flown, expected)
