@@ -228,6 +228,7 @@ def crashed_log(trio, tmp_path_factory):
     return log
 
 
+@pytest.mark.xdist_group("crashed_log")  # one crash flight for these, on one worker
 def test_the_vehicles_are_matched_by_hardware_id_whatever_order_they_answer_in(crashed_log):
     rec = read_takeover(crashed_log)
     found = _found(rec)
@@ -235,6 +236,7 @@ def test_the_vehicles_are_matched_by_hardware_id_whatever_order_they_answer_in(c
     assert order == [2, 1, 0] and notes == []
 
 
+@pytest.mark.xdist_group("crashed_log")  # one crash flight for these, on one worker
 def test_another_flight_controller_at_a_recorded_system_id_is_refused_by_name(crashed_log):
     rec = read_takeover(crashed_log)
     found = _found(rec)
@@ -245,6 +247,7 @@ def test_another_flight_controller_at_a_recorded_system_id_is_refused_by_name(cr
         match_vehicles(rec, found)
 
 
+@pytest.mark.xdist_group("crashed_log")  # one crash flight for these, on one worker
 def test_a_vehicle_whose_ekf_origin_moved_is_refused(crashed_log):
     rec = read_takeover(crashed_log)
     lat, lon, alt = rec.vehicles[0].origin
@@ -255,12 +258,14 @@ def test_a_vehicle_whose_ekf_origin_moved_is_refused(crashed_log):
         match_vehicles(rec, moved)
 
 
+@pytest.mark.xdist_group("crashed_log")  # one crash flight for these, on one worker
 def test_a_missing_vehicle_is_named(crashed_log):
     rec = read_takeover(crashed_log)
     with pytest.raises(TakeoverError, match=r"uav 2 \(sysid 3.*no such vehicle among the 2 discovered"):
         match_vehicles(rec, _found(rec)[:2])
 
 
+@pytest.mark.xdist_group("crashed_log")  # one crash flight for these, on one worker
 def test_the_log_ends_in_the_squeeze_with_every_uav_placed(crashed_log, trio):
     state = last_state(crashed_log, 3)
     assert state.stage_name == "squeeze" and CRASH_AT_S - 1.5 <= state.t_mission_s <= CRASH_AT_S + 0.1
@@ -268,6 +273,7 @@ def test_the_log_ends_in_the_squeeze_with_every_uav_placed(crashed_log, trio):
     assert (-state.pos_ned_m[:, 2] > 0.8 * trio.altitude_m).all()
 
 
+@pytest.mark.xdist_group("crashed_log")  # one crash flight for these, on one worker
 def test_another_mission_file_is_refused_before_any_link_opens(crashed_log, trio):
     other = build_mission(TRIO | {"altitude_m": 20}, path="trio-20m.yaml")
     with pytest.raises(TakeoverError, match=r"flew mission 'trio' \(sha256 [0-9a-f]{12}\.\.\.\), not trio-20m\.yaml"):
@@ -280,6 +286,7 @@ def test_another_mission_file_is_refused_before_any_link_opens(crashed_log, trio
     (lambda d: d["frame"].update(offset_ned_m=[0, "x", 0]), r"field frame\.offset_ned_m = \[0, 'x', 0\] is not three"),
     (lambda d: d.update(format="v0"), r"field format = 'v0'"),
 ])
+@pytest.mark.xdist_group("crashed_log")  # one crash flight for these, on one worker
 def test_a_damaged_record_names_its_field(crashed_log, tmp_path, damage, message):
     data = json.loads((crashed_log / TAKEOVER_JSON).read_text())
     damage(data)
