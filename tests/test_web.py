@@ -26,6 +26,7 @@ aiohttp = pytest.importorskip("aiohttp")
 from gcs_swarm.errors import FlightError  # noqa: E402
 from gcs_swarm.flightlog import flight_grid, read_flight, read_plan, summarize  # noqa: E402
 from gcs_swarm.live import LiveEvent, LiveSnapshot  # noqa: E402
+from gcs_swarm.live.events import EventBus  # noqa: E402
 from gcs_swarm.mission import load_mission  # noqa: E402
 from gcs_swarm.offline import simulate  # noqa: E402
 from gcs_swarm.web import (  # noqa: E402
@@ -62,7 +63,8 @@ class FakeRunner:
         self.mission = mission if mission is not None else load_mission(DEMO)
         self.n = self.mission.layout.size
         self.phase = "mission"
-        self.events: deque[LiveEvent] = deque(maxlen=10000)
+        self.bus = EventBus()
+        self.events: deque[LiveEvent] = self.bus.record
         self.vehicles: list = []
         self.fleet = None
         self.on_tick = None
@@ -87,7 +89,7 @@ class FakeRunner:
     def pause(self) -> None:
         self.calls.append("pause")
         self.paused = True
-        self.events.append(LiveEvent(12.5, "paused", {}))
+        self.bus.publish(LiveEvent(12.5, "paused", {}))
 
     def resume(self) -> None:
         self.calls.append("resume")
@@ -432,7 +434,7 @@ def test_a_stages_end_reaches_the_page_before_the_next_stages_start():
     first = runner.mission.stages[0]
     deadline = first.t_start_s + first.duration_s
     view._events(runner, replace(runner.snapshot(), t_s=deadline - 0.05, stage=0))
-    runner.events.append(LiveEvent(deadline, "stage_start", {"stage": 1, "name": runner.mission.stages[1].name}))
+    runner.bus.publish(LiveEvent(deadline, "stage_start", {"stage": 1, "name": runner.mission.stages[1].name}))
     view._events(runner, replace(runner.snapshot(), t_s=deadline, stage=1))
     kinds = [json.loads(text)["event"]["kind"] for text in view._history]
     assert kinds[-2:] == ["stage_end", "stage_start"], kinds

@@ -10,6 +10,7 @@ it is made of); here :data:`TRANSITIONS` (the runner's phases) and :func:`format
 from ..flight import LiveEvent
 from .clock import Clock, LoopClock, ManualClock
 from .demo import DEMO_HOME, SimProcess, fly_demo, launch_homes, write_homes_file
+from .events import EventBus, EventQueue
 from .loop_stats import LiveSnapshot, LoopStats
 from .options import FlyOptions
 from .phases import TRANSITIONS, Phase, PhaseError
@@ -20,6 +21,8 @@ __all__ = [
     "DEMO_HOME",
     "TRANSITIONS",
     "Clock",
+    "EventBus",
+    "EventQueue",
     "FlyOptions",
     "LiveEvent",
     "LiveSnapshot",

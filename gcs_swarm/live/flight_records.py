@@ -70,7 +70,8 @@ class FlightRecords(RunnerBase):
                               "stage": self.resume_state.stage_name if self.resume_state else None}
                              if self.takeover is not None else None),
             "cannot_follow": [{"t": e.t_s, "uav": e.fields.get("uav"), "vehicle": e.fields.get("vehicle"),
-                               "detail": e.fields.get("detail")} for e in self.events if e.kind == "cannot_follow"],
+                               "detail": e.fields.get("detail")} for e in self._logged_events.events
+                              if e.kind == "cannot_follow"],
         }
         summary = rec.close(summarize_flight=rec.ticks > 0, extra={"live": live})  # writes summary.json
         if summary is not None:

@@ -30,6 +30,7 @@ from typing import Any
 import numpy as np
 
 from ..mqtt import MqttBridge, MqttConfig, SwarmCommand, SwarmState, VehicleTelemetry
+from .events import EventInbox
 from .loop_stats import LiveSnapshot
 from .operator import CommandExecutor, StageEnds, public_events
 from .runner import MissionRunner
@@ -69,6 +70,7 @@ class MqttLink:
         self._idle_task: asyncio.Task[None] | None = None
         self._sysid: np.ndarray | None = None
         self._stage_ends = StageEnds()
+        self._events = EventInbox()  # the runner's events, a subscriber of its bus
         self._final_sent = False
         self._commands: CommandExecutor | None = None
 
@@ -136,7 +138,7 @@ class MqttLink:
                     self._event(kind, t_s, fields)
         except Exception as exc:
             self._problem("stage_end not published", exc)
-        for kind, t_s, fields in public_events(runner.drain_events()):
+        for kind, t_s, fields in public_events(self._events.drain(runner.bus)):
             self._event(kind, t_s, fields)
         for cmd in self.bridge.poll_commands():
             self._command(runner, cmd)

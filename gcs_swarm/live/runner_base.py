@@ -4,7 +4,8 @@
 the runner was given (mission, endpoints, options, clock, the ``on_tick`` hook) and what it knows
 of the flight (the fleet once connected, the phase, the flight kernel once the fleet is
 prepared, the record of a flight to take over, read before any link opens); the events it
-records and hands to publishers (:meth:`~RunnerBase.drain_events`); fleet time
+publishes on its bus (:mod:`gcs_swarm.live.events`: the record, the status printer, the
+MQTT link, the web view and the flight log all subscribe); fleet time
 (:meth:`~RunnerBase._fleet_now`, and sleeping in it); and the landing every ending uses
 (:meth:`~RunnerBase._bring_down`, retried until confirmed).
 The floors above, each one concern, build on this one and on those below them: what the flight
@@ -35,6 +36,7 @@ from ..flightlog import FlightRecorder
 from ..link import AutopilotKind, FleetLink, FleetVehicle, Link
 from ..mission import Mission, load_mission
 from .clock import Clock, LoopClock
+from .events import EventBus, KindLog
 from .failsafe import GcsLossFailsafe
 from .landing import LandingReport, bring_down
 from .loop_stats import LiveSnapshot, LoopStats
@@ -86,12 +88,18 @@ class RunnerBase:
         self._fleet_kwargs = dict(fleet_kwargs or {})
         self.on_tick = on_tick
         self._phases = PhaseMachine("connecting")
-        self.events: deque[LiveEvent] = deque(maxlen=10000)
-        self._new_events: list[LiveEvent] = []
+        #: where the runner's events go, once each: every consumer subscribes (see the module)
+        self.bus = EventBus()
+        #: the flight's events so far (the bus's record, the last 10,000)
+        self.events: deque[LiveEvent] = self.bus.record
         self.stats = LoopStats()
         self.fleet: FleetLink | None = None
         self.vehicles: list[FleetVehicle] = []
         self.printer = StatusPrinter(status_stream, enabled=self.options.status)
+        self.bus.subscribe(self._print_event)
+        #: the events the flight log's summary lists (:mod:`gcs_swarm.live.flight_records`)
+        self._logged_events = KindLog("cannot_follow")
+        self.bus.subscribe(self._logged_events)
         self.log_dir = Path(self.options.log_dir) if self.options.log_dir is not None else None
         self.summary: dict[str, Any] | None = None
         #: what the controller does (shared with the offline flight)
@@ -192,18 +200,14 @@ class RunnerBase:
         self._record(LiveEvent(t, kind, fields))
 
     def _record(self, ev: LiveEvent) -> None:
-        self.events.append(ev)
-        self._new_events.append(ev)
+        self.bus.publish(ev)
+
+    def _print_event(self, ev: LiveEvent) -> None:
         self.printer.message(f"gcs-swarm: {ev}")
 
     def _record_control_events(self) -> None:
         for ev in self.control.take_events():
             self._record(ev)
-
-    def drain_events(self) -> list[LiveEvent]:
-        """Events since the last call (for publishers)."""
-        out, self._new_events = self._new_events, []
-        return out
 
     # ---------------------------------------------------------- clocks
     def _fleet_now(self) -> float:

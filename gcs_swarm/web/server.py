@@ -49,8 +49,8 @@ import numpy as np
 from aiohttp import WSMsgType, web
 
 from ..errors import GcsSwarmError
-from ..flight import LiveEvent
 from ..flightlog import SUMMARY_JSON, flight_grid, read_flight, read_plan, summarize_grid
+from ..live.events import EventInbox
 from ..live.loop_stats import LiveSnapshot
 from ..live.operator import CommandExecutor, StageEnds, public_events
 from ..live.runner import MissionRunner
@@ -307,7 +307,7 @@ class LiveView(_Server):
         self._book = CommandBook()
         self._commands: CommandExecutor | None = None
         self._stage_ends = StageEnds()
-        self._last_event: LiveEvent | None = None
+        self._inbox = EventInbox()
         self._seq = 0
         self._history: deque[str] = deque(maxlen=_HISTORY)
         self._scene: dict[str, Any] | None = None
@@ -422,14 +422,7 @@ class LiveView(_Server):
             c.offer(text)
 
     def _events(self, runner: MissionRunner, snap: LiveSnapshot | None) -> None:
-        new: list[LiveEvent] = []
-        for ev in reversed(runner.events):  # the runner's record, not drain_events (MQTT's)
-            if ev is self._last_event:
-                break
-            new.append(ev)
-        if new:
-            self._last_event = new[0]
-            new.reverse()
+        new = self._inbox.drain(runner.bus)  # a subscriber of the runner's bus, as MQTT is
         # a stage's end before what the tick that ended it brought (the next stage's start)
         out = self._stage_ends.update(runner, snap) if snap is not None and snap.phase == "mission" else []
         out += public_events(new)
