@@ -17,12 +17,12 @@ from __future__ import annotations
 import math
 import os
 import sys
-import time
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from tqdm import tqdm
 
+from .clock import cpu_cost_s
 from .dynamics import Disturbance
 from .flight.fly import InMemoryFlight, InMemoryTick, LinkDelay
 from .flight.plants import PLANTS, make_plant
@@ -103,7 +103,7 @@ def simulate(
     plant = "arducopter" if plant == "ardupilot" else plant
     if plant not in PLANTS:
         raise ValueError(f"simulate: plant must be one of {', '.join(PLANTS)}, got {plant!r}")
-    t_wall0 = time.perf_counter()
+    t_wall0 = cpu_cost_s()
     fleet = make_plant(plant, mission.start_ned_m, mission.limits, disturbance=disturbance,
                        estimator_drift=estimator_drift, seed=seed)
     flight = InMemoryFlight(mission, fleet, time_scaling=time_scaling, setpoints=setpoints, link=link,
@@ -112,7 +112,7 @@ def simulate(
     ticks = flight.ticks
     stage_names: dict[int, str] = {}
     t_rec = 0.0
-    clock = time.perf_counter
+    clock = cpu_cost_s
     bar = tqdm(total=ticks, unit="tick", desc=mission.name, file=sys.stderr, mininterval=0.5,
                disable=not progress, dynamic_ncols=True)
     recorder = FlightRecorder(log_dir, mission.layout, plan=ctrl.plan())
@@ -150,7 +150,7 @@ def simulate(
     t_sum = clock() - c5
     assert summary is not None  # the recorder has the plan
     if stats is not None:
-        wall = time.perf_counter() - t_wall0
+        wall = cpu_cost_s() - t_wall0
         dt = 1.0 / flight.rate_hz
         stats.update({
             "mission": mission.name, "uavs": mission.layout.size, "ticks": ticks, "rate_hz": flight.rate_hz,

@@ -2,7 +2,7 @@
 
 No sockets and no wall clock: every vehicle is a :class:`MemoryLink` whose bytes go straight to
 its autopilot (``FleetEngine.receive``) and whose telemetry comes from ``FleetEngine.advance``;
-the event loop runs on a :class:`~gcs_swarm.live.clock.ManualClock` that jumps to the next timer
+the event loop runs on a :class:`~gcs_swarm.clock.ManualClock` that jumps to the next timer
 whenever nothing is ready (:class:`SimulatedTimeLoop`), so a minute of flight takes about as
 long as the CPU needs to compute it, and the same seed flies the same flight. Work the loop
 hands to a thread (``asyncio.to_thread``: the runner's prediction) takes no simulated time: the
@@ -23,9 +23,9 @@ from typing import Any
 
 import numpy as np
 
+from gcs_swarm.clock import ManualClock
 from gcs_swarm.link import Link
 from gcs_swarm.live import FlyOptions, MissionRunner, launch_homes
-from gcs_swarm.live.clock import ManualClock
 from gcs_swarm.mission import Mission
 from vehicle_sim.engine import FleetEngine
 from vehicle_sim.fleet import SimFleet

@@ -125,13 +125,15 @@ def test_link_imports_wire_but_nothing_that_flies():
 
 def test_wire_is_a_leaf_both_ends_build_on():
     """``gcs_swarm.wire`` is what the ground station and the simulator share: it imports
-    nothing of gcs_swarm but its errors (and never vehicle_sim)."""
+    nothing of gcs_swarm but its errors and the ground station's clock, both leaves (and never
+    vehicle_sim)."""
     for name, path in _modules().items():
         if not _within(name, "gcs_swarm.wire"):
             continue
         for imp in _imports(path, top_level_only=False, types=True):
             if _within(imp, "gcs_swarm") or _within(imp, "vehicle_sim"):
-                assert _within(imp, "gcs_swarm.wire") or imp == "gcs_swarm.errors", f"{name} imports {imp}"
+                assert _within(imp, "gcs_swarm.wire") or imp in ("gcs_swarm.errors", "gcs_swarm.clock"), \
+                    f"{name} imports {imp}"
 
 
 def test_only_the_offline_flight_and_the_demo_import_the_simulator():

@@ -1,10 +1,30 @@
-"""The simulated clock: sim time runs ``speedup`` times faster than the wall clock."""
+"""The simulator's clock: the one module of ``vehicle_sim`` that reads the host's time.
+
+Sim time runs ``speedup`` times faster than the wall clock (:class:`SimClock`); the rest of the
+simulator reads the host's time through :func:`monotonic_s`, :func:`loop_s` and :func:`wall_s` here
+(``tests/test_clocks.py``). The ground station's side has its own, :mod:`gcs_swarm.clock`."""
 
 from __future__ import annotations
 
+import asyncio
 import time
 
-__all__ = ["SimClock"]
+__all__ = ["SimClock", "loop_s", "monotonic_s", "wall_s"]
+
+
+def monotonic_s() -> float:
+    """Monotonic host time [s] (``time.monotonic``)."""
+    return time.monotonic()
+
+
+def loop_s() -> float:
+    """The running asyncio event loop's time [s] (what its timers use)."""
+    return asyncio.get_running_loop().time()
+
+
+def wall_s() -> float:
+    """Wall-clock time [s since the Unix epoch] (``time.time``)."""
+    return time.time()
 
 
 class SimClock:

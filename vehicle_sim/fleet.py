@@ -33,7 +33,7 @@ from numpy.typing import ArrayLike
 from gcs_swarm.wire.keyfile import KeyRing
 
 from .autopilot import Autopilot, AutopilotConfig
-from .clock import SimClock
+from .clock import SimClock, loop_s
 from .codec import BadInputCounters
 from .dynamics import Disturbance, VehicleLimits
 from .engine import FleetEngine
@@ -299,7 +299,6 @@ class SimFleet:
     # ---- the loop ----------------------------------------------------------------------------
 
     async def _run(self) -> None:
-        loop = asyncio.get_running_loop()
         eng = self.engine
         dt = eng.dt_s
         tick_wall = max(self.clock.wall_delay(dt), 0.002)
@@ -310,8 +309,8 @@ class SimFleet:
         # under half a 50 Hz control period; at high speed-ups one loop iteration (tick_wall)
         # already spans more, and two of them are allowed.
         max_lag_sim = max(0.02, 2 * dt, 2 * tick_wall * self.clock.speedup)
-        next_wall = loop.time()
-        next_status = loop.time() + (self.status_interval_s or 0.0)
+        next_wall = loop_s()
+        next_status = loop_s() + (self.status_interval_s or 0.0)
         eng.service(self._broadcast)
         while not self._stopping:
             target = self.clock.now()
@@ -323,7 +322,7 @@ class SimFleet:
             eng.advance(target, self._broadcast)
             if self._pending_delays:
                 self._poll_delays(eng.t_s)
-            now = loop.time()
+            now = loop_s()
             if self.status_interval_s and now >= next_status:
                 next_status = now + self.status_interval_s
                 print(self.stats.line(), file=self.status_stream, flush=True)
@@ -482,10 +481,9 @@ class SimFleet:
 
     async def wait_until(self, sim_s: float, *, timeout_s: float = 60.0) -> None:
         """Wait (asynchronously) until the sim time reaches ``sim_s``."""
-        loop = asyncio.get_running_loop()
-        deadline = loop.time() + timeout_s
+        deadline = loop_s() + timeout_s
         while self.engine.t_s < sim_s:
-            if loop.time() > deadline:
+            if loop_s() > deadline:
                 raise TimeoutError(f"sim time {self.engine.t_s:.2f} s did not reach {sim_s:.2f} s in {timeout_s} s")
             await asyncio.sleep(min(0.005, max(0.001, self.clock.wall_delay(sim_s - self.engine.t_s))))
 

@@ -17,7 +17,6 @@
 
 from __future__ import annotations
 
-import time
 from collections.abc import Callable
 
 from gcs_swarm.wire.framing import MessageLayout
@@ -32,6 +31,7 @@ from gcs_swarm.wire.signing import (
     strip_verified,
 )
 
+from .clock import wall_s
 from .codec import BadInputCounters
 
 __all__ = ["VehicleSigning"]
@@ -50,7 +50,7 @@ class VehicleSigning:
         UNIX time [s] (injected), the floor of the vehicle's signing timestamp.
     """
 
-    def __init__(self, counters: BadInputCounters, wall: Callable[[], float] = time.time) -> None:
+    def __init__(self, counters: BadInputCounters, wall: Callable[[], float] = wall_s) -> None:
         self.counters = counters
         self.key: bytes | None = None
         self.clock = SigningClock(wall)

@@ -28,7 +28,6 @@ import shutil
 import signal
 import subprocess
 import tempfile
-import time
 from collections.abc import Sequence
 from pathlib import Path
 from types import TracebackType
@@ -36,6 +35,8 @@ from typing import Literal
 
 import numpy as np
 from numpy.typing import ArrayLike
+
+from .clock import monotonic_s
 
 __all__ = ["SitlFleet", "line_homes"]
 
@@ -169,10 +170,10 @@ class SitlFleet:
             if p.poll() is None:
                 with contextlib.suppress(ProcessLookupError):
                     os.killpg(p.pid, signal.SIGTERM)
-        deadline = time.monotonic() + timeout_s
+        deadline = monotonic_s() + timeout_s
         for p in self._procs:
             try:
-                p.wait(max(0.1, deadline - time.monotonic()))
+                p.wait(max(0.1, deadline - monotonic_s()))
             except subprocess.TimeoutExpired:
                 with contextlib.suppress(ProcessLookupError):
                     os.killpg(p.pid, signal.SIGKILL)

@@ -9,10 +9,10 @@ from __future__ import annotations
 
 import argparse
 import sys
-import time
 from pathlib import Path
 from typing import Any
 
+from ..clock import cpu_cost_s
 from .args import (
     EXIT_CODES_HELP,
     UsageError,
@@ -34,7 +34,7 @@ def _run_simulate(args: argparse.Namespace) -> int:
     from ..offline import simulate
 
     stats: dict[str, Any] = {}
-    t0 = time.perf_counter()
+    t0 = cpu_cost_s()
     mission = _load(args.mission)
     plant = args.autopilot
     if plant != "ideal":  # flown as fly flies this autopilot: re-planned for its loop delay
@@ -45,7 +45,7 @@ def _run_simulate(args: argparse.Namespace) -> int:
                        time_scaling=not args.no_time_scaling, progress=not args.quiet, stats=stats,
                        plant=plant, setpoints=args.setpoints, link=LinkDelay(telemetry_s=args.latency),
                        disturbance=_disturbance(args), seed=1)
-    wall = time.perf_counter() - t0
+    wall = cpu_cost_s() - t0
     print(format_summary(summary))
     print(f"flew {stats['mission_s']:.1f} s of mission at {stats['rate_hz']:g} Hz on {_plant_words(plant)} "
           f"in {wall:.2f} s ({stats['mission_s'] / wall:.0f}x real time)"
@@ -169,7 +169,7 @@ def _run_check(args: argparse.Namespace) -> int:
     from ..mission.feasibility import predict_feasibility
     from ..mission.report import check_report, format_check
 
-    t0 = time.perf_counter()
+    t0 = cpu_cost_s()
     mission = load_mission(Path(args.mission), check=False)
     linear = predict_feasibility(mission)
     checked = mission.checked(linear)
@@ -183,7 +183,7 @@ def _run_check(args: argparse.Namespace) -> int:
             print(f"gcs-swarm: {exc}", file=sys.stderr)
             return 1
     report = check_report(flown, result)
-    report["check_s"] = round(time.perf_counter() - t0, 2)
+    report["check_s"] = round(cpu_cost_s() - t0, 2)
     if args.homes_file:
         from ..live.demo import launch_homes, write_homes_file
 

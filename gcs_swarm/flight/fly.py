@@ -24,7 +24,6 @@ flying mode, armed, its telemetry fresh), and the mission clock reads ``t``.
 from __future__ import annotations
 
 import math
-import time
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -33,6 +32,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import NDArray
 
+from ..clock import cpu_cost_s
 from ..control.feedforward import DRAG_FEEDFORWARD_PER_S
 from ..link.protocol import FleetTelemetry
 from .kernel import FlightKernel, LoopCommand
@@ -183,9 +183,9 @@ class InMemoryFlight:
             st = FleetTelemetry(pos_ned_m=p_seen, vel_ned_mps=v_seen, age_s=age, rx_age_s=zero,
                                 mode=self._modes, armed=self._armed, time_s=t,
                                 samples=np.full(n, k + 1, dtype=np.int64), stamp_s=np.full(n, t - lag * dt))
-            c0 = time.perf_counter()
+            c0 = cpu_cost_s()
             cmd = kernel.step("mission", t, st, frame=True)
-            self.kernel_s += time.perf_counter() - c0
+            self.kernel_s += cpu_cost_s() - c0
             self.events.extend(cmd.events)
             vel = cmd.vel_ned_mps
             if up > 0:

@@ -25,13 +25,13 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import math
-import time
 from collections.abc import AsyncIterator, Awaitable, Callable, Iterable, Sequence
 from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from ..clock import monotonic_s
 from ..errors import DiscoveryError, LinkError
 from .codec import GCS_COMPONENT_ID, GCS_SYSTEM_ID, mavlink2
 from .commands import PendingCommand
@@ -106,7 +106,7 @@ class FleetLink:
 
     def __init__(self, links: Sequence[Link], *, expected: int | Iterable[int] | None = None,
                  origin: tuple[float, float, float] | None = None, tlog: str | None = None,
-                 forward: str | None = None, clock: Callable[[], float] = time.monotonic,
+                 forward: str | None = None, clock: Callable[[], float] = monotonic_s,
                  heartbeat_period_s: float = 1.0, poll_period_s: float = 0.05,
                  timesync_period_s: float = 5.0, command_timeout_s: float = 1.0,
                  command_attempts: int = 3, command_backoff: float = 2.0, gate: GateLimits | None = None,

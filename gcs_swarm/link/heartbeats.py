@@ -13,9 +13,9 @@ took (:meth:`GcsHeartbeats.take_late`).
 from __future__ import annotations
 
 import math
-import time
 from collections.abc import Sequence
 
+from ..clock import wall_s
 from ..wire.signing import all_keys, fixed_signer
 from .codec import PeerCodec
 from .demux import Demux
@@ -87,7 +87,7 @@ class GcsHeartbeats:
         link.send(b"".join(frames))
         tlog = self.tlog
         if tlog is not None:
-            wall = time.time()
+            wall = wall_s()
             for frame in frames:
                 tlog.write(frame, wall)
 

@@ -12,13 +12,13 @@ from __future__ import annotations
 
 import asyncio
 import math
-import time
 from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
+from ..clock import wall_s
 from ..errors import LinkError
 from .commands import PendingCommand
 from .demux import VehicleKey
@@ -190,7 +190,7 @@ class FleetPump:
             link = self.link_by_name[key[0]]
             link.send(b"".join(frames), self._peer_for(key, link))
             if tlog is not None:
-                wall = time.time()
+                wall = wall_s()
                 for f in frames:
                     tlog.write(f, wall)
         for session, ev in proto.next_events():
@@ -233,7 +233,7 @@ class FleetPump:
 
     def wall_times(self, gcs_s: NDArray[np.float64]) -> NDArray[np.float64]:
         """UNIX times [s] of ground-station times [s] (for the tlog)."""
-        return time.time() - (self.now() - gcs_s)
+        return wall_s() - (self.now() - gcs_s)
 
     # ------------------------------------------------------------------ bytes out
     def _peer_for(self, key: VehicleKey, link: Link) -> object:
@@ -248,7 +248,7 @@ class FleetPump:
         link = self.link_by_name[key[0]]
         link.send(b"".join(frames), self._peer_for(key, link))
         if self.tlog is not None:
-            wall = time.time()
+            wall = wall_s()
             for f in frames:
                 self.tlog.write(f, wall)
 

@@ -10,12 +10,12 @@ the link's HEARTBEAT riding along when one is due (:mod:`.heartbeats`).
 
 from __future__ import annotations
 
-import time
 from collections.abc import Callable, Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike
 
+from ..clock import wall_s
 from ..errors import ControllerError
 from ..wire import FRAME_LEN, AccelSetpointBatch
 from ..wire.hot import SET_POSITION_TARGET_LOCAL_NED
@@ -141,9 +141,9 @@ class SetpointStream:
         heartbeats.last_batch_s = sent[-1]
         tlog = self.tlog
         if tlog is not None:
-            tlog.write_many(frames, time.time() - (self.now() - np.asarray(sent)))
+            tlog.write_many(frames, wall_s() - (self.now() - np.asarray(sent)))
             if riders:
-                tlog.write_many(riders, [time.time()] * len(riders))
+                tlog.write_many(riders, [wall_s()] * len(riders))
 
 
 def _sign(signing: LinkSigning, chosen: list[FleetVehicle], frames: list[bytes],

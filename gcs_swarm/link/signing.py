@@ -17,10 +17,10 @@ accepted as ArduPilot accepts them (a telemetry radio injects them without a key
 from __future__ import annotations
 
 import enum
-import time
 from collections.abc import Callable, Hashable, Mapping
 from dataclasses import dataclass
 
+from ..clock import wall_s
 from ..wire.framing import MessageLayout
 from ..wire.keyfile import KeyRing, default_key_path, load_keys
 from ..wire.signing import (
@@ -83,7 +83,7 @@ class LinkSigning:
     """
 
     def __init__(self, keys: KeyRing, mode: SigningMode | str = SigningMode.PREFER, *,
-                 wall: Callable[[], float] = time.time) -> None:
+                 wall: Callable[[], float] = wall_s) -> None:
         self._mode = SigningMode(mode)
         self._keys = keys
         self._by_sysid: dict[int, bytes | None] = {}

@@ -7,8 +7,8 @@ in :mod:`gcs_swarm.flight` (the flight kernel every flight steps, live and in me
 it is made of); here :data:`TRANSITIONS` (the runner's phases) and :func:`format_status`. The runner's own clock is injected (:class:`Clock`).
 """
 
+from ..clock import Clock, LoopClock, ManualClock
 from ..flight import LiveEvent
-from .clock import Clock, LoopClock, ManualClock
 from .demo import DEMO_HOME, SimProcess, fly_demo, launch_homes, write_homes_file
 from .events import EventBus, EventQueue
 from .loop_stats import LiveSnapshot, LoopStats

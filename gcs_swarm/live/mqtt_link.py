@@ -22,13 +22,13 @@ import asyncio
 import contextlib
 import logging
 import math
-import time
 from collections import deque
 from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 
+from ..clock import monotonic_s
 from ..mqtt import MqttBridge, MqttConfig, SwarmCommand, SwarmState, VehicleTelemetry
 from .events import EventInbox
 from .loop_stats import LiveSnapshot
@@ -50,7 +50,7 @@ class MqttLink:
     ----------
     config : MqttConfig
     clock : callable() -> float, optional
-        Monotonic wall clock [s] (default ``time.monotonic``) for the idle check.
+        Monotonic wall clock [s] (default :func:`gcs_swarm.clock.monotonic_s`) for the idle check.
 
     Attributes
     ----------
@@ -61,7 +61,7 @@ class MqttLink:
         The last 100 things that could not be published or carried out (also logged).
     """
 
-    def __init__(self, config: MqttConfig, *, clock: Callable[[], float] = time.monotonic) -> None:
+    def __init__(self, config: MqttConfig, *, clock: Callable[[], float] = monotonic_s) -> None:
         self.bridge = MqttBridge(config)
         self.runner: MissionRunner | None = None
         self.problems: deque[str] = deque(maxlen=100)

@@ -30,12 +30,12 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import NDArray
 
+from ..clock import Clock, LoopClock
 from ..errors import FlightError
 from ..flight import ControlPolicy, FleetTime, FlightKernel, HealthTracker, LiveEvent
 from ..flightlog import FlightRecorder
 from ..link import AutopilotKind, FleetLink, FleetVehicle, Link
 from ..mission import Mission, load_mission
-from .clock import Clock, LoopClock
 from .events import EventBus, KindLog
 from .failsafe import GcsLossFailsafe
 from .landing import LandingReport, bring_down

@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import math
 import sys
-import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any, TextIO
@@ -27,6 +26,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.spatial import cKDTree
 
+from ..clock import monotonic_s
 from ..link.anomalies import LinkAnomalies
 
 __all__ = ["StatusPrinter", "format_status", "group_errors", "min_separation"]
@@ -139,12 +139,12 @@ class StatusPrinter:
 
     def due(self, key: str = "") -> bool:
         """True when a line should be printed now (time, or ``key`` (the phase) changed)."""
-        return self.enabled and (time.monotonic() >= self._next or key != self._last_key)
+        return self.enabled and (monotonic_s() >= self._next or key != self._last_key)
 
     def show(self, line: str, key: str = "") -> None:
         if not self.enabled:
             return
-        self._next = time.monotonic() + self.interval_s
+        self._next = monotonic_s() + self.interval_s
         self._last_key = key
         if self.tty:
             self.stream.write("\r\x1b[K" + line)

@@ -14,13 +14,13 @@ import asyncio
 import contextlib
 import logging
 import random
-import time
 from collections.abc import AsyncIterator, Callable, Mapping
 from dataclasses import asdict, dataclass
 from typing import Any
 
 import aiomqtt
 
+from ..clock import loop_s, monotonic_s, wall_s
 from ..errors import MqttBridgeError
 from .commands import CommandBook, CommandRejected, SwarmCommand, ack_payload, parse_command
 from .config import MqttConfig
@@ -99,9 +99,9 @@ class MqttBridge:
         Broker, credentials, TLS, topic prefix, rates and queue sizes.
     clock : callable() -> float, optional
         Monotonic clock [s] for rate limiting and command de-duplication (default
-        ``time.monotonic``; pass the simulator's clock to follow its speed-up).
+        ``gcs_swarm.clock.monotonic_s``; pass the simulator's clock to follow its speed-up).
     wall_clock : callable() -> float, optional
-        Wall-clock time [s since the epoch] written into payloads (default ``time.time``).
+        Wall-clock time [s since the epoch] written into payloads (default ``gcs_swarm.clock.wall_s``).
 
     Examples
     --------
@@ -121,8 +121,8 @@ class MqttBridge:
     disconnects.
     """
 
-    def __init__(self, config: MqttConfig, *, clock: Callable[[], float] = time.monotonic,
-                 wall_clock: Callable[[], float] = time.time) -> None:
+    def __init__(self, config: MqttConfig, *, clock: Callable[[], float] = monotonic_s,
+                 wall_clock: Callable[[], float] = wall_s) -> None:
         self.config = config
         self.topics = config.topics
         self._clock = clock
@@ -157,12 +157,11 @@ class MqttBridge:
         if self._closed:
             return
         self._closed = True
-        loop = asyncio.get_running_loop()
-        deadline = loop.time() + self.config.close_timeout_s
+        deadline = loop_s() + self.config.close_timeout_s
         client = self._client
         if client is not None:
             while ((self._outbox.reliable_pending or self._inflight_reliable)
-                   and self._client is client and loop.time() < deadline):
+                   and self._client is client and loop_s() < deadline):
                 await asyncio.sleep(0.005)
             if self._client is client:
                 payload = status_payload("offline", time_s=self._wall(), swarm=self.config.swarm_name,
@@ -170,7 +169,7 @@ class MqttBridge:
                 try:
                     await asyncio.wait_for(
                         client.publish(self.topics.status, payload, qos=1, retain=True),
-                        max(0.05, deadline - loop.time()))
+                        max(0.05, deadline - loop_s()))
                 except (aiomqtt.MqttError, TimeoutError) as e:
                     log.warning("MQTT %s: could not publish offline status on exit: %s", self.config.url, e)
         if self._task is not None:

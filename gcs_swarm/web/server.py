@@ -37,7 +37,6 @@ import json
 import logging
 import math
 import secrets
-import time
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -48,6 +47,7 @@ from typing import Any
 import numpy as np
 from aiohttp import WSMsgType, web
 
+from ..clock import monotonic_s, wall_s
 from ..errors import GcsSwarmError
 from ..flightlog import SUMMARY_JSON, flight_grid, read_flight, read_plan, summarize_grid
 from ..live.events import EventInbox
@@ -203,7 +203,7 @@ class _Server:
 
     mode = "live"
 
-    def __init__(self, config: WebConfig | None = None, *, clock: Callable[[], float] = time.monotonic) -> None:
+    def __init__(self, config: WebConfig | None = None, *, clock: Callable[[], float] = monotonic_s) -> None:
         self.config = config or WebConfig()
         self.clients: set[_Client] = set()
         self.problems: deque[str] = deque(maxlen=100)
@@ -300,7 +300,7 @@ class LiveView(_Server):
 
     mode = "live"
 
-    def __init__(self, config: WebConfig | None = None, *, clock: Callable[[], float] = time.monotonic) -> None:
+    def __init__(self, config: WebConfig | None = None, *, clock: Callable[[], float] = monotonic_s) -> None:
         super().__init__(config, clock=clock)
         self.runner: MissionRunner | None = None
         self.frames_made = 0
@@ -428,10 +428,10 @@ class LiveView(_Server):
         out += public_events(new)
         for kind, t_s, fields in out:
             try:
-                body = event_payload(kind, {"t_s": t_s, **fields}, time_s=time.time(), seq=self._seq)
+                body = event_payload(kind, {"t_s": t_s, **fields}, time_s=wall_s(), seq=self._seq)
             except (TypeError, ValueError):
                 body = event_payload(kind, {"t_s": t_s, **{k: str(v) for k, v in fields.items()}},
-                                     time_s=time.time(), seq=self._seq)
+                                     time_s=wall_s(), seq=self._seq)
             self._seq += 1
             text = '{"type":"event","event":' + body.decode() + "}"
             self._history.append(text)
@@ -494,7 +494,7 @@ class LiveView(_Server):
 
     def _ack(self, client: _Client, cmd: SwarmCommand | None, *, id: str | None, command: str | None,
              result: dict[str, Any] | None = None, error: str | None = None) -> bytes:
-        body = ack_payload(id, command, ok=error is None, time_s=time.time(), result=result, error=error)
+        body = ack_payload(id, command, ok=error is None, time_s=wall_s(), result=result, error=error)
         client.push('{"type":"ack","ack":' + body.decode() + "}")
         return body
 

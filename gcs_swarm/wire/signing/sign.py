@@ -18,11 +18,11 @@ from __future__ import annotations
 
 import hashlib
 import struct
-import time
 from collections.abc import Callable, Iterable, Sequence
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
+from ...clock import wall_s
 from ..crc import crc16
 from ..framing import STX_V2
 
@@ -79,7 +79,7 @@ class SigningClock:
 
     __slots__ = ("_ts", "wall")
 
-    def __init__(self, wall: Callable[[], float] = time.time, initial: int = 0) -> None:
+    def __init__(self, wall: Callable[[], float] = wall_s, initial: int = 0) -> None:
         self.wall = wall
         self._ts = int(initial)
 
