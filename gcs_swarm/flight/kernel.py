@@ -88,6 +88,11 @@ class LoopCommand:
         At a control frame: the smallest distance between two vehicles one of which flies, and
         from a flying vehicle to an obstacle's surface [m] (inf: none), computed once for the
         governor, the status line and the snapshot (NaN between frames).
+    closest_pair : (int, int), None or True
+        At those frames, from the same search: the closest two flying vehicles ``(i, j)``,
+        i < j (what the web view names), None with fewer than two flying; True when the
+        closest vehicle to a flying one is not flying, or between frames (not known: whoever
+        needs the flying pair finds it).
     """
 
     send: BoolArray
@@ -105,22 +110,33 @@ class LoopCommand:
     events: list[LiveEvent]
     min_separation_m: float = math.nan
     min_clearance_m: float = math.nan
+    closest_pair: tuple[int, int] | bool | None = True
 
 
-def separation_and_clearance(pos_ned_m: FloatArray, flying: BoolArray, obstacles: Any) -> tuple[float, float]:
+def separation_and_clearance(pos_ned_m: FloatArray, flying: BoolArray,
+                             obstacles: Any) -> tuple[float, float, tuple[int, int] | bool | None]:
     """The smallest distance between two vehicles one of which flies (the others are where they
-    were last seen), and from a flying vehicle to an obstacle's surface [m] (inf: none)."""
+    were last seen), and from a flying vehicle to an obstacle's surface [m] (inf: none); and
+    the closest pair as :attr:`LoopCommand.closest_pair` says. One kd-tree a control frame: the
+    governor, the status line, MQTT and the web view all read these (issue 21)."""
     known = np.isfinite(pos_ned_m).all(axis=1)
     sep = math.inf
+    pair: tuple[int, int] | bool | None = None
+    seen = flying & known
     if known.sum() > 1 and flying.any():
         pts = pos_ned_m[known]
-        d, _ = cKDTree(pts).query(pos_ned_m[flying & known], k=2)
+        d, nb = cKDTree(pts).query(pos_ned_m[seen], k=2)
         sep = float(d[:, 1].min()) if d.size else math.inf
+        if np.count_nonzero(seen) >= 2:
+            k = int(np.argmin(d[:, 1]))
+            i, j = int(np.flatnonzero(seen)[k]), int(np.flatnonzero(known)[nb[k, 1]])
+            # the closest to a flying vehicle is flying: the closest flying pair (none is closer)
+            pair = (min(i, j), max(i, j)) if flying[j] else True
     clear = math.inf
     if obstacles.count and flying.any():
         c = obstacles.clearance_m(pos_ned_m[flying & known])
         clear = float(c.min()) if c.size else math.inf
-    return sep, clear
+    return sep, clear, pair
 
 
 class FlightKernel:
@@ -260,13 +276,14 @@ class FlightKernel:
         last[send] = fleet_s
         self._sp_samples[send] = st.samples[send]
         sep = clear = math.nan
+        pair: tuple[int, int] | bool | None = True
         if frame and phase in _FOLLOWED:
             sat = out.saturated if (out is not None and phase == "mission") else None
             lead = self.vref.lead_mps if self.setpoints == "velaccel" else None
             t_ev = ctl.clock.now(fleet_s) if ctl.clock.started else math.nan
             events.extend(LiveEvent(t_ev, fev.kind, {"uav": fev.uav, "vehicle": fev.name, "detail": fev.detail})
                           for fev in self.follow.update(fleet_s, flying, sat, lead))
-            sep, clear = separation_and_clearance(pos, flying, ctl.mission.obstacles)
+            sep, clear, pair = separation_and_clearance(pos, flying, ctl.mission.obstacles)
             if phase == "mission":
                 lags = (st.age_s - age)[flying]
                 lag = float(np.nanmedian(lags)) if lags.size and np.isfinite(lags).any() else math.nan
@@ -275,7 +292,7 @@ class FlightKernel:
         return LoopCommand(send=send, fresh=fresh, accel_ned_mps2=a_send, vel_ned_mps=v_ref, pos_ned_m=pos,
                            vel_meas_ned_mps=vel, flying=flying, mask=mask, age_s=age, output=out,
                            t_mission_s=t_m, max_gap_s=max_gap, events=events, min_separation_m=sep,
-                           min_clearance_m=clear)
+                           min_clearance_m=clear, closest_pair=pair)
 
     def _govern(self, fleet_s: float, sep: float, clear: float, not_following: int, lag: float) -> list[LiveEvent]:
         """Safe degradation (:class:`FlightGovernor`): slow the mission clock, hold, resume or stop."""

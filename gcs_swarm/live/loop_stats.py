@@ -44,6 +44,9 @@ class LiveSnapshot:
     fleet_state: Any  # the FleetTelemetry of the tick (common frame), for telemetry publishers
     target_ned_m: FloatArray | None = None  # mission frame (N, 3): each one's slot now (the web view)
     link_anomalies: LinkAnomalies | None = None  # the link's counters (status line, MQTT), when due
+    # the closest two flying vehicles (i, j) as the kernel found them with min_separation_m, None:
+    # fewer than two; True: not known this tick (LoopCommand.closest_pair): find them if needed
+    closest_pair: tuple[int, int] | bool | None = True
 
 
 @dataclass

@@ -264,7 +264,7 @@ class SetpointLoop(FlightRecords):
             flying=flying, conditions=counts, group_err_m=gerr, min_separation_m=sep,
             max_age_s=max_age, fleet_state=st,
             target_ned_m=out.target_ned_m if out is not None and stage >= 0 else None,
-            link_anomalies=anomalies)
+            link_anomalies=anomalies, closest_pair=cmd.closest_pair)
         if status_due:
             n = len(flying)
             lost = counts.get("lost", 0)

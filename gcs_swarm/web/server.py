@@ -389,7 +389,8 @@ class LiveView(_Server):
         offset = last.fleet_state.pos_ned_m[0] - last.pos_ned_m[0]
         return dataclasses.replace(last, phase=runner.phase, pos_ned_m=st.pos_ned_m - offset,
                                    vel_ned_mps=st.vel_ned_mps, fleet_state=st, target_ned_m=None,
-                                   group_err_m=[], stage=-1, stage_name="", stage_progress=math.nan)
+                                   group_err_m=[], stage=-1, stage_name="", stage_progress=math.nan,
+                                   closest_pair=True)
 
     def _service(self, runner: MissionRunner, snap: LiveSnapshot | None) -> None:
         try:
@@ -410,8 +411,14 @@ class LiveView(_Server):
                 text = phase_message(runner.phase)
             else:
                 if now - self._pair_s >= _PAIR_PERIOD_S or self._pair is None:
-                    found = worst_pair(np.asarray(snap.pos_ned_m), np.asarray(snap.flying, dtype=bool))
-                    self._pair = None if found is None else (found[1], found[2])
+                    shared = snap.closest_pair  # the kernel's, found with the separation
+                    if isinstance(shared, tuple):
+                        self._pair = (int(shared[0]), int(shared[1]))
+                    elif shared is None:  # fewer than two flying
+                        self._pair = None
+                    else:  # not known this tick: look
+                        found = worst_pair(np.asarray(snap.pos_ned_m), np.asarray(snap.flying, dtype=bool))
+                        self._pair = None if found is None else (found[1], found[2])
                     self._pair_s = now
                 text = frame_message(snap, stale_s=self.config.stale_s, pair=self._pair)
         except Exception as exc:
