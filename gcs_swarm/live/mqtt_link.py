@@ -22,14 +22,15 @@ import asyncio
 import contextlib
 import logging
 import math
-import time
 from collections import deque
 from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 
+from ..clock import monotonic_s
 from ..mqtt import MqttBridge, MqttConfig, SwarmCommand, SwarmState, VehicleTelemetry
+from .events import EventInbox
 from .loop_stats import LiveSnapshot
 from .operator import CommandExecutor, StageEnds, public_events
 from .runner import MissionRunner
@@ -49,7 +50,7 @@ class MqttLink:
     ----------
     config : MqttConfig
     clock : callable() -> float, optional
-        Monotonic wall clock [s] (default ``time.monotonic``) for the idle check.
+        Monotonic wall clock [s] (default :func:`gcs_swarm.clock.monotonic_s`) for the idle check.
 
     Attributes
     ----------
@@ -60,7 +61,7 @@ class MqttLink:
         The last 100 things that could not be published or carried out (also logged).
     """
 
-    def __init__(self, config: MqttConfig, *, clock: Callable[[], float] = time.monotonic) -> None:
+    def __init__(self, config: MqttConfig, *, clock: Callable[[], float] = monotonic_s) -> None:
         self.bridge = MqttBridge(config)
         self.runner: MissionRunner | None = None
         self.problems: deque[str] = deque(maxlen=100)
@@ -69,6 +70,7 @@ class MqttLink:
         self._idle_task: asyncio.Task[None] | None = None
         self._sysid: np.ndarray | None = None
         self._stage_ends = StageEnds()
+        self._events = EventInbox()  # the runner's events, a subscriber of its bus
         self._final_sent = False
         self._commands: CommandExecutor | None = None
 
@@ -136,7 +138,7 @@ class MqttLink:
                     self._event(kind, t_s, fields)
         except Exception as exc:
             self._problem("stage_end not published", exc)
-        for kind, t_s, fields in public_events(runner.drain_events()):
+        for kind, t_s, fields in public_events(self._events.drain(runner.bus)):
             self._event(kind, t_s, fields)
         for cmd in self.bridge.poll_commands():
             self._command(runner, cmd)

@@ -37,7 +37,6 @@ import json
 import logging
 import math
 import secrets
-import time
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -48,9 +47,10 @@ from typing import Any
 import numpy as np
 from aiohttp import WSMsgType, web
 
+from ..clock import monotonic_s, wall_s
 from ..errors import GcsSwarmError
-from ..flight import LiveEvent
 from ..flightlog import SUMMARY_JSON, flight_grid, read_flight, read_plan, summarize_grid
+from ..live.events import EventInbox
 from ..live.loop_stats import LiveSnapshot
 from ..live.operator import CommandExecutor, StageEnds, public_events
 from ..live.runner import MissionRunner
@@ -203,7 +203,7 @@ class _Server:
 
     mode = "live"
 
-    def __init__(self, config: WebConfig | None = None, *, clock: Callable[[], float] = time.monotonic) -> None:
+    def __init__(self, config: WebConfig | None = None, *, clock: Callable[[], float] = monotonic_s) -> None:
         self.config = config or WebConfig()
         self.clients: set[_Client] = set()
         self.problems: deque[str] = deque(maxlen=100)
@@ -300,14 +300,14 @@ class LiveView(_Server):
 
     mode = "live"
 
-    def __init__(self, config: WebConfig | None = None, *, clock: Callable[[], float] = time.monotonic) -> None:
+    def __init__(self, config: WebConfig | None = None, *, clock: Callable[[], float] = monotonic_s) -> None:
         super().__init__(config, clock=clock)
         self.runner: MissionRunner | None = None
         self.frames_made = 0
         self._book = CommandBook()
         self._commands: CommandExecutor | None = None
         self._stage_ends = StageEnds()
-        self._last_event: LiveEvent | None = None
+        self._inbox = EventInbox()
         self._seq = 0
         self._history: deque[str] = deque(maxlen=_HISTORY)
         self._scene: dict[str, Any] | None = None
@@ -389,7 +389,8 @@ class LiveView(_Server):
         offset = last.fleet_state.pos_ned_m[0] - last.pos_ned_m[0]
         return dataclasses.replace(last, phase=runner.phase, pos_ned_m=st.pos_ned_m - offset,
                                    vel_ned_mps=st.vel_ned_mps, fleet_state=st, target_ned_m=None,
-                                   group_err_m=[], stage=-1, stage_name="", stage_progress=math.nan)
+                                   group_err_m=[], stage=-1, stage_name="", stage_progress=math.nan,
+                                   closest_pair=True)
 
     def _service(self, runner: MissionRunner, snap: LiveSnapshot | None) -> None:
         try:
@@ -410,8 +411,14 @@ class LiveView(_Server):
                 text = phase_message(runner.phase)
             else:
                 if now - self._pair_s >= _PAIR_PERIOD_S or self._pair is None:
-                    found = worst_pair(np.asarray(snap.pos_ned_m), np.asarray(snap.flying, dtype=bool))
-                    self._pair = None if found is None else (found[1], found[2])
+                    shared = snap.closest_pair  # the kernel's, found with the separation
+                    if isinstance(shared, tuple):
+                        self._pair = (int(shared[0]), int(shared[1]))
+                    elif shared is None:  # fewer than two flying
+                        self._pair = None
+                    else:  # not known this tick: look
+                        found = worst_pair(np.asarray(snap.pos_ned_m), np.asarray(snap.flying, dtype=bool))
+                        self._pair = None if found is None else (found[1], found[2])
                     self._pair_s = now
                 text = frame_message(snap, stale_s=self.config.stale_s, pair=self._pair)
         except Exception as exc:
@@ -422,23 +429,16 @@ class LiveView(_Server):
             c.offer(text)
 
     def _events(self, runner: MissionRunner, snap: LiveSnapshot | None) -> None:
-        new: list[LiveEvent] = []
-        for ev in reversed(runner.events):  # the runner's record, not drain_events (MQTT's)
-            if ev is self._last_event:
-                break
-            new.append(ev)
-        if new:
-            self._last_event = new[0]
-            new.reverse()
+        new = self._inbox.drain(runner.bus)  # a subscriber of the runner's bus, as MQTT is
         # a stage's end before what the tick that ended it brought (the next stage's start)
         out = self._stage_ends.update(runner, snap) if snap is not None and snap.phase == "mission" else []
         out += public_events(new)
         for kind, t_s, fields in out:
             try:
-                body = event_payload(kind, {"t_s": t_s, **fields}, time_s=time.time(), seq=self._seq)
+                body = event_payload(kind, {"t_s": t_s, **fields}, time_s=wall_s(), seq=self._seq)
             except (TypeError, ValueError):
                 body = event_payload(kind, {"t_s": t_s, **{k: str(v) for k, v in fields.items()}},
-                                     time_s=time.time(), seq=self._seq)
+                                     time_s=wall_s(), seq=self._seq)
             self._seq += 1
             text = '{"type":"event","event":' + body.decode() + "}"
             self._history.append(text)
@@ -501,7 +501,7 @@ class LiveView(_Server):
 
     def _ack(self, client: _Client, cmd: SwarmCommand | None, *, id: str | None, command: str | None,
              result: dict[str, Any] | None = None, error: str | None = None) -> bytes:
-        body = ack_payload(id, command, ok=error is None, time_s=time.time(), result=result, error=error)
+        body = ack_payload(id, command, ok=error is None, time_s=wall_s(), result=result, error=error)
         client.push('{"type":"ack","ack":' + body.decode() + "}")
         return body
 
