@@ -1,7 +1,8 @@
 """The ground station's imports run one way (issue 10): read from the source with ``ast``.
 
 ``live -> flight, control, mission, link``; ``flight -> control, mission, link``;
-``mission -> control``; ``control`` imports neither; only the plants of the in-memory flight, the
+``mission -> control``; ``control`` imports neither; ``gcs_swarm.autopilots`` is a leaf the
+others read; only the plants of the in-memory flight, the
 offline flight and the demo (which run the simulator) import ``vehicle_sim``; no cycle among the
 modules' top-level imports, and no circle between two modules of ``gcs_swarm`` or
 ``vehicle_sim`` even through imports made for types only or inside a function (issue 21).
@@ -83,8 +84,20 @@ def test_control_imports_neither_mission_nor_the_io_layers():
         if not _within(name, "gcs_swarm.control"):
             continue
         for imp in _imports(path, top_level_only=False):
-            for other in ("mission", "live", "link", "mqtt", "flightlog", "offline", "cli"):
+            for other in ("mission", "live", "link", "mqtt", "flightlog", "offline", "cli", "autopilots"):
                 assert not _within(imp, f"gcs_swarm.{other}"), f"{name} imports {imp}"
+
+
+def test_the_autopilot_profiles_are_a_leaf_link_flight_and_live_read():
+    """``gcs_swarm.autopilots`` (one profile per autopilot) imports nothing of gcs_swarm but
+    its errors, so that the link, the flight kernel and the live loop can all read it; the
+    controller knows no autopilot (it is given the loop delay, the drag)."""
+    for name, path in _modules().items():
+        if not _within(name, "gcs_swarm.autopilots"):
+            continue
+        for imp in _imports(path, top_level_only=False, types=True):
+            if _within(imp, "gcs_swarm") or _within(imp, "vehicle_sim"):
+                assert _within(imp, "gcs_swarm.autopilots") or imp == "gcs_swarm.errors", f"{name} imports {imp}"
 
 
 def test_mission_imports_control_but_not_the_io_layers():

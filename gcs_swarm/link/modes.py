@@ -10,8 +10,8 @@ MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, which is what the session sends.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from enum import StrEnum
 
+from ..autopilots.base import AutopilotKind  # defined with the profiles, kept importable here
 from ..errors import ModeError
 
 __all__ = [
@@ -28,14 +28,6 @@ __all__ = [
 _MAV_AUTOPILOT_ARDUPILOTMEGA = 3
 _MAV_AUTOPILOT_PX4 = 12
 _MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
-
-
-class AutopilotKind(StrEnum):
-    """Which autopilot firmware a vehicle runs, from ``HEARTBEAT.autopilot``."""
-
-    ARDUPILOT = "ardupilot"
-    PX4 = "px4"
-    GENERIC = "generic"
 
 
 def autopilot_kind(mav_autopilot: int) -> AutopilotKind:

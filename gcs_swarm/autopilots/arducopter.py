@@ -1,0 +1,49 @@
+"""ArduCopter's profile: what the ground station relies on when it flies one.
+
+Where each value comes from:
+
+- ``GUIDED`` takes SET_POSITION_TARGET_LOCAL_NED at once, no stream needed before it; without a
+  setpoint for ``GUID_TIMEOUT`` (3 s) it brakes on its current path and hovers, still in GUIDED
+  (README "The simulated fleet"; docs/real_autopilots.md: "ArduCopter hovers braked in GUIDED").
+- ``BRAKE`` is its hold (mode 17, ArduCopter/mode.h); ``LAND``; an RTL is confirmed by ``RTL``,
+  ``SMART_RTL`` or the ``LAND`` it ends in (:mod:`gcs_swarm.live.landing`).
+- Take-off is GUIDED, arm, MAV_CMD_NAV_TAKEOFF with the altitude above home, lat/lon 0 meaning
+  "here" (README "Flying a mission"; :meth:`gcs_swarm.link.outbox.Outbox.takeoff`); a setpoint
+  sent while it climbs replaces the take-off target, so none is sent until it is up.
+- Its parameter protocol casts an integer to PARAM_VALUE's float.
+- GCS loss: ``FS_GCS_ENABLE`` 5 (land) / 1 (RTL) / 0 (off), ``FS_GCS_TIMEOUT`` 2-120 s, both
+  default off / 5 s (README "Flying a mission", :mod:`gcs_swarm.live.failsafe`); they act on
+  the HEARTBEATs of ``SYSID_MYGCS``.
+- Loop delay 0.15 s, the general allowance :data:`gcs_swarm.control.timescale.LOOP_LATENCY_S`
+  (without it the last seconds of each stage went unstable on real ArduCopter SITL;
+  benchmarks/README.md).
+- No drag feed-forward: its velocity loop holds the reference by itself (docs/autopilot_models.md).
+"""
+
+from __future__ import annotations
+
+from .base import AutopilotKind, AutopilotProfile, GcsLossParams
+
+__all__ = ["ARDUCOPTER"]
+
+ARDUCOPTER = AutopilotProfile(
+    kind=AutopilotKind.ARDUPILOT,
+    name="ArduCopter",
+    plant="arducopter",
+    flying_mode="GUIDED",
+    hold_mode="BRAKE",
+    land_mode="LAND",
+    rtl_modes=("RTL", "SMART_RTL", "LAND"),
+    takeoff="command",
+    mode_entry_stream_s=0.0,
+    takeoff_alt_amsl=False,
+    command_unset=0.0,
+    param_int_bytewise=False,
+    loop_latency_s=0.15,
+    drag_feedforward_per_s=0.0,
+    consistent_velocity=False,
+    setpoint_timeout_s=3.0,
+    gcs_loss=GcsLossParams(action_param="FS_GCS_ENABLE", land=5, rtl=1, off=0,
+                           timeout_param="FS_GCS_TIMEOUT", timeout_min_s=2.0, timeout_max_s=120.0,
+                           timeout_whole_s=False),
+)

@@ -1,0 +1,55 @@
+"""PX4's profile: what the ground station relies on when it flies one.
+
+Where each value comes from:
+
+- ``OFFBOARD`` is entered only after more than a second of setpoints at more than 2 Hz: the
+  ground station streams 1.5 s (a hold where each vehicle stands) before it asks for the mode;
+  without a setpoint for ``COM_OF_LOSS_T`` (1 s) it leaves OFFBOARD (docs/real_autopilots.md).
+- ``HOLD`` (AUTO.LOITER) is its hold; ``LAND``; an RTL is confirmed by ``RTL`` or the ``LAND``
+  it ends in.
+- Take-off is a setpoint stream, OFFBOARD, arm, and the stream climbs it (README "Flying a
+  mission"); MAV_CMD_NAV_TAKEOFF's altitude is AMSL (docs/real_autopilots.md), NaN meaning "here".
+- Its parameter protocol copies an integer's bytes into PARAM_VALUE's float.
+- GCS loss: ``NAV_DLL_ACT`` 3 (land) / 2 (Return) / 0 (off), ``COM_DL_LOSS_T`` whole seconds
+  5-300 (default off / 10 s); ``COM_OBL_RC_ACT`` 5 (Hold when the setpoints stop), where its
+  default without RC is Return: a swarm returning at once flies crossing lines home (a trio
+  came 0.69 m apart in vehicle-sim) (README "Flying a mission", :mod:`gcs_swarm.live.failsafe`).
+- Loop delay 0.2 s: PX4 answers later than ArduCopter. Measured on PX4 SIH (7 instances,
+  seven_real, cap 1.43 rad/s at 0.15 s): the last ~4 s of every stage oscillated at ~5 rad/s,
+  saturated at 3 m/s^2 (deadline errors 0.21-0.55 m against a 0.4 m tolerance); at 0.3 s
+  (1.0 rad/s) ten real PX4 were 0.32 / 0.35 m off quick_demo's restore deadline (tolerance
+  0.3 m); 0.2 s (1.25 rad/s) flew the same start within 0.23 m and seven_real within 0.18 m,
+  and offline it still rides out 0.15 s of extra latency (benchmarks/README.md).
+- Drag feed-forward 0.78 1/s, the linear drag of its SIH airframe fitted to the recording (a
+  real airframe has less: ``--px4-drag``), since its velocity loop closes none on it; its
+  reported velocity wanders ~0.2 m/s against its own positions and is made consistent first
+  (README "Setpoints", docs/autopilot_models.md, :mod:`gcs_swarm.flight.estimate`).
+"""
+
+from __future__ import annotations
+
+from .base import AutopilotKind, AutopilotProfile, GcsLossParams
+
+__all__ = ["PX4"]
+
+PX4 = AutopilotProfile(
+    kind=AutopilotKind.PX4,
+    name="PX4",
+    plant="px4",
+    flying_mode="OFFBOARD",
+    hold_mode="HOLD",
+    land_mode="LAND",
+    rtl_modes=("RTL", "LAND"),
+    takeoff="stream",
+    mode_entry_stream_s=1.5,
+    takeoff_alt_amsl=True,
+    command_unset=float("nan"),
+    param_int_bytewise=True,
+    loop_latency_s=0.2,
+    drag_feedforward_per_s=0.78,
+    consistent_velocity=True,
+    setpoint_timeout_s=1.0,
+    gcs_loss=GcsLossParams(action_param="NAV_DLL_ACT", land=3, rtl=2, off=0,
+                           timeout_param="COM_DL_LOSS_T", timeout_min_s=5.0, timeout_max_s=300.0,
+                           timeout_whole_s=True, also_set=(("COM_OBL_RC_ACT", 5.0),)),
+)

@@ -1,0 +1,78 @@
+"""One profile per autopilot (issue 21): each profile's values as documented, and read by all.
+
+The values are the measured facts of README.md and docs/real_autopilots.md; the mode names
+must be modes the link can command on that autopilot.
+"""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from gcs_swarm.autopilots import ARDUCOPTER, PROFILES, PX4, AutopilotKind, profile_for
+from gcs_swarm.control.timescale import LOOP_LATENCY_S
+from gcs_swarm.errors import ModeError
+from gcs_swarm.flight.plants import PLANTS
+from gcs_swarm.link import modes
+
+
+def test_arducopter_flies_in_guided_brakes_to_hold_and_takes_off_by_command():
+    p = profile_for(AutopilotKind.ARDUPILOT)
+    assert p is ARDUCOPTER and p.name == "ArduCopter" and p.plant == "arducopter"
+    assert (p.flying_mode, p.hold_mode, p.land_mode) == ("GUIDED", "BRAKE", "LAND")
+    assert p.rtl_modes == ("RTL", "SMART_RTL", "LAND")
+    assert (p.takeoff, p.mode_entry_stream_s, p.takeoff_alt_amsl, p.command_unset) == ("command", 0.0, False, 0.0)
+    assert not p.param_int_bytewise
+    assert p.loop_latency_s == LOOP_LATENCY_S == 0.15  # the general allowance is ArduCopter's
+    assert (p.drag_feedforward_per_s, p.consistent_velocity, p.setpoint_timeout_s) == (0.0, False, 3.0)  # GUID_TIMEOUT
+    g = p.gcs_loss
+    assert (g.action_param, g.land, g.rtl, g.off) == ("FS_GCS_ENABLE", 5, 1, 0)
+    assert (g.timeout_param, g.timeout_min_s, g.timeout_max_s, g.timeout_whole_s) == ("FS_GCS_TIMEOUT", 2.0, 120.0, False)
+    assert g.also_set == ()
+
+
+def test_px4_streams_before_offboard_holds_in_hold_and_takes_off_on_the_stream():
+    p = profile_for("px4")
+    assert p is PX4 and p.name == "PX4" and p.plant == "px4"
+    assert (p.flying_mode, p.hold_mode, p.land_mode) == ("OFFBOARD", "HOLD", "LAND")
+    assert p.rtl_modes == ("RTL", "LAND")
+    # OFFBOARD only after > 1 s of setpoints at > 2 Hz: 1.5 s streamed first
+    assert p.takeoff == "stream" and p.mode_entry_stream_s == 1.5 and p.mode_entry_stream_s > 1.0
+    assert p.takeoff_alt_amsl and math.isnan(p.command_unset)  # MAV_CMD_NAV_TAKEOFF altitude AMSL
+    assert p.param_int_bytewise
+    assert (p.loop_latency_s, p.drag_feedforward_per_s, p.consistent_velocity) == (0.2, 0.78, True)
+    assert p.setpoint_timeout_s == 1.0  # COM_OF_LOSS_T
+    g = p.gcs_loss
+    assert (g.action_param, g.land, g.rtl, g.off) == ("NAV_DLL_ACT", 3, 2, 0)
+    assert (g.timeout_param, g.timeout_min_s, g.timeout_max_s, g.timeout_whole_s) == ("COM_DL_LOSS_T", 5.0, 300.0, True)
+    assert g.also_set == (("COM_OBL_RC_ACT", 5.0),)  # Hold, not Return, when the setpoints stop
+
+
+@pytest.mark.parametrize("kind", list(PROFILES))
+def test_every_mode_of_a_profile_is_one_the_link_can_command(kind):
+    p = PROFILES[kind]
+    assert p.kind is kind and p.plant in PLANTS
+    for name in (p.flying_mode, p.hold_mode, p.land_mode, *p.rtl_modes):
+        spec = modes.encode_mode(kind, name)
+        assert spec.name == name, f"{p.name}: {name} encodes as {spec.name}"
+        assert modes.decode_mode(kind, spec.custom_mode) == name, f"{p.name}: {name} does not decode back"
+
+
+def test_a_generic_autopilot_has_no_profile_and_the_error_names_those_there_are():
+    with pytest.raises(ModeError, match=r"no autopilot profile for .*generic.*flies ArduCopter, PX4"):
+        profile_for(AutopilotKind.GENERIC)
+    with pytest.raises(ModeError, match="'betaflight'"):
+        profile_for("betaflight")
+    assert set(PROFILES) == {AutopilotKind.ARDUPILOT, AutopilotKind.PX4}
+
+
+def test_the_kind_stays_importable_where_it_was():
+    from gcs_swarm.link import AutopilotKind as from_link
+
+    assert from_link is modes.AutopilotKind is AutopilotKind
+
+
+def test_a_profile_is_frozen():
+    with pytest.raises(AttributeError):
+        PX4.flying_mode = "POSCTL"  # type: ignore[misc]
