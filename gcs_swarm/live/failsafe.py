@@ -46,6 +46,7 @@ import math
 from collections.abc import Awaitable, Callable, Sequence
 from typing import Any, Literal
 
+from ..autopilots import PROFILES, profile_for
 from ..errors import FlightError, ParamError
 from ..link import AutopilotKind, FleetVehicle
 from ..link.together import all_or_cancel
@@ -56,13 +57,14 @@ GcsLossAction = Literal["land", "rtl", "off", "keep"]
 #: The ``--gcs-loss`` choices.
 GCS_LOSS_ACTIONS: tuple[str, ...] = ("land", "rtl", "off", "keep")
 
-_ACTION = {AutopilotKind.ARDUPILOT: ("FS_GCS_ENABLE", {"land": 5, "rtl": 1, "off": 0}),
-           AutopilotKind.PX4: ("NAV_DLL_ACT", {"land": 3, "rtl": 2, "off": 0})}
-#: PX4's offboard-loss action while the GCS-loss failsafe is set: 5, Hold
-_PX4_OFFBOARD_LOSS = ("COM_OBL_RC_ACT", 5.0)
 _ROUNDS = 3  # reads / writes that time out are tried this many times (each with the link's resends)
-_TIMEOUT = {AutopilotKind.ARDUPILOT: ("FS_GCS_TIMEOUT", 2.0, 120.0, False),
-            AutopilotKind.PX4: ("COM_DL_LOSS_T", 5.0, 300.0, True)}  # (name, min, max, whole seconds)
+# the timeouts at least one of the autopilots takes (each profile's gcs_loss has its own range)
+_TIMEOUT_MIN_S = min(p.gcs_loss.timeout_min_s for p in PROFILES.values())
+_TIMEOUT_MAX_S = max(p.gcs_loss.timeout_max_s for p in PROFILES.values())
+_TIMEOUT_RANGES = ", ".join(
+    f"{p.name}'s {p.gcs_loss.timeout_param} takes {'whole seconds ' if p.gcs_loss.timeout_whole_s else ''}"
+    f"{p.gcs_loss.timeout_min_s:g}-{p.gcs_loss.timeout_max_s:g}{'' if p.gcs_loss.timeout_whole_s else ' s'}"
+    for p in PROFILES.values())
 
 
 def check_gcs_loss(action: str, timeout_s: float) -> None:
@@ -70,9 +72,10 @@ def check_gcs_loss(action: str, timeout_s: float) -> None:
     that at least one of the autopilots takes (2-300 s)."""
     if action not in GCS_LOSS_ACTIONS:
         raise ValueError(f"the GCS-loss action must be one of {', '.join(GCS_LOSS_ACTIONS)}, got {action!r}")
-    if not (isinstance(timeout_s, int | float) and math.isfinite(timeout_s) and 2.0 <= timeout_s <= 300.0):
-        raise ValueError(f"the GCS-loss timeout must be within 2..300 s (ArduCopter's FS_GCS_TIMEOUT "
-                         f"takes 2-120 s, PX4's COM_DL_LOSS_T whole seconds 5-300), got {timeout_s!r}")
+    if not (isinstance(timeout_s, int | float) and math.isfinite(timeout_s)
+            and _TIMEOUT_MIN_S <= timeout_s <= _TIMEOUT_MAX_S):
+        raise ValueError(f"the GCS-loss timeout must be within {_TIMEOUT_MIN_S:g}..{_TIMEOUT_MAX_S:g} s "
+                         f"({_TIMEOUT_RANGES}), got {timeout_s!r}")
 
 
 def gcs_loss_params(kind: AutopilotKind, action: str, timeout_s: float) -> dict[str, float]:
@@ -87,16 +90,15 @@ def gcs_loss_params(kind: AutopilotKind, action: str, timeout_s: float) -> dict[
     check_gcs_loss(action, timeout_s)
     if action == "keep":
         return {}
-    name, values = _ACTION[kind]
+    g = profile_for(kind).gcs_loss
     if action == "off":
-        return {name: values["off"]}
-    t_name, lo, hi, whole = _TIMEOUT[kind]
+        return {g.action_param: g.off}
+    lo, hi, whole = g.timeout_min_s, g.timeout_max_s, g.timeout_whole_s
     if not lo <= timeout_s <= hi or (whole and timeout_s != int(timeout_s)):
-        raise FlightError(f"GCS-loss timeout {timeout_s:g} s: {kind.value}'s {t_name} takes "
+        raise FlightError(f"GCS-loss timeout {timeout_s:g} s: {kind.value}'s {g.timeout_param} takes "
                           f"{'whole seconds ' if whole else ''}{lo:g}-{hi:g} s")
-    out = {t_name: float(timeout_s), name: values[action]}
-    if kind is AutopilotKind.PX4:  # hold when the setpoints stop, not Return (see the module docstring)
-        out[_PX4_OFFBOARD_LOSS[0]] = _PX4_OFFBOARD_LOSS[1]
+    out: dict[str, float] = {g.timeout_param: float(timeout_s), g.action_param: g.action_value(action)}
+    out.update(g.also_set)  # PX4: hold when the setpoints stop, not Return (see the module docstring)
     return out
 
 

@@ -15,12 +15,12 @@ import contextlib
 
 import numpy as np
 
+from ..autopilots import profile_for
 from ..errors import FlightError
 from ..flight.goto import settled
-from ..link import AutopilotKind, FleetVehicle
+from ..link import FleetVehicle
 from ..link.together import all_or_cancel
 from .preflight import Preflight
-from .setpoint_loop import PX4_STREAM_S
 from .startup import take_off
 
 __all__ = ["FlightPhases"]
@@ -40,38 +40,41 @@ class FlightPhases(Preflight):
         control, policy = self.control, self._live_policy()
         control.target_ned_m = self._launch_at_altitude()
         offset_m = policy.offset_ned_m
-        px4 = np.array([k is AutopilotKind.PX4 for k in self._kinds])
-        ardu = ~px4
-        if px4.any():
+        profiles = [profile_for(k) for k in self._kinds]
+        streamed = np.array([p.takeoff == "stream" for p in profiles])
+        commanded = ~streamed
+        if streamed.any():
             # PX4: a setpoint stream first (hold where it stands), then OFFBOARD, then arm.
             control.hold_ned_m = self._ground_m.copy()
-            policy.stream_mask = px4.copy()
+            policy.stream_mask = streamed.copy()
             self._start_loop()
-            await self._sleep_fleet(PX4_STREAM_S)
+            await self._sleep_fleet(max(p.mode_entry_stream_s for p in profiles if p.takeoff == "stream"))
             self._check_loop()
-        ap = [v for v, a in zip(self.vehicles, ardu, strict=True) if a]
-        p4 = [v for v, p in zip(self.vehicles, px4, strict=True) if p]
+        ap = [v for v, a in zip(self.vehicles, commanded, strict=True) if a]
+        p4 = [v for v, p in zip(self.vehicles, streamed, strict=True) if p]
 
-        async def ardupilot(v: FleetVehicle) -> None:
-            await v.set_mode("GUIDED")
-            await v.arm(mode="GUIDED", timeout_s=o.arm_timeout_s)
+        async def by_command(v: FleetVehicle) -> None:
+            mode = profiles[v.index].flying_mode
+            await v.set_mode(mode)
+            await v.arm(mode=mode, timeout_s=o.arm_timeout_s)
             # climb from its own ground to the mission altitude above the leader's start
             def climbing() -> bool:
                 z = fleet.state().pos_ned_m[v.index, 2] - offset_m[2]
                 return bool(z < self._ground_m[v.index, 2] - 0.3)
 
             # retried until it climbs (a lost ACK is not a failure: gcs_swarm.live.startup)
-            await take_off(v, max(1.0, alt + float(self._ground_m[v.index, 2])), mode="GUIDED",
+            await take_off(v, max(1.0, alt + float(self._ground_m[v.index, 2])), mode=mode,
                            climbing=climbing, arm_timeout_s=o.arm_timeout_s)
 
-        async def px4_vehicle(v: FleetVehicle) -> None:
-            await v.set_mode("OFFBOARD")
-            await v.arm(mode="OFFBOARD", timeout_s=o.arm_timeout_s)
+        async def on_the_stream(v: FleetVehicle) -> None:
+            mode = profiles[v.index].flying_mode
+            await v.set_mode(mode)
+            await v.arm(mode=mode, timeout_s=o.arm_timeout_s)
 
         # one failure cancels the rest (nothing of a failed start-up reaches a vehicle that lands)
-        await self._guarded(all_or_cancel(*(ardupilot(v) for v in ap), *(px4_vehicle(v) for v in p4)))
+        await self._guarded(all_or_cancel(*(by_command(v) for v in ap), *(on_the_stream(v) for v in p4)))
         self._emit("armed", vehicles=n)
-        if px4.any():  # the PX4 stream climbs them now
+        if streamed.any():  # the PX4 stream climbs them now
             control.hold_ned_m = None
         if ap:
             # ArduPilot climbs on its own take-off; wait before streaming (a setpoint would

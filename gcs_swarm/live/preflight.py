@@ -16,20 +16,17 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from ..control.timescale import AUTOPILOT_LOOP_LATENCY_S, LOOP_LATENCY_S, loop_latency_for
+from ..autopilots import PROFILES, PX4, profile_for
+from ..control.timescale import loop_latency_for
 from ..errors import FlightError, InfeasibleStageError
 from ..flight import FleetTime, FlightKernel
 from ..flight.goto import launch_assignment
-from ..link import AutopilotKind
 from ..mission import with_loop_latency
 from ..mission.feasibility import omega_max_of
 from .startup import delivered_fraction, link_round_trip_s, request_telemetry
 from .taking_over import TakingOver
 
 __all__ = ["Preflight"]
-
-_FLYING_MODE = {AutopilotKind.ARDUPILOT: "GUIDED", AutopilotKind.PX4: "OFFBOARD"}
-
 
 class Preflight(TakingOver):
     """The start-up of a live flight (see the module)."""
@@ -44,7 +41,7 @@ class Preflight(TakingOver):
         if len(vehicles) != n:
             raise FlightError(f"mission {self.mission.name} needs {n} vehicles, discovery found "
                               f"{len(vehicles)}: {', '.join(v.name for v in vehicles[:20])}")
-        generic = [v.name for v in vehicles if v.session.autopilot not in _FLYING_MODE]
+        generic = [v.name for v in vehicles if v.session.autopilot not in PROFILES]
         if generic:
             raise FlightError(f"not an ArduPilot or PX4 autopilot (HEARTBEAT.autopilot): {generic}")
         self.vehicles = vehicles
@@ -74,7 +71,7 @@ class Preflight(TakingOver):
             st = fleet.state()
         # every kind is ArduPilot or PX4 from here on (checked just above)
         self._kinds = [k for v in vehicles if (k := v.session.autopilot) is not None]
-        self._flying_modes = [_FLYING_MODE[k] for k in self._kinds]
+        self._flying_modes = [profile_for(k).flying_mode for k in self._kinds]
         if rec is not None and rec.loop_latency_s > self.mission.loop_latency_s:
             # the stage clocks the flight was flown on (re-planned for its autopilots and link)
             self.mission = await asyncio.to_thread(with_loop_latency, self.mission, rec.loop_latency_s)
@@ -98,7 +95,7 @@ class Preflight(TakingOver):
                        order=[v.name for v in vehicles][:50])
         self.stats.setpoints = np.zeros(n, dtype=np.int64)
         self.policy = FlightKernel(self.control, names=[v.name for v in vehicles], flying_modes=self._flying_modes,
-                                 px4=np.array([k is AutopilotKind.PX4 for k in self._kinds]),
+                                 px4=np.array([profile_for(k) is PX4 for k in self._kinds]),
                                  offset_ned_m=offset_m, rate_hz=o.rate_hz, stale_s=o.stale_s,
                                  setpoints=o.setpoints, px4_drag_per_s=o.px4_drag_per_s)
         kinds = sorted({k.value for k in self._kinds})
@@ -171,10 +168,10 @@ class Preflight(TakingOver):
 
     async def _plan_for_autopilots(self) -> None:
         """Re-plan the mission for the slowest autopilot of the fleet: the time-scaling cap
-        allows for its loop delay (:data:`gcs_swarm.control.timescale.AUTOPILOT_LOOP_LATENCY_S`;
+        allows for its loop delay (:attr:`gcs_swarm.autopilots.AutopilotProfile.loop_latency_s`;
         PX4 answers later than ArduCopter). A stage that cannot meet its deadline with the lower
         cap refuses the flight here, before take-off (InfeasibleStageError names it)."""
-        autopilot_s = max(AUTOPILOT_LOOP_LATENCY_S.get(k.value, LOOP_LATENCY_S) for k in self._kinds)
+        autopilot_s = max(profile_for(k).loop_latency_s for k in self._kinds)
         rtt = self.stats.link_round_trip_s  # measured in the telemetry check
         latency = loop_latency_for(autopilot_s, rtt)
         mission = self.mission
@@ -213,7 +210,7 @@ class Preflight(TakingOver):
         assert state is not None and rec is not None
         rtt = self.stats.link_round_trip_s
         half = min(1.0, 0.5 * rtt) if math.isfinite(rtt) else 0.0
-        plants = sorted({"px4" if k is AutopilotKind.PX4 else "arducopter" for k in self._kinds})
+        plants = sorted({profile_for(k).plant for k in self._kinds})
         why = ""
         for pace in (1.0, 0.5, 0.25):
             ok = True
@@ -247,7 +244,7 @@ class Preflight(TakingOver):
         rtt = self.stats.link_round_trip_s
         half = min(1.0, 0.5 * rtt) if math.isfinite(rtt) else 0.0
         link = LinkDelay(telemetry_s=half, setpoint_s=half)
-        plants = sorted({"px4" if k is AutopilotKind.PX4 else "arducopter" for k in self._kinds})
+        plants = sorted({profile_for(k).plant for k in self._kinds})
         for plant in plants:
             _, result = await asyncio.to_thread(predict_flight, self.mission, plant, replan=False, link=link)
             worst = max(result.stages, key=lambda p: p.residual_m)

@@ -29,6 +29,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import NDArray
 
+from ..autopilots import ARDUCOPTER, PROFILES
 from ..errors import FlightError
 from ..flight import ControlPolicy, FleetTime, FlightKernel, HealthTracker, LiveEvent
 from ..flightlog import FlightRecorder
@@ -60,9 +61,6 @@ if TYPE_CHECKING:
 __all__ = ["RunnerBase"]
 
 FloatArray = NDArray[np.float64]
-
-_HOLD_MODE = {AutopilotKind.ARDUPILOT: "BRAKE", AutopilotKind.PX4: "HOLD"}
-
 
 class RunnerBase:
     """The runner's state, events and clocks (see the module); fly with
@@ -248,7 +246,9 @@ class RunnerBase:
     # --------------------------------------------------------- landing
     async def _bring_down(self, action: str, timeout_s: float, *, wait_disarmed: bool = True) -> LandingReport:
         """Land / RTL / hold every vehicle until confirmed or ``timeout_s`` [s, fleet time]."""
-        holds = [_HOLD_MODE.get(v.session.autopilot, "BRAKE") for v in self.vehicles]  # type: ignore[arg-type]
+        # every vehicle flown has a profile (Preflight refuses others); ArduCopter's hold otherwise
+        holds = [PROFILES.get(v.session.autopilot, ARDUCOPTER).hold_mode  # type: ignore[arg-type]
+                 for v in self.vehicles]
         report = await bring_down(self.vehicles, action, hold_modes=holds, deadline_s=self._fleet_now() + timeout_s,
                                   now=self._fleet_now, sleep=self._sleep_fleet, wait_disarmed=wait_disarmed)
         self.landing = report

@@ -26,9 +26,8 @@ from .flight_records import FlightRecords
 from .loop_stats import LiveSnapshot
 from .status import format_status, group_errors, min_separation
 
-__all__ = ["PX4_STREAM_S", "SetpointLoop"]
+__all__ = ["SetpointLoop"]
 
-PX4_STREAM_S = 1.5  # PX4 enters OFFBOARD only after > 1 s of setpoints at > 2 Hz
 # Two controller steps are at least this far apart in wall time (bounds the CPU of a loop at
 # speed-up, where the fleet-time spacing is short in wall time).
 _MIN_STEP_WALL_S = 0.002

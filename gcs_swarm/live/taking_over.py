@@ -14,9 +14,9 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from ..link import AutopilotKind
+from ..autopilots import profile_for
 from ..link.together import all_or_cancel
-from .setpoint_loop import PX4_STREAM_S, SetpointLoop
+from .setpoint_loop import SetpointLoop
 from .takeover import Found, TakeoverError, TakeoverRecord, flying_mask, match_vehicles
 
 __all__ = ["TakingOver"]
@@ -84,9 +84,10 @@ class TakingOver(SetpointLoop):
         control.hold_ned_m = here.copy()
         policy.stream_mask = up.copy()
         self._start_loop()
-        px4 = np.array([k is AutopilotKind.PX4 for k in self._kinds])
         # PX4 enters OFFBOARD only after a second of setpoints; ArduPilot takes them once in GUIDED
-        await self._sleep_fleet(PX4_STREAM_S if (px4 & up).any() else 2.0 / self.options.rate_hz)
+        stream_s = max((profile_for(k).mode_entry_stream_s for k, u in zip(self._kinds, up, strict=True) if u),
+                       default=0.0)
+        await self._sleep_fleet(stream_s if stream_s > 0 else 2.0 / self.options.rate_hz)
         self._check_loop()
         todo = [v for v in self.vehicles if up[v.index]]
         await self._guarded(all_or_cancel(*(v.set_mode(self._flying_modes[v.index]) for v in todo)))
