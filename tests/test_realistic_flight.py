@@ -15,9 +15,9 @@ import numpy as np
 import pytest
 from hostspeed import affordable_speedup
 
+from gcs_swarm.autopilots import PX4, profile_for
 from gcs_swarm.control.feedforward import VelocityReference, lead_limit_mps
 from gcs_swarm.control.timescale import (
-    AUTOPILOT_LOOP_LATENCY_S,
     LOOP_LATENCY_S,
     default_omega_max,
     loop_latency_for,
@@ -144,7 +144,7 @@ def test_seven_real_flies_its_deadlines_on_the_autopilot_models_with_100_ms_of_l
     link's measured round trip (0.2 s) fly every deadline within 5 % of the spacing."""
     # the live ground station measures the 0.2 s round trip and re-plans for it (as it does)
     kind = "px4" if plant == "px4" else "ardupilot"
-    m = with_loop_latency(load_mission(SEVEN), loop_latency_for(AUTOPILOT_LOOP_LATENCY_S[kind], 0.2))
+    m = with_loop_latency(load_mission(SEVEN), loop_latency_for(profile_for(kind).loop_latency_s, 0.2))
     s = simulate(m, tmp_path / plant, plant=plant, setpoints="velaccel", link=LinkDelay(telemetry_s=0.1))
     tol = 0.05 * load_mission(SEVEN).spacing_m
     assert max(st["max_formation_err_m"] for st in s["stages"]) < tol
@@ -156,7 +156,7 @@ def test_a_mission_is_replanned_for_px4s_loop_delay():
     own: a cap of its own, every stage's clock chosen and checked again); a mission that sets its
     own cap keeps it."""
     m = load_mission(SEVEN)
-    px4 = with_loop_latency(m, AUTOPILOT_LOOP_LATENCY_S["px4"])
+    px4 = with_loop_latency(m, PX4.loop_latency_s)
     assert omega_max_of(m) == pytest.approx(0.5 / (0.15 + 0.05 + LOOP_LATENCY_S))
     assert omega_max_of(px4) == pytest.approx(1.25)  # 0.5 / (0.15 + 0.05 + 0.2)
     assert px4.control_plan().gains.omega_max_rad_s == pytest.approx(1.25)
@@ -174,7 +174,7 @@ def test_px4_with_its_allowance_rides_out_the_delay_that_made_it_oscillate(tmp_p
     for PX4's loop delay it does not."""
     m = load_mission(SEVEN)
     before = simulate(m, tmp_path / "default", plant="px4", link=LinkDelay(telemetry_s=0.15))
-    after = simulate(with_loop_latency(m, AUTOPILOT_LOOP_LATENCY_S["px4"]), tmp_path / "px4", plant="px4",
+    after = simulate(with_loop_latency(m, PX4.loop_latency_s), tmp_path / "px4", plant="px4",
                      link=LinkDelay(telemetry_s=0.15))
     assert before["limits"]["saturated_uav_ticks"] > 300
     assert after["limits"]["saturated_uav_ticks"] < 100

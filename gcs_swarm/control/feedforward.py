@@ -37,7 +37,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from ..dynamics import saturate_norm
 
-__all__ = ["DRAG_FEEDFORWARD_PER_S", "LEAD_TIME_S", "VelocityReference", "lead_limit_mps"]
+__all__ = ["LEAD_TIME_S", "VelocityReference", "lead_limit_mps"]
 
 FloatArray = NDArray[np.float64]
 
@@ -46,12 +46,6 @@ FloatArray = NDArray[np.float64]
 #: seconds of full acceleration (more than the autopilots' own velocity lag, ~0.3-0.4 s, so a
 #: vehicle that follows is never held back).
 LEAD_TIME_S = 0.6
-
-
-#: The drag feed-forward the ground station uses by default per autopilot [1/s]: PX4's is the
-#: linear drag of its SIH airframe, fitted to the recording (a real airframe has less: set
-#: ``--px4-drag`` to its own); ArduCopter's velocity loop needs none.
-DRAG_FEEDFORWARD_PER_S: dict[str, float] = {"ardupilot": 0.0, "px4": 0.78}
 
 
 def lead_limit_mps(max_accel_mps2: float) -> float:

@@ -61,7 +61,6 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 __all__ = [
-    "AUTOPILOT_LOOP_LATENCY_S",
     "LINK_ROUND_TRIP_ALLOWED_S",
     "LOOP_LATENCY_S",
     "ROUND_TRIP_WEIGHT",
@@ -88,17 +87,6 @@ FloatArray = NDArray[np.float64]
 LOOP_LATENCY_S = 0.15
 
 
-#: The loop delay [s] to allow for per autopilot (``HEARTBEAT.autopilot`` as "ardupilot" /
-#: "px4"): the live ground station re-plans a mission for its fleet's largest
-#: (:func:`gcs_swarm.mission.with_loop_latency`), and ``check --autopilot`` predicts on it.
-#: PX4 answers later than ArduCopter. Measured on PX4 SIH (7 instances, seven_real, cap 1.43 rad/s at 0.15 s): the last ~4 s of
-#: every stage oscillated at ~5 rad/s, saturated at 3 m/s^2 (938 saturated uav-ticks, deadline
-#: errors 0.21-0.55 m against a 0.4 m tolerance); at 0.3 s (1.0 rad/s) ten real PX4 were 0.32 /
-#: 0.35 m off quick_demo's restore deadline (tolerance 0.3 m: the stage cannot converge in time at
-#: the lower cap); 0.2 s (1.25 rad/s) flew the same start within 0.23 m and seven_real within
-#: 0.18 m, and offline it still rides out 0.15 s of extra latency. benchmarks/README.md has the runs.
-AUTOPILOT_LOOP_LATENCY_S: dict[str, float] = {"ardupilot": LOOP_LATENCY_S, "px4": 0.2}
-
 #: The link round trip [s, vehicle time] that :data:`LOOP_LATENCY_S` already holds: telemetry
 #: up to ~25 ms old and a setpoint ~25 ms on its way.
 LINK_ROUND_TRIP_ALLOWED_S = 0.05
@@ -118,7 +106,7 @@ ROUND_TRIP_WEIGHT = 2.5
 
 def loop_latency_for(autopilot_latency_s: float, round_trip_s: float) -> float:
     """The loop delay [s] to plan the cap for: the autopilot's allowance
-    (:data:`AUTOPILOT_LOOP_LATENCY_S`) plus :data:`ROUND_TRIP_WEIGHT` times the part of the
+    (each autopilot's own, ``gcs_swarm.autopilots.AutopilotProfile.loop_latency_s``) plus :data:`ROUND_TRIP_WEIGHT` times the part of the
     measured link round trip ``round_trip_s`` [s, vehicle time; NaN: not measured] beyond
     :data:`LINK_ROUND_TRIP_ALLOWED_S`, which the allowance holds already."""
     extra = round_trip_s - LINK_ROUND_TRIP_ALLOWED_S if math.isfinite(round_trip_s) else 0.0

@@ -33,7 +33,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import NDArray
 
-from ..control.feedforward import DRAG_FEEDFORWARD_PER_S
+from ..autopilots import PX4, profile_for
 from ..link.protocol import FleetTelemetry
 from .kernel import FlightKernel, LoopCommand
 from .plants import Plant, kernel_autopilot
@@ -45,9 +45,6 @@ if TYPE_CHECKING:
 __all__ = ["InMemoryFlight", "InMemoryTick", "LinkDelay"]
 
 FloatArray = NDArray[np.float64]
-
-_FLYING_MODE = {"ardupilot": "GUIDED", "px4": "OFFBOARD"}
-
 
 @dataclass(frozen=True, slots=True)
 class LinkDelay:
@@ -105,7 +102,7 @@ class InMemoryFlight:
 
     def __init__(self, mission: Mission, plant: Plant, *, time_scaling: bool = True,
                  setpoints: str = "velaccel", link: LinkDelay | None = None,
-                 rate_hz: float | None = None, px4_drag_per_s: float = DRAG_FEEDFORWARD_PER_S["px4"],
+                 rate_hz: float | None = None, px4_drag_per_s: float = PX4.drag_feedforward_per_s,
                  resume_at_s: float | None = None, pace: float = 1.0, perm: Any = None) -> None:
         rate = float(mission.control_rate_hz if rate_hz is None else rate_hz)
         if not (math.isfinite(rate) and rate > 0):
@@ -119,11 +116,11 @@ class InMemoryFlight:
         self.plant = plant
         self.rate_hz = rate
         self.link = link or LinkDelay()
-        kind = kernel_autopilot(plant.name)
+        profile = profile_for(kernel_autopilot(plant.name))
         self.control = ControlPolicy(mission, time_scaling=time_scaling)
         self.kernel = FlightKernel(
-            self.control, names=[f"uav{i}" for i in range(n)], flying_modes=[_FLYING_MODE[kind]] * n,
-            px4=np.full(n, kind == "px4"), offset_ned_m=np.zeros(3), rate_hz=rate,
+            self.control, names=[f"uav{i}" for i in range(n)], flying_modes=[profile.flying_mode] * n,
+            px4=np.full(n, profile is PX4), offset_ned_m=np.zeros(3), rate_hz=rate,
             stale_s=max(1.0, 2.0 / rate), setpoints=setpoints,  # type: ignore[arg-type]
             px4_drag_per_s=px4_drag_per_s)
         self.resume_at_s = resume_at_s
@@ -131,7 +128,7 @@ class InMemoryFlight:
         if perm is not None:
             self.control.ctrl.adopt_assignment(perm)
         self.kernel.governor.base_rate = self.pace
-        self._modes = [_FLYING_MODE[kind]] * n
+        self._modes = [profile.flying_mode] * n
         self._armed = np.ones(n, dtype=bool)
         #: wall seconds spent in the kernel's steps so far (benchmarks)
         self.kernel_s = 0.0

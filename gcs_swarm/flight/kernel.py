@@ -24,7 +24,8 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
-from ..control.feedforward import DRAG_FEEDFORWARD_PER_S, VelocityReference, lead_limit_mps
+from ..autopilots import ARDUCOPTER, PX4
+from ..control.feedforward import VelocityReference, lead_limit_mps
 from ..errors import FlightError
 from .estimate import ConsistentVelocity
 from .following import FollowMonitor
@@ -144,13 +145,14 @@ class FlightKernel:
         Telemetry older than this [s, vehicle time] is not flown.
     setpoints : {"velaccel", "accel"}
     px4_drag_per_s : float
-        Drag feed-forward of PX4 vehicles [1/s] (ArduPilot's is its own default).
+        Drag feed-forward of PX4 vehicles [1/s] (default its profile's; ArduPilot's is its
+        profile's, :attr:`gcs_swarm.autopilots.AutopilotProfile.drag_feedforward_per_s`).
     """
 
     def __init__(self, control: ControlPolicy, *, names: Sequence[str], flying_modes: Sequence[str],
                  px4: BoolArray, offset_ned_m: FloatArray, rate_hz: float, stale_s: float,
                  setpoints: Literal["velaccel", "accel"] = "velaccel",
-                 px4_drag_per_s: float = DRAG_FEEDFORWARD_PER_S["px4"]) -> None:
+                 px4_drag_per_s: float = PX4.drag_feedforward_per_s) -> None:
         n = len(names)
         px4 = np.asarray(px4, dtype=bool)
         if len(flying_modes) != n or px4.shape != (n,):
@@ -165,7 +167,7 @@ class FlightKernel:
         self.offset_ned_m = np.asarray(offset_ned_m, dtype=np.float64)
         self.health = HealthTracker(list(names), list(flying_modes), stale_s=stale_s)
         lim = control.mission.limits
-        drag = np.where(px4, px4_drag_per_s, DRAG_FEEDFORWARD_PER_S["ardupilot"])
+        drag = np.where(px4, px4_drag_per_s, ARDUCOPTER.drag_feedforward_per_s)
         self.vref = VelocityReference(n, max_speed_mps=lim.max_speed_mps,
                                       max_lead_mps=lead_limit_mps(lim.max_accel_mps2), drag_per_s=drag)
         self.follow = FollowMonitor(list(names), max_accel_mps2=lim.max_accel_mps2,

@@ -25,6 +25,7 @@ from typing import Protocol
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from ..autopilots import ARDUCOPTER, PROFILES
 from ..dynamics import Disturbance, PointMassModel, VehicleLimits
 
 __all__ = ["PLANTS", "PREDICTION_PHYSICS_HZ", "AutopilotPlant", "IdealPlant", "Plant", "kernel_autopilot", "make_plant"]
@@ -42,7 +43,7 @@ def kernel_autopilot(plant: str) -> str:
     airframe is flown as ArduCopter is (no drag feed-forward, velocities taken as reported)."""
     if plant not in PLANTS:
         raise ValueError(f"plant must be one of {', '.join(PLANTS)}, got {plant!r}")
-    return "px4" if plant == "px4" else "ardupilot"
+    return next((p.kind.value for p in PROFILES.values() if p.plant == plant), ARDUCOPTER.kind.value)
 
 
 class Plant(Protocol):

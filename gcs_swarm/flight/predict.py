@@ -21,7 +21,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.spatial import cKDTree
 
-from ..control.timescale import AUTOPILOT_LOOP_LATENCY_S, LOOP_LATENCY_S
+from ..autopilots import profile_for
 from ..dynamics import Disturbance
 from ..errors import FlightError
 from ..mission.feasibility import omega_max_of, with_loop_latency
@@ -44,9 +44,9 @@ CLOSED_LOOP_BUDGET = 2_000_000
 
 def planned_for(mission: Mission, autopilot: str) -> Mission:
     """``mission`` re-planned for ``autopilot``'s loop delay, as ``fly`` re-plans it when it
-    finds that autopilot (:data:`gcs_swarm.control.timescale.AUTOPILOT_LOOP_LATENCY_S`)."""
+    finds that autopilot (its profile's :attr:`~gcs_swarm.autopilots.AutopilotProfile.loop_latency_s`)."""
     kind = kernel_autopilot(autopilot)
-    return with_loop_latency(mission, AUTOPILOT_LOOP_LATENCY_S.get(kind, LOOP_LATENCY_S))
+    return with_loop_latency(mission, profile_for(kind).loop_latency_s)
 
 
 class _Figures:

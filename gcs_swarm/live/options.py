@@ -14,7 +14,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
 
-from ..control.feedforward import DRAG_FEEDFORWARD_PER_S
+from ..autopilots import PX4
 from .failsafe import check_gcs_loss
 
 __all__ = ["FlyOptions"]
@@ -125,7 +125,7 @@ class FlyOptions:
     plots: bool = True
     status: bool = True
     setpoints: Literal["velaccel", "accel"] = "velaccel"
-    px4_drag_per_s: float = DRAG_FEEDFORWARD_PER_S["px4"]
+    px4_drag_per_s: float = PX4.drag_feedforward_per_s
     gcs_loss: Literal["land", "rtl", "off", "keep"] = "land"
     gcs_loss_timeout_s: float = 5.0
     signing: Literal["off", "prefer", "require"] = "off"
