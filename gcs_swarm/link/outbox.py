@@ -17,6 +17,7 @@ import math
 from collections.abc import Sequence
 from typing import Any
 
+from ..autopilots import PROFILES, AutopilotProfile
 from ..errors import CommandError
 from .clock import VehicleClock
 from .codec import PeerCodec, mavlink2
@@ -160,6 +161,16 @@ class SessionOutbox:
                                f"cannot set mode {mode!r} before the vehicle's autopilot is known")
         return encode_mode(self.autopilot, mode)
 
+    def _profile(self) -> AutopilotProfile | None:
+        """The autopilot's profile (None before its HEARTBEAT, or for one without a profile)."""
+        return PROFILES.get(self.autopilot) if self.autopilot is not None else None
+
+    def _unset(self) -> float:
+        """What an unused position parameter of a COMMAND_LONG carries for "current" (0 when
+        the autopilot has no profile)."""
+        profile = self._profile()
+        return profile.command_unset if profile is not None else 0.0
+
     def set_mode(self, mode: str, now_s: float) -> tuple[PendingCommand, ModeCommand]:
         """MAV_CMD_DO_SET_MODE for ``mode`` ("GUIDED", "OFFBOARD", "HOLD", "LAND", ...).
 
@@ -178,7 +189,8 @@ class SessionOutbox:
             raise CommandError(self.name, "MAV_CMD_NAV_TAKEOFF", "BAD_PARAM",
                                f"alt_m must be > 0, got {alt_m}")
         param7 = float(alt_m)
-        if self.autopilot is AutopilotKind.PX4:
+        profile = self._profile()
+        if profile is not None and profile.takeoff_alt_amsl:
             if self.home is not None:
                 param7 += self.home.alt_m
             elif self.global_position is not None:
@@ -186,14 +198,14 @@ class SessionOutbox:
                 param7 += gp.alt_m - gp.relative_alt_m
             else:
                 raise CommandError(self.name, "MAV_CMD_NAV_TAKEOFF", "NO_HOME",
-                                   "PX4 needs an AMSL altitude: no HOME_POSITION or "
+                                   f"{profile.name} needs an AMSL altitude: no HOME_POSITION or "
                                    "GLOBAL_POSITION_INT received yet")
-        nan = math.nan if self.autopilot is AutopilotKind.PX4 else 0.0
+        nan = self._unset()
         return self.command_long(m2.MAV_CMD_NAV_TAKEOFF, (0.0, 0.0, 0.0, nan, nan, nan, param7), now_s)
 
     def land(self, now_s: float) -> PendingCommand:
         """MAV_CMD_NAV_LAND here (lat/lon 0 on ArduPilot, NaN on PX4: both mean "current")."""
-        nan = math.nan if self.autopilot is AutopilotKind.PX4 else 0.0
+        nan = self._unset()
         return self.command_long(m2.MAV_CMD_NAV_LAND, (0.0, 0.0, 0.0, nan, nan, nan, nan), now_s)
 
     def return_to_launch(self, now_s: float) -> PendingCommand:

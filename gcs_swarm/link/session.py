@@ -26,6 +26,7 @@ from typing import Any
 
 from pymavlink.dialects.v20.ardupilotmega import MAVLink_message
 
+from ..autopilots import PROFILES
 from .clock import VehicleClock
 from .codec import GCS_COMPONENT_ID, GCS_SYSTEM_ID, PeerCodec, mavlink2
 from .commands import command_name, result_name
@@ -181,7 +182,8 @@ class VehicleSession(SessionOutbox):
         kind = autopilot_kind(msg.autopilot)
         if self.autopilot is None or self.autopilot is AutopilotKind.GENERIC:
             self.autopilot = kind
-            self.params.bytewise = kind is AutopilotKind.PX4  # PX4 copies an int's bytes
+            profile = PROFILES.get(kind)  # PX4 copies an int's bytes
+            self.params.bytewise = profile is not None and profile.param_int_bytewise
         hb = Heartbeat(kind, msg.type, decode_mode(kind, msg.custom_mode), msg.custom_mode,
                        msg.base_mode, bool(msg.base_mode & _ARMED), msg.system_status, now_s)
         self.heartbeat = hb
