@@ -15,6 +15,7 @@ from gcs_swarm.control.timescale import LOOP_LATENCY_S
 from gcs_swarm.errors import ModeError
 from gcs_swarm.flight.plants import PLANTS
 from gcs_swarm.link import modes
+from gcs_swarm.live.landing import confirming_modes
 
 
 def test_arducopter_flies_in_guided_brakes_to_hold_and_takes_off_by_command():
@@ -76,3 +77,16 @@ def test_the_kind_stays_importable_where_it_was():
 def test_a_profile_is_frozen():
     with pytest.raises(AttributeError):
         PX4.flying_mode = "POSCTL"  # type: ignore[misc]
+
+
+@pytest.mark.parametrize("kind", list(PROFILES))
+@pytest.mark.parametrize("action", ["land", "rtl", "hold"])
+def test_a_landing_is_confirmed_by_modes_the_autopilot_has(kind, action):
+    """bring_down confirms by the HEARTBEAT's custom_mode of each of these: one the autopilot
+    does not have made an RTL of a PX4 fleet raise ModeError (SMART_RTL is ArduCopter's)."""
+    p = PROFILES[kind]
+    got = confirming_modes(kind, action, p.hold_mode)
+    assert got == {"land": (p.land_mode,), "rtl": p.rtl_modes, "hold": (p.hold_mode,)}[action]
+    for name in got:
+        modes.encode_mode(kind, name)  # raises ModeError for a mode it does not have
+    assert confirming_modes(None, "rtl", "BRAKE") == ARDUCOPTER.rtl_modes  # no HEARTBEAT yet

@@ -8,7 +8,8 @@ vehicles armed in GUIDED at altitude. :func:`bring_down` therefore, per vehicle 
    MAV_CMD_NAV_RETURN_TO_LAUNCH, then DO_SET_MODE RTL; hold: DO_SET_MODE to the autopilot's hold
    mode, BRAKE / HOLD), each try with the link's own retries;
 2. watches HEARTBEAT: the command is *confirmed* when a HEARTBEAT received after the first try
-   shows the commanded mode (for RTL also SMART_RTL and LAND, which an RTL ends in), or when
+   shows the commanded mode (for RTL also LAND, which an RTL ends in, and on ArduCopter
+   SMART_RTL: :func:`confirming_modes`, from the autopilot's profile), or when
    the vehicle is disarmed; a try that did not confirm is followed by another after a backoff
    (1 s, x1.5, at most 8 s, vehicle time);
 3. for land and RTL, then waits until HEARTBEAT shows the vehicle disarmed (landed).
@@ -26,19 +27,18 @@ from collections.abc import Awaitable, Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+from ..autopilots import ARDUCOPTER, PROFILES, AutopilotKind
 from ..errors import CommandError
 from ..link import FleetVehicle
 from ..link.commands import PendingCommand
 
-__all__ = ["LandingReport", "bring_down"]
+__all__ = ["LandingReport", "bring_down", "confirming_modes"]
 
 _RETRY_S = 1.0  # first backoff between tries [s, vehicle time]
 _RETRY_GROWTH = 1.5
 _RETRY_MAX_S = 8.0
 _CONFIRM_S = 2.0  # how long a try waits for its HEARTBEAT [s, vehicle time]
 _POLL_S = 0.25
-# the modes that confirm each action (an RTL lands in RTL on both, or ends in LAND)
-_CONFIRMING = {"land": ("LAND",), "rtl": ("RTL", "SMART_RTL", "LAND")}
 
 
 @dataclass
@@ -114,6 +114,17 @@ async def bring_down(vehicles: Sequence[FleetVehicle], action: str, *, hold_mode
     return report
 
 
+def confirming_modes(kind: AutopilotKind | None, action: str, hold_mode: str) -> tuple[str, ...]:
+    """The modes whose HEARTBEAT confirms ``action`` on a ``kind`` autopilot, the one to command
+    first: the hold mode, its profile's land mode, or its RTL modes (an RTL lands in RTL, or
+    ends in LAND; ArduCopter's may be a SMART_RTL). An autopilot without a profile is taken
+    as ArduCopter."""
+    if action == "hold":
+        return (hold_mode,)
+    p = PROFILES.get(kind, ARDUCOPTER) if kind is not None else ARDUCOPTER
+    return (p.land_mode,) if action == "land" else p.rtl_modes
+
+
 def _seen(v: FleetVehicle) -> str:
     hb = v.heartbeat
     if hb is None:
@@ -126,7 +137,7 @@ async def _one(v: FleetVehicle, action: str, hold_mode: str, deadline_s: float, 
     """None when ``v`` is confirmed, else why not."""
     fleet = v.fleet
     started = fleet.now()  # ground-station time: HEARTBEATs received after it count
-    modes = (hold_mode,) if action == "hold" else _CONFIRMING[action]
+    modes = confirming_modes(v.session.autopilot, action, hold_mode)
     customs = {v.session.mode_spec(m).custom_mode for m in modes} if v.session.autopilot is not None else set()
 
     def in_mode() -> bool:
