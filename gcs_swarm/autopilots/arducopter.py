@@ -24,7 +24,16 @@ from __future__ import annotations
 
 from .base import AutopilotKind, AutopilotProfile, GcsLossParams
 
-__all__ = ["ARDUCOPTER"]
+__all__ = ["ARDUCOPTER", "ARDUCOPTER_MODES"]
+
+#: ArduCopter's ``custom_mode`` numbers (ArduCopter/mode.h), as HEARTBEAT carries them and
+#: MAV_CMD_DO_SET_MODE's param2 takes them (:mod:`gcs_swarm.link.modes` encodes them).
+ARDUCOPTER_MODES: dict[str, int] = {
+    "STABILIZE": 0, "ACRO": 1, "ALT_HOLD": 2, "AUTO": 3, "GUIDED": 4, "LOITER": 5, "RTL": 6,
+    "CIRCLE": 7, "LAND": 9, "DRIFT": 11, "SPORT": 13, "FLIP": 14, "AUTOTUNE": 15, "POSHOLD": 16,
+    "BRAKE": 17, "THROW": 18, "AVOID_ADSB": 19, "GUIDED_NOGPS": 20, "SMART_RTL": 21,
+    "FLOWHOLD": 22, "FOLLOW": 23, "ZIGZAG": 24, "SYSTEMID": 25, "AUTOROTATE": 26, "AUTO_RTL": 27,
+}
 
 ARDUCOPTER = AutopilotProfile(
     kind=AutopilotKind.ARDUPILOT,

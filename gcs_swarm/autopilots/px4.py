@@ -30,7 +30,25 @@ from __future__ import annotations
 
 from .base import AutopilotKind, AutopilotProfile, GcsLossParams
 
-__all__ = ["PX4"]
+__all__ = ["PX4", "PX4_MODES", "PX4_MODE_ALIASES"]
+
+# PX4 main modes (px4_custom_mode.h) and AUTO sub modes.
+_PX4_MAIN = {"MANUAL": 1, "ALTCTL": 2, "POSCTL": 3, "AUTO": 4, "ACRO": 5, "OFFBOARD": 6,
+             "STABILIZED": 7, "RATTITUDE": 8}
+
+#: PX4 mode names -> (main mode, sub mode), packed into bits 16..23 and 24..31 of
+#: ``custom_mode`` and taken as MAV_CMD_DO_SET_MODE's param2 / param3
+#: (:mod:`gcs_swarm.link.modes` encodes them). Short names as QGroundControl shows them.
+PX4_MODES: dict[str, tuple[int, int]] = {
+    **{name: (main, 0) for name, main in _PX4_MAIN.items() if name != "AUTO"},
+    "HOLD": (4, 3), "TAKEOFF": (4, 2), "MISSION": (4, 4), "RTL": (4, 5), "LAND": (4, 6),
+    "READY": (4, 1), "FOLLOW_TARGET": (4, 8), "PRECLAND": (4, 9),
+}
+#: Other names of PX4's modes, as operators and other ground stations write them.
+PX4_MODE_ALIASES: dict[str, str] = {
+    "LOITER": "HOLD", "AUTO.LOITER": "HOLD", "AUTO.TAKEOFF": "TAKEOFF", "AUTO.MISSION": "MISSION",
+    "AUTO.RTL": "RTL", "AUTO.LAND": "LAND", "AUTO.READY": "READY", "POSITION": "POSCTL",
+    "ALTITUDE": "ALTCTL"}
 
 PX4 = AutopilotProfile(
     kind=AutopilotKind.PX4,

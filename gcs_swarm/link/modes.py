@@ -11,7 +11,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from ..autopilots.arducopter import ARDUCOPTER_MODES
 from ..autopilots.base import AutopilotKind  # defined with the profiles, kept importable here
+from ..autopilots.px4 import PX4_MODE_ALIASES, PX4_MODES
 from ..errors import ModeError
 
 __all__ = [
@@ -39,30 +41,9 @@ def autopilot_kind(mav_autopilot: int) -> AutopilotKind:
     return AutopilotKind.GENERIC
 
 
-#: ArduCopter's ``custom_mode`` numbers (ArduCopter/mode.h).
-ARDUCOPTER_MODES: dict[str, int] = {
-    "STABILIZE": 0, "ACRO": 1, "ALT_HOLD": 2, "AUTO": 3, "GUIDED": 4, "LOITER": 5, "RTL": 6,
-    "CIRCLE": 7, "LAND": 9, "DRIFT": 11, "SPORT": 13, "FLIP": 14, "AUTOTUNE": 15, "POSHOLD": 16,
-    "BRAKE": 17, "THROW": 18, "AVOID_ADSB": 19, "GUIDED_NOGPS": 20, "SMART_RTL": 21,
-    "FLOWHOLD": 22, "FOLLOW": 23, "ZIGZAG": 24, "SYSTEMID": 25, "AUTOROTATE": 26, "AUTO_RTL": 27,
-}
+# the tables live with each autopilot's profile (gcs_swarm.autopilots), kept importable here
 _ARDUCOPTER_NAMES = {v: k for k, v in ARDUCOPTER_MODES.items()}
-
-# PX4 main modes (px4_custom_mode.h) and AUTO sub modes.
-_PX4_MAIN = {"MANUAL": 1, "ALTCTL": 2, "POSCTL": 3, "AUTO": 4, "ACRO": 5, "OFFBOARD": 6,
-             "STABILIZED": 7, "RATTITUDE": 8}
-_PX4_AUTO_SUB = {"READY": 1, "TAKEOFF": 2, "LOITER": 3, "MISSION": 4, "RTL": 5, "LAND": 6,
-                 "FOLLOW_TARGET": 8, "PRECLAND": 9}
-
-#: PX4 mode names -> (main mode, sub mode). Short names as QGroundControl shows them.
-PX4_MODES: dict[str, tuple[int, int]] = {
-    **{name: (main, 0) for name, main in _PX4_MAIN.items() if name != "AUTO"},
-    "HOLD": (4, 3), "TAKEOFF": (4, 2), "MISSION": (4, 4), "RTL": (4, 5), "LAND": (4, 6),
-    "READY": (4, 1), "FOLLOW_TARGET": (4, 8), "PRECLAND": (4, 9),
-}
-_PX4_ALIASES = {"LOITER": "HOLD", "AUTO.LOITER": "HOLD", "AUTO.TAKEOFF": "TAKEOFF",
-                "AUTO.MISSION": "MISSION", "AUTO.RTL": "RTL", "AUTO.LAND": "LAND",
-                "AUTO.READY": "READY", "POSITION": "POSCTL", "ALTITUDE": "ALTCTL"}
+_PX4_ALIASES = PX4_MODE_ALIASES
 _PX4_NAMES = {main | (sub << 8): name for name, (main, sub) in PX4_MODES.items()}
 
 
