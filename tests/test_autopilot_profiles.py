@@ -6,7 +6,9 @@ must be modes the link can command on that autopilot.
 
 from __future__ import annotations
 
+import ast
 import math
+from pathlib import Path
 
 import pytest
 
@@ -90,3 +92,38 @@ def test_a_landing_is_confirmed_by_modes_the_autopilot_has(kind, action):
     for name in got:
         modes.encode_mode(kind, name)  # raises ModeError for a mode it does not have
     assert confirming_modes(None, "rtl", "BRAKE") == ARDUCOPTER.rtl_modes  # no HEARTBEAT yet
+
+
+PKG = Path(__file__).resolve().parents[1] / "gcs_swarm"
+
+
+def _modules_outside_the_profiles():
+    for path in sorted(PKG.rglob("*.py")):
+        if path.relative_to(PKG).parts[0] != "autopilots":
+            yield path, ast.parse(path.read_text(encoding="utf-8"))
+
+
+def test_no_module_outside_the_profiles_names_a_mode_or_failsafe_parameter_of_its_own():
+    """A string that is one of the profiles' modes or GCS-loss parameters ("OFFBOARD",
+    "FS_GCS_ENABLE", ...) outside gcs_swarm/autopilots/ is a table of its own again (prose in
+    docstrings and messages may name them). vehicle_sim plays the autopilots and is not read."""
+    names = set()
+    for p in PROFILES.values():
+        g = p.gcs_loss
+        names |= {p.flying_mode, p.hold_mode, p.land_mode, *p.rtl_modes,
+                  g.action_param, g.timeout_param, *(name for name, _ in g.also_set)}
+    found = [f"{path.relative_to(PKG.parent)}:{node.lineno} {node.value!r}"
+             for path, tree in _modules_outside_the_profiles() for node in ast.walk(tree)
+             if isinstance(node, ast.Constant) and isinstance(node.value, str) and node.value in names]
+    assert not found, "read these from gcs_swarm.autopilots.profile_for(kind): " + "; ".join(found)
+
+
+def test_only_the_mode_encoding_branches_on_the_autopilot_kind():
+    """``AutopilotKind.PX4`` / ``.ARDUPILOT`` are named only where HEARTBEAT's autopilot and
+    custom_mode are decoded (link/modes.py); everything else asks the profile."""
+    allowed = {PKG / "link" / "modes.py"}
+    found = [f"{path.relative_to(PKG.parent)}:{node.lineno} AutopilotKind.{node.attr}"
+             for path, tree in _modules_outside_the_profiles() if path not in allowed for node in ast.walk(tree)
+             if isinstance(node, ast.Attribute) and node.attr in ("PX4", "ARDUPILOT")
+             and isinstance(node.value, ast.Name) and node.value.id == "AutopilotKind"]
+    assert not found, "read these from gcs_swarm.autopilots.profile_for(kind): " + "; ".join(found)
