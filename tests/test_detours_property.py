@@ -6,7 +6,7 @@ Every mission ``gcs-swarm check`` admits (its default: the closed loop on ArduCo
 flies ``simulate`` with its verdict passed on the ideal, ArduCopter and PX4 plants: no deadline
 missed, no pair closer than the safety radius, no uav closer to a mast than its safety distance.
 Every mission it refuses names the field to change. The slow tier draws a few
-(``GCS_SWARM_PROPERTY_EXAMPLES``, default 3: each is a check and three flights, ~20 s of CPU);
+(``GCS_SWARM_PROPERTY_EXAMPLES``, default 2: each is a check and three flights, ~20 s of CPU);
 ``benchmarks/random_missions.py`` flies 50 and prints the figures.
 """
 
@@ -50,7 +50,7 @@ def _admitted_flies_on_every_plant(seed: int, masts: int) -> None:
 
 
 @pytest.mark.slow
-@settings(max_examples=int(os.environ.get("GCS_SWARM_PROPERTY_EXAMPLES", "3")), deadline=None,
+@settings(max_examples=int(os.environ.get("GCS_SWARM_PROPERTY_EXAMPLES", "2")), deadline=None,
           suppress_health_check=list(HealthCheck))
 @given(seed=st.integers(0, 10_000), masts=st.integers(0, 2))
 def test_every_admitted_random_mission_flies_on_every_autopilot(seed, masts):

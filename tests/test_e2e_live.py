@@ -169,6 +169,11 @@ async def test_px4_flavour_streams_then_offboard_and_flies_the_demo(tmp_path):
     assert_flown_well(log, runner)
     assert {v.session.autopilot.value for v in runner.vehicles} == {"px4"}
     assert runner.events[-1].kind == "landed"
+    # re-planned for PX4's later answer before anything armed
+    kinds = [e.kind for e in runner.events]
+    replanned = [e.fields for e in runner.events if e.kind == "replanned"]
+    assert replanned and replanned[0]["omega_max_rad_s"] < replanned[0]["was_rad_s"], replanned
+    assert kinds.index("replanned") < kinds.index("armed")
 
 
 async def test_demo_with_ten_percent_packet_loss(tmp_path):

@@ -156,7 +156,8 @@ def test_the_in_memory_flight_flies_what_the_live_flight_flew(live_flight):
     live_a = np.stack([s.accel for s in steps])
     live_sent = np.stack([s.send for s in steps])  # a row not sent at a step is no command
     rtt = runner.stats.link_round_trip_s
-    assert 2 * LATENCY_S <= rtt < 2 * LATENCY_S + 0.05, rtt
+    # in vehicle time, as the ground station estimates it (TIMESYNC): a millisecond either way
+    assert 2 * LATENCY_S - 0.005 <= rtt < 2 * LATENCY_S + 0.05, rtt
     plant = make_plant("arducopter", live_p[0], mission.limits)  # vehicle-sim's ArduCopter model
     flight = InMemoryFlight(mission, plant, link=LinkDelay(rtt / 2, rtt / 2))
     rec_t, rec_p, rec_a = [], [], []

@@ -200,24 +200,18 @@ def _fly_opts(log: Path) -> FlyOptions:
 
 @pytest.mark.slow
 @pytest.mark.flight
-# ArduCopter from a line is the real-autopilot tier's start (test_real_autopilots.py); here the
-# scatter (the assignment's hard case) and PX4's re-plan
-@pytest.mark.parametrize(("autopilot", "start"), [("ardupilot", "scatter:2"), ("px4", "line:15")])
+# ArduCopter and PX4 from a line are the real-autopilot tier's start (test_real_autopilots.py),
+# PX4's re-plan before take-off is flown in memory (test_live_memory.py) and over UDP
+# (test_e2e_live.py's PX4 flavour); here the scatter, the assignment's hard case
+@pytest.mark.parametrize(("autopilot", "start"), [("ardupilot", "scatter:2")])
 async def test_a_fleet_started_anywhere_is_assigned_formed_up_and_flies_within_tolerance(autopilot, start, tmp_path):
-    # PX4 with an ideal estimator here: with SIH's wandering velocity bias seven_real flies
-    # 0.2-0.33 m in vehicle-sim and 0.39-0.48 m on real PX4 (benchmarks/README.md)
     speedup = affordable_speedup(6.0)  # what the host affords (tests/hostspeed.py)
     runner = await fly_demo(SEVEN, _fly_opts(tmp_path / "log"), autopilot=autopilot, speedup=speedup,
-                            start=start, seed=3, sim_args="--vel-bias 0" if autopilot == "px4" else ())
+                            start=start, seed=3)
     assert runner.phase == "done"
     kinds = [e.kind for e in runner.events]
     assert "assigned" in kinds and kinds.index("assigned") < kinds.index("formed_up")
-    replanned = [e.fields for e in runner.events if e.kind == "replanned"]
-    if autopilot == "px4":  # re-planned for PX4's later answer before take-off
-        assert replanned and replanned[0]["omega_max_rad_s"] == pytest.approx(1.25)  # 0.5 / (0.15 + 0.05 + 0.2)
-        assert kinds.index("replanned") < kinds.index("armed")
-    else:
-        assert not replanned
+    assert not [e for e in runner.events if e.kind == "replanned"]  # ArduCopter: flown as checked
     s = summarize(tmp_path / "log")
     m = load_mission(SEVEN)
     errs = [st["max_formation_err_m"] for st in s["stages"]]
