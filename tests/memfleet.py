@@ -63,9 +63,8 @@ class _JumpingSelector(selectors.DefaultSelector):
             # simulated time, so the clock stands until it is done (its result wakes the
             # loop through the self-pipe) instead of jumping on and flying the fleet meanwhile
             ready = super().select(0.05 if timeout is None else min(timeout, 0.05))
-            if not ready or not self.in_threads:
-                return ready
-            self._clock.advance(_PASS_S)
+            if ready and self.in_threads:
+                self._clock.advance(_PASS_S)  # a pass of the loop, as below
             return ready
         ready = super().select(0)
         if timeout is None and not ready:
