@@ -135,8 +135,8 @@ def run(coro):
 def test_a_second_ground_station_takes_the_airborne_fleet_over_and_finishes_the_mission(
         trio, tmp_path, autopilot, outage_s, found_in):
     first, resumed = tmp_path / "flight", tmp_path / "flight" / "resume-1"
-    # the re-check before the takeover has its own story below: in simulated time a thread's
-    # seconds of work let the clock jump ahead (the landing fleet would touch down meanwhile)
+    # the re-check before the takeover has its own story below; here it would only add the
+    # seconds of CPU its in-memory flight of the rest of the mission takes
     out = run(crash_then_take_over(trio, first, outage_s=outage_s, autopilot=autopilot,
                                    resume={"resume_from": first, "predict": False}))
     second: MissionRunner = out["second"]
