@@ -115,7 +115,7 @@ def simulate(
     clock = cpu_cost_s
     bar = tqdm(total=ticks, unit="tick", desc=mission.name, file=sys.stderr, mininterval=0.5,
                disable=not progress, dynamic_ncols=True)
-    recorder = FlightRecorder(log_dir, mission.layout, plan=ctrl.plan())
+    recorder = FlightRecorder(log_dir, mission.layout, plan=ctrl.plan(), keep_rows=True)
 
     def record(tick: InMemoryTick) -> None:
         nonlocal t_rec

@@ -512,3 +512,27 @@ def test_bad_plan_json_names_file_line_and_field(tmp_path):
     path.unlink()
     with pytest.raises(FlightLogError, match=r"plan.json: file not found"):
         summarize(tmp_path)
+
+
+def test_a_recorder_that_keeps_its_rows_summarises_as_the_file_reads_back(tmp_path):
+    """The offline flight summarises the rows it kept instead of parsing flight.csv again: the
+    summary must be the one `gcs-swarm summarize` computes from the file (rounded alike), with
+    lost uavs, NaN rows, obstacles, saturation and a tick outside any stage."""
+    layout = SwarmLayout.hierarchical(3, 2)
+    n = layout.size
+    rng = np.random.default_rng(11)
+    obstacles = [{"type": "cylinder", "center_ned_m": [40.0, 5.0, 0.0], "radius_m": 3.0, "top_down_m": -25.0},
+                 {"type": "sphere", "center_ned_m": [10.0, -20.0, -15.0], "radius_m": 2.5}]
+    plan = make_plan(n, [("form", 0.0, 3.0), ("turn", 3.0, 6.0)], obstacles=obstacles)
+    with FlightRecorder(tmp_path, layout, plan=plan, keep_rows=True, chunk_rows=n * 7) as rec:
+        for k in range(70):
+            pos = rng.uniform(-1, 1, (n, 3)) * [30.0, 30.0, 8.0] + [20.0, 0.0, -20.0]
+            vel = rng.normal(0, 3, (n, 3))
+            alive = rng.random(n) > 0.15
+            if k == 33:
+                pos[2] = np.nan
+            out = output(n, accel=rng.normal(0, 2, (n, 3)), err=rng.uniform(0, 3, n),
+                         saturated=rng.random(n) > 0.8, stage=-1 if k < 2 else int(k >= 35))
+            rec.record(0.1 * k, pos, vel, out, ("form", "turn")[int(k >= 35)], alive=alive)
+    # (compared as JSON text: a NaN is not equal to itself)
+    assert json.dumps(rec.summary, sort_keys=True) == json.dumps(summarize(tmp_path), sort_keys=True)

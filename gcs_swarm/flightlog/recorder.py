@@ -13,7 +13,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from ..swarm import ControlOutput, SwarmLayout
-from .analysis import summarize
+from .analysis import summarize, summarize_grid
 from .format import (
     _DECIMALS,
     _FORBIDDEN_IN_NAMES,
@@ -26,6 +26,7 @@ from .format import (
     write_json,
     write_summary,
 )
+from .kept import KeptRows
 
 __all__ = ["FlightRecorder"]
 
@@ -57,6 +58,10 @@ class FlightRecorder:
         Rows buffered before a write (the buffer holds ``max(1, chunk_rows // N)`` ticks).
     flush_interval_s : float
         Also write when the buffered ticks span this much mission time [s].
+    keep_rows : bool
+        Also keep every tick's numbers in memory (:class:`~.kept.KeptRows`), so that
+        :meth:`close` summarises them without reading flight.csv back: the same summary,
+        rounded as the file (the offline flight's; a long live flight would hold gigabytes).
     """
 
     def __init__(
@@ -68,6 +73,7 @@ class FlightRecorder:
         plan: Mapping[str, Any] | None = None,
         chunk_rows: int = 8192,
         flush_interval_s: float = 1.0,
+        keep_rows: bool = False,
     ) -> None:
         self.log_dir = Path(log_dir)
         self.layout = layout
@@ -94,6 +100,8 @@ class FlightRecorder:
         self._stage_codes: dict[str, int] = {}
         self._stage_templates: list[str] = []
         self._row_fmt = self._build_row_formats()
+        self._kept = KeptRows() if keep_rows else None
+        self._stage_of_code: list[str] = []
         self._plan: dict[str, Any] | None = None
         self._plan_stage_names: set[str] | None = None
         self.summary: dict[str, Any] | None = None
@@ -139,6 +147,7 @@ class FlightRecorder:
         self._stage_templates.append("".join(h + safe + tail for h, tail in self._row_fmt))
         code = len(self._stage_templates) - 1
         self._stage_codes[name] = code
+        self._stage_of_code.append(name)
         return code
 
     def set_plan(self, plan: Mapping[str, Any]) -> None:
@@ -213,6 +222,8 @@ class FlightRecorder:
         # synchronous stretch of ~18 ms at 1,000 UAVs (8 ticks), which a live loop's telemetry
         # waited behind; one tick costs ~2 ms, spread over the ticks.
         self._text.append(self._stage_templates[code] % tuple(row.ravel().tolist()))
+        if self._kept is not None:
+            self._kept.add(row, self._stage_of_code[code])
         self._tick += 1
         self._last_t = t
         if len(self._text) == self._cap or t - self._first_buffered_t >= self._flush_interval_s:
@@ -247,7 +258,7 @@ class FlightRecorder:
         Returns
         -------
         dict or None
-            The summary (:func:`~.analysis.summarize` of the directory, with ``extra``; a
+            The summary (:func:`~.analysis.summarize` of the directory, or of the kept rows, with ``extra``; a
             non-finite number in ``extra`` is kept here and written as null), or None when there
             is no plan or ``summarize_flight`` is False. Calling close again returns the same
             summary.
@@ -260,7 +271,11 @@ class FlightRecorder:
             self._csv.close()
             self._closed = True
         if summarize_flight and self._plan is not None:
-            summary = summarize(self.log_dir)
+            if self._kept is not None and len(self._kept):
+                names = [str(st["name"]) for st in self._plan["stages"]]
+                summary = summarize_grid(self._kept.grid(self.layout, self.sysid, names), self._plan)
+            else:
+                summary = summarize(self.log_dir)
             if extra:
                 summary.update(extra)
             self.summary = summary  # in memory as computed (a NaN stays NaN); the file has null
