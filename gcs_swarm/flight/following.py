@@ -85,6 +85,10 @@ class FollowMonitor:
         self.worst_lead_mps = np.maximum(self.worst_lead_mps, lead)
         bad = (sat_for >= self.hold_s) | (lead_for >= self.hold_s)
         events: list[FollowEvent] = []
+        changed = bad != self.not_following
+        if not changed.any():  # the common case: nobody starts or stops lagging
+            self.not_following = bad
+            return []
         for i in np.flatnonzero(bad & ~self.not_following):
             if sat_for[i] >= self.hold_s:
                 why = f"saturated for {sat_for[i]:.1f} s at the {self.max_accel_mps2:g} m/s^2 limit"

@@ -81,6 +81,8 @@ class HealthTracker:
         self.condition = [VehicleCondition.FLYING] * n
         self.flying = np.ones(n, dtype=bool)
         self.lost_count = np.zeros(n, dtype=np.int64)
+        self._modes_seen: list[str] | None = None  # the modes ``_in_mode`` was compared for
+        self._in_mode = np.zeros(n, dtype=bool)
 
     def update(self, t_s: float, age_s: NDArray[np.float64], mode: list[str],
                armed: NDArray[np.bool_]) -> list[HealthEvent]:
@@ -100,12 +102,15 @@ class HealthTracker:
         was_flying = self.flying
         limit = np.where(was_flying, self.stale_s, self.rejoin_s)
         fresh = np.isfinite(age) & (age < limit)
-        in_mode = np.fromiter((m == f for m, f in zip(mode, self.flying_modes, strict=True)),
-                              dtype=bool, count=len(mode))
+        if mode != self._modes_seen:  # the modes change seldom: compared once a change
+            self._in_mode = np.fromiter((m == f for m, f in zip(mode, self.flying_modes, strict=True)),
+                                        dtype=bool, count=len(mode))
+            self._modes_seen = list(mode)
+        in_mode = self._in_mode
         armed = np.asarray(armed, dtype=bool)
         flying = fresh & in_mode & armed
         events: list[HealthEvent] = []
-        if np.array_equal(flying, was_flying) and flying.all():
+        if flying.all() and was_flying.all():
             return events  # the common case: nothing to look at
         for i in np.flatnonzero((flying != was_flying) | ~flying):
             if not fresh[i]:
