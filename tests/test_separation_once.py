@@ -86,3 +86,35 @@ def test_the_web_view_names_the_kernels_pair_without_searching(monkeypatch):
     view._pair_s = view._last_frame_s = -math.inf
     view._service(Runner(), snap(True))  # type: ignore[arg-type]
     assert view._pair == (1, 3) and searched == [1], "not known: the view looks itself"
+
+
+def test_the_dense_nearest_search_is_the_kd_tree_search_for_small_fleets():
+    """A fleet up to DENSE_NEAREST_MAX compares every pair; the kd-tree (any size) must give
+    the same distances and neighbours, with some vehicles not flying and some never seen."""
+    rng = np.random.default_rng(7)
+    for n in (2, 3, 10, 43, kernel_mod.DENSE_NEAREST_MAX):
+        pts = rng.uniform(-40, 40, (n, 3))
+        which = np.sort(rng.choice(n, size=max(1, n // 2), replace=False))
+        d_dense, nb_dense = kernel_mod.nearest_known(pts, which)
+        d_tree, nb_tree = kernel_mod.nearest_known_kdtree(pts, which)
+        np.testing.assert_allclose(d_dense, d_tree, rtol=1e-12)
+        np.testing.assert_array_equal(nb_dense, nb_tree)
+        assert (nb_dense != which).all()
+    pos = rng.uniform(-40, 40, (43, 3))
+    pos[[5, 9]] = np.nan  # never seen
+    flying = rng.random(43) < 0.7
+    obstacles = ObstacleSet.from_json([])
+    small = separation_and_clearance(pos, flying, obstacles)
+    with_tree = kernel_mod.nearest_known
+    try:
+        kernel_mod.nearest_known = kernel_mod.nearest_known_kdtree  # type: ignore[assignment]
+        assert separation_and_clearance(pos, flying, obstacles) == small
+    finally:
+        kernel_mod.nearest_known = with_tree
+
+
+def test_two_vehicles_in_one_place_are_zero_apart_on_both_searches():
+    pts = np.array([[0.0, 0, 0], [0.0, 0, 0], [5.0, 0, 0]])
+    for search in (kernel_mod.nearest_known, kernel_mod.nearest_known_kdtree):
+        d, nb = search(pts, np.array([0, 1, 2]))
+        assert d.tolist() == [0.0, 0.0, 5.0] and nb[:2].tolist() == [1, 0] and nb[2] in (0, 1)

@@ -23,6 +23,7 @@ from typing import TYPE_CHECKING, Any, Literal
 import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial import cKDTree
+from scipy.spatial.distance import cdist
 
 from ..autopilots import ARDUCOPTER, PX4
 from ..control.feedforward import VelocityReference, lead_limit_mps
@@ -37,7 +38,8 @@ if TYPE_CHECKING:
     from ..control.controller import ControlOutput
     from ..link import FleetTelemetry
 
-__all__ = ["KEEPALIVE_PERIODS", "FlightKernel", "LoopCommand"]
+__all__ = ["DENSE_NEAREST_MAX", "KEEPALIVE_PERIODS", "FlightKernel", "LoopCommand", "nearest_known",
+           "nearest_known_kdtree", "separation_and_clearance"]
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
@@ -114,30 +116,76 @@ class LoopCommand:
     closest_pair: tuple[int, int] | bool | None = True
 
 
+# Up to this many known vehicles the separation search compares every pair (one small
+# array: ~15 us at 43 vehicles, where the kd-tree's search costs ~70 us); above it, the kd-tree
+# (O(N log N): 1,000 vehicles' pairs would be a 1,000 x 1,000 array a frame).
+DENSE_NEAREST_MAX = 96
+
+
+def nearest_known(pts: FloatArray, which: NDArray[np.intp]) -> tuple[FloatArray, NDArray[np.intp]]:
+    """For each point ``pts[which[k]]``, the distance to its nearest other point of ``pts``
+    [m] and that point's index: every pair compared up to :data:`DENSE_NEAREST_MAX` points,
+    a kd-tree above (:func:`nearest_known_kdtree`, its general twin: the same answer, tested
+    in tests/test_separation_once.py)."""
+    if pts.shape[0] > DENSE_NEAREST_MAX:
+        return nearest_known_kdtree(pts, which)
+    rows = np.arange(which.size)
+    d2 = cdist(pts[which], pts, "sqeuclidean")
+    d2[rows, which] = np.inf
+    nb = d2.argmin(axis=1)
+    return np.sqrt(d2[rows, nb]), nb
+
+
+def nearest_known_kdtree(pts: FloatArray, which: NDArray[np.intp]) -> tuple[FloatArray, NDArray[np.intp]]:
+    """:func:`nearest_known` by a kd-tree (any size)."""
+    d, nb = cKDTree(pts).query(pts[which], k=2)
+    # the first neighbour of a point is itself, unless another point coincides with it
+    own = nb[:, 0] == which
+    return np.where(own, d[:, 1], d[:, 0]), np.where(own, nb[:, 1], nb[:, 0])
+
+
 def separation_and_clearance(pos_ned_m: FloatArray, flying: BoolArray,
                              obstacles: Any) -> tuple[float, float, tuple[int, int] | bool | None]:
     """The smallest distance between two vehicles one of which flies (the others are where they
     were last seen), and from a flying vehicle to an obstacle's surface [m] (inf: none); and
-    the closest pair as :attr:`LoopCommand.closest_pair` says. One kd-tree a control frame: the
-    governor, the status line, MQTT and the web view all read these (issue 21)."""
+    the closest pair as :attr:`LoopCommand.closest_pair` says. One search a control frame
+    (:func:`nearest_known`): the governor, the status line, MQTT and the web view all read
+    these (issue 21)."""
     known = np.isfinite(pos_ned_m).all(axis=1)
     sep = math.inf
     pair: tuple[int, int] | bool | None = None
     seen = flying & known
-    if known.sum() > 1 and flying.any():
-        pts = pos_ned_m[known]
-        d, nb = cKDTree(pts).query(pos_ned_m[seen], k=2)
-        sep = float(d[:, 1].min()) if d.size else math.inf
-        if np.count_nonzero(seen) >= 2:
-            k = int(np.argmin(d[:, 1]))
-            i, j = int(np.flatnonzero(seen)[k]), int(np.flatnonzero(known)[nb[k, 1]])
+    n_seen = int(np.count_nonzero(seen))
+    if n_seen and np.count_nonzero(known) > 1:
+        known_idx = np.flatnonzero(known)
+        seen_idx = np.flatnonzero(seen)
+        # where each flying vehicle sits among the known ones
+        d, nb = nearest_known(pos_ned_m[known], np.searchsorted(known_idx, seen_idx))
+        k = int(np.argmin(d))
+        sep = float(d[k])
+        if n_seen >= 2:
+            i, j = int(seen_idx[k]), int(known_idx[nb[k]])
             # the closest to a flying vehicle is flying: the closest flying pair (none is closer)
             pair = (min(i, j), max(i, j)) if flying[j] else True
     clear = math.inf
-    if obstacles.count and flying.any():
-        c = obstacles.clearance_m(pos_ned_m[flying & known])
+    if obstacles.count and n_seen:
+        c = obstacles.clearance_m(pos_ned_m[seen])
         clear = float(c.min()) if c.size else math.inf
     return sep, clear, pair
+
+
+def _median_known(x: FloatArray) -> float:
+    """``np.nanmedian(x)`` (NaN when ``x`` is empty or all NaN) by a partition: a tenth of
+    ``nanmedian``'s cost at 43 values, where the governor reads it every frame."""
+    x = x[~np.isnan(x)]
+    n = x.size
+    if n == 0:
+        return math.nan
+    k = n // 2
+    if n % 2:
+        return float(np.partition(x, k)[k])
+    part = np.partition(x, (k - 1, k))
+    return 0.5 * (float(part[k - 1]) + float(part[k]))
 
 
 class FlightKernel:
@@ -287,8 +335,7 @@ class FlightKernel:
                           for fev in self.follow.update(fleet_s, flying, sat, lead))
             sep, clear, pair = separation_and_clearance(pos, flying, ctl.mission.obstacles)
             if phase == "mission":
-                lags = (st.age_s - age)[flying]
-                lag = float(np.nanmedian(lags)) if lags.size and np.isfinite(lags).any() else math.nan
+                lag = _median_known((st.age_s - age)[flying])
                 events.extend(self._govern(fleet_s, sep, clear, int(np.count_nonzero(self.follow.not_following & flying)),
                                            lag))
         return LoopCommand(send=send, fresh=fresh, accel_ned_mps2=a_send, vel_ned_mps=v_ref, pos_ned_m=pos,
