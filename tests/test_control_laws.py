@@ -18,6 +18,7 @@ from gcs_swarm.control import (
     pair_repulsion,
     saturate_with_priority,
 )
+from gcs_swarm.control.repulsion import pair_repulsion_vectorised
 from gcs_swarm.swarm import SwarmLayout
 from vehicle_sim.dynamics import PointMassModel, VehicleLimits
 
@@ -160,6 +161,25 @@ def test_pair_repulsion_matches_all_pairs_computation():
         want[j] -= (mag + 0.5 * brk) * u
     np.testing.assert_allclose(got, want, atol=1e-9)
     assert dmin == pytest.approx(min(dists))
+
+
+@pytest.mark.parametrize("n", [2, 7, 43, 96])
+def test_the_compiled_pair_repulsion_of_a_small_swarm_is_the_kd_tree_one(n):
+    """Up to SMALL_FLEET_MAX uavs pair_repulsion is a compiled loop over every pair; the k-d
+    tree twin must push alike, with lost uavs, position uncertainty and coincident pairs."""
+    rng = np.random.default_rng(n)
+    for trial in range(20):
+        pos = rng.uniform(0, 4.0 * n ** (1 / 3), (n, 3))
+        if trial % 4 == 0:
+            pos[-1] = pos[0]
+        vel = rng.normal(0, 2, (n, 3))
+        alive = None if trial % 3 == 0 else rng.random(n) > 0.2
+        unc = None if trial % 2 == 0 else np.where(rng.random(n) < 0.1, np.nan, rng.uniform(0, 0.6, n))
+        kw = dict(safety_radius_m=1.0, sensing_radius_m=5.0, scale_mps2=3.0, alive=alive, uncertainty_m=unc)
+        small, d_small = pair_repulsion(pos, vel, **kw)
+        tree, d_tree = pair_repulsion_vectorised(pos, vel, **kw)
+        np.testing.assert_allclose(small, tree, rtol=1e-12, atol=1e-12)
+        assert d_small == pytest.approx(d_tree, rel=1e-12)
 
 
 def test_head_on_pair_never_closer_than_the_safety_radius():

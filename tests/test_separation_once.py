@@ -7,6 +7,7 @@ import math
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 import gcs_swarm.flight.kernel as kernel_mod
 import gcs_swarm.web.server as server_mod
@@ -88,33 +89,27 @@ def test_the_web_view_names_the_kernels_pair_without_searching(monkeypatch):
     assert view._pair == (1, 3) and searched == [1], "not known: the view looks itself"
 
 
-def test_the_dense_nearest_search_is_the_kd_tree_search_for_small_fleets():
-    """A fleet up to DENSE_NEAREST_MAX compares every pair; the kd-tree (any size) must give
-    the same distances and neighbours, with some vehicles not flying and some never seen."""
-    rng = np.random.default_rng(7)
-    for n in (2, 3, 10, 43, kernel_mod.DENSE_NEAREST_MAX):
-        pts = rng.uniform(-40, 40, (n, 3))
-        which = np.sort(rng.choice(n, size=max(1, n // 2), replace=False))
-        d_dense, nb_dense = kernel_mod.nearest_known(pts, which)
-        d_tree, nb_tree = kernel_mod.nearest_known_kdtree(pts, which)
-        np.testing.assert_allclose(d_dense, d_tree, rtol=1e-12)
-        np.testing.assert_array_equal(nb_dense, nb_tree)
-        assert (nb_dense != which).all()
-    pos = rng.uniform(-40, 40, (43, 3))
-    pos[[5, 9]] = np.nan  # never seen
-    flying = rng.random(43) < 0.7
-    obstacles = ObstacleSet.from_json([])
-    small = separation_and_clearance(pos, flying, obstacles)
-    with_tree = kernel_mod.nearest_known
-    try:
-        kernel_mod.nearest_known = kernel_mod.nearest_known_kdtree  # type: ignore[assignment]
-        assert separation_and_clearance(pos, flying, obstacles) == small
-    finally:
-        kernel_mod.nearest_known = with_tree
-
-
-def test_two_vehicles_in_one_place_are_zero_apart_on_both_searches():
-    pts = np.array([[0.0, 0, 0], [0.0, 0, 0], [5.0, 0, 0]])
-    for search in (kernel_mod.nearest_known, kernel_mod.nearest_known_kdtree):
-        d, nb = search(pts, np.array([0, 1, 2]))
-        assert d.tolist() == [0.0, 0.0, 5.0] and nb[:2].tolist() == [1, 0] and nb[2] in (0, 1)
+@pytest.mark.parametrize("n", [1, 2, 3, 10, 43, 96])
+def test_the_compiled_search_of_a_small_fleet_is_the_kd_tree_search(n):
+    """Up to SMALL_FLEET_MAX vehicles the kernel's separation is a compiled loop over every
+    pair; the kd-tree twin (any size) must give the same distance, pair and clearance, with
+    vehicles not flying, never seen (NaN), and obstacles beside, above and around them."""
+    rng = np.random.default_rng(n)
+    obstacles = ObstacleSet.from_json([
+        {"type": "cylinder", "center_ned_m": [5.0, 5.0, 0.0], "radius_m": 4.0, "top_down_m": -12.0},
+        {"type": "cylinder", "center_ned_m": [-20.0, 0.0, 0.0], "radius_m": 3.0, "top_down_m": None},
+        {"type": "sphere", "center_ned_m": [0.0, -15.0, -10.0], "radius_m": 2.0}], safety_distance_m=1.0)
+    for trial in range(25):
+        pos = rng.uniform(-30, 30, (n, 3)) * [1.0, 1.0, 0.6] - [0.0, 0.0, 10.0]
+        if n > 2 and trial % 3 == 0:
+            pos[rng.choice(n, size=n // 3, replace=False)] = np.nan  # never seen
+        if n > 1 and trial % 5 == 0:
+            pos[-1] = pos[0]  # two in one place
+        flying = rng.random(n) < 0.7
+        for obs in (obstacles, ObstacleSet.from_json([])):
+            small = separation_and_clearance(pos, flying, obs)
+            tree = kernel_mod.separation_and_clearance_kdtree(pos, flying, obs)
+            assert small[0] == pytest.approx(tree[0], rel=1e-12, abs=1e-12)
+            assert small[1] == pytest.approx(tree[1], rel=1e-12, abs=1e-12)
+            if not (n > 1 and trial % 5 == 0):  # a tie chooses either pair
+                assert small[2] == tree[2], (trial, small, tree)

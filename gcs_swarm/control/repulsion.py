@@ -11,7 +11,10 @@ pair's relative speed is brought to zero before the gap closes whenever the need
 is within the limit, which the mission loader's feasibility check keeps true by refusing stages
 whose closing speeds are too high. Each UAV of a live pair takes half of the braking; a UAV
 facing a lost (static) one takes all of it. Pairs are found with a k-d tree
-(``cKDTree.query_pairs(output_type='ndarray')``), never by enumerating all pairs.
+(``cKDTree.query_pairs(output_type='ndarray')``), never by enumerating all pairs of a large
+swarm; up to :data:`~gcs_swarm.control.compiled.SMALL_FLEET_MAX` uavs a compiled loop over
+every pair is a tenth of the cost (:func:`pair_repulsion` picks; :func:`pair_repulsion_vectorised`
+is the general twin, tests/test_control_laws.py checks they agree).
 
 The same two terms act between a UAV and an obstacle surface, with the obstacle's clearance in
 place of ``d``, the safety distance in place of ``r`` and ``safety + band`` in place of ``R``.
@@ -23,8 +26,13 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.spatial import cKDTree
 
-__all__ = ["barrier_accel", "obstacle_repulsion", "pair_repulsion", "position_uncertainty_m",
-           "saturate_with_priority"]
+from .compiled import SMALL_FLEET_MAX, pair_repulsion_small
+
+__all__ = ["barrier_accel", "obstacle_repulsion", "pair_repulsion", "pair_repulsion_vectorised",
+           "position_uncertainty_m", "saturate_with_priority"]
+
+_NONE = np.zeros(0)
+_NONE_BOOL = np.zeros(0, dtype=np.bool_)
 
 FloatArray = NDArray[np.float64]
 
@@ -87,12 +95,40 @@ def pair_repulsion(
         The smallest pair distance within the sensing radius (inf if no pair), less the pair's
         uncertainty where one is given.
     """
+    if pos_ned_m.shape[0] <= SMALL_FLEET_MAX:
+        u_small = _NONE if uncertainty_m is None else _clean_uncertainty(uncertainty_m)
+        a = _NONE_BOOL if alive is None else np.asarray(alive, dtype=np.bool_)
+        acc, d_min = pair_repulsion_small(np.asarray(pos_ned_m, dtype=np.float64),
+                                          np.asarray(vel_ned_mps, dtype=np.float64), float(safety_radius_m),
+                                          float(sensing_radius_m), float(scale_mps2), a, u_small)
+        return acc, float(d_min)
+    return pair_repulsion_vectorised(pos_ned_m, vel_ned_mps, safety_radius_m=safety_radius_m,
+                                     sensing_radius_m=sensing_radius_m, scale_mps2=scale_mps2, alive=alive,
+                                     uncertainty_m=uncertainty_m)
+
+
+def _clean_uncertainty(uncertainty_m: ArrayLike) -> FloatArray:
+    """Unknown (NaN) or unbounded uncertainty counts as none; never negative."""
+    return np.nan_to_num(np.asarray(uncertainty_m, dtype=np.float64), nan=0.0, posinf=0.0).clip(min=0.0)
+
+
+def pair_repulsion_vectorised(
+    pos_ned_m: FloatArray,
+    vel_ned_mps: FloatArray,
+    *,
+    safety_radius_m: float,
+    sensing_radius_m: float,
+    scale_mps2: float,
+    alive: NDArray[np.bool_] | None = None,
+    uncertainty_m: FloatArray | None = None,
+) -> tuple[FloatArray, float]:
+    """:func:`pair_repulsion` for any number of uavs: a k-d tree finds the pairs."""
     n = pos_ned_m.shape[0]
     out = np.zeros((n, 3))
     u = None
     reach = sensing_radius_m
     if uncertainty_m is not None:
-        u = np.nan_to_num(np.asarray(uncertainty_m, dtype=np.float64), nan=0.0, posinf=0.0).clip(min=0.0)
+        u = _clean_uncertainty(uncertainty_m)
         reach = sensing_radius_m + 2.0 * float(u.max(initial=0.0))
     pairs = cKDTree(pos_ned_m).query_pairs(reach, output_type="ndarray")
     if pairs.shape[0] == 0:

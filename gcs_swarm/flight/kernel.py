@@ -23,9 +23,9 @@ from typing import TYPE_CHECKING, Any, Literal
 import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial import cKDTree
-from scipy.spatial.distance import cdist
 
 from ..autopilots import ARDUCOPTER, PX4
+from ..control.compiled import SMALL_FLEET_MAX, min_clearance_where, separation_small
 from ..control.feedforward import VelocityReference, lead_limit_mps
 from ..errors import FlightError
 from .estimate import ConsistentVelocity
@@ -38,8 +38,8 @@ if TYPE_CHECKING:
     from ..control.controller import ControlOutput
     from ..link import FleetTelemetry
 
-__all__ = ["DENSE_NEAREST_MAX", "KEEPALIVE_PERIODS", "FlightKernel", "LoopCommand", "nearest_known",
-           "nearest_known_kdtree", "separation_and_clearance"]
+__all__ = ["KEEPALIVE_PERIODS", "FlightKernel", "LoopCommand", "separation_and_clearance",
+           "separation_and_clearance_kdtree"]
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
@@ -116,41 +116,37 @@ class LoopCommand:
     closest_pair: tuple[int, int] | bool | None = True
 
 
-# Up to this many known vehicles the separation search compares every pair (one small
-# array: ~15 us at 43 vehicles, where the kd-tree's search costs ~70 us); above it, the kd-tree
-# (O(N log N): 1,000 vehicles' pairs would be a 1,000 x 1,000 array a frame).
-DENSE_NEAREST_MAX = 96
-
-
-def nearest_known(pts: FloatArray, which: NDArray[np.intp]) -> tuple[FloatArray, NDArray[np.intp]]:
-    """For each point ``pts[which[k]]``, the distance to its nearest other point of ``pts``
-    [m] and that point's index: every pair compared up to :data:`DENSE_NEAREST_MAX` points,
-    a kd-tree above (:func:`nearest_known_kdtree`, its general twin: the same answer, tested
-    in tests/test_separation_once.py)."""
-    if pts.shape[0] > DENSE_NEAREST_MAX:
-        return nearest_known_kdtree(pts, which)
-    rows = np.arange(which.size)
-    d2 = cdist(pts[which], pts, "sqeuclidean")
-    d2[rows, which] = np.inf
-    nb = d2.argmin(axis=1)
-    return np.sqrt(d2[rows, nb]), nb
-
-
-def nearest_known_kdtree(pts: FloatArray, which: NDArray[np.intp]) -> tuple[FloatArray, NDArray[np.intp]]:
-    """:func:`nearest_known` by a kd-tree (any size)."""
-    d, nb = cKDTree(pts).query(pts[which], k=2)
-    # the first neighbour of a point is itself, unless another point coincides with it
-    own = nb[:, 0] == which
-    return np.where(own, d[:, 1], d[:, 0]), np.where(own, nb[:, 1], nb[:, 0])
-
-
 def separation_and_clearance(pos_ned_m: FloatArray, flying: BoolArray,
                              obstacles: Any) -> tuple[float, float, tuple[int, int] | bool | None]:
     """The smallest distance between two vehicles one of which flies (the others are where they
     were last seen), and from a flying vehicle to an obstacle's surface [m] (inf: none); and
-    the closest pair as :attr:`LoopCommand.closest_pair` says. One search a control frame
-    (:func:`nearest_known`): the governor, the status line, MQTT and the web view all read
-    these (issue 21)."""
+    the closest pair as :attr:`LoopCommand.closest_pair` says. One search a control frame: the
+    governor, the status line, MQTT and the web view all read these (issue 21).
+
+    Up to :data:`~gcs_swarm.control.compiled.SMALL_FLEET_MAX` vehicles a compiled loop over
+    every pair (~5 us at 43 vehicles, where the kd-tree's search costs ~70 us); above it
+    :func:`separation_and_clearance_kdtree`, its general twin (tests/test_separation_once.py
+    checks they agree)."""
+    if pos_ned_m.shape[0] > SMALL_FLEET_MAX:
+        return separation_and_clearance_kdtree(pos_ned_m, flying, obstacles)
+    pos = np.ascontiguousarray(pos_ned_m, dtype=np.float64)
+    fly = np.ascontiguousarray(flying, dtype=np.bool_)
+    sep, i, j, seen = separation_small(pos, fly)
+    pair: tuple[int, int] | bool | None = None
+    if seen >= 2 and i >= 0:
+        # the closest to a flying vehicle is flying: the closest flying pair (none is closer)
+        pair = (min(i, j), max(i, j)) if fly[j] else True
+    clear = math.inf
+    if obstacles.count and seen:
+        clear = float(min_clearance_where(pos, fly, obstacles.sphere_center_ned_m, obstacles.sphere_radius_m,
+                                          obstacles.cylinder_center_ne_m, obstacles.cylinder_radius_m,
+                                          obstacles.cylinder_top_down_m))
+    return float(sep), clear, pair
+
+
+def separation_and_clearance_kdtree(pos_ned_m: FloatArray, flying: BoolArray,
+                                    obstacles: Any) -> tuple[float, float, tuple[int, int] | bool | None]:
+    """:func:`separation_and_clearance` for any number of vehicles: one kd-tree."""
     known = np.isfinite(pos_ned_m).all(axis=1)
     sep = math.inf
     pair: tuple[int, int] | bool | None = None
@@ -159,13 +155,18 @@ def separation_and_clearance(pos_ned_m: FloatArray, flying: BoolArray,
     if n_seen and np.count_nonzero(known) > 1:
         known_idx = np.flatnonzero(known)
         seen_idx = np.flatnonzero(seen)
-        # where each flying vehicle sits among the known ones
-        d, nb = nearest_known(pos_ned_m[known], np.searchsorted(known_idx, seen_idx))
+        pts = pos_ned_m[known]
+        # where each flying vehicle sits among the known ones; its first neighbour is itself
+        # unless another vehicle stands in the same place
+        which = np.searchsorted(known_idx, seen_idx)
+        d2, nb2 = cKDTree(pts).query(pts[which], k=2)
+        own = nb2[:, 0] == which
+        d = np.where(own, d2[:, 1], d2[:, 0])
+        nb = np.where(own, nb2[:, 1], nb2[:, 0])
         k = int(np.argmin(d))
         sep = float(d[k])
         if n_seen >= 2:
             i, j = int(seen_idx[k]), int(known_idx[nb[k]])
-            # the closest to a flying vehicle is flying: the closest flying pair (none is closer)
             pair = (min(i, j), max(i, j)) if flying[j] else True
     clear = math.inf
     if obstacles.count and n_seen:

@@ -1,0 +1,173 @@
+"""Compiled twins of the per-tick geometry of a small fleet (numba, cached on disk).
+
+At 43 vehicles a control tick's geometry is a few thousand multiplications, but written with
+numpy it is dozens of array calls of ~3 us each: the call overhead, not the arithmetic, was most
+of the offline flight's time (issue 20). Each function here is the loop a C programmer would
+write, compiled by numba on first use (``cache=True``: once per machine, under ``__pycache__``)
+and called by one named function beside its general, vectorised twin, for fleets up to a size
+where comparing every pair is cheaper than a k-d tree:
+
+- :func:`pair_repulsion_small` for :func:`gcs_swarm.control.repulsion.pair_repulsion`;
+- :func:`separation_small` and :func:`min_clearance_where` (the smallest of
+  :meth:`gcs_swarm.control.obstacles.ObstacleSet.clearances_m`) for
+  :func:`gcs_swarm.flight.kernel.separation_and_clearance`.
+
+Each twin pair has its equivalence test (the same numbers to rounding, the same pairs and
+neighbours). The arithmetic is the twin's, term for term; only the order of summation differs.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+__all__ = ["SMALL_FLEET_MAX", "min_clearance_small", "min_clearance_where", "pair_repulsion_small",
+           "separation_small"]
+
+#: up to this many vehicles the compiled loops compare every pair (4,560 pairs at 96)
+SMALL_FLEET_MAX = 96
+
+
+@njit(cache=True, nogil=True)
+def pair_repulsion_small(pos, vel, safety_radius_m, sensing_radius_m, scale_mps2, alive, unc):
+    """:func:`~gcs_swarm.control.repulsion.pair_repulsion` by a loop over every pair:
+    ``(accel (N, 3), min_dist_m)``. ``alive`` (N,) bool or an empty array (everyone pushed),
+    ``unc`` (N,) [m] (finite, >= 0) or an empty array (no uncertainty)."""
+    n = pos.shape[0]
+    out = np.zeros((n, 3))
+    has_alive = alive.shape[0] == n
+    has_unc = unc.shape[0] == n
+    reach = sensing_radius_m
+    if has_unc:
+        umax = 0.0
+        for i in range(n):
+            umax = max(umax, unc[i])
+        reach = sensing_radius_m + 2.0 * umax
+    band = sensing_radius_m - safety_radius_m
+    d_min = math.inf
+    for i in range(n):
+        for j in range(i + 1, n):
+            dx = pos[i, 0] - pos[j, 0]
+            dy = pos[i, 1] - pos[j, 1]
+            dz = pos[i, 2] - pos[j, 2]
+            d_seen = math.sqrt(dx * dx + dy * dy + dz * dz)
+            if not d_seen <= reach:  # NaN: not a pair (as the k-d tree)
+                continue
+            d = d_seen - (unc[i] + unc[j]) if has_unc else d_seen
+            if has_unc and not d < sensing_radius_m:
+                continue
+            if d_seen > 1e-9:
+                ux = dx / d_seen
+                uy = dy / d_seen
+                uz = dz / d_seen
+            else:  # coincident: any fixed direction
+                ux, uy, uz = 1.0, 0.0, 0.0
+            closing = -((vel[i, 0] - vel[j, 0]) * ux + (vel[i, 1] - vel[j, 1]) * uy + (vel[i, 2] - vel[j, 2]) * uz)
+            gap = max(d - safety_radius_m, 0.02 * band)
+            over = max(sensing_radius_m - d, 0.0)
+            bar = scale_mps2 * over * over / (band * gap)
+            brk = closing * closing / (2.0 * gap) if closing > 0.0 else 0.0
+            if has_alive:
+                ai = 1.0 if alive[i] else 0.0
+                aj = 1.0 if alive[j] else 0.0
+                share = 0.5 if (alive[i] and alive[j]) else 1.0
+                mag_i = (bar + share * brk * ai) * ai
+                mag_j = (bar + share * brk * aj) * aj
+            else:
+                mag_i = mag_j = bar + 0.5 * brk
+            out[i, 0] += ux * mag_i
+            out[i, 1] += uy * mag_i
+            out[i, 2] += uz * mag_i
+            out[j, 0] -= ux * mag_j
+            out[j, 1] -= uy * mag_j
+            out[j, 2] -= uz * mag_j
+            d_min = min(d_min, d)
+    return out, d_min
+
+
+@njit(cache=True, nogil=True)
+def min_clearance_small(p, sphere_c, sphere_r, cyl_c, cyl_r, cyl_top):
+    """The smallest of :meth:`~gcs_swarm.control.obstacles.ObstacleSet.clearances_m` over every
+    row of ``p`` (M, 3) and obstacle [m] (inf: none), the same cases term for term."""
+    best = math.inf
+    for a in range(p.shape[0]):
+        for s in range(sphere_r.shape[0]):
+            dx = p[a, 0] - sphere_c[s, 0]
+            dy = p[a, 1] - sphere_c[s, 1]
+            dz = p[a, 2] - sphere_c[s, 2]
+            best = min(best, math.sqrt(dx * dx + dy * dy + dz * dz) - sphere_r[s])
+        for c in range(cyl_r.shape[0]):
+            hx = p[a, 0] - cyl_c[c, 0]
+            hy = p[a, 1] - cyl_c[c, 1]
+            dr = math.sqrt(hx * hx + hy * hy) - cyl_r[c]
+            dz = cyl_top[c] - p[a, 2]  # > 0: above the top
+            if dz > 0.0:
+                clear = np.hypot(dr, dz) if dr > 0.0 else dz
+            else:
+                clear = dr if dr >= 0.0 else max(dr, dz)
+            best = min(best, clear)
+    return best
+
+
+@njit(cache=True, nogil=True)
+def separation_small(pos, flying):
+    """:func:`~gcs_swarm.flight.kernel.separation_and_clearance`'s search in one loop: over the
+    vehicles that fly and whose position is known (finite), the distance to the nearest other
+    known vehicle [m]: ``(distance, i, j, seen)``, the closest such ``i`` (the first among
+    equals) and its nearest ``j`` (the lowest index among equals), ``seen`` the number of
+    flying known vehicles (``distance`` inf and ``i = j = -1`` with fewer than two known)."""
+    n = pos.shape[0]
+    known = np.empty(n, dtype=np.bool_)
+    n_known = 0
+    for i in range(n):
+        known[i] = math.isfinite(pos[i, 0]) and math.isfinite(pos[i, 1]) and math.isfinite(pos[i, 2])
+        if known[i]:
+            n_known += 1
+    best = math.inf
+    best_i = -1
+    best_j = -1
+    seen = 0
+    for i in range(n):
+        if not (flying[i] and known[i]):
+            continue
+        seen += 1
+        if n_known < 2:
+            continue
+        near = math.inf
+        near_j = -1
+        for j in range(n):
+            if j == i or not known[j]:
+                continue
+            dx = pos[i, 0] - pos[j, 0]
+            dy = pos[i, 1] - pos[j, 1]
+            dz = pos[i, 2] - pos[j, 2]
+            d2 = dx * dx + dy * dy + dz * dz
+            if d2 < near:
+                near = d2
+                near_j = j
+        if near < best:
+            best = near
+            best_i = i
+            best_j = near_j
+    return math.sqrt(best), best_i, best_j, seen
+
+
+@njit(cache=True, nogil=True)
+def min_clearance_where(pos, rows, sphere_c, sphere_r, cyl_c, cyl_r, cyl_top):
+    """:func:`min_clearance_small` over the rows of ``pos`` where ``rows`` is True and whose
+    position is finite [m] (inf: none)."""
+    m = 0
+    for i in range(pos.shape[0]):
+        if rows[i] and math.isfinite(pos[i, 0]) and math.isfinite(pos[i, 1]) and math.isfinite(pos[i, 2]):
+            m += 1
+    p = np.empty((m, 3))
+    k = 0
+    for i in range(pos.shape[0]):
+        if rows[i] and math.isfinite(pos[i, 0]) and math.isfinite(pos[i, 1]) and math.isfinite(pos[i, 2]):
+            p[k, 0] = pos[i, 0]
+            p[k, 1] = pos[i, 1]
+            p[k, 2] = pos[i, 2]
+            k += 1
+    return min_clearance_small(p, sphere_c, sphere_r, cyl_c, cyl_r, cyl_top)
