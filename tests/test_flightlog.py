@@ -536,3 +536,29 @@ def test_a_recorder_that_keeps_its_rows_summarises_as_the_file_reads_back(tmp_pa
             rec.record(0.1 * k, pos, vel, out, ("form", "turn")[int(k >= 35)], alive=alive)
     # (compared as JSON text: a NaN is not equal to itself)
     assert json.dumps(rec.summary, sort_keys=True) == json.dumps(summarize(tmp_path), sort_keys=True)
+
+
+def test_the_compiled_row_writer_writes_what_printf_writes():
+    """flight.csv's rows come from a compiled fixed-point writer; its text must be printf's:
+    random values of every magnitude the log sees, negative zero, small negatives, exact halves,
+    NaN and infinities, and a value too large for fixed point (printf's route)."""
+    from gcs_swarm.flightlog.rows_text import RowText, format_tick, format_tick_printf
+
+    rng = np.random.default_rng(5)
+    n = 9
+    text = RowText([f",{i},{i + 1},{i % 3},{'leader' if i == 0 else 'follower'}," for i in range(n)])
+    for trial in range(300):
+        row = np.empty((n, 14))
+        row[:, 0] = trial
+        row[:, 1] = trial * 0.05
+        row[:, 2:12] = rng.normal(0, 1, (n, 10)) * 10.0 ** rng.integers(-5, 5, (n, 10))
+        row[:, 12] = rng.random(n) > 0.3
+        row[:, 13] = rng.random(n) > 0.7
+        stage = ("form", "-", "turn 2 ü")[trial % 3]
+        assert format_tick(text, row, stage) == format_tick_printf(text, row, stage)
+    row[:, 2:12] = 0.0
+    row[0, 2:9] = [-0.0, -0.0004, 2.0625, -2.0625, 0.125, 1e13, -99999.9995]
+    row[1, 2:5] = [np.nan, np.inf, -np.inf]
+    assert format_tick(text, row, "form") == format_tick_printf(text, row, "form")
+    row[2, 4] = 3e15  # too large for the fixed-point writer: printf writes the tick
+    assert format_tick(text, row, "form") == format_tick_printf(text, row, "form")

@@ -15,7 +15,6 @@ from numpy.typing import ArrayLike
 from ..swarm import ControlOutput, SwarmLayout
 from .analysis import summarize, summarize_grid
 from .format import (
-    _DECIMALS,
     _FORBIDDEN_IN_NAMES,
     _ROLE_NAMES,
     COLUMNS,
@@ -27,6 +26,7 @@ from .format import (
     write_summary,
 )
 from .kept import KeptRows
+from .rows_text import RowText, format_tick
 
 __all__ = ["FlightRecorder"]
 
@@ -98,8 +98,7 @@ class FlightRecorder:
         self._last_t = -math.inf
         self._first_buffered_t = 0.0
         self._stage_codes: dict[str, int] = {}
-        self._stage_templates: list[str] = []
-        self._row_fmt = self._build_row_formats()
+        self._row_text = self._build_row_text()
         self._kept = KeptRows() if keep_rows else None
         self._stage_of_code: list[str] = []
         self._plan: dict[str, Any] | None = None
@@ -118,19 +117,11 @@ class FlightRecorder:
 
     # -- setup --------------------------------------------------------------------------------
 
-    def _build_row_formats(self) -> list[tuple[str, str]]:
-        """Per uav, the row's format split around the stage name (constants baked in)."""
+    def _build_row_text(self) -> RowText:
+        """The rows' constant parts per uav: index, system id, group and role."""
         lay = self.layout
-        d = _DECIMALS
-        rows = []
-        for uav in range(self._n):
-            role = _ROLE_NAMES[int(lay.role[uav])]
-            head = (f"%d,%.{d['t']}f,{uav},{int(self.sysid[uav])},{int(lay.group[uav])},{role},"
-                    + ",".join(f"%.{d[c]}f" for c in ("x", "y", "z", "vx", "vy", "vz",
-                                                      "ax_cmd", "ay_cmd", "az_cmd", "err"))
-                    + ",")
-            rows.append((head, ",%d,%d\n"))
-        return rows
+        return RowText([f",{uav},{int(self.sysid[uav])},{int(lay.group[uav])},{_ROLE_NAMES[int(lay.role[uav])]},"
+                        for uav in range(self._n)])
 
     def _stage_code(self, name: str) -> int:
         code = self._stage_codes.get(name)
@@ -143,9 +134,7 @@ class FlightRecorder:
                 and name not in self._plan_stage_names):
             raise ValueError(f"FlightRecorder: stage {name!r} is not in the plan's stages "
                              f"{sorted(self._plan_stage_names)}")
-        safe = name.replace("%", "%%")
-        self._stage_templates.append("".join(h + safe + tail for h, tail in self._row_fmt))
-        code = len(self._stage_templates) - 1
+        code = len(self._stage_of_code)
         self._stage_codes[name] = code
         self._stage_of_code.append(name)
         return code
@@ -218,10 +207,10 @@ class FlightRecorder:
         row[:, 11] = out.err_m
         row[:, 12] = 1.0 if alive is None else np.asarray(alive, dtype=bool)
         row[:, 13] = out.saturated
-        # Formatted now, one tick at a time: formatting the whole chunk in flush() was one
-        # synchronous stretch of ~18 ms at 1,000 UAVs (8 ticks), which a live loop's telemetry
-        # waited behind; one tick costs ~2 ms, spread over the ticks.
-        self._text.append(self._stage_templates[code] % tuple(row.ravel().tolist()))
+        # Formatted now, one tick at a time (a compiled writer: ~0.2 ms a tick at 1,000 UAVs,
+        # where printf took ~2 ms), so that no flush is one long stretch a live loop's
+        # telemetry waits behind.
+        self._text.append(format_tick(self._row_text, row, self._stage_of_code[code]))
         if self._kept is not None:
             self._kept.add(row, self._stage_of_code[code])
         self._tick += 1
