@@ -562,3 +562,27 @@ def test_the_compiled_row_writer_writes_what_printf_writes():
     assert format_tick(text, row, "form") == format_tick_printf(text, row, "form")
     row[2, 4] = 3e15  # too large for the fixed-point writer: printf writes the tick
     assert format_tick(text, row, "form") == format_tick_printf(text, row, "form")
+
+
+@pytest.mark.parametrize("n", [2, 9, 40])
+def test_the_compiled_closest_approach_is_the_kd_tree_one(n):
+    """Up to SMALL_FLEET_MAX uavs the summary compares every pair of every tick in a compiled
+    loop; the one-k-d-tree twin must find the same approach (distance, tick, pair), with uavs
+    lost, unseen (NaN) and ticks with fewer than two alive."""
+    from gcs_swarm.flightlog.analysis import _min_pairwise, _min_pairwise_kdtree
+    from gcs_swarm.flightlog.reader import FlightGrid
+
+    rng = np.random.default_rng(n)
+    for _trial in range(10):
+        t_count = 60
+        pos = rng.uniform(-1, 1, (t_count, n, 3)) * rng.choice([1.0, 30.0, 800.0], (t_count, 1, 1)) + [5000.0, -300.0, -50.0]
+        alive = rng.random((t_count, n)) > 0.2
+        pos[rng.random((t_count, n)) < 0.05] = np.nan
+        alive[:5] = False
+        grid = FlightGrid(tick=np.arange(t_count), t_s=0.05 * np.arange(t_count), stage=np.zeros(t_count, dtype=np.int64),
+                          pos_ned_m=pos, vel_ned_mps=np.zeros_like(pos), accel_cmd_ned_mps2=np.zeros_like(pos),
+                          err_m=np.zeros((t_count, n)), alive=alive, saturated=np.zeros((t_count, n), bool),
+                          group=np.zeros(n, dtype=np.int64), role=np.zeros(n, dtype=np.int8), sysid=np.arange(1, n + 1))
+        assert _min_pairwise(grid) == _min_pairwise_kdtree(grid)
+        grid.alive[:] = False
+        assert _min_pairwise(grid) is None and _min_pairwise_kdtree(grid) is None

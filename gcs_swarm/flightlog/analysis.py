@@ -52,7 +52,26 @@ def obstacle_clearance_m(obstacles: Sequence[Mapping[str, Any]], pos_ned_m: Arra
 
 
 def _min_pairwise(grid: FlightGrid) -> dict[str, Any] | None:
-    """The closest approach of two alive uavs over the whole flight.
+    """The closest approach of two alive uavs over the whole flight: every pair of every tick
+    compared by a compiled loop up to ``SMALL_FLEET_MAX`` uavs (:mod:`.closest`), else
+    :func:`_min_pairwise_kdtree`."""
+    from ..control.compiled import SMALL_FLEET_MAX  # here: keeps `import gcs_swarm` light
+
+    if grid.uavs > SMALL_FLEET_MAX:
+        return _min_pairwise_kdtree(grid)
+    from .closest import closest_pair_small
+
+    pos = np.ascontiguousarray(grid.pos_ned_m, dtype=np.float64)
+    ok = np.ascontiguousarray(grid.alive & np.all(np.isfinite(pos), axis=2))
+    _, k, a, b = closest_pair_small(pos, ok)
+    if k < 0:
+        return None
+    d = float(np.linalg.norm(pos[k, a] - pos[k, b]))
+    return {"distance_m": d, "t": float(grid.t_s[k]), "tick": int(grid.tick[k]), "uavs": [int(a), int(b)]}
+
+
+def _min_pairwise_kdtree(grid: FlightGrid) -> dict[str, Any] | None:
+    """:func:`_min_pairwise` for any number of uavs.
 
     One k-d tree for all ticks at once: each tick's points are moved to the origin (by their
     bounding box's low corner) and tick ``k`` is shifted by ``k * L`` along north, with ``L``
