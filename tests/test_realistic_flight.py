@@ -70,6 +70,30 @@ def test_drag_feed_forward_is_added_per_vehicle():
         VelocityReference(1, max_speed_mps=8.0, max_lead_mps=1.0, drag_per_s=-1.0)
 
 
+def test_the_compiled_reference_is_the_numpy_one():
+    """update() is one compiled loop; update_vectorised() its numpy twin: the same references,
+    feed-forwards, leads and state over a random flight with rows skipped, gaps, drag and
+    measurements lost (NaN) or absurd (inf)."""
+    rng = np.random.default_rng(4)
+    n = 12
+    kw = dict(max_speed_mps=6.0, max_lead_mps=1.5, max_gap_s=0.3, drag_per_s=np.where(rng.random(n) < 0.5, 0.0, 0.7))
+    fast, twin = VelocityReference(n, **kw), VelocityReference(n, **kw)
+    t = 0.0
+    for k in range(300):
+        t += 0.05 if k % 37 else 0.6  # now and then a gap longer than max_gap_s
+        acc = rng.normal(0, 3, (n, 3))
+        meas = rng.normal(0, 4, (n, 3))
+        meas[rng.random(n) < 0.05] = np.nan
+        meas[rng.random(n) < 0.02, 1] = np.inf
+        rows = rng.random(n) < 0.8
+        v1, a1 = fast.update(t, acc, meas, rows)
+        v2, a2 = twin.update_vectorised(t, acc, meas, rows)
+        np.testing.assert_allclose(v1, v2, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(a1, a2, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(fast.lead_mps, twin.lead_mps, rtol=1e-12)
+    assert fast.update(t, acc, meas, np.zeros(n, bool))[1] is not None
+
+
 def test_the_time_scaling_cap_allows_for_the_loops_delay():
     assert default_omega_max(0.15, 0.05) == pytest.approx(0.5 / (0.2 + LOOP_LATENCY_S))
     assert default_omega_max(0.15, 0.05, latency_s=0.0) == pytest.approx(2.5)

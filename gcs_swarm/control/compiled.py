@@ -171,3 +171,60 @@ def min_clearance_where(pos, rows, sphere_c, sphere_r, cyl_c, cyl_r, cyl_top):
             p[k, 2] = pos[i, 2]
             k += 1
     return min_clearance_small(p, sphere_c, sphere_r, cyl_c, cyl_r, cyl_top)
+
+
+@njit(cache=True, nogil=True)
+def velocity_reference_update(t_s, acc_all, v_meas, sel, vel_ref, acc_state, t_state, lead_mps, drag,
+                              max_speed_mps, max_lead_mps, max_gap_s):
+    """:meth:`~gcs_swarm.control.feedforward.VelocityReference.update` in one loop: updates the
+    state arrays (``vel_ref``, ``acc_state``, ``t_state``, ``lead_mps``) of the rows where
+    ``sel`` is True in place and returns the feed-forward acceleration (N, 3)."""
+    n = acc_all.shape[0]
+    ff = acc_all.copy()
+    big = np.finfo(np.float64).max
+    any_drag = False
+    for i in range(n):
+        if sel[i] and drag[i] != 0.0:
+            any_drag = True
+    vm = np.empty(3)
+    v = np.empty(3)
+    for i in range(n):
+        if not sel[i]:
+            continue
+        finite = True
+        for k in range(3):
+            x = v_meas[i, k]
+            if not math.isfinite(x):
+                finite = False
+                x = 0.0 if x != x else (big if x > 0 else -big)
+            vm[k] = x
+        dt = t_s - t_state[i]
+        cont = dt >= 0.0 and dt <= max_gap_s and finite
+        for k in range(3):
+            v[k] = vel_ref[i, k] + acc_state[i, k] * dt if cont else vm[k]
+        l0 = v[0] - vm[0]
+        l1 = v[1] - vm[1]
+        l2 = v[2] - vm[2]
+        n2 = l0 * l0 + l1 * l1 + l2 * l2
+        lead_mps[i] = math.sqrt(n2)
+        if n2 > max_lead_mps * max_lead_mps:
+            s = max_lead_mps / math.sqrt(n2)
+            l0 *= s
+            l1 *= s
+            l2 *= s
+        v[0] = vm[0] + l0
+        v[1] = vm[1] + l1
+        v[2] = vm[2] + l2
+        n2 = v[0] * v[0] + v[1] * v[1] + v[2] * v[2]
+        if n2 > max_speed_mps * max_speed_mps:
+            s = max_speed_mps / math.sqrt(n2)
+            v[0] *= s
+            v[1] *= s
+            v[2] *= s
+        for k in range(3):
+            vel_ref[i, k] = v[k]
+            acc_state[i, k] = acc_all[i, k]
+            if any_drag:
+                ff[i, k] = acc_all[i, k] + drag[i] * v[k]
+        t_state[i] = t_s
+    return ff
