@@ -40,6 +40,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from .compiled import point_mass_step_calm
+
 __all__ = ["Disturbance", "PointMassModel", "VehicleLimits", "saturate_norm"]
 
 FloatArray = NDArray[np.float64]
@@ -326,6 +328,21 @@ class PointMassModel:
             raise ValueError(
                 f"PointMassModel.step: accel_cmd_ned_mps2 must have shape {self.pos_ned_m.shape}, got {cmd.shape}"
             )
+        lim = self.limits
+        dist = self.disturbance
+        if not dist.windy and dist.gust_std_mps2 == 0 and not any(dist.wind_accel_ned_mps2):
+            # calm air (the offline ideal plant, most tests): one compiled loop, a tenth of the
+            # cost; :meth:`step_vectorised` is its twin (tests/test_dynamics.py)
+            alpha = float(1.0 - np.exp(-dt_s / lim.accel_lag_s)) if lim.accel_lag_s > 0 else 0.0
+            point_mass_step_calm(self.pos_ned_m, self.vel_ned_mps, self.accel_ned_mps2, np.ascontiguousarray(cmd),
+                                 float(dt_s), lim.max_accel_mps2, lim.max_speed_mps, alpha, lim.drag_per_s,
+                                 lim.quadratic_drag_per_m, self.ground_down_m)
+            return
+        self.step_vectorised(cmd, dt_s)
+
+    def step_vectorised(self, accel_cmd_ned_mps2: ArrayLike, dt_s: float) -> None:
+        """:meth:`step` in numpy, in any air (the general twin)."""
+        cmd = np.asarray(accel_cmd_ned_mps2, dtype=np.float64)
         lim = self.limits
         if not np.isfinite(cmd).all():
             cmd = np.nan_to_num(cmd, nan=0.0, posinf=0.0, neginf=0.0)

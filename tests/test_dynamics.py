@@ -97,3 +97,28 @@ def test_turbulence_is_seeded_as_strong_as_sitls_and_adds_drag_not_a_random_walk
     # moving with the air, calm air pushes nothing; turbulence pushes back on it on average
     assert np.abs(drift(1, 0.0)[:, :2] + [5.0, 0.0]).max() < 1e-9
     assert np.abs(drift(1, 2.0)[:, 0] + 5.0).mean() < 0.01
+
+
+@pytest.mark.parametrize("limits", [VehicleLimits(), VehicleLimits(accel_lag_s=0.0, max_speed_mps=4.0),
+                                    VehicleLimits(drag_per_s=0.3, quadratic_drag_per_m=0.02, accel_lag_s=0.2)])
+def test_the_compiled_calm_air_step_is_the_numpy_step(limits):
+    """In calm air step() is one compiled loop; step_vectorised() its numpy twin: the same
+    states through saturated, lagged, dragged, non-finite and ground-hitting commands."""
+    rng = np.random.default_rng(8)
+    start = rng.uniform(-20, 20, (15, 3))
+    start[:, 2] = -rng.uniform(0.2, 1.0, 15)  # near the ground (down 0)
+    fast = PointMassModel.at_rest(start, limits, ground_down_m=0.0)
+    twin = PointMassModel.at_rest(start.copy(), limits, ground_down_m=0.0)
+    landed = 0
+    for k in range(400):
+        cmd = rng.normal(0, 4, (15, 3))
+        cmd[:, 2] += 4.0 if k % 50 < 25 else -4.0  # now and then down into the ground
+        if k % 17 == 0:
+            cmd[3, 1] = np.nan
+            cmd[4, 0] = np.inf
+        fast.step(cmd, 0.05)
+        twin.step_vectorised(cmd, 0.05)
+        for name in ("pos_ned_m", "vel_ned_mps", "accel_ned_mps2"):
+            np.testing.assert_allclose(getattr(fast, name), getattr(twin, name), rtol=1e-12, atol=1e-12, err_msg=name)
+        landed += int(fast.on_ground.sum())
+    assert landed > 0  # the ground was reached

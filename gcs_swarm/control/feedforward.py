@@ -35,8 +35,8 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from ..compiled import velocity_reference_update
 from ..dynamics import saturate_norm
-from .compiled import velocity_reference_update
 
 __all__ = ["LEAD_TIME_S", "VelocityReference", "lead_limit_mps"]
 
@@ -98,7 +98,7 @@ class VelocityReference:
         the commanded ``accel_ned_mps2`` (N, 3) and the measured ``vel_meas_ned_mps`` (N, 3):
         ``(vel_ref, accel_ff)``, both (N, 3) (rows not sent: their last reference, the command).
 
-        One compiled loop (:func:`~gcs_swarm.control.compiled.velocity_reference_update`,
+        One compiled loop (:func:`~gcs_swarm.compiled.velocity_reference_update`,
         ~3 us at 43 vehicles where numpy took ~70 us); :meth:`update_vectorised` is its twin
         (tests/test_realistic_flight.py checks they agree)."""
         sel = np.asarray(rows, dtype=bool)

@@ -12,7 +12,7 @@ is within the limit, which the mission loader's feasibility check keeps true by 
 whose closing speeds are too high. Each UAV of a live pair takes half of the braking; a UAV
 facing a lost (static) one takes all of it. Pairs are found with a k-d tree
 (``cKDTree.query_pairs(output_type='ndarray')``), never by enumerating all pairs of a large
-swarm; up to :data:`~gcs_swarm.control.compiled.SMALL_FLEET_MAX` uavs a compiled loop over
+swarm; up to :data:`~gcs_swarm.compiled.SMALL_FLEET_MAX` uavs a compiled loop over
 every pair is a tenth of the cost (:func:`pair_repulsion` picks; :func:`pair_repulsion_vectorised`
 is the general twin, tests/test_control_laws.py checks they agree).
 
@@ -26,7 +26,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.spatial import cKDTree
 
-from .compiled import SMALL_FLEET_MAX, pair_repulsion_small
+from ..compiled import SMALL_FLEET_MAX, pair_repulsion_small
 
 __all__ = ["barrier_accel", "obstacle_repulsion", "pair_repulsion", "pair_repulsion_vectorised",
            "position_uncertainty_m", "saturate_with_priority"]

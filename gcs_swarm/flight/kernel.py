@@ -25,7 +25,7 @@ from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
 from ..autopilots import ARDUCOPTER, PX4
-from ..control.compiled import SMALL_FLEET_MAX, min_clearance_where, separation_small
+from ..compiled import SMALL_FLEET_MAX, min_clearance_where, separation_small
 from ..control.feedforward import VelocityReference, lead_limit_mps
 from ..errors import FlightError
 from .estimate import ConsistentVelocity
@@ -123,7 +123,7 @@ def separation_and_clearance(pos_ned_m: FloatArray, flying: BoolArray,
     the closest pair as :attr:`LoopCommand.closest_pair` says. One search a control frame: the
     governor, the status line, MQTT and the web view all read these (issue 21).
 
-    Up to :data:`~gcs_swarm.control.compiled.SMALL_FLEET_MAX` vehicles a compiled loop over
+    Up to :data:`~gcs_swarm.compiled.SMALL_FLEET_MAX` vehicles a compiled loop over
     every pair (~5 us at 43 vehicles, where the kd-tree's search costs ~70 us); above it
     :func:`separation_and_clearance_kdtree`, its general twin (tests/test_separation_once.py
     checks they agree)."""

@@ -55,7 +55,7 @@ def _min_pairwise(grid: FlightGrid) -> dict[str, Any] | None:
     """The closest approach of two alive uavs over the whole flight: every pair of every tick
     compared by a compiled loop up to ``SMALL_FLEET_MAX`` uavs (:mod:`.closest`), else
     :func:`_min_pairwise_kdtree`."""
-    from ..control.compiled import SMALL_FLEET_MAX  # here: keeps `import gcs_swarm` light
+    from ..compiled import SMALL_FLEET_MAX  # here: keeps `import gcs_swarm` light
 
     if grid.uavs > SMALL_FLEET_MAX:
         return _min_pairwise_kdtree(grid)

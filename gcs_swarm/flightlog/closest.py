@@ -3,7 +3,7 @@
 :func:`~.analysis.summarize` looks for the smallest distance between two alive uavs at any
 tick. Its general way is one k-d tree over every tick at once (``analysis._min_pairwise_kdtree``:
 0.4 s for the 430 s, 43-uav paper flight); up to
-:data:`~gcs_swarm.control.compiled.SMALL_FLEET_MAX` uavs :func:`closest_pair_small` compares
+:data:`~gcs_swarm.compiled.SMALL_FLEET_MAX` uavs :func:`closest_pair_small` compares
 every pair of every tick in a loop compiled by numba (8,600 ticks x 903 pairs: ~15 ms). Both
 find the same distance; among equal distances the loop keeps the earliest tick and the lowest
 pair (``tests/test_flightlog.py`` compares them).

@@ -228,3 +228,65 @@ def velocity_reference_update(t_s, acc_all, v_meas, sel, vel_ref, acc_state, t_s
                 ff[i, k] = acc_all[i, k] + drag[i] * v[k]
         t_state[i] = t_s
     return ff
+
+
+@njit(cache=True, nogil=True)
+def point_mass_step_calm(pos, vel, acc_state, cmd, dt, max_accel, max_speed, lag_alpha, drag_lin, drag_quad,
+                         ground):
+    """:meth:`~gcs_swarm.dynamics.PointMassModel.step` in calm air, in one loop (the state
+    arrays in place): the command (non-finite parts as 0) saturated to ``max_accel``, lagged by
+    ``lag_alpha`` (<= 0: none), less the air drag; the step integrated, the speed saturated to
+    ``max_speed`` and the ground kept."""
+    for i in range(pos.shape[0]):
+        c0 = cmd[i, 0] if math.isfinite(cmd[i, 0]) else 0.0
+        c1 = cmd[i, 1] if math.isfinite(cmd[i, 1]) else 0.0
+        c2 = cmd[i, 2] if math.isfinite(cmd[i, 2]) else 0.0
+        n2 = c0 * c0 + c1 * c1 + c2 * c2
+        if n2 > max_accel * max_accel:
+            s = max_accel / math.sqrt(n2)
+            c0 *= s
+            c1 *= s
+            c2 *= s
+        if lag_alpha > 0.0:
+            acc_state[i, 0] += (c0 - acc_state[i, 0]) * lag_alpha
+            acc_state[i, 1] += (c1 - acc_state[i, 1]) * lag_alpha
+            acc_state[i, 2] += (c2 - acc_state[i, 2]) * lag_alpha
+        else:
+            acc_state[i, 0] = c0
+            acc_state[i, 1] = c1
+            acc_state[i, 2] = c2
+        a0 = acc_state[i, 0]
+        a1 = acc_state[i, 1]
+        a2 = acc_state[i, 2]
+        if drag_lin > 0.0 or drag_quad > 0.0:
+            v0 = vel[i, 0]
+            v1 = vel[i, 1]
+            v2 = vel[i, 2]
+            d0 = drag_lin * v0
+            d1 = drag_lin * v1
+            d2 = drag_lin * v2
+            if drag_quad > 0.0:
+                q = drag_quad * math.sqrt(v0 * v0 + v1 * v1 + v2 * v2)
+                d0 = d0 + q * v0
+                d1 = d1 + q * v1
+                d2 = d2 + q * v2
+            a0 = a0 - d0
+            a1 = a1 - d1
+            a2 = a2 - d2
+        half = 0.5 * (dt * dt)
+        pos[i, 0] += vel[i, 0] * dt + a0 * half
+        pos[i, 1] += vel[i, 1] * dt + a1 * half
+        pos[i, 2] += vel[i, 2] * dt + a2 * half
+        vel[i, 0] += a0 * dt
+        vel[i, 1] += a1 * dt
+        vel[i, 2] += a2 * dt
+        n2 = vel[i, 0] * vel[i, 0] + vel[i, 1] * vel[i, 1] + vel[i, 2] * vel[i, 2]
+        if n2 > max_speed * max_speed:
+            s = max_speed / math.sqrt(n2)
+            vel[i, 0] *= s
+            vel[i, 1] *= s
+            vel[i, 2] *= s
+        if pos[i, 2] > ground[i]:
+            pos[i, 2] = ground[i]
+            vel[i, 2] = min(vel[i, 2], 0.0)
+            acc_state[i, 2] = min(acc_state[i, 2], 0.0)
