@@ -19,7 +19,7 @@ from pydantic import BaseModel, ValidationError
 from ..errors import MissionError
 from .feasibility import check_feasibility
 from .mission import Mission, resolve_mission
-from .schema import CylinderSpec, MissionSpec, ObstaclesSpec, SphereSpec
+from .schema import CylinderSpec, MissionSpec, ObstaclesSpec, OriginSpec, SphereSpec
 from .yamlload import MAX_FILE_BYTES, read_mission_yaml, short_repr
 
 __all__ = ["build_mission", "load_mission", "validate_spec"]
@@ -40,6 +40,9 @@ def _model_at(loc: tuple[Any, ...]) -> type[BaseModel] | None:
     model: type[BaseModel] = MissionSpec
     for part in loc:
         if isinstance(part, int):
+            continue
+        if part == "fixed" and model is MissionSpec:
+            model = OriginSpec
             continue
         if part in ("sphere", "cylinder") and model is ObstaclesSpec:
             model = SphereSpec if part == "sphere" else CylinderSpec
@@ -64,7 +67,8 @@ def _types_in(annotation: Any) -> list[Any]:
 def _describe(err: Any) -> tuple[str, str, Any]:
     """(field path, message, value) of one pydantic error, the message with "did you mean"."""
     loc = tuple(err["loc"])
-    shown = tuple(p for p in loc if not (isinstance(p, str) and p in ("sphere", "cylinder")))
+    shown = tuple(p for p in loc if not (isinstance(p, str) and p in ("sphere", "cylinder"))
+                  and not (len(loc) > 1 and loc[0] == "origin" and p in ("fixed", "home")))
     fld = _field(shown)
     value = err.get("input") if err["type"] != "missing" else None
     if err["type"] == "extra_forbidden":
@@ -85,7 +89,7 @@ def _describe(err: Any) -> tuple[str, str, Any]:
             hint = " (sexagesimal numbers like 1:30 are strings here)"
         else:
             hint = " (quoted: a string, not a number)"
-    return fld, f"{err['msg']}; got {short_repr(value)}{hint}", value
+    return fld, f"{str(err['msg']).removeprefix('Value error, ')}; got {short_repr(value)}{hint}", value
 
 
 _YAML11_BOOLS = {"y", "n", "yes", "no", "on", "off", "true", "false"}

@@ -30,6 +30,7 @@ from .formation import (
     swarm_slots,
     turn_angle_from_chord,
 )
+from .geo import obstacle_centres_ned_m
 from .obstacles import ObstacleSet
 from .prediction import Feasibility
 from .route import Route, RouteSegment
@@ -290,10 +291,11 @@ def resolve_mission(spec: MissionSpec, path: str = "<memory>") -> Mission:
     ob = spec.obstacles
     sph = [o for o in ob.items if o.type == "sphere"]
     cyl = [o for o in ob.items if o.type == "cylinder"]
+    sph_ned, cyl_ne = obstacle_centres_ned_m(spec, err)  # those in lat / lon about the origin
     obstacles = ObstacleSet(
-        sphere_center_ned_m=np.array([o.center_ned_m for o in sph], dtype=np.float64).reshape(-1, 3),
+        sphere_center_ned_m=sph_ned,
         sphere_radius_m=np.array([o.radius_m for o in sph], dtype=np.float64),
-        cylinder_center_ne_m=np.array([o.center_ne_m for o in cyl], dtype=np.float64).reshape(-1, 2),
+        cylinder_center_ne_m=cyl_ne,
         cylinder_radius_m=np.array([o.radius_m for o in cyl], dtype=np.float64),
         cylinder_top_down_m=np.array([-o.height_m if o.height_m is not None else -np.inf for o in cyl],
                                      dtype=np.float64),

@@ -16,6 +16,7 @@ import numpy as np
 
 from .detours import keepout_radii_m
 from .formation import rotation_2d
+from .geo import format_global, global_report
 from .judgement import describe_obstacle
 from .mission import Mission
 from .prediction import Feasibility, Problem
@@ -105,6 +106,7 @@ def check_report(mission: Mission, result: Feasibility) -> dict[str, Any]:
             "obstacle_reach_m": _r(mission.obstacles.safety_distance_m + mission.obstacle_band_m),
         },
         "obstacles": _obstacles(mission),
+        "global": global_report(mission),
         "detours": result.detours.to_json(),
         "notes": list(result.notes),
         "stages": stages,
@@ -147,6 +149,7 @@ def format_check(report: dict[str, Any]) -> str:
                + "".join(f" {f(c, '.2f'):>8}" for c in st["min_clearance_m"])
                + f"  {st['status']}" + (" (closed loop)" if st["prediction"] == "closed-loop" else ""))
         lines.append(row)
+    lines.extend(format_global(report.get("global") or {}))
     for note in report["notes"]:
         lines.append(f"  planned: {note}")
     for w in report["warnings"]:

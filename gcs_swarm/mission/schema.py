@@ -2,9 +2,10 @@
 
 from __future__ import annotations
 
+import math
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, Strict, model_validator
+from pydantic import AfterValidator, BaseModel, ConfigDict, Discriminator, Field, Strict, Tag, model_validator
 
 __all__ = [
     "MAX_UAVS",
@@ -14,6 +15,7 @@ __all__ = [
     "LimitsSpec",
     "MissionSpec",
     "ObstaclesSpec",
+    "OriginSpec",
     "RouteSpec",
     "SegmentSpec",
     "SphereSpec",
@@ -90,17 +92,63 @@ class RouteSpec(_Strict):
     segments: list[SegmentSpec] = Field(default_factory=list)
 
 
+def _latlon(value: list[float]) -> list[float]:
+    """A WGS-84 latitude and longitude [deg] (and, for a sphere, an altitude [m AMSL]) in range."""
+    lat, lon = value[0], value[1]
+    if not (math.isfinite(lat) and -90.0 <= lat <= 90.0):
+        raise ValueError(f"latitude must be within -90..90 deg, got {lat!r}")
+    if not (math.isfinite(lon) and -180.0 <= lon <= 180.0):
+        raise ValueError(f"longitude must be within -180..180 deg, got {lon!r}")
+    if len(value) > 2 and not (math.isfinite(value[2]) and -1000.0 <= value[2] <= 10000.0):
+        raise ValueError(f"altitude must be within -1000..10000 m AMSL, got {value[2]!r}")
+    return value
+
+
+LatLon = Annotated[Vec2, AfterValidator(_latlon)]
+LatLonAlt = Annotated[Vec3, AfterValidator(_latlon)]
+
+
+class OriginSpec(_Strict):
+    """Where the mission's local NED frame lies on the Earth: the leader's start point (WGS-84)."""
+
+    lat_deg: Annotated[Num, Field(ge=-90, le=90, allow_inf_nan=False, title="latitude [deg, WGS-84]")]
+    lon_deg: Annotated[Num, Field(ge=-180, le=180, allow_inf_nan=False, title="longitude [deg, WGS-84]")]
+    alt_amsl_m: Annotated[Num, Field(ge=-1000, le=10000, allow_inf_nan=False,
+                                     title="altitude of the ground there [m AMSL]")]
+
+
+def _origin_kind(value: object) -> str:
+    """``origin:`` is a mapping (a fixed point) or a word (``home``)."""
+    return "fixed" if isinstance(value, dict | OriginSpec) else "home"
+
+
 class SphereSpec(_Strict):
     type: Literal["sphere"]
-    center_ned_m: Vec3
+    center_ned_m: Vec3 | None = Field(None, title="centre [north, east, down; m, mission NED]")
+    center_latlon_alt: LatLonAlt | None = Field(
+        None, title="centre [lat deg, lon deg, alt m AMSL; WGS-84] (needs the mission's origin)")
     radius_m: Pos
+
+    @model_validator(mode="after")
+    def _one_centre(self) -> SphereSpec:
+        if (self.center_ned_m is None) == (self.center_latlon_alt is None):
+            raise ValueError("a sphere has either center_ned_m: [n, e, d] or center_latlon_alt: [lat, lon, alt_amsl_m]")
+        return self
 
 
 class CylinderSpec(_Strict):
     type: Literal["cylinder"]
-    center_ne_m: Vec2 = Field(title="axis position [north, east; m]")
+    center_ne_m: Vec2 | None = Field(None, title="axis position [north, east; m]")
+    center_latlon_deg: LatLon | None = Field(
+        None, title="axis position [lat, lon; deg, WGS-84] (needs the mission's origin)")
     radius_m: Pos
     height_m: Pos | None = Field(None, title="height above the start level [m]; omitted: unbounded")
+
+    @model_validator(mode="after")
+    def _one_centre(self) -> CylinderSpec:
+        if (self.center_ne_m is None) == (self.center_latlon_deg is None):
+            raise ValueError("a cylinder has either center_ne_m: [n, e] or center_latlon_deg: [lat, lon]")
+        return self
 
 
 class ObstaclesSpec(_Strict):
@@ -145,6 +193,10 @@ class ControlSpec(_Strict):
 
 class MissionSpec(_Strict):
     name: str = Field(min_length=1)
+    origin: Annotated[Annotated[OriginSpec, Tag("fixed")] | Annotated[Literal["home"], Tag("home")],
+                      Discriminator(_origin_kind)] | None = Field(
+        None, title="the local frame's origin (the leader's start) on the Earth: {lat_deg, lon_deg, alt_amsl_m}, "
+                    "or home (the leader's home, known in flight); omitted: wherever the leader stands")
     altitude_m: Pos = Field(title="flight altitude above the start [m]")
     duration_s: Pos | None = Field(None, title="mission end [s]; default the last deadline")
     fleet: FleetSpec
