@@ -2,7 +2,7 @@
 
 The fleet (``vehicle-sim``) is spawned at the mission's launch grid: one home per vehicle
 (the sim's ``--homes-file``), each the launch position of its uav on the ground around
-``home``, so the mission starts from its planned state once the vehicles have climbed to the
+``home`` (the mission's ``origin`` when it has one on the Earth, else ArduPilot SITL's CMAC), so the mission starts from its planned state once the vehicles have climbed to the
 mission altitude. Every vehicle gets its own UDP port (the per-vehicle link model); the ground
 station learns the ports from the ``ready`` line the simulator prints.
 """
@@ -28,6 +28,7 @@ import pymap3d
 from ..errors import FlightError
 from ..link.signing import default_key_path
 from ..mission import Mission, load_mission
+from ..mission.geo import fixed_origin
 from .options import FlyOptions
 from .runner import MissionRunner
 
@@ -38,17 +39,24 @@ __all__ = ["DEMO_HOME", "SimProcess", "fly_demo", "fly_sitl", "launch_homes", "s
 DEMO_HOME = (-35.363261, 149.165230, 584.0)
 
 
-def launch_homes(mission: Mission, home: tuple[float, float, float] = DEMO_HOME) -> np.ndarray:
+def launch_homes(mission: Mission, home: tuple[float, float, float] | None = None) -> np.ndarray:
     """Home of every uav (N, 3) [lat deg, lon deg, alt m AMSL]: its launch position on the ground,
-    the leader (uav 0) at ``home``."""
-    ne = mission.start_ned_m[:, :2] - mission.start_ned_m[0, :2]
+    the leader (uav 0) at ``home``; a mission with an ``origin`` on the Earth is laid at it (its
+    launch slots, where ``fly`` expects the vehicles), whatever ``home`` says."""
+    origin = fixed_origin(mission)
+    if origin is not None:
+        home, ne = origin, mission.start_ned_m[:, :2]
+    else:
+        home = DEMO_HOME if home is None else home
+        ne = mission.start_ned_m[:, :2] - mission.start_ned_m[0, :2]
     lat, lon, alt = pymap3d.ned2geodetic(ne[:, 0], ne[:, 1], np.zeros(len(ne)), *home)
     return np.column_stack([lat, lon, alt])
 
 
 def start_homes(mission: Mission, start: str = "grid",
-                home: tuple[float, float, float] = DEMO_HOME) -> np.ndarray:
-    """Homes (N, 3) [lat deg, lon deg, alt m AMSL] of a fleet started ``start``:
+                home: tuple[float, float, float] | None = None) -> np.ndarray:
+    """Homes (N, 3) [lat deg, lon deg, alt m AMSL] of a fleet started ``start`` (around ``home``,
+    default the mission's origin, else :data:`DEMO_HOME`):
 
     * ``"grid"``: the mission's launch grid (:func:`launch_homes`);
     * ``"line"`` or ``"line:SPACING"``: in a line due east, SPACING m apart (default 15);
@@ -61,6 +69,7 @@ def start_homes(mission: Mission, start: str = "grid",
     n = mission.layout.size
     if kind == "grid" and not arg:
         return launch_homes(mission, home)
+    home = (fixed_origin(mission) or DEMO_HOME) if home is None else home
     if kind == "line":
         spacing = float(arg) if arg else 15.0
         if not spacing > 0:
@@ -184,7 +193,7 @@ class SimProcess:
 
 async def fly_demo(mission: Mission | str | os.PathLike[str], options: FlyOptions, *,
                    autopilot: str = "ardupilot", speedup: float = 1.0, sim_args: Sequence[str] | str = (),
-                   home: tuple[float, float, float] = DEMO_HOME, seed: int | None = None,
+                   home: tuple[float, float, float] | None = None, seed: int | None = None,
                    runner_hook: Any = None, status_stream: Any = None,
                    start: str = "grid") -> MissionRunner:
     """Start a ``vehicle-sim`` fleet (at the mission's launch grid, or as ``start`` says, see
@@ -233,7 +242,7 @@ async def fly_demo(mission: Mission | str | os.PathLike[str], options: FlyOption
 
 async def fly_sitl(mission: Mission | str | os.PathLike[str], options: FlyOptions, *,
                    kind: str, binary: str | os.PathLike[str], speedup: float = 1.0,
-                   start: str = "line", home: tuple[float, float, float] = DEMO_HOME,
+                   start: str = "line", home: tuple[float, float, float] | None = None,
                    port: int | None = None, status_stream: Any = None,
                    params: dict[str, float] | None = None) -> MissionRunner:
     """Fly ``mission`` on real SITL instances (``kind`` "arducopter" or "px4", see

@@ -23,6 +23,8 @@ from ..flight import FleetTime, FlightKernel
 from ..flight.goto import launch_assignment
 from ..mission import with_loop_latency
 from ..mission.feasibility import omega_max_of
+from ..mission.geo import fixed_origin
+from .anchoring import anchored_assignment
 from .startup import delivered_fraction, link_round_trip_s, request_telemetry
 from .taking_over import TakingOver
 
@@ -61,6 +63,10 @@ class Preflight(TakingOver):
         rec = self.takeover
         if rec is not None:  # which vehicle each uav of the flight taken over was
             order = np.asarray(await self._match_takeover(rec), dtype=np.int64)
+            origin_ne = np.zeros(2)
+        elif fixed_origin(self.mission) is not None:  # the common frame is the origin: slots fixed there
+            order = anchored_assignment(st.pos_ned_m[:, :2], self.mission.start_ned_m[:, :2],
+                                        [v.name for v in vehicles], keep_order=o.sysids is not None)
             origin_ne = np.zeros(2)
         else:
             order, origin_ne = launch_assignment(st.pos_ned_m[:, :2], self.mission.start_ned_m[:, :2],

@@ -77,6 +77,7 @@ from ..errors import FlightError, GcsSwarmError
 from ..link import FleetLink, GateLimits
 from ..link.signing import LinkSigning, default_key_path, load_keys
 from ..mission import Mission, load_mission
+from ..mission.geo import fixed_origin
 from .flight_phases import FlightPhases
 
 __all__ = ["MissionRunner"]
@@ -142,6 +143,8 @@ class MissionRunner(FlightPhases):
             ids = [v.sysid for v in rec.vehicles]
             if len(set(ids)) == len(ids):
                 expected = ids
+        elif (anchor := fixed_origin(self.mission)) is not None:
+            kwargs.setdefault("origin", anchor)  # the mission's origin on the Earth: positions are mission NED
         try:
             async with FleetLink.connect(self._connect, expected=expected, forward=o.forward,
                                          **kwargs) as fleet:
