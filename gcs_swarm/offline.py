@@ -27,6 +27,7 @@ from .dynamics import Disturbance
 from .flight.fly import InMemoryFlight, InMemoryTick, LinkDelay
 from .flight.plants import PLANTS, make_plant
 from .flightlog import FlightRecorder
+from .mission.geo import fixed_origin
 
 if TYPE_CHECKING:
     from .mission import Mission
@@ -115,7 +116,9 @@ def simulate(
     clock = cpu_cost_s
     bar = tqdm(total=ticks, unit="tick", desc=mission.name, file=sys.stderr, mininterval=0.5,
                disable=not progress, dynamic_ncols=True)
-    recorder = FlightRecorder(log_dir, mission.layout, plan=ctrl.plan())
+    # the mission's origin on the Earth, for the replay's map (a live flight's log has its frame)
+    anchor = fixed_origin(mission)
+    recorder = FlightRecorder(log_dir, mission.layout, plan=ctrl.plan() | ({"origin": list(anchor)} if anchor else {}))
 
     def record(tick: InMemoryTick) -> None:
         nonlocal t_rec

@@ -38,6 +38,9 @@ def _add_web_option(p: argparse.ArgumentParser) -> None:
                    help="serve the live view (top and side views, stage, errors, links, events, operator "
                         "controls) on 127.0.0.1:PORT, or HOST:PORT; demo: on by default (127.0.0.1:8765)")
     p.add_argument("--no-web", action="store_true", help="demo: no web view")
+    p.add_argument("--tiles", metavar="URL|FILE", default=None, help="the map's tiles: a URL template http(s)://HOST/{z}/{x}/{y}.png the browser fetches, or a "
+                        "local raster .mbtiles / .pmtiles file the ground station serves (no internet "
+                        "needed); default none: a scaled grid with lat / lon labels")
 
 
 def _web_view(args: argparse.Namespace, *, default: str | None) -> Any:
@@ -52,7 +55,7 @@ def _web_view(args: argparse.Namespace, *, default: str | None) -> Any:
             raise GcsSwarmError("--web needs the web extra: pip install 'gcs-swarm[web]'") from None
         return None  # the demo's default view without the extra: none
     host, port = parse_listen(listen)
-    return LiveView(WebConfig(host=host, port=port, stale_s=args.stale))
+    return LiveView(WebConfig(host=host, port=port, stale_s=args.stale, tiles=getattr(args, "tiles", None)))
 
 
 @contextlib.asynccontextmanager

@@ -215,7 +215,7 @@ def _run_view(args: argparse.Namespace) -> int:
     except ImportError:
         raise GcsSwarmError("view needs the web extra: pip install 'gcs-swarm[web]'") from None
     host, port = parse_listen(args.web or "127.0.0.1:8765")
-    view = ReplayView(args.log_dir, WebConfig(host=host, port=port))
+    view = ReplayView(args.log_dir, WebConfig(host=host, port=port, tiles=args.tiles))
 
     async def serve() -> None:
         import asyncio
@@ -239,6 +239,9 @@ def _add_view(subparsers: argparse._SubParsersAction) -> None:
                     "with its errors. Prints the URL; Ctrl-C stops.")
     p.add_argument("log_dir", metavar="DIR", help="flight log directory")
     p.add_argument("--web", metavar="[HOST:]PORT", default=None, help="where to serve (default 127.0.0.1:8765)")
+    p.add_argument("--tiles", metavar="URL|FILE", default=None, help="the map's tiles: a URL template http(s)://HOST/{z}/{x}/{y}.png the browser fetches, or a "
+                        "local raster .mbtiles / .pmtiles file the ground station serves (no internet "
+                        "needed); default none: a scaled grid with lat / lon labels")
     p.set_defaults(func=_run_view)
 
 

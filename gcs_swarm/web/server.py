@@ -63,7 +63,9 @@ from ..mqtt.commands import (
     parse_command,
 )
 from ..mqtt.payloads import event_payload
+from .mapscene import live_origin, map_fields, replay_origin
 from .scene import frame_message, live_scene, phase_message, replay_data, worst_pair
+from .tiles import add_map_routes, open_tiles
 
 __all__ = ["DEFAULT_PORT", "MESSAGES_PER_S", "LiveView", "ReplayView", "WebConfig", "WebError", "parse_listen"]
 
@@ -116,6 +118,8 @@ class WebConfig:
         The operator token (default: a new random one per run).
     stale_s : float
         Link age [s] past which a vehicle not flying is drawn as lost.
+    tiles : str or None
+        The map's tiles (:func:`gcs_swarm.web.tiles.open_tiles`: a URL template, an .mbtiles or .pmtiles file).
     """
 
     host: str = "127.0.0.1"
@@ -123,6 +127,7 @@ class WebConfig:
     rate_hz: float = MAX_FRAME_RATE_HZ
     token: str | None = None
     stale_s: float = 1.0
+    tiles: str | None = None
 
     def __post_init__(self) -> None:
         if not 0 < self.rate_hz <= MAX_FRAME_RATE_HZ:
@@ -212,6 +217,7 @@ class _Server:
         self.port: int = self.config.port
         self._index = _static("index.html").replace("{{MODE}}", self.mode)
         self._app_js = _static("app.js")
+        self.tiles = open_tiles(self.config.tiles)  # a bad --tiles fails here, before anything flies
 
     @property
     def token(self) -> str:
@@ -228,6 +234,7 @@ class _Server:
     def _routes(self, app: web.Application) -> None:
         app.router.add_get("/", self._page)
         app.router.add_get("/app.js", self._js)
+        add_map_routes(app, self.tiles)  # Leaflet, the map script, the tiles of a file
 
     async def __aenter__(self) -> Any:
         app = web.Application(client_max_size=MAX_COMMAND_BYTES)
@@ -313,6 +320,7 @@ class LiveView(_Server):
         self._scene: dict[str, Any] | None = None
         self._scene_of: Any = None
         self._scene_n = -1
+        self._scene_origin: list[float] | None = None
         self._last_frame_s = -math.inf
         self._last_tick_s = -math.inf
         self._last_snap: LiveSnapshot | None = None
@@ -446,12 +454,12 @@ class LiveView(_Server):
                 c.push(text)
 
     def _check_scene(self, runner: MissionRunner) -> None:
-        n = len(runner.vehicles)
-        if runner.mission is self._scene_of and n == self._scene_n:
+        n, origin = len(runner.vehicles), live_origin(runner)  # the origin: known once the fleet is
+        if runner.mission is self._scene_of and (n, origin) == (self._scene_n, self._scene_origin):
             return
         sysid = [int(v.sysid) for v in runner.vehicles] if n == runner.mission.layout.size else None
-        self._scene = live_scene(runner.mission, sysid=sysid)
-        self._scene_of, self._scene_n = runner.mission, n
+        self._scene = live_scene(runner.mission, sysid=sysid) | map_fields(runner.mission, origin, self.tiles)
+        self._scene_of, self._scene_n, self._scene_origin = runner.mission, n, origin
         for c in self.clients:
             c.push(self._scene_text(c))
 
@@ -562,6 +570,7 @@ class ReplayView(_Server):
         else:
             summary = summarize_grid(grid, plan)
         meta, self._data = replay_data(grid, plan, summary)
+        meta |= map_fields(plan, replay_origin(self.log_dir, plan), self.tiles)
         self.meta = meta
         self._meta_text = json.dumps(_clean(meta), separators=(",", ":"), allow_nan=False)
 

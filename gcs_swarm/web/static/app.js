@@ -242,10 +242,12 @@ function showScene() {
   $("role").dataset.operator = String(!!scene.operator);
   trail = new Float32Array(scene.n * TRAIL * 3).fill(NaN); trailHead = 0; trailLen = 0;
   if (!view) fit();
+  if (window.GeoMap) { GeoMap.scene(scene); dirty = true; }  // the map beside the top view (map.js)
 }
 
 function showFrame() {
   const f = frame;
+  if (window.GeoMap) GeoMap.frame(f);
   $("phase").textContent = f.phase; $("phase").dataset.phase = f.phase || "";
   const st = $("stage");
   st.dataset.stage = String(f.stage);
