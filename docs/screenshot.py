@@ -1,6 +1,11 @@
 """Take the README's screenshot: the live view of a demo flight, in Debian's headless Chromium.
 
     .venv/bin/python docs/screenshot.py missions/paper_obstacle.yaml docs/web_view_paper_obstacle.png --at 240
+    .venv/bin/python docs/screenshot.py missions/quick_demo_geo.yaml docs/web_view_map.png --at 27 --make-tiles
+
+``--tiles URL|FILE`` is passed to the demo (the map's tiles); ``--make-tiles`` first makes a
+small synthetic MBTiles file around the mission's origin (tests/maptiles.py: fields drawn
+here, nothing downloaded) and uses it.
 
 Flies the mission with `gcs-swarm demo` (speed-up 5, 50 Hz physics) with the web view on a free
 port, opens the printed URL (with the token) and saves the page once the mission time passes
@@ -31,12 +36,26 @@ def main() -> int:
     ap.add_argument("--at", type=float, default=240.0, help="mission time of the screenshot [s]")
     ap.add_argument("--speedup", type=float, default=5.0)
     ap.add_argument("--size", default="1600,1000")
+    ap.add_argument("--tiles", default=None, help="the map's tiles (gcs-swarm demo --tiles)")
+    ap.add_argument("--make-tiles", action="store_true", help="make a synthetic MBTiles around the origin")
     a = ap.parse_args()
     with tempfile.TemporaryDirectory() as d:
+        if a.make_tiles:
+            sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+            from maptiles import make_mbtiles
+
+            from gcs_swarm.mission import load_mission
+            from gcs_swarm.mission.geo import fixed_origin
+
+            origin = fixed_origin(load_mission(a.mission, check=False))
+            if origin is None:
+                raise SystemExit(f"{a.mission} has no origin: --make-tiles needs one")
+            a.tiles = str(make_mbtiles(Path(d) / "site.mbtiles", origin[0], origin[1], radius_m=500.0,
+                                       zooms=(16, 17, 18)))
         demo = subprocess.Popen(
             [sys.executable, "-m", "gcs_swarm.cli", "demo", a.mission, "--speedup", str(a.speedup),
              "--sim-args", "--physics-rate 50", "--web", "127.0.0.1:0", "--log", str(Path(d) / "log"),
-             "--no-plots", "--quiet"], stdout=subprocess.PIPE, text=True)
+             "--no-plots", "--quiet", *(["--tiles", a.tiles] if a.tiles else [])], stdout=subprocess.PIPE, text=True)
         try:
             assert demo.stdout is not None
             url = None

@@ -16,15 +16,17 @@ import pymap3d
 import pytest
 import yaml
 from hostspeed import affordable_speedup
+from memfleet import TRIO, SimulatedTimeLoop, fly
 
 from gcs_swarm.cli import main
 from gcs_swarm.errors import FlightError, MissionError
-from gcs_swarm.flightlog import summarize
+from gcs_swarm.flightlog import read_plan, summarize
 from gcs_swarm.live import FlyOptions
 from gcs_swarm.live.anchoring import anchored_assignment, launch_tolerance_m
 from gcs_swarm.live.demo import fly_demo, launch_homes, start_homes
 from gcs_swarm.mission import build_mission, load_mission
 from gcs_swarm.mission.geo import fixed_origin
+from gcs_swarm.web.mapscene import replay_origin
 
 ROOT = Path(__file__).resolve().parents[1]
 GEO = ROOT / "missions" / "quick_demo_geo.yaml"
@@ -117,6 +119,28 @@ def test_vehicles_away_from_their_slots_are_refused_by_name_and_the_rest_assigne
     assert "uav-a" not in msg
 
 
+def test_fly_refuses_a_fleet_standing_away_from_the_origins_slots_before_anything_arms(tmp_path):
+    """The real runner against the simulator in memory (tests/memfleet.py), in simulated time:
+    the trio anchored at the origin, one co-leader's vehicle carried 30 m south of its slot."""
+    mission = build_mission({**TRIO, "origin": {"lat_deg": ORIGIN[0], "lon_deg": ORIGIN[1], "alt_amsl_m": ORIGIN[2]}},
+                            path="trio_geo")
+    homes = launch_homes(mission)
+    n, e, _ = mission.start_ned_m[2]
+    homes[2] = pymap3d.ned2geodetic(n - 30.0, e, 0.0, *ORIGIN)
+    seen: list = []
+
+    async def watch(runner, fleet) -> None:
+        seen.append(fleet)
+
+    opts = FlyOptions(log_dir=tmp_path, plots=False, predict=False, status=False)
+    with SimulatedTimeLoop() as loop, pytest.raises(FlightError) as exc:
+        loop.run_until_complete(fly(mission, opts, script=watch, homes=homes))
+    msg = str(exc.value)
+    assert "anchored to the Earth" in msg and "1 vehicle(s)" in msg
+    assert "stands 30.0 m from the nearest launch slot (uav 2's; it lies north)" in msg
+    assert seen and not seen[0].armed().any()  # refused before anything armed
+
+
 # ---- live: the anchored mission flown on vehicle-sim -------------------------------------------
 
 @pytest.mark.slow
@@ -135,3 +159,6 @@ async def test_an_anchored_mission_flies_from_homes_at_its_origin_and_meets_ever
     errs = [st["max_formation_err_m"] for st in s["stages"]]
     assert len(errs) == len(m.stages) and max(errs) <= m.deadline_tolerance_m, errs
     assert s["min_pairwise_distance"]["distance_m"] >= m.safety_radius_m
+    # the replay finds where the flight was on the Earth in the log (its takeover record's frame)
+    origin = replay_origin(log, read_plan(log))
+    assert origin is not None and origin[:2] == pytest.approx(list(ORIGIN[:2]), abs=1e-7)

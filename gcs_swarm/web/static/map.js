@@ -84,7 +84,7 @@ window.GeoMap = (() => {
     if (!m || !m.origin || typeof L === "undefined") { document.body.dataset.map = "off"; return; }
     document.body.dataset.map = "on";
     if (!map) {
-      map = L.map(box(), { zoomSnap: 0.25, attributionControl: true });
+      map = L.map(box(), { zoomSnap: 1, attributionControl: true });  // whole zooms: tiles unscaled, no seams
       renderer = L.canvas({ padding: 0.2 });
       statics = L.layerGroup().addTo(map);
       L.control.scale({ imperial: false }).addTo(map);
@@ -141,7 +141,7 @@ window.GeoMap = (() => {
     if (shown && n) b.dataset.leader = JSON.stringify(ll(pos[0], pos[1]).map((x) => Number(x.toFixed(7))));
     if (shown && !user) {  // follow the swarm until the operator pans or zooms (double-click: follow again)
       const c = L.latLng(ll(sn / shown, se / shown));
-      if (!fitted || !map.getBounds().pad(-0.2).contains(c)) { map.panTo(c, { animate: false }); fitted = true; }
+      if (!fitted || !map.getBounds().pad(-0.3).contains(c)) { map.panTo(c, { animate: false }); fitted = true; }
     }
   }
 
