@@ -9,7 +9,8 @@ Two kinds of messages reach the page over the websocket, each a JSON object with
      "safety_radius_m": 2.0, "obstacles": [...plan.json's...],
      "route": [[n, e, d], ...],                 # the leader's reference [m; mission NED]
      "stages": [{"name": "form", "t_start": 0.0, "t_deadline": 20.0}, ...],
-     "duration_s": 60.0, "operator": true}      # operator: this connection may command
+     "duration_s": 60.0, "operator": true,      # operator: this connection may command
+     "map": {"origin": [lat, lon, alt], "tiles": {...}}}   # where it is on the Earth (mapscene.py)
 
 ``frame`` (at most ``rate_hz`` a second, the newest only): the flight now. Per-vehicle arrays
 are little-endian typed arrays in base64 (a 1,000-vehicle frame is ~25 kB and costs tens of
