@@ -132,7 +132,8 @@ window.GeoMap = (() => {
       const N = pos[3 * i], E = pos[3 * i + 1], c = marks[i];
       if (!isFinite(N) || !isFinite(E)) { if (c._map) c.remove(); continue; }
       c.setLatLng(ll(N, E));
-      if (f.state) c.setStyle({ fillOpacity: f.state[i] === 0 ? 1 : 0.35 });
+      const op = f.state && f.state[i] !== 0 ? 0.35 : 1;  // not flying: faded
+      if (c.options.fillOpacity !== op) c.setStyle({ fillOpacity: op });
       if (!c._map) c.addTo(map);
       shown++; sn += N; se += E;
     }
