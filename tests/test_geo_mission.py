@@ -22,7 +22,7 @@ from gcs_swarm.cli import main
 from gcs_swarm.errors import FlightError, MissionError
 from gcs_swarm.flightlog import read_plan, summarize
 from gcs_swarm.live import FlyOptions
-from gcs_swarm.live.anchoring import anchored_assignment, launch_tolerance_m
+from gcs_swarm.live.anchoring import anchored_assignment, ground_note, launch_tolerance_m
 from gcs_swarm.live.demo import fly_demo, launch_homes, start_homes
 from gcs_swarm.mission import build_mission, load_mission
 from gcs_swarm.mission.geo import fixed_origin
@@ -117,6 +117,10 @@ def test_vehicles_away_from_their_slots_are_refused_by_name_and_the_rest_assigne
     msg = str(exc.value)
     assert "1 vehicle(s) stand farther than 3.0 m" in msg and "uav-d stands 34.3 m from the nearest launch slot (uav 3's; it lies west)" in msg
     assert "uav-a" not in msg
+    # --sysids: vehicle i is uav i, and one standing on another's slot is named with its own
+    with pytest.raises(FlightError, match=r"uav-a stands 6\.\d m from the slot of uav 0 \(it lies"):
+        anchored_assignment(grid[[1, 0, 2, 3]], grid, names, keep_order=True)
+    assert ground_note(2.0, "uav-a") == "" and "12.0 m below the mission's origin" in ground_note(-12.0, "uav-a")
 
 
 def test_fly_refuses_a_fleet_standing_away_from_the_origins_slots_before_anything_arms(tmp_path):

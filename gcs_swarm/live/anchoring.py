@@ -21,10 +21,25 @@ from scipy.spatial import cKDTree
 
 from ..errors import FlightError
 
-__all__ = ["anchored_assignment", "launch_tolerance_m"]
+__all__ = ["GROUND_NOTE_M", "anchored_assignment", "ground_note", "launch_tolerance_m"]
 
 #: The smallest tolerance [m]: a GPS without RTK stands a couple of metres off where it is.
 MIN_LAUNCH_TOLERANCE_M = 3.0
+#: The leader's ground this far [m] above or below the origin's ``alt_amsl_m`` is told: a GPS's
+#: altitude is good to a few metres, and the flight is flown from the leader's ground anyway.
+GROUND_NOTE_M = 5.0
+
+
+def ground_note(leader_up_m: float, leader: str) -> str:
+    """What the operator is told when the leader stands ``leader_up_m`` [m] above (below:
+    negative) the origin's altitude; "" within :data:`GROUND_NOTE_M`. The flight's altitudes are
+    above the leader's ground, but a sphere given in ``center_latlon_alt`` (m AMSL) was placed
+    about the origin's altitude: that far off, it is that much nearer the swarm, or farther."""
+    if not abs(leader_up_m) > GROUND_NOTE_M:
+        return ""
+    return (f"gcs-swarm: warning: the leader ({leader}) stands {abs(leader_up_m):.1f} m "
+            f"{'above' if leader_up_m > 0 else 'below'} the mission's origin alt_amsl_m; altitudes are flown "
+            "above its ground, but obstacles given in m AMSL were placed about the origin's: check it")
 
 
 def launch_tolerance_m(launch_ne_m: ArrayLike) -> float:

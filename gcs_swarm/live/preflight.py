@@ -24,7 +24,7 @@ from ..flight.goto import launch_assignment
 from ..mission import with_loop_latency
 from ..mission.feasibility import omega_max_of
 from ..mission.geo import fixed_origin
-from .anchoring import anchored_assignment
+from .anchoring import anchored_assignment, ground_note
 from .startup import delivered_fraction, link_round_trip_s, request_telemetry
 from .taking_over import TakingOver
 
@@ -68,6 +68,9 @@ class Preflight(TakingOver):
             order = anchored_assignment(st.pos_ned_m[:, :2], self.mission.start_ned_m[:, :2],
                                         [v.name for v in vehicles], keep_order=o.sysids is not None)
             origin_ne = np.zeros(2)
+            note = ground_note(-float(st.pos_ned_m[order[0], 2]), vehicles[order[0]].name)
+            if note:
+                self.printer.message(note)
         else:
             order, origin_ne = launch_assignment(st.pos_ned_m[:, :2], self.mission.start_ned_m[:, :2],
                                                  keep_order=o.sysids is not None)
