@@ -170,8 +170,10 @@ async def test_the_live_map_shows_the_swarm_over_tiles_from_the_local_file(brows
             await page.wait("a map marker per vehicle", lambda v: v == str(n), "document.getElementById('map').dataset.markers")
             loaded = await page.wait("tiles drawn", lambda v: v and int(v) >= 4,
                                      "document.getElementById('map').dataset.tilesLoaded", timeout_s=20)
-            assert await page.js("document.getElementById('map').dataset.tileErrors") == "0"
             assert view.tiles is not None and view.tiles.served >= int(loaded)
+            # a tile the page could not draw is one beyond the file's 250 m (404), never a broken one
+            errors = int(await page.js("document.getElementById('map').dataset.tileErrors"))
+            assert errors == view.tiles.missing
             # the leader is drawn where it is on the Earth (the page's tangent plane against pymap3d)
             lead = json.loads(await page.js("document.getElementById('map').dataset.leader"))
             pos = runner.pos[0]
