@@ -3,7 +3,7 @@
 Replays each recording of ``tests/data/autopilots/`` on vehicle-sim's matching flavour
 (``vehicle_sim.replay``), prints the per-axis RMS and max of ``|v_sim - v_real|`` beside the
 paper's double integrator (what vehicle-sim was before its autopilot models), writes
-``benchmarks/results/autopilot_fit.json`` and, with ``--plot``, ``docs/autopilot_response.png``.
+``autopilot_fit.json`` in the results directory (``benchmarks/_results.py``) and, with ``--plot``, ``docs/autopilot_response.png``.
 
     .venv/bin/python benchmarks/autopilot_fit.py [--plot]
 """
@@ -15,6 +15,7 @@ import json
 from pathlib import Path
 
 import numpy as np
+from _results import results_dir
 
 from vehicle_sim import Disturbance
 from vehicle_sim.replay import compare, load_recording, replay
@@ -70,7 +71,7 @@ def main(argv: list[str] | None = None) -> int:
             a, b = r["vehicle_sim"][ax], r["double_integrator_profile_only"][ax]
             print(f"  {ax}: vehicle-sim RMS {a['rms_mps']:.3f} max {a['max_mps']:.3f} m/s   "
                   f"double integrator RMS {b['rms_mps']:.3f} max {b['max_mps']:.3f} m/s")
-    out = ROOT / "benchmarks" / "results"
+    out = results_dir()
     out.mkdir(parents=True, exist_ok=True)
     (out / "autopilot_fit.json").write_text(json.dumps(results, indent=2) + "\n")
     print(f"wrote {out / 'autopilot_fit.json'}")

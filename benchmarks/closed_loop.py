@@ -35,7 +35,7 @@ everything in its own process. It adds the time spent in the bridge's per-tick h
 client in another process, with the operator token, reading every frame it is sent). It adds
 the time spent in the view's per-tick hook and the frames sent and dropped.
 
-Prints the figures and writes ``benchmarks/results/closed_loop.json`` (``closed_loop_mqtt.json``
+Prints the figures and writes ``closed_loop.json`` in the results directory (``benchmarks/_results.py``) (``closed_loop_mqtt.json``
 for ``--mqtt``, ``closed_loop_web.json`` for ``--web``).
 """
 
@@ -53,6 +53,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from _results import results_dir
 
 from gcs_swarm.live import FlyOptions, MissionRunner, SimProcess, launch_homes, write_homes_file
 from gcs_swarm.mission import build_mission
@@ -307,7 +308,7 @@ def main() -> None:
     a = ap.parse_args()
     if a.web:
         results = asyncio.run(run_web(a.seconds))  # prints each run as it ends
-        out = ROOT / "benchmarks" / "results" / "closed_loop_web.json"
+        out = results_dir() / "closed_loop_web.json"
         out.parent.mkdir(parents=True, exist_ok=True)
         out.write_text(json.dumps({"benchmark": "closed_loop --web", "python": platform.python_version(),
                                    "machine": platform.machine(), "results": results}, indent=2) + "\n")
@@ -317,7 +318,7 @@ def main() -> None:
         results = asyncio.run(run_mqtt(a.seconds))
         for r in results:
             _print(r)
-        out = ROOT / "benchmarks" / "results" / "closed_loop_mqtt.json"
+        out = results_dir() / "closed_loop_mqtt.json"
         out.parent.mkdir(parents=True, exist_ok=True)
         out.write_text(json.dumps({"benchmark": "closed_loop --mqtt", "python": platform.python_version(),
                                    "machine": platform.machine(), "results": results}, indent=2) + "\n")
@@ -328,7 +329,7 @@ def main() -> None:
         r = asyncio.run(run_one(n, a.seconds, substeps=a.substeps, signing=a.signing))
         results.append(r)
         _print(r)
-    out = ROOT / "benchmarks" / "results" / ("closed_loop_signing.json" if a.signing else "closed_loop.json")
+    out = results_dir() / ("closed_loop_signing.json" if a.signing else "closed_loop.json")
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps({"benchmark": "closed_loop", "python": platform.python_version(),
                                "machine": platform.machine(), "results": results}, indent=2) + "\n")

@@ -1,7 +1,7 @@
 """Benchmark: one SwarmController.step for 43, 1,000 and 10,000 UAVs, and an offline paper flight.
 
 Run: ``.venv/bin/python benchmarks/controller_step.py [--quick]``. Prints the figures and writes
-``benchmarks/results/controller_step.json``. Bigger layouts keep the hierarchy (more groups and
+``controller_step.json`` in the results directory (``benchmarks/_results.py``). Bigger layouts keep the hierarchy (more groups and
 followers): 1,000 = 1 + 37 x (1 + 26), 10,000 = 1 + 99 x (1 + 100). Each step is timed in the
 formed formation (every UAV near its slot, a little noise) mid-stage, single thread.
 """
@@ -19,6 +19,7 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import numpy as np
+from _results import results_dir
 
 from gcs_swarm.control import SwarmController
 from gcs_swarm.mission import build_mission, load_mission
@@ -108,7 +109,7 @@ def main() -> None:
           f"(controller {flight['controller_ms_per_step']:.3f} ms/step; goal >= 50x)")
     out = {"benchmark": "controller_step", "python": platform.python_version(), "machine": platform.machine(),
            "steps": rows, "growth_exponent_1k_10k": float(n_ratio), "offline_flight": flight}
-    dest = ROOT / "benchmarks" / "results" / "controller_step.json"
+    dest = results_dir() / "controller_step.json"
     dest.parent.mkdir(parents=True, exist_ok=True)
     dest.write_text(json.dumps(out, indent=2) + "\n")
     print(f"wrote {dest.relative_to(ROOT)}")

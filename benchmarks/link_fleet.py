@@ -7,7 +7,7 @@ position, then send acceleration setpoints to the whole fleet at 20 Hz (zero acc
 vehicles are disarmed on the ground) while reading ``fleet.state()`` each tick. Reports the
 time to discover and to be ready, the telemetry age, and this process's CPU share in the
 steady window. Traffic stays on 127.0.0.1; the run takes ~20 s. Writes
-``benchmarks/results/link_fleet.json``.
+``link_fleet.json`` in the results directory (``benchmarks/_results.py``).
 
     .venv/bin/python benchmarks/link_fleet.py [--vehicles 1000] [--rate 10] [--window 8]
 """
@@ -25,6 +25,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from _results import results_dir
 
 from gcs_swarm.link import FleetLink
 
@@ -81,7 +82,7 @@ def main(argv: list[str] | None = None) -> int:
           f"GCS {100 * r['gcs_core_share']:.0f} % of a core at {r['telemetry_hz']:g} Hz telemetry + 20 Hz setpoints "
           f"({r['setpoint_ticks_per_s']:.1f} ticks/s); worst telemetry age median {r['max_age_s_p50']:.3f} s, "
           f"max {r['max_age_s_max']:.3f} s; loss {100 * r['loss_ratio']:.2f} % (load {r['load_avg']:.1f})")
-    out = ROOT / "benchmarks" / "results" / "link_fleet.json"
+    out = results_dir() / "link_fleet.json"
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(r, indent=2) + "\n")
     print(f"wrote {out.relative_to(ROOT)}")

@@ -12,7 +12,7 @@
   included.
 
 Best of several repeats (the machine is shared). Prints the figures and writes
-``benchmarks/results/link_receive.json``.
+``link_receive.json`` in the results directory (``benchmarks/_results.py``).
 
     .venv/bin/python benchmarks/link_receive.py [--vehicles 1000] [--rounds 20]
 """
@@ -27,6 +27,7 @@ import socket
 import time
 from pathlib import Path
 
+from _results import results_dir
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from gcs_swarm.link import FleetLink, UdpLink
@@ -125,7 +126,7 @@ def main(argv: list[str] | None = None) -> int:
           f"{parse['fast_with_global_us']:.2f} / {parse['general_with_global_us']:.2f} us")
     print(f"UDP receive, {udp['vehicles']} sockets in one loop: {udp['cpu_us_per_datagram']:.2f} us CPU "
           f"({udp['wall_us_per_datagram']:.2f} us wall) per datagram, lost {udp['lost']}")
-    out = ROOT / "benchmarks" / "results" / "link_receive.json"
+    out = results_dir() / "link_receive.json"
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps({"benchmark": "link_receive", "python": platform.python_version(),
                                "machine": platform.machine(), "on_data": parse, "udp": udp}, indent=2) + "\n")

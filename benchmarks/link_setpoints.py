@@ -6,7 +6,7 @@
   one UDP datagram per vehicle to 127.0.0.1), per fleet tick and as a share of one core at 20 Hz;
 * parsing telemetry (LOCAL_POSITION_NED through ``PeerCodec`` + ``VehicleSession``), per message.
 
-Prints the figures and writes ``benchmarks/results/link_setpoints.json``. Traffic goes only to
+Prints the figures and writes ``link_setpoints.json`` in the results directory (``benchmarks/_results.py``). Traffic goes only to
 a sink socket on 127.0.0.1; the run takes a few seconds.
 
     .venv/bin/python benchmarks/link_setpoints.py [--vehicles 1000]
@@ -23,6 +23,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from _results import results_dir
 
 from gcs_swarm.link import FleetLink, UdpLink, VehicleSession
 from gcs_swarm.link.codec import make_codec
@@ -121,7 +122,7 @@ def main(argv: list[str] | None = None) -> int:
           f"= {100 * send['core_share_at_20hz']:.1f} % of a core at 20 Hz")
     print(f"telemetry parse: {parse['parse_us_per_message']:.2f} us a LOCAL_POSITION_NED "
           f"= {100 * result['telemetry_core_share_20hz']:.1f} % of a core for {n} vehicles at 20 Hz")
-    out = ROOT / "benchmarks" / "results" / "link_setpoints.json"
+    out = results_dir() / "link_setpoints.json"
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(result, indent=2) + "\n")
     print(f"wrote {out.relative_to(ROOT)}")

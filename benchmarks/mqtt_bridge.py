@@ -11,7 +11,7 @@ tick it steps the point-mass model of N vehicles (the loop's own work), then cal
   (same loop, no bridge) — the bridge's sender runs on the same event loop, so its JSON work
   shows up here, not in the call time.
 
-Prints the figures and writes ``benchmarks/results/mqtt_bridge.json``. About 5 s per rate.
+Prints the figures and writes ``mqtt_bridge.json`` in the results directory (``benchmarks/_results.py``). About 5 s per rate.
 
     .venv/bin/python benchmarks/mqtt_bridge.py [--vehicles 1000] [--rates 1,2,5,10] [--seconds 4]
 """
@@ -34,6 +34,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
 
+from _results import results_dir  # noqa: E402
 from mosquitto import Mosquitto, find_mosquitto  # noqa: E402
 
 from gcs_swarm.mqtt import MqttBridge, MqttConfig, SwarmState, VehicleTelemetry  # noqa: E402
@@ -186,7 +187,7 @@ def main() -> int:
         print(f"{r['telemetry_rate_hz']:>7g} {r['published_msgs_per_s']:>10.0f} {r['received_msgs_per_s'] or 0:>10.0f} "
               f"{r['received_telemetry_msgs']:>7}/{r['expected_telemetry_msgs']:<6} {r['dropped_telemetry_msgs']:>8} "
               f"{c['p50']:>11.3f} {c['p99']:>11.3f} {lt['p50']:>11.2f} {lt['p99']:>11.2f} {lt['max']:>9.2f}")
-    out = ROOT / "benchmarks" / "results" / "mqtt_bridge.json"
+    out = results_dir() / "mqtt_bridge.json"
     out.write_text(json.dumps(res, indent=2) + "\n")
     print(f"wrote {out}")
     return 0

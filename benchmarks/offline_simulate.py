@@ -1,9 +1,11 @@
 """Speed of the offline closed-loop flight (``gcs-swarm simulate``) on the paper's missions.
 
-Goal (issue 3): the 430 s, 43-uav paper obstacle mission at 20 Hz >= 50x faster than real time
-(< 8.6 s of wall time), recording included. Prints the figures per mission and writes
-``benchmarks/results/offline_simulate.json``. Each mission is flown once (the machine is shared);
-pass ``--repeat N`` for the best of N.
+Goal (issue 3, raised by issue 20): the 430 s, 43-uav paper obstacle mission at 20 Hz >= 100x
+faster than real time (< 4.3 s of wall time), the flight kernel, the plant, flight.csv and
+summary.json included, and in the first run the compiled loops' first call in the process
+(numba loading them from its cache, ~0.5 s) too. Prints the figures per mission and writes ``offline_simulate.json`` in the
+results directory (``benchmarks/_results.py``). Each mission is flown once (the machine is
+shared); pass ``--repeat N`` for the best of N.
 
     .venv/bin/python benchmarks/offline_simulate.py [--repeat N] [MISSION.yaml ...]
 """
@@ -17,6 +19,8 @@ import platform
 import sys
 import tempfile
 from pathlib import Path
+
+from _results import results_dir
 
 from gcs_swarm.offline import simulate
 
@@ -50,11 +54,11 @@ def main(argv: list[str] | None = None) -> int:
               f"{best['dynamics_s'] * per_tick:.0f} us, recorder {best['record_s'] * per_tick:.0f} us; "
               f"summary {best['summary_s']:.2f} s; flight.csv {best['flight_csv_mb']:.1f} MB")
         results.append(best)
-    out = ROOT / "benchmarks" / "results" / "offline_simulate.json"
+    out = results_dir() / "offline_simulate.json"
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps({
         "benchmark": "offline_simulate",
-        "goal": "paper missions at 20 Hz >= 50x real time (430 s obstacle mission < 8.6 s)",
+        "goal": "paper missions at 20 Hz >= 100x real time (430 s obstacle mission < 4.3 s)",
         "python": sys.version.split()[0], "machine": platform.machine(), "cpus": os.cpu_count(),
         "repeat": args.repeat, "results": results,
     }, indent=2) + "\n")

@@ -4,7 +4,8 @@ Flies MISSION on K real SITL instances (ArduCopter SITL or PX4 SIH, see
 ``docs/real_autopilots.md`` for building them here), started ``--start`` (default: a line 15 m
 apart), then on a vehicle-sim fleet of the matching flavour from the same start at the same
 speed-up, and prints per-stage deadline errors (worst formation error), min separation and
-saturation side by side. Writes ``benchmarks/results/real_autopilot-<kind>-<mission>-<start>.json``.
+saturation side by side. Writes ``real_autopilot-<kind>-<mission>-<start>.json`` in the results
+directory (``benchmarks/_results.py``).
 
     .venv/bin/python benchmarks/real_autopilot.py --autopilot arducopter \\
         --binary /path/to/arducopter [--mission missions/seven_real.yaml] [--start line] [--speedup 4]
@@ -26,6 +27,8 @@ import tempfile
 import time
 from pathlib import Path
 from typing import Any
+
+from _results import results_dir
 
 from gcs_swarm.live import FlyOptions
 from gcs_swarm.live.demo import fly_demo, fly_sitl
@@ -107,7 +110,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"  {'min separation':22s}{r['min_separation_m']:>18.2f} m{s['min_separation_m']:>14.2f} m")
     print(f"  {'saturated uav-ticks':22s}{r['saturated_uav_ticks']:>20d}{s['saturated_uav_ticks']:>16d}")
     print(f"  {'lost uavs':22s}{r['lost_uavs']!s:>20s}{s['lost_uavs']!s:>16s}")
-    out = ROOT / "benchmarks" / "results"
+    out = results_dir()
     out.mkdir(parents=True, exist_ok=True)
     path = out / f"real_autopilot-{res['autopilot']}-{res['mission']}-{res['start'].replace(':', '_')}.json"
     path.write_text(json.dumps(res, indent=2) + "\n")

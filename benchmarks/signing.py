@@ -21,7 +21,7 @@ Verify (what it receives), per LOCAL_POSITION_NED frame of a fleet vehicle:
   pymavlink, then :meth:`LinkSigning.admit`), unsigned vs signed.
 
 Best of several repeats (the machine is shared). Prints the figures and writes
-``benchmarks/results/signing.json``.
+``signing.json`` in the results directory (``benchmarks/_results.py``).
 
     .venv/bin/python benchmarks/signing.py [--vehicles 1000] [--repeat 5]
 """
@@ -35,6 +35,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from _results import results_dir
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from gcs_swarm.link.codec import PeerCodec
@@ -182,7 +183,7 @@ def main() -> None:
           f"{recv['fleet_protocol_general_signed_us_per_frame']:.2f} us/frame")
     print(f"verify, PeerCodec general path (pymavlink + rule): unsigned {recv['general_unsigned_us_per_frame']:.2f} us/frame, "
           f"signed {recv['general_signed_us_per_frame']:.2f} us/frame")
-    out = ROOT / "benchmarks" / "results" / "signing.json"
+    out = results_dir() / "signing.json"
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps({"benchmark": "signing", "python": platform.python_version(),
                                "machine": platform.machine(), "vehicles": a.vehicles,

@@ -18,7 +18,7 @@ fell behind real time (its ``behind=`` status figure) over the window.
     .venv/bin/python benchmarks/sim_scale.py [--sizes 250,500,1000,1500,2000] [--window 4]
     .venv/bin/python benchmarks/sim_scale.py --sizes "" --closed-loop 1000 --closed-seconds 15
 
-Prints a table and writes benchmarks/results/sim_scale.json.
+Prints a table and writes sim_scale.json in the results directory (benchmarks/_results.py).
 """
 
 from __future__ import annotations
@@ -33,9 +33,9 @@ import subprocess
 import sys
 import threading
 import time
-from pathlib import Path
 
 import numpy as np
+from _results import results_dir
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from gcs_swarm.wire import FrameEncoder
@@ -362,7 +362,7 @@ def main() -> None:
                     help="vehicles under the closed-loop ground-station load (0: skip)")
     ap.add_argument("--closed-seconds", type=float, default=15.0, help="closed-loop window [s]")
     a = ap.parse_args()
-    path = Path(__file__).parent / "results" / "sim_scale.json"
+    path = results_dir() / "sim_scale.json"
     try:  # a part not run keeps its previous figures
         out = json.loads(path.read_text())
     except (OSError, ValueError):
