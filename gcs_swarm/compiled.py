@@ -1,4 +1,4 @@
-"""Compiled twins of the per-tick geometry of a small fleet (numba, cached on disk).
+"""Compiled twins of the per-tick loops of a small fleet (numba, cached on disk).
 
 At 43 vehicles a control tick's geometry is a few thousand multiplications, but written with
 numpy it is dozens of array calls of ~3 us each: the call overhead, not the arithmetic, was most
@@ -10,7 +10,13 @@ where comparing every pair is cheaper than a k-d tree:
 - :func:`pair_repulsion_small` for :func:`gcs_swarm.control.repulsion.pair_repulsion`;
 - :func:`separation_small` and :func:`min_clearance_where` (the smallest of
   :meth:`gcs_swarm.control.obstacles.ObstacleSet.clearances_m`) for
-  :func:`gcs_swarm.flight.kernel.separation_and_clearance`.
+  :func:`gcs_swarm.flight.kernel.separation_and_clearance`;
+- :func:`velocity_reference_update` for :meth:`gcs_swarm.control.feedforward.VelocityReference.update`
+  (any size: it is one pass over the vehicles);
+- :func:`point_mass_step_calm` for :meth:`gcs_swarm.dynamics.PointMassModel.step` in calm air
+  (any size).
+
+:func:`warm_up` loads them all before a flight's first tick.
 
 Each twin pair has its equivalence test (the same numbers to rounding, the same pairs and
 neighbours). The arithmetic is the twin's, term for term; only the order of summation differs.
@@ -24,7 +30,7 @@ import numpy as np
 from numba import njit
 
 __all__ = ["SMALL_FLEET_MAX", "min_clearance_small", "min_clearance_where", "pair_repulsion_small",
-           "separation_small"]
+           "point_mass_step_calm", "separation_small", "velocity_reference_update", "warm_up"]
 
 #: up to this many vehicles the compiled loops compare every pair (4,560 pairs at 96)
 SMALL_FLEET_MAX = 96
@@ -290,3 +296,21 @@ def point_mass_step_calm(pos, vel, acc_state, cmd, dt, max_accel, max_speed, lag
             pos[i, 2] = ground[i]
             vel[i, 2] = min(vel[i, 2], 0.0)
             acc_state[i, 2] = min(acc_state[i, 2], 0.0)
+
+
+def warm_up() -> None:
+    """Load every loop of this module now (numba's first call in a process costs ~0.5 s, each
+    next loop ~10 ms): a flight calls this before its first tick, so that no live step stalls."""
+    p = np.zeros((2, 3))
+    p[1, 0] = 10.0
+    none = np.zeros(0)
+    pair_repulsion_small(p, p, 1.0, 5.0, 1.0, np.zeros(0, dtype=np.bool_), none)
+    pair_repulsion_small(p, p, 1.0, 5.0, 1.0, np.ones(2, dtype=np.bool_), np.zeros(2))
+    yes = np.ones(2, dtype=np.bool_)
+    separation_small(p, yes)
+    c3 = np.zeros((0, 3))
+    c2 = np.zeros((0, 2))
+    min_clearance_where(p, yes, c3, none, c2, none, none)
+    velocity_reference_update(0.0, p.copy(), p.copy(), yes, p.copy(), p.copy(), np.zeros(2), np.zeros(2),
+                              np.zeros(2), 1.0, 1.0, 1.0)
+    point_mass_step_calm(p.copy(), p.copy(), p.copy(), p.copy(), 0.05, 1.0, 1.0, 0.5, 0.0, 0.0, np.zeros(2))

@@ -13,6 +13,10 @@ ensure_venv() {
         rm -f "$VENV"/.installed-*
         touch "$stamp"
     fi
+    # numba compiles the per-tick loops once per machine (cached under __pycache__): here, not
+    # in the first flight of every test worker at once (a no-op when the cache is current)
+    "$VENV/bin/python" -c "from gcs_swarm.compiled import warm_up; warm_up()
+from gcs_swarm.flightlog.rows_text import warm_up as rows; rows()"
 }
 
 ensure_mosquitto() {

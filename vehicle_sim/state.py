@@ -17,6 +17,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from gcs_swarm.compiled import warm_up
+
 from .dynamics import Disturbance, PointMassModel, VehicleLimits
 from .poscontrol import (
     ACC,
@@ -111,6 +113,7 @@ class FleetState:
         self.limits = limits or AIRFRAMES["px4" if autopilot == "px4" else "ardupilot"]
         self.model = PointMassModel.at_rest(np.zeros((n, 3)), self.limits, ground_down_m=0.0,
                                             disturbance=disturbance)
+        warm_up()  # the airframe's compiled step loads now, not at the first physics step
         self.controller: PosControl
         if autopilot == "px4":
             if controller_params is not None and not isinstance(controller_params, PX4Params):

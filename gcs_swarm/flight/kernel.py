@@ -25,7 +25,7 @@ from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
 from ..autopilots import ARDUCOPTER, PX4
-from ..compiled import SMALL_FLEET_MAX, min_clearance_where, separation_small
+from ..compiled import SMALL_FLEET_MAX, min_clearance_where, separation_small, warm_up
 from ..control.feedforward import VelocityReference, lead_limit_mps
 from ..errors import FlightError
 from .estimate import ConsistentVelocity
@@ -225,6 +225,7 @@ class FlightKernel:
         if setpoints not in ("velaccel", "accel"):
             raise ValueError(f"FlightKernel: setpoints must be 'velaccel' or 'accel', got {setpoints!r}")
         self.control = control
+        warm_up()  # the compiled loops load now, not at a live step
         self.rate_hz = float(rate_hz)
         self.stale_s = float(stale_s)
         self.keepalive_s = KEEPALIVE_PERIODS / self.rate_hz

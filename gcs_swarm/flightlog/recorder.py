@@ -27,6 +27,7 @@ from .format import (
 )
 from .kept import KeptRows
 from .rows_text import RowText, format_tick
+from .rows_text import warm_up as warm_up_writer
 
 __all__ = ["FlightRecorder"]
 
@@ -99,6 +100,7 @@ class FlightRecorder:
         self._first_buffered_t = 0.0
         self._stage_codes: dict[str, int] = {}
         self._row_text = self._build_row_text()
+        warm_up_writer()  # the compiled writer loads now, not at the first tick
         self._kept = KeptRows() if keep_rows else None
         self._stage_of_code: list[str] = []
         self._plan: dict[str, Any] | None = None

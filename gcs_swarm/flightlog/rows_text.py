@@ -24,7 +24,7 @@ from numpy.typing import NDArray
 
 from .format import _DECIMALS
 
-__all__ = ["RowText", "format_tick", "format_tick_printf"]
+__all__ = ["RowText", "format_tick", "format_tick_printf", "warm_up"]
 
 # the recorder's row: tick, t, x, y, z, vx, vy, vz, ax, ay, az, err, alive, saturated
 _FLOAT_COLS = ("t", "x", "y", "z", "vx", "vy", "vz", "ax_cmd", "ay_cmd", "az_cmd", "err")
@@ -69,6 +69,15 @@ def format_tick(text: RowText, row: NDArray[np.float64], stage: str) -> str:
     if used < 0:
         return format_tick_printf(text, row, stage)
     return buf[:used].tobytes().decode("utf-8")
+
+
+def warm_up() -> None:
+    """Load the compiled writer and the summary's closest-approach loop now (numba's first call
+    in a process costs ~0.5 s): a recorder does before its first tick."""
+    from .closest import closest_pair_small
+
+    format_tick(RowText([",0,1,0,leader,"]), np.zeros((1, 14)), "-")
+    closest_pair_small(np.zeros((1, 2, 3)), np.ones((1, 2), dtype=np.bool_))
 
 
 def format_tick_printf(text: RowText, row: NDArray[np.float64], stage: str) -> str:
