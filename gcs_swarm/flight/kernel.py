@@ -278,7 +278,7 @@ class FlightKernel:
         # and slowed its clock makes it too large until the clock fit catches up.)
         age = st.rx_age_s * st.clock_rate if st.clock_rate is not None else st.rx_age_s
         age_v = st.age_s if not np.isnan(st.age_s).any() else np.nan_to_num(st.age_s, nan=0.0)
-        fresh_age = np.clip(np.fmin(age_v, age + 2.0 / rate_hz), 0.0, stale_s)
+        fresh_age = np.minimum(np.maximum(np.fmin(age_v, age + 2.0 / rate_hz), 0.0), stale_s)  # np.clip, cheaper
         # the velocity of the position the controller regulates (estimators' velocities can be
         # biased against their own positions: gcs_swarm.flight.estimate)
         vel = st.vel_ned_mps
@@ -323,8 +323,8 @@ class FlightKernel:
         max_gap = math.nan
         if phase in GUARDED_PHASES:
             gap = fleet_s - last[send]
-            if gap.size and np.isfinite(gap).any():
-                max_gap = float(np.nanmax(gap))
+            if gap.size:  # the longest, NaN (never sent) ignored; NaN if all are
+                max_gap = float(np.fmax.reduce(gap))
         last[send] = fleet_s
         self._sp_samples[send] = st.samples[send]
         sep = clear = math.nan
