@@ -101,10 +101,7 @@ class VelocityReference:
         One compiled loop (:func:`~gcs_swarm.compiled.velocity_reference_update`,
         ~3 us at 43 vehicles where numpy took ~70 us); :meth:`update_vectorised` is its twin
         (tests/test_realistic_flight.py checks they agree)."""
-        sel = np.asarray(rows, dtype=bool)
-        if sel.shape != (self.n,):
-            raise ValueError(f"VelocityReference.update: rows must have shape ({self.n},), got {sel.shape}")
-        acc_all = np.asarray(accel_ned_mps2, dtype=np.float64)
+        sel, acc_all = self._inputs(rows, accel_ned_mps2)
         if not sel.any():
             return self.vel_ned_mps, acc_all
         ff = velocity_reference_update(
@@ -113,13 +110,16 @@ class VelocityReference:
             self.max_speed_mps, self.max_lead_mps, self.max_gap_s)
         return self.vel_ned_mps, ff
 
-    def update_vectorised(self, t_s: float, accel_ned_mps2: ArrayLike, vel_meas_ned_mps: ArrayLike,
-                          rows: ArrayLike) -> tuple[FloatArray, FloatArray]:
-        """:meth:`update` in numpy (the general twin)."""
+    def _inputs(self, rows: ArrayLike, accel_ned_mps2: ArrayLike) -> tuple[NDArray[np.bool_], FloatArray]:
         sel = np.asarray(rows, dtype=bool)
         if sel.shape != (self.n,):
             raise ValueError(f"VelocityReference.update: rows must have shape ({self.n},), got {sel.shape}")
-        acc_all = np.asarray(accel_ned_mps2, dtype=np.float64)
+        return sel, np.asarray(accel_ned_mps2, dtype=np.float64)
+
+    def update_vectorised(self, t_s: float, accel_ned_mps2: ArrayLike, vel_meas_ned_mps: ArrayLike,
+                          rows: ArrayLike) -> tuple[FloatArray, FloatArray]:
+        """:meth:`update` in numpy (the general twin)."""
+        sel, acc_all = self._inputs(rows, accel_ned_mps2)
         if not sel.any():
             return self.vel_ned_mps, acc_all
         every = bool(sel.all())
