@@ -11,6 +11,8 @@ where comparing every pair is cheaper than a k-d tree:
 - :func:`separation_small` and :func:`min_clearance_where` (the smallest of
   :meth:`gcs_swarm.control.obstacles.ObstacleSet.clearances_m`) for
   :func:`gcs_swarm.flight.kernel.separation_and_clearance`;
+- :func:`formation_accel_dense` for :func:`gcs_swarm.control.laws.formation_accel` (dense graph);
+- :func:`near_obstacle_rows` for the controller's ``ObstacleSet.lower_bound_m(p) < reach``;
 - :func:`velocity_reference_update` for :meth:`gcs_swarm.control.feedforward.VelocityReference.update`
   (any size: it is one pass over the vehicles);
 - :func:`point_mass_step_calm` for :meth:`gcs_swarm.dynamics.PointMassModel.step` in calm air
@@ -29,8 +31,9 @@ import math
 import numpy as np
 from numba import njit
 
-__all__ = ["SMALL_FLEET_MAX", "min_clearance_small", "min_clearance_where", "pair_repulsion_small",
-           "point_mass_step_calm", "separation_small", "velocity_reference_update", "warm_up"]
+__all__ = ["SMALL_FLEET_MAX", "formation_accel_dense", "min_clearance_small", "min_clearance_where",
+           "near_obstacle_rows", "pair_repulsion_small", "point_mass_step_calm", "separation_small",
+           "velocity_reference_update", "warm_up"]
 
 #: up to this many vehicles the compiled loops compare every pair (4,560 pairs at 96)
 SMALL_FLEET_MAX = 96
@@ -314,3 +317,55 @@ def warm_up() -> None:
     velocity_reference_update(0.0, p.copy(), p.copy(), yes, p.copy(), p.copy(), np.zeros(2), np.zeros(2),
                               np.zeros(2), 1.0, 1.0, 1.0)
     point_mass_step_calm(p.copy(), p.copy(), p.copy(), p.copy(), 0.05, 1.0, 1.0, 0.5, 0.0, 0.0, np.zeros(2))
+    eye = np.eye(2)
+    cascade = np.zeros(2, dtype=np.int64)
+    for dims in (3, 1):
+        q = np.ascontiguousarray(p[:, :dims])
+        formation_accel_dense(q, q, eye, eye, cascade, 1.0, 1.0, 0.0, np.zeros(0, dtype=np.bool_))
+        formation_accel_dense(q, q, eye, eye, cascade, 1.0, 1.0, 0.0, yes)
+    near_obstacle_rows(p, c2, none, 1.0)
+
+
+@njit(cache=True, nogil=True)
+def formation_accel_dense(x, v, m_mat, r_mat, cascade, k_s, b_s, c_s, dead):
+    """:func:`~gcs_swarm.control.laws.formation_accel` with the graph's dense ``M`` and ``R``
+    (N, N), in one loop: ``local = c_s R v - M (k_s x + b_s v)``, zero where ``dead`` (an empty
+    array: nobody), plus the cascade parent's ``local``. ``x``, ``v``: (N, D)."""
+    n, dims = x.shape
+    y = np.empty((n, dims))
+    for i in range(n):
+        for a in range(dims):
+            y[i, a] = k_s * x[i, a] + b_s * v[i, a]
+    local = np.empty((n, dims))
+    has_dead = dead.shape[0] == n
+    for i in range(n):
+        for a in range(dims):
+            rv = 0.0
+            my = 0.0
+            for j in range(n):
+                rv += r_mat[i, j] * v[j, a]
+                my += m_mat[i, j] * y[j, a]
+            local[i, a] = 0.0 if (has_dead and dead[i]) else c_s * rv - my
+    out = np.empty((n, dims))
+    for i in range(n):
+        p = cascade[i]
+        for a in range(dims):
+            out[i, a] = local[i, a] + local[p, a]
+    return out
+
+
+@njit(cache=True, nogil=True)
+def near_obstacle_rows(pos, centers_ne, radii, reach_m):
+    """(N,) whether :meth:`~gcs_swarm.control.obstacles.ObstacleSet.lower_bound_m` of each
+    position (horizontal distance to the nearest obstacle's axis or centre, less its radius)
+    is under ``reach_m`` [m]."""
+    n = pos.shape[0]
+    near = np.zeros(n, dtype=np.bool_)
+    for i in range(n):
+        best = math.inf
+        for k in range(radii.shape[0]):
+            dx = pos[i, 0] - centers_ne[k, 0]
+            dy = pos[i, 1] - centers_ne[k, 1]
+            best = min(best, math.sqrt(dx * dx + dy * dy) - radii[k])
+        near[i] = best < reach_m
+    return near

@@ -18,6 +18,8 @@ from gcs_swarm.control import (
     pair_repulsion,
     saturate_with_priority,
 )
+from gcs_swarm.control.laws import formation_accel_vectorised
+from gcs_swarm.control.obstacles import ObstacleSet
 from gcs_swarm.control.repulsion import pair_repulsion_vectorised
 from gcs_swarm.swarm import SwarmLayout
 from vehicle_sim.dynamics import PointMassModel, VehicleLimits
@@ -180,6 +182,36 @@ def test_the_compiled_pair_repulsion_of_a_small_swarm_is_the_kd_tree_one(n):
         tree, d_tree = pair_repulsion_vectorised(pos, vel, **kw)
         np.testing.assert_allclose(small, tree, rtol=1e-12, atol=1e-12)
         assert d_small == pytest.approx(d_tree, rel=1e-12)
+
+
+@pytest.mark.parametrize("groups,followers", [(1, 1), (4, 3), (6, 6)])
+def test_the_compiled_formation_law_is_the_matrix_one(groups, followers):
+    """A small swarm's dense graph goes through one compiled loop; the matrix products are its
+    twin: the same commands with and without lost uavs, in 3-D and for the vertical column."""
+    layout = SwarmLayout.hierarchical(groups, followers)
+    graph = FormationGraph.build(layout)
+    rng = np.random.default_rng(groups * 10 + followers)
+    n = layout.size
+    for trial in range(10):
+        x, v = rng.normal(0, 5, (n, 3)), rng.normal(0, 2, (n, 3))
+        dead = None if trial % 2 else rng.random(n) < 0.2
+        k, b, c = rng.uniform(0.1, 3.0, 3)
+        np.testing.assert_allclose(formation_accel(x, v, graph, k, b, c, dead),
+                                   formation_accel_vectorised(x, v, graph, k, b, c, dead), rtol=1e-10, atol=1e-10)
+        np.testing.assert_allclose(formation_accel(x[:, 2:], v[:, 2:], graph, k, b, 0.0, dead),
+                                   formation_accel_vectorised(x[:, 2:], v[:, 2:], graph, k, b, 0.0, dead),
+                                   rtol=1e-10, atol=1e-10)
+
+
+def test_the_compiled_obstacle_screen_is_the_lower_bound():
+    obstacles = ObstacleSet.from_json([
+        {"type": "cylinder", "center_ned_m": [0.0, 0.0, 0.0], "radius_m": 4.0, "top_down_m": -20.0},
+        {"type": "sphere", "center_ned_m": [30.0, 10.0, -12.0], "radius_m": 3.0}], safety_distance_m=2.0)
+    pos = np.random.default_rng(2).uniform(-40, 50, (200, 3))
+    pos[7] = np.nan
+    for reach in (0.5, 6.0, 25.0):
+        np.testing.assert_array_equal(obstacles.near_rows(pos, reach), obstacles.lower_bound_m(pos) < reach)
+    assert not ObstacleSet.from_json([]).near_rows(pos, 10.0).any()
 
 
 def test_head_on_pair_never_closer_than_the_safety_radius():

@@ -211,7 +211,7 @@ class SwarmController:
             have_safety = have_safety or d_brk < reach
         if m.obstacles.count:
             reach = m.obstacles.safety_distance_m + m.obstacle_band_m
-            near = m.obstacles.lower_bound_m(p_all) < reach
+            near = m.obstacles.near_rows(p_all, reach)
             if near.any():
                 clear, normal = m.obstacles.surfaces(p_all[near])
                 u_safe[near] += obstacle_repulsion(clear, normal, v_all[near],

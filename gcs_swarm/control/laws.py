@@ -43,9 +43,12 @@ import numpy as np
 import scipy.sparse as sp
 from numpy.typing import NDArray
 
+from ..compiled import SMALL_FLEET_MAX, formation_accel_dense
 from ..swarm import Role, SwarmLayout
 
-__all__ = ["FormationGraph", "formation_accel", "group_laplacian", "ring_edges"]
+__all__ = ["FormationGraph", "formation_accel", "formation_accel_vectorised", "group_laplacian", "ring_edges"]
+
+_NO_ROWS = np.zeros(0, dtype=np.bool_)
 
 FloatArray = NDArray[np.float64]
 
@@ -175,6 +178,18 @@ def formation_accel(
     ndarray, shape (N, 3)
         To be added to the leader's acceleration; row 0 is zero.
     """
+    if x_m.shape[0] <= SMALL_FLEET_MAX and isinstance(graph.M, np.ndarray) and isinstance(graph.R, np.ndarray):
+        # a small swarm's dense graph: one compiled loop (~5 us where these numpy calls took ~25)
+        rows = _NO_ROWS if dead is None else np.ascontiguousarray(dead, dtype=np.bool_)
+        return formation_accel_dense(np.ascontiguousarray(x_m, dtype=np.float64),
+                                     np.ascontiguousarray(v_mps, dtype=np.float64), graph.M, graph.R,
+                                     graph.cascade, float(k_s), float(b_s), float(c_s), rows)
+    return formation_accel_vectorised(x_m, v_mps, graph, k_s, b_s, c_s, dead)
+
+
+def formation_accel_vectorised(x_m: FloatArray, v_mps: FloatArray, graph: FormationGraph, k_s: float, b_s: float,
+                               c_s: float, dead: NDArray[np.bool_] | None = None) -> FloatArray:
+    """:func:`formation_accel` by matrix products (any graph; the general twin)."""
     y = k_s * x_m + b_s * v_mps
     local = c_s * (graph.R @ v_mps) - graph.M @ y
     if dead is not None:

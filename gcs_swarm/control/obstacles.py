@@ -7,6 +7,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from ..compiled import near_obstacle_rows
+
 __all__ = ["ObstacleSet"]
 
 FloatArray = NDArray[np.float64]
@@ -125,6 +127,12 @@ class ObstacleSet:
             return np.full(pos_ned_m.shape[0], np.inf)
         d = pos_ned_m[:, None, :2] - self._ne_center[None, :, :]
         return (np.sqrt(np.einsum("nmk,nmk->nm", d, d)) - self._all_radius[None, :]).min(axis=1)
+
+    def near_rows(self, pos_ned_m: FloatArray, reach_m: float) -> NDArray[np.bool_]:
+        """(N,) ``lower_bound_m(pos_ned_m) < reach_m``, by one compiled loop
+        (:func:`~gcs_swarm.compiled.near_obstacle_rows`; ``lower_bound_m`` is its twin)."""
+        return near_obstacle_rows(np.ascontiguousarray(pos_ned_m, dtype=np.float64),
+                                  self._ne_center, self._all_radius, float(reach_m))
 
     def clearance_m(self, pos_ned_m: ArrayLike) -> FloatArray:
         """(N,) distance from each position to the nearest obstacle surface [m] (inf if none)."""
