@@ -46,7 +46,12 @@ def _add_flight_options(p: argparse.ArgumentParser) -> None:
                    help="controller steps per control period at most: a setpoint leaves at most "
                         "1/(rate*K) after its telemetry sample (default 8; 1 = one step per period)")
     p.add_argument("--forward", metavar="HOST:PORT", default=None,
-                   help="mirror the vehicles' traffic to another ground station (QGroundControl, MAVProxy)")
+                   help="mirror the vehicles' traffic to another ground station: the same as --out udp:HOST:PORT")
+    p.add_argument("--out", metavar="SPEC", action="append", default=[], dest="outputs",
+                   help="a MAVLink output another ground station (QGroundControl, MAVProxy) watches the fleet "
+                        "through, read-only: udp:HOST:PORT (we send there) or udpin:HOST:PORT (we listen), "
+                        "options after commas: rw (it may command), sysids=1-5+9, rate=HZ (per message type "
+                        "per vehicle); repeatable")
     p.add_argument("--stale", metavar="S", type=_positive_float, default=1.0,
                    help="telemetry older than S seconds (vehicle time) marks a vehicle lost (default 1)")
     # the safety settings default to None: given or not tells a takeover (--resume) whether to
@@ -99,7 +104,8 @@ _FLAGS = {"rate_hz": "--rate", "stale_s": "--stale", "substeps": "--substeps", "
           "formup_timeout_s": "--formup-timeout", "discover_timeout_s": "--discovery-timeout",
           "px4_drag_per_s": "--px4-drag", "land_timeout_s": "--land-timeout", "setpoints": "--setpoints",
           "gcs_loss_timeout_s": "--gcs-loss-timeout", "gcs_loss": "--gcs-loss", "resume_from": "--resume",
-          "log_dir": "--log", "sysids": "--sysids", "then": "--then"}
+          "log_dir": "--log", "sysids": "--sysids", "then": "--then",
+          "outputs": "--out", "forward": "--forward"}
 
 
 def _fly_options(args: argparse.Namespace, **extra: Any) -> Any:
@@ -117,7 +123,8 @@ def _make_fly_options(args: argparse.Namespace, **extra: Any) -> Any:
     from ..live import FlyOptions
 
     kwargs: dict[str, Any] = {
-        "rate_hz": args.rate, "substeps": args.substeps, "log_dir": args.log, "forward": args.forward, "stale_s": args.stale,
+        "rate_hz": args.rate, "substeps": args.substeps, "log_dir": args.log, "forward": args.forward,
+        "outputs": tuple(args.outputs), "stale_s": args.stale,
         "formup_timeout_s": args.formup_timeout,
         "discover_timeout_s": args.discovery_timeout,
         "time_scaling": not args.no_time_scaling, "plots": not args.no_plots, "status": not args.quiet,

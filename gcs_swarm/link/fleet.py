@@ -14,7 +14,7 @@
 Under it, each piece does one thing: the sans-IO :class:`~.protocol.FleetProtocol` (bytes in,
 the telemetry table, events; the :class:`VehicleSession` s), the :class:`~.pump.FleetPump`
 (bytes between the links and the protocol, the timers, commands as futures, the tlog and the
-mirror), our HEARTBEAT (:mod:`.heartbeats`), the setpoint stream (:mod:`.setpoint_stream`)
+MAVLink outputs of :mod:`.outputs`), our HEARTBEAT (:mod:`.heartbeats`), the setpoint stream (:mod:`.setpoint_stream`)
 and one vehicle's commands as awaitables that raise :class:`CommandError` (:mod:`.vehicle`).
 This module wires them together and is what a user calls: discovery, the fleet-wide requests,
 the telemetry.
@@ -50,13 +50,15 @@ from .events import CommandFinished, Event
 from .frames import CommonFrame
 from .heartbeats import GcsHeartbeats
 from .ordering import GateLimits
+from .output_spec import OutputSpec, parse_output
+from .outputs import MavlinkOutput
 from .params import ParamOp
 from .protocol import FleetProtocol, FleetTelemetry
 from .pump import FleetPump, behind_shared_port
 from .session import VehicleSession
 from .setpoint_stream import SetpointStream
 from .signing import LinkSigning
-from .tlog import TlogWriter, TrafficMirror
+from .tlog import TlogWriter
 from .together import all_or_cancel
 from .transports import Link, open_link
 from .vehicle import FleetVehicle
@@ -84,7 +86,11 @@ class FleetLink:
     tlog : str or Path, optional
         Write every frame, both directions, to this .tlog.
     forward : str, optional
-        ``HOST:PORT``: mirror all vehicle traffic to another GCS over UDP.
+        ``HOST:PORT``: mirror all vehicle traffic to another GCS over UDP; the same as
+        ``outputs=["udp:HOST:PORT"]`` (a read-only output).
+    outputs : iterable of str or OutputSpec
+        MAVLink outputs other ground stations watch the fleet through (``--out``: :mod:`.outputs`,
+        the syntax in :mod:`.output_spec`), each checked here (:class:`EndpointError` naming it).
     clock : callable
         Ground-station time [s] (monotonic).
     heartbeat_period_s, poll_period_s, timesync_period_s : float
@@ -106,7 +112,7 @@ class FleetLink:
 
     def __init__(self, links: Sequence[Link], *, expected: int | Iterable[int] | None = None,
                  origin: tuple[float, float, float] | None = None, tlog: str | None = None,
-                 forward: str | None = None, clock: Callable[[], float] = monotonic_s,
+                 forward: str | None = None, outputs: Iterable[str | OutputSpec] = (), clock: Callable[[], float] = monotonic_s,
                  heartbeat_period_s: float = 1.0, poll_period_s: float = 0.05,
                  timesync_period_s: float = 5.0, command_timeout_s: float = 1.0,
                  command_attempts: int = 3, command_backoff: float = 2.0, gate: GateLimits | None = None,
@@ -121,6 +127,9 @@ class FleetLink:
         self.expected = normalise_expected(expected)
         self.now = clock
         self._tlog_path = tlog
+        self._outputs = [parse_output(o) if isinstance(o, str) else o for o in outputs]
+        if forward is not None:
+            self._outputs.insert(0, parse_output(forward))
         self._forward = forward
         self.protocol = FleetProtocol(
             expected=self.expected if isinstance(self.expected, list) else None, origin=origin,
@@ -156,7 +165,7 @@ class FleetLink:
         return cls(links, **kwargs)
 
     async def __aenter__(self) -> FleetLink:
-        await self.pump.start(tlog=self._tlog_path, forward=self._forward)
+        await self.pump.start(tlog=self._tlog_path, outputs=self._outputs)
         self._setpoints.tlog = self.pump.tlog
         return self
 
@@ -190,9 +199,15 @@ class FleetLink:
         return self.pump.tlog
 
     @property
-    def mirror(self) -> TrafficMirror | None:
-        """The traffic mirror (``forward=``), while the fleet runs."""
-        return self.pump.mirror
+    def outputs(self) -> list[MavlinkOutput]:
+        """The MAVLink outputs (``outputs=``, ``forward=`` first), while the fleet runs."""
+        hub = self.pump.outputs
+        return [] if hub is None else hub.outputs
+
+    @property
+    def mirror(self) -> MavlinkOutput | None:
+        """The output ``forward=`` made (``frames``: datagrams sent), while the fleet runs."""
+        return self.outputs[0] if self._forward is not None and self.outputs else None
 
     @property
     def setpoint_sent_s(self) -> NDArray[np.float64]:

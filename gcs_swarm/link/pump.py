@@ -3,7 +3,7 @@
 :class:`FleetPump` only moves bytes and keeps time: each datagram a link receives goes into the
 :class:`~.protocol.FleetProtocol`, whose queue of positions is decoded at the end of the
 event-loop pass that read them; what the protocol produced comes out (the sessions' replies
-sent, finished commands resolving their futures, waiters woken, the tlog and the mirror
+sent, finished commands resolving their futures, waiters woken, the tlog and the outputs
 written); and its timers run our HEARTBEAT on every link (:mod:`.heartbeats`), command retries,
 origin requests and TIMESYNC. :class:`~.fleet.FleetLink` is the facade around it.
 """
@@ -25,10 +25,12 @@ from .demux import VehicleKey
 from .events import CommandFinished
 from .heartbeats import GcsHeartbeats
 from .interface import Link
+from .output_cache import CachedVehicle
+from .outputs import MavlinkOutputs
 from .params import ParamFinished, ParamOp
 from .protocol import FleetProtocol
 from .session import VehicleSession
-from .tlog import TlogWriter, TrafficMirror
+from .tlog import TlogWriter
 from .udp import UdpInLink
 from .vehicle import FleetVehicle
 
@@ -70,7 +72,8 @@ class FleetPump:
         self.timesync_period_s = timesync_period_s
         self.link_by_name = {ln.name: ln for ln in self.links}
         self.tlog: TlogWriter | None = None
-        self.mirror: TrafficMirror | None = None
+        #: The MAVLink outputs (``--out``, ``--forward``), while the fleet runs.
+        self.outputs: MavlinkOutputs | None = None
         #: The fleet's vehicles (after discovery), woken when their news arrives.
         self.vehicles: list[FleetVehicle] = []
         #: Set when a new vehicle or a duplicate appeared.
@@ -84,8 +87,9 @@ class FleetPump:
         self._sample_waiter: asyncio.Future[None] | None = None
 
     # ------------------------------------------------------------------ life cycle
-    async def start(self, *, tlog: str | None = None, forward: str | None = None) -> None:
-        """Open the links (and the tlog, the mirror), take their datagrams, start the timers."""
+    async def start(self, *, tlog: str | None = None, outputs: Sequence[Any] = ()) -> None:
+        """Open the links (and the tlog, the outputs: :mod:`.outputs`), take their datagrams,
+        start the timers."""
         opened: list[Link] = []
         try:
             for link in self.links:
@@ -94,11 +98,16 @@ class FleetPump:
             if tlog is not None:
                 self.tlog = self.heartbeats.tlog = TlogWriter(tlog)
                 self.protocol.record_frames = True
-            if forward is not None:
-                self.mirror = TrafficMirror(forward)
+            if outputs:
+                self.outputs = MavlinkOutputs(outputs, clock=self.now, vehicles=self.cached_vehicles,
+                                              route=self.send_raw, gcs_system=self.protocol.demux.gcs_system,
+                                              gcs_component=self.protocol.demux.gcs_component)
+                await self.outputs.open()
         except BaseException:
             for link in opened:
                 await link.close()
+            if self.tlog is not None:
+                self.tlog.close()
             raise
         self._loop = asyncio.get_running_loop()
         for link in self.links:
@@ -106,7 +115,7 @@ class FleetPump:
         self._task = asyncio.create_task(self._timers(), name="fleet-timers")
 
     async def stop(self) -> Exception | None:
-        """Stop the timers, close the links, the tlog and the mirror; the timers' crash, if any."""
+        """Stop the timers, close the links, the tlog and the outputs; the timers' crash, if any."""
         crashed: Exception | None = None
         if self._task is not None:
             self._task.cancel()
@@ -122,8 +131,8 @@ class FleetPump:
         self._end_of_pass()  # the last pass's frames, into the tlog before it closes
         if self.tlog is not None:
             self.tlog.close()
-        if self.mirror is not None:
-            self.mirror.close()
+        if self.outputs is not None:
+            await self.outputs.close()
         self._loop = None
         return crashed
 
@@ -151,8 +160,8 @@ class FleetPump:
 
     def _on_data(self, link: Link, data: bytes, peer: object) -> None:
         """One datagram into the protocol; what it produced out (replies, events, the tlog)."""
-        if self.mirror is not None:
-            self.mirror.send(data)
+        if self.outputs is not None:
+            self.outputs.vehicle_data(data)
         if self.protocol.receive_data(link.name, peer, data, self.now()):
             if not self._flush_due:
                 # decode the queue at the end of this event-loop pass, after the receive
@@ -295,6 +304,24 @@ class FleetPump:
                         self._finish(session, ev)
                 self.flush(session)
             await asyncio.sleep(self.poll_period_s)
+
+    # ------------------------------------------------------------------ the outputs' view
+    def cached_vehicles(self) -> list[CachedVehicle]:
+        """The fleet as the outputs see it: ids and the parameters known (:mod:`.output_cache`)."""
+        return [CachedVehicle(v.sysid, v.session.compid, v.session.params.values, v.session.params.bytewise)
+                for v in self.vehicles]
+
+    def send_raw(self, sysid: int, frame: bytes) -> int:
+        """Send ``frame`` as it is (an ``rw`` output's command, its sender's ids and signature
+        kept) to the fleet's vehicles with system id ``sysid``; how many it went to."""
+        sent = 0
+        for v in self.vehicles:
+            if v.sysid == sysid:
+                v.link.send(frame, self._peer_for(v.key, v.link))
+                if self.tlog is not None:
+                    self.tlog.write(frame, wall_s())
+                sent += 1
+        return sent
 
     # ------------------------------------------------------------------ commands
     def _finish(self, session: VehicleSession, ev: CommandFinished | ParamFinished) -> None:

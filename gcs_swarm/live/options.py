@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Literal
 
 from ..autopilots import PX4
+from ..link.output_spec import parse_output
 from .failsafe import check_gcs_loss
 
 __all__ = ["FlyOptions"]
@@ -39,7 +40,11 @@ class FlyOptions:
     sysids : sequence of int, optional
         Explicit mapping: uav ``i`` is the vehicle with system id ``sysids[i]``.
     forward : str, optional
-        ``HOST:PORT`` to mirror the vehicles' traffic to (QGroundControl, MAVProxy).
+        ``HOST:PORT`` to mirror the vehicles' traffic to (QGroundControl, MAVProxy): a read-only
+        output, the same as ``outputs=("udp:HOST:PORT",)``.
+    outputs : sequence of str
+        MAVLink outputs (``--out``) other ground stations watch the fleet through, read-only
+        unless ``,rw`` (:mod:`gcs_swarm.link.outputs`; syntax: :mod:`gcs_swarm.link.output_spec`).
     stale_s : float
         Telemetry older than this [s, fleet time] marks a vehicle lost.
     discover_timeout_s, ready_timeout_s : float
@@ -113,6 +118,7 @@ class FlyOptions:
     log_dir: str | os.PathLike[str] | None = None
     sysids: Sequence[int] | None = None
     forward: str | None = None
+    outputs: Sequence[str] = ()
     stale_s: float = 1.0
     discover_timeout_s: float = 30.0
     ready_timeout_s: float = 120.0
@@ -160,6 +166,13 @@ class FlyOptions:
                 raise ValueError(f"FlyOptions.log_dir is FlyOptions.resume_from ({self.resume_from}): the resumed "
                                  "flight would overwrite the log it resumes from; give another directory, or none "
                                  f"({Path(self.resume_from) / 'resume-K'})")
+        for name, texts in (("forward", [] if self.forward is None else [self.forward]),
+                            ("outputs", list(self.outputs))):
+            for text in texts:
+                try:
+                    parse_output(text)
+                except ValueError as exc:
+                    raise ValueError(f"FlyOptions.{name}: {exc}") from None
         if self.signing not in ("off", "prefer", "require"):
             raise ValueError(f"FlyOptions.signing must be 'off', 'prefer' or 'require', got {self.signing!r}")
         try:

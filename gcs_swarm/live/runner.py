@@ -144,6 +144,7 @@ class MissionRunner(FlightPhases):
                 expected = ids
         try:
             async with FleetLink.connect(self._connect, expected=expected, forward=o.forward,
+                                         outputs=o.outputs,
                                          **kwargs) as fleet:
                 self.fleet = fleet
                 try:
