@@ -235,3 +235,43 @@ def test_out_strings_are_checked_and_forward_is_a_read_only_out():
             parse_output(bad)
     with pytest.raises(ValueError, match=r"FlyOptions.outputs: MAVLink output 'udp:h:1,rate=x': rate='x'"):
         FlyOptions(outputs=("udp:h:1,rate=x",))
+
+
+@pytest.mark.slow
+async def test_on_vehicle_sim_a_read_only_arm_changes_nothing_and_an_rw_one_arms():
+    """The real fleet link and vehicle-sim over UDP: the same force-arm and mode change from a
+    read-only and an ``rw`` output; only the ``rw`` one reaches the vehicle, whose answer comes
+    back to that observer through the output."""
+    from vehicle_sim.fleet import SimFleet
+
+    from gcs_swarm.link import FleetLink
+
+    ro_port, rw_port = free_port(), free_port()
+    ro, rw = observer(ro_port), observer(rw_port, source_system=254)
+    try:
+        async with SimFleet(count=2, speedup=1.0, ekf_delay_s=0.5, seed=5) as sim, \
+                FleetLink.connect([f"udp://{e.host}:{e.port}" for e in sim.endpoints], expected=2,
+                                  outputs=[f"udp:127.0.0.1:{ro_port}", f"udp:127.0.0.1:{rw_port},rw"]) as fleet:
+            await fleet.discover(timeout_s=10, settle_s=0.3)
+            mode_before = sim.vehicle(1).mode
+            for conn in (ro, rw):
+                assert await recv(conn, "HEARTBEAT", condition="HEARTBEAT.get_srcSystem()==2")
+            ro.mav.command_long_send(2, 1, m2.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 21196, 0, 0, 0, 0, 0)
+            ro.mav.command_long_send(2, 1, m2.MAV_CMD_DO_SET_MODE, 0, 1, 9, 0, 0, 0, 0, 0)  # LAND
+            ro_ack = await recv(ro, "COMMAND_ACK", condition="COMMAND_ACK.command==400")
+            await asyncio.sleep(0.3)
+            after_ro = sim.vehicle(1)
+            rw.mav.command_long_send(2, 1, m2.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 21196, 0, 0, 0, 0, 0)
+            rw_ack = await recv(rw, "COMMAND_ACK", condition="COMMAND_ACK.command==400")
+            armed = await recv(rw, "HEARTBEAT", condition="HEARTBEAT.get_srcSystem()==2 and "
+                                                          "HEARTBEAT.base_mode & 128")
+            after_rw = sim.vehicle(1)
+            ro_counts, rw_counts = (o.counters for o in fleet.outputs)
+    finally:
+        ro.close()
+        rw.close()
+    assert ro_ack.result == m2.MAV_RESULT_DENIED and not after_ro.armed and after_ro.mode == mode_before
+    assert ro_counts.refused_total == 2 and ro_counts.routed == 0
+    assert rw_ack.result == m2.MAV_RESULT_ACCEPTED and rw_ack.target_system == 254  # the vehicle's own answer
+    assert armed is not None and after_rw.armed and not sim.vehicle(0).armed
+    assert rw_counts.routed == 1

@@ -57,6 +57,9 @@ class FlightRecords(RunnerBase):
             # and everything else the link refused (bad frames, duplicates, intruders, strays)
             "link_anomalies": (self.fleet.protocol.link_anomalies().as_dict()
                                if self.fleet is not None else None),
+            # the MAVLink outputs (--out, --forward): what each sent, answered, refused
+            "outputs": (self.fleet.pump.outputs.as_dicts()
+                        if self.fleet is not None and self.fleet.pump.outputs is not None else []),
             "vehicles": [{"uav": i, "name": v.name, "sysid": v.sysid, "autopilot": self._kinds[i].value,
                           "condition": policy.health.condition[i].value,
                           "stale_dropped": v.session.stale_dropped, "position_jumps": v.session.position_jumps,
