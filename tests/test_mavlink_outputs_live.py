@@ -84,7 +84,7 @@ def watched(tmp_path_factory):
         opts = FlyOptions(log_dir=tmp / "log", plots=False, status=False, stale_s=1.2, formup_timeout_s=120.0,
                           outputs=(f"udp:127.0.0.1:{port}",))
         try:
-            runner = await fly_demo(build_mission(SHORT, path="watched"), opts, speedup=affordable_speedup(4.0), seed=4)
+            runner = await fly_demo(build_mission(SHORT, path="watched"), opts, speedup=affordable_speedup(6.0), seed=4)
         finally:
             typist.cancel()
             with contextlib.suppress(Exception):

@@ -36,6 +36,17 @@ from .consoles import _add_web_option, _consoles
 # -- the flight options (fly, demo) ------------------------------------------------------------
 
 
+def _output(text: str) -> str:
+    """``--out SPEC``, checked (:func:`gcs_swarm.link.output_spec.parse_output`)."""
+    from ..link.output_spec import parse_output
+
+    try:
+        parse_output(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    return text
+
+
 def _add_flight_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("mission", metavar="MISSION", help="mission YAML file (missions/*.yaml)")
     p.add_argument("--log", metavar="DIR", default=None,
@@ -45,9 +56,9 @@ def _add_flight_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--substeps", metavar="K", type=_substeps, default=8,
                    help="controller steps per control period at most: a setpoint leaves at most "
                         "1/(rate*K) after its telemetry sample (default 8; 1 = one step per period)")
-    p.add_argument("--forward", metavar="HOST:PORT", default=None,
+    p.add_argument("--forward", metavar="HOST:PORT", default=None, type=_output,
                    help="mirror the vehicles' traffic to another ground station: the same as --out udp:HOST:PORT")
-    p.add_argument("--out", metavar="SPEC", action="append", default=[], dest="outputs",
+    p.add_argument("--out", metavar="SPEC", action="append", default=[], dest="outputs", type=_output,
                    help="a MAVLink output another ground station (QGroundControl, MAVProxy) watches the fleet "
                         "through, read-only: udp:HOST:PORT (we send there) or udpin:HOST:PORT (we listen), "
                         "options after commas: rw (it may command), sysids=1-5+9, rate=HZ (per message type "
