@@ -20,7 +20,7 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as m2
 
 from gcs_swarm.errors import LinkError
-from gcs_swarm.link import FleetLink, SerialLink, TcpLink, TrafficMirror, UdpLink
+from gcs_swarm.link import FleetLink, MavlinkOutputs, SerialLink, TcpLink, UdpLink
 
 pytestmark = pytest.mark.timeout(60)
 
@@ -253,13 +253,16 @@ async def test_forward_mirrors_vehicle_traffic_to_another_gcs():
     other = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     other.bind(("127.0.0.1", 0))
     other.settimeout(2.0)
-    mirror = TrafficMirror(f"127.0.0.1:{other.getsockname()[1]}")
+    # --forward HOST:PORT: a read-only MAVLink output (tests/test_mavlink_outputs.py)
+    mirror = MavlinkOutputs([f"127.0.0.1:{other.getsockname()[1]}"], clock=time.monotonic,
+                            vehicles=list, route=lambda sysid, frame: 0)
+    await mirror.open()
     v = m2.MAVLink(None, 1, 1)
     frame = v.heartbeat_encode(2, 3, 0, 0, 0).pack(v)
-    mirror.send(frame)
+    mirror.vehicle_data(frame)
     data, _ = await asyncio.get_running_loop().run_in_executor(None, other.recvfrom, 65535)
-    assert data == frame and mirror.frames == 1
-    mirror.close()
+    assert data == frame and mirror.outputs[0].frames == 1
+    await mirror.close()
     other.close()
 
 

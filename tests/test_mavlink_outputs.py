@@ -18,12 +18,14 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as m2
 
 from gcs_swarm.errors import EndpointError
+from gcs_swarm.link import FleetLink
 from gcs_swarm.link.output_cache import CachedVehicle, FrameCache, split_frames
 from gcs_swarm.link.output_session import OutputSession
 from gcs_swarm.link.output_spec import parse_output
 from gcs_swarm.link.outputs import MavlinkOutputs
 from gcs_swarm.link.params import ParamValue
 from gcs_swarm.live import FlyOptions
+from vehicle_sim.fleet import SimFleet
 
 pytestmark = pytest.mark.timeout(30)
 
@@ -242,10 +244,6 @@ async def test_on_vehicle_sim_a_read_only_arm_changes_nothing_and_an_rw_one_arms
     """The real fleet link and vehicle-sim over UDP: the same force-arm and mode change from a
     read-only and an ``rw`` output; only the ``rw`` one reaches the vehicle, whose answer comes
     back to that observer through the output."""
-    from vehicle_sim.fleet import SimFleet
-
-    from gcs_swarm.link import FleetLink
-
     ro_port, rw_port = free_port(), free_port()
     ro, rw = observer(ro_port), observer(rw_port, source_system=254)
     try:

@@ -5,7 +5,8 @@
 :class:`LossyLink` to add loss and latency); :func:`parse_endpoints` reads ``udp://...`` strings;
 :class:`GateLimits` says what a vehicle's position may move between two samples (the
 :class:`PositionGate` every LOCAL_POSITION_NED passes: none older than the newest, none out of reach);
-:class:`TrafficMirror` / :class:`TlogWriter` keep the traffic; :class:`LinkAnomalies` counts what
+:class:`TlogWriter` keeps the traffic, :class:`MavlinkOutputs` shows it to other ground stations
+(``--out``, :func:`parse_output`); :class:`LinkAnomalies` counts what
 was refused (bad frames, duplicates, intruders, late samples, evicted stray peers). Under it, the sans-IO
 :class:`VehicleSession` (bytes in -> the events below, commands -> bytes, ``now_s`` passed in).
 
@@ -42,8 +43,10 @@ from .events import (
 from .fleet import FleetLink, FleetTelemetry
 from .modes import AutopilotKind
 from .ordering import GateLimits, PositionGate
+from .output_spec import OutputSpec, parse_output
+from .outputs import MavlinkOutput, MavlinkOutputs
 from .session import VehicleSession
-from .tlog import TlogWriter, TrafficMirror
+from .tlog import TlogWriter
 from .transports import Link, LossyLink, SerialLink, TcpLink, UdpInLink, UdpLink, open_link
 from .vehicle import FleetVehicle
 
@@ -67,6 +70,9 @@ __all__ = [
     "LinkAnomalies",
     "LocalPosition",
     "LossyLink",
+    "MavlinkOutput",
+    "MavlinkOutputs",
+    "OutputSpec",
     "PositionGate",
     "SerialLink",
     "StatusText",
@@ -74,7 +80,6 @@ __all__ = [
     "TcpLink",
     "Timesync",
     "TlogWriter",
-    "TrafficMirror",
     "UdpInLink",
     "UdpLink",
     "UnknownSystem",
@@ -83,4 +88,5 @@ __all__ = [
     "open_link",
     "parse_endpoint",
     "parse_endpoints",
+    "parse_output",
 ]

@@ -1,4 +1,4 @@
-"""Telemetry logs (.tlog) and a mirror of the traffic to another ground station.
+"""Telemetry logs (.tlog): every frame, both directions (the other ground stations: :mod:`.outputs`).
 
 A .tlog is what Mission Planner and MAVProxy write: every MAVLink frame prefixed by its
 arrival time as an 8-byte big-endian count of microseconds since the UNIX epoch. pymavlink
@@ -13,7 +13,6 @@ the key.
 from __future__ import annotations
 
 import os
-import socket
 import struct
 from collections.abc import Sequence
 from pathlib import Path
@@ -22,9 +21,8 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from ..errors import LinkError
-from .endpoints import parse_endpoint
 
-__all__ = ["TlogWriter", "TrafficMirror"]
+__all__ = ["TlogWriter"]
 
 _STAMP = struct.Struct(">Q")
 _SETUP_SIGNING = 256  # MAVLINK_MSG_ID_SETUP_SIGNING: its payload is a key
@@ -93,32 +91,3 @@ def _any_setup_signing(joined: bytes, size: int) -> bool:
     if size < 10:
         return False
     return bool(((a[:, 0] == 0xFD) & (a[:, 7] == 0) & (a[:, 8] == 1) & (a[:, 9] == 0)).any())
-
-
-class TrafficMirror:
-    """Copy every vehicle frame to another GCS over UDP (``--forward HOST:PORT``).
-
-    One-way: the other station sees the fleet but what it sends back is ignored, so only
-    this ground station commands the vehicles. It mirrors what the vehicles send (never our
-    SETUP_SIGNING).
-    """
-
-    def __init__(self, target: str) -> None:
-        (ep,) = parse_endpoint(target if "://" in target else f"udp://{target}")
-        if ep.scheme != "udp":
-            raise LinkError(f"forward target {target!r}: must be HOST:PORT (UDP)")
-        self.target = (ep.host, ep.port)
-        self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self._sock.setblocking(False)
-        self.frames = 0
-        self.dropped = 0
-
-    def send(self, data: bytes) -> None:
-        try:
-            self._sock.sendto(data, self.target)
-            self.frames += 1
-        except OSError:  # nobody listening yet, buffer full: a mirror must never stop the fleet
-            self.dropped += 1
-
-    def close(self) -> None:
-        self._sock.close()

@@ -12,6 +12,7 @@ loop, one floor up, writes the rows.
 from __future__ import annotations
 
 import os
+from typing import Any
 
 from ..flightlog import FlightRecorder
 from .runner_base import RunnerBase
@@ -45,6 +46,8 @@ class FlightRecords(RunnerBase):
             return
         policy = self._live_policy()
         follow = policy.follow
+        hub = self.fleet.pump.outputs if self.fleet is not None else None
+        outputs: list[dict[str, Any]] = hub.as_dicts() if hub is not None else []
         live = self.stats.as_dict() | {
             "lost_events": int(policy.health.lost_count.sum()),
             # link anomalies: positions dropped as older than the newest, flagged as jumps
@@ -58,8 +61,7 @@ class FlightRecords(RunnerBase):
             "link_anomalies": (self.fleet.protocol.link_anomalies().as_dict()
                                if self.fleet is not None else None),
             # the MAVLink outputs (--out, --forward): what each sent, answered, refused
-            "outputs": (self.fleet.pump.outputs.as_dicts()
-                        if self.fleet is not None and self.fleet.pump.outputs is not None else []),
+            "outputs": outputs,
             "vehicles": [{"uav": i, "name": v.name, "sysid": v.sysid, "autopilot": self._kinds[i].value,
                           "condition": policy.health.condition[i].value,
                           "stale_dropped": v.session.stale_dropped, "position_jumps": v.session.position_jumps,
@@ -77,6 +79,12 @@ class FlightRecords(RunnerBase):
                               if e.kind == "cannot_follow"],
         }
         summary = rec.close(summarize_flight=rec.ticks > 0, extra={"live": live})  # writes summary.json
+        for out in outputs:  # who watched, and what they were refused
+            refused = ", ".join(f"{k} x{n}" for k, n in out["refused"].items())
+            self.printer.message(f"gcs-swarm: --out {out['out']}{' (rw)' if out['rw'] else ''}: {out['frames']} "
+                                 f"datagram(s) sent, {out['answered']} read(s) answered, "
+                                 + (f"refused {refused}" if refused else "nothing refused")
+                                 + (f", {out['routed']} routed to the fleet" if out["routed"] else ""))
         if summary is not None:
             self.summary = summary
         if self.options.plots and rec.ticks > 1:
