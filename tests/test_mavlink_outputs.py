@@ -104,6 +104,8 @@ async def test_an_observer_sees_every_vehicle_and_its_arm_and_mode_are_refused()
     vehicles = Vehicles()
     try:
         async with running(f"udp:127.0.0.1:{port}", vehicles) as (outputs, routed):
+            told: list[tuple[str, int]] = []  # what the operator is told (the fly loop prints it)
+            outputs.notify_refused(lambda out, name, source: told.append((name, source)))
             seen: dict[str, set[int]] = {"HEARTBEAT": set(), "GLOBAL_POSITION_INT": set()}
             while any(len(v) < 3 for v in seen.values()):
                 msg = await recv(conn, list(seen))
@@ -125,6 +127,7 @@ async def test_an_observer_sees_every_vehicle_and_its_arm_and_mode_are_refused()
     assert counters.refused == {"COMMAND_LONG:MAV_CMD_COMPONENT_ARM_DISARM": 1, "SET_MODE": 1,
                                 "COMMAND_LONG:MAV_CMD_DO_SET_MODE": 1}
     assert counters.forwarded > 6 and counters.filtered == counters.rate_dropped == 0
+    assert told == [(name, 255) for name in counters.refused]  # once each
 
 
 async def test_an_rw_output_passes_commands_to_the_addressed_vehicle_as_sent():

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import io
 import json
 import shutil
 import subprocess
@@ -65,6 +66,7 @@ def watched(tmp_path_factory):
          "--default-modules=arm,mode,param,wp,cmdlong"],
         stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, cwd=tmp)
     console: list[str] = []
+    told = io.StringIO()  # what the operator of the swarm reads
 
     async def fly():
         reader = asyncio.create_task(_lines(proc.stdout, console))
@@ -81,10 +83,11 @@ def watched(tmp_path_factory):
             typed.set()
 
         typist = asyncio.create_task(operator())
-        opts = FlyOptions(log_dir=tmp / "log", plots=False, status=False, stale_s=1.2, formup_timeout_s=120.0,
+        opts = FlyOptions(log_dir=tmp / "log", plots=False, stale_s=1.2, formup_timeout_s=120.0,
                           outputs=(f"udp:127.0.0.1:{port}",))
         try:
-            runner = await fly_demo(build_mission(SHORT, path="watched"), opts, speedup=affordable_speedup(6.0), seed=4)
+            runner = await fly_demo(build_mission(SHORT, path="watched"), opts, speedup=affordable_speedup(6.0), seed=4,
+                                    status_stream=told)
         finally:
             typist.cancel()
             with contextlib.suppress(Exception):
@@ -105,11 +108,11 @@ def watched(tmp_path_factory):
     while (msg := log.recv_match(type=["HEARTBEAT", "GLOBAL_POSITION_INT", "COMMAND_ACK", "PARAM_VALUE"])) is not None:
         msgs.append(msg)
     live = json.loads((tmp / "log" / "summary.json").read_text())["live"]
-    return runner, live, msgs, console, typed
+    return runner, live, msgs, console, typed, told.getvalue()
 
 
 def test_mavproxy_on_an_out_port_sees_every_vehicle(watched):
-    runner, _, msgs, console, _ = watched
+    runner, _, msgs, console, _, _ = watched
     fleet = sorted(v.sysid for v in runner.vehicles)
     for kind in ("HEARTBEAT", "GLOBAL_POSITION_INT"):
         seen = {m.get_srcSystem() for m in msgs if m.get_type() == kind} - {MAVPROXY_SYSID}  # its own, logged too
@@ -120,7 +123,7 @@ def test_mavproxy_on_an_out_port_sees_every_vehicle(watched):
 
 
 def test_its_arm_and_mode_commands_are_refused_and_change_nothing(watched):
-    runner, live, msgs, _, typed = watched
+    runner, live, msgs, _, typed, told = watched
     assert typed, "the operator's commands were never typed"
     (out,) = live["outputs"]
     assert out["refused"].get("COMMAND_LONG:MAV_CMD_COMPONENT_ARM_DISARM", 0) >= 4  # arm, disarm, twice
@@ -132,10 +135,12 @@ def test_its_arm_and_mode_commands_are_refused_and_change_nothing(watched):
     assert runner.phase == "done"
     assert not [e for e in runner.events if e.kind in ("mode_left", "vehicle_mode_left", "vehicle_lost")]
     assert runner.landing is not None and runner.landing.ok, runner.landing
+    # and the swarm's operator was told, once per kind, as it happened
+    assert told.count("refused COMMAND_LONG:MAV_CMD_COMPONENT_ARM_DISARM from system 255 (a read-only output") == 1
 
 
 def test_its_parameter_fetch_is_answered_from_the_ground_station(watched):
-    _, live, msgs, _, _ = watched
+    _, live, msgs, _, _, _ = watched
     (out,) = live["outputs"]
     assert out["answered"] >= 1 and out["kept_local"] >= 1  # its HEARTBEAT, REQUEST_DATA_STREAM stayed here
     names = {m.param_id for m in msgs if m.get_type() == "PARAM_VALUE"}

@@ -56,6 +56,8 @@ class MavlinkOutput:
         self.route = route
         self.peer: tuple[Any, ...] | None = None
         self.send_errors = 0
+        #: Told ``(output, name, source system)`` the first time each kind of command is refused.
+        self.on_refused: Callable[[MavlinkOutput, str, int], None] | None = None
         self._transport: asyncio.DatagramTransport | None = None
 
     @property
@@ -111,7 +113,13 @@ class MavlinkOutput:
             self.peer = addr
         elif self.peer is None or tuple(addr[:2]) != tuple(self.peer[:2]):
             return  # udpout answers come from the address we send to
+        refused = self.session.counters.refused
+        known = len(refused)
         replies, routes = self.session.receive_data(data, self.now())
+        if len(refused) > known and self.on_refused is not None:
+            source = data[5] if data[:1] == b"\xfd" else data[3] if len(data) > 3 else 0
+            for name in list(refused)[known:]:
+                self.on_refused(self, name, source)
         for frame in replies:
             self.send(frame)
         for sysid, frame in routes:
@@ -144,6 +152,12 @@ class MavlinkOutputs:
             session = OutputSession(spec, vehicles=vehicles, cache=self.cache, gcs_system=gcs_system,
                                     gcs_component=gcs_component)
             self.outputs.append(MavlinkOutput(spec, session, clock=clock, route=route))
+
+    def notify_refused(self, callback: Callable[[MavlinkOutput, str, int], None] | None) -> None:
+        """Call ``callback(output, name, source system)`` the first time each output refuses a
+        kind of command (the operator's message: someone tried to fly the fleet from there)."""
+        for out in self.outputs:
+            out.on_refused = callback
 
     async def open(self) -> None:
         opened: list[MavlinkOutput] = []

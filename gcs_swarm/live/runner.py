@@ -147,6 +147,10 @@ class MissionRunner(FlightPhases):
                                          outputs=o.outputs,
                                          **kwargs) as fleet:
                 self.fleet = fleet
+                if fleet.pump.outputs is not None:  # someone tried to fly the fleet from an --out
+                    fleet.pump.outputs.notify_refused(lambda out, name, src: self.printer.message(
+                        f"gcs-swarm: --out {out.spec} refused {name} from system {src}"
+                        + ("" if out.spec.rw else " (a read-only output; ,rw lets one command)")))
                 try:
                     await self._prepare()
                     # the vehicles' own failsafe for a dead ground station, before they fly
