@@ -117,6 +117,10 @@ async def test_an_observer_sees_every_vehicle_and_its_arm_and_mode_are_refused()
             conn.mav.set_mode_send(2, m2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 5)  # mode LOITER, the old way
             conn.mav.command_long_send(2, 1, m2.MAV_CMD_DO_SET_MODE, 0, 1, 5, 0, 0, 0, 0, 0)
             mode_ack = await recv(conn, "COMMAND_ACK", condition="COMMAND_ACK.command==176")
+            conn.mav.set_position_target_local_ned_send(0, 2, 1, m2.MAV_FRAME_LOCAL_NED, 0b110111000111,
+                                                        0, 0, 0, 5, 0, 0, 0, 0, 0, 0, 0)  # fly north at 5 m/s
+            conn.mav.mission_count_send(2, 1, 3, m2.MAV_MISSION_TYPE_MISSION)  # a mission upload
+            mission_ack = await recv(conn, "MISSION_ACK")
             await asyncio.sleep(0.1)
             counters = outputs.outputs[0].counters
     finally:
@@ -124,8 +128,10 @@ async def test_an_observer_sees_every_vehicle_and_its_arm_and_mode_are_refused()
     assert ack.result == m2.MAV_RESULT_DENIED and ack.get_srcSystem() == 2 and ack.target_system == 255
     assert mode_ack.result == m2.MAV_RESULT_DENIED
     assert routed == []  # nothing reached a vehicle
+    assert mission_ack.type == m2.MAV_MISSION_DENIED and mission_ack.get_srcSystem() == 2
     assert counters.refused == {"COMMAND_LONG:MAV_CMD_COMPONENT_ARM_DISARM": 1, "SET_MODE": 1,
-                                "COMMAND_LONG:MAV_CMD_DO_SET_MODE": 1}
+                                "COMMAND_LONG:MAV_CMD_DO_SET_MODE": 1, "SET_POSITION_TARGET_LOCAL_NED": 1,
+                                "MISSION_COUNT": 1}
     assert counters.forwarded > 6 and counters.filtered == counters.rate_dropped == 0
     assert told == [(name, 255) for name in counters.refused]  # once each
 
@@ -198,6 +204,21 @@ async def test_an_observers_reads_are_answered_from_the_cache_not_by_the_vehicle
     assert routed == []  # none of it reached a vehicle
     assert counters.unanswered == 1 and counters.answered == 5  # list, read, mission, version, interval
     assert counters.refused == {"PARAM_SET": 1} and counters.kept_local >= 1
+
+
+async def test_a_udpin_output_serves_the_station_that_speaks_first():
+    port = free_port()
+    vehicles = Vehicles()
+    async with running(f"udpin:127.0.0.1:{port}", vehicles) as (outputs, _):
+        assert outputs.outputs[0].peer is None  # nobody to send to yet
+        conn = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=255, dialect="ardupilotmega")
+        try:
+            conn.mav.heartbeat_send(m2.MAV_TYPE_GCS, m2.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+            got = await recv(conn, "GLOBAL_POSITION_INT")
+        finally:
+            conn.close()
+    assert got is not None and got.get_srcSystem() in SYSIDS
+    assert outputs.outputs[0].counters.kept_local == 1  # its HEARTBEAT went nowhere
 
 
 def test_the_sysid_filter_and_the_rate_limit_hold_and_signed_frames_pass_as_received():
