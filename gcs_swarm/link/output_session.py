@@ -20,9 +20,10 @@ each message type of each vehicle, in ground-station time.
   MAV_CMD_SET_MESSAGE_INTERVAL, which sets this output's rate of that message (the fleet's
   stream rates are the controller's: an observer never changes them); REQUEST_DATA_STREAM is
   kept here alike. Answers made here are unsigned and carry the vehicle's system id;
-* the observer's HEARTBEAT, TIMESYNC, SYSTEM_TIME, PING and the like stay here: forwarded, an
-  observer's HEARTBEAT would keep the vehicles' GCS-loss failsafe from seeing this ground
-  station die;
+* the observer's HEARTBEAT, TIMESYNC, SYSTEM_TIME, PING, MISSION_ACK and the like stay here:
+  forwarded, an observer's HEARTBEAT would keep the vehicles' GCS-loss failsafe from seeing this
+  ground station die; reads the cache cannot answer (mission items, MAVLink FTP, logs) are
+  dropped, counted as unanswered (sent on with ``rw``);
 * everything else is a command or a write. Read-only (the default), it is refused and counted
   by name, answered where MAVLink has an answer: COMMAND_ACK MAV_RESULT_DENIED for
   COMMAND_LONG / COMMAND_INT, MISSION_ACK MAV_MISSION_DENIED for mission writes, the unchanged
@@ -48,7 +49,11 @@ __all__ = ["OutputCounters", "OutputSession"]
 
 m2 = mavlink2
 _LOCAL = frozenset({"HEARTBEAT", "TIMESYNC", "SYSTEM_TIME", "PING", "RADIO_STATUS", "RADIO", "STATUSTEXT",
-                    "BAD_DATA", "UNKNOWN"})
+                    "MISSION_ACK", "BAD_DATA", "UNKNOWN"})
+#: reads the cache cannot answer: dropped read-only (counted unanswered), sent on with ``rw``
+_READS_NOT_CACHED = frozenset({"MISSION_REQUEST", "MISSION_REQUEST_INT", "PARAM_EXT_REQUEST_LIST",
+                               "PARAM_EXT_REQUEST_READ", "LOG_REQUEST_LIST", "LOG_REQUEST_DATA",
+                               "FILE_TRANSFER_PROTOCOL"})
 _MISSION_WRITES = frozenset({"MISSION_COUNT", "MISSION_ITEM", "MISSION_ITEM_INT", "MISSION_CLEAR_ALL",
                              "MISSION_WRITE_PARTIAL_LIST", "MISSION_SET_CURRENT"})
 #: commands that only ask for a message: answered from the cache (message id: which one)
@@ -216,6 +221,9 @@ class OutputSession:
                                                 0, getattr(msg, "mission_type", 0)) for v in self._addressed(msg)])
             return
         if kind in ("COMMAND_LONG", "COMMAND_INT") and self._command_read(msg, replies):
+            return
+        if kind in _READS_NOT_CACHED and not self.spec.rw:
+            c.unanswered += 1
             return
         name = f"{kind}:{_command_name(msg.command)}" if kind in ("COMMAND_LONG", "COMMAND_INT") else kind
         if self.spec.rw and kind != "SETUP_SIGNING" and msg.get_srcSystem() != self.gcs[0]:
