@@ -297,3 +297,14 @@ async def test_on_vehicle_sim_a_read_only_arm_changes_nothing_and_an_rw_one_arms
     assert rw_ack.result == m2.MAV_RESULT_ACCEPTED and rw_ack.target_system == 254  # the vehicle's own answer
     assert armed is not None and after_rw.armed and not sim.vehicle(0).armed
     assert rw_counts.routed == 1
+
+
+def test_demo_takes_several_outputs_and_forward_beside_them():
+    from gcs_swarm.cli import build_parser
+    from gcs_swarm.cli.flying import _fly_options
+
+    args = build_parser().parse_args(["demo", "missions/quick_demo.yaml", "--out", "udp:127.0.0.1:14550",
+                                      "--out", "udpin:0.0.0.0:14560,sysids=1-4,rw", "--forward", "127.0.0.1:14551"])
+    opts = _fly_options(args)
+    assert opts.outputs == ("udp:127.0.0.1:14550", "udpin:0.0.0.0:14560,sysids=1-4,rw")
+    assert opts.forward == "127.0.0.1:14551"
