@@ -176,6 +176,8 @@ async def test_an_observers_reads_are_answered_from_the_cache_not_by_the_vehicle
             values = [await recv(conn, "PARAM_VALUE") for _ in range(2)]
             conn.mav.param_request_read_send(3, 1, b"FS_GCS_ENABLE", -1)
             one = await recv(conn, "PARAM_VALUE")
+            conn.mav.param_request_read_send(1, 1, b"", 8)  # by the vehicle's index
+            by_index = await recv(conn, "PARAM_VALUE")
             conn.mav.param_request_read_send(3, 1, b"WPNAV_SPEED", -1)  # never read by the ground station
             conn.mav.mission_request_list_send(1, 1, m2.MAV_MISSION_TYPE_MISSION)
             count = await recv(conn, "MISSION_COUNT")
@@ -193,16 +195,17 @@ async def test_an_observers_reads_are_answered_from_the_cache_not_by_the_vehicle
     finally:
         conn.close()
     assert sorted((v.param_id, v.param_value, v.param_index, v.param_count) for v in values) == [
-        ("FS_GCS_ENABLE", 5.0, 0, 2), ("FS_GCS_TIMEOUT", 5.0, 1, 2)]
+        ("FS_GCS_ENABLE", 5.0, 7, 900), ("FS_GCS_TIMEOUT", 5.0, 8, 900)]  # numbered as the vehicle does
     assert all(v.get_srcSystem() == 2 for v in values)
     assert (one.get_srcSystem(), one.param_id, one.param_value) == (3, "FS_GCS_ENABLE", 5.0)
+    assert (by_index.get_srcSystem(), by_index.param_id) == (1, "FS_GCS_TIMEOUT")
     assert count.count == 0 and count.get_srcSystem() == 1  # no mission was uploaded: the swarm flies setpoints
     assert version.uid == 1001 and version.get_msgbuf() == vehicles.version(1)  # as the vehicle sent it
     assert interval_ack.result == m2.MAV_RESULT_ACCEPTED
     assert outputs.outputs[0].session.intervals_hz == {m2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 1.0}
     assert (kept.get_srcSystem(), kept.param_value) == (2, 5.0)  # the value it keeps: PARAM_SET's "no"
     assert routed == []  # none of it reached a vehicle
-    assert counters.unanswered == 1 and counters.answered == 5  # list, read, mission, version, interval
+    assert counters.unanswered == 1 and counters.answered == 6  # list, reads, mission, version, interval
     assert counters.refused == {"PARAM_SET": 1} and counters.kept_local >= 1
 
 

@@ -3,8 +3,9 @@
 One short flight of three vehicles (shared by every assert here): MAVProxy 1.8 runs headless
 (no console, no map; commands typed on its stdin as an operator would) with its master on the
 ground station's output, ``udp:127.0.0.1:PORT`` (MAVProxy listens: ``udpin``, as
-QGroundControl listens on 14550). Its telemetry log is what it saw; its ``arm throttle``,
-``mode LAND`` and ``disarm force`` are refused by the read-only output and change nothing:
+QGroundControl listens on 14550). Its telemetry log is what it saw; typed in flight, its
+``param fetch`` is answered by the ground station, its ``arm throttle``, ``mode LAND`` and
+``disarm force`` are refused by the read-only output and change nothing:
 the flight goes on in its flying mode and lands at its end.
 """
 
@@ -44,7 +45,7 @@ SHORT = {
     "control": {"rate_hz": 20, "nominal_omega_rad_s": 0.08},
 }
 MAVPROXY_SYSID = 255  # MAVProxy's default --source-system
-COMMANDS = b"arm throttle\nmode LAND\ndisarm force\n"
+COMMANDS = b"param fetch\narm throttle\nmode LAND\ndisarm force\n"
 
 
 async def _lines(stream, seen: list[str]) -> None:
@@ -72,14 +73,16 @@ def watched(tmp_path_factory):
         reader = asyncio.create_task(_lines(proc.stdout, console))
         typed = asyncio.Event()
 
-        async def operator():  # once MAVProxy found the fleet, its operator tries to fly vehicle 1
-            while sum("Detected vehicle" in ln for ln in console) < 3:
-                await asyncio.sleep(0.1)
-            await asyncio.sleep(1.0)
+        runners: list = []
+
+        async def operator():  # once the fleet is up, MAVProxy's operator tries to fly vehicle 1
+            while sum("Detected vehicle" in ln for ln in console) < 3 or not runners \
+                    or runners[0].phase not in ("formup", "mission"):
+                await asyncio.sleep(0.05)
             for _ in range(2):
                 proc.stdin.write(COMMANDS)
                 proc.stdin.flush()
-                await asyncio.sleep(2.0)
+                await asyncio.sleep(1.0)
             typed.set()
 
         typist = asyncio.create_task(operator())
@@ -87,7 +90,7 @@ def watched(tmp_path_factory):
                           outputs=(f"udp:127.0.0.1:{port}",))
         try:
             runner = await fly_demo(build_mission(SHORT, path="watched"), opts, speedup=affordable_speedup(6.0), seed=4,
-                                    status_stream=told)
+                                    status_stream=told, runner_hook=runners.append)
         finally:
             typist.cancel()
             with contextlib.suppress(Exception):
@@ -105,7 +108,8 @@ def watched(tmp_path_factory):
     tlog = next(state.rglob("flight.tlog"))
     log = mavutil.mavlink_connection(str(tlog), dialect="ardupilotmega")
     msgs = []
-    while (msg := log.recv_match(type=["HEARTBEAT", "GLOBAL_POSITION_INT", "COMMAND_ACK", "PARAM_VALUE"])) is not None:
+    kinds = ["HEARTBEAT", "GLOBAL_POSITION_INT", "COMMAND_ACK", "PARAM_VALUE", "PARAM_REQUEST_LIST"]
+    while (msg := log.recv_match(type=kinds)) is not None:
         msgs.append(msg)
     live = json.loads((tmp / "log" / "summary.json").read_text())["live"]
     return runner, live, msgs, console, typed, told.getvalue()
@@ -140,8 +144,21 @@ def test_its_arm_and_mode_commands_are_refused_and_change_nothing(watched):
 
 
 def test_its_parameter_fetch_is_answered_from_the_ground_station(watched):
-    _, live, msgs, _, _, _ = watched
+    runner, live, msgs, _, _, _ = watched
     (out,) = live["outputs"]
     assert out["answered"] >= 1 and out["kept_local"] >= 1  # its HEARTBEAT, REQUEST_DATA_STREAM stayed here
-    names = {m.param_id for m in msgs if m.get_type() == "PARAM_VALUE"}
-    assert "FS_GCS_ENABLE" in names  # the GCS-loss failsafe the ground station set, from its cache
+    assert out["routed"] == 0  # none of it reached a vehicle
+    fetches = [m for m in msgs if m.get_type() == "PARAM_REQUEST_LIST" and m.get_srcSystem() == MAVPROXY_SYSID]
+    assert fetches, "MAVProxy never asked for the parameters"
+    by_sysid = {v.sysid: v for v in runner.vehicles}
+
+    def answered(ask) -> bool:
+        target = by_sysid[ask.target_system]
+        answers = {m.param_id for m in msgs if m.get_type() == "PARAM_VALUE" and m.get_srcSystem() == target.sysid
+                   and ask._timestamp <= m._timestamp <= ask._timestamp + 1.0}
+        # the parameters the ground station had read of it (the GCS-loss failsafe's), from its cache
+        return answers == set(target.session.params.values) and "FS_GCS_ENABLE" in answers
+
+    # the fetch typed in flight, where the vehicles send no PARAM_VALUE of their own (one at
+    # MAVProxy's start, before the ground station had read any, finds the cache empty)
+    assert answered(fetches[-1]), [(f.target_system, f._timestamp) for f in fetches]

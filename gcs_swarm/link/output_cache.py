@@ -100,5 +100,5 @@ class CachedVehicle:
     bytewise: bool = False
 
     def param_list(self) -> list[ParamValue]:
-        """The known parameters in the order an observer's list is numbered (by name)."""
-        return [self.params[k] for k in sorted(self.params)]
+        """The known parameters in the vehicle's order (its ``param_index``)."""
+        return sorted(self.params.values(), key=lambda p: (p.index, p.name))

@@ -14,7 +14,8 @@ each message type of each vehicle, in ground-station time.
 
 * reads are answered here, from the ground station's cache (:mod:`.output_cache`), never
   fanned out: PARAM_REQUEST_LIST / PARAM_REQUEST_READ (the parameters the ground station has
-  read, numbered by name), MISSION_REQUEST_LIST (MISSION_COUNT 0: the swarm flies by setpoints,
+  read, with the vehicle's own index and count, as in its PARAM_VALUEs the output forwards: an
+  observer sees which it lacks, and asks for those in vain), MISSION_REQUEST_LIST (MISSION_COUNT 0: the swarm flies by setpoints,
   no mission is uploaded), MAV_CMD_REQUEST_MESSAGE, REQUEST_AUTOPILOT_CAPABILITIES,
   REQUEST_PROTOCOL_VERSION, GET_HOME_POSITION (the latest such frame, as received), and
   MAV_CMD_SET_MESSAGE_INTERVAL, which sets this output's rate of that message (the fleet's
@@ -210,8 +211,8 @@ class OutputSession:
             c.kept_local += 1
             return
         if kind == "PARAM_REQUEST_LIST":
-            self._answer(replies, [self._param_value(v, pv, i, len(lst)) for v in self._addressed(msg)
-                                   for lst in [v.param_list()] for i, pv in enumerate(lst)], any_vehicle=True)
+            self._answer(replies, [self._param_value(v, pv) for v in self._addressed(msg) for pv in v.param_list()],
+                         any_vehicle=True)
             return
         if kind == "PARAM_REQUEST_READ":
             self._answer(replies, [f for v in self._addressed(msg) if (f := self._param_read(v, msg))])
@@ -258,21 +259,19 @@ class OutputSession:
         enc = self._encoder(sysid, compid)
         return bytes(getattr(enc, method)(*args).pack(enc))
 
-    def _param_value(self, v: CachedVehicle, pv: ParamValue, index: int, count: int) -> bytes:
+    def _param_value(self, v: CachedVehicle, pv: ParamValue) -> bytes:
+        """PARAM_VALUE of ``pv`` as the vehicle sent it last (its index and count: the same
+        numbering as its own PARAM_VALUEs, which the output forwards too)."""
         wire = encode_param_value(pv.value, pv.param_type, bytewise=v.bytewise)
-        return self._encode(v, "param_value_encode", pv.name.encode("ascii"), wire, pv.param_type, count, index)
+        return self._encode(v, "param_value_encode", pv.name.encode("ascii"), wire, pv.param_type, pv.count,
+                            pv.index)
 
     def _param_read(self, v: CachedVehicle, msg: Any) -> bytes | None:
-        lst = v.param_list()
         if msg.param_index >= 0:
-            if msg.param_index < len(lst):
-                return self._param_value(v, lst[msg.param_index], msg.param_index, len(lst))
-            return None
-        name = _param_name(msg.param_id)
-        for i, pv in enumerate(lst):
-            if pv.name == name:
-                return self._param_value(v, pv, i, len(lst))
-        return None
+            pv = next((p for p in v.params.values() if p.index == msg.param_index), None)
+        else:
+            pv = v.params.get(_param_name(msg.param_id))
+        return None if pv is None else self._param_value(v, pv)
 
     def _ack(self, v: CachedVehicle | None, msg: Any, result: int) -> bytes:
         return self._encode(v, "command_ack_encode", msg.command, result, 0, 0, msg.get_srcSystem(),
@@ -320,14 +319,7 @@ class OutputSession:
         if kind in _MISSION_WRITES:
             return [self._encode(v, "mission_ack_encode", msg.get_srcSystem(), msg.get_srcComponent(),
                                  m2.MAV_MISSION_DENIED, getattr(msg, "mission_type", 0)) for v in targets]
-        if kind == "PARAM_SET":
-            out = []
-            for v in targets:
-                if v is None:
-                    continue
-                lst = v.param_list()
-                for i, pv in enumerate(lst):  # the value it keeps: the parameter protocol's "no"
-                    if pv.name == _param_name(msg.param_id):
-                        out.append(self._param_value(v, pv, i, len(lst)))
-            return out
+        if kind == "PARAM_SET":  # the value it keeps: the parameter protocol's "no"
+            kept = [(v, v.params.get(_param_name(msg.param_id))) for v in targets if v is not None]
+            return [self._param_value(v, pv) for v, pv in kept if pv is not None]
         return []
