@@ -146,6 +146,8 @@ async def test_an_rw_output_passes_commands_to_the_addressed_vehicle_as_sent():
             second.mav.command_long_send(2, 1, m2.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
             second.mav.set_mode_send(3, m2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 5)
             second.mav.heartbeat_send(m2.MAV_TYPE_GCS, m2.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+            second.mav.set_position_target_local_ned_send(0, 2, 1, m2.MAV_FRAME_LOCAL_NED, 0b110111000111,
+                                                          0, 0, 0, 5, 0, 0, 0, 0, 0, 0, 0)  # a second controller
             for _ in range(40):
                 if len(routed) >= 2:
                     break
@@ -161,8 +163,10 @@ async def test_an_rw_output_passes_commands_to_the_addressed_vehicle_as_sent():
     parsed = [m2.MAVLink(None).parse_char(f) for _, f in routed]
     assert [(m.get_type(), m.get_srcSystem()) for m in parsed] == [("COMMAND_LONG", 254), ("SET_MODE", 254)]
     assert denied.result == m2.MAV_RESULT_DENIED and counters.routed == 2
-    assert list(counters.refused) == ["COMMAND_LONG:MAV_CMD_COMPONENT_ARM_DISARM (source system 255 is this "
-                                      "ground station's own)"]
+    assert list(counters.refused) == [
+        "SET_POSITION_TARGET_LOCAL_NED (the swarm streams this vehicle's setpoints: take it out of GUIDED / "
+        "OFFBOARD first)",
+        "COMMAND_LONG:MAV_CMD_COMPONENT_ARM_DISARM (source system 255 is this ground station's own)"]
 
 
 async def test_an_observers_reads_are_answered_from_the_cache_not_by_the_vehicles():

@@ -32,7 +32,10 @@ each message type of each vehicle, in ground-station time.
   addressed vehicle(s) within the filter as it was received, with the observer's own system id
   (the vehicle's COMMAND_ACK comes back through the output like any frame); an observer using
   the ground station's own system id is refused (both would take the vehicle's answers for
-  theirs), and SETUP_SIGNING is always refused (only ``gcs-swarm keys`` provisions keys).
+  theirs), SETUP_SIGNING is always refused (only ``gcs-swarm keys`` provisions keys), and so are
+  setpoints (SET_POSITION_TARGET_*, SET_ATTITUDE_TARGET): the swarm streams its own to every
+  vehicle it flies, and two streams would take turns at the vehicle's controller unseen (a mode
+  change takes a vehicle out of the swarm, as a pilot does).
 """
 
 from __future__ import annotations
@@ -57,6 +60,9 @@ _READS_NOT_CACHED = frozenset({"MISSION_REQUEST", "MISSION_REQUEST_INT", "PARAM_
                                "FILE_TRANSFER_PROTOCOL"})
 _MISSION_WRITES = frozenset({"MISSION_COUNT", "MISSION_ITEM", "MISSION_ITEM_INT", "MISSION_CLEAR_ALL",
                              "MISSION_WRITE_PARTIAL_LIST", "MISSION_SET_CURRENT"})
+#: setpoints: the swarm streams its own to every vehicle it flies, and two streams would take
+#: turns at the vehicle's controller (refused from an ``rw`` output too)
+_SETPOINTS = frozenset({"SET_POSITION_TARGET_LOCAL_NED", "SET_POSITION_TARGET_GLOBAL_INT", "SET_ATTITUDE_TARGET"})
 #: commands that only ask for a message: answered from the cache (message id: which one)
 _REQUESTS = {m2.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: m2.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
              m2.MAV_CMD_REQUEST_PROTOCOL_VERSION: 300,  # PROTOCOL_VERSION (not in pymavlink's dialects)
@@ -227,7 +233,9 @@ class OutputSession:
             c.unanswered += 1
             return
         name = f"{kind}:{_command_name(msg.command)}" if kind in ("COMMAND_LONG", "COMMAND_INT") else kind
-        if self.spec.rw and kind != "SETUP_SIGNING" and msg.get_srcSystem() != self.gcs[0]:
+        if self.spec.rw and kind in _SETPOINTS:
+            name += " (the swarm streams this vehicle's setpoints: take it out of GUIDED / OFFBOARD first)"
+        elif self.spec.rw and kind != "SETUP_SIGNING" and msg.get_srcSystem() != self.gcs[0]:
             targets = self._addressed(msg) if hasattr(msg, "target_system") else []
             if targets:
                 frame = msg.get_msgbuf()
