@@ -48,11 +48,6 @@ MAVPROXY_SYSID = 255  # MAVProxy's default --source-system
 COMMANDS = b"param fetch\narm throttle\nmode LAND\ndisarm force\n"
 
 
-async def _lines(stream, seen: list[str]) -> None:
-    while line := await asyncio.to_thread(stream.readline):
-        seen.append(line.decode("utf-8", "replace"))
-
-
 @pytest.fixture(scope="module")
 def watched(tmp_path_factory):
     """Fly SHORT with a MAVProxy on a read-only output; (runner, summary live, MAVProxy's tlog
@@ -62,21 +57,24 @@ def watched(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("mavproxy_out")
     port = free_port()
     state = tmp / "mavproxy"
-    proc = subprocess.Popen(  # the process this test started; ended below by its handle
-        [MAVPROXY, f"--master=udpin:127.0.0.1:{port}", f"--state-basedir={state}", "--aircraft=observer",
-         "--default-modules=arm,mode,param,wp,cmdlong"],
-        stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, cwd=tmp)
-    console: list[str] = []
+    console_file = tmp / "mavproxy-console.txt"  # a file, not a pipe: nothing to drain, no EOF to wait for
+    with console_file.open("wb") as console_out:
+        proc = subprocess.Popen(  # the process this test started; ended below by its handle
+            [MAVPROXY, f"--master=udpin:127.0.0.1:{port}", f"--state-basedir={state}", "--aircraft=observer",
+             "--default-modules=arm,mode,param,wp,cmdlong"],
+            stdin=subprocess.PIPE, stdout=console_out, stderr=subprocess.STDOUT, cwd=tmp)
     told = io.StringIO()  # what the operator of the swarm reads
 
+    def detected() -> int:
+        return console_file.read_text(errors="replace").count("Detected vehicle")
+
     async def fly():
-        reader = asyncio.create_task(_lines(proc.stdout, console))
         typed = asyncio.Event()
 
         runners: list = []
 
         async def operator():  # once the fleet is up, MAVProxy's operator tries to fly vehicle 1
-            while sum("Detected vehicle" in ln for ln in console) < 3 or not runners \
+            while detected() < 3 or not runners \
                     or runners[0].phase not in ("formup", "mission"):
                 await asyncio.sleep(0.05)
             for _ in range(2):
@@ -101,7 +99,6 @@ def watched(tmp_path_factory):
             except subprocess.TimeoutExpired:
                 proc.kill()
                 proc.wait()
-            await asyncio.wait_for(reader, 5)
         return runner, typed.is_set()
 
     runner, typed = asyncio.run(fly())
@@ -112,6 +109,7 @@ def watched(tmp_path_factory):
     while (msg := log.recv_match(type=kinds)) is not None:
         msgs.append(msg)
     live = json.loads((tmp / "log" / "summary.json").read_text())["live"]
+    console = console_file.read_text(errors="replace").splitlines()
     return runner, live, msgs, console, typed, told.getvalue()
 
 
