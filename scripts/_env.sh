@@ -10,6 +10,8 @@ ensure_venv() {
     if [ ! -f "$stamp" ]; then
         "$VENV/bin/python" -m pip install --quiet --upgrade pip
         "$VENV/bin/python" -m pip install --quiet -e ".[dev]"
+        # the real MAVProxy of the --out tests, headless: without its GUI's vtk and opencv
+        "$VENV/bin/python" -m pip install --quiet --no-deps "MAVProxy>=1.8"
         rm -f "$VENV"/.installed-*
         touch "$stamp"
     fi

@@ -53,7 +53,7 @@ def watched(tmp_path_factory):
     """Fly SHORT with a MAVProxy on a read-only output; (runner, summary live, MAVProxy's tlog
     messages, its console lines)."""
     if MAVPROXY is None:
-        pytest.skip("MAVProxy is not installed (pip install MAVProxy; it is in the dev extra)")
+        pytest.skip("MAVProxy is not installed (scripts/test installs it: pip install --no-deps MAVProxy)")
     tmp = tmp_path_factory.mktemp("mavproxy_out")
     port = free_port()
     state = tmp / "mavproxy"
