@@ -27,6 +27,7 @@ from ..errors import GcsSwarmError
 from .args import UsageError, _sysid_list
 from .flying import _add_demo, _add_fly, _add_view
 from .offline import _add_check, _add_plot, _add_simulate, _add_summarize
+from .sharding import add_shard
 
 __all__ = ["SUBCOMMANDS", "UsageError", "build_parser", "main"]
 
@@ -47,6 +48,7 @@ SUBCOMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [
     _add_demo,
     _add_view,
     _add_keys,
+    add_shard,
 ]
 
 

@@ -32,6 +32,7 @@ from .args import (
     _verdict,
 )
 from .consoles import _add_web_option, _consoles
+from .sharding import add_shards_options, remote_shards, shard_connect
 
 # -- the flight options (fly, demo) ------------------------------------------------------------
 
@@ -247,24 +248,36 @@ def _run_fly(args: argparse.Namespace) -> int:
     from ..live.fleetcheck import check_fleet_arguments
 
     mission = _load(args.mission)
-    connect = [e for item in args.connect for e in item.split(",") if e.strip()]
-    check_fleet_arguments(mission.name, mission.layout.size, connect, args.sysids)
+    remote = remote_shards(args)
+    connect = [e for item in args.connect or [] for e in item.split(",") if e.strip()]
+    if not remote:
+        check_fleet_arguments(mission.name, mission.layout.size, connect, args.sysids)
     if args.then is not None and args.resume is None:
         raise UsageError("--then says what follows a takeover: give it with --resume DIR")
     extra: dict[str, Any] = {"sysids": args.sysids}
     if args.resume is not None:
         extra |= {"resume_from": args.resume, "then": args.then or "continue"}
-    runner = MissionRunner(mission, connect, _fly_options(args, **extra))
-    if runner.log_dir is not None and args.log is None:
-        args.log = str(runner.log_dir)  # a takeover's own log (DIR/resume-K), for the report
+    options = _fly_options(args, **extra)
+    made: list[Any] = []
 
     async def go() -> None:
-        async with _consoles(args, mission.name, web_default=None) as bind:
+        from ..live.shards import local_links, report_lost_shards
+
+        links = shard_connect(args) if remote else local_links(connect, args.shards)
+        async with links as (links_, shards), _consoles(args, mission.name, web_default=None) as bind:
+            runner = MissionRunner(mission, links_, options)
+            made.append(runner)
+            report_lost_shards(runner, shards)
+            if runner.log_dir is not None and args.log is None:
+                args.log = str(runner.log_dir)  # a takeover's own log (DIR/resume-K), for the report
             bind(runner)
             await runner.run()
 
-    _run_async(go(), _flight_interrupted(runner))
-    return _report(runner, args)
+    def interrupted() -> str:
+        return _flight_interrupted(made[0])() if made else "gcs-swarm: interrupted before any link was up"
+
+    _run_async(go(), interrupted)
+    return _report(made[0], args)
 
 
 def _add_fly(subparsers: argparse._SubParsersAction) -> None:
@@ -280,7 +293,8 @@ def _add_fly(subparsers: argparse._SubParsersAction) -> None:
                     "counts are checked against the mission's uavs before discovery.",
         epilog=EXIT_CODES_HELP)
     _add_flight_options(p)
-    p.add_argument("--connect", metavar="ENDPOINTS", required=True, action="append",
+    add_shards_options(p, remote=True)
+    p.add_argument("--connect", metavar="ENDPOINTS", action="append", default=None,
                    help="udp://HOST:PORT or a range udp://127.0.0.1:14540-14582 (one vehicle per port), "
                         "udpin://HOST:PORT (one shared port, vehicles told apart by system id), "
                         "tcp://HOST:PORT, serial:///dev/ttyUSB0:57600; comma-separated or repeated")
@@ -314,7 +328,7 @@ def _run_demo(args: argparse.Namespace) -> int:
                 bind(runner)
             return await fly_demo(mission, options, autopilot=args.autopilot, speedup=args.speedup,
                                   sim_args=args.sim_args, seed=args.seed, start=args.start,
-                                  runner_hook=hook)
+                                  runner_hook=hook, shards=args.shards)
 
     def interrupted() -> str:
         return _flight_interrupted(made[0])() if made else "gcs-swarm: interrupted before the simulated fleet was up"
@@ -336,6 +350,7 @@ def _add_demo(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--sim-args", metavar="ARGS", default="",
                    help='more vehicle-sim options, quoted (e.g. "--loss 0.1 --silent 5@60")')
     p.add_argument("--seed", type=_seed, default=None, help="the simulator's seed")
+    add_shards_options(p, remote=False)
     p.add_argument("--start", metavar="HOW", type=_start, default="grid",
                    help="where the vehicles stand before take-off: grid (the mission's launch grid, "
                         "default), line[:SPACING_M] (due east, default 15 m apart) or scatter[:SEED]; "

@@ -30,6 +30,7 @@ from ..link.signing import default_key_path
 from ..mission import Mission, load_mission
 from .options import FlyOptions
 from .runner import MissionRunner
+from .shards import local_links, report_lost_shards
 
 __all__ = ["DEMO_HOME", "SimProcess", "fly_demo", "fly_sitl", "launch_homes", "start_homes",
            "write_homes_file"]
@@ -186,14 +187,15 @@ async def fly_demo(mission: Mission | str | os.PathLike[str], options: FlyOption
                    autopilot: str = "ardupilot", speedup: float = 1.0, sim_args: Sequence[str] | str = (),
                    home: tuple[float, float, float] = DEMO_HOME, seed: int | None = None,
                    runner_hook: Any = None, status_stream: Any = None,
-                   start: str = "grid") -> MissionRunner:
+                   start: str = "grid", shards: int = 0) -> MissionRunner:
     """Start a ``vehicle-sim`` fleet (at the mission's launch grid, or as ``start`` says, see
     :func:`start_homes`), fly the mission, land, stop it.
 
     Returns the finished :class:`MissionRunner` (its ``summary``, ``stats``, ``events``).
     ``runner_hook(runner)`` is called once the runner exists (to wire a bridge to it).
     With ``options.signing`` on, the simulated fleet starts provisioned from the same key file
-    (``vehicle-sim --signing-key``).
+    (``vehicle-sim --signing-key``). With ``shards`` K > 0 the links are K local shard processes'
+    (:mod:`gcs_swarm.shard`; ``runner.shards`` is their :class:`~gcs_swarm.shard.LocalShards`).
     """
     m = mission if isinstance(mission, Mission) else load_mission(Path(mission))
     if options.signing != "off":
@@ -217,17 +219,19 @@ async def fly_demo(mission: Mission | str | os.PathLike[str], options: FlyOption
             # command timeouts are wall time: at speed-up K an ACK lost for 1 s is K sim seconds,
             # long enough for an armed vehicle waiting on the ground to disarm itself
             fleet_kwargs = {"command_timeout_s": max(0.15, 1.0 / speedup), "command_attempts": 6}
-            runner = MissionRunner(m, sim.endpoints, options, status_stream=status_stream,
-                                   fleet_kwargs=fleet_kwargs)
-            if runner_hook is not None:
-                runner_hook(runner)
-            runner.sim = sim  # type: ignore[attr-defined]
-            try:
-                await runner.run()
-            finally:
-                await sim._stop()
-                if sim.last_stats:
-                    runner.printer.message(sim.last_stats)
+            async with local_links(sim.endpoints, shards) as (connect, local):
+                runner = MissionRunner(m, connect, options, status_stream=status_stream,
+                                       fleet_kwargs=fleet_kwargs)
+                report_lost_shards(runner, local)
+                if runner_hook is not None:
+                    runner_hook(runner)
+                runner.sim = sim  # type: ignore[attr-defined]
+                try:
+                    await runner.run()
+                finally:
+                    await sim._stop()
+                    if sim.last_stats:
+                        runner.printer.message(sim.last_stats)
     return runner
 
 
