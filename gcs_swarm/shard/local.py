@@ -14,9 +14,13 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import os
 import secrets
 import sys
+import tempfile
 from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
 
 from ..errors import LinkError
 from ..link.endpoints import parse_endpoints
@@ -44,6 +48,13 @@ def split_endpoints(endpoints: Sequence[str], shards: int) -> list[list[str]]:
     return out
 
 
+def _child_env() -> dict[str, str]:
+    """Our environment, with this gcs_swarm first on the path: a shard runs the same code."""
+    root = str(Path(__file__).resolve().parents[2])
+    path = os.environ.get("PYTHONPATH", "")
+    return dict(os.environ, PYTHONPATH=root + (os.pathsep + path if path else ""))
+
+
 class LocalShards:
     """K ``gcs-swarm shard`` child processes over ``endpoints`` and the hub that reaches them."""
 
@@ -57,6 +68,7 @@ class LocalShards:
         self.links: list[RemoteLink] = []
         self.transport: ZenohTransport | None = None
         self.hub: ShardHub | None = None
+        self._errs: list[Any] = []
 
     async def __aenter__(self) -> LocalShards:
         port = free_tcp_port()
@@ -68,9 +80,12 @@ class LocalShards:
             for k, eps in enumerate(self.slices):
                 argv = [sys.executable, "-m", "gcs_swarm.cli", "shard", "--id", str(k), "--fleet", self.fleet,
                         "--zenoh", endpoint, "--quiet", *[a for ep in eps for a in ("--connect", ep)]]
+                err = tempfile.TemporaryFile()  # noqa: SIM115 (closed in _stop, after the process)
+                self._errs.append(err)
                 self.procs.append(await asyncio.create_subprocess_exec(
-                    *argv, stdin=asyncio.subprocess.DEVNULL, stdout=asyncio.subprocess.DEVNULL))
-            self.links = await self.hub.wait_shards(self.ready_timeout_s)
+                    *argv, stdin=asyncio.subprocess.DEVNULL, stdout=asyncio.subprocess.DEVNULL, stderr=err,
+                    env=_child_env()))
+            self.links = await self._wait_ready()
         except BaseException:
             await self._stop()
             raise
@@ -78,6 +93,30 @@ class LocalShards:
 
     async def __aexit__(self, *exc: object) -> None:
         await self._stop()
+
+    async def _wait_ready(self) -> list[RemoteLink]:
+        """The hub's links once every shard said hello; :class:`LinkError` with its last words
+        as soon as a shard process exits instead."""
+        assert self.hub is not None
+        ready = asyncio.ensure_future(self.hub.wait_shards(self.ready_timeout_s))
+        try:
+            while True:
+                done, _ = await asyncio.wait({ready}, timeout=0.1)
+                if done:
+                    return ready.result()
+                for k, proc in enumerate(self.procs):
+                    if proc.returncode is not None:
+                        raise LinkError(f"shard {k} ({', '.join(self.slices[k])}) exited with status "
+                                        f"{proc.returncode} before it was ready: {self.stderr(k) or '(no output)'}")
+        finally:
+            ready.cancel()
+
+    def stderr(self, k: int) -> str:
+        """The last lines shard ``k`` wrote to stderr."""
+        err = self._errs[k]
+        err.seek(0)
+        lines = err.read().decode(errors="replace").strip().splitlines()
+        return " | ".join(lines[-5:])
 
     async def _stop(self) -> None:
         for proc in self.procs:
@@ -96,3 +135,5 @@ class LocalShards:
         if self.transport is not None:
             self.transport.close()
             self.transport = None
+        for err in self._errs:
+            err.close()
