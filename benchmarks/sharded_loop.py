@@ -35,8 +35,6 @@ import argparse
 import asyncio
 import os
 import socket
-import struct
-import subprocess
 import sys
 import time
 from collections.abc import Callable
@@ -284,9 +282,43 @@ def controller(n: int, per_shard: int = 250, ticks: int = 60) -> dict[str, Any]:
             times["controller"].append(c2 - c1)
             times["setpoints"].append(c3 - c2)
             times["tick"].append(c3 - c0)
+    times["predecoded_merge"] = predecoded_merge(fleet.protocol.table, n, per_shard, ticks)
     return {"vehicles": n, "shards": k, "ticks": ticks,
             **{name: {"p50_ms": round(float(np.percentile(v, 50)) * 1e3, 2),
                       "p99_ms": round(float(np.percentile(v, 99)) * 1e3, 2)} for name, v in times.items()}}
+
+
+#: A position a shard would have decoded (not built: the projection of ``predecoded_merge``).
+POSITION = np.dtype([("vehicle", "<u4"), ("time_boot_ms", "<i8"), ("pos", "<f8", (3,)), ("vel", "<f8", (3,)),
+                     ("rx_s", "<f8")])
+
+
+def predecoded_merge(table: Any, n: int, per_shard: int, ticks: int) -> list[float]:
+    """What the controller's receive would cost if the shards sent decoded positions
+    (:data:`POSITION` rows) instead of datagrams: the K arrays concatenated, the fleet's
+    order gate on them (:meth:`PositionGate.admit_many`) and one write into the telemetry
+    table, per tick [s]. A projection for the arithmetic in benchmarks/README.md: sessions,
+    codecs and the tlog are not fed."""
+    k = -(-n // per_shard)
+    epochs = np.zeros(n, dtype=np.int64)
+    out = []
+    for t in range(ticks + 5):
+        arrays = []
+        for sid in range(k):
+            lo, hi = sid * per_shard, min(n, (sid + 1) * per_shard)
+            a = np.zeros(hi - lo, dtype=POSITION)
+            a["vehicle"] = np.arange(lo, hi)
+            a["time_boot_ms"] = 10_000 + 50 * t
+            a["rx_s"] = t
+            arrays.append(a)
+        c0 = time.perf_counter()
+        a = np.concatenate(arrays)
+        idx = a["vehicle"].astype(np.intp)
+        ok = table.gate.admit_many(idx, a["time_boot_ms"], a["pos"], epochs)
+        table.write(idx[ok], a["time_boot_ms"][ok], a["rx_s"][ok], a["pos"][ok], a["vel"][ok])
+        if t >= 5:
+            out.append(time.perf_counter() - c0)
+    return out
 
 
 def main(argv: list[str] | None = None) -> int:
