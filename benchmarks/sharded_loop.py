@@ -52,6 +52,7 @@ from gcs_swarm.shard import LocalShards, RemotePeer, ShardHub  # noqa: E402
 from gcs_swarm.shard.batch import TELEMETRY, encode_batch  # noqa: E402
 
 RATE_HZ = 20.0
+_WARM = 15  # ticks before the controller measurement counts
 _TICKS = os.sysconf("SC_CLK_TCK")
 
 
@@ -253,7 +254,7 @@ def controller(n: int, per_shard: int = 250, ticks: int = 60) -> dict[str, Any]:
     where = lead + mission.stage_slots_ned_m(0) + rng.normal(0, 0.3, (n, 3))
     # the batches of every tick, made before the clock runs (what the shards would send)
     payloads: list[list[bytes]] = []
-    for t in range(ticks + 5):
+    for t in range(ticks + _WARM):
         tick = []
         for sid in range(k):
             rows = []
@@ -277,7 +278,7 @@ def controller(n: int, per_shard: int = 250, ticks: int = 60) -> dict[str, Any]:
         later.run()  # one setpoint batch per shard
         c3 = time.perf_counter()
         transport.published.clear()
-        if t >= 5:  # warm-up
+        if t >= _WARM:  # the clock fits settle first (a sample refits a young fit)
             times["merge_parse"].append(c1 - c0)
             times["controller"].append(c2 - c1)
             times["setpoints"].append(c3 - c2)
@@ -302,7 +303,7 @@ def predecoded_merge(table: Any, n: int, per_shard: int, ticks: int) -> list[flo
     k = -(-n // per_shard)
     epochs = np.zeros(n, dtype=np.int64)
     out = []
-    for t in range(ticks + 5):
+    for t in range(ticks + _WARM):
         arrays = []
         for sid in range(k):
             lo, hi = sid * per_shard, min(n, (sid + 1) * per_shard)
@@ -316,7 +317,7 @@ def predecoded_merge(table: Any, n: int, per_shard: int, ticks: int) -> list[flo
         idx = a["vehicle"].astype(np.intp)
         ok = table.gate.admit_many(idx, a["time_boot_ms"], a["pos"], epochs)
         table.write(idx[ok], a["time_boot_ms"][ok], a["rx_s"][ok], a["pos"][ok], a["vel"][ok])
-        if t >= 5:
+        if t >= _WARM:
             out.append(time.perf_counter() - c0)
     return out
 

@@ -247,8 +247,8 @@ def _run_fly(args: argparse.Namespace) -> int:
     from ..live import MissionRunner
     from ..live.fleetcheck import check_fleet_arguments
 
+    remote = remote_shards(args)  # before the mission's checks: a wrong flag fails at once
     mission = _load(args.mission)
-    remote = remote_shards(args)
     connect = [e for item in args.connect or [] for e in item.split(",") if e.strip()]
     if not remote:
         check_fleet_arguments(mission.name, mission.layout.size, connect, args.sysids)
