@@ -27,6 +27,11 @@ def test_remote_shards_need_a_count_and_no_connect(capsys):
     assert "shards must be 0-256" in capsys.readouterr().err
 
 
+def test_a_shard_must_be_told_where_the_controller_is(capsys):
+    assert main(["shard", "--id", "0", "--connect", "udp://127.0.0.1:14540"]) == 2
+    assert "--zenoh tcp/HOST:PORT" in capsys.readouterr().err
+
+
 def test_endpoints_share_out_in_slices_and_a_shard_owns_whole_links():
     assert split_endpoints(["udp://127.0.0.1:14540-14544"], 2) == [
         ["udp://127.0.0.1:14540", "udp://127.0.0.1:14541", "udp://127.0.0.1:14542"],

@@ -91,3 +91,32 @@ async def test_a_shards_link_is_a_link_of_the_controller_bytes_both_ways():
         shard_t.close()
         ctl_t.close()
         vehicle.close()
+
+
+@pytest.mark.slow  # ~1.5 s of waiting: Zenoh's connect retries and a 1 s timeout run out
+async def test_the_controller_gathers_shards_started_elsewhere_in_shard_order():
+    # what `fly --shards 2 --zenoh-listen EP` does with two `gcs-swarm shard --zenoh EP` (started
+    # first: they keep trying until the controller listens), and a third with a wrong --id
+    from gcs_swarm.errors import LinkError
+    from gcs_swarm.live.shards import remote_links
+
+    ep = f"tcp/127.0.0.1:{free_tcp_port()}"
+    transports = [ZenohTransport(connect=[ep]) for _ in range(3)]
+    shards = [LinkShard([f"udp://127.0.0.1:{p}"], t, fleet="field", shard_id=i)
+              for i, (p, t) in enumerate(zip([24601, 24600, 24602], transports, strict=True))]
+    tasks = [asyncio.create_task(s.run()) for s in shards]
+    try:
+        async with remote_links(fleet="field", shards=2, listen=[ep], timeout_s=10) as (links, remote):
+            assert [ln.name for ln in links] == ["udp://127.0.0.1:24601", "udp://127.0.0.1:24600"]
+            assert len(remote.links) == 2
+        tasks[1].cancel()
+        transports[1].close()  # shard 1 is gone: the next controller waits for it in vain
+        with pytest.raises(LinkError, match=r"shard\(s\) 1 of fleet 'field' not heard.*heard shard id\(s\) 2"):
+            async with remote_links(fleet="field", shards=2, listen=[ep], timeout_s=1.0):
+                pass
+    finally:
+        for task in tasks:
+            task.cancel()
+        await asyncio.gather(*tasks, return_exceptions=True)
+        for t in transports:
+            t.close()

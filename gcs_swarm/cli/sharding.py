@@ -62,6 +62,9 @@ def _run_shard(args: argparse.Namespace) -> int:
     from ..link.endpoints import parse_endpoints
     from ..shard import LinkShard, ZenohTransport
 
+    if not args.zenoh and not args.zenoh_listen:
+        raise UsageError("say where the controller is: --zenoh tcp/HOST:PORT (its --zenoh-listen, or a router), "
+                         "or --zenoh-listen for the controller to connect to")
     endpoints = [str(ep) for ep in parse_endpoints([e for item in args.connect for e in item.split(",") if e.strip()])]
 
     async def main() -> None:
@@ -74,7 +77,8 @@ def _run_shard(args: argparse.Namespace) -> int:
             shard = LinkShard(endpoints, transport, fleet=args.fleet, shard_id=args.id)
             if not args.quiet:
                 print(f"gcs-swarm shard {args.id} of fleet {args.fleet!r}: {len(shard.links)} link(s) "
-                      f"({endpoints[0]}{' ...' if len(endpoints) > 1 else ''}), zenoh {args.zenoh or args.zenoh_listen}",
+                      f"({endpoints[0]}{' ...' if len(endpoints) > 1 else ''}), zenoh "
+                      f"{', '.join(args.zenoh or args.zenoh_listen or ['(no endpoint)'])}",
                       flush=True)
             await shard.run()
         finally:

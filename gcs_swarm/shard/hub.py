@@ -107,6 +107,8 @@ class ShardHub:
         self.count = shards
         self.on_lost = on_lost
         self.hellos: dict[int, dict[str, Any]] = {}
+        #: shard ids heard that are not ours (``--id`` past ``shards - 1``)
+        self.strangers: set[int] = set()
         self.links: dict[int, list[RemoteLink]] = {}
         self.alive: set[int] = set()
         #: shard id -> when its liveliness went [s, monotonic]
@@ -144,9 +146,11 @@ class ShardHub:
             left = deadline - monotonic_s()
             if left <= 0:
                 missing = sorted(set(range(self.count)) - set(self.links))
+                stray = (f"; heard shard id(s) {', '.join(map(str, sorted(self.strangers)))}, outside 0-{self.count - 1}"
+                         if self.strangers else "")
                 raise LinkError(f"shard(s) {', '.join(map(str, missing))} of fleet {self.fleet!r} not heard within "
                                 f"{timeout_s:g} s (is each `gcs-swarm shard` running, with --fleet {self.fleet} and "
-                                "a --zenoh endpoint that reaches this controller?)")
+                                f"a --zenoh endpoint that reaches this controller?){stray}")
             self._changed.clear()
             with contextlib.suppress(TimeoutError):
                 await asyncio.wait_for(self._changed.wait(), min(left, 0.1))
@@ -165,7 +169,8 @@ class ShardHub:
             self.stats["bad_batches"] += 1
             return
         if not 0 <= sid < self.count:
-            return  # not one of ours (a shard of a bigger fleet under the same name)
+            self.strangers.add(sid)  # not one of ours (a shard of a bigger fleet under the same name)
+            return
         self.hellos[sid] = hello
         if sid not in self.links:
             self.links[sid] = [RemoteLink(self, sid, i, name, dg) for i, (name, dg) in enumerate(specs)]

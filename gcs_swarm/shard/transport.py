@@ -80,6 +80,8 @@ def zenoh_config(*, mode: str = "peer", connect: Sequence[str] = (), listen: Seq
         conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
         # keep trying: a shard may start before the controller, a router may restart
         conf.insert_json5("connect/timeout_ms", "-1")
+        # ... and soon: a shard waiting for its controller (or a router back) joins within 0.5 s
+        conf.insert_json5("connect/retry", '{"period_init_ms": 100, "period_max_ms": 500, "period_increase_factor": 2}')
     if listen:
         conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
     return conf
