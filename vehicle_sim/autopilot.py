@@ -26,7 +26,7 @@ from gcs_swarm.wire import scan_fields
 from gcs_swarm.wire.hot import SET_POSITION_TARGET_LOCAL_NED as _SP
 from gcs_swarm.wire.signing import sign_stream
 
-from .autopilot_base import AutopilotConfig
+from .autopilot_base import PREARM_PERIOD_S, AutopilotConfig
 from .codec import PeerParser
 from .commands import CommandHandling
 from .modes import Flavour
@@ -170,7 +170,14 @@ class Autopilot(CommandHandling):
             if self._mode_set_in_boot and self.mode.name != "STABILIZE":
                 self.mode = self.flavour.mode("STABILIZE")  # the real one does this too
             self._text(mav.MAV_SEVERITY_INFO, "ArduPilot Ready")
-        if not self.ekf_ready and now_s >= self.config.ekf_delay_s:
+        if not self.ekf_ready and self.booted and now_s < self.ekf_at_s \
+                and now_s - self._prearm_said_s >= PREARM_PERIOD_S:
+            # ArduCopter's AP_Arming::update says a failing check every 30 s; PX4's
+            # commander its health report
+            self._prearm_said_s = now_s
+            self._text(mav.MAV_SEVERITY_CRITICAL, "Preflight Fail: No position estimate" if self.px4
+                       else "PreArm: Need Position Estimate")
+        if not self.ekf_ready and now_s >= self.ekf_at_s:
             self.ekf_ready = True
             self._text(mav.MAV_SEVERITY_INFO, "EKF3 IMU0 is using GPS" if not self.px4 else "home set")
             self._outbox.append(self._gps_global_origin(now_s))

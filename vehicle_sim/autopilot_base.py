@@ -13,6 +13,7 @@ commands (:mod:`vehicle_sim.commands`); :mod:`vehicle_sim.autopilot` is the top.
 from __future__ import annotations
 
 import logging
+import math
 import struct
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -29,12 +30,14 @@ from .signing import VehicleSigning
 from .state import FleetState
 from .streams import ARDUPILOT_DEFAULT_RATES_HZ, PX4_DEFAULT_RATES_HZ, StreamSchedule
 
-__all__ = ["POLL_S", "AutopilotBase", "AutopilotConfig"]
+__all__ = ["POLL_S", "PREARM_PERIOD_S", "AutopilotBase", "AutopilotConfig"]
 
 _log = logging.getLogger("vehicle_sim.autopilot")
 
 #: How often an armed autopilot checks its mode's progress [sim s].
 POLL_S = 0.1
+#: How often a failing pre-arm check is said again (ArduCopter's PREARM_DISPLAY_PERIOD) [sim s].
+PREARM_PERIOD_S = 30.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -125,6 +128,9 @@ class AutopilotBase:
         self.mode: ModeSpec = flavour.mode(flavour.boot_mode)
         self.booted = self.px4 or self.config.boot_s <= 0
         self.ekf_ready = False
+        #: sim time the EKF gets its position (a fault may move it later: SimFleet.delay_ekf)
+        self.ekf_at_s = self.config.ekf_delay_s
+        self._prearm_said_s = -math.inf  # the last "PreArm: ..." line [sim s]
         self._mode_set_in_boot = False
         self._boot_lines = list(_BOOT_TEXT) if (self.config.boot_text and not self.px4) else []
         self._outbox: list[bytes] = []
@@ -172,7 +178,9 @@ class AutopilotBase:
         if not self.booted:
             t = min(t, self.config.boot_s)
         if not self.ekf_ready:
-            t = min(t, self.config.ekf_delay_s)
+            t = min(t, self.ekf_at_s)
+            if self.booted and self._prearm_said_s > -math.inf:
+                t = min(t, self._prearm_said_s + PREARM_PERIOD_S)
         if self.armed:
             t = min(t, now_s + POLL_S)
         self.state.wake_s[self.index] = t

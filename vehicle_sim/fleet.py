@@ -472,6 +472,17 @@ class SimFleet:
             for chain in (self.uplinks[i], self.downlinks[i]):
                 chain.silence.add_window(start, start + duration_s)
 
+    def delay_ekf(self, vehicles: int | Iterable[int] | None = None, *, until_s: float = math.inf) -> None:
+        """Keep the EKF of ``vehicles`` without a position until sim time ``until_s`` (default:
+        for good), as a vehicle without GPS: no LOCAL_POSITION_NED, no origin, no home, the
+        pre-arm bit unhealthy, "PreArm: Need Position Estimate", arming refused."""
+        if not (until_s >= 0):
+            raise SimConfigError(f"must be >= 0 s, got {until_s!r}", field="until_s", value=until_s)
+        for i in self._select(vehicles):
+            ap = self.autopilots[i]
+            if not ap.ekf_ready:
+                ap.ekf_at_s = until_s
+
     def resume(self, vehicles: int | Iterable[int] | None = None) -> None:
         """End every silence of ``vehicles``."""
         for i in self._select(vehicles):

@@ -27,7 +27,12 @@ __all__ = ["TelemetryStreams"]
 
 _C = mav  # message classes
 _HB, _LPN, _GPI, _ATT = (layout(n) for n in ("HEARTBEAT", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT", "ATTITUDE"))
-_SENSORS = 0x0021_802F  # gyro, accel, mag, baro, GPS, motors, AHRS
+_SENSORS = 0x1021_802F  # gyro, accel, mag, baro, GPS, motors, AHRS, the pre-arm checks
+_GPS, _PREARM = 0x20, 0x1000_0000  # MAV_SYS_STATUS_SENSOR_GPS, MAV_SYS_STATUS_PREARM_CHECK
+# EKF_STATUS_REPORT / ESTIMATOR_STATUS flags: with a position (attitude, velocities, relative
+# and absolute positions, their predictions), and before it (the attitude, the vertical, and
+# the constant-position mode an EKF without GPS holds), as ArduCopter SITL reports them
+_EKF_GOOD, _EKF_NO_POSITION = 0x033F, 0x00A5
 
 
 class TelemetryStreams(FlightModes):
@@ -135,7 +140,7 @@ class TelemetryStreams(FlightModes):
         if mid == mav.MAVLINK_MSG_ID_SYS_STATUS:
             remaining = self._battery_remaining()
             return pack(_C.MAVLink_sys_status_message,
-                        (_SENSORS, _SENSORS, _SENSORS if ekf else _SENSORS & ~0x20, 200,
+                        (_SENSORS, _SENSORS, _SENSORS if ekf else _SENSORS & ~(_GPS | _PREARM), 200,
                          self._battery_mv(), 1500 if self.armed else 50, remaining,
                          0, 0, 0, 0, 0, 0, 0, 0, 0))
         if mid == mav.MAVLINK_MSG_ID_BATTERY_STATUS:
@@ -144,6 +149,18 @@ class TelemetryStreams(FlightModes):
                 0, mav.MAV_BATTERY_FUNCTION_ALL, mav.MAV_BATTERY_TYPE_LIPO, 2500,
                 [mv // 3, mv // 3, mv - 2 * (mv // 3)] + [65535] * 7, 1500 if self.armed else 50,
                 int(self._flight_s * 15 / 3.6), -1, self._battery_remaining()))
+        if mid == mav.MAVLINK_MSG_ID_EKF_STATUS_REPORT:
+            if self.px4:
+                return b""  # PX4 sends ESTIMATOR_STATUS
+            var = 0.1 if ekf else 1.0
+            return self.encoder.encode(self._mav.ekf_status_report_encode(
+                _EKF_GOOD if ekf else _EKF_NO_POSITION, var, var, var, var, 0.0, 0.0))
+        if mid == mav.MAVLINK_MSG_ID_ESTIMATOR_STATUS:
+            if not self.px4:
+                return b""
+            return self.encoder.encode(self._mav.estimator_status_encode(
+                round(now_s * 1e6), _EKF_GOOD if ekf else _EKF_NO_POSITION, 0.1, 0.1, 0.1, 0.1, 0.1, 0.1,
+                0.5, 0.5))
         if mid == mav.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
             return pack(_C.MAVLink_extended_sys_state_message,
                         (mav.MAV_VTOL_STATE_UNDEFINED, self._landed_state(snap)))

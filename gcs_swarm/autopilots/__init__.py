@@ -18,8 +18,10 @@ from ..errors import ModeError
 from .arducopter import ARDUCOPTER
 from .base import AutopilotKind, AutopilotProfile, GcsLossParams
 from .px4 import PX4
+from .readiness import FORCE_DISARM_MAGIC, MAV_SYS_STATUS_PREARM_CHECK, ReadinessFacts
 
-__all__ = ["ARDUCOPTER", "PROFILES", "PX4", "AutopilotKind", "AutopilotProfile", "GcsLossParams", "profile_for"]
+__all__ = ["ARDUCOPTER", "FORCE_DISARM_MAGIC", "MAV_SYS_STATUS_PREARM_CHECK", "PROFILES", "PX4", "AutopilotKind",
+           "AutopilotProfile", "GcsLossParams", "ReadinessFacts", "profile_for"]
 
 #: The autopilots the ground station can fly, by kind.
 PROFILES: Mapping[AutopilotKind, AutopilotProfile] = MappingProxyType(

@@ -23,6 +23,7 @@ Where each value comes from:
 from __future__ import annotations
 
 from .base import AutopilotKind, AutopilotProfile, GcsLossParams
+from .readiness import ARDUPILOT_READINESS
 
 __all__ = ["ARDUCOPTER", "ARDUCOPTER_MODES"]
 
@@ -55,4 +56,5 @@ ARDUCOPTER = AutopilotProfile(
     gcs_loss=GcsLossParams(action_param="FS_GCS_ENABLE", land=5, rtl=1, off=0,
                            timeout_param="FS_GCS_TIMEOUT", timeout_min_s=2.0, timeout_max_s=120.0,
                            timeout_whole_s=False),
+    readiness=ARDUPILOT_READINESS,
 )

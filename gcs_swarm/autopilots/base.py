@@ -18,6 +18,8 @@ from dataclasses import dataclass
 from enum import StrEnum
 from typing import Literal
 
+from .readiness import ReadinessFacts
+
 __all__ = ["AutopilotKind", "AutopilotProfile", "GcsLossParams"]
 
 
@@ -115,6 +117,8 @@ class AutopilotProfile:
         it (the ground station's keep-alive stays far inside it).
     gcs_loss : GcsLossParams
         Its GCS-loss failsafe.
+    readiness : ReadinessFacts
+        What it reports about being ready to fly, and its RTL altitude parameter.
     """
 
     kind: AutopilotKind
@@ -134,3 +138,4 @@ class AutopilotProfile:
     consistent_velocity: bool
     setpoint_timeout_s: float
     gcs_loss: GcsLossParams
+    readiness: ReadinessFacts

@@ -29,6 +29,7 @@ Where each value comes from:
 from __future__ import annotations
 
 from .base import AutopilotKind, AutopilotProfile, GcsLossParams
+from .readiness import PX4_READINESS
 
 __all__ = ["PX4", "PX4_MODES", "PX4_MODE_ALIASES"]
 
@@ -70,4 +71,5 @@ PX4 = AutopilotProfile(
     gcs_loss=GcsLossParams(action_param="NAV_DLL_ACT", land=3, rtl=2, off=0,
                            timeout_param="COM_DL_LOSS_T", timeout_min_s=5.0, timeout_max_s=300.0,
                            timeout_whole_s=True, also_set=(("COM_OBL_RC_ACT", 5.0),)),
+    readiness=PX4_READINESS,
 )

@@ -47,6 +47,7 @@ from .events import (
 from .modes import AutopilotKind, autopilot_kind, decode_mode
 from .ordering import PositionGate
 from .outbox import SessionOutbox
+from .readiness import ReadinessReports
 
 __all__ = ["VehicleSession", "gcs_heartbeat"]
 
@@ -138,6 +139,9 @@ class VehicleSession(SessionOutbox):
             "ATTITUDE": self._on_stamped,
             "PARAM_VALUE": self._on_param_value,
         }
+        #: SYS_STATUS, the estimator's health, GPS_RAW_INT, pre-arm STATUSTEXT (:mod:`.readiness`)
+        self.readiness = ReadinessReports()
+        self._handlers.update(self.readiness.handlers())
 
     def __repr__(self) -> str:
         mode = self.heartbeat.mode if self.heartbeat else "?"
@@ -184,6 +188,8 @@ class VehicleSession(SessionOutbox):
             self.autopilot = kind
             profile = PROFILES.get(kind)  # PX4 copies an int's bytes
             self.params.bytewise = profile is not None and profile.param_int_bytewise
+            if profile is not None:
+                self.readiness.prearm_prefixes = profile.readiness.prearm_prefixes
         hb = Heartbeat(kind, msg.type, decode_mode(kind, msg.custom_mode), msg.custom_mode,
                        msg.base_mode, bool(msg.base_mode & _ARMED), msg.system_status, now_s)
         self.heartbeat = hb
@@ -332,10 +338,16 @@ class VehicleSession(SessionOutbox):
         text = msg.text
         if isinstance(text, bytes):
             text = text.decode("utf-8", "replace")
-        ev = StatusText(msg.severity, text.rstrip("\x00"), now_s)
-        if msg.severity <= m2.MAV_SEVERITY_WARNING:
-            self.last_statustext = ev  # what explains a refusal ("Arm: Need Position Estimate")
-        return [ev]
+        # MAVLink 2 splits a long text into chunks of one id (:mod:`.readiness` joins them)
+        out: list[Event] = []
+        for severity, whole in self.readiness.statustext(msg.severity, text.rstrip("\x00"),
+                                                         int(getattr(msg, "id", 0) or 0),
+                                                         int(getattr(msg, "chunk_seq", 0) or 0), now_s):
+            ev = StatusText(severity, whole, now_s)
+            if severity <= m2.MAV_SEVERITY_WARNING:
+                self.last_statustext = ev  # what explains a refusal ("Arm: Need Position Estimate")
+            out.append(ev)
+        return out
 
     def _on_system_time(self, msg: MAVLink_message, now_s: float) -> list[Event]:
         events: list[Event] = []

@@ -1,4 +1,4 @@
-"""Landings that finish: land / RTL / hold, retried until each vehicle confirms, or named.
+"""Landings that finish: land / RTL / hold / kill, retried until each vehicle confirms, or named.
 
 A COMMAND_ACK is not proof (the vehicle's HEARTBEAT is), and a lost one is not failure: on a
 link losing half its datagrams, three tries of MAV_CMD_NAV_LAND fail often enough to leave
@@ -6,7 +6,8 @@ vehicles armed in GUIDED at altitude. :func:`bring_down` therefore, per vehicle 
 
 1. sends the command (land: MAV_CMD_NAV_LAND, then DO_SET_MODE LAND if that is refused; RTL:
    MAV_CMD_NAV_RETURN_TO_LAUNCH, then DO_SET_MODE RTL; hold: DO_SET_MODE to the autopilot's hold
-   mode, BRAKE / HOLD), each try with the link's own retries;
+   mode, BRAKE / HOLD; kill: MAV_CMD_COMPONENT_ARM_DISARM with param2 21196, the force disarm
+   that stops the motors in the air), each try with the link's own retries;
 2. watches HEARTBEAT: the command is *confirmed* when a HEARTBEAT received after the first try
    shows the commanded mode (for RTL also LAND, which an RTL ends in, and on ArduCopter
    SMART_RTL: :func:`confirming_modes`, from the autopilot's profile), or when
@@ -47,19 +48,23 @@ class LandingReport:
 
     Attributes
     ----------
-    action : {"land", "rtl", "hold"}
+    action : {"land", "rtl", "hold", "kill"}
     confirmed : list of str
         The vehicles confirmed (disarmed, or for hold in the hold mode).
     not_confirmed : dict of str to str
         The others, each with what was last seen (mode, armed, the last command's result).
     tries : dict of str to int
         Commands sent per vehicle.
+    acks : dict of str to str
+        Per vehicle, the last command and its COMMAND_ACK (``MAV_CMD_NAV_LAND -> MAV_RESULT_ACCEPTED``;
+        ``TIMEOUT``: none came, the HEARTBEAT may still confirm it).
     """
 
     action: str
     confirmed: list[str] = field(default_factory=list)
     not_confirmed: dict[str, str] = field(default_factory=dict)
     tries: dict[str, int] = field(default_factory=dict)
+    acks: dict[str, str] = field(default_factory=dict)
 
     @property
     def ok(self) -> bool:
@@ -68,7 +73,8 @@ class LandingReport:
     @property
     def line(self) -> str:
         """One line for the operator (the last line ``fly`` prints)."""
-        what = {"land": "landed and disarmed", "rtl": "returned and disarmed", "hold": "holding"}[self.action]
+        what = {"land": "landed and disarmed", "rtl": "returned and disarmed", "hold": "holding",
+                "kill": "disarmed (killed)"}[self.action]
         total = len(self.confirmed) + len(self.not_confirmed)
         if self.ok:
             return f"{self.action}: {total}/{total} vehicles confirmed {what}"
@@ -81,6 +87,11 @@ class LandingReport:
         return {"action": self.action, "confirmed": len(self.confirmed),
                 "not_confirmed": dict(self.not_confirmed), "tries": dict(self.tries)}
 
+    def of(self, name: str) -> str:
+        """What ended ``name``'s part: ``confirmed`` or why not, with its last ACK."""
+        state = "confirmed" if name in self.confirmed else f"NOT confirmed: {self.not_confirmed.get(name, '?')}"
+        return f"{state} (ack: {self.acks.get(name, 'none')})"
+
 
 async def bring_down(vehicles: Sequence[FleetVehicle], action: str, *, hold_modes: Sequence[str],
                      deadline_s: float, now: Callable[[], float],
@@ -90,7 +101,7 @@ async def bring_down(vehicles: Sequence[FleetVehicle], action: str, *, hold_mode
     Parameters
     ----------
     vehicles : sequence of FleetVehicle
-    action : {"land", "rtl", "hold"}
+    action : {"land", "rtl", "hold", "kill"}
     hold_modes : sequence of str
         Per vehicle, its autopilot's hold mode (``"BRAKE"``, ``"HOLD"``).
     deadline_s : float
@@ -100,8 +111,8 @@ async def bring_down(vehicles: Sequence[FleetVehicle], action: str, *, hold_mode
     wait_disarmed : bool
         For land and RTL, wait for the disarm (False: the commanded mode is enough).
     """
-    if action not in ("land", "rtl", "hold"):
-        raise ValueError(f"bring_down: action must be 'land', 'rtl' or 'hold', got {action!r}")
+    if action not in ("land", "rtl", "hold", "kill"):
+        raise ValueError(f"bring_down: action must be 'land', 'rtl', 'hold' or 'kill', got {action!r}")
     report = LandingReport(action)
     results = await asyncio.gather(*(
         _one(v, action, hold, deadline_s, now, sleep, wait_disarmed, report)
@@ -121,6 +132,8 @@ def confirming_modes(kind: AutopilotKind | None, action: str, hold_mode: str) ->
     as ArduCopter."""
     if action == "hold":
         return (hold_mode,)
+    if action == "kill":
+        return ()  # only the disarm confirms it
     p = PROFILES.get(kind, ARDUCOPTER) if kind is not None else ARDUCOPTER
     return (p.land_mode,) if action == "land" else p.rtl_modes
 
@@ -158,7 +171,9 @@ async def _one(v: FleetVehicle, action: str, hold_mode: str, deadline_s: float, 
         tries += 1
         report.tries[v.name] = tries
         try:
-            if use_mode:
+            if action == "kill":
+                fin = await v.command(lambda t: v.session.disarm(t, force=True), check=False)
+            elif use_mode:
                 def set_mode(t: float) -> PendingCommand:
                     return v.session.set_mode(modes[0], t)[0]
                 fin = await v.command(set_mode, check=False)
@@ -167,6 +182,7 @@ async def _one(v: FleetVehicle, action: str, hold_mode: str, deadline_s: float, 
             else:
                 fin = await v.command(v.session.return_to_launch, check=False)
             last = f"{fin.command_name} -> {fin.result}"
+            report.acks[v.name] = last
             if not fin.ok and fin.result != "TIMEOUT":
                 use_mode = True  # refused: ask for the mode itself
         except (CommandError, OSError) as exc:
@@ -178,7 +194,7 @@ async def _one(v: FleetVehicle, action: str, hold_mode: str, deadline_s: float, 
             break
         await sleep(min(backoff, max(0.0, deadline_s - now())))
         backoff = min(backoff * _RETRY_GROWTH, _RETRY_MAX_S)
-    if action == "hold" or not wait_disarmed:
+    if action in ("hold", "kill") or not wait_disarmed:
         return None
     while not disarmed():
         if now() >= deadline_s:

@@ -102,6 +102,14 @@ class FlyOptions:
         command line's flags that were given). Every other one of
         :data:`~gcs_swarm.live.takeover.SAFETY_SETTINGS` (``gcs_loss``, ``gcs_loss_timeout_s``,
         ``land_timeout_s``, ``on_exit``) is the flight taken over's, from its takeover record.
+    require_ready : bool
+        Take-off waits for the readiness board (:mod:`gcs_swarm.live.readiness`: pre-arm,
+        estimator, GPS, home) and refuses, naming every vehicle not ready and why.
+    readiness_timeout_s : float
+        How long take-off waits for it [s].
+    rtl_layer_m : float or None
+        A fleet-wide return layers each vehicle's RTL altitude this far [m] above the one
+        before (None: the mission's safety diameter), so the fleet does not converge.
     predict : bool
         Before take-off, predict the mission on the models of the autopilots found (the closed
         loop of ``gcs-swarm check``, :func:`gcs_swarm.flight.predict.predict_flight`, from where
@@ -134,10 +142,13 @@ class FlyOptions:
     then: Literal["continue", "home"] = "continue"
     resume_overrides: frozenset[str] = frozenset()
     predict: bool = True
+    require_ready: bool = True
+    readiness_timeout_s: float = 60.0
+    rtl_layer_m: float | None = None
 
     def __post_init__(self) -> None:
         for name in ("rate_hz", "stale_s", "discover_timeout_s", "ready_timeout_s", "arm_timeout_s",
-                     "formup_tol_m", "formup_timeout_s", "land_timeout_s"):
+                     "formup_tol_m", "formup_timeout_s", "land_timeout_s", "readiness_timeout_s"):
             v = getattr(self, name)
             if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
                 raise ValueError(f"FlyOptions.{name} must be a positive number, got {v!r}")
@@ -146,6 +157,9 @@ class FlyOptions:
         if not (isinstance(self.px4_drag_per_s, int | float) and math.isfinite(self.px4_drag_per_s)
                 and 0 <= self.px4_drag_per_s <= 5):
             raise ValueError(f"FlyOptions.px4_drag_per_s must be within 0..5 1/s, got {self.px4_drag_per_s!r}")
+        if self.rtl_layer_m is not None and not (isinstance(self.rtl_layer_m, int | float)
+                                                 and math.isfinite(self.rtl_layer_m) and 0 < self.rtl_layer_m <= 100):
+            raise ValueError(f"FlyOptions.rtl_layer_m must be within 0..100 m, got {self.rtl_layer_m!r}")
         if self.setpoints not in ("velaccel", "accel"):
             raise ValueError(f"FlyOptions.setpoints must be 'velaccel' or 'accel', got {self.setpoints!r}")
         if self.on_exit not in ("land", "hold"):

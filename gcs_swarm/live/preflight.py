@@ -23,6 +23,8 @@ from ..flight import FleetTime, FlightKernel
 from ..flight.goto import launch_assignment
 from ..mission import with_loop_latency
 from ..mission.feasibility import omega_max_of
+from .readiness import ReadinessBoard
+from .readying import await_ready, request_readiness
 from .startup import delivered_fraction, link_round_trip_s, request_telemetry
 from .taking_over import TakingOver
 
@@ -30,6 +32,9 @@ __all__ = ["Preflight"]
 
 class Preflight(TakingOver):
     """The start-up of a live flight (see the module)."""
+
+    #: the readiness board as take-off last read it (:mod:`gcs_swarm.live.readiness`)
+    readiness: ReadinessBoard | None = None
 
     async def _prepare(self) -> None:
         o = self.options
@@ -47,6 +52,9 @@ class Preflight(TakingOver):
         self.vehicles = vehicles
         self._phases.go("preparing")
         await request_telemetry(fleet, o.rate_hz, message=self.printer.message)  # lost ACKs survived
+        await request_readiness(vehicles, message=self.printer.message)
+        if self.takeover is None and o.require_ready:
+            await self._await_readiness()
         await fleet.wait_ready(timeout_s=o.ready_timeout_s)
         # the fleet's clock: a few vehicles' clocks (their sessions'; a reorder keeps them)
         self._refs = vehicles[: min(5, n)]
@@ -101,6 +109,20 @@ class Preflight(TakingOver):
         kinds = sorted({k.value for k in self._kinds})
         self._emit("fleet_ready", vehicles=n, autopilots="/".join(kinds),
                    sysids=_id_ranges([v.sysid for v in vehicles]))
+
+    async def _await_readiness(self) -> None:
+        """Take-off waits for the readiness board (``FlyOptions.readiness_timeout_s`` at most)
+        and refuses naming every vehicle not ready and why (event ``readiness`` either way)."""
+        fleet = self.fleet
+        assert fleet is not None
+        board = await await_ready(fleet, self.vehicles, timeout_s=self.options.readiness_timeout_s,
+                                  message=self.printer.message)
+        self.readiness = board
+        self._emit("readiness", ready=board.ready, vehicles=len(board.vehicles),
+                   not_ready={v.name: list(v.reasons) for v in board.not_ready[:50]})
+        if not board.ready:
+            raise FlightError(f"{len(board.not_ready)} of {len(board.vehicles)} vehicle(s) not ready to take off "
+                              f"after {self.options.readiness_timeout_s:g} s: {board.why_not()}")
 
     async def _check_telemetry(self) -> None:
         """Watch the telemetry for two seconds of fleet time: every vehicle must report at

@@ -77,12 +77,12 @@ from ..errors import FlightError, GcsSwarmError
 from ..link import FleetLink, GateLimits
 from ..link.signing import LinkSigning, default_key_path, load_keys
 from ..mission import Mission, load_mission
-from .flight_phases import FlightPhases
+from .fleet_actions import FleetActions
 
 __all__ = ["MissionRunner"]
 
 
-class MissionRunner(FlightPhases):
+class MissionRunner(FleetActions):
     """Fly one mission with a fleet reached through ``connect`` (see the module docstring).
 
     Parameters
@@ -260,9 +260,10 @@ class MissionRunner(FlightPhases):
         vehicles not confirmed are in :attr:`landing` and its line."""
         self._phases.go("landing")
         await self._stop_loop()
-        report = await self._bring_down(action, self.options.land_timeout_s)
-        if action in ("land", "rtl"):
-            self._emit("landed" if action == "land" else "returned", vehicles=len(report.confirmed))
+        # fleet-wide actions given meanwhile are carried out in turn (gcs_swarm.live.fleet_actions)
+        report = await self._carry_out(action, self.options.land_timeout_s)
+        if report.action in ("land", "rtl"):
+            self._emit("landed" if report.action == "land" else "returned", vehicles=len(report.confirmed))
         await self.failsafe.restore(self.vehicles)
         if not report.ok:
             self.printer.message(f"gcs-swarm: {report.line}")

@@ -1,0 +1,92 @@
+"""Readiness and fleet-wide actions, flown by the real runner against vehicle-sim in memory.
+
+The operator's stories of issue 22 in simulated time (``tests/memfleet.py``): take-off waits for
+every vehicle's readiness and names the one without a position estimate; a fleet-wide hold,
+then land, is confirmed on every vehicle, and a vehicle that never answers is named.
+"""
+
+from __future__ import annotations
+
+import pytest
+from memfleet import TRIO, MemoryFleet, SimulatedTimeLoop, fly, until
+
+from gcs_swarm.errors import FlightError
+from gcs_swarm.live import FlyOptions, MissionRunner, launch_homes
+from gcs_swarm.mission import build_mission
+
+pytestmark = pytest.mark.timeout(120)
+
+
+@pytest.fixture(scope="module")
+def trio():
+    return build_mission(TRIO, path="trio")
+
+
+def options(log, **kw) -> FlyOptions:
+    kw.setdefault("plots", False)
+    kw.setdefault("predict", False)
+    kw.setdefault("status", False)
+    return FlyOptions(log_dir=log, **kw)
+
+
+def run(coro):
+    with SimulatedTimeLoop() as loop:
+        return loop.run_until_complete(coro)
+
+
+def events(runner: MissionRunner, kind: str):
+    return [e for e in runner.events if e.kind == kind]
+
+
+def test_take_off_waits_for_readiness_and_names_the_vehicle_without_a_position_estimate(trio, tmp_path):
+    async def flight() -> tuple[MissionRunner, MemoryFleet, str]:
+        import asyncio
+        clock = asyncio.get_running_loop().clock
+        async with MemoryFleet(3, homes=launch_homes(trio), seed=1) as fleet:
+            fleet.sim.delay_ekf(1)  # uav 1's EKF never gets a position (no GPS)
+            runner = MissionRunner(trio, fleet.links, options(tmp_path, readiness_timeout_s=8.0), clock=clock)
+            with pytest.raises(FlightError) as err:
+                await runner.run()
+            return runner, fleet, str(err.value)
+
+    runner, fleet, message = run(flight())
+    assert "1 of 3 vehicle(s) not ready to take off" in message
+    name = runner.vehicles[1].name
+    assert f"{name} (" in message and "no position estimate" in message
+    assert "pre-arm checks failing" in message
+    for other in (runner.vehicles[0].name, runner.vehicles[2].name):
+        assert other not in message
+    board = runner.readiness
+    assert board is not None and [v.ready for v in board.vehicles] == [True, False, True]
+    bad = board.vehicles[1]
+    assert bad.estimator_ok is False and bad.prearm_ok is False and not bad.home_set
+    assert bad.gps_fix_type == 1 and "Need Position Estimate" in bad.prearm_lines
+    good = board.vehicles[0]
+    assert good.gps_fix_type == 3 and good.satellites == 12 and good.home_set and good.battery_pct == 100
+    assert not fleet.armed().any()  # nothing took off
+    assert events(runner, "readiness")[-1].fields["ready"] is False
+
+
+@pytest.mark.slow
+def test_a_fleet_wide_hold_then_land_is_confirmed_and_a_vehicle_that_never_answers_is_named(trio, tmp_path):
+    async def operator(runner: MissionRunner, fleet: MemoryFleet) -> None:
+        await until(runner, "3 s into the mission",
+                    lambda: runner.phase == "mission" and (s := runner.snapshot()) is not None and s.t_s >= 3.0)
+        fleet.silence([2])  # uav 2 hears nothing from now on, and says nothing
+        runner.fleet_action("hold")
+        await until(runner, "the hold's result", lambda: bool(events(runner, "fleet_action_result")))
+        with pytest.raises(FlightError, match="must be confirmed"):
+            runner.fleet_action("kill")
+        runner.fleet_action("land")
+
+    runner, fleet = run(fly(trio, options(tmp_path, land_timeout_s=40.0), script=operator))
+    hold, land = events(runner, "fleet_action_result")
+    silent = runner.vehicles[2].name
+    assert hold.fields["action"] == "hold" and hold.fields["confirmed"] == 2
+    assert list(hold.fields["not_confirmed"]) == [silent]
+    assert land.fields["action"] == "land" and land.fields["confirmed"] == 2
+    assert list(land.fields["not_confirmed"]) == [silent] and "TIMEOUT" in land.fields["acks"][silent]
+    armed = fleet.armed()
+    assert not armed[0] and not armed[1]  # the two that heard landed and disarmed
+    # (uav 2 came down too, by its own GCS-loss failsafe: the ground station cannot know it)
+    assert runner.phase == "done"
