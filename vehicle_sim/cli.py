@@ -98,6 +98,18 @@ def _silent(text: str) -> tuple[int | None, float, float]:
     return out
 
 
+def _no_position(text: str) -> tuple[int, float]:
+    """``IDX`` or ``IDX@T`` (sim seconds; without T: never)."""
+    idx, _, at = text.partition("@")
+    try:
+        out = int(idx), (float(at) if at else math.inf)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected IDX or IDX@T, got {text!r}") from None
+    if out[0] < 0 or not out[1] >= 0:
+        raise argparse.ArgumentTypeError(f"expected IDX >= 0 and T >= 0 s, got {text!r}")
+    return out
+
+
 def parse_wind(text: str) -> tuple[float, float]:
     """``SPEED[@FROM_DEG]`` -> (speed [m/s], direction it blows from [deg]); SimConfigError
     naming ``--wind`` otherwise."""
@@ -175,6 +187,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="added latency [sim s], fleet-wide or for vehicle IDX (repeatable)")
     p.add_argument("--silent", type=_silent, action="append", default=[], metavar="IDX@T[:D]",
                    help="vehicle IDX (or 'all') goes silent at sim time T for D s (repeatable)")
+    p.add_argument("--no-position", type=_no_position, action="append", default=[], metavar="IDX[@T]",
+                   help="vehicle IDX's EKF gets no position (as without GPS) until sim time T, default never: "
+                        "no LOCAL_POSITION_NED, no home, \"PreArm: Need Position Estimate\" (repeatable)")
     p.add_argument("--seed", type=_integer(0), default=None, help="seed of noise, loss and phases")
     p.add_argument("--signing-key", default=None, metavar="FILE",
                    help="start every vehicle with MAVLink 2 signing on, keyed from this gcs-swarm "
@@ -240,6 +255,9 @@ def _fleet_from_args(a: argparse.Namespace) -> SimFleet:
         for idx, start, dur in a.silent:
             flag = "--silent"
             fleet.silence(idx, at_s=start, duration_s=dur)
+        for idx, until in a.no_position:
+            flag = "--no-position"
+            fleet.delay_ekf(idx, until_s=until)
     except SimConfigError as e:  # a vehicle index beyond the fleet: name the option
         raise SimConfigError(str(e), field=flag, value=e.value) from None
     return fleet

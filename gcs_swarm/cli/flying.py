@@ -251,20 +251,43 @@ def _run_fly(args: argparse.Namespace) -> int:
     check_fleet_arguments(mission.name, mission.layout.size, connect, args.sysids)
     if args.then is not None and args.resume is None:
         raise UsageError("--then says what follows a takeover: give it with --resume DIR")
-    extra: dict[str, Any] = {"sysids": args.sysids}
+    extra: dict[str, Any] = {"sysids": args.sysids, "readiness_timeout_s": args.readiness_timeout,
+                             "rtl_layer_m": args.rtl_layer}
     if args.resume is not None:
         extra |= {"resume_from": args.resume, "then": args.then or "continue"}
     runner = MissionRunner(mission, connect, _fly_options(args, **extra))
     if runner.log_dir is not None and args.log is None:
         args.log = str(runner.log_dir)  # a takeover's own log (DIR/resume-K), for the report
 
+    if args.preflight:
+        return _run_preflight(mission, connect, runner.options)
+
     async def go() -> None:
-        async with _consoles(args, mission.name, web_default=None) as bind:
+        from ..live.keyboard import keyboard_console
+
+        async with _consoles(args, mission.name, web_default=None) as bind, \
+                keyboard_console(runner, enabled=not args.no_keyboard):
             bind(runner)
             await runner.run()
 
     _run_async(go(), _flight_interrupted(runner))
     return _report(runner, args)
+
+
+def _run_preflight(mission: Any, connect: list[str], options: Any) -> int:
+    """``fly --preflight``: the readiness board, printed; nonzero naming who is not ready."""
+    from ..live.preflight_board import EXIT_NOT_READY, preflight_board
+
+    def say(line: str) -> None:
+        print(line, file=sys.stderr)
+
+    board = _run_async(preflight_board(mission, connect, options, message=say))
+    print(board.table())
+    if board.ready:
+        print(f"preflight: all {len(board.vehicles)} vehicles ready")
+        return 0
+    print(f"preflight: {len(board.not_ready)} of {len(board.vehicles)} vehicle(s) NOT ready: {board.why_not(1000)}")
+    return EXIT_NOT_READY
 
 
 def _add_fly(subparsers: argparse._SubParsersAction) -> None:
@@ -290,6 +313,19 @@ def _add_fly(subparsers: argparse._SubParsersAction) -> None:
                    help="take over the airborne fleet of the flight logged in DIR, whose ground station "
                         "died (the vehicles are recognised by hardware id; nothing takes off); its own "
                         "log goes to DIR/resume-K unless --log says where")
+    p.add_argument("--preflight", action="store_true",
+                   help="report the readiness board (pre-arm, EKF, GPS, home, battery, distance to the launch "
+                        "slot) and exit, flying nothing: exit status 0 when every vehicle is ready, 5 otherwise "
+                        "(the last line names each vehicle not ready and why)")
+    p.add_argument("--readiness-timeout", metavar="S", type=_positive_float, default=60.0,
+                   help="seconds (wall clock) take-off (and --preflight) waits for every vehicle to be ready "
+                        "before it refuses, naming each vehicle not ready and why (default 60)")
+    p.add_argument("--rtl-layer", metavar="M", type=_positive_float, default=None,
+                   help="a fleet-wide return layers the RTL altitudes (ArduCopter RTL_ALT, PX4 RTL_RETURN_ALT) "
+                        "M metres apart per vehicle above the mission altitude (default: the safety diameter)")
+    p.add_argument("--no-keyboard", action="store_true",
+                   help="do not read keys from the terminal (h hold, r return, l land, k then K kill, "
+                        "p pause, c continue)")
     p.add_argument("--then", choices=["continue", "home"], default=None,
                    help="with --resume: continue the mission from the log's last tick (default; every "
                         "vehicle must be flying), or bring the fleet home to the launch grid and land")

@@ -25,7 +25,7 @@ from typing import Any, Protocol
 from ..errors import GcsSwarmError
 from ..flight import LiveEvent
 from ..mission import load_mission, with_loop_latency
-from ..mqtt.commands import SwarmCommand
+from ..mqtt.commands import FLEET_COMMANDS, SwarmCommand
 from ..mqtt.payloads import EventKind
 from .loop_stats import LiveSnapshot
 from .runner import MissionRunner
@@ -156,6 +156,9 @@ class CommandExecutor:
             elif cmd.command == "abort":
                 runner.abort(cmd.action or "land")
                 result["action"] = cmd.action or "land"
+            elif cmd.command in FLEET_COMMANDS:
+                runner.fleet_action(cmd.command.value, confirm=cmd.confirm)
+                result["action"] = cmd.command.value
             elif cmd.command == "next_stage":
                 result["stage"] = runner.next_stage()
             elif cmd.command == "load_mission":

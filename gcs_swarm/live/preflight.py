@@ -24,7 +24,7 @@ from ..flight.goto import launch_assignment
 from ..mission import with_loop_latency
 from ..mission.feasibility import omega_max_of
 from .readiness import ReadinessBoard
-from .readying import await_ready, request_readiness
+from .readying import await_ready, read_board, request_readiness
 from .startup import delivered_fraction, link_round_trip_s, request_telemetry
 from .taking_over import TakingOver
 
@@ -98,6 +98,8 @@ class Preflight(TakingOver):
             offset_m = np.array([origin_ne[0], origin_ne[1], st.pos_ned_m[0, 2]])
             self._ground_m = st.pos_ned_m - offset_m
             travel = np.linalg.norm(self._ground_m[:, :2] - self.mission.start_ned_m[:, :2], axis=1)
+            if self.readiness is not None:  # the board, now with each one's distance to its launch slot
+                self.readiness = read_board(fleet, vehicles, to_slot_m=travel)
             self._emit("assigned", vehicles=n, reordered=reordered,
                        max_to_launch_m=round(float(travel.max()), 2),
                        order=[v.name for v in vehicles][:50])

@@ -240,6 +240,7 @@ def judge_vehicle(name: str, reports: ReadinessReports, facts: ReadinessFacts, *
         reasons.append(f"battery {battery_pct} % (needs {limits.min_battery_pct:g} %)")
     if limits.max_to_slot_m is not None and math.isfinite(to_slot_m) and to_slot_m > limits.max_to_slot_m:
         reasons.append(f"{to_slot_m:.1f} m from its launch slot (at most {limits.max_to_slot_m:g} m)")
+    reasons.sort(key=lambda r: not r.startswith("no position estimate"))  # what matters most, first
     return VehicleReadiness(name, tuple(reasons), prearm_ok, lines, est_ok, flags, fix, sats, home_set,
                             battery_pct, battery_v, to_slot_m)
 

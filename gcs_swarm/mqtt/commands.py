@@ -7,6 +7,10 @@ A command is a UTF-8 JSON object (at most 64 KiB)::
     {"id": "op-19", "command": "abort", "action": "land"}   # or "rtl"; default "land"
     {"id": "op-20", "command": "next_stage"}
     {"id": "op-21", "command": "load_mission", "path": "missions/demo.yaml"}
+    {"id": "op-22", "command": "hold"}      # fleet-wide: every vehicle into its autopilot's hold mode
+    {"id": "op-23", "command": "return"}    # fleet-wide RTL, altitudes layered per vehicle
+    {"id": "op-24", "command": "land"}      # fleet-wide land where they are
+    {"id": "op-25", "command": "kill", "confirm": "kill"}   # force disarm: the motors stop
 
 ``id`` is any non-empty string (at most 128 characters) chosen by the sender, unique per
 command; ``"v": 1`` may be given and must then be 1. Other fields are refused (a typo such as
@@ -36,6 +40,7 @@ from .payloads import SCHEMA_VERSION, dumps
 
 __all__ = [
     "DEDUP_WINDOW_S",
+    "FLEET_COMMANDS",
     "MAX_COMMAND_BYTES",
     "CommandBook",
     "CommandName",
@@ -58,6 +63,10 @@ class CommandName(enum.StrEnum):
     ABORT = "abort"
     NEXT_STAGE = "next_stage"
     LOAD_MISSION = "load_mission"
+    HOLD = "hold"
+    RETURN = "return"
+    LAND = "land"
+    KILL = "kill"
 
 
 _FIELDS: dict[CommandName, frozenset[str]] = {
@@ -66,7 +75,13 @@ _FIELDS: dict[CommandName, frozenset[str]] = {
     CommandName.ABORT: frozenset({"action"}),
     CommandName.NEXT_STAGE: frozenset(),
     CommandName.LOAD_MISSION: frozenset({"path"}),
+    CommandName.HOLD: frozenset(),
+    CommandName.RETURN: frozenset(),
+    CommandName.LAND: frozenset(),
+    CommandName.KILL: frozenset({"confirm"}),
 }
+#: the fleet-wide actions (:meth:`gcs_swarm.live.MissionRunner.fleet_action`)
+FLEET_COMMANDS = frozenset({CommandName.HOLD, CommandName.RETURN, CommandName.LAND, CommandName.KILL})
 _COMMON = ("v", "id", "command")
 AbortAction = Literal["land", "rtl"]
 
@@ -101,6 +116,8 @@ class SwarmCommand:
         ``abort`` only: land where they are, or return to launch.
     path : str or None
         ``load_mission`` only: the mission file (as sent; not yet checked to exist).
+    confirm : bool
+        ``kill`` only: ``"confirm": "kill"`` was given (a kill without it is refused).
     received_s : float
         Bridge monotonic clock when it arrived [s].
     """
@@ -110,6 +127,7 @@ class SwarmCommand:
     action: AbortAction | None = None
     path: str | None = None
     received_s: float = math.nan
+    confirm: bool = False
 
 
 def _type_name(v: Any) -> str:
@@ -185,7 +203,11 @@ def parse_command(payload: bytes | bytearray | str, *, received_s: float = math.
             raise CommandRejected(f'field "path" must be a non-empty string, got {json.dumps(p)[:40]}',
                                   id=cid, command=name.value)
         path = p
-    return SwarmCommand(id=cid, command=name, action=action, path=path, received_s=received_s)
+    elif name is CommandName.KILL and obj.get("confirm") != "kill":
+        raise CommandRejected('kill stops every motor (an airborne vehicle falls): give "confirm": "kill"',
+                              id=cid, command=name.value)
+    return SwarmCommand(id=cid, command=name, action=action, path=path, received_s=received_s,
+                        confirm=name is CommandName.KILL)
 
 
 def ack_payload(id: str | None, command: str | None, *, ok: bool, time_s: float,

@@ -99,6 +99,10 @@ class EventKind(enum.StrEnum):
     MISSION_END = "mission_end"
     LANDED = "landed"
     RETURNED = "returned"
+    READINESS = "readiness"
+    FLEET_ACTION = "fleet_action"
+    FLEET_ACTION_RESULT = "fleet_action_result"
+    RTL_LAYERED = "rtl_layered"
 
 
 def _num(x: float, ndigits: int) -> float | None:

@@ -448,10 +448,25 @@ function setup() {
   $("next").onclick = () => send("next_stage");
   $("land").onclick = () => { if (confirmAbort("land")) send("abort", { action: "land" }); };
   $("rtl").onclick = () => { if (confirmAbort("return to launch")) send("abort", { action: "rtl" }); };
+  $("fleet-hold").onclick = () => { if (confirmFleet("hold where it is (its autopilot's hold mode)")) send("hold"); };
+  $("fleet-return").onclick = () => { if (confirmFleet("return to launch, each at its own altitude")) send("return"); };
+  $("fleet-land").onclick = () => { if (confirmFleet("land where it is")) send("land"); };
+  $("fleet-kill").onclick = () => { if (confirmKill()) send("kill", { confirm: "kill" }); };
   $("play").onclick = () => { playing = !playing; lastWall = performance.now(); $("play").textContent = playing ? "pause" : "play"; };
   $("scrub").oninput = () => { seek(Number($("scrub").value)); };
   requestAnimationFrame(redraw);
   if (MODE === "replay") { loadReplay(); requestAnimationFrame(tick); } else connect();
+}
+
+function confirmFleet(what) {
+  return document.body.dataset.confirm === "no" || window.confirm(`Every vehicle will ${what}?`);
+}
+
+function confirmKill() {
+  // the motors stop at once: an airborne vehicle falls. Typed, not clicked.
+  if (document.body.dataset.confirm === "no") return true;
+  const typed = window.prompt("KILL stops every vehicle's motors now: airborne vehicles FALL. Type kill to confirm.");
+  return typed !== null && typed.trim().toLowerCase() === "kill";
 }
 
 function confirmAbort(what) {
