@@ -106,7 +106,7 @@ async def keyboard_console(runner: Any, *, enabled: bool = True, stream: Any = N
     def on_key() -> None:
         data = os.read(fd, 32).decode("utf-8", "replace")
         for ch in data:
-            apply(runner, keys.feed(ch, loop.time()), message)
+            apply(runner, keys.feed(ch, runner.clock.now()), message)
 
     tty.setcbreak(fd)
     loop.add_reader(fd, on_key)
