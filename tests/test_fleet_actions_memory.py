@@ -90,3 +90,31 @@ def test_a_fleet_wide_hold_then_land_is_confirmed_and_a_vehicle_that_never_answe
     assert not armed[0] and not armed[1]  # the two that heard landed and disarmed
     # (uav 2 came down too, by its own GCS-loss failsafe: the ground station cannot know it)
     assert runner.phase == "done"
+
+
+@pytest.mark.slow
+def test_a_fleet_wide_return_layers_the_rtl_altitudes_and_a_confirmed_kill_drops_every_vehicle(trio, tmp_path):
+    heights: list[float] = []
+
+    async def operator(runner: MissionRunner, fleet: MemoryFleet) -> None:
+        await until(runner, "3 s into the mission",
+                    lambda: runner.phase == "mission" and (s := runner.snapshot()) is not None and s.t_s >= 3.0)
+        runner.fleet_action("return")
+        await until(runner, "the RTL altitudes layered", lambda: bool(events(runner, "rtl_layered")))
+        await until(runner, "every vehicle climbing to its own height",
+                    lambda: float(fleet.altitude_m().max()) > trio.altitude_m + 3 * 2 * trio.safety_radius_m - 1.0)
+        heights.extend(fleet.altitude_m().tolist())
+        runner.fleet_action("kill", confirm=True)
+
+    runner, fleet = run(fly(trio, options(tmp_path, land_timeout_s=60.0), script=operator))
+    rtl_alt_cm = sorted(ap.params["RTL_ALT"] for ap in fleet.sim.autopilots)
+    # 15 m mission + one layer of 4 m (the safety diameter) per vehicle, in ArduCopter's cm...
+    # ...written back once they were down (the kill confirmed them disarmed): ArduCopter's default
+    assert rtl_alt_cm == [1500, 1500, 1500]
+    layered = events(runner, "rtl_layered")[0].fields
+    assert (layered["base_m"], layered["layer_m"], layered["top_m"]) == (19.0, 4.0, 27.0)
+    assert max(heights) - min(heights) > 4.0  # not converging: each at its own altitude
+    (result,) = [e for e in events(runner, "fleet_action_result") if e.fields["action"] == "kill"]
+    assert result.fields["ok"] and result.fields["confirmed"] == 3
+    sinking_mps = fleet.engine.state.model.vel_ned_mps[:, 2]  # NED: down is positive
+    assert not fleet.armed().any() and (sinking_mps > 0.5).all()  # motors off: falling

@@ -45,8 +45,8 @@ class ReadinessFacts:
         The parameter of the altitude an RTL returns at.
     rtl_alt_units_per_m : float
         That parameter's units per metre (ArduCopter's RTL_ALT is in cm).
-    rtl_alt_min_m : float
-        The lowest it takes [m].
+    rtl_alt_min_m, rtl_alt_max_m : float
+        The range it takes [m].
     """
 
     estimator_message: str
@@ -57,13 +57,14 @@ class ReadinessFacts:
     rtl_alt_param: str
     rtl_alt_units_per_m: float
     rtl_alt_min_m: float
+    rtl_alt_max_m: float
 
 
 #: ArduPilot: EKF_STATUS_REPORT (id 193), EKF_STATUS_FLAGS (ardupilotmega.xml); AP_NavEKF3's
 #: pre-arm needs attitude, velocities and an absolute horizontal and vertical position, and no
 #: constant-position mode (no GPS yet), no "uninitialised" and no GPS glitch. ArduCopter says
 #: "PreArm: ..." every 30 s while a check fails (AP_Arming::update, PREARM_DISPLAY_PERIOD);
-#: RTL_ALT [cm], 30..300000 (Copter's parameter table).
+#: RTL_ALT [cm], 200..300000 (Copter's parameter table).
 ARDUPILOT_READINESS = ReadinessFacts(
     estimator_message="EKF_STATUS_REPORT",
     estimator_message_id=193,
@@ -74,12 +75,13 @@ ARDUPILOT_READINESS = ReadinessFacts(
     prearm_prefixes=("PreArm:",),
     rtl_alt_param="RTL_ALT",
     rtl_alt_units_per_m=100.0,
-    rtl_alt_min_m=0.3,
+    rtl_alt_min_m=2.0,
+    rtl_alt_max_m=3000.0,
 )
 
 #: PX4: ESTIMATOR_STATUS (id 230), ESTIMATOR_STATUS_FLAGS (common.xml; 1024 is a GPS glitch,
 #: 2048 an accelerometer error here); Commander's health report says "Preflight Fail: ..."
-#: (and "Arming denied: ..." when an arm is refused); RTL_RETURN_ALT [m] (RTL parameters).
+#: (and "Arming denied: ..." when an arm is refused); RTL_RETURN_ALT [m], 0..150 (RTL parameters).
 PX4_READINESS = ReadinessFacts(
     estimator_message="ESTIMATOR_STATUS",
     estimator_message_id=230,
@@ -91,4 +93,5 @@ PX4_READINESS = ReadinessFacts(
     rtl_alt_param="RTL_RETURN_ALT",
     rtl_alt_units_per_m=1.0,
     rtl_alt_min_m=0.0,
+    rtl_alt_max_m=150.0,
 )

@@ -130,7 +130,7 @@ class FleetActions(FlightPhases):
         async def one(k: int) -> None:
             v = self.vehicles[k]
             facts = PROFILES.get(v.session.autopilot, ARDUCOPTER).readiness  # type: ignore[arg-type]
-            alt_m = max(facts.rtl_alt_min_m, base + layer * (k + 1))
+            alt_m = min(facts.rtl_alt_max_m, max(facts.rtl_alt_min_m, base + layer * (k + 1)))
             try:
                 if k not in saved:
                     old = await asyncio.wait_for(v.read_param(facts.rtl_alt_param), _PARAM_WAIT_S)
