@@ -24,7 +24,8 @@ EXIT_CODES_HELP = (
     f"link or vehicle failure); 2 bad usage; {EXIT_VERDICT_FAILED} the flight ended but its verdict "
     "failed (the verdict line names the worst stage, uav and figure); "
     f"{EXIT_NOT_CONFIRMED} a vehicle was not confirmed landed and disarmed (or holding) by the landing "
-    "deadline (the last line names each); 130 interrupted")
+    "deadline (the last line names each); 5 (--preflight) a vehicle is not ready (the last line names "
+    "each and why); 130 interrupted")
 
 
 def _load(path: str) -> Any:
