@@ -12,7 +12,10 @@ from memfleet import TRIO, MemoryFleet, SimulatedTimeLoop, fly, until
 
 from gcs_swarm.errors import FlightError
 from gcs_swarm.live import FlyOptions, MissionRunner, launch_homes
+from gcs_swarm.live.keyboard import KeyCommands, apply
+from gcs_swarm.live.operator import CommandExecutor
 from gcs_swarm.mission import build_mission
+from gcs_swarm.mqtt.commands import parse_command
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -73,13 +76,19 @@ def test_a_fleet_wide_hold_then_land_is_confirmed_and_a_vehicle_that_never_answe
         await until(runner, "3 s into the mission",
                     lambda: runner.phase == "mission" and (s := runner.snapshot()) is not None and s.t_s >= 3.0)
         fleet.silence([2])  # uav 2 hears nothing from now on, and says nothing
-        runner.fleet_action("hold")
+        # the hold from MQTT (the web view's commands take the same executor), the land from the keyboard
+        CommandExecutor(pool=False).execute(runner, parse_command(b'{"id": "op-1", "command": "hold"}'),
+                                            lambda cmd, **answer: answers.append(answer))
         await until(runner, "the hold's result", lambda: bool(events(runner, "fleet_action_result")))
         with pytest.raises(FlightError, match="must be confirmed"):
             runner.fleet_action("kill")
-        runner.fleet_action("land")
+        apply(runner, KeyCommands().feed("l", 0.0), said.append)
 
+    answers: list[dict] = []
+    said: list[str] = []
     runner, fleet = run(fly(trio, options(tmp_path, land_timeout_s=40.0), script=operator))
+    assert answers == [{"result": {"action": "hold", "t_s": answers[0]["result"]["t_s"]}}]
+    assert said == ["gcs-swarm: fleet-wide land"]
     hold, land = events(runner, "fleet_action_result")
     silent = runner.vehicles[2].name
     assert hold.fields["action"] == "hold" and hold.fields["confirmed"] == 2

@@ -114,14 +114,18 @@ class Preflight(TakingOver):
 
     async def _await_readiness(self) -> None:
         """Take-off waits for the readiness board (``FlyOptions.readiness_timeout_s`` at most)
-        and refuses naming every vehicle not ready and why (event ``readiness`` either way)."""
+        and refuses naming every vehicle not ready and why (event ``readiness`` at each change
+        of the board's line)."""
         fleet = self.fleet
         assert fleet is not None
+        def changed(board: ReadinessBoard) -> None:  # MQTT and the web view hear each change
+            self.readiness = board
+            self._emit("readiness", ready=board.ready, vehicles=len(board.vehicles),
+                       not_ready={v.name: list(v.reasons) for v in board.not_ready[:50]})
+
         board = await await_ready(fleet, self.vehicles, timeout_s=self.options.readiness_timeout_s,
-                                  message=self.printer.message)
+                                  message=self.printer.message, on_change=changed)
         self.readiness = board
-        self._emit("readiness", ready=board.ready, vehicles=len(board.vehicles),
-                   not_ready={v.name: list(v.reasons) for v in board.not_ready[:50]})
         if not board.ready:
             raise FlightError(f"{len(board.not_ready)} of {len(board.vehicles)} vehicle(s) not ready to take off "
                               f"after {self.options.readiness_timeout_s:g} s: {board.why_not()}")

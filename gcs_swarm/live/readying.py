@@ -71,10 +71,11 @@ def read_board(fleet: FleetLink, vehicles: Sequence[FleetVehicle], *, to_slot_m:
 
 async def await_ready(fleet: FleetLink, vehicles: Sequence[FleetVehicle], *, timeout_s: float,
                       limits: ReadinessLimits = DEFAULT_LIMITS,
-                      message: Callable[[str], None] = print, quiet_s: float = 1.0) -> ReadinessBoard:
+                      message: Callable[[str], None] = print, quiet_s: float = 1.0,
+                      on_change: Callable[[ReadinessBoard], None] | None = None) -> ReadinessBoard:
     """Wait until the board is all ready or ``timeout_s`` [s, ground-station time] passed; the
     board's line is told each time it changes (not in the first ``quiet_s``, while the first
-    reports arrive). Returns the last board (not all ready on a timeout: the caller names who
+    reports arrive), and the board given to ``on_change``. Returns the last board (not all ready on a timeout: the caller names who
     and why)."""
     start = fleet.now()
     said = ""
@@ -85,6 +86,8 @@ async def await_ready(fleet: FleetLink, vehicles: Sequence[FleetVehicle], *, tim
         if (done or elapsed >= quiet_s) and board.line != said:
             said = board.line
             message(f"gcs-swarm: readiness: {said}")
+            if on_change is not None:
+                on_change(board)
         if done:
             return board
         await asyncio.sleep(_POLL_S)
