@@ -247,3 +247,89 @@ async def test_arducopter_takes_our_signing_key_and_both_sides_agree_on_signatur
                 vehicles = await fleet.discover(timeout_s=30, settle_s=0.0)
                 (result,) = await provision(fleet, vehicles, KeyRing(), current_keys=ring, timeout_s=30)
                 assert result.confirmed, result.line
+
+
+#: Three multirotors for issue 22's real-autopilot story (tests/memfleet.py's trio)
+TRIO = {"name": "trio", "altitude_m": 15, "duration_s": 30,
+        "fleet": {"groups": 2, "followers_per_group": 0, "spacing_m": 6, "safety_radius_m": 2,
+                  "limits": {"max_accel_mps2": 3.5, "max_speed_mps": 8, "accel_lag_s": 0.15}},
+        "route": {"heading_deg": 0, "speed_mps": 2, "accel_mps2": 0.5},
+        "stages": [{"name": "form", "kind": "form", "t_start_s": 0, "duration_s": 30}],
+        "control": {"rate_hz": 20, "nominal_omega_rad_s": 0.08}}
+
+
+@pytest.mark.slow
+@pytest.mark.flight
+@pytest.mark.timeout(900)
+async def test_real_arducopters_readiness_names_one_without_gps_and_a_fleet_wide_hold_then_land_is_confirmed(tmp_path):
+    """Issue 22 on real ArduCopter SITL. One instance booted with SIM_GPS1_ENABLE 0: the
+    readiness board names it (no position estimate, its own "PreArm: ..." lines). Then three
+    instances: take-off waits for all three to be ready, and in the mission a fleet-wide hold
+    (BRAKE), then land, are each confirmed on every vehicle (HEARTBEAT), and all disarm."""
+    import asyncio
+    import io
+    import json
+    import time
+
+    from gcs_swarm.link import FleetLink
+    from gcs_swarm.live import MissionRunner
+    from gcs_swarm.live.demo import DEMO_HOME, start_homes
+    from gcs_swarm.live.readying import await_ready, read_board, request_readiness
+    from gcs_swarm.live.startup import request_telemetry
+    from vehicle_sim.sitl import SitlFleet
+
+    binary = _binary("arducopter")
+    path = tmp_path / "trio.yaml"
+    path.write_text(json.dumps(TRIO))
+    m = load_mission(path)
+    speed = SPEEDUP["arducopter"]
+    homes = start_homes(m, "grid", DEMO_HOME)
+    port = _free_udp_port()
+    with SitlFleet("arducopter", binary, homes[:1], port=port, speedup=speed, params={"SIM_GPS1_ENABLE": 0}):
+        async with FleetLink.connect([f"udpin://127.0.0.1:{port}"], expected=1) as fleet:
+            vehicles = await fleet.discover(timeout_s=90.0)
+            await request_telemetry(fleet, 10.0, message=lambda s: None)
+            await request_readiness(vehicles, message=lambda s: None)
+            await await_ready(fleet, vehicles, timeout_s=60.0 / speed, message=lambda s: None)
+            await asyncio.sleep(35.0 / speed)  # its PreArm line comes every 30 s
+            no_gps = read_board(fleet, vehicles).vehicles[0]
+    assert not no_gps.ready and no_gps.reasons[0].startswith("no position estimate"), no_gps
+    print(f"without GPS: {'; '.join(no_gps.reasons)}; PreArm lines {list(no_gps.prearm_lines)}")
+
+    status = io.StringIO()
+    options = FlyOptions(log_dir=tmp_path / "log", plots=False, formup_timeout_s=240.0, arm_timeout_s=300.0,
+                         ready_timeout_s=300.0, discover_timeout_s=90.0, readiness_timeout_s=300.0,
+                         land_timeout_s=240.0)
+    with SitlFleet("arducopter", binary, homes, port=14650, speedup=speed):
+        runner = MissionRunner(m, ["udpin://127.0.0.1:14650"], options, status_stream=status,
+                               fleet_kwargs={"command_timeout_s": max(0.3, 1.5 / speed), "command_attempts": 8})
+        started = time.monotonic()
+        marks: dict[str, float] = {}
+
+        async def operator() -> None:
+            while not (runner.phase == "mission" and (s := runner.snapshot()) is not None and s.t_s >= 3.0):
+                assert runner.phase not in ("done", "failed"), runner.phase
+                await asyncio.sleep(0.05)
+            marks["hold"] = time.monotonic()
+            runner.fleet_action("hold")
+            while not any(e.kind == "fleet_action_result" for e in runner.events):
+                await asyncio.sleep(0.05)
+            marks["held"] = time.monotonic()
+            runner.fleet_action("land")
+
+        side = asyncio.create_task(operator())
+        try:
+            await runner.run()
+        finally:
+            side.cancel()
+        ended = time.monotonic()
+    ready = [e for e in runner.events if e.kind == "readiness"]
+    assert ready and ready[-1].fields["ready"], [str(e) for e in ready]
+    results = [e for e in runner.events if e.kind == "fleet_action_result"]
+    assert [e.fields["action"] for e in results] == ["hold", "land"], status.getvalue()[-3000:]
+    for e in results:
+        assert e.fields["ok"] and e.fields["confirmed"] == 3, e
+    assert runner.phase == "done" and runner.landing is not None and runner.landing.ok
+    print(f"3 ArduCopter SITL at {speed:g}x: ready after {[str(e) for e in ready][-1]}; hold confirmed "
+          f"{marks['held'] - marks['hold']:.1f} s after it was given; land confirmed (disarmed) "
+          f"{ended - marks['held']:.1f} s after; whole flight {ended - started:.1f} s wall")
