@@ -99,7 +99,11 @@ def test_px4_is_judged_on_estimator_status_and_its_preflight_fail_lines():
     s = v.session
     r = judge_vehicle("px4", s.readiness, PX4.readiness, home_set=False, now_s=1.2)
     assert any(x.startswith("no position estimate (ESTIMATOR_STATUS") for x in r.reasons)
-    assert "pre-arm: No position estimate" in r.reasons  # no SYS_STATUS yet: the line alone
+    assert r.prearm_lines == ("No position estimate",) and not any(x.startswith("pre-arm") for x in r.reasons)
+    # PX4 SIH's flags in flight: every position flag, and constant-position mode beside them
+    v.feed(v.m.estimator_status_encode(0, 0x03FF, 0, 0, 0, 0, 0, 0, 1, 1), 2.0)
+    r = judge_vehicle("px4", s.readiness, PX4.readiness, home_set=True, now_s=2.1)
+    assert r.estimator_ok and not any("position estimate" in x for x in r.reasons)
 
 
 def test_the_consoles_fleet_commands_and_kill_needs_its_confirmation():

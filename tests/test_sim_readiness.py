@@ -29,12 +29,15 @@ def test_a_vehicle_reports_no_position_estimate_until_its_ekf_has_one(autopilot,
     b.run(4.0)
     (_, ekf), (_, ss), (_, gps) = (b.of_type(m)[-1] for m in (estimator, "SYS_STATUS", "GPS_RAW_INT"))
     assert ekf.flags & 128 and not ekf.flags & 16  # constant position mode, no absolute position
-    assert ss.onboard_control_sensors_present & _PREARM and not ss.onboard_control_sensors_health & _PREARM
+    # ArduCopter reports the pre-arm bit, unhealthy; PX4 (v1.14) does not report it
+    prearm_bit = bool(ss.onboard_control_sensors_present & _PREARM)
+    assert prearm_bit == (autopilot == "ardupilot") and not ss.onboard_control_sensors_health & _PREARM
+    assert not ss.onboard_control_sensors_health & 0x20  # GPS unhealthy
     assert gps.fix_type == 1 and prearm_text in b.texts() and not b.of_type("HOME_POSITION")
     b.run(3.0)
     (_, ekf), (_, ss), (_, gps) = (b.of_type(m)[-1] for m in (estimator, "SYS_STATUS", "GPS_RAW_INT"))
-    assert ekf.flags & 0x3F == 0x3F and not ekf.flags & 128
-    assert ss.onboard_control_sensors_health & _PREARM and gps.fix_type == 3
+    assert ekf.flags & 0x3F == 0x3F
+    assert bool(ss.onboard_control_sensors_health & _PREARM) == prearm_bit and gps.fix_type == 3
     assert b.of_type("HOME_POSITION")  # home set, and said
 
 

@@ -33,6 +33,7 @@ _GPS, _PREARM = 0x20, 0x1000_0000  # MAV_SYS_STATUS_SENSOR_GPS, MAV_SYS_STATUS_P
 # and absolute positions, their predictions), and before it (the attitude, the vertical, and
 # the constant-position mode an EKF without GPS holds), as ArduCopter SITL reports them
 _EKF_GOOD, _EKF_NO_POSITION = 0x033F, 0x00A5
+_PX4_ESTIMATOR_GOOD = 0x03FF  # PX4 SIH's ESTIMATOR_STATUS in flight: constant-position flag included
 
 
 class TelemetryStreams(FlightModes):
@@ -139,8 +140,10 @@ class TelemetryStreams(FlightModes):
                         (round((self.unix_at_boot_s + now_s) * 1e6), ms))
         if mid == mav.MAVLINK_MSG_ID_SYS_STATUS:
             remaining = self._battery_remaining()
+            # PX4 (v1.14, SIH measured here) does not report the pre-arm bit; ArduCopter does
+            sensors = _SENSORS & ~_PREARM if self.px4 else _SENSORS
             return pack(_C.MAVLink_sys_status_message,
-                        (_SENSORS, _SENSORS, _SENSORS if ekf else _SENSORS & ~(_GPS | _PREARM), 200,
+                        (sensors, sensors, sensors if ekf else sensors & ~(_GPS | _PREARM), 200,
                          self._battery_mv(), 1500 if self.armed else 50, remaining,
                          0, 0, 0, 0, 0, 0, 0, 0, 0))
         if mid == mav.MAVLINK_MSG_ID_BATTERY_STATUS:
@@ -159,7 +162,7 @@ class TelemetryStreams(FlightModes):
             if not self.px4:
                 return b""
             return self.encoder.encode(self._mav.estimator_status_encode(
-                round(now_s * 1e6), _EKF_GOOD if ekf else _EKF_NO_POSITION, 0.1, 0.1, 0.1, 0.1, 0.1, 0.1,
+                round(now_s * 1e6), _PX4_ESTIMATOR_GOOD if ekf else _EKF_NO_POSITION, 0.1, 0.1, 0.1, 0.1, 0.1, 0.1,
                 0.5, 0.5))
         if mid == mav.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
             return pack(_C.MAVLink_extended_sys_state_message,

@@ -80,7 +80,9 @@ ARDUPILOT_READINESS = ReadinessFacts(
 )
 
 #: PX4: ESTIMATOR_STATUS (id 230), ESTIMATOR_STATUS_FLAGS (common.xml; 1024 is a GPS glitch,
-#: 2048 an accelerometer error here); Commander's health report says "Preflight Fail: ..."
+#: 2048 an accelerometer error here). Its constant-position flag is no sign of trouble: PX4 SIH
+#: (v1.14, measured here) reports 0x03ff, the flag beside every position flag, while it arms and
+#: flies; nor does it report SYS_STATUS's pre-arm bit (present 0x0300402f). Commander's health report says "Preflight Fail: ..."
 #: (and "Arming denied: ..." when an arm is refused); RTL_RETURN_ALT [m], 0..150 (RTL parameters).
 PX4_READINESS = ReadinessFacts(
     estimator_message="ESTIMATOR_STATUS",
@@ -88,7 +90,7 @@ PX4_READINESS = ReadinessFacts(
     estimator_needed=((1, "attitude"), (2, "horizontal velocity"), (4, "vertical velocity"),
                       (8, "relative horizontal position"), (16, "absolute horizontal position"),
                       (32, "absolute vertical position")),
-    estimator_bad=((128, "constant position mode"), (1024, "GPS glitch"), (2048, "accelerometer error")),
+    estimator_bad=((1024, "GPS glitch"), (2048, "accelerometer error")),
     prearm_prefixes=("Preflight Fail:", "PreArm:"),
     rtl_alt_param="RTL_RETURN_ALT",
     rtl_alt_units_per_m=1.0,

@@ -7,8 +7,9 @@ operator's :class:`ReadinessLimits`, as QGroundControl's "Ready To Fly" judges t
 bit, with every reason named:
 
 * **pre-arm**: SYS_STATUS ``MAV_SYS_STATUS_PREARM_CHECK`` healthy (when the autopilot reports
-  the bit), and no "PreArm: ..." / "Preflight Fail: ..." line said lately while it is not;
-  an enabled sensor that reports itself unhealthy is named too;
+  the bit), with the "PreArm: ..." / "Preflight Fail: ..." lines said lately as the reasons
+  (an autopilot that does not report the bit has its lines shown, not judged); an enabled
+  sensor that reports itself unhealthy is named too;
 * **estimator**: every flag the profile needs set and none of its bad ones (ArduPilot
   EKF_STATUS_REPORT, PX4 ESTIMATOR_STATUS); without an absolute position the reason is
   "no position estimate";
@@ -33,10 +34,16 @@ from ..link.readiness import ReadinessReports
 
 __all__ = ["DEFAULT_LIMITS", "ReadinessBoard", "ReadinessLimits", "VehicleReadiness", "judge_vehicle"]
 
-# MAV_SYS_STATUS_SENSOR bits an operator knows by name (the rest are named by their bit)
-_SENSOR_NAMES = {0x1: "gyro", 0x2: "accelerometer", 0x4: "compass", 0x8: "barometer", 0x20: "GPS",
-                 0x8000: "motor outputs", 0x20000: "AHRS", 0x200000: "logging", 0x2000000: "battery",
-                 0x4000000: "proximity", 0x10000: "RC receiver"}
+# MAV_SYS_STATUS_SENSOR bits (MAVLink common.xml), as an operator reads them
+_SENSOR_NAMES = {
+    0x1: "gyro", 0x2: "accelerometer", 0x4: "compass", 0x8: "barometer", 0x10: "airspeed",
+    0x20: "GPS", 0x40: "optical flow", 0x80: "vision position", 0x100: "laser position",
+    0x200: "ground truth", 0x400: "rate control", 0x800: "attitude stabilisation", 0x1000: "yaw control",
+    0x2000: "altitude control", 0x4000: "position control", 0x8000: "motor outputs", 0x10000: "RC receiver",
+    0x20000: "gyro 2", 0x40000: "accelerometer 2", 0x80000: "compass 2", 0x100000: "geofence", 0x200000: "AHRS",
+    0x400000: "terrain", 0x800000: "reverse motor", 0x1000000: "logging", 0x2000000: "battery",
+    0x4000000: "proximity", 0x8000000: "satcom", 0x20000000: "obstacle avoidance", 0x40000000: "propulsion",
+    0x80000000: "extension"}
 _POSITION_BITS = 8 | 16  # relative and absolute horizontal position (EKF_STATUS_FLAGS = ESTIMATOR_STATUS_FLAGS)
 _CONST_POS = 128
 
@@ -202,8 +209,8 @@ def judge_vehicle(name: str, reports: ReadinessReports, facts: ReadinessFacts, *
     lines = tuple(reports.prearm_lines(now_s))
     if prearm_ok is False:
         reasons.append("pre-arm checks failing" + (f": {'; '.join(lines)}" if lines else ""))
-    elif prearm_ok is None and lines:
-        reasons.append("pre-arm: " + "; ".join(lines))
+    # without the bit (PX4 v1.14 does not report it) the lines are shown, not judged: PX4 says
+    # a failure once, not again when it clears, and its arming refuses with its own reason
     # estimator
     est = reports.estimator
     est_ok: bool | None = None
@@ -218,7 +225,10 @@ def judge_vehicle(name: str, reports: ReadinessReports, facts: ReadinessFacts, *
         bad_set = [what for bit, what in facts.estimator_bad if flags & bit]
         est_ok = not missing and not bad_set
         if not est_ok:
-            no_pos = (flags & _POSITION_BITS) != _POSITION_BITS or bool(flags & _CONST_POS)
+            # constant-position mode counts where the profile calls it bad (ArduPilot: no GPS
+            # yet); PX4 SIH reports it beside a good absolute position while it flies
+            const_pos = any(bit == _CONST_POS and flags & bit for bit, _ in facts.estimator_bad)
+            no_pos = (flags & _POSITION_BITS) != _POSITION_BITS or const_pos
             detail = ", ".join([*(f"no {w}" for w in missing), *bad_set])
             reasons.append(("no position estimate" if no_pos else "estimator not healthy")
                            + f" ({facts.estimator_message} flags 0x{flags:04x}: {detail})")
