@@ -40,21 +40,20 @@ def _facts(v: FleetVehicle) -> ReadinessFacts:
 
 async def request_readiness(vehicles: Sequence[FleetVehicle], *, message: Callable[[str], None] = print) -> None:
     """Ask every vehicle for the board's streams (see the module); a failure is only noted."""
-    async def one(v: FleetVehicle) -> None:
-        ids = [(mavlink2.MAVLINK_MSG_ID_SYS_STATUS, READINESS_RATE_HZ),
-               (mavlink2.MAVLINK_MSG_ID_GPS_RAW_INT, READINESS_RATE_HZ),
-               (_facts(v).estimator_message_id, READINESS_RATE_HZ),
-               (mavlink2.MAVLINK_MSG_ID_HOME_POSITION, HOME_RATE_HZ)]
-        for msg_id, rate in ids:
-            def ask(t: float, msg_id: int = msg_id, rate: float = rate) -> PendingCommand:
-                return v.session.set_message_interval(msg_id, rate, t)
-            fin = await v.command(ask, check=False)
-            if not fin.ok:
-                name = mavlink2.mavlink_map[msg_id].msgname if msg_id in mavlink2.mavlink_map else str(msg_id)
-                message(f"gcs-swarm: {v.name}: {name} at {rate:g} Hz: {fin.result} (the readiness board "
-                        "may miss it)")
+    async def one(v: FleetVehicle, msg_id: int, rate: float) -> None:
+        def ask(t: float) -> PendingCommand:
+            return v.session.set_message_interval(msg_id, rate, t)
+        fin = await v.command(ask, check=False)
+        if not fin.ok:
+            name = mavlink2.mavlink_map[msg_id].msgname if msg_id in mavlink2.mavlink_map else str(msg_id)
+            message(f"gcs-swarm: {v.name}: {name} at {rate:g} Hz: {fin.result} (the readiness board may miss it)")
 
-    await asyncio.gather(*(one(v) for v in vehicles))
+    # every request at once (a lossy link retries each on its own, not one after another)
+    await asyncio.gather(*(one(v, msg_id, rate) for v in vehicles for msg_id, rate in (
+        (mavlink2.MAVLINK_MSG_ID_SYS_STATUS, READINESS_RATE_HZ),
+        (mavlink2.MAVLINK_MSG_ID_GPS_RAW_INT, READINESS_RATE_HZ),
+        (_facts(v).estimator_message_id, READINESS_RATE_HZ),
+        (mavlink2.MAVLINK_MSG_ID_HOME_POSITION, HOME_RATE_HZ))))
 
 
 def read_board(fleet: FleetLink, vehicles: Sequence[FleetVehicle], *, to_slot_m: ArrayLike | None = None,
