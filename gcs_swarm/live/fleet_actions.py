@@ -114,7 +114,8 @@ class FleetActions(FlightPhases):
             if nxt in done:  # given just as this one ended
                 action = nxt.result()
                 continue
-            if action == "hold" and self._stay_on_hold:
+            airborne = any(v.heartbeat is not None and v.heartbeat.armed for v in self.vehicles)
+            if action == "hold" and self._stay_on_hold and airborne:  # (a fleet on the ground just ends)
                 self.printer.message("gcs-swarm: every vehicle holds; waiting for return, land or kill")
                 action = await queue.get()
                 continue
