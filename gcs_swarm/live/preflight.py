@@ -25,6 +25,8 @@ from ..mission import with_loop_latency
 from ..mission.feasibility import omega_max_of
 from ..mission.geo import fixed_origin
 from .anchoring import anchored_assignment, ground_note
+from .readiness import ReadinessBoard
+from .readying import await_ready, read_board, request_readiness
 from .startup import delivered_fraction, link_round_trip_s, request_telemetry
 from .taking_over import TakingOver
 
@@ -32,6 +34,9 @@ __all__ = ["Preflight"]
 
 class Preflight(TakingOver):
     """The start-up of a live flight (see the module)."""
+
+    #: the readiness board as take-off last read it (:mod:`gcs_swarm.live.readiness`)
+    readiness: ReadinessBoard | None = None
 
     async def _prepare(self) -> None:
         o = self.options
@@ -49,6 +54,9 @@ class Preflight(TakingOver):
         self.vehicles = vehicles
         self._phases.go("preparing")
         await request_telemetry(fleet, o.rate_hz, message=self.printer.message)  # lost ACKs survived
+        await request_readiness(vehicles, message=self.printer.message)
+        if self.takeover is None and o.require_ready:
+            await self._await_readiness()
         await fleet.wait_ready(timeout_s=o.ready_timeout_s)
         # the fleet's clock: a few vehicles' clocks (their sessions'; a reorder keeps them)
         self._refs = vehicles[: min(5, n)]
@@ -99,6 +107,8 @@ class Preflight(TakingOver):
             offset_m = np.array([origin_ne[0], origin_ne[1], st.pos_ned_m[0, 2]])
             self._ground_m = st.pos_ned_m - offset_m
             travel = np.linalg.norm(self._ground_m[:, :2] - self.mission.start_ned_m[:, :2], axis=1)
+            if self.readiness is not None:  # the board, now with each one's distance to its launch slot
+                self.readiness = read_board(fleet, vehicles, to_slot_m=travel)
             self._emit("assigned", vehicles=n, reordered=reordered,
                        max_to_launch_m=round(float(travel.max()), 2),
                        order=[v.name for v in vehicles][:50])
@@ -110,6 +120,24 @@ class Preflight(TakingOver):
         kinds = sorted({k.value for k in self._kinds})
         self._emit("fleet_ready", vehicles=n, autopilots="/".join(kinds),
                    sysids=_id_ranges([v.sysid for v in vehicles]))
+
+    async def _await_readiness(self) -> None:
+        """Take-off waits for the readiness board (``FlyOptions.readiness_timeout_s`` at most)
+        and refuses naming every vehicle not ready and why (event ``readiness`` at each change
+        of the board's line)."""
+        fleet = self.fleet
+        assert fleet is not None
+        def changed(board: ReadinessBoard) -> None:  # MQTT and the web view hear each change
+            self.readiness = board
+            self._emit("readiness", ready=board.ready, vehicles=len(board.vehicles),
+                       not_ready={v.name: list(v.reasons) for v in board.not_ready[:50]})
+
+        board = await await_ready(fleet, self.vehicles, timeout_s=self.options.readiness_timeout_s,
+                                  message=self.printer.message, on_change=changed)
+        self.readiness = board
+        if not board.ready:
+            raise FlightError(f"{len(board.not_ready)} of {len(board.vehicles)} vehicle(s) not ready to take off "
+                              f"after {self.options.readiness_timeout_s:g} s: {board.why_not()}")
 
     async def _check_telemetry(self) -> None:
         """Watch the telemetry for two seconds of fleet time: every vehicle must report at
