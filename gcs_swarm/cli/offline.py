@@ -183,6 +183,9 @@ def _run_check(args: argparse.Namespace) -> int:
             print(f"gcs-swarm: {exc}", file=sys.stderr)
             return 1
     report = check_report(flown, result)
+    from ..fence.envelope import fence_report
+
+    report["geofence"], fence_verdict = fence_report(flown, result.path_ned_m)
     report["check_s"] = round(cpu_cost_s() - t0, 2)
     if args.homes_file:
         from ..live.demo import launch_homes, write_homes_file
@@ -192,6 +195,12 @@ def _run_check(args: argparse.Namespace) -> int:
         print(json.dumps(report, indent=2))
     else:
         print(format_check(report))
+        if flown.spec.geofence.enabled:
+            from ..fence import mission_fence
+
+            print("\n".join(mission_fence(flown, result.path_ned_m).lines()))
+            if fence_verdict is not None:
+                print(fence_verdict.line())
         speed, from_deg = args.wind
         air = (f", in a {speed:g} m/s wind from {from_deg:g} deg" if speed else "") + (
             f", turbulence {args.turbulence:g} m/s" if args.turbulence else "")
@@ -202,7 +211,8 @@ def _run_check(args: argparse.Namespace) -> int:
         if args.homes_file:
             print(f"launch grid: {report['homes_file']} (vehicle-sim --count {mission.layout.size} "
                   f"--homes-file {report['homes_file']})")
-    return 0 if result.ok else 1
+    fence_ok = fence_verdict is None or fence_verdict.ok or not flown.spec.geofence.enabled
+    return 0 if result.ok and fence_ok else 1
 
 
 def _add_check(subparsers: argparse._SubParsersAction) -> None:

@@ -63,6 +63,10 @@ class _Figures:
         self.dt = 1.0 / mission.control_rate_hz
         self.over_since = np.full(n, np.nan)
         self.sat_since = np.full(n, np.nan)
+        # the path for the geofence's envelope: every uav's position twice a second
+        self.path: list[FloatArray] = []
+        self._path_every = max(1, round(0.5 * mission.control_rate_hz))
+        self._ticks = 0
 
     def __call__(self, tick: InMemoryTick) -> None:
         out = tick.cmd.output
@@ -74,6 +78,9 @@ class _Figures:
         t = tick.t_s
         ts = t - st.t_start_s
         pos, vel = tick.plant.truth()
+        if self._ticks % self._path_every == 0:
+            self.path.append(np.array(pos, dtype=np.float64))
+        self._ticks += 1
         acc = out.accel_ned_mps2
         a = np.sqrt(np.einsum("ij,ij->i", acc, acc))
         i = int(a.argmax())
@@ -199,4 +206,5 @@ def predict_flight(mission: Mission, autopilot: str = "arducopter", *, start_ned
         f"the flight's governor {e.kind} it at t = {e.t_s:.1f} s: {e.fields['reason']}"), "saturation") for e in slowed]
     return flown, Feasibility(stages=preds, scalings=base.scalings, refusals=refusals, warnings=warnings,
                               closed_loop=True, start_ned_m=start, detours=base.detours, notes=list(base.notes),
-                              autopilot=autopilot)
+                              autopilot=autopilot,
+                              path_ned_m=np.concatenate(figures.path) if figures.path else None)

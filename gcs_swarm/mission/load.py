@@ -19,10 +19,14 @@ from pydantic import BaseModel, ValidationError
 from ..errors import MissionError
 from .feasibility import check_feasibility
 from .mission import Mission, resolve_mission
-from .schema import CylinderSpec, MissionSpec, ObstaclesSpec, SphereSpec
+from .geofence_schema import FenceCircleSpec, FencePolygonSpec
+from .schema import CylinderSpec, GeofenceSpec, MissionSpec, ObstaclesSpec, SphereSpec
 from .yamlload import MAX_FILE_BYTES, read_mission_yaml, short_repr
 
 __all__ = ["build_mission", "load_mission", "validate_spec"]
+
+
+_ZONES: dict[str, type[BaseModel]] = {"polygon": FencePolygonSpec, "circle": FenceCircleSpec}
 
 
 def _field(loc: tuple[Any, ...]) -> str:
@@ -44,6 +48,9 @@ def _model_at(loc: tuple[Any, ...]) -> type[BaseModel] | None:
         if part in ("sphere", "cylinder") and model is ObstaclesSpec:
             model = SphereSpec if part == "sphere" else CylinderSpec
             continue
+        if part in _ZONES and model in (GeofenceSpec, *_ZONES.values()):
+            model = _ZONES[part]
+            continue
         info = model.model_fields.get(str(part))
         if info is None:
             return model
@@ -64,7 +71,7 @@ def _types_in(annotation: Any) -> list[Any]:
 def _describe(err: Any) -> tuple[str, str, Any]:
     """(field path, message, value) of one pydantic error, the message with "did you mean"."""
     loc = tuple(err["loc"])
-    shown = tuple(p for p in loc if not (isinstance(p, str) and p in ("sphere", "cylinder")))
+    shown = tuple(p for p in loc if not (isinstance(p, str) and p in ("sphere", "cylinder", *_ZONES)))
     fld = _field(shown)
     value = err.get("input") if err["type"] != "missing" else None
     if err["type"] == "extra_forbidden":

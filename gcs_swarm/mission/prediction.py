@@ -112,6 +112,8 @@ class Feasibility:
         The obstacle passages the planner timed (:mod:`gcs_swarm.mission.detours`).
     notes : list of str
         What the planner did (the detours, slots it moved), for the report.
+    path_ned_m : ndarray, shape (M, 3), optional
+        Where the closed-loop flight went (sampled positions of every uav).
     autopilot : str
         What the figures were predicted on: ``linear`` (the loader's linear prediction), or the
         plant of the closed loop (``arducopter``, ``px4``, ``ideal``).
@@ -126,6 +128,9 @@ class Feasibility:
     detours: DetourSet = field(default_factory=DetourSet)
     notes: list[str] = field(default_factory=list)
     autopilot: str = "linear"
+    #: (M, 3) positions the closed-loop flight passed through, sampled [m; mission NED] (the
+    #: envelope a geofence is built on, :mod:`gcs_swarm.fence`); None for the linear prediction
+    path_ned_m: NDArray[np.float64] | None = None
 
     @property
     def ok(self) -> bool:

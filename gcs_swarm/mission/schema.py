@@ -6,11 +6,14 @@ from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, Strict, model_validator
 
+from .geofence_schema import GeofenceSpec
+
 __all__ = [
     "MAX_UAVS",
     "ControlSpec",
     "CylinderSpec",
     "FleetSpec",
+    "GeofenceSpec",
     "LimitsSpec",
     "MissionSpec",
     "ObstaclesSpec",
@@ -152,3 +155,5 @@ class MissionSpec(_Strict):
     obstacles: ObstaclesSpec = Field(default_factory=ObstaclesSpec)
     stages: list[StageSpec] = Field(min_length=1)
     control: ControlSpec = Field(default_factory=ControlSpec)
+    geofence: GeofenceSpec = Field(default_factory=GeofenceSpec,
+                                   title="the fence the autopilots enforce (gcs_swarm.fence); default the envelope + 5 m")
