@@ -175,6 +175,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="added latency [sim s], fleet-wide or for vehicle IDX (repeatable)")
     p.add_argument("--silent", type=_silent, action="append", default=[], metavar="IDX@T[:D]",
                    help="vehicle IDX (or 'all') goes silent at sim time T for D s (repeatable)")
+    p.add_argument("--batt-voltage", type=_batt_voltage, action="append", default=[], metavar="IDX@T=VOLTS",
+                   help="vehicle IDX's pack reads VOLTS from sim time T (as SITL's SIM_BATT_VOLTAGE; repeatable)")
     p.add_argument("--seed", type=_integer(0), default=None, help="seed of noise, loss and phases")
     p.add_argument("--signing-key", default=None, metavar="FILE",
                    help="start every vehicle with MAVLink 2 signing on, keyed from this gcs-swarm "
@@ -182,6 +184,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--status-interval", type=_real(0.0, 86400.0), default=5.0, metavar="S",
                    help="status line on stderr every S wall seconds (0: never)")
     return p
+
+
+def _batt_voltage(text: str) -> tuple[int | None, float, float]:
+    """``IDX@T=VOLTS`` (IDX may be ``all``): the pack reads VOLTS from sim time T [s]."""
+    try:
+        who, _, volts = text.partition("=")
+        idx, _, start = who.partition("@")
+        out = (None if idx == "all" else int(idx)), float(start), float(volts)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected IDX@T=VOLTS, got {text!r}") from None
+    if (out[0] is not None and out[0] < 0) or not (math.isfinite(out[1]) and out[1] >= 0) \
+            or not (math.isfinite(out[2]) and 0 <= out[2] <= 100):
+        raise argparse.ArgumentTypeError(f"expected IDX >= 0, T >= 0 s and VOLTS within 0..100, got {text!r}")
+    return out
 
 
 def _fleet_from_args(a: argparse.Namespace) -> SimFleet:
@@ -240,6 +256,9 @@ def _fleet_from_args(a: argparse.Namespace) -> SimFleet:
         for idx, start, dur in a.silent:
             flag = "--silent"
             fleet.silence(idx, at_s=start, duration_s=dur)
+        for idx, start, volts in a.batt_voltage:
+            flag = "--batt-voltage"
+            fleet.set_battery_voltage(volts, idx, at_s=start)
     except SimConfigError as e:  # a vehicle index beyond the fleet: name the option
         raise SimConfigError(str(e), field=flag, value=e.value) from None
     return fleet

@@ -472,6 +472,14 @@ class SimFleet:
             for chain in (self.uplinks[i], self.downlinks[i]):
                 chain.silence.add_window(start, start + duration_s)
 
+    def set_battery_voltage(self, volts: float, vehicles: int | Iterable[int] | None = None, *,
+                            at_s: float | None = None) -> None:
+        """Force the pack voltage [V] of ``vehicles`` from sim time ``at_s`` (default now), as
+        SITL's SIM_BATT_VOLTAGE does (:mod:`vehicle_sim.battery`)."""
+        start = self.engine.t_s if at_s is None else at_s
+        for i in self._select(vehicles):
+            self.autopilots[i].battery.force_voltage_at(start, volts)
+
     def resume(self, vehicles: int | Iterable[int] | None = None) -> None:
         """End every silence of ``vehicles``."""
         for i in self._select(vehicles):

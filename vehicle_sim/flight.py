@@ -24,7 +24,7 @@ from .failsafe import (
     px4_offboard_loss_action,
 )
 from .modes import Behaviour, ModeSpec
-from .setpoints import SetpointHandling
+from .safety import SafetyFailsafes
 
 __all__ = ["FlightModes"]
 
@@ -33,7 +33,7 @@ _FAILED = mav.MAV_RESULT_FAILED
 _DENIED = mav.MAV_RESULT_DENIED
 
 
-class FlightModes(SetpointHandling):
+class FlightModes(SafetyFailsafes):
     """Modes and what the vehicle does on its own in them (see the module)."""
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
@@ -99,6 +99,8 @@ class FlightModes(SetpointHandling):
         if not on_ground:
             self._flight_s += POLL_S
         if self._gcs_failsafe(now_s, on_ground):
+            return
+        if self._safety_poll(now_s, on_ground):  # battery and geofence (vehicle_sim.safety)
             return
         # guided failsafe
         if b is Behaviour.GUIDED and self._sp_last_s > -math.inf:

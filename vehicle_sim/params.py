@@ -45,6 +45,14 @@ def default_params(flavour: str, sysid: int) -> list[Param]:
             Param("NAV_RCL_ACT", 2, i32, 0, 6),
             Param("COM_DL_LOSS_T", 10, i32, 5, 300),
             Param("SYS_AUTOSTART", 4001, i32, 0, 9999999),
+            Param("GF_ACTION", 1, i32, 0, 5),
+            Param("GF_MAX_VER_DIST", 0.0, f, 0.0, 10000.0),
+            Param("GF_MAX_HOR_DIST", 0.0, f, 0.0, 10000.0),
+            Param("BAT_LOW_THR", 0.15, f, 0.12, 0.5),
+            Param("BAT_CRIT_THR", 0.07, f, 0.05, 0.5),
+            Param("COM_LOW_BAT_ACT", 0, i32, 0, 3),
+            Param("BAT1_CAPACITY", 5000.0, f, -1.0, 100000.0),
+            Param("BAT1_N_CELLS", 3, i32, 1, 16),
         ]
     return [
         Param("SYSID_THISMAV", sysid, i16, 1, 255),
@@ -60,6 +68,19 @@ def default_params(flavour: str, sysid: int) -> list[Param]:
         Param("FS_GCS_ENABLE", 0, i8, 0, 7),
         Param("FS_GCS_TIMEOUT", 5.0, f, 2.0, 120.0),
         Param("SYSID_MYGCS", 255, i16, 1, 255),
+        Param("FENCE_ENABLE", 0, i8, 0, 1),
+        Param("FENCE_TYPE", 7, i8, 0, 15),
+        Param("FENCE_ACTION", 1, i8, 0, 6),
+        Param("FENCE_ALT_MAX", 100.0, f, 10.0, 1000.0),
+        Param("FENCE_ALT_MIN", -10.0, f, -100.0, 100.0),
+        Param("FENCE_RADIUS", 300.0, f, 30.0, 10000.0),
+        Param("FENCE_MARGIN", 2.0, f, 1.0, 10.0),
+        Param("BATT_CAPACITY", 5000, i32, 0, 1000000),
+        Param("BATT_LOW_VOLT", 10.5, f, 0.0, 100.0),
+        Param("BATT_LOW_TIMER", 10, i32, 0, 120),
+        Param("BATT_FS_LOW_ACT", 0, i8, 0, 5),
+        Param("SIM_BATT_VOLTAGE", 12.6, f, 0.0, 100.0),
+        Param("SIM_BATT_CAP_AH", 5.0, f, 0.0, 1000.0),
     ]
 
 

@@ -136,14 +136,14 @@ class TelemetryStreams(FlightModes):
             remaining = self._battery_remaining()
             return pack(_C.MAVLink_sys_status_message,
                         (_SENSORS, _SENSORS, _SENSORS if ekf else _SENSORS & ~0x20, 200,
-                         self._battery_mv(), 1500 if self.armed else 50, remaining,
+                         self._battery_mv(), round(self.battery.current_a * 100), remaining,
                          0, 0, 0, 0, 0, 0, 0, 0, 0))
         if mid == mav.MAVLINK_MSG_ID_BATTERY_STATUS:
             mv = self._battery_mv()
             return self.encoder.encode(self._mav.battery_status_encode(
                 0, mav.MAV_BATTERY_FUNCTION_ALL, mav.MAV_BATTERY_TYPE_LIPO, 2500,
-                [mv // 3, mv // 3, mv - 2 * (mv // 3)] + [65535] * 7, 1500 if self.armed else 50,
-                int(self._flight_s * 15 / 3.6), -1, self._battery_remaining()))
+                _cells_mv(mv, self.battery.cells), round(self.battery.current_a * 100),
+                round(self.battery.used_mah), -1, self._battery_remaining()))
         if mid == mav.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
             return pack(_C.MAVLink_extended_sys_state_message,
                         (mav.MAV_VTOL_STATE_UNDEFINED, self._landed_state(snap)))
@@ -167,10 +167,16 @@ class TelemetryStreams(FlightModes):
         return b""
 
     def _battery_remaining(self) -> int:
-        return max(0, 100 - int(self._flight_s / 12.0))  # a 20-minute battery
+        return self.battery.remaining_pct  # vehicle_sim.battery
 
     def _battery_mv(self) -> int:
-        return 12600 - 18 * (100 - self._battery_remaining())
+        return min(65534, round(self.battery.voltage_v * 1000))
+
+
+def _cells_mv(mv: int, cells: int) -> list[int]:
+    """BATTERY_STATUS.voltages: each cell's share of the pack [mV], 65535 for the absent ones."""
+    each = mv // cells
+    return [each] * (cells - 1) + [mv - each * (cells - 1)] + [65535] * (10 - cells)
 
 
 def _i16(v: float) -> int:

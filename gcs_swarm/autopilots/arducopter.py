@@ -18,11 +18,17 @@ Where each value comes from:
   (without it the last seconds of each stage went unstable on real ArduCopter SITL;
   benchmarks/README.md).
 - No drag feed-forward: its velocity loop holds the reference by itself (docs/autopilot_models.md).
+- Geofence (AC_Fence): ``FENCE_ENABLE`` 1; ``FENCE_TYPE`` bits 1 ceiling, 2 circle round home,
+  4 polygons and circles of the uploaded fence, 8 floor; ``FENCE_ALT_MAX`` 10-1000 m above
+  home, ``FENCE_ALT_MIN`` (enforced once reached), ``FENCE_MARGIN``; ``FENCE_ACTION`` 0 report,
+  1 RTL (or land), 2 land, 4 brake (or land).
+- Battery failsafe: ``BATT_LOW_VOLT`` [V] (0 off) and ``BATT_FS_LOW_ACT`` 1 land / 2 RTL,
+  after ``BATT_LOW_TIMER`` s under it (default 10 s: 2 s here, for the backstop to act in time).
 """
 
 from __future__ import annotations
 
-from .base import AutopilotKind, AutopilotProfile, GcsLossParams
+from .base import AutopilotKind, AutopilotProfile, BatteryParams, FenceParams, GcsLossParams
 
 __all__ = ["ARDUCOPTER", "ARDUCOPTER_MODES"]
 
@@ -55,4 +61,11 @@ ARDUCOPTER = AutopilotProfile(
     gcs_loss=GcsLossParams(action_param="FS_GCS_ENABLE", land=5, rtl=1, off=0,
                            timeout_param="FS_GCS_TIMEOUT", timeout_min_s=2.0, timeout_max_s=120.0,
                            timeout_whole_s=False),
+    fence=FenceParams(enable_param="FENCE_ENABLE", type_param="FENCE_TYPE",
+                      type_bits=(("ceiling", 1), ("circle", 2), ("polygon", 4), ("floor", 8)),
+                      ceiling_param="FENCE_ALT_MAX", floor_param="FENCE_ALT_MIN", action_param="FENCE_ACTION",
+                      actions=(("report", 0), ("rtl", 1), ("land", 2), ("hold", 4)), margin_param="FENCE_MARGIN",
+                      ceiling_range_m=(10.0, 1000.0)),
+    battery=BatteryParams(capacity_param="BATT_CAPACITY", low_param="BATT_LOW_VOLT", low_is_fraction=False, action_param="BATT_FS_LOW_ACT",
+                          land=1, rtl=2, also_set=(("BATT_LOW_TIMER", 2.0),)),
 )

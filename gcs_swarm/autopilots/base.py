@@ -18,7 +18,7 @@ from dataclasses import dataclass
 from enum import StrEnum
 from typing import Literal
 
-__all__ = ["AutopilotKind", "AutopilotProfile", "GcsLossParams"]
+__all__ = ["AutopilotKind", "AutopilotProfile", "BatteryParams", "FenceParams", "GcsLossParams"]
 
 
 class AutopilotKind(StrEnum):
@@ -65,6 +65,77 @@ class GcsLossParams:
         if action not in values:
             raise ValueError(f"the GCS-loss action must be land, rtl or off, got {action!r}")
         return values[action]
+
+
+@dataclass(frozen=True, slots=True)
+class FenceParams:
+    """The parameters of an autopilot's geofence (beside the zones, uploaded as mission items
+    of MAV_MISSION_TYPE_FENCE).
+
+    Attributes
+    ----------
+    enable_param : str or None
+        Turns the fence on (``FENCE_ENABLE`` 1); None: the fence is on with its action.
+    type_param : str or None
+        A bit mask of what is enforced (``FENCE_TYPE``); ``type_bits`` its bits by part
+        ("ceiling", "circle", "polygon", "floor").
+    ceiling_param : str
+        The altitude ceiling [m above home] (``FENCE_ALT_MAX``, ``GF_MAX_VER_DIST``).
+    floor_param : str or None
+        The floor [m above home], None where there is none.
+    action_param : str
+        The breach action; ``actions`` its values by ``geofence.action`` ("rtl", "land", "hold", "report").
+    margin_param : str or None
+        The distance [m] it keeps from the fence (``FENCE_MARGIN``), None where there is none.
+    ceiling_range_m : (float, float)
+        The ceilings it takes [m].
+    """
+
+    enable_param: str | None
+    type_param: str | None
+    type_bits: tuple[tuple[str, int], ...]
+    ceiling_param: str
+    floor_param: str | None
+    action_param: str
+    actions: tuple[tuple[str, int], ...]
+    margin_param: str | None
+    ceiling_range_m: tuple[float, float]
+
+    def action_value(self, action: str) -> int:
+        """The ``action_param`` value of ``action``."""
+        values = dict(self.actions)
+        if action not in values:
+            raise ValueError(f"the geofence action must be one of {', '.join(values)}, got {action!r}")
+        return values[action]
+
+
+@dataclass(frozen=True, slots=True)
+class BatteryParams:
+    """The parameters of an autopilot's own low-battery failsafe (the ground station's backstop).
+
+    Attributes
+    ----------
+    low_param : str
+        The threshold: a pack voltage [V] (``BATT_LOW_VOLT``) or, with ``low_is_fraction``, a
+        remaining fraction 0..1 (``BAT_LOW_THR``).
+    low_is_fraction : bool
+    action_param : str
+        What it does under the threshold (``BATT_FS_LOW_ACT``, ``COM_LOW_BAT_ACT``).
+    land, rtl : int
+        Its values for land and return.
+    capacity_param : str
+        The pack's capacity [mAh] (``BATT_CAPACITY``, ``BAT1_CAPACITY``).
+    also_set : tuple of (str, float)
+        Further parameters written with them.
+    """
+
+    capacity_param: str
+    low_param: str
+    low_is_fraction: bool
+    action_param: str
+    land: int
+    rtl: int
+    also_set: tuple[tuple[str, float], ...] = ()
 
 
 @dataclass(frozen=True, slots=True)
@@ -115,6 +186,10 @@ class AutopilotProfile:
         it (the ground station's keep-alive stays far inside it).
     gcs_loss : GcsLossParams
         Its GCS-loss failsafe.
+    fence : FenceParams
+        Its geofence's parameters.
+    battery : BatteryParams
+        Its low-battery failsafe.
     """
 
     kind: AutopilotKind
@@ -134,3 +209,5 @@ class AutopilotProfile:
     consistent_velocity: bool
     setpoint_timeout_s: float
     gcs_loss: GcsLossParams
+    fence: FenceParams
+    battery: BatteryParams

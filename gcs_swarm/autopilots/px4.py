@@ -28,7 +28,7 @@ Where each value comes from:
 
 from __future__ import annotations
 
-from .base import AutopilotKind, AutopilotProfile, GcsLossParams
+from .base import AutopilotKind, AutopilotProfile, BatteryParams, FenceParams, GcsLossParams
 
 __all__ = ["PX4", "PX4_MODES", "PX4_MODE_ALIASES"]
 
@@ -70,4 +70,13 @@ PX4 = AutopilotProfile(
     gcs_loss=GcsLossParams(action_param="NAV_DLL_ACT", land=3, rtl=2, off=0,
                            timeout_param="COM_DL_LOSS_T", timeout_min_s=5.0, timeout_max_s=300.0,
                            timeout_whole_s=True, also_set=(("COM_OBL_RC_ACT", 5.0),)),
+    # the geofence is on with the uploaded zones and GF_ACTION (1 warning, 2 hold, 3 return,
+    # 5 land); GF_MAX_VER_DIST [m above home] is its ceiling (0: none); it has no floor
+    fence=FenceParams(enable_param=None, type_param=None, type_bits=(), ceiling_param="GF_MAX_VER_DIST",
+                      floor_param=None, action_param="GF_ACTION",
+                      actions=(("report", 1), ("hold", 2), ("rtl", 3), ("land", 5)), margin_param=None,
+                      ceiling_range_m=(1.0, 10000.0)),
+    # BAT_LOW_THR is a remaining fraction; COM_LOW_BAT_ACT 2 land / 1 return (at the critical level)
+    battery=BatteryParams(capacity_param="BAT1_CAPACITY", low_param="BAT_LOW_THR", low_is_fraction=True, action_param="COM_LOW_BAT_ACT",
+                          land=2, rtl=1),
 )

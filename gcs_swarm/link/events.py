@@ -16,6 +16,7 @@ from .params import ParamFinished, ParamValue
 
 __all__ = [
     "AutopilotVersion",
+    "BatteryState",
     "CommandAck",
     "CommandFinished",
     "DuplicateSystem",
@@ -161,6 +162,16 @@ class StatusText:
 
 
 @dataclass(frozen=True, slots=True)
+class BatteryState:
+    """SYS_STATUS's battery: pack voltage [V], current [A] (NaN: not measured), remaining [%] (-1: unknown)."""
+
+    voltage_v: float
+    current_a: float
+    remaining_pct: int
+    rx_time_s: float
+
+
+@dataclass(frozen=True, slots=True)
 class SystemTime:
     """SYSTEM_TIME: the vehicle's boot clock and (if it has one) UNIX time [us]."""
 
@@ -216,5 +227,5 @@ class DuplicateSystem:
 Event = (
     Heartbeat | LocalPosition | GlobalPosition | GpsGlobalOrigin | HomePosition | AutopilotVersion
     | CommandAck | CommandFinished | StatusText | SystemTime | Timesync | VehicleRebooted
-    | UnknownSystem | DuplicateSystem | ParamValue | ParamFinished
+    | UnknownSystem | DuplicateSystem | ParamValue | ParamFinished | BatteryState
 )

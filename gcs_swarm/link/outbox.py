@@ -31,6 +31,7 @@ from .events import (
     StatusText,
 )
 from .modes import AutopilotKind, ModeCommand, encode_mode
+from .mission_transfer import MissionTransfer
 from .params import ParamOp, ParamProtocol
 
 __all__ = ["SessionOutbox"]
@@ -77,6 +78,9 @@ class SessionOutbox:
         # parameter reads and writes (gcs_swarm.link.params), retried like the commands
         self.params = ParamProtocol(codec, target_system=sysid, target_component=compid,
                                     timeout_s=command_timeout_s, max_attempts=max(5, command_attempts))
+        # mission / fence uploads and downloads (gcs_swarm.link.mission_transfer)
+        self.missions = MissionTransfer(codec, target_system=sysid, target_component=compid,
+                                        timeout_s=command_timeout_s, max_attempts=max(5, command_attempts))
         self._outbox: list[bytes] = []
         self._timesync_sent: dict[int, float] = {}
         self._origin_retry_s = math.inf
@@ -87,9 +91,12 @@ class SessionOutbox:
     def poll(self, now_s: float) -> list[Event]:
         """Resend unanswered commands and parameter requests, give up on exhausted ones,
         re-request a missing origin."""
-        if now_s < self._origin_retry_s and not self.commands.busy and not self.params.busy:
+        if now_s < self._origin_retry_s and not self.commands.busy and not self.params.busy \
+                and not self.missions.busy:
             return []  # the usual case in flight, for every vehicle at every poll
         events: list[Event] = []
+        if self.missions.busy:
+            self._outbox += self.missions.poll(now_s)
         self._flush_commands(now_s, events)
         if self.params.busy:
             self._poll_params(now_s, events)
@@ -119,6 +126,10 @@ class SessionOutbox:
     def has_data_to_send(self) -> bool:
         """True when :meth:`data_to_send` would return frames."""
         return bool(self._outbox)
+
+    def queue_frames(self, frames: list[bytes]) -> None:
+        """Queue frames made elsewhere for this vehicle (a mission transfer's first frame)."""
+        self._outbox += frames
 
     def data_to_send(self) -> list[bytes]:
         """Take the frames waiting to go to the vehicle (each a complete MAVLink frame)."""

@@ -32,6 +32,7 @@ from .codec import GCS_COMPONENT_ID, GCS_SYSTEM_ID, PeerCodec, mavlink2
 from .commands import command_name, result_name
 from .events import (
     AutopilotVersion,
+    BatteryState,
     CommandAck,
     Event,
     GlobalPosition,
@@ -119,6 +120,7 @@ class VehicleSession(SessionOutbox):
         self.origin: GpsGlobalOrigin | None = None
         self.home: HomePosition | None = None
         self.version: AutopilotVersion | None = None
+        self.battery: BatteryState | None = None  # from SYS_STATUS
         self.last_statustext: StatusText | None = None
         self.ignored_messages = 0  # from other systems/components, or other GCSs' ACKs
         self.invalid_messages = 0  # well framed, impossible values (an origin off the globe): ignored
@@ -137,6 +139,9 @@ class VehicleSession(SessionOutbox):
             "TIMESYNC": self._on_timesync,
             "ATTITUDE": self._on_stamped,
             "PARAM_VALUE": self._on_param_value,
+            **dict.fromkeys(("MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK", "MISSION_COUNT",
+                             "MISSION_ITEM_INT"), self._on_mission),
+            "SYS_STATUS": self._on_sys_status,
         }
 
     def __repr__(self) -> str:
@@ -371,6 +376,20 @@ class VehicleSession(SessionOutbox):
             events.append(self._finished(finished, now_s))
         self._flush_commands(now_s, events)
         return events
+
+    def _on_mission(self, msg: MAVLink_message, now_s: float) -> list[Event]:
+        target = getattr(msg, "target_system", 0)
+        if target not in (0, self.gcs_system):
+            return []  # another ground station's transfer
+        self._outbox += self.missions.receive(msg, now_s)
+        return []
+
+    def _on_sys_status(self, msg: MAVLink_message, now_s: float) -> list[Event]:
+        ev = BatteryState(msg.voltage_battery * 1e-3 if msg.voltage_battery != 0xFFFF else math.nan,
+                          msg.current_battery * 1e-2 if msg.current_battery >= 0 else math.nan,
+                          int(msg.battery_remaining), now_s)
+        self.battery = ev
+        return [ev]
 
     def _on_param_value(self, msg: MAVLink_message, now_s: float) -> list[Event]:
         events: list[Event] = list(self.params.receive(msg, now_s))

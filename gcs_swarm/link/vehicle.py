@@ -17,6 +17,7 @@ from .commands import PendingCommand
 from .demux import VehicleKey
 from .events import CommandFinished, Heartbeat
 from .interface import Link
+from .mission_transfer import MissionItem, MissionOp
 from .params import ParamFinished, ParamOp
 from .session import VehicleSession
 
@@ -234,6 +235,40 @@ class FleetVehicle:
             raise ParamError(self.name, name, value, fin.result, fin.value,
                              detail=f"after {fin.attempts} attempt(s)")
         return fin.value
+
+    async def upload_mission(self, items: list[MissionItem], mission_type: int) -> None:
+        """Send ``items`` as the vehicle's list of ``mission_type`` (MAV_MISSION_TYPE_FENCE...)
+        through the mission protocol (:mod:`.mission_transfer`). Raises :class:`CommandError`
+        with the vehicle's MISSION_ACK result or ``TIMEOUT``."""
+        op = await self._transfer(lambda now: self.session.missions.upload(items, mission_type=mission_type,
+                                                                            now_s=now))
+        if not op.ok:
+            raise CommandError(self.name, "MISSION_COUNT", op.result or "?", f"upload of {len(items)} item(s) "
+                               f"of mission type {mission_type}")
+
+    async def download_mission(self, mission_type: int) -> list[MissionItem]:
+        """The vehicle's list of ``mission_type``, read through the mission protocol."""
+        op = await self._transfer(lambda now: self.session.missions.download(mission_type=mission_type, now_s=now))
+        if not op.ok:
+            raise CommandError(self.name, "MISSION_REQUEST_LIST", op.result or "?",
+                               f"download of mission type {mission_type}")
+        return op.items
+
+    async def _transfer(self, start: Callable[[float], tuple[MissionOp, list[bytes]]]) -> MissionOp:
+        while self.session.missions.busy:  # one transfer at a time per vehicle
+            await self.fleet.sleep(_MODE_POLL_S)
+        op, frames = start(self.fleet.now())
+        self.session.queue_frames(frames)
+        send = getattr(self.fleet, "send_queued", None)
+        if send is not None:
+            send(self.session)
+        try:
+            while not op.done:
+                await self.fleet.sleep(0.02)
+        except asyncio.CancelledError:
+            op.result = "CANCELLED"
+            raise
+        return op
 
     async def _await(self, op: PendingCommand | ParamOp) -> Any:
         """The end of ``op``; if the awaiting task is cancelled, ``op`` is withdrawn (not
