@@ -247,3 +247,59 @@ async def test_arducopter_takes_our_signing_key_and_both_sides_agree_on_signatur
                 vehicles = await fleet.discover(timeout_s=30, settle_s=0.0)
                 (result,) = await provision(fleet, vehicles, KeyRing(), current_keys=ring, timeout_s=30)
                 assert result.confirmed, result.line
+
+
+@pytest.mark.slow
+@pytest.mark.flight
+@pytest.mark.timeout(900)
+async def test_seven_real_arducopters_keep_their_fence_and_one_leaves_on_a_low_battery(tmp_path):
+    """Issue 22: 7 ArduCopter SITL instances fly seven_real with the mission's fence enabled on
+    every one (FENCE_ENABLE 1, the ceiling at the altitude plus the margin), read back before
+    take-off; 20 s into the mission one instance's simulated 3S pack is set to 9.6 V (3.2 V a
+    cell, SIM_BATT_VOLTAGE). It leaves the formation and lands disarmed; the others meet every
+    deadline within 5 % of the spacing and keep the safety radius."""
+    import asyncio
+
+    from gcs_swarm.live import MissionRunner
+    from gcs_swarm.live.demo import start_homes
+    from vehicle_sim.sitl import SitlFleet
+
+    binary = _binary("arducopter")
+    m = load_mission(SEVEN)
+    port, speedup = 14650, SPEEDUP["arducopter"]
+    log = tmp_path / "log"
+    with SitlFleet("arducopter", binary, start_homes(m, "line:15", (-35.363262, 149.165237, 584.0)),
+                   port=port, speedup=speedup) as sitl:
+        runner = MissionRunner(m, [f"udpin://127.0.0.1:{port}"], _options(log),
+                               fleet_kwargs={"command_timeout_s": max(0.3, 1.5 / speedup), "command_attempts": 8})
+        runner.sitl = sitl  # type: ignore[attr-defined]
+        drained: list[str] = []
+
+        async def drop_one_pack() -> None:
+            while runner.phase != "mission":
+                await asyncio.sleep(0.2)
+            await asyncio.sleep(20.0 / speedup)
+            v = runner.vehicles[3]
+            await v.set_param("SIM_BATT_VOLTAGE", 9.6)
+            drained.append(v.name)
+
+        dropper = asyncio.ensure_future(drop_one_pack())
+        try:
+            await runner.run()
+        finally:
+            dropper.cancel()
+    assert runner.phase == "done" and drained
+    assert runner.geofence is not None and len(runner.geofence.verified) == 7
+    for got in runner.geofence.verified.values():
+        assert got["FENCE_ENABLE"] == 1 and got["FENCE_ALT_MAX"] <= m.altitude_m + m.spec.geofence.margin_m + 1.0
+    low = [e for e in runner.events if e.kind == "battery_low"]
+    landed = [e for e in runner.events if e.kind == "battery_landed"]
+    assert [e.fields["vehicle"] for e in low] == drained and [e.fields["vehicle"] for e in landed] == drained
+    s = summarize(log)
+    tol = 0.05 * m.spacing_m
+    errs = {st["name"]: round(st["max_formation_err_m"], 3) for st in s["stages"] if st["max_formation_err_m"] is not None}
+    print(f"seven_real on 7 ArduCopter SITL, one pack at 9.6 V: battery_low at t = {low[0].t_s:.1f} s "
+          f"({low[0].fields['voltage_v']} V), landed at t = {landed[0].t_s:.1f} s; deadline errors {errs}; "
+          f"min separation {s['min_pairwise_distance']['distance_m']:.2f} m")
+    assert all(e <= tol for e in errs.values()), (errs, tol)
+    assert not s["min_pairwise_distance"]["below_safety_radius"]

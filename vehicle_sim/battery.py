@@ -81,7 +81,7 @@ class Battery:
 
     @property
     def remaining_pct(self) -> int:
-        return int(math.floor(self.soc * 100.0))
+        return math.floor(self.soc * 100.0)
 
     def force_voltage_at(self, at_s: float, volts: float) -> None:
         """Force ``volts`` from sim time ``at_s`` [s] (applied by :meth:`apply_due`)."""

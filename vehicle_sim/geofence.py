@@ -19,7 +19,6 @@ from __future__ import annotations
 import math
 from typing import Any
 
-
 __all__ = ["FenceCheck", "fence_action_mode"]
 
 _INC_POLY, _EXC_POLY, _INC_CIRC, _EXC_CIRC = 5001, 5002, 5003, 5004

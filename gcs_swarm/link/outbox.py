@@ -30,8 +30,8 @@ from .events import (
     HomePosition,
     StatusText,
 )
-from .modes import AutopilotKind, ModeCommand, encode_mode
 from .mission_transfer import MissionTransfer
+from .modes import AutopilotKind, ModeCommand, encode_mode
 from .params import ParamOp, ParamProtocol
 
 __all__ = ["SessionOutbox"]

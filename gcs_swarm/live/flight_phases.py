@@ -20,12 +20,12 @@ from ..errors import FlightError
 from ..flight.goto import settled
 from ..link import FleetVehicle
 from ..link.together import all_or_cancel
-from .preflight import Preflight
+from .field_safety import FieldSafety
 from .startup import take_off
 
 __all__ = ["FlightPhases"]
 
-class FlightPhases(Preflight):
+class FlightPhases(FieldSafety):
     """Take-off, form-up and the mission (see the module)."""
 
     async def _take_off(self) -> None:
@@ -146,6 +146,7 @@ class FlightPhases(Preflight):
                    **({"resumed_at_s": round(resume_at_s, 3)} if resume_at_s is not None else {}))
         while True:
             self._check_loop()
+            self._field_tick()  # batteries and the fence (gcs_swarm.live.field_safety)
             if self._abort is not None or self._next_mission is not None:
                 return
             if self.control.clock.now(self._fleet_now()) >= self.mission.duration_s:

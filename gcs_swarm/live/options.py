@@ -102,6 +102,14 @@ class FlyOptions:
         command line's flags that were given). Every other one of
         :data:`~gcs_swarm.live.takeover.SAFETY_SETTINGS` (``gcs_loss``, ``gcs_loss_timeout_s``,
         ``land_timeout_s``, ``on_exit``) is the flight taken over's, from its takeover record.
+    battery_low_cell_v : float
+        In flight, a vehicle whose pack reads under this [V per cell] for a second leaves the
+        formation and lands (:mod:`gcs_swarm.live.field_safety`); its autopilot's own battery
+        failsafe is set 0.1 V a cell under it as a backstop. 0: off.
+    hover_current_a : float
+        The current [A] a vehicle draws to hover, for the energy prediction before take-off.
+    battery_reserve : float
+        The share of each pack's capacity that must be left after the landing (0..0.9).
     predict : bool
         Before take-off, predict the mission on the models of the autopilots found (the closed
         loop of ``gcs-swarm check``, :func:`gcs_swarm.flight.predict.predict_flight`, from where
@@ -134,6 +142,9 @@ class FlyOptions:
     then: Literal["continue", "home"] = "continue"
     resume_overrides: frozenset[str] = frozenset()
     predict: bool = True
+    battery_low_cell_v: float = 3.4
+    hover_current_a: float = 12.0
+    battery_reserve: float = 0.2
 
     def __post_init__(self) -> None:
         for name in ("rate_hz", "stale_s", "discover_timeout_s", "ready_timeout_s", "arm_timeout_s",
@@ -141,6 +152,14 @@ class FlyOptions:
             v = getattr(self, name)
             if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
                 raise ValueError(f"FlyOptions.{name} must be a positive number, got {v!r}")
+        if not (isinstance(self.battery_low_cell_v, int | float) and (self.battery_low_cell_v == 0
+                                                                       or 3.0 <= self.battery_low_cell_v <= 4.0)):
+            raise ValueError(f"FlyOptions.battery_low_cell_v must be 0 (off) or within 3.0..4.0 V, "
+                             f"got {self.battery_low_cell_v!r}")
+        if not (isinstance(self.hover_current_a, int | float) and 0 < self.hover_current_a <= 500):
+            raise ValueError(f"FlyOptions.hover_current_a must be within (0, 500] A, got {self.hover_current_a!r}")
+        if not (isinstance(self.battery_reserve, int | float) and 0 <= self.battery_reserve <= 0.9):
+            raise ValueError(f"FlyOptions.battery_reserve must be within 0..0.9, got {self.battery_reserve!r}")
         if not (isinstance(self.substeps, int) and not isinstance(self.substeps, bool) and 1 <= self.substeps <= 100):
             raise ValueError(f"FlyOptions.substeps must be an integer within 1..100, got {self.substeps!r}")
         if not (isinstance(self.px4_drag_per_s, int | float) and math.isfinite(self.px4_drag_per_s)

@@ -31,6 +31,9 @@ __all__ = ["Preflight"]
 class Preflight(TakingOver):
     """The start-up of a live flight (see the module)."""
 
+    #: where the closed-loop prediction flew [m; mission NED] (the geofence's envelope)
+    _predicted_path: np.ndarray | None = None
+
     async def _prepare(self) -> None:
         o = self.options
         fleet = self.fleet
@@ -247,6 +250,9 @@ class Preflight(TakingOver):
         plants = sorted({profile_for(k).plant for k in self._kinds})
         for plant in plants:
             _, result = await asyncio.to_thread(predict_flight, self.mission, plant, replan=False, link=link)
+            if result.path_ned_m is not None:
+                self._predicted_path = result.path_ned_m if self._predicted_path is None else np.concatenate(
+                    [self._predicted_path, result.path_ned_m])
             worst = max(result.stages, key=lambda p: p.residual_m)
             self._emit("predicted", autopilot=plant, worst_deadline_err_m=round(worst.residual_m, 3),
                        stage=worst.name, min_separation_m=round(min(p.min_separation_m for p in result.stages), 2),

@@ -152,6 +152,8 @@ class MissionRunner(FlightPhases):
                     await self.failsafe.apply(self.vehicles, self._kinds)
                     if rec is not None:  # a landing restores what the vehicles had before the first flight
                         self._adopt_failsafe(rec)
+                    else:  # energy, battery backstop, geofence (gcs_swarm.live.field_safety)
+                        await self._field_preflight()
                     self._write_takeover()
                     resume_at = None
                     # an operator's abort takes effect in every phase, not only in the mission
@@ -264,6 +266,7 @@ class MissionRunner(FlightPhases):
         if action in ("land", "rtl"):
             self._emit("landed" if action == "land" else "returned", vehicles=len(report.confirmed))
         await self.failsafe.restore(self.vehicles)
+        await self._field_restore()
         if not report.ok:
             self.printer.message(f"gcs-swarm: {report.line}")
 
@@ -290,6 +293,8 @@ class MissionRunner(FlightPhases):
             self.printer.message(f"gcs-swarm: {doing} failed ({_what_stopped(err, phase)}); check every vehicle")
         with contextlib.suppress(Exception):  # the disarmed get their values back; the rest keep it
             await asyncio.wait_for(asyncio.shield(self.failsafe.restore(self.vehicles)), 15.0)
+        with contextlib.suppress(Exception):
+            await asyncio.wait_for(asyncio.shield(self._field_restore()), 15.0)
 
 
 def _what_stopped(exc: BaseException, phase: str) -> str:

@@ -18,8 +18,8 @@ from pydantic import BaseModel, ValidationError
 
 from ..errors import MissionError
 from .feasibility import check_feasibility
-from .mission import Mission, resolve_mission
 from .geofence_schema import FenceCircleSpec, FencePolygonSpec
+from .mission import Mission, resolve_mission
 from .schema import CylinderSpec, GeofenceSpec, MissionSpec, ObstaclesSpec, SphereSpec
 from .yamlload import MAX_FILE_BYTES, read_mission_yaml, short_repr
 
