@@ -5,10 +5,11 @@ lands and disarms, while the rest meet every deadline and keep the safety radius
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 
 import pytest
-from hostspeed import affordable_speedup
+from hostspeed import affordable_speedup, starved
 
 from gcs_swarm.flightlog import summarize
 from gcs_swarm.live import FlyOptions, fly_demo
@@ -19,10 +20,27 @@ SEVEN = ROOT / "missions" / "seven_real.yaml"
 DROP_AT_S = 55.0  # sim time: take-off and form-up take ~25 s, so ~30 s into the 66 s mission
 
 
+def _missed(runner, log: Path) -> bool:
+    """Whether a deadline was missed or a vehicle crossed the fence."""
+    s = summarize(log)
+    late = any(st["max_err_m"] is None or st["max_err_m"] > s["deadline_tolerance_m"] for st in s["stages"])
+    return late or any(e.kind == "fence_breach" for e in runner.events)
+
+
 async def test_a_vehicle_whose_battery_drops_leaves_and_lands_while_the_rest_meet_their_deadlines(tmp_path):
+    async def flown(log: Path, speedup: float):
+        opts = FlyOptions(log_dir=log, stale_s=max(1.0, 0.3 * speedup), plots=False, status=False)
+        return await fly_demo(SEVEN, opts, speedup=speedup, sim_args=f"--batt-voltage 3@{DROP_AT_S:g}=9.6", seed=5)
+
     speedup = affordable_speedup(3.0)
-    opts = FlyOptions(log_dir=tmp_path, stale_s=max(1.0, 0.3 * speedup), plots=False, status=False)
-    runner = await fly_demo(SEVEN, opts, speedup=speedup, sim_args=f"--batt-voltage 3@{DROP_AT_S:g}=9.6", seed=5)
+    runner = await flown(tmp_path, speedup)
+    why = starved(runner.summary["live"]) if runner.summary else ""
+    if why and speedup > 1.0 and _missed(runner, tmp_path):
+        # a starved simulator flies open-loop bursts no ground station can correct (the
+        # vehicles overshoot, and may cross the fence): flown once more, slower, as fly() does
+        warnings.warn(f"the machine starved the flight ({why}); flying it again at speed-up 1", stacklevel=1)
+        tmp_path = tmp_path / "again"
+        runner = await flown(tmp_path, 1.0)
     kinds = [e.kind for e in runner.events]
     # the fence: uploaded, read back and its parameters verified on all seven
     assert "geofence_set" in kinds

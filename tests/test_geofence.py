@@ -95,7 +95,7 @@ def test_check_prints_the_fence_and_its_verdict(capsys):
 def test_the_autopilots_parameters_of_a_fence():
     f = Fence(Zone.circle([0, 0], 50), (), ceiling_m=20.0, floor_m=3.0, margin_m=5.0, action="rtl", source="mission")
     assert fence_params(ARDUCOPTER, f, ground_down_m=0.5) == {
-        "FENCE_ALT_MAX": 20.5, "FENCE_ALT_MIN": 3.5, "FENCE_MARGIN": 5.0, "FENCE_ACTION": 1.0,
+        "FENCE_ALT_MAX": 20.5, "FENCE_ALT_MIN": 3.5, "FENCE_MARGIN": 2.0, "FENCE_ACTION": 1.0,
         "FENCE_TYPE": 13.0, "FENCE_ENABLE": 1.0}
     assert fence_params(PX4, f, ground_down_m=0.0) == {"GF_MAX_VER_DIST": 20.0, "GF_ACTION": 3.0}
     with pytest.raises(ValueError, match="ArduCopter's FENCE_ALT_MAX takes 10-1000 m"):

@@ -74,6 +74,13 @@ def _add_flight_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--px4-drag", metavar="PER_S", type=_drag, default=None,
                    help="drag feed-forward for PX4 vehicles [1/s] (default 0.78, PX4 SIH's airframe; "
                         "0: off)")
+    p.add_argument("--battery-low", metavar="V", type=float, default=None,
+                   help="volts a cell under which (for a second) a vehicle leaves the formation and lands; "
+                        "its autopilot's own battery failsafe is set 0.1 V under it (default 3.4; 0: off)")
+    p.add_argument("--hover-current", metavar="A", type=float, default=None,
+                   help="current a vehicle draws to hover, for the energy check before take-off (default 12)")
+    p.add_argument("--battery-reserve", metavar="FRACTION", type=float, default=None,
+                   help="share of each pack that must be left after landing, or nothing flies (default 0.2)")
     p.add_argument("--no-plots", action="store_true", help="do not draw the plots at the end")
     p.add_argument("--no-predict", action="store_true",
                    help="do not predict the mission on the found autopilots' models before take-off (the "
@@ -99,7 +106,8 @@ _FLAGS = {"rate_hz": "--rate", "stale_s": "--stale", "substeps": "--substeps", "
           "formup_timeout_s": "--formup-timeout", "discover_timeout_s": "--discovery-timeout",
           "px4_drag_per_s": "--px4-drag", "land_timeout_s": "--land-timeout", "setpoints": "--setpoints",
           "gcs_loss_timeout_s": "--gcs-loss-timeout", "gcs_loss": "--gcs-loss", "resume_from": "--resume",
-          "log_dir": "--log", "sysids": "--sysids", "then": "--then"}
+          "log_dir": "--log", "sysids": "--sysids", "then": "--then", "battery_low_cell_v": "--battery-low",
+          "hover_current_a": "--hover-current", "battery_reserve": "--battery-reserve"}
 
 
 def _fly_options(args: argparse.Namespace, **extra: Any) -> Any:
@@ -130,6 +138,10 @@ def _make_fly_options(args: argparse.Namespace, **extra: Any) -> Any:
     kwargs |= given | {"resume_overrides": frozenset(given)}
     if args.px4_drag is not None:
         kwargs["px4_drag_per_s"] = args.px4_drag
+    for name, flag in (("battery_low_cell_v", "battery_low"), ("hover_current_a", "hover_current"),
+                       ("battery_reserve", "battery_reserve")):
+        if getattr(args, flag, None) is not None:
+            kwargs[name] = getattr(args, flag)
     return FlyOptions(**(kwargs | extra))
 
 

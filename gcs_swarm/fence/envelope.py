@@ -30,15 +30,19 @@ def _zone(spec: FencePolygonSpec | FenceCircleSpec) -> Zone:
     return Zone.polygon(spec.vertices_ne_m)
 
 
-def mission_fence(mission: Mission, path_ned_m: ArrayLike | None = None) -> Fence:
+def mission_fence(mission: Mission, path_ned_m: ArrayLike | None = None, *,
+                  also_ne_m: ArrayLike | None = None) -> Fence:
     """The fence of ``mission`` (see the module); ``path_ned_m`` (M, 3) [m; mission NED] the
-    positions the prediction flew (default: the mission's own feasibility's, else the
-    launch grid and the leader's route sampled once a second)."""
+    positions the prediction flew (default: the mission's own feasibility's, else the leader's
+    route sampled once a second with the formation's reach round it); ``also_ne_m`` (K, 2) [m]
+    more points inside it (where the vehicles stand: they take off and land there)."""
     g = mission.spec.geofence
     if g.inclusion is not None:
         inclusion, source = _zone(g.inclusion), "mission"
     else:
         pts = [mission.launch_ned_m[:, :2]]
+        if also_ne_m is not None:
+            pts.append(np.asarray(also_ne_m, dtype=np.float64).reshape(-1, 2))
         if path_ned_m is None and mission.feasibility is not None:
             path_ned_m = mission.feasibility.path_ned_m
         if path_ned_m is not None:

@@ -25,6 +25,9 @@ from .geometry import Fence, Zone
 __all__ = ["FenceItem", "fence_items", "fence_params", "same_items"]
 
 m2 = mavlink2
+#: the most the autopilot's own fence margin is set to [m] (ArduCopter's default is 2 m; the
+#: envelope's margin is room for the flight, not a distance the autopilot must keep)
+_MARGIN_CAP_M = 2.0
 
 
 def _latlon_e7(local_ne_m: np.ndarray, origin: tuple[float, float, float]) -> tuple[np.ndarray, np.ndarray]:
@@ -92,7 +95,7 @@ def fence_params(profile: AutopilotProfile, fence: Fence, *, ground_down_m: floa
     if f.floor_param is not None and fence.floor_m is not None:
         out[f.floor_param] = round(fence.floor_m + ground_down_m, 2)
     if f.margin_param is not None:
-        out[f.margin_param] = float(min(fence.margin_m, 10.0))
+        out[f.margin_param] = float(min(fence.margin_m, _MARGIN_CAP_M))
     out[f.action_param] = float(f.action_value(fence.action))
     if f.type_param is not None:
         bits = dict(f.type_bits)

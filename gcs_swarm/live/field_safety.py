@@ -28,7 +28,7 @@ import numpy as np
 
 from ..autopilots import profile_for
 from ..errors import FlightError, ParamError
-from ..fence import Fence, mission_fence
+from ..fence import Fence, check_fence, mission_fence
 from ..flight.energy import energy_shortfalls, mission_energy
 from ..link import FleetVehicle
 from ..link.codec import mavlink2
@@ -65,9 +65,12 @@ class FieldSafety(Preflight):
         await self._battery_preflight()
         if self.mission.spec.geofence.enabled:
             # the paths predicted and where each vehicle stands (it takes off and lands there)
-            ground = self._ground_m.copy()
-            path = ground if self._predicted_path is None else np.concatenate([self._predicted_path, ground])
-            self.fence = mission_fence(self.mission, path)
+            self.fence = mission_fence(self.mission, self._predicted_path, also_ne_m=self._ground_m[:, :2])
+            if self._predicted_path is not None:
+                verdict = check_fence(self.fence, self._predicted_path)
+                if not verdict.ok:
+                    raise FlightError(f"the mission leaves its geofence (as predicted on the autopilots found), "
+                                      f"not flying: {'; '.join(verdict.breaches[:3])}")
             self.geofence = GeofenceUpload(self.fence, message=self.printer.message)
             fleet = self.fleet
             assert fleet is not None
@@ -182,7 +185,15 @@ class FieldSafety(Preflight):
             return
         why = fence.breaches(snap.pos_ned_m, floor_armed=True)
         for k, w in enumerate(why):
-            if w is not None and not self._fenced_out[k] and np.isfinite(snap.pos_ned_m[k]).all():
+            if self._fenced_out[k] or not np.isfinite(snap.pos_ned_m[k]).all():
+                continue
+            if w is None and not snap.flying[k]:
+                # out of its flying mode: its autopilot's breach, if its last warning says so (its
+                # own fence may see what ours does not: its altitude above its own home)
+                st = self.vehicles[k].session.last_statustext
+                if st is not None and "fence" in st.text.lower() and now - st.rx_time_s < 5.0:
+                    w = st.text
+            if w is not None:
                 self._fenced_out[k] = True
                 v = self.vehicles[k]
                 self._emit("fence_breach", uav=k, vehicle=v.name, why=w, action=fence.action)
