@@ -7,7 +7,7 @@ its fence (:mod:`vehicle_sim.geofence`). The failsafes act as the real ones do:
 - **battery**: ArduCopter, ``BATT_LOW_VOLT`` > 0 and the pack under it for ``BATT_LOW_TIMER``
   seconds: "Battery 1 is low", then ``BATT_FS_LOW_ACT`` (1 land, 2 RTL, 3 SmartRTL (RTL), 4
   SmartRTL or land, 5 terminate). PX4: the remaining fraction under ``BAT_LOW_THR`` and
-  ``COM_LOW_BAT_ACT`` 2 (land) / 1 (return at critical) / 3 (return, land at critical).
+  ``COM_LOW_BAT_ACT`` 2 (land) / 3 (return at the critical level).
 - **fence**: the zones, the ceiling and the floor of the vehicle's fence, its action once per
   breach.
 
@@ -71,7 +71,7 @@ class SafetyFailsafes(SetpointHandling):
         if self.px4:
             act = int(pr["COM_LOW_BAT_ACT"])
             low = b.soc < pr["BAT_LOW_THR"] or b.voltage_v < 3.5 * b.cells
-            mode = {2: "LAND", 3: "RTL", 1: "RTL"}.get(act)
+            mode = {2: "LAND", 3: "RTL"}.get(act)
             delay = 0.0
         else:
             low = pr["BATT_LOW_VOLT"] > 0 and b.voltage_v < pr["BATT_LOW_VOLT"]

@@ -76,7 +76,7 @@ PX4 = AutopilotProfile(
                       floor_param=None, action_param="GF_ACTION",
                       actions=(("report", 1), ("hold", 2), ("rtl", 3), ("land", 5)), margin_param=None,
                       ceiling_range_m=(1.0, 10000.0)),
-    # BAT_LOW_THR is a remaining fraction; COM_LOW_BAT_ACT 2 land / 1 return (at the critical level)
+    # BAT_LOW_THR is a remaining fraction; COM_LOW_BAT_ACT 2 land / 3 return (at the critical level)
     battery=BatteryParams(capacity_param="BAT1_CAPACITY", low_param="BAT_LOW_THR", low_is_fraction=True, action_param="COM_LOW_BAT_ACT",
-                          land=2, rtl=1),
+                          land=2, rtl=3),
 )
