@@ -266,7 +266,9 @@ async def test_seven_real_arducopters_keep_their_fence_and_one_leaves_on_a_low_b
 
     binary = _binary("arducopter")
     m = load_mission(SEVEN)
-    port, speedup = 14650, SPEEDUP["arducopter"]
+    # at half the tier's speed-up: 7 instances and the ground station on 2 shared cores kept up
+    # with 5 setpoints a second of 20 at 4x while other work ran
+    port, speedup = 14650, SPEEDUP["arducopter"] / 2
     log = tmp_path / "log"
     with SitlFleet("arducopter", binary, start_homes(m, "line:15", (-35.363262, 149.165237, 584.0)),
                    port=port, speedup=speedup) as sitl:

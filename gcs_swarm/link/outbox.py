@@ -80,7 +80,7 @@ class SessionOutbox:
                                     timeout_s=command_timeout_s, max_attempts=max(5, command_attempts))
         # mission / fence uploads and downloads (gcs_swarm.link.mission_transfer)
         self.missions = MissionTransfer(codec, target_system=sysid, target_component=compid,
-                                        timeout_s=command_timeout_s, max_attempts=max(5, command_attempts))
+                                        timeout_s=command_timeout_s, max_attempts=max(10, command_attempts))
         self._outbox: list[bytes] = []
         self._timesync_sent: dict[int, float] = {}
         self._origin_retry_s = math.inf

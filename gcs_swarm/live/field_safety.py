@@ -54,7 +54,6 @@ class FieldSafety(Preflight):
     fence: Fence | None = None
 
     async def _field_preflight(self) -> None:
-        o = self.options
         vs = self.vehicles
         self._cells = np.zeros(len(vs), dtype=np.int64)
         self._low_since = np.full(len(vs), np.inf)
@@ -79,7 +78,6 @@ class FieldSafety(Preflight):
             await self.geofence.apply(vs, self._kinds, mission_to_local_ne_m=shift, ground_down_m=self._ground_m[:, 2])
             self._emit("geofence_set", vehicles=len(vs), source=self.fence.source, ceiling_m=self.fence.ceiling_m,
                        action=self.fence.action, corners=len(self.fence.inclusion.vertices_ne_m))
-        del o
 
     async def _battery_preflight(self) -> None:
         o = self.options

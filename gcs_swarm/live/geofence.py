@@ -35,6 +35,30 @@ from .failsafe import _patient
 __all__ = ["GeofenceUpload"]
 
 _FENCE = mavlink2.MAV_MISSION_TYPE_FENCE
+_ROUNDS = 3  # transfers that time out are started over this many times (each item resent 10 times)
+
+
+async def _upload(v: FleetVehicle, items: list[MissionItem]) -> None:
+    """The upload, started over after a timeout: on a link losing 30 % each way an item's ten
+    sends all fail once in ~800, and the vehicle's last MISSION_ACK may be lost after it took
+    the list (a resent last item is not answered again); an upload is idempotent."""
+    for k in range(_ROUNDS):
+        try:
+            await v.upload_mission(items, _FENCE)
+            return
+        except CommandError as exc:
+            if exc.result != "TIMEOUT" or k == _ROUNDS - 1:
+                raise
+
+
+async def _download(v: FleetVehicle) -> list[MissionItem]:
+    for k in range(_ROUNDS):
+        try:
+            return await v.download_mission(_FENCE)
+        except CommandError as exc:
+            if exc.result != "TIMEOUT" or k == _ROUNDS - 1:
+                raise
+    raise AssertionError("unreachable")
 
 
 class GeofenceUpload:
@@ -64,11 +88,11 @@ class GeofenceUpload:
                 params = fence_params(profile_for(kinds[k]), self.fence, ground_down_m=float(ground_down_m[k]))
             except ValueError as exc:
                 raise FlightError(f"{v.name}: {exc}") from None
-            old_items = await v.download_mission(_FENCE)
+            old_items = await _download(v)
             old = await all_or_cancel(*(_patient(v.read_param, name) for name in params))
             self.saved[v.name] = (dict(zip(params, old, strict=True)), old_items)
-            await v.upload_mission(items, _FENCE)
-            why = same_items(items, await v.download_mission(_FENCE))
+            await _upload(v, items)
+            why = same_items(items, await _download(v))
             if why:
                 raise FlightError(f"{v.name}: the fence read back is not the one sent: {why}")
             for name, value in params.items():
@@ -105,7 +129,7 @@ class GeofenceUpload:
             params, items = self.saved[v.name]
             for name, value in reversed(params.items()):  # the enable (written last) first
                 await _patient(v.set_param, name, value)
-            await v.upload_mission(items, _FENCE)
+            await _upload(v, items)
             del self.saved[v.name]
 
         results = await asyncio.gather(*(one(v) for v in down), return_exceptions=True)
