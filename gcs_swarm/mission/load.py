@@ -18,9 +18,9 @@ from pydantic import BaseModel, ValidationError
 
 from ..errors import MissionError
 from .feasibility import check_feasibility
-from .geofence_schema import FenceCircleSpec, FencePolygonSpec
+from .geofence_schema import FenceCircleSpec, FencePolygonSpec, GeofenceSpec
 from .mission import Mission, resolve_mission
-from .schema import CylinderSpec, GeofenceSpec, MissionSpec, ObstaclesSpec, SphereSpec
+from .schema import CylinderSpec, MissionSpec, ObstaclesSpec, SphereSpec
 from .yamlload import MAX_FILE_BYTES, read_mission_yaml, short_repr
 
 __all__ = ["build_mission", "load_mission", "validate_spec"]
@@ -71,7 +71,8 @@ def _types_in(annotation: Any) -> list[Any]:
 def _describe(err: Any) -> tuple[str, str, Any]:
     """(field path, message, value) of one pydantic error, the message with "did you mean"."""
     loc = tuple(err["loc"])
-    shown = tuple(p for p in loc if not (isinstance(p, str) and p in ("sphere", "cylinder", *_ZONES)))
+    shown = tuple(p for p in loc if not (isinstance(p, str) and p in ("sphere", "cylinder")))
+    shown = tuple(p for p in shown if not (isinstance(p, str) and p in _ZONES))  # a fence zone's tag
     fld = _field(shown)
     value = err.get("input") if err["type"] != "missing" else None
     if err["type"] == "extra_forbidden":
