@@ -32,6 +32,8 @@ _ZONES: dict[str, type[BaseModel]] = {"polygon": FencePolygonSpec, "circle": Fen
 def _field(loc: tuple[Any, ...]) -> str:
     out = ""
     for part in loc:
+        if isinstance(part, str) and part in _ZONES:
+            continue  # a fence zone's tag (the union's discriminator), not a field
         if isinstance(part, int):
             out += f"[{part}]"
         else:
@@ -72,7 +74,6 @@ def _describe(err: Any) -> tuple[str, str, Any]:
     """(field path, message, value) of one pydantic error, the message with "did you mean"."""
     loc = tuple(err["loc"])
     shown = tuple(p for p in loc if not (isinstance(p, str) and p in ("sphere", "cylinder")))
-    shown = tuple(p for p in shown if not (isinstance(p, str) and p in _ZONES))  # a fence zone's tag
     fld = _field(shown)
     value = err.get("input") if err["type"] != "missing" else None
     if err["type"] == "extra_forbidden":
