@@ -89,3 +89,23 @@ async def test_vehicle_sim_reports_its_pack_in_sys_status_over_udp():
         b = v.session.battery
         assert b is not None and b.voltage_v == pytest.approx(10.8, abs=0.01) and b.remaining_pct == 100
         assert await v.read_param("BATT_CAPACITY") == 5000
+
+
+@pytest.mark.parametrize("flavour", ["ardupilot", "px4"])
+def test_vehicle_sims_own_battery_failsafe_lands_it_as_the_autopilots_do(flavour):
+    from vehicle_sim.fleet import SimFleet
+
+    ap = SimFleet(count=1, autopilot=flavour, seed=1).autopilots[0]
+    if flavour == "ardupilot":  # under BATT_LOW_VOLT for BATT_LOW_TIMER seconds, then BATT_FS_LOW_ACT 1: land
+        for name, value in (("BATT_LOW_VOLT", 9.9), ("BATT_FS_LOW_ACT", 1), ("BATT_LOW_TIMER", 2)):
+            ap.params.set(name, value)
+        ap.params.set("SIM_BATT_VOLTAGE", 9.6)  # as SITL's knob
+        ap._safety_poll(0.0, on_ground=False)
+        assert ap.battery.forced_v == 9.6 and ap.mode.name != "LAND"
+        assert not ap._battery_failsafe(1.9, on_ground=False)
+        assert ap._battery_failsafe(2.1, on_ground=False) and ap.mode.name == "LAND"
+    else:  # under BAT_LOW_THR remaining, COM_LOW_BAT_ACT 2: land at once
+        ap.params.params[ap.params.index("COM_LOW_BAT_ACT")].value = 2  # (its wire value is bytewise)
+        ap.battery.used_mah = 0.9 * ap.battery.capacity_mah
+        assert ap._battery_failsafe(0.0, on_ground=False) and ap.mode.name == "LAND"
+    assert not ap._battery_failsafe(5.0, on_ground=False)  # once

@@ -300,8 +300,12 @@ async def test_seven_real_arducopters_keep_their_fence_and_one_leaves_on_a_low_b
     s = summarize(log)
     tol = 0.05 * m.spacing_m
     errs = {st["name"]: round(st["max_formation_err_m"], 3) for st in s["stages"] if st["max_formation_err_m"] is not None}
+    live = runner.summary["live"] if runner.summary else {}
     print(f"seven_real on 7 ArduCopter SITL, one pack at 9.6 V: battery_low at t = {low[0].t_s:.1f} s "
-          f"({low[0].fields['voltage_v']} V), landed at t = {landed[0].t_s:.1f} s; deadline errors {errs}; "
-          f"min separation {s['min_pairwise_distance']['distance_m']:.2f} m")
+          f"({low[0].fields['voltage_v']} V), landed at t = {landed[0].t_s:.1f} s; deadline errors {errs} "
+          f"(worst uavs {[st.get('worst_formation_uav') for st in s['stages']]}); min separation "
+          f"{s['min_pairwise_distance']['distance_m']:.2f} m; telemetry lag max "
+          f"{live.get('telemetry_lag_s', {}).get('max', float('nan')):.2f} s, {live.get('skipped_ticks')} ticks skipped; "
+          f"load {os.getloadavg()[0]:.1f}")
     assert all(e <= tol for e in errs.values()), (errs, tol)
     assert not s["min_pairwise_distance"]["below_safety_radius"]
