@@ -11,7 +11,6 @@ from pathlib import Path
 
 import pytest
 from hostspeed import affordable_speedup, starved
-
 from memfleet import TRIO
 
 from gcs_swarm.flightlog import summarize
