@@ -309,3 +309,44 @@ async def test_seven_real_arducopters_keep_their_fence_and_one_leaves_on_a_low_b
           f"load {os.getloadavg()[0]:.1f}")
     assert all(e <= tol for e in errs.values()), (errs, tol)
     assert not s["min_pairwise_distance"]["below_safety_radius"]
+
+
+@pytest.mark.slow
+@pytest.mark.flight
+@pytest.mark.timeout(300)
+@pytest.mark.parametrize("kind", ["arducopter", "px4"])
+async def test_a_real_autopilot_takes_the_fence_reads_it_back_and_gets_its_own_back(kind):
+    """Issue 22's fence on one real instance of each autopilot, on the ground: the zones through
+    the mission protocol (MAV_MISSION_TYPE_FENCE) as lat/lon from its origin, read back as sent,
+    the parameters (ArduCopter FENCE_*, PX4 GF_*) written and read back; then its own back."""
+    import numpy as np
+
+    from gcs_swarm.fence import Fence, Zone
+    from gcs_swarm.link import FleetLink
+    from gcs_swarm.link.codec import mavlink2
+    from gcs_swarm.live.geofence import GeofenceUpload
+    from vehicle_sim.sitl import PX4_GCS_PORT, SitlFleet, line_homes
+
+    binary = _binary(kind)
+    fence = Fence(Zone.polygon([[-30, -30], [150, -30], [150, 40], [-30, 40]]), (Zone.circle([80, 32], 7.0),),
+                  ceiling_m=20.0, floor_m=None, margin_m=5.0, action="rtl", source="mission")
+    port = PX4_GCS_PORT if kind == "px4" else 14650
+    with SitlFleet(kind, binary, line_homes(1), port=port, speedup=1.0):  # type: ignore[arg-type]
+        async with FleetLink.connect([f"udpin://127.0.0.1:{port}"], expected=1, command_timeout_s=1.0,
+                                     command_attempts=8) as fleet:
+            (v,) = await fleet.discover(timeout_s=90)
+            await fleet.request_telemetry(rate_hz=5.0)
+            await fleet.wait_ready(timeout_s=120)  # its origin, which the fence is placed from
+            params = ["FENCE_ENABLE", "FENCE_ALT_MAX", "FENCE_ACTION"] if kind == "arducopter" else [
+                "GF_MAX_VER_DIST", "GF_ACTION"]
+            before = [await v.read_param(p) for p in params]
+            said: list[str] = []
+            up = GeofenceUpload(fence, message=said.append)
+            await up.apply([v], [v.session.autopilot], mission_to_local_ne_m=np.zeros((1, 2)), ground_down_m=np.zeros(1))
+            assert "verified on 1 vehicle(s)" in said[-1]
+            got = up.verified[v.name]
+            assert got["items"] == 5 and (got.get("FENCE_ENABLE", 1) == 1)
+            assert len(await v.download_mission(mavlink2.MAV_MISSION_TYPE_FENCE)) == 5
+            print(f"{kind}: {said[-1]}")
+            await up.restore([v])
+            assert [await v.read_param(p) for p in params] == before
