@@ -53,6 +53,16 @@ def test_a_vehicle_reporting_healthy_everything_is_ready_with_its_battery_and_gp
     assert r.battery_pct == 80 and r.battery_v == pytest.approx(12.4) and r.to_slot_m == 0.4
 
 
+def test_one_sys_status_feeds_both_the_board_and_the_battery_watch():
+    """SYS_STATUS is read by the readiness board and by the in-flight battery watch
+    (gcs_swarm.live.field_safety): the session's one handler must feed both."""
+    v = Vehicle()
+    v.healthy(1.0, remaining=64)
+    assert v.session.readiness.sys_status is not None and v.session.readiness.sys_status.remaining_pct == 64
+    assert v.session.battery is not None and v.session.battery.remaining_pct == 64
+    assert v.session.battery.voltage_v == pytest.approx(12.4) and v.session.battery.current_a == pytest.approx(1.0)
+
+
 def test_an_ekf_without_gps_is_named_no_position_estimate_and_its_prearm_lines_are_shown():
     v = Vehicle()
     v.healthy(1.0, ekf=0x00A5, health=_SENSORS & ~0x1000_0020, fix=1, sats=4)

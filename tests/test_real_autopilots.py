@@ -333,3 +333,104 @@ async def test_real_arducopters_readiness_names_one_without_gps_and_a_fleet_wide
     print(f"3 ArduCopter SITL at {speed:g}x: ready after {[str(e) for e in ready][-1]}; hold confirmed "
           f"{marks['held'] - marks['hold']:.1f} s after it was given; land confirmed (disarmed) "
           f"{ended - marks['held']:.1f} s after; whole flight {ended - started:.1f} s wall")
+@pytest.mark.slow
+@pytest.mark.flight
+@pytest.mark.timeout(900)
+async def test_seven_real_arducopters_keep_their_fence_and_one_leaves_on_a_low_battery(tmp_path):
+    """Issue 22: 7 ArduCopter SITL instances fly seven_real with the mission's fence enabled on
+    every one (FENCE_ENABLE 1, the ceiling at the altitude plus the margin), read back before
+    take-off; 20 s into the mission one instance's simulated 3S pack is set to 9.6 V (3.2 V a
+    cell, SIM_BATT_VOLTAGE). It leaves the formation and lands disarmed; the others meet every
+    deadline within 5 % of the spacing and keep the safety radius."""
+    import asyncio
+
+    from gcs_swarm.live import MissionRunner
+    from gcs_swarm.live.demo import start_homes
+    from vehicle_sim.sitl import SitlFleet
+
+    binary = _binary("arducopter")
+    m = load_mission(SEVEN)
+    # at half the tier's speed-up: 7 instances and the ground station on 2 shared cores kept up
+    # with 5 setpoints a second of 20 at 4x while other work ran
+    port, speedup = 14650, SPEEDUP["arducopter"] / 2
+    log = tmp_path / "log"
+    with SitlFleet("arducopter", binary, start_homes(m, "line:15", (-35.363262, 149.165237, 584.0)),
+                   port=port, speedup=speedup) as sitl:
+        runner = MissionRunner(m, [f"udpin://127.0.0.1:{port}"], _options(log),
+                               fleet_kwargs={"command_timeout_s": max(0.3, 1.5 / speedup), "command_attempts": 8})
+        runner.sitl = sitl  # type: ignore[attr-defined]
+        drained: list[str] = []
+
+        async def drop_one_pack() -> None:
+            while runner.phase != "mission":
+                await asyncio.sleep(0.2)
+            await asyncio.sleep(20.0 / speedup)
+            v = runner.vehicles[3]
+            await v.set_param("SIM_BATT_VOLTAGE", 9.6)
+            drained.append(v.name)
+
+        dropper = asyncio.ensure_future(drop_one_pack())
+        try:
+            await runner.run()
+        finally:
+            dropper.cancel()
+    assert runner.phase == "done" and drained
+    assert runner.geofence is not None and len(runner.geofence.verified) == 7
+    for got in runner.geofence.verified.values():
+        assert got["FENCE_ENABLE"] == 1 and got["FENCE_ALT_MAX"] <= m.altitude_m + m.spec.geofence.margin_m + 1.0
+    low = [e for e in runner.events if e.kind == "battery_low"]
+    landed = [e for e in runner.events if e.kind == "battery_landed"]
+    assert [e.fields["vehicle"] for e in low] == drained and [e.fields["vehicle"] for e in landed] == drained
+    s = summarize(log)
+    tol = 0.05 * m.spacing_m
+    errs = {st["name"]: round(st["max_formation_err_m"], 3) for st in s["stages"] if st["max_formation_err_m"] is not None}
+    live = runner.summary["live"] if runner.summary else {}
+    print(f"seven_real on 7 ArduCopter SITL, one pack at 9.6 V: battery_low at t = {low[0].t_s:.1f} s "
+          f"({low[0].fields['voltage_v']} V), landed at t = {landed[0].t_s:.1f} s; deadline errors {errs} "
+          f"(worst uavs {[st.get('worst_formation_uav') for st in s['stages']]}); min separation "
+          f"{s['min_pairwise_distance']['distance_m']:.2f} m; telemetry lag max "
+          f"{live.get('telemetry_lag_s', {}).get('max', float('nan')):.2f} s, {live.get('skipped_ticks')} ticks skipped; "
+          f"load {os.getloadavg()[0]:.1f}")
+    assert all(e <= tol for e in errs.values()), (errs, tol)
+    assert not s["min_pairwise_distance"]["below_safety_radius"]
+
+
+@pytest.mark.slow
+@pytest.mark.flight
+@pytest.mark.timeout(300)
+@pytest.mark.parametrize("kind", ["arducopter", "px4"])
+async def test_a_real_autopilot_takes_the_fence_reads_it_back_and_gets_its_own_back(kind):
+    """Issue 22's fence on one real instance of each autopilot, on the ground: the zones through
+    the mission protocol (MAV_MISSION_TYPE_FENCE) as lat/lon from its origin, read back as sent,
+    the parameters (ArduCopter FENCE_*, PX4 GF_*) written and read back; then its own back."""
+    import numpy as np
+
+    from gcs_swarm.fence import Fence, Zone
+    from gcs_swarm.link import FleetLink
+    from gcs_swarm.link.codec import mavlink2
+    from gcs_swarm.live.geofence import GeofenceUpload
+    from vehicle_sim.sitl import PX4_GCS_PORT, SitlFleet, line_homes
+
+    binary = _binary(kind)
+    fence = Fence(Zone.polygon([[-30, -30], [150, -30], [150, 40], [-30, 40]]), (Zone.circle([80, 32], 7.0),),
+                  ceiling_m=20.0, floor_m=None, margin_m=5.0, action="rtl", source="mission")
+    port = PX4_GCS_PORT if kind == "px4" else 14650
+    with SitlFleet(kind, binary, line_homes(1), port=port, speedup=1.0):  # type: ignore[arg-type]
+        async with FleetLink.connect([f"udpin://127.0.0.1:{port}"], expected=1, command_timeout_s=1.0,
+                                     command_attempts=8) as fleet:
+            (v,) = await fleet.discover(timeout_s=90)
+            await fleet.request_telemetry(rate_hz=5.0)
+            await fleet.wait_ready(timeout_s=120)  # its origin, which the fence is placed from
+            params = ["FENCE_ENABLE", "FENCE_ALT_MAX", "FENCE_ACTION"] if kind == "arducopter" else [
+                "GF_MAX_VER_DIST", "GF_ACTION"]
+            before = [await v.read_param(p) for p in params]
+            said: list[str] = []
+            up = GeofenceUpload(fence, message=said.append)
+            await up.apply([v], [v.session.autopilot], mission_to_local_ne_m=np.zeros((1, 2)), ground_down_m=np.zeros(1))
+            assert "verified on 1 vehicle(s)" in said[-1]
+            got = up.verified[v.name]
+            assert got["items"] == 5 and (got.get("FENCE_ENABLE", 1) == 1)
+            assert len(await v.download_mission(mavlink2.MAV_MISSION_TYPE_FENCE)) == 5
+            print(f"{kind}: {said[-1]}")
+            await up.restore([v])
+            assert [await v.read_param(p) for p in params] == before

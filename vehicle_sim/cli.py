@@ -190,6 +190,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-position", type=_no_position, action="append", default=[], metavar="IDX[@T]",
                    help="vehicle IDX's EKF gets no position (as without GPS) until sim time T, default never: "
                         "no LOCAL_POSITION_NED, no home, \"PreArm: Need Position Estimate\" (repeatable)")
+    p.add_argument("--batt-voltage", type=_batt_voltage, action="append", default=[], metavar="IDX@T=VOLTS",
+                   help="vehicle IDX's pack reads VOLTS from sim time T (as SITL's SIM_BATT_VOLTAGE; repeatable)")
     p.add_argument("--seed", type=_integer(0), default=None, help="seed of noise, loss and phases")
     p.add_argument("--signing-key", default=None, metavar="FILE",
                    help="start every vehicle with MAVLink 2 signing on, keyed from this gcs-swarm "
@@ -197,6 +199,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--status-interval", type=_real(0.0, 86400.0), default=5.0, metavar="S",
                    help="status line on stderr every S wall seconds (0: never)")
     return p
+
+
+def _batt_voltage(text: str) -> tuple[int | None, float, float]:
+    """``IDX@T=VOLTS`` (IDX may be ``all``): the pack reads VOLTS from sim time T [s]."""
+    try:
+        who, _, volts = text.partition("=")
+        idx, _, start = who.partition("@")
+        out = (None if idx == "all" else int(idx)), float(start), float(volts)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected IDX@T=VOLTS, got {text!r}") from None
+    if (out[0] is not None and out[0] < 0) or not (math.isfinite(out[1]) and out[1] >= 0) \
+            or not (math.isfinite(out[2]) and 0 <= out[2] <= 100):
+        raise argparse.ArgumentTypeError(f"expected IDX >= 0, T >= 0 s and VOLTS within 0..100, got {text!r}")
+    return out
 
 
 def _fleet_from_args(a: argparse.Namespace) -> SimFleet:
@@ -258,6 +274,9 @@ def _fleet_from_args(a: argparse.Namespace) -> SimFleet:
         for idx, until in a.no_position:
             flag = "--no-position"
             fleet.delay_ekf(idx, until_s=until)
+        for idx, start, volts in a.batt_voltage:
+            flag = "--batt-voltage"
+            fleet.set_battery_voltage(volts, idx, at_s=start)
     except SimConfigError as e:  # a vehicle index beyond the fleet: name the option
         raise SimConfigError(str(e), field=flag, value=e.value) from None
     return fleet

@@ -18,6 +18,7 @@ from pydantic import BaseModel, ValidationError
 
 from ..errors import MissionError
 from .feasibility import check_feasibility
+from .geofence_schema import FenceCircleSpec, FencePolygonSpec, GeofenceSpec
 from .mission import Mission, resolve_mission
 from .schema import CylinderSpec, MissionSpec, ObstaclesSpec, OriginSpec, SphereSpec
 from .yamlload import MAX_FILE_BYTES, read_mission_yaml, short_repr
@@ -25,9 +26,14 @@ from .yamlload import MAX_FILE_BYTES, read_mission_yaml, short_repr
 __all__ = ["build_mission", "load_mission", "validate_spec"]
 
 
+_ZONES: dict[str, type[BaseModel]] = {"polygon": FencePolygonSpec, "circle": FenceCircleSpec}
+
+
 def _field(loc: tuple[Any, ...]) -> str:
     out = ""
     for part in loc:
+        if isinstance(part, str) and part in _ZONES:
+            continue  # a fence zone's tag (the union's discriminator), not a field
         if isinstance(part, int):
             out += f"[{part}]"
         else:
@@ -46,6 +52,9 @@ def _model_at(loc: tuple[Any, ...]) -> type[BaseModel] | None:
             continue
         if part in ("sphere", "cylinder") and model is ObstaclesSpec:
             model = SphereSpec if part == "sphere" else CylinderSpec
+            continue
+        if part in _ZONES and model in (GeofenceSpec, *_ZONES.values()):
+            model = _ZONES[part]
             continue
         info = model.model_fields.get(str(part))
         if info is None:

@@ -16,11 +16,14 @@ from pydantic import (
     model_validator,
 )
 
+from .geofence_schema import GeofenceSpec
+
 __all__ = [
     "MAX_UAVS",
     "ControlSpec",
     "CylinderSpec",
     "FleetSpec",
+    "GeofenceSpec",
     "LimitsSpec",
     "MissionSpec",
     "ObstaclesSpec",
@@ -213,3 +216,5 @@ class MissionSpec(_Strict):
     obstacles: ObstaclesSpec = Field(default_factory=ObstaclesSpec)
     stages: list[StageSpec] = Field(min_length=1)
     control: ControlSpec = Field(default_factory=ControlSpec)
+    geofence: GeofenceSpec = Field(default_factory=GeofenceSpec,
+                                   title="the fence the autopilots enforce (gcs_swarm.fence); default the envelope + 5 m")
