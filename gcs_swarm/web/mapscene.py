@@ -66,7 +66,8 @@ def replay_origin(log_dir: str | Path, plan: dict[str, Any]) -> list[float] | No
 
 
 def geofence_json(mission: Any) -> Any:
-    """The geofence of a mission (or of a flight log's plan.json) as JSON, None without one."""
+    """The geofence of a mission (or of a flight log's plan.json) as JSON, None without zones of
+    its own (a ``geofence:`` section with an inclusion or exclusions)."""
     if isinstance(mission, dict):
         return mission.get("geofence")
     fence = getattr(mission, "geofence", None)
@@ -77,7 +78,10 @@ def geofence_json(mission: Any) -> Any:
     for name in ("to_json", "model_dump"):
         fn = getattr(fence, name, None)
         if callable(fn):
-            return fn()
+            fence = fn()
+            break
+    if isinstance(fence, dict) and fence.get("inclusion") is None and not fence.get("exclusions"):
+        return None  # no zones of its own (the fence fly builds from the envelope is not drawn)
     return fence
 
 
