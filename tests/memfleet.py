@@ -268,3 +268,18 @@ async def until(runner: MissionRunner, what: str, cond: Callable[[], bool], *, t
         if loop.time() > deadline:
             raise AssertionError(f"not {what} after {timeout_s:g} s (phase {runner.phase})")
         await asyncio.sleep(poll_s)
+
+
+def memory_options(log: Any, **kw: Any) -> FlyOptions:
+    """The options of an in-memory story: no plots, no status line, and no pre-flight
+    prediction (it has its own story; a mission it refuses is not flown), unless given."""
+    kw.setdefault("plots", False)
+    kw.setdefault("predict", False)
+    kw.setdefault("status", False)
+    return FlyOptions(log_dir=log, **kw)
+
+
+def run_simulated(coro: Awaitable[Any]) -> Any:
+    """Run ``coro`` to its end on a :class:`SimulatedTimeLoop`."""
+    with SimulatedTimeLoop() as loop:
+        return loop.run_until_complete(coro)

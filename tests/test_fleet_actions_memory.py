@@ -8,10 +8,12 @@ then land, is confirmed on every vehicle, and a vehicle that never answers is na
 from __future__ import annotations
 
 import pytest
-from memfleet import TRIO, MemoryFleet, SimulatedTimeLoop, fly, until
+from memfleet import TRIO, MemoryFleet, fly, until
+from memfleet import memory_options as options
+from memfleet import run_simulated as run
 
 from gcs_swarm.errors import FlightError
-from gcs_swarm.live import FlyOptions, MissionRunner, launch_homes
+from gcs_swarm.live import MissionRunner, launch_homes
 from gcs_swarm.live.keyboard import KeyCommands, apply
 from gcs_swarm.live.operator import CommandExecutor
 from gcs_swarm.mission import build_mission
@@ -25,16 +27,8 @@ def trio():
     return build_mission(TRIO, path="trio")
 
 
-def options(log, **kw) -> FlyOptions:
-    kw.setdefault("plots", False)
-    kw.setdefault("predict", False)
-    kw.setdefault("status", False)
-    return FlyOptions(log_dir=log, **kw)
 
 
-def run(coro):
-    with SimulatedTimeLoop() as loop:
-        return loop.run_until_complete(coro)
 
 
 def events(runner: MissionRunner, kind: str):

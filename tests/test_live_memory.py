@@ -15,12 +15,14 @@ import json
 
 import numpy as np
 import pytest
-from memfleet import TRIO, MemoryFleet, SimulatedTimeLoop, fly, until
+from memfleet import TRIO, MemoryFleet, fly, until
+from memfleet import memory_options as options
+from memfleet import run_simulated as run
 from pymavlink import mavutil
 
 from gcs_swarm.errors import CommandError
 from gcs_swarm.flightlog import read_plan, summarize
-from gcs_swarm.live import FlyOptions, MissionRunner, launch_homes
+from gcs_swarm.live import MissionRunner, launch_homes
 from gcs_swarm.mission import build_mission
 
 pytestmark = pytest.mark.timeout(120)
@@ -30,18 +32,8 @@ def trio():
     return build_mission(TRIO, path="trio")
 
 
-def options(log, **kw) -> FlyOptions:
-    kw.setdefault("plots", False)
-    # the pre-flight prediction has its own story (a mission it refuses is not flown); the
-    # other stories fly missions it admits, and skip the seconds it takes
-    kw.setdefault("predict", False)
-    kw.setdefault("status", False)
-    return FlyOptions(log_dir=log, **kw)
 
 
-def run(coro):
-    with SimulatedTimeLoop() as loop:
-        return loop.run_until_complete(coro)
 
 
 def kinds(runner: MissionRunner) -> list[str]:
