@@ -113,8 +113,10 @@ def test_a_vehicle_that_never_confirms_is_named_on_the_last_line_and_exit_is_4(t
 def test_thirty_percent_loss_during_the_start_up_is_survived(tmp_path):
     # discovery, stream requests, the failsafe parameters, modes, arming, take-off and form-up
     # of ten vehicles, each datagram lost with p = 0.3 both ways (a round trip: one in two)
-    res, status, truth, err = _fly(tmp_path, lambda sim: sim.set_loss(0.0), spec=TEN, when="formed_up",
-                                   start=lambda sim: sim.set_loss(0.3))
+    # (--fence off: the geofence's upload at this loss is a story of its own, and too slow for
+    # this one's time: tests/test_mission_transfer.py; issue 22's note)
+    res, status, truth, err = _fly(tmp_path, lambda sim: sim.set_loss(0.0), "--fence", "off", spec=TEN,
+                                   when="formed_up", start=lambda sim: sim.set_loss(0.3))
     assert res.returncode == 0, (res.stdout[-5:], err[-15:])
     assert any("GCS-loss failsafe set on 10 vehicle(s)" in ln for ln in err)
     assert not any(s.armed for s in status) and np.all(-truth["pos_ned_m"][:, 2] < 0.2)

@@ -219,7 +219,10 @@ async def test_operator_watches_the_flight_pauses_and_resumes_it_and_bad_command
     assert kinds == [("mission_start", None), ("stage_start", 0), ("stage_end", 0), ("stage_start", 1),
                      ("stage_end", 1), ("stage_start", 2), ("stage_end", 2), ("stage_start", 3),
                      ("stage_end", 3), ("mission_end", None)], kinds
-    assert [e["kind"] for e in op.events()][:3] == ["fleet_ready", "armed", "formed_up"]
+    every = [e["kind"] for e in op.events()]
+    assert every[0] == "readiness", every[:5]  # the readiness board, before anything is flown
+    assert [k for k in every if k in ("fleet_ready", "armed", "formed_up")][:3] == ["fleet_ready", "armed", "formed_up"]
+    assert every.index("fleet_ready") < every.index("armed") < every.index("formed_up") < every.index("mission_start")
     assert [e["seq"] for e in op.events()] == list(range(len(op.events())))
     ends = op.events("stage_end")
     assert all(len(e["group_err_m"]) == 4 and e["t_s"] >= 20.0 for e in ends)

@@ -91,6 +91,10 @@ def _add_flight_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--px4-drag", metavar="PER_S", type=_drag, default=None,
                    help="drag feed-forward for PX4 vehicles [1/s] (default 0.78, PX4 SIH's airframe; "
                         "0: off)")
+    p.add_argument("--fence", choices=["require", "try", "off"], default=None,
+                   help="the mission's geofence before take-off: uploaded and verified on every vehicle or "
+                        "nothing flies (default require), uploaded where it can be and the others named "
+                        "(try), or not uploaded (off)")
     p.add_argument("--battery-low", metavar="V", type=float, default=None,
                    help="volts a cell under which (for a second) a vehicle leaves the formation and lands; "
                         "its autopilot's own battery failsafe is set 0.1 V under it (default 3.4; 0: off)")
@@ -158,7 +162,7 @@ def _make_fly_options(args: argparse.Namespace, **extra: Any) -> Any:
     if args.px4_drag is not None:
         kwargs["px4_drag_per_s"] = args.px4_drag
     for name, flag in (("battery_low_cell_v", "battery_low"), ("hover_current_a", "hover_current"),
-                       ("battery_reserve", "battery_reserve")):
+                       ("battery_reserve", "battery_reserve"), ("fence", "fence")):
         if getattr(args, flag, None) is not None:
             kwargs[name] = getattr(args, flag)
     return FlyOptions(**(kwargs | extra))

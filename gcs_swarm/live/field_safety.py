@@ -62,7 +62,7 @@ class FieldSafety(Preflight):
         self._backstop: dict[str, dict[str, float]] = {}
         self._leaving: list[asyncio.Future[None]] = []
         await self._battery_preflight()
-        if self.mission.spec.geofence.enabled:
+        if self.mission.spec.geofence.enabled and self.options.fence != "off":
             # the paths predicted and where each vehicle stands (it takes off and lands there)
             self.fence = mission_fence(self.mission, self._predicted_path, also_ne_m=self._ground_m[:, :2])
             if self._predicted_path is not None:
@@ -75,8 +75,16 @@ class FieldSafety(Preflight):
             assert fleet is not None
             offset = self._live_policy().offset_ned_m
             shift = offset[None, :2] - fleet.frame.offset_ned_m[:, :2]
-            await self.geofence.apply(vs, self._kinds, mission_to_local_ne_m=shift, ground_down_m=self._ground_m[:, 2])
-            self._emit("geofence_set", vehicles=len(vs), source=self.fence.source, ceiling_m=self.fence.ceiling_m,
+            try:
+                await self.geofence.apply(vs, self._kinds, mission_to_local_ne_m=shift,
+                                          ground_down_m=self._ground_m[:, 2], keep_taken=self.options.fence == "try")
+            except FlightError as exc:
+                if self.options.fence == "require":
+                    raise
+                # --fence try: the vehicles that took it keep it; the others fly without theirs
+                self.printer.message(f"gcs-swarm: {exc} (--fence try: flying on without it there)".replace(
+                    ", not flying:", ":"))
+            self._emit("geofence_set", vehicles=len(self.geofence.verified), source=self.fence.source, ceiling_m=self.fence.ceiling_m,
                        action=self.fence.action, corners=len(self.fence.inclusion.vertices_ne_m))
 
     async def _battery_preflight(self) -> None:

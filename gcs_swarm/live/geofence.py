@@ -72,11 +72,12 @@ class GeofenceUpload:
         self.verified: dict[str, dict[str, float]] = {}
 
     async def apply(self, vehicles: Sequence[FleetVehicle], kinds: Sequence[AutopilotKind], *,
-                    mission_to_local_ne_m: np.ndarray, ground_down_m: np.ndarray) -> None:
+                    mission_to_local_ne_m: np.ndarray, ground_down_m: np.ndarray, keep_taken: bool = False) -> None:
         """Upload, write and verify on every vehicle; ``mission_to_local_ne_m`` (N, 2) [m] what a
         mission-frame point gains in each vehicle's local NED, ``ground_down_m`` (N,) [m] each
         vehicle's home in the mission frame (down positive). Raises FlightError naming every
-        vehicle that did not take it."""
+        vehicle that did not take it, after putting back what it changed on every vehicle (or,
+        ``keep_taken``, only on those: the others keep their verified fence)."""
 
         async def one(k: int, v: FleetVehicle) -> None:
             origin = v.session.origin
@@ -114,7 +115,7 @@ class GeofenceUpload:
         for _, r in bad:
             if not isinstance(r, FlightError | ParamError | CommandError | asyncio.TimeoutError | OSError):
                 raise r
-        await self.restore(vehicles, quiet=True)
+        await self.restore([v for v, _ in bad] if keep_taken else vehicles, quiet=True)
         raise FlightError(f"geofence not taken by {len(bad)} vehicle(s), not flying: "
                           + "; ".join(str(r) for _, r in bad[:10]))
 

@@ -123,6 +123,11 @@ class FlyOptions:
         The current [A] a vehicle draws to hover, for the energy prediction before take-off.
     battery_reserve : float
         The share of each pack's capacity that must be left after the landing (0..0.9).
+    fence : {"require", "try", "off"}
+        The mission's geofence before take-off (:mod:`gcs_swarm.live.geofence`): uploaded and
+        verified on every vehicle or nothing flies (``require``); uploaded where it can be, the
+        vehicles that did not take it named and flown without it (``try``: the ground station
+        still reports a vehicle outside its own copy); or not uploaded (``off``).
     predict : bool
         Before take-off, predict the mission on the models of the autopilots found (the closed
         loop of ``gcs-swarm check``, :func:`gcs_swarm.flight.predict.predict_flight`, from where
@@ -162,6 +167,7 @@ class FlyOptions:
     battery_low_cell_v: float = 3.4
     hover_current_a: float = 12.0
     battery_reserve: float = 0.2
+    fence: Literal["require", "try", "off"] = "require"
 
     def __post_init__(self) -> None:
         for name in ("rate_hz", "stale_s", "discover_timeout_s", "ready_timeout_s", "arm_timeout_s",
@@ -169,6 +175,8 @@ class FlyOptions:
             v = getattr(self, name)
             if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
                 raise ValueError(f"FlyOptions.{name} must be a positive number, got {v!r}")
+        if self.fence not in ("require", "try", "off"):
+            raise ValueError(f"FlyOptions.fence must be 'require', 'try' or 'off', got {self.fence!r}")
         if not (isinstance(self.battery_low_cell_v, int | float) and (self.battery_low_cell_v == 0
                                                                        or 3.0 <= self.battery_low_cell_v <= 4.0)):
             raise ValueError(f"FlyOptions.battery_low_cell_v must be 0 (off) or within 3.0..4.0 V, "
