@@ -96,3 +96,11 @@ def test_the_vehicle_sim_console_script_names_a_bad_speedup_without_a_traceback(
     assert out.returncode == 2
     assert "argument --speedup: must be a number within [0.01, 1000], got 'nan'" in out.stderr
     assert "Traceback" not in out.stderr
+
+
+def test_fly_takes_the_three_fence_modes_and_names_a_fourth():
+    for mode in ("require", "try", "off"):
+        assert _fly_options(build_gcs_parser().parse_args([*FLY, "--fence", mode])).fence == mode
+    assert _fly_options(build_gcs_parser().parse_args(FLY)).fence == "require"
+    code, err = _run(gcs_main, [*FLY, "--fence", "maybe"])
+    assert code == 2 and "--fence" in err and "maybe" in err, err
