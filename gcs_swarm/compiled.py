@@ -31,7 +31,7 @@ import math
 import numpy as np
 from numba import njit
 
-__all__ = ["SMALL_FLEET_MAX", "formation_accel_dense", "min_clearance_small", "min_clearance_where",
+__all__ = ["SMALL_FLEET_MAX", "formation_accel_dense", "min_clearance_where",
            "near_obstacle_rows", "pair_repulsion_small", "point_mass_step_calm", "separation_small",
            "velocity_reference_update", "warm_up"]
 
@@ -97,30 +97,6 @@ def pair_repulsion_small(pos, vel, safety_radius_m, sensing_radius_m, scale_mps2
 
 
 @njit(cache=True, nogil=True)
-def min_clearance_small(p, sphere_c, sphere_r, cyl_c, cyl_r, cyl_top):
-    """The smallest of :meth:`~gcs_swarm.control.obstacles.ObstacleSet.clearances_m` over every
-    row of ``p`` (M, 3) and obstacle [m] (inf: none), the same cases term for term."""
-    best = math.inf
-    for a in range(p.shape[0]):
-        for s in range(sphere_r.shape[0]):
-            dx = p[a, 0] - sphere_c[s, 0]
-            dy = p[a, 1] - sphere_c[s, 1]
-            dz = p[a, 2] - sphere_c[s, 2]
-            best = min(best, math.sqrt(dx * dx + dy * dy + dz * dz) - sphere_r[s])
-        for c in range(cyl_r.shape[0]):
-            hx = p[a, 0] - cyl_c[c, 0]
-            hy = p[a, 1] - cyl_c[c, 1]
-            dr = math.sqrt(hx * hx + hy * hy) - cyl_r[c]
-            dz = cyl_top[c] - p[a, 2]  # > 0: above the top
-            if dz > 0.0:
-                clear = np.hypot(dr, dz) if dr > 0.0 else dz
-            else:
-                clear = dr if dr >= 0.0 else max(dr, dz)
-            best = min(best, clear)
-    return best
-
-
-@njit(cache=True, nogil=True)
 def separation_small(pos, flying):
     """:func:`~gcs_swarm.flight.kernel.separation_and_clearance`'s search in one loop: over the
     vehicles that fly and whose position is known (finite), the distance to the nearest other
@@ -165,21 +141,29 @@ def separation_small(pos, flying):
 
 @njit(cache=True, nogil=True)
 def min_clearance_where(pos, rows, sphere_c, sphere_r, cyl_c, cyl_r, cyl_top):
-    """:func:`min_clearance_small` over the rows of ``pos`` where ``rows`` is True and whose
-    position is finite [m] (inf: none)."""
-    m = 0
-    for i in range(pos.shape[0]):
-        if rows[i] and math.isfinite(pos[i, 0]) and math.isfinite(pos[i, 1]) and math.isfinite(pos[i, 2]):
-            m += 1
-    p = np.empty((m, 3))
-    k = 0
-    for i in range(pos.shape[0]):
-        if rows[i] and math.isfinite(pos[i, 0]) and math.isfinite(pos[i, 1]) and math.isfinite(pos[i, 2]):
-            p[k, 0] = pos[i, 0]
-            p[k, 1] = pos[i, 1]
-            p[k, 2] = pos[i, 2]
-            k += 1
-    return min_clearance_small(p, sphere_c, sphere_r, cyl_c, cyl_r, cyl_top)
+    """The smallest of :meth:`~gcs_swarm.control.obstacles.ObstacleSet.clearances_m` over the
+    rows of ``pos`` (N, 3) where ``rows`` is True and whose position is finite, and every
+    obstacle [m] (inf: none), the same cases term for term."""
+    best = math.inf
+    for a in range(pos.shape[0]):
+        if not (rows[a] and math.isfinite(pos[a, 0]) and math.isfinite(pos[a, 1]) and math.isfinite(pos[a, 2])):
+            continue
+        for s in range(sphere_r.shape[0]):
+            dx = pos[a, 0] - sphere_c[s, 0]
+            dy = pos[a, 1] - sphere_c[s, 1]
+            dz = pos[a, 2] - sphere_c[s, 2]
+            best = min(best, math.sqrt(dx * dx + dy * dy + dz * dz) - sphere_r[s])
+        for c in range(cyl_r.shape[0]):
+            hx = pos[a, 0] - cyl_c[c, 0]
+            hy = pos[a, 1] - cyl_c[c, 1]
+            dr = math.sqrt(hx * hx + hy * hy) - cyl_r[c]
+            dz = cyl_top[c] - pos[a, 2]  # > 0: above the top
+            if dz > 0.0:
+                clear = np.hypot(dr, dz) if dr > 0.0 else dz
+            else:
+                clear = dr if dr >= 0.0 else max(dr, dz)
+            best = min(best, clear)
+    return best
 
 
 @njit(cache=True, nogil=True)
@@ -301,31 +285,6 @@ def point_mass_step_calm(pos, vel, acc_state, cmd, dt, max_accel, max_speed, lag
             acc_state[i, 2] = min(acc_state[i, 2], 0.0)
 
 
-def warm_up() -> None:
-    """Load every loop of this module now (numba's first call in a process costs ~0.5 s, each
-    next loop ~10 ms): a flight calls this before its first tick, so that no live step stalls."""
-    p = np.zeros((2, 3))
-    p[1, 0] = 10.0
-    none = np.zeros(0)
-    pair_repulsion_small(p, p, 1.0, 5.0, 1.0, np.zeros(0, dtype=np.bool_), none)
-    pair_repulsion_small(p, p, 1.0, 5.0, 1.0, np.ones(2, dtype=np.bool_), np.zeros(2))
-    yes = np.ones(2, dtype=np.bool_)
-    separation_small(p, yes)
-    c3 = np.zeros((0, 3))
-    c2 = np.zeros((0, 2))
-    min_clearance_where(p, yes, c3, none, c2, none, none)
-    velocity_reference_update(0.0, p.copy(), p.copy(), yes, p.copy(), p.copy(), np.zeros(2), np.zeros(2),
-                              np.zeros(2), 1.0, 1.0, 1.0)
-    point_mass_step_calm(p.copy(), p.copy(), p.copy(), p.copy(), 0.05, 1.0, 1.0, 0.5, 0.0, 0.0, np.zeros(2))
-    eye = np.eye(2)
-    cascade = np.zeros(2, dtype=np.int64)
-    for dims in (3, 1):
-        q = np.ascontiguousarray(p[:, :dims])
-        formation_accel_dense(q, q, eye, eye, cascade, 1.0, 1.0, 0.0, np.zeros(0, dtype=np.bool_))
-        formation_accel_dense(q, q, eye, eye, cascade, 1.0, 1.0, 0.0, yes)
-    near_obstacle_rows(p, c2, none, 1.0)
-
-
 @njit(cache=True, nogil=True)
 def formation_accel_dense(x, v, m_mat, r_mat, cascade, k_s, b_s, c_s, dead):
     """:func:`~gcs_swarm.control.laws.formation_accel` with the graph's dense ``M`` and ``R``
@@ -369,3 +328,28 @@ def near_obstacle_rows(pos, centers_ne, radii, reach_m):
             best = min(best, math.sqrt(dx * dx + dy * dy) - radii[k])
         near[i] = best < reach_m
     return near
+
+
+def warm_up() -> None:
+    """Load every loop of this module now (numba's first call in a process costs ~0.5 s, each
+    next loop ~10 ms): a flight calls this before its first tick, so that no live step stalls."""
+    p = np.zeros((2, 3))
+    p[1, 0] = 10.0
+    none = np.zeros(0)
+    pair_repulsion_small(p, p, 1.0, 5.0, 1.0, np.zeros(0, dtype=np.bool_), none)
+    pair_repulsion_small(p, p, 1.0, 5.0, 1.0, np.ones(2, dtype=np.bool_), np.zeros(2))
+    yes = np.ones(2, dtype=np.bool_)
+    separation_small(p, yes)
+    c3 = np.zeros((0, 3))
+    c2 = np.zeros((0, 2))
+    min_clearance_where(p, yes, c3, none, c2, none, none)
+    velocity_reference_update(0.0, p.copy(), p.copy(), yes, p.copy(), p.copy(), np.zeros(2), np.zeros(2),
+                              np.zeros(2), 1.0, 1.0, 1.0)
+    point_mass_step_calm(p.copy(), p.copy(), p.copy(), p.copy(), 0.05, 1.0, 1.0, 0.5, 0.0, 0.0, np.zeros(2))
+    eye = np.eye(2)
+    cascade = np.zeros(2, dtype=np.int64)
+    for dims in (3, 1):
+        q = np.ascontiguousarray(p[:, :dims])
+        formation_accel_dense(q, q, eye, eye, cascade, 1.0, 1.0, 0.0, np.zeros(0, dtype=np.bool_))
+        formation_accel_dense(q, q, eye, eye, cascade, 1.0, 1.0, 0.0, yes)
+    near_obstacle_rows(p, c2, none, 1.0)

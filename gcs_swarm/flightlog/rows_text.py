@@ -89,17 +89,23 @@ _POW10 = np.array([10 ** k for k in range(20)], dtype=np.uint64)
 
 
 @njit(cache=True, nogil=True)
+def _put_digits(buf, p, v, width, ten):
+    """Write the last ``width`` decimal digits of ``v`` (uint64, zero-padded) at ``buf[p]``;
+    the next position."""
+    for k in range(width - 1, -1, -1):
+        q = v // ten
+        buf[p + k] = np.uint8(48 + (v - q * ten))
+        v = q
+    return p + width
+
+
+@njit(cache=True, nogil=True)
 def _put_uint(buf, p, v, pow10):
     """Write the decimal digits of ``v`` (uint64) at ``buf[p]``; the next position."""
     n = 1
     while n < 20 and v >= pow10[n]:
         n += 1
-    ten = np.uint64(10)
-    for k in range(n - 1, -1, -1):
-        q = v // ten
-        buf[p + k] = np.uint8(48 + (v - q * ten))
-        v = q
-    return p + n
+    return _put_digits(buf, p, v, n, np.uint64(10))
 
 
 @njit(cache=True, nogil=True)
@@ -133,13 +139,7 @@ def _put_fixed(buf, p, x, decimals, pow10):
     p = _put_uint(buf, p, whole, pow10)
     buf[p] = 46
     p += 1
-    frac = k - whole * scale
-    ten = np.uint64(10)
-    for j in range(decimals - 1, -1, -1):
-        q = frac // ten
-        buf[p + j] = np.uint8(48 + (frac - q * ten))
-        frac = q
-    return p + decimals
+    return _put_digits(buf, p, k - whole * scale, decimals, np.uint64(10))
 
 
 @njit(cache=True, nogil=True)
