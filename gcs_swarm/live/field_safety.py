@@ -82,8 +82,7 @@ class FieldSafety(Preflight):
                 if self.options.fence == "require":
                     raise
                 # --fence try: the vehicles that took it keep it; the others fly without theirs
-                self.printer.message(f"gcs-swarm: {exc} (--fence try: flying on without it there)".replace(
-                    ", not flying:", ":"))
+                self.printer.message(f"gcs-swarm: {exc} (--fence try)")
             self._emit("geofence_set", vehicles=len(self.geofence.verified), source=self.fence.source, ceiling_m=self.fence.ceiling_m,
                        action=self.fence.action, corners=len(self.fence.inclusion.vertices_ne_m))
 

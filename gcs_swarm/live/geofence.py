@@ -116,7 +116,8 @@ class GeofenceUpload:
             if not isinstance(r, FlightError | ParamError | CommandError | asyncio.TimeoutError | OSError):
                 raise r
         await self.restore([v for v, _ in bad] if keep_taken else vehicles, quiet=True)
-        raise FlightError(f"geofence not taken by {len(bad)} vehicle(s), not flying: "
+        raise FlightError(f"geofence not taken by {len(bad)} vehicle(s)"
+                          + (" (they fly without it): " if keep_taken else ", not flying: ")
                           + "; ".join(str(r) for _, r in bad[:10]))
 
     async def restore(self, vehicles: Sequence[FleetVehicle], *, quiet: bool = False) -> dict[str, str]:
