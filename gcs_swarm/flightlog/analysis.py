@@ -10,7 +10,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from ..compiled import SMALL_FLEET_MAX
 from ..errors import FlightLogError
+from .closest import closest_pair_small
 from .format import _LIMIT_REACHED_REL, FLIGHT_CSV
 from .reader import FlightGrid, _is_number, flight_grid, read_flight, read_plan
 
@@ -55,12 +57,8 @@ def _min_pairwise(grid: FlightGrid) -> dict[str, Any] | None:
     """The closest approach of two alive uavs over the whole flight: every pair of every tick
     compared by a compiled loop up to ``SMALL_FLEET_MAX`` uavs (:mod:`.closest`), else
     :func:`_min_pairwise_kdtree`."""
-    from ..compiled import SMALL_FLEET_MAX  # here: keeps `import gcs_swarm` light
-
     if grid.uavs > SMALL_FLEET_MAX:
         return _min_pairwise_kdtree(grid)
-    from .closest import closest_pair_small
-
     pos = np.ascontiguousarray(grid.pos_ned_m, dtype=np.float64)
     ok = np.ascontiguousarray(grid.alive & np.all(np.isfinite(pos), axis=2))
     _, k, a, b = closest_pair_small(pos, ok)
